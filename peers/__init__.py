@@ -1,0 +1,1 @@
+"""gazegrasp processes: thin shells doing Zenoh and file I/O around the edge core."""

@@ -1,0 +1,72 @@
+"""The ``gazegrasp`` console script: one entry point, one sub-command per module.
+
+Each sub-command lives in its own module exposing ``add_arguments(parser)`` and ``main(args) -> int``.
+Modules are imported only when their command runs, so a device peer never pays for torch or the
+vision stack at start-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+#: command name -> (module, one-line help). Order is the order shown by ``gazegrasp --help``.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "demo": ("peers.demo", "run the whole system on loopback with a synthetic subject (the main job)"),
+    "synth": ("peers.commands.synth", "generate synthetic MeganePro-like recordings"),
+    "inspect": ("peers.commands.inspect", "summarize a recording (synthetic directory or MDS1 .mat)"),
+    "fixations": ("peers.commands.fixations", "run the online fixation detector over a recording"),
+    "show-fixation": ("peers.commands.show_fixation", "draw frame, gaze, segmentation and patch to a PNG"),
+    "vision-eval": ("peers.commands.vision_eval", "measure segmentation IoU and CNN feature quality"),
+    "train": ("peers.commands.train", "train a multi-cue KRLS model for one subject"),
+    "evaluate": ("peers.commands.evaluate", "run the paper's evaluation protocol and write a report"),
+    "router": ("peers.router", "run a Zenoh router (no zenohd needed)"),
+    "armband": ("peers.armband", "EMG armband peer (replay or device driver)"),
+    "glasses": ("peers.glasses", "gaze glasses peer: gaze, scene frames, frame queries"),
+    "fusion": ("peers.fusion", "fusion peer: the paper's pipeline online, publishes grasp commands"),
+    "actuator": ("peers.actuator", "prosthesis actuator peer: follows grasp commands, fails safe"),
+    "record": ("peers.recorder", "record every stream of a user to disk, crash-safe"),
+    "monitor": ("peers.monitor", "live terminal view of peers, rates, clocks and rejections"),
+    "certs": ("peers.commands.certs", "create a CA and per-device certificates and access rules"),
+    "bench": ("peers.bench", "measure end-to-end performance figures"),
+}
+
+
+def _usage() -> str:
+    width = max(len(name) for name in COMMANDS)
+    lines = ["usage: gazegrasp COMMAND [options]", "", "commands:"]
+    lines += [f"  {name.ljust(width)}  {help_}" for name, (_, help_) in COMMANDS.items()]
+    lines += ["", "Run 'gazegrasp COMMAND --help' for a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_usage())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"gazegrasp: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
+        return 2
+    module_name, help_ = COMMANDS[name]
+    try:
+        module = importlib.import_module(module_name)
+    except ModuleNotFoundError as exc:
+        if exc.name and (exc.name == module_name or module_name.startswith(exc.name + ".")):
+            print(f"gazegrasp: command {name!r} is not available in this installation", file=sys.stderr)
+            return 2
+        raise
+    parser = argparse.ArgumentParser(prog=f"gazegrasp {name}", description=help_)
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    try:
+        return int(module.main(args) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

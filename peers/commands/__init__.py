@@ -1,0 +1,1 @@
+"""Offline sub-commands of the gazegrasp console script."""

@@ -1,0 +1,1 @@
+"""Data providers: recording readers/writers, the synthetic generator, replay drivers."""
