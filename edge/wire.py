@@ -1,0 +1,531 @@
+"""The msgpack wire schema: one frozen dataclass, one ``encode_<kind>`` and one ``decode_<kind>`` per message.
+
+Every payload is a msgpack map ``{"v": WIRE_VERSION, "k": <kind>, ...fields}``. Decoders never trust the
+sender: they check the payload size, the version and kind, every field's type (``bool`` is not an int),
+array lengths against the declared shape, size limits, and finiteness, and raise :class:`WireError` (a
+``ValueError``) with a message naming the field. Nothing else escapes a decoder, so a subscriber callback
+can ``except WireError`` and count the rejection (see ``peers.session.Decoded``).
+
+Conventions: times are float64 seconds on the *sender's* clock (capture time of the sample, never the
+Zenoh send timestamp); EMG is float32 volts, row-major (n, C), little-endian on the wire; gaze is
+normalized scene-camera coordinates [0, 1]^2, origin top-left (values outside are allowed: the eye can
+look past the camera's field); sizes are (width, height) pixels. Decoded arrays are read-only views on
+the payload bytes (no copy); copy them if you need to write.
+
+Messages (kind tag -> dataclass, fields with units):
+
+=============  =================  ==========================================================================
+kind           dataclass          fields
+=============  =================  ==========================================================================
+``emg``        :class:`EmgChunk`  seq int >= 0; t0 s (device time of the first sample); fs Hz > 0;
+                                  samples float32 (n, C) volts, 1 <= n <= 8192, 1 <= C <= 64.
+                                  Sample i was captured at t0 + i / fs.
+``gaze``       :class:`GazeSamples` seq; t float64 (m,) s non-decreasing; xy float32 (m, 2) normalized
+                                  (finite where valid); valid bool (m,); 1 <= m <= 4096.
+``frame``      :class:`SceneFrame` seq; t s (capture time); width, height px (1..8192); jpeg bytes
+                                  (starts with the JPEG SOI marker, <= 16 MiB).
+``frame_query`` :class:`FrameQuery` t s (device clock); mode "nearest" | "before" (latest at or before t).
+``fixation``   :class:`FixationEvent` id int >= 0; t s (start, receiver clock); duration s >= 0; x, y
+                                  normalized; dispersion (normalized units) >= 0; onset_id int (-1 none).
+``grasp``      :class:`GraspCommand` seq; t s (decision time, fusion clock); grasp id 0..255 and name;
+                                  scores float32 (K,) K <= 64; cues tuple of names (e.g. "emg", "vision");
+                                  model_id str; source_t {stream name: time s} of the samples it answers.
+``clock_probe`` :class:`ClockProbe` id int; t0 s (requester clock at send).
+``clock_reply`` :class:`ClockReply` id; t0 (echoed); t1 s (device clock at receive); t2 s (at reply).
+``posture``    :class:`PostureEvent` t s (actuator clock); grasp id and name; reason str ("command",
+                                  "deadman", "start", "shutdown"); command_seq int (-1 none).
+``health``     :class:`Health`    device str; t s; uptime s; status "ok" | "degraded" | "error";
+                                  counters {str: int >= 0}; rates {str: float Hz}; message str.
+=============  =================  ==========================================================================
+
+``encode(msg)`` / ``decode(payload)`` dispatch on the dataclass / the kind tag (for recorders and monitors).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import msgpack
+import numpy as np
+
+WIRE_VERSION = 1
+
+MAX_EMG_SAMPLES = 8192
+MAX_EMG_CHANNELS = 64
+MAX_GAZE_SAMPLES = 4096
+MAX_FRAME_SIDE = 8192
+MAX_JPEG_BYTES = 16 * 1024 * 1024
+MAX_SCORES = 64
+MAX_NAME = 128
+MAX_ENTRIES = 256  # dict entries / cue names
+MAX_SMALL_PAYLOAD = 64 * 1024  # every kind except emg, gaze, frame
+JPEG_SOI = b"\xff\xd8"
+
+
+class WireError(ValueError):
+    """A payload is not a valid message of the expected kind (the message names the field and why)."""
+
+
+# --------------------------------------------------------------------------------------------- messages
+@dataclass(frozen=True)
+class EmgChunk:
+    seq: int
+    t0: float
+    fs: float
+    samples: np.ndarray  # (n, C) float32 volts
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.samples.shape[0])
+
+    @property
+    def n_channels(self) -> int:
+        return int(self.samples.shape[1])
+
+    def times(self) -> np.ndarray:
+        """(n,) float64 capture times, seconds, device clock."""
+        return self.t0 + np.arange(self.n_samples) / self.fs
+
+
+@dataclass(frozen=True)
+class GazeSamples:
+    seq: int
+    t: np.ndarray  # (m,) float64 s
+    xy: np.ndarray  # (m, 2) float32 normalized
+    valid: np.ndarray  # (m,) bool
+
+
+@dataclass(frozen=True)
+class SceneFrame:
+    seq: int
+    t: float
+    width: int
+    height: int
+    jpeg: bytes
+
+
+@dataclass(frozen=True)
+class FrameQuery:
+    t: float
+    mode: str = "nearest"  # or "before"
+
+
+@dataclass(frozen=True)
+class FixationEvent:
+    id: int
+    t: float
+    duration: float
+    x: float
+    y: float
+    dispersion: float
+    onset_id: int = -1
+
+
+@dataclass(frozen=True)
+class GraspCommand:
+    seq: int
+    t: float
+    grasp: int
+    name: str
+    scores: np.ndarray  # (K,) float32
+    cues: tuple[str, ...] = ("emg",)
+    model_id: str = ""
+    source_t: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class ClockProbe:
+    id: int
+    t0: float
+
+
+@dataclass(frozen=True)
+class ClockReply:
+    id: int
+    t0: float
+    t1: float
+    t2: float
+
+
+@dataclass(frozen=True)
+class PostureEvent:
+    t: float
+    grasp: int
+    name: str
+    reason: str
+    command_seq: int = -1
+
+
+@dataclass(frozen=True)
+class Health:
+    device: str
+    t: float
+    uptime: float
+    status: str = "ok"
+    counters: dict[str, int] = field(default_factory=dict)
+    rates: dict[str, float] = field(default_factory=dict)
+    message: str = ""
+
+
+HEALTH_STATUS = ("ok", "degraded", "error")
+FRAME_QUERY_MODES = ("nearest", "before")
+
+# --------------------------------------------------------------------------------------------- helpers
+_packer_opts: dict[str, Any] = {"use_bin_type": True}
+
+
+def _pack(kind: str, fields: dict[str, Any]) -> bytes:
+    fields["v"] = WIRE_VERSION
+    fields["k"] = kind
+    return msgpack.packb(fields, **_packer_opts)
+
+
+def _unpack(payload: Any, kind: str, max_bytes: int) -> dict[str, Any]:
+    if isinstance(payload, memoryview):
+        payload = payload.tobytes()
+    if not isinstance(payload, (bytes, bytearray)):
+        raise WireError(f"{kind}: payload must be bytes, got {type(payload).__name__}")
+    if len(payload) > max_bytes:
+        raise WireError(f"{kind}: payload of {len(payload)} bytes exceeds the limit of {max_bytes}")
+    try:
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, max_bin_len=max_bytes,
+                              max_str_len=max_bytes, max_array_len=MAX_ENTRIES * 4,
+                              max_map_len=MAX_ENTRIES * 2, max_ext_len=0)
+    except Exception as exc:  # msgpack raises many exception types on garbage
+        raise WireError(f"{kind}: malformed msgpack ({type(exc).__name__}: {exc})") from None
+    if not isinstance(obj, dict):
+        raise WireError(f"{kind}: payload must be a msgpack map, got {type(obj).__name__}")
+    version = obj.get("v")
+    if type(version) is not int or version != WIRE_VERSION:
+        raise WireError(f"{kind}: unsupported wire version {version!r} (this build speaks {WIRE_VERSION})")
+    if obj.get("k") != kind:
+        raise WireError(f"{kind}: message kind is {obj.get('k')!r}, expected {kind!r}")
+    return obj
+
+
+def _int(obj: dict, kind: str, name: str, lo: int, hi: int) -> int:
+    value = obj.get(name)
+    if type(value) is not int:
+        raise WireError(f"{kind}.{name}: expected an int, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise WireError(f"{kind}.{name}: {value} outside [{lo}, {hi}]")
+    return value
+
+
+def _float(obj: dict, kind: str, name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    value = obj.get(name)
+    if type(value) is int:
+        value = float(value)
+    if type(value) is not float:
+        raise WireError(f"{kind}.{name}: expected a float, got {type(value).__name__}")
+    if not math.isfinite(value):
+        raise WireError(f"{kind}.{name}: not finite ({value})")
+    if not lo <= value <= hi:
+        raise WireError(f"{kind}.{name}: {value} outside [{lo}, {hi}]")
+    return value
+
+
+def _str(obj: dict, kind: str, name: str, max_len: int = MAX_NAME, choices: tuple[str, ...] | None = None) -> str:
+    value = obj.get(name)
+    if type(value) is not str:
+        raise WireError(f"{kind}.{name}: expected a str, got {type(value).__name__}")
+    if len(value) > max_len:
+        raise WireError(f"{kind}.{name}: longer than {max_len} characters")
+    if choices is not None and value not in choices:
+        raise WireError(f"{kind}.{name}: {value!r} is not one of {choices}")
+    return value
+
+
+def _bytes(obj: dict, kind: str, name: str, length: int | None = None, max_len: int | None = None) -> bytes:
+    value = obj.get(name)
+    if type(value) is not bytes:
+        raise WireError(f"{kind}.{name}: expected bytes, got {type(value).__name__}")
+    if length is not None and len(value) != length:
+        raise WireError(f"{kind}.{name}: {len(value)} bytes, the declared shape needs {length}")
+    if max_len is not None and len(value) > max_len:
+        raise WireError(f"{kind}.{name}: {len(value)} bytes exceeds the limit of {max_len}")
+    return value
+
+
+def _finite_float(value: float, kind: str, name: str) -> float:
+    value = float(value)
+    if not math.isfinite(value):
+        raise WireError(f"{kind}.{name}: not finite ({value})")
+    return value
+
+
+def _check_name(value: str, kind: str, name: str) -> str:
+    if not isinstance(value, str) or len(value) > MAX_NAME:
+        raise WireError(f"{kind}.{name}: expected a str of at most {MAX_NAME} characters")
+    return value
+
+
+# --------------------------------------------------------------------------------------------- emg
+_EMG_MAX_BYTES = MAX_EMG_SAMPLES * MAX_EMG_CHANNELS * 4 + 1024
+
+
+def encode_emg(msg: EmgChunk) -> bytes:
+    """Encode an EMG chunk (samples are converted to little-endian float32)."""
+    samples = np.ascontiguousarray(msg.samples, dtype="<f4")
+    n, c = samples.shape if samples.ndim == 2 else (0, 0)
+    if not (1 <= n <= MAX_EMG_SAMPLES and 1 <= c <= MAX_EMG_CHANNELS):
+        raise WireError(f"emg.samples: shape {samples.shape} must be (n, C), n <= {MAX_EMG_SAMPLES}, "
+                        f"C <= {MAX_EMG_CHANNELS}")
+    if not (msg.fs > 0 and math.isfinite(msg.fs)):
+        raise WireError(f"emg.fs: must be positive and finite, got {msg.fs}")
+    return _pack("emg", {"seq": int(msg.seq), "t0": _finite_float(msg.t0, "emg", "t0"), "fs": float(msg.fs),
+                         "ch": int(samples.shape[1]), "n": int(samples.shape[0]), "x": samples.tobytes()})
+
+
+def decode_emg(payload: bytes) -> EmgChunk:
+    obj = _unpack(payload, "emg", _EMG_MAX_BYTES)
+    seq = _int(obj, "emg", "seq", 0, 2**63 - 1)
+    t0 = _float(obj, "emg", "t0")
+    fs = _float(obj, "emg", "fs", 1e-9, 1e7)
+    ch = _int(obj, "emg", "ch", 1, MAX_EMG_CHANNELS)
+    n = _int(obj, "emg", "n", 1, MAX_EMG_SAMPLES)
+    data = _bytes(obj, "emg", "x", length=n * ch * 4)
+    samples = np.frombuffer(data, dtype="<f4").reshape(n, ch)
+    if not np.isfinite(samples).all():
+        raise WireError("emg.x: samples contain NaN or inf")
+    return EmgChunk(seq, t0, fs, samples)
+
+
+# --------------------------------------------------------------------------------------------- gaze
+_GAZE_MAX_BYTES = MAX_GAZE_SAMPLES * (8 + 8 + 1) + 1024
+
+
+def encode_gaze(msg: GazeSamples) -> bytes:
+    t = np.ascontiguousarray(msg.t, dtype="<f8")
+    xy = np.ascontiguousarray(msg.xy, dtype="<f4")
+    valid = np.ascontiguousarray(msg.valid, dtype=bool)
+    m = len(t)
+    if not 1 <= m <= MAX_GAZE_SAMPLES or xy.shape != (m, 2) or valid.shape != (m,):
+        raise WireError(f"gaze: shapes t {t.shape}, xy {xy.shape}, valid {valid.shape} disagree or too long")
+    return _pack("gaze", {"seq": int(msg.seq), "n": m, "t": t.tobytes(), "xy": xy.tobytes(),
+                          "ok": valid.view(np.uint8).tobytes()})
+
+
+def decode_gaze(payload: bytes) -> GazeSamples:
+    obj = _unpack(payload, "gaze", _GAZE_MAX_BYTES)
+    seq = _int(obj, "gaze", "seq", 0, 2**63 - 1)
+    m = _int(obj, "gaze", "n", 1, MAX_GAZE_SAMPLES)
+    t = np.frombuffer(_bytes(obj, "gaze", "t", length=8 * m), dtype="<f8")
+    xy = np.frombuffer(_bytes(obj, "gaze", "xy", length=8 * m), dtype="<f4").reshape(m, 2)
+    ok = np.frombuffer(_bytes(obj, "gaze", "ok", length=m), dtype=np.uint8)
+    if not np.isfinite(t).all():
+        raise WireError("gaze.t: times contain NaN or inf")
+    if m > 1 and (np.diff(t) < 0).any():
+        raise WireError("gaze.t: times go backwards within the message")
+    if (ok > 1).any():
+        raise WireError("gaze.ok: validity flags must be 0 or 1")
+    valid = ok.view(bool)
+    if not np.isfinite(xy[valid]).all():
+        raise WireError("gaze.xy: a valid sample has NaN or inf coordinates")
+    return GazeSamples(seq, t, xy, valid)
+
+
+# --------------------------------------------------------------------------------------------- frame
+def encode_frame(msg: SceneFrame) -> bytes:
+    if not bytes(msg.jpeg[:2]) == JPEG_SOI:
+        raise WireError("frame.jpeg: not a JPEG (missing SOI marker)")
+    return _pack("frame", {"seq": int(msg.seq), "t": _finite_float(msg.t, "frame", "t"), "w": int(msg.width),
+                           "h": int(msg.height), "jpeg": bytes(msg.jpeg)})
+
+
+def decode_frame(payload: bytes) -> SceneFrame:
+    obj = _unpack(payload, "frame", MAX_JPEG_BYTES + 1024)
+    seq = _int(obj, "frame", "seq", 0, 2**63 - 1)
+    t = _float(obj, "frame", "t")
+    w = _int(obj, "frame", "w", 1, MAX_FRAME_SIDE)
+    h = _int(obj, "frame", "h", 1, MAX_FRAME_SIDE)
+    jpeg = _bytes(obj, "frame", "jpeg", max_len=MAX_JPEG_BYTES)
+    if jpeg[:2] != JPEG_SOI:
+        raise WireError("frame.jpeg: not a JPEG (missing SOI marker)")
+    return SceneFrame(seq, t, w, h, jpeg)
+
+
+def encode_frame_query(msg: FrameQuery) -> bytes:
+    if msg.mode not in FRAME_QUERY_MODES:
+        raise WireError(f"frame_query.mode: {msg.mode!r} is not one of {FRAME_QUERY_MODES}")
+    return _pack("frame_query", {"t": _finite_float(msg.t, "frame_query", "t"), "mode": msg.mode})
+
+
+def decode_frame_query(payload: bytes) -> FrameQuery:
+    obj = _unpack(payload, "frame_query", MAX_SMALL_PAYLOAD)
+    return FrameQuery(_float(obj, "frame_query", "t"), _str(obj, "frame_query", "mode", choices=FRAME_QUERY_MODES))
+
+
+# --------------------------------------------------------------------------------------------- fixation
+def encode_fixation(msg: FixationEvent) -> bytes:
+    k = "fixation"
+    return _pack(k, {"id": int(msg.id), "t": _finite_float(msg.t, k, "t"),
+                     "dur": _finite_float(msg.duration, k, "duration"), "x": _finite_float(msg.x, k, "x"),
+                     "y": _finite_float(msg.y, k, "y"), "disp": _finite_float(msg.dispersion, k, "dispersion"),
+                     "onset": int(msg.onset_id)})
+
+
+def decode_fixation(payload: bytes) -> FixationEvent:
+    k = "fixation"
+    obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
+    return FixationEvent(_int(obj, k, "id", 0, 2**63 - 1), _float(obj, k, "t"), _float(obj, k, "dur", 0.0),
+                         _float(obj, k, "x"), _float(obj, k, "y"), _float(obj, k, "disp", 0.0),
+                         _int(obj, k, "onset", -1, 2**63 - 1))
+
+
+# --------------------------------------------------------------------------------------------- grasp
+def encode_grasp(msg: GraspCommand) -> bytes:
+    k = "grasp"
+    scores = np.ascontiguousarray(msg.scores, dtype="<f4").reshape(-1)
+    if len(scores) > MAX_SCORES:
+        raise WireError(f"grasp.scores: {len(scores)} scores exceeds {MAX_SCORES}")
+    if len(msg.cues) > MAX_ENTRIES or len(msg.source_t) > MAX_ENTRIES:
+        raise WireError("grasp: too many cues or source times")
+    return _pack(k, {"seq": int(msg.seq), "t": _finite_float(msg.t, k, "t"), "g": int(msg.grasp),
+                     "name": _check_name(msg.name, k, "name"), "sc": scores.tobytes(),
+                     "cues": [_check_name(c, k, "cues") for c in msg.cues],
+                     "model": _check_name(msg.model_id, k, "model_id"),
+                     "src": {_check_name(s, k, "source_t"): _finite_float(v, k, "source_t")
+                             for s, v in msg.source_t.items()}})
+
+
+def decode_grasp(payload: bytes) -> GraspCommand:
+    k = "grasp"
+    obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
+    seq = _int(obj, k, "seq", 0, 2**63 - 1)
+    t = _float(obj, k, "t")
+    grasp = _int(obj, k, "g", 0, 255)
+    name = _str(obj, k, "name")
+    raw = _bytes(obj, k, "sc", max_len=4 * MAX_SCORES)
+    if len(raw) % 4:
+        raise WireError("grasp.sc: length is not a whole number of float32")
+    scores = np.frombuffer(raw, dtype="<f4")
+    if not np.isfinite(scores).all():
+        raise WireError("grasp.sc: scores contain NaN or inf")
+    cues = obj.get("cues")
+    if type(cues) is not list or not all(type(c) is str and len(c) <= MAX_NAME for c in cues):
+        raise WireError("grasp.cues: expected a list of short strings")
+    model = _str(obj, k, "model")
+    src = obj.get("src")
+    if type(src) is not dict:
+        raise WireError(f"grasp.src: expected a map, got {type(src).__name__}")
+    source_t = {}
+    for s, v in src.items():
+        if type(s) is not str or len(s) > MAX_NAME:
+            raise WireError("grasp.src: keys must be short strings")
+        if type(v) not in (int, float):
+            raise WireError(f"grasp.src[{s!r}]: expected a number, got {type(v).__name__}")
+        source_t[s] = _float(src, k, s)
+    return GraspCommand(seq, t, grasp, name, scores, tuple(cues), model, source_t)
+
+
+# --------------------------------------------------------------------------------------------- clock
+def encode_clock_probe(msg: ClockProbe) -> bytes:
+    return _pack("clock_probe", {"id": int(msg.id), "t0": _finite_float(msg.t0, "clock_probe", "t0")})
+
+
+def decode_clock_probe(payload: bytes) -> ClockProbe:
+    obj = _unpack(payload, "clock_probe", MAX_SMALL_PAYLOAD)
+    return ClockProbe(_int(obj, "clock_probe", "id", 0, 2**63 - 1), _float(obj, "clock_probe", "t0"))
+
+
+def encode_clock_reply(msg: ClockReply) -> bytes:
+    k = "clock_reply"
+    return _pack(k, {"id": int(msg.id), "t0": _finite_float(msg.t0, k, "t0"), "t1": _finite_float(msg.t1, k, "t1"),
+                     "t2": _finite_float(msg.t2, k, "t2")})
+
+
+def decode_clock_reply(payload: bytes) -> ClockReply:
+    k = "clock_reply"
+    obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
+    return ClockReply(_int(obj, k, "id", 0, 2**63 - 1), _float(obj, k, "t0"), _float(obj, k, "t1"),
+                      _float(obj, k, "t2"))
+
+
+# --------------------------------------------------------------------------------------------- posture
+def encode_posture(msg: PostureEvent) -> bytes:
+    k = "posture"
+    return _pack(k, {"t": _finite_float(msg.t, k, "t"), "g": int(msg.grasp), "name": _check_name(msg.name, k, "name"),
+                     "why": _check_name(msg.reason, k, "reason"), "cseq": int(msg.command_seq)})
+
+
+def decode_posture(payload: bytes) -> PostureEvent:
+    k = "posture"
+    obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
+    return PostureEvent(_float(obj, k, "t"), _int(obj, k, "g", 0, 255), _str(obj, k, "name"), _str(obj, k, "why"),
+                        _int(obj, k, "cseq", -1, 2**63 - 1))
+
+
+# --------------------------------------------------------------------------------------------- health
+def encode_health(msg: Health) -> bytes:
+    k = "health"
+    if msg.status not in HEALTH_STATUS:
+        raise WireError(f"health.status: {msg.status!r} is not one of {HEALTH_STATUS}")
+    if len(msg.counters) > MAX_ENTRIES or len(msg.rates) > MAX_ENTRIES:
+        raise WireError("health: too many counters or rates")
+    return _pack(k, {"dev": _check_name(msg.device, k, "device"), "t": _finite_float(msg.t, k, "t"),
+                     "up": _finite_float(msg.uptime, k, "uptime"), "st": msg.status,
+                     "cnt": {_check_name(n, k, "counters"): int(v) for n, v in msg.counters.items()},
+                     "rate": {_check_name(n, k, "rates"): _finite_float(v, k, "rates") for n, v in msg.rates.items()},
+                     "msg": str(msg.message)[:1024]})
+
+
+def decode_health(payload: bytes) -> Health:
+    k = "health"
+    obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
+    device = _str(obj, k, "dev")
+    t = _float(obj, k, "t")
+    uptime = _float(obj, k, "up", 0.0)
+    status = _str(obj, k, "st", choices=HEALTH_STATUS)
+    counters, rates = obj.get("cnt"), obj.get("rate")
+    if type(counters) is not dict or type(rates) is not dict:
+        raise WireError("health.cnt/rate: expected maps")
+    for n, v in counters.items():
+        if type(n) is not str or len(n) > MAX_NAME or type(v) is not int or v < 0:
+            raise WireError(f"health.cnt[{n!r}]: expected str -> int >= 0")
+    for n in rates:
+        if type(n) is not str or len(n) > MAX_NAME:
+            raise WireError(f"health.rate[{n!r}]: keys must be short strings")
+        _float(rates, k, n)
+    return Health(device, t, uptime, status, dict(counters), {n: float(v) for n, v in rates.items()},
+                  _str(obj, k, "msg", max_len=1024))
+
+
+# --------------------------------------------------------------------------------------------- dispatch
+ENCODERS = {EmgChunk: encode_emg, GazeSamples: encode_gaze, SceneFrame: encode_frame, FrameQuery: encode_frame_query,
+            FixationEvent: encode_fixation, GraspCommand: encode_grasp, ClockProbe: encode_clock_probe,
+            ClockReply: encode_clock_reply, PostureEvent: encode_posture, Health: encode_health}
+DECODERS = {"emg": decode_emg, "gaze": decode_gaze, "frame": decode_frame, "frame_query": decode_frame_query,
+            "fixation": decode_fixation, "grasp": decode_grasp, "clock_probe": decode_clock_probe,
+            "clock_reply": decode_clock_reply, "posture": decode_posture, "health": decode_health}
+
+Message = (EmgChunk | GazeSamples | SceneFrame | FrameQuery | FixationEvent | GraspCommand | ClockProbe | ClockReply
+           | PostureEvent | Health)
+
+
+def encode(msg: Message) -> bytes:
+    """Encode any message (dispatch on its dataclass)."""
+    try:
+        encoder = ENCODERS[type(msg)]
+    except KeyError:
+        raise WireError(f"no encoder for {type(msg).__name__}") from None
+    return encoder(msg)
+
+
+def peek_kind(payload: bytes) -> str:
+    """The kind tag of a payload without validating the fields (raises WireError on garbage)."""
+    try:
+        obj = msgpack.unpackb(payload, raw=False, max_bin_len=MAX_JPEG_BYTES + 1024, max_ext_len=0)
+    except Exception as exc:
+        raise WireError(f"malformed msgpack ({type(exc).__name__})") from None
+    kind = obj.get("k") if isinstance(obj, dict) else None
+    if kind not in DECODERS:
+        raise WireError(f"unknown message kind {kind!r}")
+    return kind
+
+
+def decode(payload: bytes) -> Message:
+    """Decode a payload of any kind (dispatch on its kind tag)."""
+    return DECODERS[peek_kind(payload)](payload)
