@@ -1,0 +1,294 @@
+"""Marginal discrete wavelet transform (mDWT) EMG features, as NinaPro defines them (paper IV-B).
+
+Definition (NinaPro ``getmDWTfeat.m``): for each channel of a window of N samples,
+``C = wavedec(x, 3, 'db7')`` (MATLAB's default extension 'sym' = pywt's default ``'symmetric'``), and for each
+of the 4 bands in the order (cA3, cD3, cD2, cD1), with s = (0, 3, 2, 1) the band's level as NinaPro's
+``sReal`` lists it, the marginal ``sum(|c[:min(ceil(N / (2**s - 1)), len(c))]|)``.
+
+Our exact reading (documented because the source is terse):
+- N is the window length in samples (NinaPro's code reads ``size(x, 1)``, which is the window when its feature
+  extractor calls it per window);
+- for cA3 (s = 0) MATLAB divides by 2**0 - 1 = 0, giving Inf, so the approximation is never truncated;
+- with N = 400 (200 ms at 2 kHz) only cD3 is truncated (58 of its 61 coefficients).
+
+Output ordering is channel-major, as NinaPro's ``m_xk(:)'``: ``[ch0: A3, D3, D2, D1, ch1: A3, ...]``, shape
+(4*C,). Features are sums of absolute values (volts), hence >= 0. Computations are float64.
+
+Three entry points compute the same numbers:
+- :func:`mdwt` — one window, directly with pywt;
+- :class:`MdwtStream` — online: a ring buffer of the last N samples, one vector every ``step_s``;
+- :func:`mdwt_batch` — offline over a whole recording, vectorized. It uses that the DWT is linear and
+  shift-invariant away from the window edges: interior coefficients are one full-signal correlation with the
+  band's equivalent filter, summed with strided cumulative sums; the few edge coefficients touched by the
+  symmetric extension are computed with small dense matrices derived from pywt itself.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import pywt
+from scipy.signal import oaconvolve
+
+#: NinaPro's level of each band, in output order (cA3, cD3, cD2, cD1).
+_BAND_LEVELS = (0, 3, 2, 1)
+
+
+class MdwtError(ValueError):
+    """Bad input to the mDWT extractors (shape, non-finite values, window too short)."""
+
+
+@dataclass(frozen=True)
+class MdwtParams:
+    """mDWT settings. Paper/NinaPro defaults: 200 ms window, one vector every 10 ms, db7, 3 levels."""
+
+    window_s: float = 0.2
+    step_s: float = 0.01
+    wavelet: str = "db7"
+    level: int = 3
+    mode: str = "symmetric"
+
+    def window_len(self, fs: float) -> int:
+        """Window length in samples at sample rate ``fs`` (Hz)."""
+        return int(round(self.window_s * fs))
+
+    def n_bands(self) -> int:
+        return self.level + 1
+
+
+def band_levels(level: int) -> tuple[int, ...]:
+    """NinaPro's ``sReal`` for ``level`` levels: (0, level, level - 1, ..., 1)."""
+    return (0, *range(level, 0, -1))
+
+
+def _keep_counts(n: int, band_lengths: list[int], level: int) -> list[int]:
+    keep = []
+    for s, length in zip(band_levels(level), band_lengths, strict=True):
+        keep.append(length if s == 0 else min(math.ceil(n / (2**s - 1)), length))
+    return keep
+
+
+def mdwt(window: np.ndarray, params: MdwtParams | None = None) -> np.ndarray:
+    """mDWT of one window (N, C) -> (4*C,) float64, channel-major. Direct pywt computation."""
+    p = params or MdwtParams()
+    x = np.asarray(window, dtype=np.float64)
+    if x.ndim != 2 or x.shape[0] < 2:
+        raise MdwtError(f"mdwt window must be (N, C) with N >= 2, got {x.shape}")
+    if not np.isfinite(x).all():
+        raise MdwtError("mdwt window contains NaN or inf")
+    bands = pywt.wavedec(x, p.wavelet, mode=p.mode, level=p.level, axis=0)
+    keep = _keep_counts(x.shape[0], [b.shape[0] for b in bands], p.level)
+    out = np.stack([np.abs(b[:k]).sum(axis=0) for b, k in zip(bands, keep, strict=True)], axis=1)  # (C, B)
+    return out.reshape(-1)
+
+
+def tick_end_indices(n_samples: int, fs: float, params: MdwtParams | None = None) -> np.ndarray:
+    """End indices (exclusive) of the feature windows over ``n_samples`` samples: one every ``step_s``.
+
+    ``e_k = N + floor(k * (step_s * fs) + 0.5)`` for k = 0, 1, ... while ``e_k <= n_samples``: exactly one vector per
+    10 ms on average even when ``step_s * fs`` is not an integer (1926 Hz). The online extractor uses the same
+    rule on its running sample count.
+    """
+    p = params or MdwtParams()
+    n = p.window_len(fs)
+    if n_samples < n:
+        return np.zeros(0, dtype=np.int64)
+    k_max = int(math.floor((n_samples - n) / (p.step_s * fs))) + 2
+    ends = n + np.floor(np.arange(k_max) * (p.step_s * fs) + 0.5).astype(np.int64)
+    return ends[ends <= n_samples]
+
+
+@dataclass(frozen=True)
+class _BandPlan:
+    interior_filter: np.ndarray  # (L,) equivalent correlation filter of the band's interior coefficients
+    decimation: int  # 2**(band's level in the pyramid)
+    first_offset: int  # sample offset (from window start) of the first interior coefficient's support
+    n_interior: int
+
+
+@dataclass(frozen=True)
+class _Plan:
+    bands: tuple[_BandPlan, ...]
+    left_cols: int  # left edge rows use window samples [0, left_cols)
+    left_matrix: np.ndarray  # (left_cols, R_left)
+    left_band: np.ndarray  # (R_left,) band index of each left edge row
+    right_cols: int  # right edge rows use window samples [N - right_cols, N)
+    right_matrix: np.ndarray  # (right_cols, R_right)
+    right_band: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def _plan(n: int, wavelet: str, level: int, mode: str) -> _Plan:
+    """Split each band's (kept) coefficient rows into shift-invariant interior rows and edge rows."""
+    rows_per_band = pywt.wavedec(np.eye(n), wavelet, mode=mode, level=level, axis=0)
+    keep = _keep_counts(n, [b.shape[0] for b in rows_per_band], level)
+    decimations = [2**level] + [2**lv for lv in range(level, 0, -1)]
+    bands, left_rows, left_band, right_rows, right_band = [], [], [], [], []
+    for b, (rows, k, dec) in enumerate(zip(rows_per_band, keep, decimations, strict=True)):
+        rows = rows[:k]
+        scale = np.abs(rows).max()
+        mid = rows[len(rows) // 2]
+        nz = np.nonzero(np.abs(mid) > 1e-14 * scale)[0]
+        a0, length = int(nz[0]), int(nz[-1] - nz[0] + 1)
+        g = mid[a0:a0 + length]
+        interior = np.zeros(len(rows), dtype=bool)
+        for j, row in enumerate(rows):
+            start = a0 + dec * (j - len(rows) // 2)
+            if start < 0 or start + length > n:
+                continue
+            expected = np.zeros(n)
+            expected[start:start + length] = g
+            interior[j] = np.abs(row - expected).max() <= 1e-12 * scale
+        idx = np.nonzero(interior)[0]
+        if len(idx) == 0 or not np.array_equal(idx, np.arange(idx[0], idx[-1] + 1)):
+            raise MdwtError(f"mdwt plan: no contiguous interior for band {b} (N={n}); window too short")
+        j0, j1 = int(idx[0]), int(idx[-1]) + 1
+        bands.append(_BandPlan(g.copy(), dec, a0 + dec * (j0 - len(rows) // 2), j1 - j0))
+        for j in range(j0):
+            left_rows.append(rows[j])
+            left_band.append(b)
+        for j in range(j1, len(rows)):
+            right_rows.append(rows[j])
+            right_band.append(b)
+    left = np.array(left_rows).reshape(-1, n)
+    right = np.array(right_rows).reshape(-1, n)
+    left_cols = int(np.nonzero(np.abs(left).max(axis=0) > 0)[0].max() + 1) if len(left) else 0
+    right_first = int(np.nonzero(np.abs(right).max(axis=0) > 0)[0].min()) if len(right) else n
+    return _Plan(tuple(bands), left_cols, np.ascontiguousarray(left[:, :left_cols].T), np.array(left_band, int),
+                 n - right_first, np.ascontiguousarray(right[:, right_first:].T), np.array(right_band, int))
+
+
+def _batch_chunk(seg: np.ndarray, starts: np.ndarray, n: int, plan: _Plan, n_bands: int) -> np.ndarray:
+    """mDWT of windows seg[s:s+n] for each s in ``starts`` (relative to seg). Returns (K, C, B)."""
+    k, c = len(starts), seg.shape[1]
+    out = np.zeros((k, c, n_bands))
+    for b, bp in enumerate(plan.bands):
+        length = len(bp.interior_filter)
+        y = np.abs(oaconvolve(seg, bp.interior_filter[::-1, None], mode="valid", axes=0))  # (P, C)
+        d = bp.decimation
+        pad = (-len(y)) % d
+        if pad:
+            y = np.concatenate([y, np.zeros((pad, c))])
+        cs = np.cumsum(y.reshape(-1, d, c), axis=0)  # cs[q, r] = sum of y[r], y[r+d], ..., y[q*d + r]
+        p0 = starts + bp.first_offset
+        last = p0 + d * (bp.n_interior - 1)
+        assert last.max() + length <= len(seg)
+        total = cs[last // d, last % d]
+        q0 = p0 // d - 1
+        before = np.where((q0 >= 0)[:, None], cs[np.maximum(q0, 0), p0 % d], 0.0)
+        out[:, :, b] = total - before
+    view = np.lib.stride_tricks.sliding_window_view(seg, n, axis=0)  # (P, C, n)
+    if plan.left_cols:
+        edge = view[starts, :, :plan.left_cols]  # (K, C, left_cols)
+        vals = np.abs(edge @ plan.left_matrix)  # (K, C, R)
+        for b in range(n_bands):
+            sel = plan.left_band == b
+            if sel.any():
+                out[:, :, b] += vals[:, :, sel].sum(axis=2)
+    if plan.right_cols:
+        edge = view[starts, :, n - plan.right_cols:]
+        vals = np.abs(edge @ plan.right_matrix)
+        for b in range(n_bands):
+            sel = plan.right_band == b
+            if sel.any():
+                out[:, :, b] += vals[:, :, sel].sum(axis=2)
+    return out
+
+
+def mdwt_batch(emg: np.ndarray, end_indices: np.ndarray, window_len: int,
+               params: MdwtParams | None = None, chunk: int = 2048) -> np.ndarray:
+    """mDWT of the windows ``emg[e - window_len:e]`` for each ``e`` in ``end_indices`` -> (K, 4*C) float64.
+
+    ``emg`` is (T, C) volts; end indices are exclusive and need ``window_len <= e <= T``. Equal to
+    :func:`mdwt` on each window (float64 rounding), computed in chunks of ``chunk`` windows.
+    """
+    p = params or MdwtParams()
+    x = np.asarray(emg)
+    ends = np.asarray(end_indices, dtype=np.int64).reshape(-1)
+    n = int(window_len)
+    if x.ndim != 2:
+        raise MdwtError(f"mdwt_batch: emg must be (T, C), got shape {x.shape}")
+    c = x.shape[1]
+    nb = p.n_bands()
+    if len(ends) == 0:
+        return np.zeros((0, nb * c))
+    if ends.min() < n or ends.max() > len(x):
+        raise MdwtError(f"mdwt_batch: end indices must lie in [{n}, {len(x)}], got [{ends.min()}, {ends.max()}]")
+    plan = _plan(n, p.wavelet, p.level, p.mode)
+    out = np.empty((len(ends), c, nb))
+    for i in range(0, len(ends), chunk):
+        e = ends[i:i + chunk]
+        lo, hi = int(e.min()) - n, int(e.max())
+        seg = np.asarray(x[lo:hi], dtype=np.float64)
+        if not np.isfinite(seg).all():
+            raise MdwtError(f"mdwt_batch: NaN or inf in emg rows [{lo}, {hi})")
+        out[i:i + chunk] = _batch_chunk(seg, e - n - lo, n, plan, nb)
+    return out.reshape(len(ends), nb * c)
+
+
+class MdwtStream:
+    """Online mDWT: keeps the last N samples in a ring buffer and yields one vector every ``step_s``.
+
+    Constant work per vector (one pywt transform of N x C samples), no history recomputation. Vectors are
+    emitted at the same sample counts as :func:`tick_end_indices`, so they equal :func:`mdwt_batch` on the
+    same stream. :meth:`reset` restarts the window (e.g. after a gap): the next vector comes N samples later.
+    """
+
+    def __init__(self, fs: float, n_channels: int, params: MdwtParams | None = None) -> None:
+        self.params = params or MdwtParams()
+        self.fs = float(fs)
+        self.n_channels = int(n_channels)
+        self.window_len = self.params.window_len(fs)
+        self._buf = np.zeros((2 * self.window_len, self.n_channels))  # doubled: a window is always contiguous
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the window; counting restarts at zero samples."""
+        self._count = 0  # samples since the last reset
+        self._pos = 0
+        self._k = 0  # index of the next vector
+
+    def _next_end(self) -> int:
+        return self.window_len + int(np.floor(self._k * (self.params.step_s * self.fs) + 0.5))
+
+    def push(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Append samples (n, C). Returns (vectors (m, 4*C), end offsets (m,)) where each end offset is the
+        index within ``samples`` just past the window's last sample (so the window ends at samples[off - 1])."""
+        x = np.asarray(samples, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.n_channels:
+            raise MdwtError(f"MdwtStream: expected (n, {self.n_channels}) samples, got {x.shape}")
+        w = self.window_len
+        vecs, offs = [], []
+        i = 0
+        while i < len(x):
+            need = self._next_end() - self._count
+            take = min(need, len(x) - i)
+            self._write(x[i:i + take])
+            i += take
+            self._count += take
+            if self._count == self._next_end():
+                start = self._pos  # window = buf[pos : pos + w] after the doubled write
+                vecs.append(mdwt(self._buf[start:start + w], self.params))
+                offs.append(i)
+                self._k += 1
+        if not vecs:
+            return np.zeros((0, self.params.n_bands() * self.n_channels)), np.zeros(0, dtype=np.int64)
+        return np.stack(vecs), np.asarray(offs, dtype=np.int64)
+
+    def _write(self, chunk: np.ndarray) -> None:
+        # Each sample is written twice (pos and pos + w) so buf[pos:pos + w] is always the last w samples.
+        w = self.window_len
+        for row in range(0, len(chunk), w):
+            part = chunk[row:row + w]
+            m = len(part)
+            first = min(m, w - self._pos)
+            self._buf[self._pos:self._pos + first] = part[:first]
+            self._buf[self._pos + w:self._pos + w + first] = part[:first]
+            rest = m - first
+            if rest:
+                self._buf[:rest] = part[first:]
+                self._buf[w:w + rest] = part[first:]
+            self._pos = (self._pos + m) % w
