@@ -37,7 +37,7 @@ def test_zero_phase_removes_hum_keeps_signal(emg_with_mains):
     rms = np.sqrt(np.mean(clean**2))
     err = np.sqrt(np.mean((y[2000:-2000] - remove_powerline(clean, FS)[2000:-2000]) ** 2))
     assert err < 0.02 * rms
-    assert np.sqrt(np.mean(y[2000:-2000] ** 2)) > 0.9 * rms
+    assert np.sqrt(np.mean(y[2000:-2000] ** 2)) > 0.85 * rms  # ~9 % of a white spectrum is notched
 
 
 def test_causal_removes_hum_after_settling(emg_with_mains):
