@@ -1,0 +1,183 @@
+"""Kernel functions of the paper (Gigli et al. 2018, III-C and IV-B): exp-chi2, RBF and the multi-cue sum.
+
+- exp-chi2 (mDWT EMG cue): ``k(x, y) = exp(-gamma * sum_i (x_i - y_i)^2 / (x_i + y_i))``; inputs must be
+  non-negative (:class:`KernelInputError` otherwise); a term with ``x_i + y_i = 0`` counts 0.
+- RBF (CNN cue): ``k(x, y) = exp(-gamma * ||x - y||^2)``.
+- multi-cue: ``k_mc(x, y) = sum_c w_c k_c(x^c, y^c)`` over named cues (:class:`MultiCueKernel`).
+
+Distances are separated from the ``exp`` so that a grid search computes each distance matrix once and reuses
+it for every gamma (:func:`cue_distances`, :func:`kernel_from_distance`).
+
+Implementation: torch on CPU, float32 by default, in row blocks (memory-bound work; 512 rows fit cache best).
+The chi2 distance uses ``(x-y)^2/(x+y) = x + y - 4 / (1/x + 1/y)`` so one block costs an add, a reciprocal and
+an accumulate per dimension (x = 0 gives 1/x = inf and a 0 term, as it should). Tested equal to the direct
+formula. Shapes: features (n, d), distance/kernel matrices (n, m).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+KERNEL_TYPES = ("chi2", "rbf")
+_BLOCK_ROWS = 512
+
+
+class KernelInputError(ValueError):
+    """Kernel input of the wrong shape, non-finite, or (exp-chi2) negative."""
+
+
+def _as_tensor(x: np.ndarray | torch.Tensor, name: str, dtype: torch.dtype) -> torch.Tensor:
+    t = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x).to(dtype)
+    if t.ndim != 2:
+        raise KernelInputError(f"{name} must be 2-D (n, d), got shape {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        raise KernelInputError(f"{name} contains NaN or infinite values")
+    return t
+
+
+def check_nonnegative(x: torch.Tensor | np.ndarray, name: str = "x") -> None:
+    """Raise :class:`KernelInputError` if any entry is negative (exp-chi2 needs x + y > 0 per term)."""
+    t = torch.as_tensor(x)
+    if t.numel() and float(t.min()) < 0:
+        raise KernelInputError(
+            f"exp-chi2 kernel needs non-negative features: {name} has minimum {float(t.min()):.3g} "
+            "(mDWT features are sums of absolute values; check the feature extraction)")
+
+
+def chi2_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
+                  dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Chi-square distance matrix ``D[i, j] = sum_k (x_ik - y_jk)^2 / (x_ik + y_jk)``, shape (n, m), >= 0."""
+    xt, yt = _as_tensor(x, "x", dtype), _as_tensor(y, "y", dtype)
+    if xt.shape[1] != yt.shape[1]:
+        raise KernelInputError(f"feature dimensions differ: x has {xt.shape[1]}, y has {yt.shape[1]}")
+    check_nonnegative(xt, "x")
+    check_nonnegative(yt, "y")
+    rx = 1.0 / xt  # inf where x == 0: then 1/(1/x + 1/y) = 0, the correct limit
+    ry_t = (1.0 / yt).T.contiguous()
+    sx, sy = xt.sum(1), yt.sum(1)
+    n, m = xt.shape[0], yt.shape[0]
+    out = torch.empty((n, m), dtype=dtype)
+    tmp = torch.empty((min(_BLOCK_ROWS, max(n, 1)), m), dtype=dtype)
+    for r0 in range(0, n, _BLOCK_ROWS):
+        r1 = min(r0 + _BLOCK_ROWS, n)
+        acc = out[r0:r1]
+        acc.zero_()
+        t = tmp[: r1 - r0]
+        for d in range(xt.shape[1]):
+            torch.add(rx[r0:r1, d : d + 1], ry_t[d], out=t)
+            t.reciprocal_()
+            acc.add_(t)
+        acc.mul_(-4.0).add_(sx[r0:r1, None]).add_(sy[None, :])
+    return out.clamp_min_(0.0)
+
+
+def sq_euclidean_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
+                          dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """Squared Euclidean distance matrix, shape (n, m), >= 0.
+
+    Held CNN features repeat (one vector per fixation, held for many samples), so the distances are computed
+    between the unique rows only and gathered: cost O(U_x U_y d) instead of O(n m d).
+    """
+    xt, yt = _as_tensor(x, "x", dtype), _as_tensor(y, "y", dtype)
+    if xt.shape[1] != yt.shape[1]:
+        raise KernelInputError(f"feature dimensions differ: x has {xt.shape[1]}, y has {yt.shape[1]}")
+    ux, ix = torch.unique(xt, dim=0, return_inverse=True)
+    uy, iy = torch.unique(yt, dim=0, return_inverse=True)
+    du = _sq_dist_dense(ux.to(torch.float64), uy.to(torch.float64)).to(dtype)
+    return du[ix][:, iy]
+
+
+def _sq_dist_dense(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    d = (x * x).sum(1)[:, None] + (y * y).sum(1)[None, :] - 2.0 * (x @ y.T)
+    return d.clamp_min_(0.0)
+
+
+def distance(kind: str, x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
+             dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """The distance matrix the kernel ``kind`` ("chi2" or "rbf") exponentiates."""
+    if kind == "chi2":
+        return chi2_distance(x, y, dtype)
+    if kind == "rbf":
+        return sq_euclidean_distance(x, y, dtype)
+    raise KernelInputError(f"unknown kernel {kind!r}; expected one of {KERNEL_TYPES}")
+
+
+def kernel_from_distance(dist: torch.Tensor, gamma: float) -> torch.Tensor:
+    """``exp(-gamma * dist)`` (new tensor)."""
+    if not gamma > 0:
+        raise KernelInputError(f"gamma must be > 0, got {gamma}")
+    return torch.exp(dist * (-float(gamma)))
+
+
+def exp_chi2_kernel(x, y, gamma: float, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """exp-chi2 kernel matrix (n, m) of the paper's equation for the mDWT cue."""
+    return kernel_from_distance(chi2_distance(x, y, dtype), gamma)
+
+
+def rbf_kernel(x, y, gamma: float, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """RBF kernel matrix (n, m) of the paper's equation for the CNN cue."""
+    return kernel_from_distance(sq_euclidean_distance(x, y, dtype), gamma)
+
+
+@dataclass(frozen=True)
+class CueKernel:
+    """One cue of a multi-cue kernel: a named feature block, its kernel type, width and weight."""
+
+    name: str
+    kind: str  # "chi2" | "rbf"
+    gamma: float
+    weight: float
+
+    def __post_init__(self) -> None:
+        if self.kind not in KERNEL_TYPES:
+            raise KernelInputError(f"cue {self.name!r}: unknown kernel {self.kind!r}; expected {KERNEL_TYPES}")
+        if not self.gamma > 0:
+            raise KernelInputError(f"cue {self.name!r}: gamma must be > 0, got {self.gamma}")
+        if not (self.weight >= 0 and np.isfinite(self.weight)):
+            raise KernelInputError(f"cue {self.name!r}: weight must be finite and >= 0, got {self.weight}")
+
+
+Cues = Mapping[str, "np.ndarray | torch.Tensor"]
+
+
+class MultiCueKernel:
+    """``k_mc(x, y) = sum_c w_c k_c(x^c, y^c)`` over any number of named cues.
+
+    Samples are given as a mapping cue name -> (n, d_c) array; all cues must have the same n. Cues of weight 0
+    are skipped (their features may then be absent).
+    """
+
+    def __init__(self, cues: list[CueKernel] | tuple[CueKernel, ...]):
+        names = [c.name for c in cues]
+        if not cues or len(set(names)) != len(names):
+            raise KernelInputError(f"need at least one cue with distinct names, got {names}")
+        if sum(c.weight for c in cues) <= 0:
+            raise KernelInputError("at least one cue weight must be > 0")
+        self.cues = tuple(cues)
+
+    @property
+    def active(self) -> tuple[CueKernel, ...]:
+        return tuple(c for c in self.cues if c.weight > 0)
+
+    def __call__(self, x: Cues, y: Cues, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+        out = None
+        for cue in self.active:
+            if cue.name not in x or cue.name not in y:
+                raise KernelInputError(f"cue {cue.name!r} missing from the samples (have {sorted(x)})")
+            k = distance(cue.kind, x[cue.name], y[cue.name], dtype).mul_(-cue.gamma).exp_()  # in place: memory
+            out = k.mul_(cue.weight) if out is None else out.add_(k, alpha=cue.weight)
+            del k
+        assert out is not None
+        return out
+
+
+def n_samples(x: Cues) -> int:
+    """Number of samples of a cue mapping (all cues must agree)."""
+    sizes = {name: len(v) for name, v in x.items()}
+    if len(set(sizes.values())) != 1:
+        raise KernelInputError(f"cues have different sample counts: {sizes}")
+    return next(iter(sizes.values()))
