@@ -1,0 +1,205 @@
+"""Trained grasp models and their file format (npz + JSON, no pickle).
+
+A :class:`GraspModel` holds everything the online fusion needs:
+- ``main``: the multi-cue KRLS classifier (EMG+CNN; its weights may make it single-cue if the search chose so);
+- ``fallback``: an EMG-only KRLS classifier, used while there is no visual feature (no fixation yet, glasses
+  missing);
+- ``cue_scales``: the scalar each raw cue vector is multiplied by before the kernel (feature normalization:
+  raw mDWT features are in volts, see :mod:`edge.evaluation`); ``cue_dims``: expected raw dimensions;
+- class ids and names, feature settings (mDWT window/step, EMG rate, channels), the CNN backbone id, and
+  free-form ``info`` (chosen hyper-parameters, grid, timings).
+
+File layout (one ``.npz``, loaded with ``allow_pickle=False``):
+- ``meta``: uint8 UTF-8 JSON: {"format": "gazegrasp-model", "version": 1, "class_ids", "class_names",
+  "cue_dims", "cue_scales", "feature_settings", "backbone", "info",
+  "classifiers": {"main"|"fallback": {"lam", "scale_lambda_by_n", "dtype", "n", "classes",
+  "cues": [{"name", "kind", "gamma", "weight"}]}}};
+- per classifier ``<clf>/dual`` (n, n_classes) float32 and, per cue, ``<clf>/<cue>/rows`` (U, d) float32 (the
+  unique training vectors: held CNN features repeat) and ``<clf>/<cue>/index`` (n,) int32 into them.
+Loading checks format, version, presence, shapes, index ranges and finiteness; problems raise
+:class:`ModelError` naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edge.kernels import CueKernel
+from edge.krls import KRLSClassifier
+
+FORMAT = "gazegrasp-model"
+VERSION = 1
+CLASSIFIERS = ("main", "fallback")
+
+
+class ModelError(ValueError):
+    """A model file or object is missing, malformed or inconsistent."""
+
+
+@dataclass
+class GraspModel:
+    main: KRLSClassifier
+    fallback: KRLSClassifier
+    class_ids: np.ndarray  # (n_classes,) grasp ids, the order of the score columns
+    class_names: list[str]
+    cue_dims: dict[str, int]
+    cue_scales: dict[str, float] = field(default_factory=dict)
+    feature_settings: dict[str, Any] = field(default_factory=dict)
+    backbone: str | None = None
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.class_ids = np.asarray(self.class_ids, np.int64)
+        validate(self)
+
+    def scale(self, cues: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Raw cue arrays -> the normalized ones the classifiers take (multiplied by ``cue_scales``)."""
+        return {k: np.asarray(v, np.float32) * np.float32(self.cue_scales.get(k, 1.0)) for k, v in cues.items()}
+
+    @property
+    def visual_cues(self) -> list[str]:
+        """Cues of the main classifier other than "emg" with a positive weight."""
+        return [c.name for c in self.main.cues if c.name != "emg" and c.weight > 0]
+
+
+def validate(model: GraspModel, where: str = "model") -> None:
+    n_classes = len(model.class_ids)
+    if len(model.class_names) != n_classes:
+        raise ModelError(f"{where}: {len(model.class_names)} class names for {n_classes} class ids")
+    if model.fallback is not None and [c.name for c in model.fallback.cues if c.weight > 0] != ["emg"]:
+        raise ModelError(f"{where}: the fallback classifier must use the 'emg' cue only")
+    for name, clf in (("main", model.main), ("fallback", model.fallback)):
+        if not hasattr(clf, "dual_coef_"):
+            raise ModelError(f"{where}: classifier {name!r} is not fitted")
+        if not np.array_equal(np.asarray(clf.classes_), model.class_ids):
+            raise ModelError(f"{where}: classifier {name!r} classes {list(clf.classes_)} != "
+                             f"model class ids {model.class_ids.tolist()}")
+        n = clf.dual_coef_.shape[0]
+        if clf.dual_coef_.shape != (n, n_classes) or not np.all(np.isfinite(clf.dual_coef_)):
+            raise ModelError(f"{where}: {name}/dual has shape {clf.dual_coef_.shape} or non-finite values")
+        for cue in clf.cues:
+            if cue.weight <= 0:
+                continue
+            x = clf.X_fit_.get(cue.name)
+            dim = model.cue_dims.get(cue.name)
+            if x is None or dim is None or x.shape != (n, dim):
+                raise ModelError(f"{where}: {name}/{cue.name} training vectors have shape "
+                                 f"{None if x is None else x.shape}, expected ({n}, {dim})")
+            if not np.all(np.isfinite(x)):
+                raise ModelError(f"{where}: {name}/{cue.name} training vectors are not finite")
+    for k, s in model.cue_scales.items():
+        if not (np.isfinite(s) and s > 0):
+            raise ModelError(f"{where}: cue scale {k!r} must be finite and > 0, got {s}")
+
+
+def _classifier_meta(clf: KRLSClassifier) -> dict:
+    return {"lam": float(clf.lam), "scale_lambda_by_n": bool(clf.scale_lambda_by_n), "dtype": clf.dtype,
+            "n": int(clf.dual_coef_.shape[0]), "classes": np.asarray(clf.classes_).tolist(),
+            "cues": [{"name": c.name, "kind": c.kind, "gamma": float(c.gamma), "weight": float(c.weight)}
+                     for c in clf.cues if c.weight > 0]}
+
+
+def save_model(model: GraspModel, path: str | os.PathLike) -> Path:
+    """Write ``model`` to ``path`` (npz; the ``.npz`` suffix is not added). Atomic: temp file + rename."""
+    validate(model)
+    arrays: dict[str, np.ndarray] = {}
+    classifiers = {}
+    for name, clf in (("main", model.main), ("fallback", model.fallback)):
+        classifiers[name] = _classifier_meta(clf)
+        arrays[f"{name}/dual"] = np.asarray(clf.dual_coef_, np.float32)
+        for cue in clf.cues:
+            if cue.weight <= 0:
+                continue
+            rows, index = np.unique(np.asarray(clf.X_fit_[cue.name], np.float32), axis=0, return_inverse=True)
+            arrays[f"{name}/{cue.name}/rows"] = rows
+            arrays[f"{name}/{cue.name}/index"] = index.reshape(-1).astype(np.int32)
+    meta = {"format": FORMAT, "version": VERSION, "class_ids": model.class_ids.tolist(),
+            "class_names": list(model.class_names), "cue_dims": {k: int(v) for k, v in model.cue_dims.items()},
+            "cue_scales": {k: float(v) for k, v in model.cue_scales.items()},
+            "feature_settings": model.feature_settings, "backbone": model.backbone, "info": model.info,
+            "classifiers": classifiers}
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    with open(tmp, "wb") as fh:
+        np.savez(fh, **arrays)
+    os.replace(tmp, path)
+    return path
+
+
+def load_model(path: str | os.PathLike) -> GraspModel:
+    """Read and validate a model written by :func:`save_model`."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+        npz = np.load(io.BytesIO(data), allow_pickle=False)
+        arrays = {k: npz[k] for k in npz.files}
+    except FileNotFoundError:
+        raise ModelError(f"{path}: no such model file") from None
+    except (OSError, ValueError, EOFError) as exc:  # zip errors are OSError/ValueError subclasses
+        raise ModelError(f"{path}: not a readable npz model file ({exc})") from None
+    except Exception as exc:  # zipfile.BadZipFile and friends
+        raise ModelError(f"{path}: not a readable npz model file ({type(exc).__name__}: {exc})") from None
+    if "meta" not in arrays:
+        raise ModelError(f"{path}: missing 'meta'")
+    try:
+        meta = json.loads(arrays["meta"].tobytes().decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"{path}: 'meta' is not valid JSON ({exc})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        found = meta.get("format") if isinstance(meta, dict) else meta
+        raise ModelError(f"{path}: not a {FORMAT} file (format {found!r})")
+    if meta.get("version") != VERSION:
+        raise ModelError(f"{path}: unsupported model version {meta.get('version')!r} (this code reads {VERSION})")
+    try:
+        classifiers = {}
+        for name in CLASSIFIERS:
+            cm = meta["classifiers"][name]
+            cues = [CueKernel(c["name"], c["kind"], float(c["gamma"]), float(c["weight"])) for c in cm["cues"]]
+            clf = KRLSClassifier(cues, lam=float(cm["lam"]), scale_lambda_by_n=bool(cm["scale_lambda_by_n"]),
+                                 dtype=str(cm["dtype"]))
+            clf.classes_ = np.asarray(cm["classes"], np.int64)
+            clf.dual_coef_ = _array(arrays, f"{name}/dual", path, np.float32, ndim=2)
+            n = clf.dual_coef_.shape[0]
+            if n != int(cm["n"]):
+                raise ModelError(f"{path}: {name}/dual has {n} rows, meta says {cm['n']}")
+            clf.X_fit_ = {}
+            for cue in cues:
+                rows = _array(arrays, f"{name}/{cue.name}/rows", path, np.float32, ndim=2)
+                index = _array(arrays, f"{name}/{cue.name}/index", path, np.int64, ndim=1)
+                if len(index) != n or (n and (index.min() < 0 or index.max() >= len(rows))):
+                    raise ModelError(f"{path}: {name}/{cue.name}/index has {len(index)} entries or is out of "
+                                     f"range for {len(rows)} rows (need {n})")
+                clf.X_fit_[cue.name] = rows[index]
+            classifiers[name] = clf
+        model = GraspModel(classifiers["main"], classifiers["fallback"], np.asarray(meta["class_ids"]),
+                           list(meta["class_names"]), {k: int(v) for k, v in meta["cue_dims"].items()},
+                           {k: float(v) for k, v in meta["cue_scales"].items()}, dict(meta["feature_settings"]),
+                           meta.get("backbone"), dict(meta.get("info", {})))
+    except ModelError:
+        raise
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ModelError(f"{path}: malformed model ({type(exc).__name__}: {exc})") from None
+    return model
+
+
+def _array(arrays: Mapping[str, np.ndarray], key: str, path: Path, dtype, ndim: int) -> np.ndarray:
+    if key not in arrays:
+        raise ModelError(f"{path}: missing array {key!r}")
+    a = arrays[key]
+    if a.ndim != ndim:
+        raise ModelError(f"{path}: {key!r} must be {ndim}-D, got shape {a.shape}")
+    if a.dtype.kind not in "fiu":
+        raise ModelError(f"{path}: {key!r} has non-numeric dtype {a.dtype}")
+    if a.dtype.kind == "f" and not np.all(np.isfinite(a)):
+        raise ModelError(f"{path}: {key!r} contains NaN or infinite values")
+    return a.astype(dtype, copy=False)

@@ -1,0 +1,112 @@
+"""Per-tick grasp prediction from a trained :class:`edge.model_io.GraspModel`.
+
+Scores of the multi-cue KRLS are ``s = sum_j alpha_j (w_emg k_chi2(x, x_j) + w_cnn k_rbf(v, v_j))``
+``= w_emg k_chi2(x, X) @ alpha + w_cnn k_rbf(v, V) @ alpha``. The visual feature ``v`` only changes at
+fixations, so :meth:`OnlinePredictor.set_visual` computes the second term once (a (n_classes,) vector, the RBF
+row over the unique training features gathered to all n) and every tick only pays for the EMG part:
+one exp-chi2 row of n training vectors (O(n d)) and one (n,) x (n, n_classes) product.
+
+Without a visual feature (``set_visual(None)``, the initial state) the EMG-only fallback classifier is used.
+Inputs are raw (unnormalized) cue vectors; the model's cue scales are applied here. The chi2 row uses the
+identity ``sum (x-y)^2/(x+y) = sum x + sum y - 4 sum 1/(1/x + 1/y)`` with precomputed ``1/y`` (torch, float32).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from edge.krls import KRLSClassifier
+from edge.model_io import GraspModel
+
+
+class _EmgRow:
+    """exp-chi2 scores part of one classifier: ``weight * k_chi2(x, X) @ alpha``."""
+
+    def __init__(self, clf: KRLSClassifier):
+        cue = {c.name: c for c in clf.cues if c.weight > 0}.get("emg")
+        self.active = cue is not None
+        self.alpha = torch.as_tensor(np.asarray(clf.dual_coef_, np.float32))
+        if not self.active:
+            return
+        x = torch.as_tensor(np.asarray(clf.X_fit_["emg"], np.float32))
+        self.gamma, self.weight = float(cue.gamma), float(cue.weight)
+        self.inv = (1.0 / x).contiguous()  # (n, d), inf where 0
+        self.sum = x.sum(1)
+        self.tmp = torch.empty_like(self.inv)
+
+    def scores(self, x: torch.Tensor) -> torch.Tensor:
+        if not self.active:
+            return torch.zeros(self.alpha.shape[1])
+        torch.add(self.inv, 1.0 / x, out=self.tmp)
+        self.tmp.reciprocal_()
+        d = self.tmp.sum(1).mul_(-4.0).add_(self.sum).add_(float(x.sum())).clamp_min_(0.0)
+        return (d.mul_(-self.gamma).exp_().mul_(self.weight)) @ self.alpha
+
+
+class OnlinePredictor:
+    """Predict one tick: ``set_visual(feature | None)`` at fixations, ``predict(emg_feature)`` every tick."""
+
+    def __init__(self, model: GraspModel):
+        self.model = model
+        self.class_ids = model.class_ids
+        self._main = _EmgRow(model.main)
+        self._fallback = _EmgRow(model.fallback)
+        self._emg_dim = model.cue_dims["emg"]
+        self._emg_scale = np.float32(model.cue_scales.get("emg", 1.0))
+        self._visual_cues = {c.name: c for c in model.main.cues if c.name != "emg" and c.weight > 0}
+        # unique training vectors per visual cue and their index, for the cached visual row
+        self._visual_rows = {}
+        for name in self._visual_cues:
+            rows, index = np.unique(np.asarray(model.main.X_fit_[name], np.float64), axis=0, return_inverse=True)
+            self._visual_rows[name] = (rows, index.reshape(-1))
+        self._visual_scores: torch.Tensor | None = None
+        self.visual_updates = 0
+
+    @property
+    def visual_active(self) -> bool:
+        """True when the multi-cue model is in use (a visual feature is held)."""
+        return self._visual_scores is not None
+
+    def set_visual(self, feature: np.ndarray | dict[str, np.ndarray] | None) -> None:
+        """Hold a new visual feature (raw, (dim,)), or None to fall back to EMG-only.
+
+        A plain array is the model's single visual cue (e.g. "cnn"); a dict gives one vector per visual cue.
+        """
+        if feature is None:
+            self._visual_scores = None
+            return
+        if not isinstance(feature, dict):
+            if len(self._visual_cues) != 1:
+                raise ValueError(f"model has visual cues {sorted(self._visual_cues)}: pass a dict")
+            feature = {next(iter(self._visual_cues)): feature}
+        alpha = self._main.alpha.numpy().astype(np.float64)
+        total = np.zeros(alpha.shape[1])
+        for name, cue in self._visual_cues.items():
+            if name not in feature:
+                raise ValueError(f"visual cue {name!r} missing (got {sorted(feature)})")
+            v = np.asarray(feature[name], np.float64).reshape(-1)
+            dim = self.model.cue_dims[name]
+            if v.shape != (dim,) or not np.all(np.isfinite(v)):
+                raise ValueError(f"visual cue {name!r} must be a finite ({dim},) vector, got shape {v.shape}")
+            v = v * self.model.cue_scales.get(name, 1.0)
+            rows, index = self._visual_rows[name]
+            k_unique = np.exp(-cue.gamma * ((rows - v) ** 2).sum(1))
+            total += cue.weight * (k_unique[index] @ alpha)
+        self._visual_scores = torch.as_tensor(total, dtype=torch.float32)
+        self.visual_updates += 1
+
+    def predict(self, emg_feature: np.ndarray) -> tuple[int, np.ndarray]:
+        """(grasp class id, (n_classes,) scores) for one raw mDWT vector (4C,), volts-scale, non-negative."""
+        x = np.asarray(emg_feature, np.float32).reshape(-1)
+        if x.shape != (self._emg_dim,):
+            raise ValueError(f"emg feature must have shape ({self._emg_dim},), got {np.shape(emg_feature)}")
+        if not np.all(np.isfinite(x)) or x.min() < 0:
+            raise ValueError("emg feature must be finite and non-negative (mDWT)")
+        xt = torch.from_numpy(x * self._emg_scale)
+        if self._visual_scores is None:
+            scores = self._fallback.scores(xt)
+        else:
+            scores = self._main.scores(xt) + self._visual_scores
+        s = scores.numpy()
+        return int(self.class_ids[int(np.argmax(s))]), s

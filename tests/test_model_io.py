@@ -1,0 +1,129 @@
+"""Model save/load round trip and its errors; the online predictor against the batch classifier."""
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+
+from edge.kernels import CueKernel
+from edge.krls import KRLSClassifier
+from edge.model_io import GraspModel, ModelError, load_model, save_model
+from edge.online_predictor import OnlinePredictor
+
+
+def _model(seed=0, n=60):
+    rng = np.random.default_rng(seed)
+    y = rng.integers(0, 3, n) * 2
+    emg = np.abs(rng.normal(size=(n, 8)) + y[:, None]) * 1e-3  # volts-like scale
+    fix = rng.normal(size=(5, 16))
+    cnn = fix[rng.integers(0, 5, n)]  # held features repeat
+    scales = {"emg": 1e3, "cnn": 2.0}
+    X = {"emg": emg * scales["emg"], "cnn": cnn * scales["cnn"]}
+    main = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 0.7), CueKernel("cnn", "rbf", 0.01, 0.3)], lam=2.0**-8)
+    fallback = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-8)
+    main.fit(X, y)
+    fallback.fit({"emg": X["emg"]}, y)
+    model = GraspModel(main, fallback, np.array([0, 2, 4]), ["rest", "lateral", "tripod"], {"emg": 8, "cnn": 16},
+                       scales, {"mdwt": {"window_s": 0.2}}, "test-backbone", {"subject": "S1"})
+    return model, emg, cnn
+
+
+def test_save_load_round_trip(tmp_path):
+    model, emg, cnn = _model()
+    path = save_model(model, tmp_path / "m.npz")
+    with np.load(path, allow_pickle=False) as npz:
+        assert npz["main/cnn/rows"].shape == (5, 16)  # stored as unique rows + index
+    loaded = load_model(path)
+    assert loaded.class_names == model.class_names and loaded.backbone == "test-backbone"
+    assert loaded.cue_scales == model.cue_scales and loaded.info == {"subject": "S1"}
+    raw = {"emg": emg[:10], "cnn": cnn[:10]}
+    np.testing.assert_allclose(loaded.main.decision_function(loaded.scale(raw)),
+                               model.main.decision_function(model.scale(raw)), rtol=1e-5, atol=1e-6)
+    np.testing.assert_array_equal(loaded.fallback.dual_coef_, model.fallback.dual_coef_)
+
+
+def _rewrite(path, out, edit):
+    with np.load(path, allow_pickle=False) as npz:
+        arrays = {k: npz[k] for k in npz.files}
+    meta = json.loads(arrays["meta"].tobytes())
+    edit(arrays, meta)
+    arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
+    np.savez(out, **arrays)
+    return out
+
+
+def test_load_errors(tmp_path):
+    model, _, _ = _model()
+    path = save_model(model, tmp_path / "m.npz")
+    with pytest.raises(ModelError, match="no such"):
+        load_model(tmp_path / "nope.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ModelError, match="readable"):
+        load_model(tmp_path / "junk.npz")
+    with pytest.raises(ModelError, match="version"):
+        load_model(_rewrite(path, tmp_path / "v.npz", lambda a, m: m.update(version=99)))
+    with pytest.raises(ModelError, match="format"):
+        load_model(_rewrite(path, tmp_path / "f.npz", lambda a, m: m.update(format="other")))
+
+    def nan_dual(a, m):
+        a["main/dual"] = a["main/dual"].copy()
+        a["main/dual"][0, 0] = np.nan
+    with pytest.raises(ModelError, match="NaN"):
+        load_model(_rewrite(path, tmp_path / "n.npz", nan_dual))
+    with pytest.raises(ModelError, match="index"):
+        load_model(_rewrite(path, tmp_path / "i.npz",
+                            lambda a, m: a.update({"main/cnn/index": a["main/cnn/index"] + 100})))
+    with pytest.raises(ModelError, match="missing array"):
+        load_model(_rewrite(path, tmp_path / "d.npz", lambda a, m: a.pop("fallback/dual")))
+    with pytest.raises(ModelError, match="shape"):
+        load_model(_rewrite(path, tmp_path / "s.npz", lambda a, m: m["cue_dims"].update(cnn=3)))
+    # a pickled object array is refused, not executed
+    buf = io.BytesIO()
+    np.savez(buf, meta=np.array([{"a": 1}], dtype=object))
+    (tmp_path / "p.npz").write_bytes(buf.getvalue())
+    with pytest.raises(ModelError):
+        load_model(tmp_path / "p.npz")
+    # a truncated file
+    data = path.read_bytes()
+    (tmp_path / "t.npz").write_bytes(data[: len(data) // 2])
+    with pytest.raises(ModelError):
+        load_model(tmp_path / "t.npz")
+    assert zipfile.is_zipfile(path)
+
+
+def test_model_validation_errors():
+    model, _, _ = _model()
+    with pytest.raises(ModelError, match="fallback"):
+        GraspModel(model.main, model.main, model.class_ids, model.class_names, model.cue_dims)
+    with pytest.raises(ModelError, match="class names"):
+        GraspModel(model.main, model.fallback, model.class_ids, ["a"], model.cue_dims)
+
+
+def test_online_predictor_matches_batch_and_caches_visual():
+    model, emg, cnn = _model(1)
+    pred = OnlinePredictor(model)
+    assert not pred.visual_active
+    batch_fallback = model.fallback.decision_function(model.scale({"emg": emg}))
+    batch_main = model.main.decision_function(model.scale({"emg": emg, "cnn": cnn}))
+    for i in range(0, len(emg), 7):
+        cls, scores = pred.predict(emg[i])
+        np.testing.assert_allclose(scores, batch_fallback[i], rtol=1e-4, atol=1e-4)
+        assert cls == model.class_ids[np.argmax(batch_fallback[i])]
+    updates = 0
+    for i in range(len(emg)):
+        if i == 0 or not np.array_equal(cnn[i], cnn[i - 1]):
+            pred.set_visual(cnn[i])  # only at "fixations"
+            updates += 1
+        cls, scores = pred.predict(emg[i])
+        np.testing.assert_allclose(scores, batch_main[i], rtol=1e-4, atol=1e-4)
+    assert pred.visual_updates == updates
+    pred.set_visual(None)
+    np.testing.assert_allclose(pred.predict(emg[3])[1], batch_fallback[3], rtol=1e-4, atol=1e-4)
+    with pytest.raises(ValueError, match="shape"):
+        pred.predict(emg[0][:-1])
+    with pytest.raises(ValueError, match="non-negative"):
+        pred.predict(-emg[0])
+    with pytest.raises(ValueError, match="finite"):
+        pred.set_visual(np.full(16, np.nan))
