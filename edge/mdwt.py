@@ -33,11 +33,13 @@ import numpy as np
 import pywt
 from scipy.signal import oaconvolve
 
+from edge.ticks import SignalError, TickCounter, tick_ends
+
 #: NinaPro's level of each band, in output order (cA3, cD3, cD2, cD1).
 _BAND_LEVELS = (0, 3, 2, 1)
 
 
-class MdwtError(ValueError):
+class MdwtError(SignalError):
     """Bad input to the mDWT extractors (shape, non-finite values, window too short)."""
 
 
@@ -86,19 +88,11 @@ def mdwt(window: np.ndarray, params: MdwtParams | None = None) -> np.ndarray:
 
 
 def tick_end_indices(n_samples: int, fs: float, params: MdwtParams | None = None) -> np.ndarray:
-    """End indices (exclusive) of the feature windows over ``n_samples`` samples: one every ``step_s``.
-
-    ``e_k = N + floor(k * (step_s * fs) + 0.5)`` for k = 0, 1, ... while ``e_k <= n_samples``: exactly one vector per
-    10 ms on average even when ``step_s * fs`` is not an integer (1926 Hz). The online extractor uses the same
-    rule on its running sample count.
-    """
+    """End indices (exclusive) of the feature windows over ``n_samples`` samples: the ticks of
+    :func:`edge.ticks.tick_ends` (one per ``step_s``) at which a full window of N samples exists."""
     p = params or MdwtParams()
-    n = p.window_len(fs)
-    if n_samples < n:
-        return np.zeros(0, dtype=np.int64)
-    k_max = int(math.floor((n_samples - n) / (p.step_s * fs))) + 2
-    ends = n + np.floor(np.arange(k_max) * (p.step_s * fs) + 0.5).astype(np.int64)
-    return ends[ends <= n_samples]
+    ends = tick_ends(n_samples, fs, p.step_s)
+    return ends[ends >= p.window_len(fs)]
 
 
 @dataclass(frozen=True)
@@ -230,11 +224,11 @@ def mdwt_batch(emg: np.ndarray, end_indices: np.ndarray, window_len: int,
 
 
 class MdwtStream:
-    """Online mDWT: keeps the last N samples in a ring buffer and yields one vector every ``step_s``.
+    """Online mDWT: keeps the last N samples in a ring buffer and yields one vector per tick (``step_s``).
 
     Constant work per vector (one pywt transform of N x C samples), no history recomputation. Vectors are
-    emitted at the same sample counts as :func:`tick_end_indices`, so they equal :func:`mdwt_batch` on the
-    same stream. :meth:`reset` restarts the window (e.g. after a gap): the next vector comes N samples later.
+    emitted at the ticks of :func:`tick_end_indices`, so they equal :func:`mdwt_batch` on the same stream.
+    :meth:`reset` restarts the window and the tick count (e.g. after a gap).
     """
 
     def __init__(self, fs: float, n_channels: int, params: MdwtParams | None = None) -> None:
@@ -243,16 +237,13 @@ class MdwtStream:
         self.n_channels = int(n_channels)
         self.window_len = self.params.window_len(fs)
         self._buf = np.zeros((2 * self.window_len, self.n_channels))  # doubled: a window is always contiguous
+        self._ticks = TickCounter(self.fs, self.params.step_s)
         self.reset()
 
     def reset(self) -> None:
         """Forget the window; counting restarts at zero samples."""
-        self._count = 0  # samples since the last reset
+        self._ticks.reset()
         self._pos = 0
-        self._k = 0  # index of the next vector
-
-    def _next_end(self) -> int:
-        return self.window_len + int(np.floor(self._k * (self.params.step_s * self.fs) + 0.5))
 
     def push(self, samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Append samples (n, C). Returns (vectors (m, 4*C), end offsets (m,)) where each end offset is the
@@ -260,20 +251,20 @@ class MdwtStream:
         x = np.asarray(samples, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.n_channels:
             raise MdwtError(f"MdwtStream: expected (n, {self.n_channels}) samples, got {x.shape}")
+        if not np.isfinite(x).all():
+            raise MdwtError("MdwtStream: samples contain NaN or inf")
+        before = self._ticks.count
+        offsets = self._ticks.advance(len(x))
         w = self.window_len
         vecs, offs = [], []
-        i = 0
-        while i < len(x):
-            need = self._next_end() - self._count
-            take = min(need, len(x) - i)
-            self._write(x[i:i + take])
-            i += take
-            self._count += take
-            if self._count == self._next_end():
-                start = self._pos  # window = buf[pos : pos + w] after the doubled write
-                vecs.append(mdwt(self._buf[start:start + w], self.params))
-                offs.append(i)
-                self._k += 1
+        done = 0
+        for off in offsets:
+            self._write(x[done:off])
+            done = int(off)
+            if before + off >= w:
+                vecs.append(mdwt(self._buf[self._pos:self._pos + w], self.params))
+                offs.append(done)
+        self._write(x[done:])
         if not vecs:
             return np.zeros((0, self.params.n_bands() * self.n_channels)), np.zeros(0, dtype=np.int64)
         return np.stack(vecs), np.asarray(offs, dtype=np.int64)

@@ -23,8 +23,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import signal
 
+from edge.ticks import SignalError
 
-class PowerlineError(ValueError):
+
+class PowerlineError(SignalError):
     """Bad input to the powerline filters (shape, channel count, NaN/inf)."""
 
 

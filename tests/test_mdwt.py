@@ -78,9 +78,9 @@ def test_tick_end_indices_spacing():
     ends = tick_end_indices(2000 * 10, 2000.0)
     assert ends[0] == 400 and np.all(np.diff(ends) == 20) and ends[-1] == 20000
     ends = tick_end_indices(1926 * 10, 1926.0)
-    # one vector per 10 ms on average: 19 or 20 samples apart
+    # one vector per 10 ms on average: 19 or 20 samples apart, on the shared tick grid floor(k*19.26 + 0.5)
     assert set(np.diff(ends)) <= {19, 20}
-    assert len(ends) == int((1926 * 10 - 385) / 19.26) + 1
+    assert ends[0] == 385 and ends[-1] == 19260 and len(ends) == 1000 - 19
     assert len(tick_end_indices(100, 2000.0)) == 0
 
 
@@ -107,9 +107,10 @@ def test_stream_reset_restarts_window(signal):
     s.reset()
     v, off = s.push(signal[1000:1399])
     assert len(v) == 0
-    v, off = s.push(signal[1399:1401])
-    np.testing.assert_array_equal(off, [1])
+    v, off = s.push(signal[1399:1421])
+    np.testing.assert_array_equal(off, [1, 21])
     np.testing.assert_allclose(v[0], mdwt(signal[1000:1400]), rtol=1e-12)
+    np.testing.assert_allclose(v[1], mdwt(signal[1020:1420]), rtol=1e-12)
 
 
 def test_bad_input():
