@@ -7,7 +7,8 @@ seconds apart). Smoothing and sequence metrics never cross a segment boundary.
 
 Exact definitions implemented (Gijsberts et al. 2014, as described in DESIGN.md; not verified against its text):
 - majority vote of length k (:func:`majority_vote`): causal; the output at sample i is the most frequent
-  prediction among samples max(i-k+1, segment start) .. i; ties go to the tied class predicted most recently.
+  prediction among samples max(i-k+1, segment start) .. i; ties go to the tied class predicted most recently
+  (the online vote of :mod:`edge.majority_vote`, restarted per segment).
 - Movement Error Rate (:func:`movement_error_rate`): per segment, collapse runs of equal labels into a
   movement sequence (true and predicted); MER = sum over segments of the Levenshtein distance (unit cost
   substitutions, deletions, insertions) / sum over segments of the true sequence length.
@@ -23,6 +24,8 @@ Exact definitions implemented (Gijsberts et al. 2014, as described in DESIGN.md;
 from __future__ import annotations
 
 import numpy as np
+
+from edge.majority_vote import majority_vote_batch
 
 MAJORITY_VOTE_KS: tuple[int, ...] = (1, 3, 5, 11, 25, 50, 100, 150, 250)
 
@@ -57,27 +60,20 @@ def contiguous_segments(t: np.ndarray, max_gap_s: float) -> np.ndarray:
 
 
 def majority_vote(pred: np.ndarray, k: int, segment: np.ndarray | None = None) -> np.ndarray:
-    """Causal majority vote over the last ``k`` predictions of the same segment (definition in module doc)."""
+    """Causal majority vote over the last ``k`` predictions of the same segment (definition in module doc).
+
+    The vote itself is :func:`edge.majority_vote.majority_vote_batch` (the online vote's offline twin), restarted
+    at every segment start.
+    """
     pred, _, seg = _check(pred, pred, segment)
     if k < 1:
         raise ValueError(f"k must be >= 1, got {k}")
-    n = len(pred)
-    if k == 1 or n == 0:
+    if k == 1 or len(pred) == 0:
         return pred.copy()
-    classes, code = np.unique(pred, return_inverse=True)
-    onehot = np.zeros((n + 1, len(classes)), np.int64)
-    onehot[np.arange(1, n + 1), code] = 1
-    csum = np.cumsum(onehot, axis=0)  # csum[i] = counts of pred[:i]
-    idx = np.arange(n)
-    starts = np.flatnonzero(segment_starts(seg))
-    seg_start = starts[np.searchsorted(starts, idx, side="right") - 1]
-    lo = np.maximum(idx - k + 1, seg_start)
-    counts = csum[idx + 1] - csum[lo]
-    # most recent position of each class at or before i (-1 if none): tie-break
-    last = np.where(onehot[1:] == 1, idx[:, None], -1)
-    last = np.maximum.accumulate(last, axis=0)
-    key = counts * (n + 1) + (last + 1)
-    return classes[np.argmax(key, axis=1)]
+    out = np.empty_like(pred)
+    for s in _segment_slices(seg):
+        out[s] = majority_vote_batch(pred[s], k)
+    return out
 
 
 def collapse(labels: np.ndarray) -> list:
