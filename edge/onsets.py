@@ -1,0 +1,172 @@
+"""Grasp-onset detection from EMG (paper III-A): RMS envelope, AvgRmsEmg and Bollinger bands.
+
+- Per channel, RMS over the trailing tau_rms = 300 ms of (powerline-filtered) EMG samples;
+  AvgRmsEmg = mean of the channel RMS values (volts).
+- Bollinger score b_t = (x_t - mean) / std over the trailing tau_boll = 300 ms of AvgRmsEmg (population std,
+  the window includes x_t); an onset is active while b_t >= eta = 2.
+
+Choices where the paper is silent (documented, tested):
+- Evaluation grid: the RMS is exact over the EMG samples, but AvgRmsEmg and b are evaluated once per 10 ms
+  tick (:mod:`edge.ticks`), not at every EMG sample: the 300 ms RMS is already smooth at that scale, fixations
+  and commands are produced per tick anyway, and it costs 20x less. The Bollinger window is therefore
+  round(tau_boll / step_s) = 30 tick values.
+- Warm-up: no value until tau_rms of samples has been seen (AvgRmsEmg NaN), and no Bollinger score (NaN,
+  inactive) until the Bollinger window holds only defined values.
+- std == 0 (a constant window, e.g. a disconnected armband streaming zeros): b = 0, no onset.
+- Onset ids count rising edges of the active state from 1; the id stays on the ticks after the onset ends
+  (the "latest onset"), 0 before the first.
+
+Exactness: sums of squares are float64 prefix sums (``cumsum``, sequential), means/variances are prefix sums
+along the window too, so the online detector (any chunking) and the vectorized offline twin give bit-identical
+results. Prefix sums grow with the stream: in float64 the absolute error is ~1e-16 x (sum so far), far below
+the squares of a quiet 300 ms window for any realistic session length.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from edge.ticks import SignalError, TickCounter, tick_ends
+
+
+@dataclass(frozen=True)
+class OnsetParams:
+    """Onset detection settings (paper defaults): windows in seconds, ``eta`` in standard deviations,
+    ``step_s`` the tick at which AvgRmsEmg and the Bollinger score are evaluated."""
+
+    rms_s: float = 0.3
+    boll_s: float = 0.3
+    eta: float = 2.0
+    step_s: float = 0.01
+
+    def rms_len(self, fs: float) -> int:
+        return max(int(round(self.rms_s * fs)), 1)
+
+    def boll_len(self) -> int:
+        return max(int(round(self.boll_s / self.step_s)), 2)
+
+
+@dataclass
+class OnsetTrack:
+    """Per-tick onset values: AvgRmsEmg (volts), Bollinger score, active flag, onset id; shapes (K,)."""
+
+    avg_rms: np.ndarray
+    bollinger: np.ndarray
+    active: np.ndarray
+    onset_id: np.ndarray
+
+    @staticmethod
+    def concatenate(parts: list[OnsetTrack]) -> OnsetTrack:
+        if not parts:
+            return OnsetTrack(np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, np.int64))
+        return OnsetTrack(*(np.concatenate([getattr(p, f) for p in parts])
+                            for f in ("avg_rms", "bollinger", "active", "onset_id")))
+
+
+def _prefix_mean(a: np.ndarray) -> np.ndarray:
+    """Mean along the last axis by a sequential prefix sum (same rounding for one row or many)."""
+    return np.cumsum(a, axis=-1)[..., -1] / a.shape[-1]
+
+
+def avg_rms_from_prefix(cs_end: np.ndarray, cs_start: np.ndarray, n: int) -> np.ndarray:
+    """AvgRmsEmg (K,) from prefix sums of squares at window ends and starts (K, C)."""
+    rms = np.sqrt(np.maximum(cs_end - cs_start, 0.0) / n)
+    return _prefix_mean(rms)
+
+
+def bollinger_score(windows: np.ndarray) -> np.ndarray:
+    """Bollinger score of the last value of each window (K, n) against the window's mean and population std.
+    NaN where the window has undefined values; 0 where the std is 0."""
+    mean = _prefix_mean(windows)
+    var = _prefix_mean((windows - mean[:, None]) ** 2)
+    std = np.sqrt(var)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        b = np.where(std > 0, (windows[:, -1] - mean) / np.where(std > 0, std, 1.0), 0.0)
+    return np.where(np.isfinite(windows).all(axis=1), b, np.nan)
+
+
+def _onset_ids(active: np.ndarray, last_id: int, was_active: bool) -> np.ndarray:
+    prev = np.concatenate([[was_active], active[:-1]]) if len(active) else np.zeros(0, bool)
+    rising = active & ~prev
+    return last_id + np.cumsum(rising)
+
+
+def onsets_offline(emg: np.ndarray, fs: float, params: OnsetParams | None = None,
+                   last_id: int = 0) -> tuple[np.ndarray, OnsetTrack]:
+    """Vectorized twin of :class:`OnsetDetector` over one continuous segment of filtered EMG (T, C) volts.
+
+    Returns the tick end indices (K,) (exclusive, :func:`edge.ticks.tick_ends`) and the track; onset ids
+    continue from ``last_id`` (the previous segment's last id).
+    """
+    p = params or OnsetParams()
+    x = np.asarray(emg, dtype=np.float64)
+    if x.ndim != 2:
+        raise SignalError(f"EMG must be (T, C), got shape {x.shape}")
+    if not np.isfinite(x).all():
+        raise SignalError("EMG contains NaN or inf")
+    e = tick_ends(len(x), fs, p.step_s)
+    n = p.rms_len(fs)
+    cs = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x * x, axis=0)])
+    ready = e >= n
+    avg = np.full(len(e), np.nan)
+    avg[ready] = avg_rms_from_prefix(cs[e[ready]], cs[e[ready] - n], n)
+    m = p.boll_len()
+    b = np.full(len(e), np.nan)
+    if len(e) >= m:
+        b[m - 1:] = bollinger_score(np.lib.stride_tricks.sliding_window_view(avg, m))
+    active = b >= p.eta
+    return e, OnsetTrack(avg, b, active, _onset_ids(active, last_id, False))
+
+
+class OnsetDetector:
+    """Online onset detector over filtered EMG chunks; one value per tick (see module docstring).
+
+    ``push(chunk (n, C)) -> (tick end offsets in 1..n, OnsetTrack)``. Constant work per sample and per tick.
+    """
+
+    def __init__(self, fs: float, n_channels: int, params: OnsetParams | None = None) -> None:
+        self.params = params or OnsetParams()
+        self.fs = float(fs)
+        self.n_channels = int(n_channels)
+        self.n_rms = self.params.rms_len(self.fs)
+        self.n_boll = self.params.boll_len()
+        self._ticks = TickCounter(self.fs, self.params.step_s)
+        self._last_id = 0
+        self.reset()
+
+    def reset(self) -> None:
+        """Restart the windows (after a gap). Onset ids keep counting."""
+        self._ticks.reset()
+        self._cs_hist = np.zeros((self.n_rms + 1, self.n_channels))  # prefix sums at counts count-n_rms..count
+        self._avg_hist = np.full(self.n_boll, np.nan)
+        self._was_active = False
+
+    def push(self, chunk: np.ndarray) -> tuple[np.ndarray, OnsetTrack]:
+        x = np.asarray(chunk, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.n_channels:
+            raise SignalError(f"OnsetDetector: expected (n, {self.n_channels}) samples, got {x.shape}")
+        if not np.isfinite(x).all():
+            raise SignalError("OnsetDetector: samples contain NaN or inf")
+        before = self._ticks.count
+        offs = self._ticks.advance(len(x))
+        cs_chunk = np.cumsum(np.concatenate([self._cs_hist[-1:], x * x]), axis=0)[1:]
+        combined = np.concatenate([self._cs_hist, cs_chunk])  # row r <-> count before - n_rms + r
+        k = len(offs)
+        avg = np.full(k, np.nan)
+        b = np.full(k, np.nan)
+        for i, off in enumerate(offs):
+            end = before + int(off)
+            if end >= self.n_rms:
+                row = self.n_rms + int(off)
+                avg[i] = avg_rms_from_prefix(combined[row][None], combined[row - self.n_rms][None], self.n_rms)[0]
+            self._avg_hist = np.roll(self._avg_hist, -1)
+            self._avg_hist[-1] = avg[i]
+            b[i] = bollinger_score(self._avg_hist[None])[0]
+        self._cs_hist = combined[-(self.n_rms + 1):]
+        active = b >= self.params.eta
+        ids = _onset_ids(active, self._last_id, self._was_active)
+        if k:
+            self._last_id, self._was_active = int(ids[-1]), bool(active[-1])
+        return offs, OnsetTrack(avg, b, active, ids)
