@@ -239,7 +239,7 @@ class FusionPipeline:
     frames are not pushed. ``start`` is the local time the pipeline started (absence is judged from it).
     """
 
-    def __init__(self, front_end: FrontEndLike, predictor: PredictorLike, worker: WorkerLike, emg_fs: float,
+    def __init__(self, front_end: FrontEndLike, predictor: PredictorLike, worker: WorkerLike | None, emg_fs: float,
                  n_channels: int, params: PipelineParams | None = None,
                  clocks: Mapping[str, ClockMap] | None = None, frame_fetch: FrameFetch | None = None,
                  start: float = 0.0, rest_class: int = 0) -> None:
@@ -263,6 +263,7 @@ class FusionPipeline:
         self._gaze_done = -math.inf  # gaze up to here was handed to the front end
         self._frames: deque[tuple[float, object]] = deque()  # (t, frame), increasing t
         self._visual_fixation: int | None = None
+        self._held_t: float | None = None  # time of the fixation whose feature is held
         self._deferred: list[tuple[Any, float, int]] = []  # fixations waiting for their frame
         self._epoch = 0
         self._seq = 0
@@ -368,7 +369,8 @@ class FusionPipeline:
         now = self._tick(now)
         ev = PipelineEvents()
         self._update_liveness(now, ev)
-        self._apply_vision(self.worker.poll(now), now, ev)
+        if self.worker is not None:
+            self._apply_vision(self.worker.poll(now), now, ev)
         self._release(now, ev)
         if self._deferred:
             self._submit_deferred(now, ev)
@@ -399,6 +401,7 @@ class FusionPipeline:
     def _drop_visual(self) -> None:
         self._epoch += 1
         self._visual_fixation = None
+        self._held_t = None
         self.predictor.set_visual(None)
 
     def _gaze_complete(self) -> float:
@@ -476,7 +479,11 @@ class FusionPipeline:
             if feature.ndim != 1 or not np.all(np.isfinite(feature)):
                 self.counters["bad_features"] += 1
                 continue
-            raw, scores = self.predictor.predict(feature)
+            try:
+                raw, scores = self.predictor.predict(feature)
+            except ValueError:  # e.g. a feature of the wrong size for the model: counted, never fatal
+                self.counters["bad_features"] += 1
+                continue
             raw = int(raw)
             grasp = self.vote.update(raw)
             scores = np.asarray(scores)
@@ -522,8 +529,8 @@ class FusionPipeline:
             xy = np.array([float(fix.x), float(fix.y)])
             ev.fixations.append(FixationEvent(fid, t, float(getattr(fix, "duration", 0.0)), xy[0], xy[1],
                                               float(getattr(fix, "dispersion", math.nan)), frame_t, now))
-            if epoch != self._epoch or not self.streams[GAZE].live:
-                continue  # the glasses went stale meanwhile: the fixation is reported, not described
+            if epoch != self._epoch or not self.streams[GAZE].live or self.worker is None:
+                continue  # glasses stale meanwhile, or no visual cue in the model: reported, not described
             self.counters["vision_submitted"] += 1
             self.worker.submit(VisionJob(fid, t, xy, frame, frame_t, now, epoch,
                                          None if frame is not None else self.frame_fetch))
@@ -536,13 +543,26 @@ class FusionPipeline:
                 self.counters["vision_failed"] += 1
             elif r.epoch != self._epoch or not self.streams[GAZE].live:
                 self.counters["vision_discarded"] += 1
+            elif not self._hold(r):
+                self.counters["vision_discarded"] += 1
             else:
-                self.predictor.set_visual(r.feature)
                 self._visual_fixation = r.fixation_id
                 self.counters["vision_done"] += 1
                 self._vision_latency.append(r.latency_s)
                 applied = True
             ev.features.append(FeatureEvent(r.fixation_id, r.t, r.latency_s, r.compute_s, applied, r.error, now))
+
+    def _hold(self, r: VisionResult) -> bool:
+        """Hand a finished feature to the predictor unless a newer fixation's feature is already held."""
+        if self._held_t is not None and r.t <= self._held_t:
+            return False
+        try:
+            self.predictor.set_visual(r.feature)
+        except ValueError:  # wrong dimension for the model
+            self.counters["vision_failed"] += 1
+            return False
+        self._held_t = r.t
+        return True
 
     def _safe_commands(self, now: float, ev: PipelineEvents) -> None:
         if not self.streams[EMG].declared_stale or self._next_safe > now:
@@ -573,7 +593,8 @@ class FusionPipeline:
             "cues": (["emg", "cnn"] if self._visual_fixation is not None else ["emg"]) if emg_live else [],
             "streams": {name: st.health(now) for name, st in self.streams.items()},
             "queues": {"emg_chunks": len(self._chunks), "gaze": len(self._gaze), "frames": len(self._frames),
-                       "fixations": len(self._deferred), "vision": int(self.worker.pending)},
+                       "fixations": len(self._deferred),
+                       "vision": int(self.worker.pending) if self.worker is not None else 0},
             "vision_latency_ms": {"last": float(vis[-1]) if vis.size else None,
                                   "p50": float(np.percentile(vis, 50)) if vis.size else None,
                                   "max": float(vis.max()) if vis.size else None},

@@ -22,6 +22,7 @@ class ThreadVisionWorker:
         self.describe = describe
         self.clock = clock
         self.superseded = 0
+        self.cpu_s = 0.0  # CPU time spent in this thread (decode, segmentation, CNN with 1 torch thread)
         self._cv = threading.Condition()
         self._job: tuple[VisionJob, float] | None = None
         self._busy = False
@@ -57,12 +58,14 @@ class ThreadVisionWorker:
                 if self._closed:
                     return
                 (job, submitted), self._job, self._busy = self._job, None, True
-            c0 = time.perf_counter()
+            c0, cpu0 = time.perf_counter(), time.thread_time()
             feature, error = run_job(job, self.describe)
             compute = time.perf_counter() - c0
+            cpu = time.thread_time() - cpu0
             ready = self.clock()
             with self._cv:
                 self._busy = False
+                self.cpu_s += cpu
                 self._results.append(VisionResult(job.fixation_id, job.t, feature, ready - submitted, compute,
                                                   job.epoch, error, ready))
 

@@ -1,0 +1,374 @@
+"""``gazegrasp fusion --model MODEL``: the paper's pipeline online on the compute unit.
+
+Subscribes to one user's armband EMG, glasses gaze and scene frames (``--frames stream``; or ``--frames query``:
+only a fixation's frame is fetched from the glasses' frame queryable, off the tick path), probes both devices'
+clocks (LSL-style, :class:`peers.session.ClockClient`) and maps every sample onto this machine's monotonic clock,
+and runs :class:`edge.pipeline.FusionPipeline`: front end (filter, onsets, gaze volatility, fixations, mDWT
+every 10 ms), CNN feature of each fixation in a worker thread, multi-cue KRLS prediction, majority vote.
+
+Publishes (keys of :mod:`edge.keys`):
+- ``P/U/fusion/grasp``: a :class:`edge.wire.GraspCommand` for every 10 ms EMG step (``cues`` = the cues that
+  decided: ``["emg", "cnn"]``, ``["emg"]`` when no visual feature is held or the glasses are stale, ``[]`` for
+  a safe command repeating the last grasp while the armband is stale); ``source_t``: ``emg`` = device time of
+  the window's last sample, ``local`` = the same on this machine's monotonic clock (for end-to-end latency);
+- ``P/U/fusion/fixation``: every detected fixation;
+- ``P/U/fusion/health`` at 1 Hz and on every alert: status ("ok", "degraded" when a stream is stale),
+  counters (per-stream accepted/rejected by reason, commands, fixations, vision jobs, queue depths) and rates
+  (stream rates Hz, lateness ms, clock offsets ms, vision latency ms, tick-to-command ms p50/p99); message
+  = the mode, cues and last alert.
+
+Samples from a device whose clock has not been probed yet are held back (not rejected) until its first
+burst: mapping them with a guessed offset would misalign them. ``--no-clock-sync`` trusts device times
+as local ones. ``--json`` prints a summary on exit (commands, fixations, rejected, tick-to-command latency,
+CPU use with the vision worker's CPU time reported separately).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import queue
+import resource
+import sys
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from edge import wire
+from edge.majority_vote import MajorityVoteParams
+from edge.pipeline import EMG, FRAMES, GAZE, FusionPipeline, PipelineEvents, PipelineParams
+from edge.taxonomy import GRASPS
+from peers.session import (
+    ClockClient,
+    Shutdown,
+    StreamStats,
+    add_key_arguments,
+    add_zenoh_arguments,
+    declare_presence,
+    keys_from_args,
+    open_session,
+)
+
+now = time.monotonic
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    add_key_arguments(parser)
+    parser.add_argument("--model", required=True, help="trained model file (.npz, gazegrasp train)")
+    parser.add_argument("--frames", choices=["stream", "query"], default="query",
+                        help="scene frames: subscribe to the 25 Hz stream, or query the fixation's frame (default)")
+    parser.add_argument("--vote-k", type=int, default=MajorityVoteParams().k,
+                        help="majority vote over the last K predictions (paper: 1 3 5 11 25 50 100 150 250)")
+    parser.add_argument("--max-wait-ms", type=float, default=PipelineParams().max_wait_s * 1e3,
+                        help="bounded wait of EMG for the other streams (ms)")
+    parser.add_argument("--stale-ms", type=float, default=PipelineParams().stale_after_s * 1e3,
+                        help="a stream silent this long is stale (ms)")
+    parser.add_argument("--no-vision", action="store_true", help="never run the CNN (EMG-only commands)")
+    parser.add_argument("--no-clock-sync", action="store_true", help="take device times as local times")
+    parser.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: until a signal)")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
+    parser.add_argument("--quiet", action="store_true", help="no alerts on stderr")
+
+
+def _build_stages(args: argparse.Namespace, model: Any):
+    """Predictor and the vision describe function (None when the model has no visual cue or --no-vision)."""
+    from edge.online_predictor import OnlinePredictor
+
+    predictor = OnlinePredictor(model)
+    describe = None
+    if model.visual_cues and not args.no_vision:
+        import torch
+
+        from edge import backbones
+
+        torch.set_num_threads(1)  # the CNN runs in one worker thread: its CPU time is then measurable apart
+        backbone = backbones.load_backbone(model.backbone, num_threads=1)
+
+        def describe(frame: np.ndarray, gaze_xy: np.ndarray) -> np.ndarray:
+            return backbones.describe(frame, gaze_xy, backbone)
+
+        describe(np.zeros((64, 64, 3), np.uint8), np.array([0.5, 0.5]))  # warm-up: first call is slow
+    return predictor, describe
+
+
+def _front_end(model: Any, fs: float, n_channels: int):
+    from edge.frontend import FrontEnd, FrontEndConfig
+
+    settings = model.feature_settings or {}
+    want_c = settings.get("n_channels")
+    if want_c is not None and int(want_c) != n_channels:
+        raise ValueError(f"model expects {want_c} EMG channels, armband sends {n_channels}")
+    return FrontEnd(fs, n_channels, FrontEndConfig())
+
+
+class _Mapper:
+    """Device → local time through a ClockClient (identity with --no-clock-sync)."""
+
+    def __init__(self, client: ClockClient | None) -> None:
+        self.client = client
+
+    @property
+    def ready(self) -> bool:
+        return self.client is None or self.client.sync.ready
+
+    def __call__(self, t: float) -> float:
+        return float(t) if self.client is None else float(self.client.to_local(t))
+
+    def to_device(self, t: float) -> float:
+        if self.client is None:
+            return float(t)
+        with self.client.lock:
+            return float(self.client.sync.to_device(t))
+
+    def offset_ms(self) -> float | None:
+        if self.client is None or not self.client.sync.ready:
+            return None
+        with self.client.lock:
+            return float(self.client.sync.offset) * 1e3
+
+
+class FusionPeer:
+    """The shell: Zenoh callbacks enqueue decoded messages; one loop thread owns the pipeline."""
+
+    def __init__(self, args: argparse.Namespace, session: zenoh.Session, model: Any) -> None:
+        self.args, self.session, self.model = args, session, model
+        self.keys = keys_from_args(args)
+        self.stats = StreamStats()
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.model_id = str(model.info.get("model_id", "")) if isinstance(model.info, dict) else ""
+        self.predictor, self.describe = _build_stages(args, model)
+        self.worker = None
+        if self.describe is not None:
+            from peers.vision_worker import ThreadVisionWorker
+
+            self.worker = ThreadVisionWorker(self.describe, clock=now)
+        self.clients: dict[str, ClockClient | None] = {"armband": None, "glasses": None}
+        if not args.no_clock_sync:
+            for dev in self.clients:
+                self.clients[dev] = ClockClient(session, self.keys.clock(dev), stats=self.stats,
+                                                stream=f"clock.{dev}").start()
+        self.maps = {"armband": _Mapper(self.clients["armband"]), "glasses": _Mapper(self.clients["glasses"])}
+        self.pipeline: FusionPipeline | None = None
+        self.started = now()
+        self.held: list[tuple[str, Any, float]] = []  # messages waiting for their device's first clock burst
+        self.t2c: list[float] = []  # EMG received → command published, seconds
+        self.commands = self.fixations = 0
+        self.last_alert = ""
+        self.last_health = 0.0
+        self.vision_cpu_s = 0.0
+        self._closing = threading.Event()
+        self.pub_grasp = session.declare_publisher(self.keys.grasp, priority=zenoh.Priority.REAL_TIME,
+                                                   congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+        self.pub_fix = session.declare_publisher(self.keys.fixation)
+        self.pub_health = session.declare_publisher(self.keys.health("fusion"))
+        self.subs = [self._subscribe(self.keys.emg, wire.decode_emg, EMG),
+                     self._subscribe(self.keys.gaze, wire.decode_gaze, GAZE)]
+        if args.frames == "stream" and self.worker is not None:
+            self.subs.append(self._subscribe(self.keys.frame, wire.decode_frame, FRAMES))
+
+    def _subscribe(self, key: str, decoder, stream: str):
+        def callback(sample: zenoh.Sample) -> None:
+            t_rx = now()
+            try:
+                payload = sample.payload.to_bytes()
+                msg = decoder(payload)
+            except Exception as exc:  # WireError or a broken payload: counted, never raised in Zenoh's thread
+                self.stats.rejected(stream, f"{type(exc).__name__}: {exc}")
+                return
+            self.stats.received(stream, len(payload), getattr(msg, "n_samples", 1), getattr(msg, "seq", None))
+            self.inbox.put((stream, msg, t_rx))
+
+        return self.session.declare_subscriber(key, callback)
+
+    # ------------------------------------------------------------------ frames by query (worker thread)
+    def fetch_frame(self, t_local: float) -> bytes | None:
+        t_dev = self.maps["glasses"].to_device(t_local)
+        replies = self.session.get(self.keys.frame_query,
+                                   payload=wire.encode_frame_query(wire.FrameQuery(t_dev, "before")), timeout=1.0)
+        for reply in replies:
+            if reply.ok is not None:
+                return wire.decode_frame(reply.ok.payload.to_bytes()).jpeg
+        return None
+
+    # ------------------------------------------------------------------ the loop
+    def _make_pipeline(self, fs: float, n_channels: int) -> FusionPipeline:
+        params = PipelineParams(max_wait_s=self.args.max_wait_ms / 1e3, stale_after_s=self.args.stale_ms / 1e3,
+                                vote=MajorityVoteParams(self.args.vote_k))
+        clocks = {EMG: self.maps["armband"], GAZE: self.maps["glasses"], FRAMES: self.maps["glasses"]}
+        return FusionPipeline(_front_end(self.model, fs, n_channels), self.predictor, self.worker, fs, n_channels,
+                              params, clocks=clocks,
+                              frame_fetch=self.fetch_frame if self.args.frames == "query" else None,
+                              start=self.started)
+
+    def _dispatch(self, stream: str, msg: Any, t_rx: float) -> PipelineEvents | None:
+        device = "armband" if stream == EMG else "glasses"
+        if not self.maps[device].ready:
+            self.held.append((stream, msg, t_rx))
+            if len(self.held) > 5000:  # a device that never answers probes: drop the oldest, counted
+                old = self.held.pop(0)
+                self.stats.rejected(old[0], "clock_unsynced")
+            return None
+        if stream == EMG:
+            if self.pipeline is None:
+                self.pipeline = self._make_pipeline(msg.fs, msg.samples.shape[1])
+            elif abs(msg.fs - self.pipeline.emg_fs) > 1e-6 * msg.fs:
+                self.stats.rejected(EMG, "fs_changed")
+                return None
+            return self.pipeline.push_emg(msg.t0, msg.samples, t_rx)
+        if self.pipeline is None:
+            return None  # before the first EMG chunk nothing can be aligned
+        if stream == GAZE:
+            return self.pipeline.push_gaze(msg.t, msg.xy, msg.valid, t_rx)
+        return self.pipeline.push_frame(msg.t, msg.jpeg, t_rx)
+
+    def _flush_held(self) -> None:
+        ready = {dev for dev, m in self.maps.items() if m.ready}
+        if not ready:
+            return
+        held, self.held = self.held, []
+        for h in held:
+            if ("armband" if h[0] == EMG else "glasses") in ready:
+                self._publish(self._dispatch(*h))
+            else:
+                self.held.append(h)
+
+    def run(self, shutdown: Shutdown) -> None:
+        deadline = self.started + self.args.duration if self.args.duration > 0 else float("inf")
+        while not shutdown.requested and now() < deadline:
+            try:
+                item = self.inbox.get(timeout=0.002)
+            except queue.Empty:
+                item = None
+            if self.held:
+                self._flush_held()
+            if item is not None:
+                self._publish(self._dispatch(*item))
+                continue  # drain the inbox first; poll when idle
+            if self.pipeline is not None:
+                self._publish(self.pipeline.poll(now()))
+            if now() - self.last_health >= 1.0:
+                self.publish_health()
+
+    def _publish(self, ev: PipelineEvents | None) -> None:
+        if ev is None:
+            return
+        for c in ev.commands:
+            scores = np.zeros(0, np.float32)
+            src = {}
+            if not c.safe:
+                src = {"local": float(c.t), "emg": self.maps["armband"].to_device(c.t)}
+            msg = wire.GraspCommand(c.seq, float(c.emitted), int(c.grasp), GRASPS[c.grasp] if c.grasp < len(GRASPS)
+                                    else str(c.grasp), scores, tuple(c.cues), self.model_id, src)
+            self.pub_grasp.put(wire.encode_grasp(msg))
+            if not c.safe:
+                self.t2c.append(now() - c.arrival)
+            self.commands += 1
+        for f in ev.fixations:
+            self.pub_fix.put(wire.encode_fixation(wire.FixationEvent(f.id, f.t, max(f.duration, 0.0), f.x, f.y,
+                                                                     max(np.nan_to_num(f.dispersion), 0.0))))
+            self.fixations += 1
+        for a in ev.alerts:
+            self.last_alert = f"{a.stream} {a.kind}"
+            if not self.args.quiet:
+                print(f"fusion: {a.message}", file=sys.stderr, flush=True)
+        if ev.alerts:
+            self.publish_health()
+
+    def health_message(self) -> wire.Health:
+        t = now()
+        counters, rates = self.stats.health_fields()
+        status, mode, cues = "ok", "waiting", []
+        if self.pipeline is not None:
+            h = self.pipeline.health(t)
+            mode, cues = h["mode"], h["cues"]
+            status = "ok" if mode == "fusion" else "degraded"
+            for name, s in h["streams"].items():
+                counters[f"accepted.{name}"] = int(s["accepted"])
+                for reason, n in s["rejected"].items():
+                    counters[f"rejected.{name}.{reason}"] = int(n)
+                rates[f"{name}.sample_hz"] = float(s["rate_hz"])
+                if np.isfinite(s["lateness_ms"]):
+                    rates[f"{name}.lateness_ms"] = float(s["lateness_ms"])
+            for name, n in h["queues"].items():
+                counters[f"queue.{name}"] = int(n)
+            counters.update({k: int(v) for k, v in h["counters"].items()})
+            if h["vision_latency_ms"]["last"] is not None:
+                rates["vision.latency_ms"] = float(h["vision_latency_ms"]["last"])
+        counters["queue.inbox"] = self.inbox.qsize()
+        counters["held_unsynced"] = len(self.held)
+        for dev, m in self.maps.items():
+            off = m.offset_ms()
+            if off is not None:
+                rates[f"clock.{dev}.offset_ms"] = off
+        if self.t2c:
+            lat = np.asarray(self.t2c[-2000:]) * 1e3
+            rates["tick_to_command_ms.p50"] = float(np.percentile(lat, 50))
+            rates["tick_to_command_ms.p99"] = float(np.percentile(lat, 99))
+        text = json.dumps({"mode": mode, "cues": cues, "last_alert": self.last_alert})
+        return wire.Health("fusion", t, t - self.started, status, counters, rates, text)
+
+    def publish_health(self) -> None:
+        self.last_health = now()
+        try:
+            self.pub_health.put(wire.encode_health(self.health_message()))
+        except Exception as exc:  # a closing session must not kill the loop
+            print(f"fusion: health publish failed: {exc!r}", file=sys.stderr)
+
+    def summary(self, wall_s: float, cpu_s: float) -> dict[str, Any]:
+        lat = np.asarray(self.t2c) * 1e3
+        vision_cpu = self.worker.cpu_s if self.worker is not None else 0.0
+        health = self.pipeline.health(now()) if self.pipeline is not None else {}
+        return {"device": "fusion", "wall_s": wall_s, "commands": self.commands, "fixations": self.fixations,
+                "rejected": (self.pipeline.rejected_total() if self.pipeline else 0)
+                + sum(s["rejected"] for s in self.stats.snapshot()["streams"].values()),
+                "tick_to_command_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
+                "tick_to_command_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+                "cpu_pct": 100.0 * (cpu_s - vision_cpu) / wall_s if wall_s > 0 else None,
+                "vision_cpu_pct": 100.0 * vision_cpu / wall_s if wall_s > 0 else None,
+                "counters": health.get("counters", {}), "mode": health.get("mode"),
+                "clock_offsets_ms": {d: m.offset_ms() for d, m in self.maps.items()}}
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        for c in self.clients.values():
+            if c is not None:
+                c.stop()
+        if self.worker is not None:
+            self.worker.close()
+
+
+def _cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def main(args: argparse.Namespace) -> int:
+    from edge.model_io import ModelError, load_model
+
+    try:
+        model = load_model(args.model)
+    except (ModelError, OSError) as exc:
+        print(f"gazegrasp fusion: {exc}", file=sys.stderr)
+        return 2
+    with Shutdown() as shutdown, open_session(args) as session:
+        token = declare_presence(session, keys_from_args(args), "fusion")
+        peer = FusionPeer(args, session, model)
+        w0, c0 = now(), _cpu_s()
+        try:
+            peer.run(shutdown)
+        finally:
+            wall, cpu = now() - w0, _cpu_s() - c0
+            peer.publish_health()
+            peer.close()
+            token.undeclare()
+    summary = peer.summary(wall, cpu)
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    elif not args.quiet:
+        print(f"fusion: {json.dumps(summary)}", file=sys.stderr)
+    return 0
