@@ -1,0 +1,26 @@
+"""Shared fixtures: a small synthetic recording (4 tasks x 4 repetitions, ~2.3 min) in memory and on disk.
+
+Tasks: medium wrap / bottle (seated), tripod / bottle (seated), prismatic pinch / clothespin (standing),
+power sphere / ball functional "move the ball" (standing): both positions, a functional task, and the
+EMG-confusable tripod / prismatic pinch pair.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+SMALL_TASKS = (0, 9, 48, 67)  # indices into edge.taxonomy.protocol_tasks()
+
+
+@pytest.fixture(scope="session")
+def small_recording():
+    from sim_sources import generate_subject
+
+    return generate_subject("S001", seed=1, emg_fs=2000.0, tasks=SMALL_TASKS, repetitions=4)
+
+
+@pytest.fixture(scope="session")
+def small_recording_dir(small_recording, tmp_path_factory):
+    from sim_sources import save_recording
+
+    return save_recording(small_recording, tmp_path_factory.mktemp("recording") / "S001")
