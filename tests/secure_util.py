@@ -1,0 +1,92 @@
+"""Helpers for the secure-profile tests: a generated deployment on a free loopback port, its router as a
+subprocess (``gazegrasp router -c DIR/router/zenoh.json5``), device sessions opened from the generated
+configs, and a thread-safe sample collector."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+from edge.access_control import parse_devices
+from peers.security import Deployment, write_deployment
+from tests.zenoh_util import PEER_ENV, free_port, stop_peer, wait_port
+
+ALL_DEVICES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", "monitor")
+
+
+def make_deployment(out: Path, user: str = "alice", devices=ALL_DEVICES, mode: str = "peer",
+                    port: int | None = None, **kw) -> Deployment:
+    return write_deployment(out, user, parse_devices(list(devices)), router=f"127.0.0.1:{port or free_port()}",
+                            peer_mode=mode, **kw)
+
+
+def router_port(dep: Deployment) -> int:
+    return int(dep.router.rpartition(":")[2])
+
+
+class SecureRouter:
+    """``gazegrasp router -c <dep>/router/zenoh.json5`` as a subprocess; restartable."""
+
+    def __init__(self, dep: Deployment, device: str = "router"):
+        self.dep, self.device = dep, device
+        self.proc: subprocess.Popen | None = None
+
+    def start(self) -> SecureRouter:
+        cmd = [sys.executable, "-m", "peers.cli", "router", "-c", str(self.dep.config_path(self.device)), "--json"]
+        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=PEER_ENV)
+        line = self.proc.stdout.readline()
+        if not line:
+            raise RuntimeError(f"secure router failed: {self.proc.stderr.read()}")
+        self.info = json.loads(line)
+        wait_port(router_port(self.dep))
+        return self
+
+    def kill(self) -> None:
+        if self.proc and self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait()
+
+    def stop(self) -> None:
+        if self.proc:
+            stop_peer(self.proc)
+
+    def __enter__(self) -> SecureRouter:
+        return self.start()
+
+    def __exit__(self, *_exc) -> None:
+        self.stop()
+
+
+def open_device(dep: Deployment, device: str, **overrides) -> zenoh.Session:
+    """A session with ``device``'s generated config; ``overrides`` are ``path=json-value`` replacements."""
+    config = zenoh.Config.from_file(str(dep.config_path(device)))
+    for key, value in overrides.items():
+        config.insert_json5(key.replace("__", "/"), json.dumps(value))
+    return zenoh.open(config)
+
+
+class Collector:
+    """Callback target collecting ``(key, payload)`` of samples, thread-safe."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, bytes]] = []
+        self._lock = threading.Lock()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            self.items.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def payloads(self) -> list[bytes]:
+        with self._lock:
+            return [p for _, p in self.items]
+
+
+def settle(seconds: float = 0.6) -> None:
+    """Declarations propagate asynchronously: give them time on loopback."""
+    time.sleep(seconds)
