@@ -1,0 +1,155 @@
+"""Shared shell of the device peers (armband, glasses): source flags, driver loading, the publish loop.
+
+Source flags: ``--replay PATH [--subject ID]`` (a recording directory, a directory of subjects, or an
+MDS1 ``.mat``; loaded with ``sim_sources.load_recording``) or ``--driver MODULE:FACTORY`` (a real device
+driver, ``FACTORY(args)`` returns an ``EmgDriver`` / ``GlassesDriver`` of :mod:`sim_sources.replay`).
+Replay flags: ``--speed K``, ``--clock-offset S``, ``--drift-ppm P``, ``--jitter S``, ``--drop P``,
+``--seed``, ``--start S``, ``--duration S``. Start flags: ``--wait-subscribers S`` (wait up to S seconds for
+a subscriber of the main stream before the replay starts; the replay clock starts then), ``--linger S``
+(keep serving clock and frame queries S seconds after the source ends). ``--json`` prints a summary
+(messages sent, release lateness percentiles) on exit.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from peers.session import (
+    HealthReporter,
+    Shutdown,
+    StreamStats,
+    add_key_arguments,
+    add_zenoh_arguments,
+    declare_presence,
+    keys_from_args,
+    open_session,
+    serve_clock,
+)
+from sim_sources.replay import ReplayParams
+
+
+def add_source_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    add_key_arguments(parser)
+    g = parser.add_argument_group("source")
+    src = g.add_mutually_exclusive_group(required=True)
+    src.add_argument("--replay", metavar="PATH", help="replay a recording (directory or MDS1 .mat)")
+    src.add_argument("--driver", metavar="MODULE:FACTORY", help="device driver factory, called with the args")
+    g.add_argument("--subject", help="subject to replay when PATH holds several")
+    g.add_argument("--speed", type=float, default=1.0, help="replay speed (recording s per second, default 1)")
+    g.add_argument("--clock-offset", type=float, default=0.0, help="injected device clock offset, s")
+    g.add_argument("--drift-ppm", type=float, default=0.0, help="injected device clock drift, ppm")
+    g.add_argument("--jitter", type=float, default=0.0, help="max random extra release delay, s")
+    g.add_argument("--drop", type=float, default=0.0, help="probability of dropping each message")
+    g.add_argument("--seed", type=int, default=0, help="seed of jitter and drops")
+    g.add_argument("--start", type=float, default=None, help="replay from this recording time, s")
+    g.add_argument("--duration", type=float, default=None, help="replay this many recording seconds")
+    g.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
+                   help="wait up to S s for a subscriber before starting")
+    g.add_argument("--linger", type=float, default=0.0, metavar="S", help="keep serving S s after the source ends")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
+
+
+def replay_params(args: argparse.Namespace, **extra: Any) -> ReplayParams:
+    return ReplayParams(speed=args.speed, clock_offset_s=args.clock_offset, drift_ppm=args.drift_ppm,
+                        jitter_s=args.jitter, drop_prob=args.drop, seed=args.seed, start_s=args.start,
+                        duration_s=args.duration, **extra)
+
+
+def load_replay_recording(args: argparse.Namespace):
+    from sim_sources import load_recording
+
+    return load_recording(args.replay, subject=args.subject)
+
+
+def load_driver(spec: str, args: argparse.Namespace):
+    module_name, sep, factory = spec.partition(":")
+    if not sep:
+        raise SystemExit(f"--driver expects MODULE:FACTORY, got {spec!r}")
+    return getattr(importlib.import_module(module_name), factory)(args)
+
+
+def _matching(publisher: zenoh.Publisher) -> bool:
+    status = publisher.matching_status
+    return bool(status if isinstance(status, bool) else status.matching)
+
+
+def wait_for_subscribers(publisher: zenoh.Publisher, timeout_s: float, shutdown: Shutdown) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and not shutdown.requested:
+        if _matching(publisher):
+            return True
+        shutdown.wait(0.01)
+    return _matching(publisher)
+
+
+class Lateness:
+    """Release lateness (publish time minus scheduled release time), seconds."""
+
+    def __init__(self) -> None:
+        self.values: list[float] = []
+
+    def add(self, driver: Any) -> None:
+        sched = getattr(driver, "last_release_wall", None)
+        if sched is not None:
+            self.values.append(time.monotonic() - sched)
+
+    def summary(self) -> dict[str, float | None]:
+        if not self.values:
+            return {"late_p50_ms": None, "late_p99_ms": None, "late_max_ms": None}
+        v = np.asarray(self.values) * 1e3
+        return {"late_p50_ms": float(np.percentile(v, 50)), "late_p99_ms": float(np.percentile(v, 99)),
+                "late_max_ms": float(v.max())}
+
+
+def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle) -> int:
+    """Open the session, declare presence/clock/health, call ``setup(session, keys, stats, shutdown)``
+    (returns the main publisher and a closer), then loop ``handle(item)`` over ``driver.read`` until the
+    source ends or a signal arrives."""
+    stats = StreamStats()
+    keys = keys_from_args(args)
+    lateness = Lateness()
+    started = time.monotonic()
+    with Shutdown() as shutdown, open_session(args) as session:
+        token = declare_presence(session, keys, device)
+        health = HealthReporter(session, keys, device, stats).start()
+        main_pub, close = setup(session, keys, stats, shutdown)
+        clock_q = None
+        try:
+            if args.wait_subscribers > 0:
+                wait_for_subscribers(main_pub, args.wait_subscribers, shutdown)
+            if hasattr(driver, "start"):
+                driver.start()  # the replay's device clock starts here, so serve it only from now on
+            clock_q = serve_clock(session, keys.clock(device), driver.clock, stats)
+            while not shutdown.requested and not driver.done:
+                item = driver.read(0.05)
+                if item is not None:
+                    handle(item)
+                    lateness.add(driver)
+            if args.linger > 0 and not shutdown.requested:
+                shutdown.wait(args.linger)
+        finally:
+            health.publish()
+            health.stop()
+            close()
+            if clock_q is not None:
+                clock_q.undeclare()
+            token.undeclare()
+            driver.close()
+    counters, _ = stats.health_fields()
+    summary = {"device": device, "stopped_by_signal": shutdown.signal is not None,
+               "elapsed_s": time.monotonic() - started, "replay_start_monotonic": getattr(driver, "w_start", None),
+               "replay_start_recording": getattr(driver, "r_start", None), **counters, **lateness.summary()}
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    else:
+        print(f"{device}: {json.dumps(summary)}", file=sys.stderr)
+    return 0

@@ -1,0 +1,213 @@
+"""``gazegrasp glasses``: the gaze glasses peer (gaze, scene frames, frame queries).
+
+- ``P/U/glasses/gaze``: :class:`edge.wire.GazeSamples` (express, DATA_HIGH).
+- ``P/U/glasses/frame``: :class:`edge.wire.SceneFrame` JPEG, only with ``--frames stream`` (BLOCK congestion
+  control so large fragmented frames are never dropped; DATA priority, below gaze). Frames are encoded and
+  published on a worker thread so gaze is never delayed by JPEG encoding; if the worker falls more than
+  ``--frame-backlog`` frames behind, frames are skipped and counted (``skipped.frame``).
+- ``P/U/glasses/frame_query``: queryable (``--frames stream|query``) answering :class:`edge.wire.FrameQuery`
+  (device time ``t``, mode ``nearest`` or ``before``) with the matching frame from a bounded ring buffer of
+  the last ``--ring`` captured frames (default 64, ~2.6 s at 25 Hz). A frame is JPEG-encoded only when first
+  streamed or queried. No frame in the buffer (or none at/before ``t``) -> an error reply with the reason.
+- ``--frames off``: neither. Clock probes, presence and health as every device peer.
+
+Example: ``gazegrasp glasses -e tcp/192.168.1.10:7447 --replay data/synth --subject S001 --frames query``
+"""
+
+from __future__ import annotations
+
+import argparse
+import bisect
+import queue
+import sys
+import threading
+from collections import deque
+
+import zenoh
+
+from edge import wire
+from peers.devices import add_source_arguments, load_driver, load_replay_recording, replay_params, run_device
+from sim_sources.replay import Frame, ReplayGlasses
+
+
+def _size(text: str) -> tuple[int, int]:
+    w, sep, h = text.lower().partition("x")
+    if not sep:
+        raise argparse.ArgumentTypeError(f"size must be WIDTHxHEIGHT, got {text!r}")
+    return int(w), int(h)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_source_arguments(parser)
+    parser.add_argument("--frames", choices=["stream", "query", "off"], default="query",
+                        help="stream every frame, serve frames on query only (default), or no frames")
+    parser.add_argument("--ring", type=int, default=64, help="frames kept for queries (default 64)")
+    parser.add_argument("--frame-size", type=_size, default=None, metavar="WxH", help="frame size on the wire")
+    parser.add_argument("--jpeg-quality", type=int, default=85)
+    parser.add_argument("--frame-backlog", type=int, default=8, help="max frames queued for streaming")
+
+
+class FrameRing:
+    """Bounded, thread-safe buffer of recent frames, looked up by device time."""
+
+    def __init__(self, capacity: int) -> None:
+        self._frames: deque[Frame] = deque(maxlen=max(1, capacity))
+        self._lock = threading.Lock()
+
+    def add(self, frame: Frame) -> None:
+        with self._lock:
+            self._frames.append(frame)
+
+    def __len__(self) -> int:
+        return len(self._frames)
+
+    def find(self, t: float, mode: str = "nearest") -> Frame:
+        with self._lock:
+            frames = list(self._frames)
+        if not frames:
+            raise LookupError("no frame in the buffer yet")
+        times = [f.t for f in frames]
+        i = bisect.bisect_right(times, t)  # frames[:i] are at or before t
+        if mode == "before":
+            if i == 0:
+                raise LookupError(f"no buffered frame at or before t={t:.6f} (oldest {times[0]:.6f})")
+            return frames[i - 1]
+        candidates = [j for j in (i - 1, i) if 0 <= j < len(frames)]
+        return frames[min(candidates, key=lambda j: abs(times[j] - t))]
+
+
+class FrameServer:
+    """Answers frame queries from the ring on a worker thread (encoding never runs in a Zenoh thread)."""
+
+    def __init__(self, session: zenoh.Session, key: str, ring: FrameRing, stats) -> None:
+        self.key, self.ring, self.stats = key, ring, stats
+        self._queue: queue.Queue = queue.Queue(maxsize=64)
+        self._stop = threading.Event()
+        self._queryable = session.declare_queryable(key, self._on_query)
+        self._thread = threading.Thread(target=self._run, name="frame-queries", daemon=True)
+        self._thread.start()
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        try:
+            self._queue.put_nowait(query)
+        except queue.Full:
+            self.stats.rejected("frame_query", "query backlog full")
+            with query:
+                query.reply_err(b"busy: query backlog full")
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                query = self._queue.get(timeout=0.05)
+            except queue.Empty:
+                continue
+            with query:  # a Query is finalized (the querier's get completes) only when released
+                self._answer(query)
+            del query
+
+    def _answer(self, query: zenoh.Query) -> None:
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            request = wire.decode_frame_query(payload)
+        except wire.WireError as exc:
+            self.stats.rejected("frame_query", str(exc))
+            query.reply_err(str(exc).encode())
+            return
+        try:
+            frame = self.ring.find(request.t, request.mode)
+            reply = wire.encode_frame(frame.message())
+        except Exception as exc:
+            self.stats.count("unanswered.frame_query")
+            query.reply_err(str(exc).encode())
+            return
+        query.reply(self.key, reply)
+        self.stats.sent("frame_query", len(reply))
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        self._queryable.undeclare()
+        while not self._queue.empty():  # answer what is left so queriers do not wait for their timeout
+            with self._queue.get_nowait() as query:
+                query.reply_err(b"glasses shutting down")
+
+
+class FrameStreamer:
+    """Encodes and publishes frames on a worker thread; skips (and counts) frames beyond the backlog."""
+
+    def __init__(self, publisher: zenoh.Publisher, stats, backlog: int) -> None:
+        self.publisher, self.stats = publisher, stats
+        self._queue: queue.Queue = queue.Queue(maxsize=max(1, backlog))
+        self._thread = threading.Thread(target=self._run, name="frame-stream", daemon=True)
+        self._thread.start()
+
+    def submit(self, frame: Frame) -> None:
+        try:
+            self._queue.put_nowait(frame)
+        except queue.Full:
+            self.stats.count("skipped.frame")
+
+    def _run(self) -> None:
+        while True:
+            frame = self._queue.get()
+            if frame is None:
+                return
+            try:
+                payload = wire.encode_frame(frame.message())
+                self.publisher.put(payload)
+                self.stats.sent("frame", len(payload))
+            except Exception as exc:
+                self.stats.count("failed.frame")
+                print(f"frame publish failed: {exc!r}", file=sys.stderr)
+
+    def close(self) -> None:
+        self._queue.put(None)
+        self._thread.join(timeout=10.0)
+
+
+def make_driver(args: argparse.Namespace):
+    if args.driver:
+        return load_driver(args.driver, args)
+    return ReplayGlasses(load_replay_recording(args),
+                         replay_params(args, frames=args.frames != "off", frame_size=args.frame_size,
+                                       jpeg_quality=args.jpeg_quality))
+
+
+def main(args: argparse.Namespace) -> int:
+    driver = make_driver(args)
+    ring = FrameRing(args.ring)
+    state: dict = {}
+
+    def setup(session, keys, stats, shutdown):
+        state["stats"] = stats
+        state["gaze"] = gaze = session.declare_publisher(keys.gaze, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                         priority=zenoh.Priority.DATA_HIGH, express=True)
+        closers = [gaze.undeclare]
+        state["streamer"] = state["server"] = None
+        if args.frames == "stream":
+            frame_pub = session.declare_publisher(keys.frame, congestion_control=zenoh.CongestionControl.BLOCK,
+                                                  priority=zenoh.Priority.DATA)
+            state["streamer"] = FrameStreamer(frame_pub, stats, args.frame_backlog)
+            closers = [state["streamer"].close, frame_pub.undeclare] + closers
+        if args.frames != "off":
+            state["server"] = FrameServer(session, keys.frame_query, ring, stats)
+            closers = [state["server"].close] + closers
+
+        def close():
+            for closer in closers:
+                closer()
+        return gaze, close
+
+    def handle(item) -> None:
+        stats = state["stats"]
+        if isinstance(item, wire.GazeSamples):
+            payload = wire.encode_gaze(item)
+            state["gaze"].put(payload)
+            stats.sent("gaze", len(payload), len(item.t))
+        elif isinstance(item, Frame):
+            ring.add(item)
+            stats.count("captured.frame")
+            if state["streamer"] is not None:
+                state["streamer"].submit(item)
+
+    return run_device(args, "glasses", driver, setup, handle)

@@ -1,0 +1,30 @@
+"""``gazegrasp router``: a Zenoh router run from the Python package (no zenohd binary needed).
+
+Default listen endpoint is ``tcp/[::]:7447`` (Zenoh's router default) unless ``-l`` is given. Peers and
+clients on other devices connect with ``-e tcp/<router-ip>:7447``. With ``--json`` one line
+``{"zid": ..., "listen": [...]}`` is printed on stdout once the router is up (tests wait for it).
+Stops cleanly on SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from peers.session import Shutdown, add_zenoh_arguments, open_session
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser, default_mode="router")
+    parser.add_argument("--json", action="store_true", help="print one JSON line when ready")
+
+
+def main(args: argparse.Namespace) -> int:
+    with Shutdown() as shutdown, open_session(args) as session:
+        info = {"zid": str(session.zid()), "listen": list(args.listen) or ["tcp/[::]:7447"]}
+        if args.json:
+            print(json.dumps(info), flush=True)
+        print(f"gazegrasp router {info['zid']} listening on {', '.join(info['listen'])}", file=sys.stderr, flush=True)
+        shutdown.wait()
+    return 0

@@ -1,0 +1,398 @@
+"""Zenoh session plumbing shared by every peer (the imperative shell around :mod:`edge.wire`/:mod:`edge.keys`).
+
+Flags (zenoh-python example conventions) — ``add_zenoh_arguments(parser)``:
+``-m/--mode peer|client|router``, ``-e/--connect ENDPOINT`` (repeatable), ``-l/--listen ENDPOINT``
+(repeatable), ``-c/--config FILE`` (JSON5 Zenoh config), ``--no-multicast-scouting``, ``--cfg KEY:VALUE``
+(repeatable; VALUE is JSON5, e.g. ``--cfg 'transport/unicast/max_links:2'``). Precedence: config file, then
+mode/connect/listen/scouting flags, then ``--cfg``. ``add_key_arguments(parser)``: ``--prefix``, ``--user``.
+
+Reusable pieces (all thread-safe where they are touched from Zenoh callback threads):
+
+- ``zenoh_config(args) -> zenoh.Config``, ``open_session(args) -> zenoh.Session`` (use ``with``: closing the
+  session undeclares every subscriber, so the interpreter never hangs at exit).
+- ``Shutdown()``: context manager turning SIGINT/SIGTERM into an event (``wait(timeout)``, ``requested``).
+- ``StreamStats``: per-stream counters (received, rejected with the last reason, sequence gaps, bytes) and
+  rates over a sliding window; ``snapshot()`` is a plain dict.
+- ``subscribe_decoded(session, key, decoder, on_message, stats, stream)``: a callback subscriber that
+  decodes with an :mod:`edge.wire` decoder, counts ``WireError`` as a rejection (never raises in the
+  Zenoh thread), counts exceptions of ``on_message`` as ``handler_errors``, and calls
+  ``on_message(msg, sample)`` for valid messages.
+- ``declare_presence(session, keys, device)``: the peer's liveliness token (``P/U/<device>/alive``).
+- ``HealthReporter(session, keys, device, stats)``: publishes :class:`edge.wire.Health` at 1 Hz.
+- ``serve_clock(session, key, clock)``: answers clock probes with the device clock (``clock() -> s``).
+- ``ClockClient(session, key, sync=None)``: a thread probing a device in LSL bursts (8 probes 64 ms apart
+  every 2 s by default) and feeding an :class:`edge.clock_sync.ClockSync` (``client.sync``; read its
+  mapping under ``client.lock`` or via ``client.to_local(device_t)``).
+
+Local clock everywhere: ``time.monotonic()`` (system-wide CLOCK_MONOTONIC on Linux, so processes on one
+host share it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from typing import Any
+
+import zenoh
+
+from edge import wire
+from edge.clock_sync import ClockSync, ProbeResult
+from edge.keys import Keys
+
+now = time.monotonic
+
+
+# --------------------------------------------------------------------------------------------- flags
+def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "peer") -> None:
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("-m", "--mode", choices=["peer", "client", "router"], default=None,
+                   help=f"zenoh session mode (default: {default_mode})")
+    g.add_argument("-e", "--connect", metavar="ENDPOINT", action="append", default=[],
+                   help="endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
+    g.add_argument("-l", "--listen", metavar="ENDPOINT", action="append", default=[],
+                   help="endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable)")
+    g.add_argument("-c", "--config", metavar="FILE", help="zenoh JSON5 configuration file")
+    g.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting")
+    g.add_argument("--cfg", metavar="KEY:VALUE", action="append", default=[],
+                   help="any zenoh config key, VALUE in JSON5, e.g. 'transport/unicast/max_links:2' (repeatable)")
+    parser.set_defaults(_default_mode=default_mode)
+
+
+def add_key_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("keys")
+    g.add_argument("--prefix", default="gazegrasp", help="key prefix (default: gazegrasp)")
+    g.add_argument("--user", default="default", help="user (rig) name in the keys (default: default)")
+
+
+def keys_from_args(args: argparse.Namespace) -> Keys:
+    return Keys(prefix=getattr(args, "prefix", "gazegrasp"), user=getattr(args, "user", "default"))
+
+
+def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
+    """Build a zenoh.Config from the flags (see the module docstring for precedence)."""
+    config = zenoh.Config.from_file(args.config) if getattr(args, "config", None) else zenoh.Config()
+    mode = getattr(args, "mode", None) or (None if getattr(args, "config", None) else
+                                           getattr(args, "_default_mode", "peer"))
+    if mode:
+        config.insert_json5("mode", json.dumps(mode))
+    if getattr(args, "connect", None):
+        config.insert_json5("connect/endpoints", json.dumps(list(args.connect)))
+    if getattr(args, "listen", None):
+        config.insert_json5("listen/endpoints", json.dumps(list(args.listen)))
+    if getattr(args, "no_multicast_scouting", False):
+        config.insert_json5("scouting/multicast/enabled", "false")
+    for item in getattr(args, "cfg", None) or []:
+        key, sep, value = item.partition(":")
+        if not sep or not key:
+            raise SystemExit(f"--cfg expects KEY:VALUE, got {item!r}")
+        try:
+            config.insert_json5(key, value)
+        except Exception as exc:
+            raise SystemExit(f"--cfg {item!r}: {exc}") from None
+    return config
+
+
+def open_session(args: argparse.Namespace) -> zenoh.Session:
+    """Open a Zenoh session from the flags. Use as ``with open_session(args) as session:``."""
+    return zenoh.open(zenoh_config(args))
+
+
+# --------------------------------------------------------------------------------------------- shutdown
+class Shutdown:
+    """SIGINT/SIGTERM -> ``event``; restores the previous handlers on exit. Main thread only."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self._previous: dict[int, Any] = {}
+        self.signal: int | None = None
+
+    def _handle(self, signum, _frame) -> None:
+        self.signal = signum
+        self.event.set()
+
+    def __enter__(self) -> Shutdown:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+    @property
+    def requested(self) -> bool:
+        return self.event.is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self.event.wait(timeout)
+
+
+# --------------------------------------------------------------------------------------------- stats
+class StreamStats:
+    """Per-stream counters and rates (messages/s and samples/s over the last ``window_s``)."""
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self.window_s = window_s
+        self._lock = threading.Lock()
+        self._s: dict[str, dict[str, Any]] = {}
+        self._times: dict[str, deque] = {}
+        self.counters: dict[str, int] = {}  # free counters (e.g. "sent.emg", "dropped.emg")
+
+    def _stream(self, stream: str) -> dict[str, Any]:
+        s = self._s.get(stream)
+        if s is None:
+            s = self._s[stream] = {"sent": 0, "received": 0, "rejected": 0, "handler_errors": 0, "gaps": 0,
+                                   "missing": 0, "bytes": 0, "samples": 0, "last_seq": None, "last_error": "",
+                                   "last_t": None}
+            self._times[stream] = deque()
+        return s
+
+    def sent(self, stream: str, nbytes: int = 0, samples: int = 1) -> None:
+        """A message this peer published (counted and included in the stream's rate)."""
+        self.received(stream, nbytes, samples, _field="sent")
+
+    def received(self, stream: str, nbytes: int = 0, samples: int = 1, seq: int | None = None,
+                 t: float | None = None, _field: str = "received") -> None:
+        with self._lock:
+            s = self._stream(stream)
+            s[_field] += 1
+            s["bytes"] += nbytes
+            s["samples"] += samples
+            if seq is not None:
+                last = s["last_seq"]
+                if last is not None and seq != last + 1:
+                    s["gaps"] += 1
+                    if seq > last + 1:
+                        s["missing"] += seq - last - 1
+                s["last_seq"] = seq
+            if t is not None:
+                s["last_t"] = t
+            times = self._times[stream]
+            tnow = now()
+            times.append((tnow, samples))
+            while times and times[0][0] < tnow - self.window_s:
+                times.popleft()
+
+    def rejected(self, stream: str, reason: str) -> None:
+        with self._lock:
+            s = self._stream(stream)
+            s["rejected"] += 1
+            s["last_error"] = reason[:200]
+
+    def handler_error(self, stream: str, reason: str) -> None:
+        with self._lock:
+            s = self._stream(stream)
+            s["handler_errors"] += 1
+            s["last_error"] = reason[:200]
+
+    def count(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self.counters[name] = self.counters.get(name, 0) + n
+
+    def rates(self) -> dict[str, dict[str, float]]:
+        with self._lock:
+            tnow = now()
+            out = {}
+            for stream, times in self._times.items():
+                while times and times[0][0] < tnow - self.window_s:
+                    times.popleft()
+                out[stream] = {"msg_hz": len(times) / self.window_s,
+                               "sample_hz": sum(n for _, n in times) / self.window_s}
+            return out
+
+    def snapshot(self) -> dict[str, Any]:
+        rates = self.rates()
+        with self._lock:
+            return {"streams": {k: {**v, **rates.get(k, {})} for k, v in self._s.items()},
+                    "counters": dict(self.counters)}
+
+    def health_fields(self) -> tuple[dict[str, int], dict[str, float]]:
+        snap = self.snapshot()
+        counters = dict(snap["counters"])
+        rates = {}
+        for stream, s in snap["streams"].items():
+            for name in ("sent", "received", "rejected", "handler_errors", "gaps", "missing"):
+                if s[name]:
+                    counters[f"{name}.{stream}"] = int(s[name])
+            rates[stream] = float(s["msg_hz"])
+        return counters, rates
+
+
+# --------------------------------------------------------------------------------------------- subscribing
+def subscribe_decoded(session: zenoh.Session, key: str, decoder: Callable[[bytes], Any],
+                      on_message: Callable[[Any, zenoh.Sample], None] | None, stats: StreamStats,
+                      stream: str) -> zenoh.Subscriber:
+    """Callback subscriber that decodes and counts; invalid payloads are counted, never raised."""
+
+    def callback(sample: zenoh.Sample) -> None:
+        try:
+            payload = sample.payload.to_bytes()
+            msg = decoder(payload)
+        except wire.WireError as exc:
+            stats.rejected(stream, str(exc))
+            return
+        except Exception as exc:  # a broken payload object: still a rejection, never a crash
+            stats.rejected(stream, f"{type(exc).__name__}: {exc}")
+            return
+        stats.received(stream, len(payload), _n_samples(msg), getattr(msg, "seq", None))
+        if on_message is not None:
+            try:
+                on_message(msg, sample)
+            except Exception as exc:
+                stats.handler_error(stream, f"{type(exc).__name__}: {exc}")
+                print(f"[{stream}] handler error: {exc!r}", file=sys.stderr)
+
+    return session.declare_subscriber(key, callback)
+
+
+def _n_samples(msg: Any) -> int:
+    if isinstance(msg, wire.EmgChunk):
+        return msg.n_samples
+    if isinstance(msg, wire.GazeSamples):
+        return len(msg.t)
+    return 1
+
+
+# --------------------------------------------------------------------------------------------- presence, health
+def declare_presence(session: zenoh.Session, keys: Keys, device: str) -> zenoh.LivelinessToken:
+    return session.liveliness().declare_token(keys.alive(device))
+
+
+class HealthReporter:
+    """Publishes the peer's Health (counters and rates from ``stats``) every ``interval_s`` on a thread."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys, device: str, stats: StreamStats,
+                 interval_s: float = 1.0, status: Callable[[], tuple[str, str]] | None = None) -> None:
+        self.session, self.device, self.stats, self.interval_s = session, device, stats, interval_s
+        self.status = status
+        self.key = keys.health(device)
+        self.started = now()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=f"health-{device}", daemon=True)
+
+    def start(self) -> HealthReporter:
+        self._thread.start()
+        return self
+
+    def message(self) -> wire.Health:
+        counters, rates = self.stats.health_fields()
+        status, text = self.status() if self.status else ("ok", "")
+        return wire.Health(self.device, now(), now() - self.started, status, counters, rates, text)
+
+    def publish(self) -> None:
+        try:
+            self.session.put(self.key, wire.encode_health(self.message()))
+        except Exception as exc:  # session closing: not fatal
+            print(f"health publish failed: {exc!r}", file=sys.stderr)
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.interval_s):
+            self.publish()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+
+
+# --------------------------------------------------------------------------------------------- clock
+def serve_clock(session: zenoh.Session, key: str, clock: Callable[[], float],
+                stats: StreamStats | None = None) -> zenoh.Queryable:
+    """Queryable answering ClockProbe with ClockReply(t1=receive, t2=reply) on the device ``clock``."""
+
+    def on_query(query: zenoh.Query) -> None:
+        t1 = clock()
+        try:
+            payload = query.payload.to_bytes() if query.payload is not None else b""
+            probe = wire.decode_clock_probe(payload)
+        except wire.WireError as exc:
+            if stats:
+                stats.rejected("clock", str(exc))
+            query.reply_err(str(exc).encode())
+            return
+        if stats:
+            stats.received("clock", len(payload))
+        query.reply(key, wire.encode_clock_reply(wire.ClockReply(probe.id, probe.t0, t1, clock())))
+
+    return session.declare_queryable(key, on_query)
+
+
+class ClockClient:
+    """Probes ``key`` (a device's clock queryable) in bursts and feeds a ClockSync, on a daemon thread."""
+
+    def __init__(self, session: zenoh.Session, key: str, sync: ClockSync | None = None, interval_s: float = 2.0,
+                 burst: int = 8, spacing_s: float = 0.064, timeout_s: float = 0.5,
+                 stats: StreamStats | None = None, stream: str = "clock") -> None:
+        self.session, self.key = session, key
+        self.sync = sync or ClockSync()
+        self.interval_s, self.burst, self.spacing_s, self.timeout_s = interval_s, burst, spacing_s, timeout_s
+        self.stats, self.stream = stats, stream
+        self.lock = threading.Lock()
+        self._stop = threading.Event()
+        self._next_id = 0
+        self._thread = threading.Thread(target=self._run, name=f"clock-{key}", daemon=True)
+
+    def start(self) -> ClockClient:
+        self._thread.start()
+        return self
+
+    def probe(self) -> ProbeResult | None:
+        """One probe (blocking, ≤ timeout). None if the device did not answer validly."""
+        self._next_id += 1
+        t0 = now()
+        try:
+            replies = self.session.get(self.key, payload=wire.encode_clock_probe(wire.ClockProbe(self._next_id, t0)),
+                                       timeout=self.timeout_s)
+            for reply in replies:
+                t3 = now()
+                if reply.ok is None:
+                    continue
+                msg = wire.decode_clock_reply(reply.ok.payload.to_bytes())
+                if msg.id == self._next_id and msg.t0 == t0:
+                    return ProbeResult(t0, msg.t1, msg.t2, t3)
+        except wire.WireError as exc:
+            if self.stats:
+                self.stats.rejected(self.stream, str(exc))
+        except Exception as exc:  # session closed while probing
+            if not self._stop.is_set():
+                print(f"clock probe {self.key}: {exc!r}", file=sys.stderr)
+        return None
+
+    def run_burst(self) -> bool:
+        probes = []
+        for i in range(self.burst):
+            if self._stop.is_set():
+                return False
+            p = self.probe()
+            if p is not None:
+                probes.append(p)
+            if i + 1 < self.burst:
+                self._stop.wait(self.spacing_s)
+        with self.lock:
+            return self.sync.add_burst(probes) if probes else False
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            started = now()
+            self.run_burst()
+            self._stop.wait(max(0.0, self.interval_s - (now() - started)))
+
+    def to_local(self, device_t):
+        with self.lock:
+            return self.sync.to_local(device_t)
+
+    def snapshot(self) -> dict:
+        with self.lock:
+            return self.sync.snapshot()
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=3.0)

@@ -1,0 +1,103 @@
+"""Clock sync: the pure estimator on simulated probes, and over real Zenoh against real device peers."""
+
+import json
+import os
+import time
+
+import numpy as np
+import pytest
+import zenoh_util
+from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+
+from edge.clock_sync import ClockSync, MonotonicMapper, ProbeResult
+from edge.keys import Keys
+from peers.session import ClockClient, now
+
+zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
+    [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
+
+
+def _simulate(sync, offset, drift, n_bursts, rng, interval=2.0, asym=0.0):
+    truth = lambda L: L + offset + drift * L  # noqa: E731
+    for b in range(n_bursts):
+        probes = []
+        for i in range(8):
+            t0 = 100.0 + b * interval + i * 0.064
+            up = 1e-4 + rng.exponential(2e-4) + asym
+            down = 1e-4 + rng.exponential(2e-4)
+            t1 = truth(t0 + up)
+            t2 = t1 + 2e-5
+            t3 = t0 + up + 2e-5 / (1 + drift) + down
+            probes.append(ProbeResult(t0, t1, t2, t3))
+        if b == 5:  # one congested burst: every probe slow and asymmetric
+            probes = [ProbeResult(p.t0, p.t1 + 0.05, p.t2 + 0.05, p.t3 + 0.1) for p in probes]
+        sync.add_burst(probes)
+    return truth
+
+
+@pytest.mark.parametrize("offset,drift", [(5.0, 100e-6), (-3.25, -100e-6), (1234.5, 0.0)])
+def test_estimator_recovers_offset_and_drift(offset, drift):
+    rng = np.random.default_rng(1)
+    sync = ClockSync()
+    truth = _simulate(sync, offset, drift, 20, rng)
+    assert sync.n_rejected_ == 1  # the congested burst
+    L = np.linspace(100.0, 140.0, 50)
+    assert np.abs(sync.to_device(L) - truth(L)).max() < 2e-4
+    assert np.abs(sync.to_local(truth(L)) - L).max() < 2e-4
+    assert sync.drift == pytest.approx(drift, abs=3e-6)
+
+
+def test_min_rtt_probe_is_kept():
+    sync = ClockSync()
+    slow = ProbeResult(0.0, 10.004, 10.004, 0.010)  # rtt 10 ms, offset 9.999
+    fast = ProbeResult(0.1, 10.1005, 10.1005, 0.101)  # rtt 1 ms, offset 10.0000
+    assert sync.add_burst([slow, fast])
+    assert sync.offset == pytest.approx(10.0, abs=1e-9)
+    assert not sync.add_burst([ProbeResult(1.0, 0.0, 5.0, 1.001)])  # negative rtt: invalid
+    assert not sync.add_burst([])
+
+
+def test_monotonic_mapper_never_goes_back():
+    sync = ClockSync()
+    sync.add_burst([ProbeResult(0.0, 10.0, 10.0, 0.0)])
+    mapper = MonotonicMapper(sync)
+    first = mapper(np.array([10.0, 10.5]))
+    sync.add_burst([ProbeResult(1.0, 11.01, 11.01, 1.0)])  # offset grows by 10 ms: mapped times jump back
+    second = mapper(np.array([10.505, 10.6]))
+    assert (np.diff(np.concatenate([first, second])) >= 0).all()
+
+
+def test_clock_sync_over_zenoh_within_1ms():
+    """Two device peers with offsets of seconds and +-100 ppm drift, probed over a real router."""
+    devices = {"armband": ("5.0", "100"), "glasses": ("-3.25", "-100")}
+    with Router() as router:
+        procs = {d: spawn_peer(d, "--driver", f"replay_fixtures:{d}", "--clock-offset", off, "--drift-ppm", ppm,
+                               "--duration", "0.2", "--linger", "6", "--json", *(["--frames", "off"] if
+                                                                                   d == "glasses" else []),
+                               endpoint=router.endpoint) for d, (off, ppm) in devices.items()}
+        keys = Keys()
+        with open_test_session(router.endpoint, "client") as s:
+            clients = {d: ClockClient(s, keys.clock(d), interval_s=0.35, spacing_s=0.01, timeout_s=0.5)
+                       for d in devices}
+            wait_for(lambda: all(c.probe() is not None for c in clients.values()), 15, what="clocks answering")
+            t_begin = now()
+            for c in clients.values():
+                c.start()
+            time.sleep(3.0)
+            t_end = now()
+            for c in clients.values():
+                c.stop()
+        summaries = {}
+        for d, p in procs.items():
+            assert stop_peer(p) == 0
+            summaries[d] = json.loads(p.stdout.read().strip().splitlines()[-1])
+    for d, (off, ppm) in devices.items():
+        sync = clients[d].sync
+        assert sync.n_bursts_ >= 6, sync.snapshot()
+        w0, r0 = summaries[d]["replay_start_monotonic"], summaries[d]["replay_start_recording"]
+        d_ppm = float(ppm) * 1e-6
+        L = np.linspace(t_begin + 1.0, t_end, 20)  # after the first bursts
+        truth = r0 + (L - w0) + float(off) + d_ppm * (L - w0)
+        err = np.abs(sync.to_device(L) - truth)
+        print(d, f"max error {err.max() * 1e3:.3f} ms", sync.snapshot())
+        assert err.max() < 1e-3, (d, err.max(), sync.snapshot())
