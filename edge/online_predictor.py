@@ -76,6 +76,10 @@ class OnlinePredictor:
         if feature is None:
             self._visual_scores = None
             return
+        if not self._visual_cues:  # the chosen main model uses EMG only: nothing to cache
+            self._visual_scores = torch.zeros(self._main.alpha.shape[1])
+            self.visual_updates += 1
+            return
         if not isinstance(feature, dict):
             if len(self._visual_cues) != 1:
                 raise ValueError(f"model has visual cues {sorted(self._visual_cues)}: pass a dict")

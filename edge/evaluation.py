@@ -1,0 +1,314 @@
+"""The paper's evaluation protocol (IV-B, V) and model training, on :class:`edge.datasets.SampleSet` s.
+
+Protocol per subject: 4 splits, each repetition tested once and the other three trained on. Per split:
+1. hyper-parameter set = training repetitions every 400 ms; grid search (:func:`edge.model_selection.
+   grid_search`) with one fold per training repetition. One search serves three classifiers: EMG+CNN (best
+   overall, w_emg in the grid including 0 and 1), EMG (best with w_emg = 1), CNN (best with w_emg = 0);
+2. each classifier is fitted on the training repetitions every 100 ms, and predicts the test repetition every
+   10 ms; Baseline predicts the most common training class;
+3. metrics (:mod:`edge.metrics`): accuracy, MER and delay after majority votes of every k, normalized error,
+   confusion matrices.
+Samples without a visual feature (before the first detected fixation) are left out of the multi-cue and CNN
+training and hyper-parameter sets; at test time EMG+CNN predicts them with its EMG-only fallback (as the online
+predictor does) and CNN with the Baseline class.
+
+Feature normalization (a choice: the paper's gamma grids assume a feature scale it does not state, and our EMG
+is in volts): each cue is multiplied by one scalar fitted on the training set, so that the median pairwise
+distance of the cue equals the inverse of the geometric centre of its gamma grid (2^11 for exp-chi2 with
+gamma in 2^-14..2^-8, 2^17 for RBF with gamma in 2^-20..2^-14). A scalar keeps mDWT features non-negative and
+chi2 shape intact (D_chi2(s x, s y) = s D_chi2(x, y); squared Euclidean scales by s^2). The paper grid then
+spans gamma * median distance in 2^-3 .. 2^3 for each cue. Scales are stored in the model and reported.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from edge.datasets import DatasetParams, SampleSet
+from edge.kernels import chi2_distance, sq_euclidean_distance
+from edge.krls import KRLSClassifier
+from edge.metrics import (
+    MAJORITY_VOTE_KS,
+    accuracy,
+    confusion_matrix,
+    majority_vote,
+    movement_error_rate,
+    normalized_error,
+    prediction_delay,
+)
+from edge.model_io import GraspModel
+from edge.model_selection import Choice, GridSpec, SearchResult, grid_search
+from edge.taxonomy import GRASPS
+
+CLASSIFIERS = ("Baseline", "CNN", "EMG", "EMG+CNN")
+
+
+@dataclass(frozen=True)
+class ScalingParams:
+    """Per-cue scalar normalization (module doc). ``enabled=False`` uses raw features (scale 1)."""
+
+    enabled: bool = True
+    target_chi2: float = 2.0**11
+    target_sqeuclid: float = 2.0**17
+    max_samples: int = 1000  # rows used to estimate the median distance
+
+
+@dataclass(frozen=True)
+class TrainParams:
+    grid: GridSpec = field(default_factory=GridSpec)
+    dataset: DatasetParams = field(default_factory=DatasetParams)
+    scaling: ScalingParams = field(default_factory=ScalingParams)
+    ks: tuple[int, ...] = MAJORITY_VOTE_KS
+    normalized_error_bins: int = 20
+
+    def to_json(self) -> dict:
+        return {"grid": self.grid.to_json(), "dataset": self.dataset.to_json(), "scaling": vars(self.scaling),
+                "majority_vote_ks": list(self.ks)}
+
+
+def _median_offdiag(d: torch.Tensor) -> float:
+    n = d.shape[0]
+    if n < 2:
+        return float("nan")
+    iu = torch.triu_indices(n, n, offset=1)
+    return float(torch.median(d[iu[0], iu[1]]))
+
+
+def fit_cue_scales(samples: SampleSet, params: ScalingParams = ScalingParams()) -> dict[str, float]:
+    """Scalar per cue ("emg", "cnn") from the training samples (module doc); 1.0 when disabled or degenerate."""
+    scales = {"emg": 1.0, "cnn": 1.0}
+    if not params.enabled or len(samples) < 2:
+        return scales
+    pick = np.unique(np.linspace(0, len(samples) - 1, min(params.max_samples, len(samples))).astype(int))
+    med = _median_offdiag(chi2_distance(samples.emg[pick], samples.emg[pick], torch.float64))
+    if np.isfinite(med) and med > 0:
+        scales["emg"] = params.target_chi2 / med
+    used = np.unique(samples.visual_index[samples.has_visual])
+    if len(used) >= 2:
+        rows = samples.visual_table[used[np.linspace(0, len(used) - 1, min(params.max_samples, len(used))).astype(int)]]
+        med = _median_offdiag(sq_euclidean_distance(rows, rows, torch.float64))
+        if np.isfinite(med) and med > 0:
+            scales["cnn"] = float(np.sqrt(params.target_sqeuclid / med))
+    return scales
+
+
+def _scaled_cues(samples: SampleSet, scales: dict[str, float], visual: bool) -> dict[str, np.ndarray]:
+    out = {"emg": samples.emg * np.float32(scales["emg"])}
+    if visual:
+        out["cnn"] = samples.visual_table[samples.visual_index] * np.float32(scales["cnn"])
+    return out
+
+
+@dataclass
+class FittedClassifiers:
+    """What one training run produces: the three KRLS classifiers (None if a cue is missing) and their story."""
+
+    emg: KRLSClassifier
+    cnn: KRLSClassifier | None
+    emg_cnn: KRLSClassifier | None
+    baseline_class: int
+    classes: np.ndarray
+    scales: dict[str, float]
+    choices: dict[str, Choice]
+    search: SearchResult
+    times_s: dict[str, float]
+
+
+def fit_classifiers(train: SampleSet, hyper: SampleSet, params: TrainParams = TrainParams(),
+                    progress: bool = False) -> FittedClassifiers:
+    """Grid search on ``hyper`` (one fold per repetition), then fit EMG, CNN and EMG+CNN on ``train``."""
+    times: dict[str, float] = {}
+    t0 = time.perf_counter()
+    scales = fit_cue_scales(train, params.scaling)
+    has_visual = len(train.visual_table) > 0 and train.has_visual.any() and hyper.has_visual.any()
+    grid = params.grid
+    if not has_visual:  # no video/fixations: EMG-only search over the first cue's grid
+        grid = GridSpec(lams=grid.lams, gammas=grid.gammas[:1], weights=(1.0,), cues=grid.cues[:1],
+                        scale_lambda_by_n=grid.scale_lambda_by_n, dtype=grid.dtype)
+        hyper_v = hyper
+    else:
+        hyper_v = hyper.take(np.flatnonzero(hyper.has_visual))
+    search = grid_search(_scaled_cues(hyper_v, scales, has_visual), hyper_v.grasp, hyper_v.repetition, grid,
+                         progress=progress)
+    times["grid_search"] = time.perf_counter() - t0
+    choices = {"EMG": search.best_single["emg"]}
+    kw = {"scale_lambda_by_n": grid.scale_lambda_by_n, "dtype": grid.dtype}
+    t1 = time.perf_counter()
+    classes = np.unique(train.grasp)
+    emg = KRLSClassifier(choices["EMG"].cue_kernels(grid), choices["EMG"].lam, **kw)
+    emg.fit(_scaled_cues(train, scales, False), train.grasp)
+    times["fit_emg"] = time.perf_counter() - t1
+    cnn = emg_cnn = None
+    if has_visual:
+        choices["CNN"] = search.best_single["cnn"]
+        choices["EMG+CNN"] = search.best
+        train_v = train.take(np.flatnonzero(train.has_visual))
+        if not np.array_equal(np.unique(train_v.grasp), classes):
+            raise ValueError("training samples with a visual feature miss some classes; cannot train EMG+CNN")
+        xv = _scaled_cues(train_v, scales, True)
+        t2 = time.perf_counter()
+        cnn = KRLSClassifier(choices["CNN"].cue_kernels(grid), choices["CNN"].lam, **kw).fit(xv, train_v.grasp)
+        times["fit_cnn"] = time.perf_counter() - t2
+        t3 = time.perf_counter()
+        emg_cnn = KRLSClassifier(choices["EMG+CNN"].cue_kernels(grid), choices["EMG+CNN"].lam, **kw)
+        emg_cnn.fit(xv, train_v.grasp)
+        times["fit_emg_cnn"] = time.perf_counter() - t3
+    values, counts = np.unique(train.grasp, return_counts=True)
+    return FittedClassifiers(emg, cnn, emg_cnn, int(values[np.argmax(counts)]), classes, scales, choices, search,
+                             times)
+
+
+def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray]:
+    """Predicted class per test sample for each classifier of the protocol (module doc for missing visuals)."""
+    out = {"Baseline": np.full(len(test), fit.baseline_class, np.int64)}
+    out["EMG"] = fit.emg.predict(_scaled_cues(test, fit.scales, False))
+    if fit.emg_cnn is not None and fit.cnn is not None:
+        vis = np.flatnonzero(test.has_visual)
+        xv = _scaled_cues(test.take(vis), fit.scales, True)
+        out["EMG+CNN"] = out["EMG"].copy()
+        out["CNN"] = out["Baseline"].copy()
+        if len(vis):
+            out["EMG+CNN"][vis] = fit.emg_cnn.predict(xv)
+            out["CNN"][vis] = fit.cnn.predict(xv)
+    return out
+
+
+def split_metrics(test: SampleSet, pred: np.ndarray, classes: np.ndarray, params: TrainParams) -> dict:
+    """Accuracy, MER/delay per majority-vote k, normalized error and confusion counts of one prediction run."""
+    mer, delay, missed = {}, {}, {}
+    for k in params.ks:
+        voted = majority_vote(pred, k, test.segment)
+        mer[str(k)] = movement_error_rate(test.grasp, voted, test.segment)
+        d = prediction_delay(test.grasp, voted, test.t, test.segment)
+        delay[str(k)], missed[str(k)] = d["delay_s"], d["n_missed"]
+    ne = normalized_error(test.grasp, pred, test.segment, rest_class=0, n_bins=params.normalized_error_bins)
+    return {"accuracy": accuracy(test.grasp, pred), "mer": mer, "delay_s": delay, "delay_missed": missed,
+            "normalized_error": ne["error"].tolist(), "normalized_error_count": ne["count"].tolist(),
+            "confusion": confusion_matrix(test.grasp, pred, classes).tolist()}
+
+
+def evaluate_samples(samples: SampleSet, params: TrainParams = TrainParams(), progress: bool = False,
+                     on_split: Callable[[int, dict], None] | None = None) -> dict:
+    """All splits of one subject's samples -> the subject's part of the report (see :func:`subject_summary`)."""
+    from tqdm import tqdm
+
+    reps = [int(r) for r in np.unique(samples.repetition)]
+    if len(reps) < 3:
+        raise ValueError(f"the protocol needs >= 3 repetitions (2 to cross-validate), got {reps}")
+    sampling = params.dataset.sampling
+    classes = np.unique(samples.grasp)
+    splits = []
+    for test_rep in tqdm(reps, desc="splits", unit="split", disable=not progress, leave=False):
+        t0 = time.perf_counter()
+        train_reps = [r for r in reps if r != test_rep]
+        train_all = samples.repetitions(train_reps)
+        train = train_all.every(sampling.stride(sampling.train_step_s))
+        hyper = train_all.every(sampling.stride(sampling.hyper_step_s))
+        test = samples.repetitions([test_rep])
+        fit = fit_classifiers(train, hyper, params, progress)
+        t1 = time.perf_counter()
+        preds = predict_all(fit, test)
+        predict_s = time.perf_counter() - t1
+        split = {"test_repetition": test_rep, "train_repetitions": train_reps, "n_train": len(train),
+                 "n_hyper": len(hyper), "n_test": len(test), "scales": fit.scales,
+                 "chosen": {name: c.to_json(fit.search.grid) for name, c in fit.choices.items()},
+                 "n_factorizations": fit.search.n_factorizations,
+                 "times_s": {**fit.times_s, "predict": predict_s, "total": time.perf_counter() - t0},
+                 "classifiers": {name: split_metrics(test, p, classes, params) for name, p in preds.items()}}
+        splits.append(split)
+        if on_split is not None:
+            on_split(test_rep, split)
+    return subject_summary(splits, classes, params)
+
+
+def subject_summary(splits: list[dict], classes: np.ndarray, params: TrainParams) -> dict:
+    """Average the splits: per classifier accuracy, MER/delay per k, normalized error, summed confusion."""
+    out: dict = {"classes": [int(c) for c in classes],
+                 "class_names": [GRASPS[c] if 0 <= c < len(GRASPS) else str(c) for c in classes],
+                 "splits": splits, "classifiers": {}}
+    names = [n for n in CLASSIFIERS if all(n in s["classifiers"] for s in splits)]
+    for name in names:
+        per = [s["classifiers"][name] for s in splits]
+        ne_err = np.array([p["normalized_error"] for p in per], dtype=float)
+        with np.errstate(invalid="ignore"):
+            ne = np.nanmean(ne_err, axis=0) if np.isfinite(ne_err).any() else ne_err[0]
+        out["classifiers"][name] = {
+            "accuracy": float(np.mean([p["accuracy"] for p in per])),
+            "accuracy_per_split": [p["accuracy"] for p in per],
+            "mer": {k: _nanmean([p["mer"][k] for p in per]) for k in per[0]["mer"]},
+            "delay_s": {k: _nanmean([p["delay_s"][k] for p in per]) for k in per[0]["delay_s"]},
+            "normalized_error": [None if not np.isfinite(v) else float(v) for v in ne],
+            "confusion": np.sum([p["confusion"] for p in per], axis=0).tolist(),
+        }
+    for name in ("EMG", "CNN", "EMG+CNN"):
+        chosen = [s["chosen"][name] for s in splits if name in s["chosen"]]
+        if chosen:
+            out.setdefault("chosen", {})[name] = {
+                "per_split": chosen,
+                "w_emg": float(np.mean([c.get("w_emg", 1.0) for c in chosen])),
+                "w_cnn": float(np.mean([c.get("w_cnn", 0.0) for c in chosen])),
+                "grid_edges": sorted({e for c in chosen for e in c["grid_edges"]}),
+            }
+    if "EMG" in out["classifiers"] and "EMG+CNN" in out["classifiers"]:
+        from edge.metrics import row_normalize
+
+        a = row_normalize(np.array(out["classifiers"]["EMG+CNN"]["confusion"]))
+        b = row_normalize(np.array(out["classifiers"]["EMG"]["confusion"]))
+        out["confusion_difference"] = (a - b).tolist()  # EMG+CNN - EMG, row-normalized
+    edges = np.linspace(-1, 1, 2 * params.normalized_error_bins + 1)
+    out["normalized_error_centers"] = ((edges[:-1] + edges[1:]) / 2).tolist()
+    return out
+
+
+def _nanmean(values: Sequence[float]) -> float | None:
+    v = np.array([np.nan if x is None else x for x in values], float)
+    return float(np.nanmean(v)) if np.isfinite(v).any() else None
+
+
+def build_model(fit: FittedClassifiers, n_channels: int, emg_fs: float, params: TrainParams,
+                backbone: str | None, info: dict | None = None) -> GraspModel:
+    """A :class:`GraspModel` (EMG+CNN main + EMG-only fallback) from fitted classifiers."""
+    main = fit.emg_cnn if fit.emg_cnn is not None else fit.emg
+    dims = {"emg": int(fit.emg.X_fit_["emg"].shape[1])}
+    if fit.emg_cnn is not None and "cnn" in fit.emg_cnn.X_fit_:
+        dims["cnn"] = int(fit.emg_cnn.X_fit_["cnn"].shape[1])
+    names = [GRASPS[c] if 0 <= c < len(GRASPS) else str(c) for c in fit.classes]
+    settings = {**params.dataset.to_json(), "emg_fs": float(emg_fs), "n_channels": int(n_channels)}
+    meta = {"chosen": {k: c.to_json(fit.search.grid) for k, c in fit.choices.items()},
+            "grid": fit.search.grid.to_json(), "scaling": vars(params.scaling), "times_s": fit.times_s,
+            "baseline_class": fit.baseline_class, **(info or {})}
+    return GraspModel(main, fit.emg, fit.classes, names, dims, fit.scales, settings, backbone, meta)
+
+
+def train_model(recording, params: TrainParams = TrainParams(), fixation_times: np.ndarray | None = None,
+                fixation_features: np.ndarray | None = None, backbone: str | None = None,
+                repetitions: Sequence[int] | None = None, relabel: bool = True, progress: bool = False,
+                samples: SampleSet | None = None) -> GraspModel:
+    """Train the deployable model of one subject: grid search + EMG+CNN main + EMG-only fallback.
+
+    ``recording``: an :class:`edge.recording.Recording`; visual cue from ``fixation_times`` (K,) s and
+    ``fixation_features`` (K, dim) (e.g. :func:`sim_sources.feature_cache.fixation_features` of the detected
+    fixations), or EMG-only when None. ``repetitions``: which to train on (default all). ``samples`` may pass
+    a prebuilt :class:`SampleSet` of the recording.
+    """
+    from edge.datasets import recording_samples
+
+    t0 = time.perf_counter()
+    if samples is None:
+        samples = recording_samples(recording, params.dataset, relabel, fixation_times, fixation_features)
+    t_samples = time.perf_counter() - t0
+    if repetitions is not None:
+        samples = samples.repetitions(repetitions)
+    sampling = params.dataset.sampling
+    train = samples.every(sampling.stride(sampling.train_step_s))
+    hyper = samples.every(sampling.stride(sampling.hyper_step_s))
+    fit = fit_classifiers(train, hyper, params, progress)
+    info = {"subject": recording.subject, "repetitions": sorted(int(r) for r in np.unique(samples.repetition)),
+            "n_train": len(train), "n_hyper": len(hyper), "samples_s": t_samples,
+            "train_total_s": time.perf_counter() - t0}
+    return build_model(fit, recording.n_channels, recording.emg_fs, params, backbone, info)
