@@ -170,7 +170,9 @@ def secure_config(files: TlsFiles, *, mode: str, listen: list[str], connect: lis
     config: dict = {
         "mode": mode,
         "listen": {"endpoints": list(listen)},
-        "connect": {"endpoints": list(connect)},
+        # Retry a lost router quickly (Zenoh's default backs off to 4 s): reconnect within ~0.5 s of its return.
+        "connect": {"endpoints": list(connect),
+                    "retry": {"period_init_ms": 100, "period_max_ms": 500, "period_increase_factor": 1.5}},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
         "transport": {"link": {"protocols": ["tls"], "tls": tls_section(files, verify_name)}},
     }
