@@ -80,6 +80,11 @@ class ClockSync:
         return self.offset_at(self._points[-1][0]) if self._points else float("nan")
 
     @property
+    def last_point(self) -> tuple[float, float, float] | None:
+        """(local time, offset, rtt) of the newest kept burst, or None."""
+        return self._points[-1] if self._points else None
+
+    @property
     def drift(self) -> float:
         return self.b_
 

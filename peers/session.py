@@ -371,8 +371,9 @@ class ClockClient:
             if self._stop.is_set():
                 return False
             p = self.probe()
-            if p is not None:
-                probes.append(p)
+            if p is None:
+                break  # device absent or not answering: don't spend the burst on timeouts
+            probes.append(p)
             if i + 1 < self.burst:
                 self._stop.wait(self.spacing_s)
         with self.lock:

@@ -1,0 +1,356 @@
+"""``gazegrasp record --out DIR``: write every stream of one user to a recording directory (format v1).
+
+Files (exactly the v1 format ``sim_sources.storage`` reads, plus one extra log it ignores):
+``emg.f32`` / ``emg_t.f64`` (from ``armband/emg``), ``gaze.f64`` (``glasses/gaze``; invalid samples are
+written with NaN x, y), ``frames.bin`` + ``frames.idx`` (``glasses/frame``: only streamed frames, run the
+glasses with ``--frames stream``), ``meta.json`` (subject, emg_fs, emg_channels, video kind "jpeg-log",
+``clock`` and ``recorder`` fields), and ``events.log`` (every other message of the user — fixations, grasp
+commands, postures, health — as records ``<f8 receive time, <u2 key length, <u4 payload length, key,
+payload>`` with the raw msgpack payload; read with :func:`read_event_log`).
+
+Crash safety and fsync policy: every message is appended with one ``os.write`` per file as soon as it is
+decoded (files opened ``O_APPEND``; frame bytes are written before their index row, EMG samples before
+their times), so a killed recorder (SIGKILL) loses only messages still in its in-memory queue (milliseconds);
+the reader drops any partial tail row. Files are ``fsync``-ed every ``--fsync-interval`` seconds (default
+1.0) and on exit, so a power loss or kernel crash loses at most the last second. ``meta.json`` is replaced
+atomically (write, fsync, rename) when the EMG format or the video becomes known.
+
+Times: ``--clock device`` (default) writes each stream's own device timestamps (replayed recordings come
+back exactly); ``--clock local`` maps EMG and gaze/frame times to the recorder's monotonic clock through
+:class:`peers.session.ClockClient` probes of the armband and glasses (samples are held, up to
+``--sync-hold`` seconds' worth, until the first clock burst of their device succeeded). Either way the
+best-RTT probe of every burst is logged to ``clock_<device>.f64`` rows (local time, offset, rtt).
+
+Rejected input (counted, visible in health and the monitor): malformed payloads, EMG whose rate or channel
+count differs from the first chunk, samples not newer than the last written ones (stale/out of order, e.g.
+a restarted replay).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import struct
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from edge import wire
+from peers.session import (
+    ClockClient,
+    HealthReporter,
+    Shutdown,
+    StreamStats,
+    add_key_arguments,
+    add_zenoh_arguments,
+    declare_presence,
+    keys_from_args,
+    open_session,
+)
+
+_EVENT_HEAD = struct.Struct("<dHI")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    add_key_arguments(parser)
+    parser.add_argument("--out", required=True, help="recording directory to create")
+    parser.add_argument("--subject", default=None, help="subject id written to meta.json (default: the user)")
+    parser.add_argument("--clock", choices=["device", "local"], default="device", help="timestamps to write")
+    parser.add_argument("--fsync-interval", type=float, default=1.0, help="seconds between fsyncs (default 1)")
+    parser.add_argument("--sync-hold", type=float, default=10.0, help="--clock local: max seconds held")
+    parser.add_argument("--clock-interval", type=float, default=2.0, help="seconds between clock probe bursts")
+    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
+
+
+class RecordingWriter:
+    """Append-only writer of the v1 directory format. Not thread-safe: one writer thread calls it."""
+
+    def __init__(self, directory: str | os.PathLike, subject: str, fsync_interval: float = 1.0,
+                 meta_extra: dict | None = None) -> None:
+        self.dir = Path(directory)
+        if (self.dir / "meta.json").exists():
+            raise FileExistsError(f"{self.dir}: already holds a recording (meta.json); choose a new --out")
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.subject = subject
+        self.fsync_interval = fsync_interval
+        self.meta_extra = dict(meta_extra or {})
+        self._fds: dict[str, int] = {}
+        self.emg_fs: float | None = None
+        self.emg_channels: int | None = None
+        self.video: dict | None = None
+        self.last_emg_t = -np.inf
+        self.last_gaze_t = -np.inf
+        self.last_frame_t = -np.inf
+        self.frame_offset = 0
+        self.counts = {"emg_samples": 0, "gaze_samples": 0, "frames": 0, "events": 0}
+        self._last_sync = time.monotonic()
+        for name in ("emg.f32", "emg_t.f64", "gaze.f64"):
+            self._fd(name)
+        self._write_meta()
+
+    def _fd(self, name: str) -> int:
+        fd = self._fds.get(name)
+        if fd is None:
+            fd = self._fds[name] = os.open(self.dir / name, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+        return fd
+
+    def _write(self, name: str, data: bytes) -> None:
+        view = memoryview(data)
+        fd = self._fd(name)
+        while view:  # os.write may write less than asked
+            view = view[os.write(fd, view):]
+
+    def _write_meta(self) -> None:
+        meta = {**self.meta_extra, "format": "gazegrasp-recording", "version": 1, "subject": self.subject,
+                "emg_fs": self.emg_fs or 0.0, "emg_channels": self.emg_channels or 0, "video": self.video}
+        tmp = self.dir / "meta.json.tmp"
+        with open(tmp, "w") as f:
+            json.dump(meta, f, indent=1)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.dir / "meta.json")
+
+    def append_emg(self, t: np.ndarray, samples: np.ndarray, fs: float) -> str | None:
+        """Append EMG rows (times (n,) s, samples (n, C) V). Returns a rejection reason or None."""
+        if self.emg_fs is None:
+            self.emg_fs, self.emg_channels = float(fs), int(samples.shape[1])
+            self._write_meta()
+        elif fs != self.emg_fs or samples.shape[1] != self.emg_channels:
+            return (f"emg format changed: {fs} Hz x {samples.shape[1]} ch, "
+                    f"recording is {self.emg_fs} Hz x {self.emg_channels} ch")
+        keep = t > self.last_emg_t
+        if not keep.any():
+            return "stale: emg not newer than the last written sample"
+        t, samples = t[keep], samples[keep]
+        self._write("emg.f32", np.ascontiguousarray(samples, "<f4").tobytes())
+        self._write("emg_t.f64", np.ascontiguousarray(t, "<f8").tobytes())
+        self.last_emg_t = float(t[-1])
+        self.counts["emg_samples"] += len(t)
+        return None if keep.all() else "partly stale emg chunk (older samples dropped)"
+
+    def append_gaze(self, t: np.ndarray, xy: np.ndarray, valid: np.ndarray) -> str | None:
+        keep = t > self.last_gaze_t
+        if not keep.any():
+            return "stale: gaze not newer than the last written sample"
+        rows = np.empty((int(keep.sum()), 4), "<f8")
+        rows[:, 0] = t[keep]
+        rows[:, 1:3] = xy[keep]
+        rows[:, 3] = valid[keep]
+        rows[rows[:, 3] == 0, 1:3] = np.nan
+        self._write("gaze.f64", rows.tobytes())
+        self.last_gaze_t = float(rows[-1, 0])
+        self.counts["gaze_samples"] += len(rows)
+        return None
+
+    def append_frame(self, t: float, jpeg: bytes, width: int, height: int, fps_hint: float = 25.0) -> str | None:
+        if t <= self.last_frame_t:
+            return "stale: frame not newer than the last written frame"
+        if self.video is None:
+            self._fd("frames.bin")
+            self._fd("frames.idx")
+            self.video = {"kind": "jpeg-log", "fps": fps_hint, "size": [int(width), int(height)]}
+            self._write_meta()
+        elif [width, height] != self.video["size"]:
+            return f"frame size changed to {width}x{height}, recording is {self.video['size']}"
+        self._write("frames.bin", jpeg)  # bytes before the index row that points at them
+        self._write("frames.idx", np.array([t, self.frame_offset, len(jpeg)], "<f8").tobytes())
+        self.frame_offset += len(jpeg)
+        self.last_frame_t = t
+        self.counts["frames"] += 1
+        return None
+
+    def append_event(self, t_local: float, key: str, payload: bytes) -> None:
+        k = key.encode()
+        self._write("events.log", _EVENT_HEAD.pack(t_local, len(k), len(payload)) + k + payload)
+        self.counts["events"] += 1
+
+    def append_clock(self, device: str, row: tuple[float, float, float]) -> None:
+        self._write(f"clock_{device}.f64", np.asarray(row, "<f8").tobytes())
+
+    def maybe_fsync(self, force: bool = False) -> None:
+        if force or time.monotonic() - self._last_sync >= self.fsync_interval:
+            for fd in self._fds.values():
+                os.fsync(fd)
+            self._last_sync = time.monotonic()
+
+    def close(self) -> None:
+        if self.video is not None and self.counts["frames"] > 1:
+            idx = np.fromfile(self.dir / "frames.idx", "<f8").reshape(-1, 3)
+            self.video["fps"] = float(1.0 / np.median(np.diff(idx[:, 0])))
+            self._write_meta()
+        self.maybe_fsync(force=True)
+        for fd in self._fds.values():
+            os.close(fd)
+        self._fds.clear()
+
+
+def read_event_log(path: str | os.PathLike) -> Iterator[tuple[float, str, bytes]]:
+    """(receive time, key, raw payload) records of an ``events.log``; a partial tail record is ignored."""
+    data = Path(path).read_bytes()
+    i = 0
+    while i + _EVENT_HEAD.size <= len(data):
+        t, nk, np_ = _EVENT_HEAD.unpack_from(data, i)
+        j = i + _EVENT_HEAD.size
+        if j + nk + np_ > len(data):
+            return
+        yield t, data[j:j + nk].decode(), data[j + nk:j + nk + np_]
+        i = j + nk + np_
+
+
+class Recorder:
+    """Subscribes to every key of the user, decodes in the Zenoh thread, writes on one writer thread."""
+
+    def __init__(self, session, keys, writer: RecordingWriter, stats: StreamStats, clock: str = "device",
+                 sync_hold_s: float = 10.0, clock_interval_s: float = 2.0) -> None:
+        self.session, self.keys, self.writer, self.stats = session, keys, writer, stats
+        self.clock_interval_s = clock_interval_s
+        self.clock, self.sync_hold_s = clock, sync_hold_s
+        self._queue: queue.Queue = queue.Queue(maxsize=10000)
+        self._stop = threading.Event()
+        self._held: dict[str, list] = {"armband": [], "glasses": []}
+        self.clients: dict[str, ClockClient] = {}
+        self._logged_bursts: dict[str, int] = {}
+        self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
+        self._sub = None
+
+    def start(self) -> Recorder:
+        for device in ("armband", "glasses"):
+            self.clients[device] = ClockClient(self.session, self.keys.clock(device), stats=self.stats,
+                                               interval_s=self.clock_interval_s, stream=f"clock.{device}").start()
+            self._logged_bursts[device] = 0
+        self._thread.start()
+        self._sub = self.session.declare_subscriber(self.keys.all, self._on_sample)
+        return self
+
+    def _on_sample(self, sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            self._queue.put_nowait((time.monotonic(), key, sample.payload.to_bytes()))
+        except queue.Full:
+            self.stats.count("overflow")
+
+    def _run(self) -> None:
+        while not self._stop.is_set() or not self._queue.empty():
+            try:
+                item = self._queue.get(timeout=0.1)
+            except queue.Empty:
+                item = None
+            if item is not None:
+                self._handle(*item)
+            self._log_clocks()
+            self._flush_held()
+            self.writer.maybe_fsync()
+
+    def _handle(self, t_rx: float, key: str, payload: bytes) -> None:
+        try:
+            device, stream = self.keys.parse(key)
+        except ValueError:
+            return
+        decoder = {("armband", "emg"): wire.decode_emg, ("glasses", "gaze"): wire.decode_gaze,
+                   ("glasses", "frame"): wire.decode_frame}.get((device, stream))
+        if decoder is None:
+            self.writer.append_event(t_rx, key, payload)
+            return
+        try:
+            msg = decoder(payload)
+        except wire.WireError as exc:
+            self.stats.rejected(stream, str(exc))
+            return
+        self.stats.received(stream, len(payload), getattr(msg, "n_samples", 1), msg.seq)
+        if self.clock == "local":
+            self._held[device].append(msg)
+            self._trim_held(device)
+        else:
+            self._write(msg, None)
+
+    def _trim_held(self, device: str) -> None:
+        held = self._held[device]
+        while held and _msg_time(held[-1]) - _msg_time(held[0]) > self.sync_hold_s:
+            held.pop(0)
+            self.stats.count(f"unsynced_dropped.{device}")
+
+    def _flush_held(self) -> None:
+        for device, held in self._held.items():
+            client = self.clients.get(device)
+            if held and client is not None and client.sync.ready:
+                for msg in held:
+                    self._write(msg, client)
+                held.clear()
+
+    def _write(self, msg, client: ClockClient | None) -> None:
+        m = (lambda t: np.asarray(client.to_local(t), np.float64)) if client else (lambda t: np.asarray(t, float))
+        if isinstance(msg, wire.EmgChunk):
+            reason = self.writer.append_emg(np.atleast_1d(m(msg.times())), msg.samples, msg.fs)
+            stream = "emg"
+        elif isinstance(msg, wire.GazeSamples):
+            reason = self.writer.append_gaze(np.atleast_1d(m(msg.t)), msg.xy, msg.valid)
+            stream = "gaze"
+        else:
+            reason = self.writer.append_frame(float(m(msg.t)), msg.jpeg, msg.width, msg.height)
+            stream = "frame"
+        if reason is not None:
+            self.stats.rejected(stream, reason)
+
+    def _log_clocks(self) -> None:
+        for device, client in self.clients.items():
+            with client.lock:
+                n = client.sync.n_bursts_
+                if n > self._logged_bursts[device] and client.sync.ready:
+                    self._logged_bursts[device] = n
+                    row = client.sync.last_point
+                else:
+                    row = None
+            if row is not None:
+                self.writer.append_clock(device, row)
+
+    def stop(self) -> None:
+        if self._sub is not None:
+            self._sub.undeclare()
+        for client in self.clients.values():
+            client.stop()
+        self._stop.set()
+        self._thread.join(timeout=10.0)
+        self._flush_held()
+        self.writer.close()
+
+
+def _msg_time(msg) -> float:
+    return float(msg.t0 if isinstance(msg, wire.EmgChunk) else (msg.t[0] if isinstance(msg, wire.GazeSamples)
+                                                                  else msg.t))
+
+
+def main(args: argparse.Namespace) -> int:
+    keys = keys_from_args(args)
+    try:
+        writer = RecordingWriter(args.out, args.subject or keys.user, args.fsync_interval,
+                                 {"recorder": "gazegrasp record", "clock": args.clock, "user": keys.user,
+                                  "prefix": keys.prefix})
+    except FileExistsError as exc:
+        print(f"gazegrasp record: {exc}", file=sys.stderr)
+        return 2
+    stats = StreamStats()
+    with Shutdown() as shutdown, open_session(args) as session:
+        token = declare_presence(session, keys, "recorder")
+        health = HealthReporter(session, keys, "recorder", stats).start()
+        recorder = Recorder(session, keys, writer, stats, args.clock, args.sync_hold, args.clock_interval).start()
+        print(f"recording {keys.all} to {args.out}", file=sys.stderr, flush=True)
+        try:
+            shutdown.wait(args.duration)
+        finally:
+            recorder.stop()
+            health.publish()
+            health.stop()
+            token.undeclare()
+    counters, _ = stats.health_fields()
+    summary = {"out": str(args.out), **writer.counts, **counters}
+    print(json.dumps(summary) if args.json else f"recorder: {json.dumps(summary)}",
+          file=sys.stdout if args.json else sys.stderr, flush=True)
+    return 0

@@ -1,0 +1,124 @@
+"""Recorder: record real replays over Zenoh, load them back with sim_sources.load_recording, crash safety."""
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+import zenoh_util
+from replay_fixtures import array_recording
+from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+
+from edge import wire
+from edge.keys import Keys
+from peers.recorder import RecordingWriter, read_event_log
+from sim_sources import load_recording
+
+zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
+    [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
+KEYS = Keys()
+
+
+@pytest.fixture(scope="module")
+def router():
+    with Router() as r:
+        yield r
+
+
+def _wait_recorder(router):
+    with open_test_session(router.endpoint) as s:
+        wait_for(lambda: list(s.liveliness().get(KEYS.alive("recorder"), timeout=1.0)), 15, what="recorder up")
+    time.sleep(0.3)  # its data subscriber is declared right after the token
+
+
+def test_record_replay_round_trip(router, tmp_path):
+    out = tmp_path / "rec"
+    recorder = spawn_peer("record", "--out", str(out), "--subject", "T001", "--json", "--clock-interval", "0.3",
+                          endpoint=router.endpoint)
+    _wait_recorder(router)
+    peers = [spawn_peer("armband", "--driver", "replay_fixtures:armband", "--speed", "4", "--wait-subscribers", "10",
+                        "--linger", "1", endpoint=router.endpoint),
+             spawn_peer("glasses", "--driver", "replay_fixtures:glasses", "--speed", "4", "--frames", "stream",
+                        "--wait-subscribers", "10", endpoint=router.endpoint)]
+    for p in peers:
+        assert p.wait(timeout=30) == 0
+    with open_test_session(router.endpoint) as s:  # an event of another stream goes to events.log
+        s.put(KEYS.posture, wire.encode_posture(wire.PostureEvent(1.0, 0, "rest", "start")))
+        time.sleep(0.5)
+    assert stop_peer(recorder) == 0
+    summary = json.loads(recorder.stdout.read().strip().splitlines()[-1])
+    rec, got = array_recording(), load_recording(out)
+    assert got.subject == "T001" and got.emg_fs == rec.emg_fs and summary["emg_samples"] == len(rec.emg)
+    np.testing.assert_array_equal(got.emg, rec.emg)
+    np.testing.assert_allclose(got.emg_t, rec.emg_t, atol=1e-9)
+    np.testing.assert_allclose(got.gaze_t, rec.gaze_t)
+    np.testing.assert_array_equal(got.gaze_valid, rec.gaze_valid)
+    np.testing.assert_array_equal(got.gaze_xy[rec.gaze_valid], rec.gaze_xy[rec.gaze_valid])
+    assert np.isnan(got.gaze_xy[~rec.gaze_valid]).all()
+    assert len(got.video.frame_times) == 75 and got.video.size == (64, 48) and got.video.fps == pytest.approx(25.0)
+    np.testing.assert_allclose(got.video.frame_times, rec.video.frame_times)
+    assert abs(int(got.video.frame(30)[10, 10, 0]) - 30) <= 3
+    events = list(read_event_log(out / "events.log"))
+    assert any(k == KEYS.posture and wire.decode_posture(p).reason == "start" for _, k, p in events)
+    assert (out / "clock_armband.f64").stat().st_size > 0
+
+
+def test_record_synthetic_subject_round_trip(router, tmp_path, small_recording_dir):
+    out = tmp_path / "synth"
+    recorder = spawn_peer("record", "--out", str(out), endpoint=router.endpoint)
+    _wait_recorder(router)
+    common = ("--replay", str(small_recording_dir), "--start", "20", "--duration", "3", "--speed", "3",
+              "--wait-subscribers", "10")
+    peers = [spawn_peer("armband", *common, endpoint=router.endpoint),
+             spawn_peer("glasses", *common, "--frames", "stream", "--frame-size", "320x180",
+                        endpoint=router.endpoint)]
+    for p in peers:
+        assert p.wait(timeout=60) == 0, p.stderr.read()[-2000:]
+    time.sleep(0.5)
+    assert stop_peer(recorder) == 0
+    src, got = load_recording(small_recording_dir), load_recording(out)
+    sl = src.emg_slice(20.0, 23.0)
+    np.testing.assert_array_equal(got.emg, src.emg[sl])
+    np.testing.assert_allclose(got.emg_t, src.emg_t[sl], rtol=0, atol=1e-9)  # wire: t0 + k / fs
+    gs = src.gaze_slice(20.0, 23.0)
+    np.testing.assert_array_equal(got.gaze_t, src.gaze_t[gs])
+    np.testing.assert_array_equal(got.gaze_valid, src.gaze_valid[gs])
+    assert got.video.size == (320, 180) and len(got.video.frame_times) == 75
+    assert got.frame_at(21.0).shape == (180, 320, 3)
+
+
+def test_killed_recorder_loses_at_most_the_last_second(router, tmp_path):
+    out = tmp_path / "killed"
+    recorder = spawn_peer("record", "--out", str(out), "--fsync-interval", "1.0", endpoint=router.endpoint)
+    _wait_recorder(router)
+    seen = []
+    with open_test_session(router.endpoint) as s:
+        sub = s.declare_subscriber(KEYS.emg, lambda smp: seen.append(wire.decode_emg(smp.payload.to_bytes())))
+        arm = spawn_peer("armband", "--driver", "replay_fixtures:armband", "--speed", "1", "--wait-subscribers", "10",
+                         endpoint=router.endpoint)
+        wait_for(lambda: len(seen) >= 150, 15, what="1.5 s of EMG")
+        recorder.send_signal(signal.SIGKILL)
+        recorder.wait()
+        n_seen = sum(c.n_samples for c in seen)
+        stop_peer(arm)
+        sub.undeclare()
+    got = load_recording(out)
+    assert n_seen - len(got.emg) <= 2000  # at most 1 s at 2 kHz
+    np.testing.assert_array_equal(got.emg, array_recording().emg[:len(got.emg)])
+
+
+def test_writer_rejects_stale_and_changed_format_and_existing_dir(tmp_path):
+    w = RecordingWriter(tmp_path / "w", "S9")
+    x = np.ones((4, 2), np.float32)
+    assert w.append_emg(np.arange(4) / 100.0, x, 100.0) is None
+    assert "stale" in w.append_emg(np.arange(4) / 100.0, x, 100.0)
+    assert "partly" in w.append_emg(np.arange(2, 6) / 100.0, x, 100.0)
+    assert "format" in w.append_emg(np.arange(10, 14) / 100.0, np.ones((4, 3), np.float32), 100.0)
+    os.write(w._fd("emg.f32"), b"\x00\x01")  # a torn tail row from a crash
+    w.close()
+    rec = load_recording(tmp_path / "w")
+    assert len(rec.emg) == 6 and rec.emg_fs == 100.0
+    with pytest.raises(FileExistsError):
+        RecordingWriter(tmp_path / "w", "S9")
