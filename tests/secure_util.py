@@ -90,3 +90,43 @@ class Collector:
 def settle(seconds: float = 0.6) -> None:
     """Declarations propagate asynchronously: give them time on loopback."""
     time.sleep(seconds)
+
+
+# ------------------------------------------------------------------------------------ real peers, secure
+TESTS_DIR = Path(__file__).resolve().parent
+
+
+def peer_env(**extra: str) -> dict[str, str]:
+    """Environment of a spawned peer: tests/ importable (``--driver replay_fixtures:armband``)."""
+    import os
+
+    path = os.pathsep.join(p for p in (str(TESTS_DIR), PEER_ENV.get("PYTHONPATH", "")) if p)
+    return {**PEER_ENV, "PYTHONPATH": path, **extra}
+
+
+def spawn_secure(dep: Deployment, command: str, device: str, *args: str, **env: str) -> subprocess.Popen:
+    """``gazegrasp <command> -c <dep>/<device>/zenoh.json5 --user <user> ARGS`` as a subprocess."""
+    cmd = [sys.executable, "-m", "peers.cli", command, "-c", str(dep.config_path(device)), "--user", dep.user, *args]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=peer_env(**env))
+
+
+def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, model_id: str = "test-model") -> Path:
+    """A small fitted EMG-only KRLS grasp model for ``n_channels`` (mDWT: 4 features per channel).
+
+    Trained on random features: the fault tests need a real model file the fusion peer loads and runs, not
+    accuracy."""
+    import numpy as np
+
+    from edge.kernels import CueKernel
+    from edge.krls import KRLSClassifier
+    from edge.model_io import GraspModel, save_model
+
+    rng = np.random.default_rng(seed)
+    dim = 4 * n_channels
+    y = np.repeat([0, 1, 2], 20)
+    x = (np.abs(rng.normal(size=(len(y), dim))) + y[:, None]).astype(np.float32)
+    main = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-6).fit({"emg": x}, y)
+    fallback = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-6).fit({"emg": x}, y)
+    model = GraspModel(main, fallback, np.array([0, 1, 2]), ["rest", "a", "b"], {"emg": dim}, {"emg": 1e3},
+                       {"n_channels": n_channels}, None, {"model_id": model_id})
+    return save_model(model, path)

@@ -1,0 +1,146 @@
+"""Fault behaviour over real processes on loopback, in the secure profile (mTLS + access rules).
+
+One scenario runs the router, the replaying armband and glasses, and the fusion peer as separate processes
+(``gazegrasp ... -c <deployment>/<device>/zenoh.json5``), watches commands with the actuator's identity and
+the fusion's health with the monitor's, and injects, in turn: router killed (SIGKILL) and restarted, glasses
+killed, armband silenced without closing (SIGSTOP: link up, no data) and resumed, fusion killed. Measured
+times are printed (``pytest -s``) as one JSON line ``FAULTS {...}``.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import threading
+import time
+
+import numpy as np
+
+from edge import wire
+from edge.keys import Keys
+from tests.secure_util import SecureRouter, emg_only_model, make_deployment, open_device, spawn_secure
+from tests.zenoh_util import wait_for
+
+KEYS = Keys(user="alice")
+STALE_S = 0.25  # fusion --stale-ms default (edge.pipeline.PipelineParams.stale_after_s)
+
+
+class Watch:
+    """Commands (arrival time, GraspCommand) and fusion health (arrival time, Health) as they arrive."""
+
+    def __init__(self) -> None:
+        self.commands: list[tuple[float, wire.GraspCommand]] = []
+        self.health: list[tuple[float, wire.Health]] = []
+        self.lock = threading.Lock()
+
+    def on_command(self, sample) -> None:
+        msg = wire.decode_grasp(sample.payload.to_bytes())
+        with self.lock:
+            self.commands.append((time.monotonic(), msg))
+
+    def on_health(self, sample) -> None:
+        msg = wire.decode_health(sample.payload.to_bytes())
+        with self.lock:
+            self.health.append((time.monotonic(), msg))
+
+    def commands_after(self, t: float, pred=lambda c: True) -> list[tuple[float, wire.GraspCommand]]:
+        with self.lock:
+            return [(ta, c) for ta, c in self.commands if ta > t and pred(c)]
+
+    def mode_after(self, t: float, mode: str) -> float | None:
+        with self.lock:
+            for ta, h in self.health:
+                if ta > t and json.loads(h.message or "{}").get("mode") == mode:
+                    return ta
+        return None
+
+    def max_gap(self, t0: float, t1: float) -> float:
+        with self.lock:
+            times = np.array([ta for ta, _ in self.commands if t0 <= ta <= t1])
+        return float(np.diff(np.concatenate([[t0], times, [t1]])).max())
+
+
+def _first(items):
+    return items[0][0] if items else None
+
+
+def test_router_restart_device_loss_and_fusion_kill(tmp_path):
+    dep = make_deployment(tmp_path / "dep")
+    model = emg_only_model(tmp_path / "model.npz")
+    figures: dict[str, float] = {}
+    router = SecureRouter(dep).start()
+    procs = {}
+    watch = Watch()
+    actuator = open_device(dep, "actuator")
+    monitor = open_device(dep, "monitor")
+    subs = [actuator.declare_subscriber(KEYS.grasp, watch.on_command),
+            monitor.declare_subscriber(KEYS.health("fusion"), watch.on_health)]
+    try:
+        procs["fusion"] = spawn_secure(dep, "fusion", "fusion", "--model", str(model), "--no-vision", "--quiet")
+        procs["armband"] = spawn_secure(dep, "armband", "armband", "--driver", "replay_fixtures:armband",
+                                        GG_TEST_DURATION="120")
+        procs["glasses"] = spawn_secure(dep, "glasses", "glasses", "--driver", "replay_fixtures:glasses",
+                                        GG_TEST_DURATION="120")
+        wait_for(lambda: watch.mode_after(0, "fusion"), timeout=40, interval=0.1, what="fusion mode (all streams)")
+        wait_for(lambda: watch.commands_after(time.monotonic() - 0.5, lambda c: c.cues), timeout=10,
+                 what="commands")
+
+        # 1. router killed and restarted: peers stay linked directly; new joiners get in through the router
+        t_kill = time.monotonic()
+        router.kill()
+        time.sleep(1.0)
+        t_restart = time.monotonic()
+        router.start()
+        late = open_device(dep, "recorder")  # joins only after the restart: needs the router and its gossip
+        late_cmds = []
+        late_sub = late.declare_subscriber(KEYS.grasp, lambda s: late_cmds.append(time.monotonic()))
+        wait_for(lambda: late_cmds, timeout=10, interval=0.02, what="a command at a peer joining after restart")
+        figures["router_restart_to_new_peer_command_s"] = late_cmds[0] - t_restart
+        wait_for(lambda: actuator.info.routers_zid(), timeout=5, what="actuator re-linked to the router")
+        figures["router_restart_to_actuator_relinked_s"] = time.monotonic() - t_restart
+        figures["command_gap_during_router_outage_s"] = watch.max_gap(t_kill, time.monotonic())
+        late_sub.undeclare()
+        late.close()
+        assert figures["command_gap_during_router_outage_s"] < 1.0  # direct peer links carry on
+
+        # 2. glasses killed: detected within the stale timeout, fusion degrades to EMG-only, commands go on
+        t_kill = time.monotonic()
+        procs["glasses"].kill()
+        wait_for(lambda: watch.mode_after(t_kill, "emg_only"), timeout=5, what="emg_only mode")
+        figures["glasses_kill_to_emg_only_s"] = watch.mode_after(t_kill, "emg_only") - t_kill
+        time.sleep(0.3)
+        assert watch.max_gap(t_kill, time.monotonic()) < 0.5
+        assert all(c.cues == ("emg",) for _, c in watch.commands_after(t_kill + 0.1))
+
+        # 3. armband silenced without closing (SIGSTOP): stale → safe commands (no cue), then it comes back
+        t_stop = time.monotonic()
+        procs["armband"].send_signal(signal.SIGSTOP)
+        wait_for(lambda: watch.commands_after(t_stop, lambda c: not c.cues), timeout=5, what="safe commands")
+        figures["armband_silenced_to_safe_command_s"] = _first(watch.commands_after(t_stop, lambda c: not c.cues)) \
+            - t_stop
+        time.sleep(0.5)
+        t_cont = time.monotonic()
+        procs["armband"].send_signal(signal.SIGCONT)
+        wait_for(lambda: watch.commands_after(t_cont, lambda c: c.cues), timeout=10, what="commands after SIGCONT")
+        figures["armband_resumed_to_command_s"] = _first(watch.commands_after(t_cont, lambda c: c.cues)) - t_cont
+
+        # 4. fusion killed: commands stop at once (the actuator's dead-man timer takes over from there)
+        t_kill = time.monotonic()
+        procs["fusion"].kill()
+        time.sleep(0.5)
+        tail = watch.commands_after(t_kill)
+        figures["commands_after_fusion_kill"] = len(tail)
+        figures["last_command_after_fusion_kill_s"] = (tail[-1][0] - t_kill) if tail else 0.0
+        assert figures["last_command_after_fusion_kill_s"] < 0.1
+        print("FAULTS", json.dumps({k: round(v, 4) for k, v in figures.items()}))
+    finally:
+        for proc in procs.values():
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGCONT)
+                proc.kill()
+            proc.wait()
+        for sub in subs:
+            sub.undeclare()
+        actuator.close()
+        monitor.close()
+        router.kill()
