@@ -628,6 +628,15 @@ def _gaze(plans: list[_Plan], desc: SceneDescription, block_layout: np.ndarray, 
 # Public API
 
 
+def planned_duration(tasks: Sequence[Task | int] | None, repetitions: int = 4,
+                     protocol: Protocol | None = None) -> float:
+    """Expected session length, seconds (for progress bars): lead-in + mean repetition and pause lengths."""
+    p = protocol or Protocol()
+    n = len(_resolve_tasks(tasks))
+    rep = (sum(p.grasp_s) + sum(p.rest_s)) / 2.0
+    return p.lead_in_s + n * (repetitions * rep + sum(p.block_pause_s) / 2.0)
+
+
 def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
                      tasks: Sequence[Task | int] | None = None, repetitions: int = 4, *,
                      physiology: Physiology | None = None, protocol: Protocol | None = None,

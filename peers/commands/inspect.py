@@ -1,0 +1,84 @@
+"""``gazegrasp inspect PATH [--subject ID] [--json]``: summarize a recording (directory or MDS1 .mat file).
+
+Reports subject, duration (s), EMG rate and channels, gaze rate and valid fraction, video fps and size,
+number of movements, EMG samples per grasp label, repetitions present. ``--json`` prints one JSON object
+with the keys ``subject``, ``subjects``, ``format``, ``duration_s``, ``emg_fs``, ``emg_channels``, ``emg_samples``,
+``gaze_fs``, ``gaze_samples``, ``gaze_valid_fraction``, ``video_fps``, ``video_size``, ``video_frames``,
+``movements``, ``grasps`` (grasp id as a string -> sample count), ``repetitions`` (ids > 0 present).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("path", type=Path, help="recording directory, directory of subjects, or S<NNN>_ex1.mat")
+    parser.add_argument("--subject", default=None, help="subject to inspect in a directory of subjects")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
+    from sim_sources import list_subjects, load_recording
+
+    subjects = list_subjects(path)
+    rec = load_recording(path, subject)
+    grasps: dict[str, int] = {}
+    repetitions: list[int] = []
+    if rec.labels is not None and len(rec.labels):
+        counts = np.bincount(np.asarray(rec.labels.grasp, np.int64).clip(0))
+        grasps = {str(i): int(c) for i, c in enumerate(counts) if c}
+        repetitions = sorted(int(r) for r in np.unique(rec.labels.repetition) if r > 0)
+    video = rec.video
+    return {
+        "subject": rec.subject,
+        "subjects": subjects,
+        "format": str(rec.meta.get("format", "gazegrasp-recording")),
+        "duration_s": round(rec.duration_s, 6),
+        "emg_fs": rec.emg_fs,
+        "emg_channels": rec.n_channels,
+        "emg_samples": int(len(rec.emg)),
+        "gaze_fs": round(rec.gaze_fs, 3),
+        "gaze_samples": int(len(rec.gaze_t)),
+        "gaze_valid_fraction": round(float(np.mean(rec.gaze_valid)), 4) if len(rec.gaze_valid) else 0.0,
+        "video_fps": None if video is None else float(video.fps),
+        "video_size": None if video is None else [int(video.size[0]), int(video.size[1])],
+        "video_frames": None if video is None else int(len(video.frame_times)),
+        "movements": len(rec.movements),
+        "grasps": grasps,
+        "repetitions": repetitions,
+    }
+
+
+def main(args: argparse.Namespace) -> int:
+    from edge.recording import RecordingError
+    from edge.taxonomy import GRASPS
+
+    try:
+        info = summarize(args.path, args.subject)
+    except RecordingError as exc:
+        print(f"gazegrasp inspect: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    vs = info["video_size"]
+    print(f"subject      {info['subject']}  ({info['format']}; subjects here: {', '.join(info['subjects'])})")
+    print(f"duration     {info['duration_s']:.1f} s")
+    print(f"EMG          {info['emg_channels']} channels at {info['emg_fs']:.3f} Hz, {info['emg_samples']} samples")
+    print(f"gaze         {info['gaze_fs']:.1f} Hz, {info['gaze_samples']} samples, "
+          f"{100 * info['gaze_valid_fraction']:.1f} % valid")
+    print("video        " + ("none" if vs is None else
+                             f"{info['video_fps']:.1f} fps, {vs[0]}x{vs[1]}, {info['video_frames']} frames"))
+    print(f"movements    {info['movements']}   repetitions {info['repetitions']}")
+    print("samples per grasp label:")
+    for gid, count in info["grasps"].items():
+        name = GRASPS[int(gid)] if 0 <= int(gid) < len(GRASPS) else "?"
+        print(f"  {int(gid):3d} {name:<24} {count:9d}  ({count / max(info['emg_fs'], 1e-9):7.1f} s)")
+    return 0
