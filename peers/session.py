@@ -18,7 +18,8 @@ Reusable pieces (all thread-safe where they are touched from Zenoh callback thre
   Zenoh thread), counts exceptions of ``on_message`` as ``handler_errors``, and calls
   ``on_message(msg, sample)`` for valid messages.
 - ``declare_presence(session, keys, device)``: the peer's liveliness token (``P/U/<device>/alive``).
-- ``HealthReporter(session, keys, device, stats)``: publishes :class:`edge.wire.Health` at 1 Hz.
+- ``HealthReporter(session, keys, device, stats, status=None, extra_counters=None)``: publishes
+  :class:`edge.wire.Health` at 1 Hz (``status() -> (status, message)``, ``extra_counters() -> dict``).
 - ``serve_clock(session, key, clock)``: answers clock probes with the device clock (``clock() -> s``).
 - ``ClockClient(session, key, sync=None)``: a thread probing a device in LSL bursts (8 probes 64 ms apart
   every 2 s by default) and feeding an :class:`edge.clock_sync.ClockSync` (``client.sync``; read its
@@ -269,9 +270,10 @@ class HealthReporter:
     """Publishes the peer's Health (counters and rates from ``stats``) every ``interval_s`` on a thread."""
 
     def __init__(self, session: zenoh.Session, keys: Keys, device: str, stats: StreamStats,
-                 interval_s: float = 1.0, status: Callable[[], tuple[str, str]] | None = None) -> None:
+                 interval_s: float = 1.0, status: Callable[[], tuple[str, str]] | None = None,
+                 extra_counters: Callable[[], dict[str, int]] | None = None) -> None:
         self.session, self.device, self.stats, self.interval_s = session, device, stats, interval_s
-        self.status = status
+        self.status, self.extra_counters = status, extra_counters
         self.key = keys.health(device)
         self.started = now()
         self._stop = threading.Event()
@@ -283,6 +285,8 @@ class HealthReporter:
 
     def message(self) -> wire.Health:
         counters, rates = self.stats.health_fields()
+        if self.extra_counters is not None:
+            counters.update(self.extra_counters())
         status, text = self.status() if self.status else ("ok", "")
         return wire.Health(self.device, now(), now() - self.started, status, counters, rates, text)
 

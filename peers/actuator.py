@@ -1,0 +1,205 @@
+"""``gazegrasp actuator``: the prosthesis actuator peer — follows grasp commands, fails safe.
+
+Subscribes to ``P/U/fusion/grasp`` (:class:`edge.wire.GraspCommand`), runs the safety state machine
+:class:`edge.actuator_logic.ActuatorLogic` (dead man -> rest/open, stale and out-of-order commands ignored,
+minimum dwell, malformed commands rejected and counted) on a 10 ms tick, drives a hand through a
+``HandDriver`` and publishes every posture change as :class:`edge.wire.PostureEvent` on
+``P/U/actuator/posture``. Health (with all the logic's counters) at 1 Hz, presence token, clean shutdown
+(the hand is put in the safe posture before exit).
+
+Hand driver interface (for serial/CAN hands; load with ``--driver MODULE:FACTORY``, ``FACTORY(args)``):
+``set_posture(grasp: int, name: str) -> None`` (command the hand; must return quickly: queue the motion,
+do not wait for it to finish) and ``close() -> None``. The default ``SimulatedHand`` logs each change
+(one JSON line per change on stderr, and appended to ``--log FILE`` if given).
+
+Command age: with ``--fusion-clock`` (default on) the peer probes the fusion peer's clock queryable
+(``P/U/fusion/clock``, if the fusion peer serves one) and, once synchronized, rejects commands older than
+``--max-age`` on arrival; otherwise ordering by command time is the protection against old commands.
+Origin: ``--verify-cert FUSION_CERT --ca CA_PEM`` accepts only commands signed by the fusion device
+(:class:`peers.security.CommandVerifier`; optional ``--expected-model``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import threading
+import time
+
+from edge import wire
+from edge.actuator_logic import ActuatorLogic, ActuatorParams, Change
+from peers.session import (
+    ClockClient,
+    HealthReporter,
+    Shutdown,
+    StreamStats,
+    add_key_arguments,
+    add_zenoh_arguments,
+    declare_presence,
+    keys_from_args,
+    open_session,
+)
+
+
+class SimulatedHand:
+    """Default hand: logs posture changes (JSON lines) to stderr and optionally a file."""
+
+    def __init__(self, log_path: str | None = None) -> None:
+        self.history: list[tuple[float, int, str]] = []
+        self._log = open(log_path, "a") if log_path else None
+
+    def set_posture(self, grasp: int, name: str) -> None:
+        t = time.monotonic()
+        self.history.append((t, grasp, name))
+        line = json.dumps({"t": t, "grasp": grasp, "name": name})
+        print(f"hand: {line}", file=sys.stderr, flush=True)
+        if self._log:
+            self._log.write(line + "\n")
+            self._log.flush()
+
+    def close(self) -> None:
+        if self._log:
+            self._log.close()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    add_key_arguments(parser)
+    d = ActuatorParams()
+    parser.add_argument("--deadman", type=float, default=d.deadman_s, help=f"dead-man timeout, s ({d.deadman_s})")
+    parser.add_argument("--dwell", type=float, default=d.min_dwell_s, help=f"minimum dwell, s ({d.min_dwell_s})")
+    parser.add_argument("--max-age", type=float, default=d.max_age_s, help=f"max command age, s ({d.max_age_s})")
+    parser.add_argument("--safe-grasp", type=int, default=d.safe_grasp, help="safe posture grasp id (0 rest)")
+    parser.add_argument("--driver", metavar="MODULE:FACTORY", help="hand driver factory (default: simulated hand)")
+    parser.add_argument("--log", metavar="FILE", help="simulated hand: append posture changes as JSON lines")
+    parser.add_argument("--no-fusion-clock", dest="fusion_clock", action="store_false",
+                        help="do not probe the fusion clock (no command age check)")
+    parser.add_argument("--verify-cert", metavar="PEM", help="accept only commands signed by this fusion cert")
+    parser.add_argument("--ca", metavar="PEM", help="the user's CA (with --verify-cert)")
+    parser.add_argument("--expected-model", default=None, help="with --verify-cert: accept only this model id")
+    parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
+
+
+def make_driver(args: argparse.Namespace):
+    if args.driver:
+        from peers.devices import load_driver
+
+        return load_driver(args.driver, args)
+    return SimulatedHand(args.log)
+
+
+class Actuator:
+    """The shell: decode -> logic (under a lock) -> driver + posture event."""
+
+    def __init__(self, session, keys, logic: ActuatorLogic, driver, stats: StreamStats, verifier=None,
+                 clock: ClockClient | None = None) -> None:
+        self.session, self.keys, self.logic, self.driver, self.stats = session, keys, logic, driver, stats
+        self.verifier, self.clock = verifier, clock
+        self.lock = threading.Lock()
+        self.posture_pub = session.declare_publisher(keys.posture)
+        self.sub = None
+
+    def start(self) -> Actuator:
+        with self.lock:
+            self._apply(self.logic.start(time.monotonic()))
+        self.sub = self.session.declare_subscriber(self.keys.grasp, self._on_sample)
+        return self
+
+    def _apply(self, change: Change | None) -> None:
+        if change is None:
+            return
+        try:
+            self.driver.set_posture(change.grasp, change.name)
+        except Exception as exc:  # a driver fault must not kill the peer; it is reported in health
+            self.stats.count("driver_errors")
+            print(f"hand driver error: {exc!r}", file=sys.stderr)
+        self.stats.count(f"posture.{change.reason}")
+        try:
+            self.posture_pub.put(wire.encode_posture(wire.PostureEvent(change.t, change.grasp, change.name,
+                                                                       change.reason, change.command_seq)))
+        except Exception as exc:
+            print(f"posture publish failed: {exc!r}", file=sys.stderr)
+
+    def _on_sample(self, sample) -> None:
+        now = time.monotonic()
+        try:
+            payload = sample.payload.to_bytes()
+            cmd = wire.decode_grasp(payload)
+            if self.verifier is not None:
+                attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+                reason = self.verifier.check(payload, attachment, cmd.model_id)
+                if reason is not None:
+                    raise wire.WireError(f"command origin: {reason}")
+        except Exception as exc:  # WireError, or a broken sample: counted, never raised in the Zenoh thread
+            self.stats.rejected("grasp", str(exc))
+            with self.lock:
+                self.logic.reject_malformed()
+            return
+        self.stats.received("grasp", len(payload), 1, cmd.seq)
+        t_local = None
+        if self.clock is not None and self.clock.sync.ready:
+            t_local = self.clock.to_local(cmd.t)
+        with self.lock:
+            self._apply(self.logic.on_command(now, cmd.t, cmd.grasp, cmd.name, cmd.seq, t_local))
+
+    def tick(self) -> None:
+        with self.lock:
+            self._apply(self.logic.tick(time.monotonic()))
+
+    def stop(self) -> None:
+        if self.sub is not None:
+            self.sub.undeclare()
+        with self.lock:
+            self._apply(self.logic.shutdown(time.monotonic()))
+        self.posture_pub.undeclare()
+
+    def counters(self) -> dict[str, int]:
+        with self.lock:
+            return dict(self.logic.counters)
+
+
+def main(args: argparse.Namespace) -> int:
+    keys = keys_from_args(args)
+    logic = ActuatorLogic(ActuatorParams(args.deadman, args.dwell, args.max_age, args.safe_grasp))
+    verifier = None
+    if args.verify_cert:
+        from edge.access_control import common_name
+        from peers.security import CommandVerifier
+
+        if not args.ca:
+            raise SystemExit("--verify-cert needs --ca")
+        verifier = CommandVerifier(args.verify_cert, args.ca, common_name(keys.user, "fusion"), args.expected_model)
+    driver = make_driver(args)
+    stats = StreamStats()
+    with Shutdown() as shutdown, open_session(args) as session:
+        token = declare_presence(session, keys, "actuator")
+        clock = ClockClient(session, keys.clock("fusion"), stats=stats, stream="clock.fusion").start() \
+            if args.fusion_clock else None
+        actuator = Actuator(session, keys, logic, driver, stats, verifier, clock).start()
+
+        def status():
+            return ("ok", f"posture {logic.grasps[logic.grasp]}")
+
+        health = HealthReporter(session, keys, "actuator", stats, status=status,
+                                extra_counters=lambda: {f"actuator.{k}": v for k, v in actuator.counters().items()})
+        health.start()
+        deadline = None if args.duration is None else time.monotonic() + args.duration
+        try:
+            while not shutdown.wait(0.01):
+                actuator.tick()
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+        finally:
+            actuator.stop()
+            health.publish()
+            health.stop()
+            if clock is not None:
+                clock.stop()
+            token.undeclare()
+            driver.close()
+    summary = {"device": "actuator", **actuator.counters(), "final_grasp": logic.grasp}
+    print(json.dumps(summary) if args.json else f"actuator: {json.dumps(summary)}",
+          file=sys.stdout if args.json else sys.stderr, flush=True)
+    return 0

@@ -1,0 +1,101 @@
+import math
+
+import pytest
+
+from edge.actuator_logic import ActuatorLogic, ActuatorParams
+from edge.taxonomy import GRASPS
+
+P = ActuatorParams(deadman_s=0.5, min_dwell_s=0.3, max_age_s=0.25)
+
+
+def cmd(logic, now, t, g, seq=-1, t_local=None, name=None):
+    return logic.on_command(now, t, g, GRASPS[g] if name is None else name, seq, t_local)
+
+
+def test_starts_safe_and_follows_commands():
+    lg = ActuatorLogic(P)
+    start = lg.start(0.0)
+    assert start.grasp == 0 and start.reason == "start"
+    ch = cmd(lg, 1.0, 100.0, 3, seq=1)
+    assert ch.grasp == 3 and ch.name == GRASPS[3] and ch.reason == "command" and ch.command_seq == 1
+    assert cmd(lg, 1.01, 100.01, 3) is None  # same grasp: no change
+    assert lg.counters["accepted"] == 2
+
+
+def test_dwell_holds_then_applies_latest_pending():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    assert cmd(lg, 1.0, 10.0, 3).grasp == 3
+    assert cmd(lg, 1.1, 10.1, 5) is None and lg.pending == (5, -1)
+    assert cmd(lg, 1.2, 10.2, 6) is None  # newest pending wins
+    assert lg.tick(1.29) is None
+    ch = lg.tick(1.30)
+    assert ch.grasp == 6 and ch.reason == "command"
+    assert lg.counters["held_by_dwell"] == 2
+
+
+def test_pending_cancelled_when_command_returns_to_current():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    cmd(lg, 1.0, 10.0, 3)
+    cmd(lg, 1.1, 10.1, 5)
+    cmd(lg, 1.2, 10.2, 3)
+    assert lg.pending is None and lg.tick(1.5) is None and lg.grasp == 3
+
+
+def test_deadman_goes_safe_immediately_ignoring_dwell_and_only_once():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    cmd(lg, 1.0, 10.0, 4)
+    assert lg.tick(1.5) is None  # exactly the timeout: still fine
+    ch = lg.tick(1.51)
+    assert ch.grasp == 0 and ch.reason == "deadman"
+    assert lg.tick(1.6) is None and lg.counters["deadman_trips"] == 1
+    # a fresh command afterwards is followed again (after the dwell since the dead-man change)
+    assert cmd(lg, 1.7, 10.7, 4) is None
+    assert lg.tick(1.81).grasp == 4
+
+
+def test_deadman_while_pending_drops_pending():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    cmd(lg, 1.0, 10.0, 4)
+    cmd(lg, 1.1, 10.1, 7)
+    assert lg.tick(1.7).reason == "deadman" and lg.pending is None and lg.grasp == 0
+
+
+def test_out_of_order_stale_and_malformed_rejected():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    cmd(lg, 1.0, 10.0, 2)
+    assert cmd(lg, 1.5, 9.0, 5) is None and lg.counters["out_of_order"] == 1
+    assert cmd(lg, 1.5, 10.0, 5) is None and lg.counters["out_of_order"] == 2  # duplicate time
+    assert cmd(lg, 1.5, 10.5, 5, t_local=1.2) is None and lg.counters["stale"] == 1
+    assert cmd(lg, 1.5, 10.6, 99, name="x") is None
+    assert cmd(lg, 1.5, 10.6, 5, name="power_sphere_typo") is None
+    assert cmd(lg, 1.5, math.nan, 5) is None
+    assert lg.counters["malformed"] == 3 and lg.grasp == 2
+    # the stale/malformed commands did not refresh the dead man
+    assert lg.tick(1.51).reason == "deadman"
+
+
+def test_restarted_fusion_with_new_seq_is_followed_if_time_moves_on():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    cmd(lg, 1.0, 10.0, 2, seq=500)
+    assert cmd(lg, 1.4, 10.4, 3, seq=0).grasp == 3
+
+
+def test_shutdown_goes_safe():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    cmd(lg, 1.0, 10.0, 2)
+    assert lg.shutdown(1.1).reason == "shutdown" and lg.grasp == 0
+    assert lg.shutdown(1.2) is None
+
+
+def test_params_validated():
+    with pytest.raises(ValueError):
+        ActuatorParams(deadman_s=0)
+    with pytest.raises(ValueError):
+        ActuatorParams(safe_grasp=42)
