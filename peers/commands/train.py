@@ -1,0 +1,116 @@
+"""``gazegrasp train``: train the multi-cue KRLS model of one subject and write the model file.
+
+    gazegrasp train --data DIR --subject S001 --out S001.model.npz [--grid paper|small] [--backbone NAME]
+                    [--no-vision] [--repetitions 1 2 3] [--cache DIR] [--json]
+
+The visual cue: fixations detected online-style by the front end (:func:`edge.frontend.process_recording`:
+Bollinger onsets + gaze volatility, causal), the CNN feature of each detected fixation
+(:func:`sim_sources.feature_cache.fixation_features`, segmented object patch through the backbone, cached on
+disk), held from the fixation's detection time until the next one. ``--no-vision`` (or a recording without
+video/gaze) trains the EMG-only model (main = fallback).
+
+Python entry point for the demo: :func:`train_recording`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+GRIDS = ("paper", "small")
+
+
+def grid_by_name(name: str):
+    from edge.model_selection import GridSpec
+
+    if name == "paper":
+        return GridSpec()
+    if name == "small":
+        return GridSpec.small()
+    raise ValueError(f"unknown grid {name!r}; expected one of {GRIDS}")
+
+
+def detected_fixations(rec) -> list:
+    """Fixation start events of the causal front end over the whole recording (``edge.fixations.Fixation``)."""
+    from edge.frontend import FrontEndConfig, process_recording
+
+    result = process_recording(rec, FrontEndConfig())
+    return [f for f in result.fixations if not f.ended]
+
+
+def visual_cue(rec, backbone: str | None = None, cache_dir: str | Path | None = None,
+               progress: bool = False) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
+    """(fixation detection times (K,) s, features (K, dim), backbone name) of a recording; Nones without video."""
+    if rec.video is None or len(rec.gaze_t) == 0:
+        return None, None, None
+    from sim_sources.feature_cache import fixation_features
+
+    from edge.backbones import DEFAULT_BACKBONE
+
+    name = backbone or DEFAULT_BACKBONE
+    fixations = detected_fixations(rec)
+    if not fixations:
+        return None, None, name
+    feats = np.asarray(fixation_features(rec, fixations, name, None, cache_dir), np.float32)
+    times = np.array([f.t for f in fixations], np.float64)
+    keep = np.r_[True, np.diff(times) > 0]  # one feature per detection time (hold needs increasing times)
+    return times[keep], feats[keep], name
+
+
+def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
+                    cache_dir: str | Path | None = None, repetitions=None, progress: bool = False):
+    """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small"."""
+    from edge.evaluation import TrainParams, train_model
+
+    params = TrainParams(grid=grid_by_name(grid))
+    times = feats = name = None
+    t0 = time.perf_counter()
+    if vision:
+        times, feats, name = visual_cue(rec, backbone, cache_dir, progress)
+    t_vision = time.perf_counter() - t0
+    model = train_model(rec, params, times, feats, backbone=name, repetitions=repetitions, progress=progress)
+    model.info["vision_s"] = t_vision
+    model.info["n_fixations"] = 0 if times is None else len(times)
+    return model
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--data", required=True, help="recording directory, directory of subjects, or MDS1 .mat")
+    parser.add_argument("--subject", default=None, help="subject id inside --data (e.g. S001)")
+    parser.add_argument("--out", required=True, help="model file to write (npz)")
+    parser.add_argument("--grid", choices=GRIDS, default="paper", help="hyper-parameter grid (default: paper)")
+    parser.add_argument("--backbone", default=None, help="CNN backbone name (default: edge.backbones default)")
+    parser.add_argument("--no-vision", action="store_true", help="EMG only (no fixations / CNN features)")
+    parser.add_argument("--repetitions", type=int, nargs="+", default=None, help="train on these repetitions")
+    parser.add_argument("--cache", default=None, help="feature cache directory")
+    parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+
+
+def main(args: argparse.Namespace) -> int:
+    import resource
+
+    from edge.model_io import save_model
+    from sim_sources import load_recording
+
+    t0 = time.perf_counter()
+    rec = load_recording(args.data, args.subject)
+    model = train_recording(rec, args.grid, args.backbone, not args.no_vision, args.cache, args.repetitions,
+                            progress=True)
+    path = save_model(model, args.out)
+    summary = {"model": str(path), "subject": rec.subject, "classes": model.class_names,
+               "cues": {k: v for k, v in model.cue_dims.items()}, "backbone": model.backbone,
+               "chosen": model.info.get("chosen"), "n_train": model.info.get("n_train"),
+               "n_fixations": model.info.get("n_fixations"), "total_s": time.perf_counter() - t0,
+               "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"wrote {path}: {rec.subject}, {summary['n_train']} training samples, "
+              f"{summary['n_fixations']} fixations, {summary['total_s']:.1f} s, peak {summary['peak_rss_mb']:.0f} MB")
+        for name, c in (summary["chosen"] or {}).items():
+            print(f"  {name}: {c}")
+    return 0
