@@ -11,6 +11,8 @@
   streamed or queried. No frame in the buffer (or none at/before ``t``) -> an error reply with the reason.
 - ``--frames off``: neither. Clock probes, presence and health as every device peer.
 
+Client helper: :func:`fetch_frame` (session, ``Keys.frame_query``, t, mode) -> SceneFrame.
+
 Example: ``gazegrasp glasses -e tcp/192.168.1.10:7447 --replay data/synth --subject S001 --frames query``
 """
 
@@ -163,6 +165,22 @@ class FrameStreamer:
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=10.0)
+
+
+def fetch_frame(session: zenoh.Session, key: str, t: float, mode: str = "nearest",
+                timeout_s: float = 1.0) -> wire.SceneFrame:
+    """Client side of the frame query (for the fusion peer): the glasses' frame for device time ``t``.
+
+    Raises ``LookupError`` with the glasses' reason (no such frame, timeout) and ``wire.WireError`` for an
+    invalid reply. ``key`` is ``Keys.frame_query``. Blocking: call it off the tick path.
+    """
+    replies = session.get(key, payload=wire.encode_frame_query(wire.FrameQuery(t, mode)), timeout=timeout_s)
+    errors = []
+    for reply in replies:
+        if reply.ok is not None:
+            return wire.decode_frame(reply.ok.payload.to_bytes())
+        errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+    raise LookupError(f"frame query t={t}: " + ("; ".join(errors) or "no glasses answered"))
 
 
 def make_driver(args: argparse.Namespace):

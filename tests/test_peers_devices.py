@@ -14,6 +14,7 @@ from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_fo
 
 from edge import wire
 from edge.keys import Keys
+from peers.glasses import fetch_frame
 from sim_sources.replay import decode_jpeg
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
@@ -81,6 +82,9 @@ def test_glasses_gaze_stream_and_frame_queries(router):
             evicted = query(1.0, "before")  # older than anything in the ring
             assert evicted.err is not None and b"no buffered frame" in evicted.err.payload.to_bytes()
             assert wire.decode_frame(query(1.0).ok.payload.to_bytes()).t == pytest.approx(2.6)
+            assert fetch_frame(s, KEYS.frame_query, 2.9, "before").t == pytest.approx(2.88)
+            with pytest.raises(LookupError, match="no buffered frame"):
+                fetch_frame(s, KEYS.frame_query, 0.5, "before")
             garbage = list(s.get(KEYS.frame_query, payload=b"\x93garbage", timeout=3.0))
             assert garbage[0].err is not None
             summary = _summary(proc)
