@@ -83,6 +83,9 @@ class PipelineParams:
     max_pending_s: float = 2.0  # gaze/frames kept unaligned at most this long
     frame_buffer_s: float = 1.0  # scene frames kept for fixation look-up
     frame_wait_s: float = 0.1  # a fixation waits at most this for its frame to arrive (off the tick path)
+    # None (live): vision jobs are submitted and results picked up at ``now``. A number d (offline replays):
+    # at data time + d, as a live system receiving 10 ms chunks with delay d would, whatever the push size.
+    data_clock_delay_s: float | None = None
     vote: MajorityVoteParams = field(default_factory=MajorityVoteParams)
 
 
@@ -104,6 +107,7 @@ class GraspCommand:
     score: float
     arrival: float
     emitted: float
+    scores: np.ndarray | None = None  # (n_classes,) classifier scores (None for safe commands)
 
     @property
     def latency_s(self) -> float:
@@ -123,6 +127,7 @@ class FixationEvent:
     dispersion: float
     frame_t: float | None
     emitted: float
+    onset_id: int = -1
 
 
 @dataclass(frozen=True)
@@ -224,7 +229,10 @@ def _features(out: Any) -> list[tuple[float, np.ndarray]]:
 
 
 def _fixations(out: Any) -> list[Any]:
-    return list(getattr(out, "fixations", None) or []) if out is not None else []
+    """Fixation START events of a front-end output (end events, ``ended=True``, only close a fixation)."""
+    if out is None:
+        return []
+    return [f for f in (getattr(out, "fixations", None) or []) if not getattr(f, "ended", False)]
 
 
 def _identity(t: float) -> float:
@@ -325,7 +333,9 @@ class FusionPipeline:
         n = 0
         for ti, (x, y), vi in zip(t, xy, valid, strict=True):
             tl = self._map(GAZE, float(ti))
-            if not (math.isfinite(tl) and math.isfinite(x) and math.isfinite(y)):
+            if not (math.isfinite(x) and math.isfinite(y)):
+                vi = False  # the tracker lost the eye (NaN position): an invalid sample, kept as such
+            if not math.isfinite(tl):
                 st.reject("non_finite")
             elif tl > now + self.params.future_tolerance_s:
                 st.reject("future")
@@ -369,7 +379,7 @@ class FusionPipeline:
         now = self._tick(now)
         ev = PipelineEvents()
         self._update_liveness(now, ev)
-        if self.worker is not None:
+        if self.worker is not None and self.params.data_clock_delay_s is None:
             self._apply_vision(self.worker.poll(now), now, ev)
         self._release(now, ev)
         if self._deferred:
@@ -445,7 +455,11 @@ class FusionPipeline:
             t_end = c.t0 + (n - 1) * dt
             self._push_gaze_until(t_end)
             self._arrival_of_last = c.arrival
-            out = self.front_end.push_emg(c.t0, c.x[:n])
+            try:
+                out = self.front_end.push_emg(c.t0, c.x[:n])
+            except ValueError:  # the front end refused the samples (e.g. edge.ticks.SignalError): counted
+                self.streams[EMG].reject("front_end", n)
+                out = None
             self._emg_next = c.t0 + n * dt
             if n < len(c.x):
                 c.t0, c.x = self._emg_next, c.x[n:]
@@ -470,12 +484,21 @@ class FusionPipeline:
         del self._gaze[:k]
         self._gaze_done = rows[-1][0]
         arr = np.asarray([r[:3] for r in rows], np.float64)
-        self.front_end.push_gaze(arr[:, 0], arr[:, 1:3], np.asarray([r[3] for r in rows], bool))
+        try:
+            self.front_end.push_gaze(arr[:, 0], arr[:, 1:3], np.asarray([r[3] for r in rows], bool))
+        except ValueError:  # refused by the front end: counted
+            self.streams[GAZE].reject("front_end", len(rows))
+
+    def _decide(self, t: float, now: float) -> float:
+        d = self.params.data_clock_delay_s
+        return now if d is None else t + d
 
     def _handle_front_end(self, out: Any, now: float, ev: PipelineEvents) -> None:
         for fix in _fixations(out):
-            self._on_fixation(fix, now, ev)
+            self._on_fixation(fix, self._decide(float(fix.t), now), ev)
         for t, feature in _features(out):
+            if self.worker is not None and self.params.data_clock_delay_s is not None:
+                self._apply_vision(self.worker.poll(self._decide(t, now)), now, ev)
             if feature.ndim != 1 or not np.all(np.isfinite(feature)):
                 self.counters["bad_features"] += 1
                 continue
@@ -491,7 +514,7 @@ class FusionPipeline:
             cues = ("emg", "cnn") if self._visual_fixation is not None else ("emg",)
             status = "ok" if self.streams[GAZE].live else "glasses_stale"
             self._emit(ev, GraspCommand(self._seq, t, grasp, raw, cues, status, False, self._visual_fixation,
-                                        score, self._arrival_of_last, now))
+                                        score, self._arrival_of_last, now, scores))
 
     def _emit(self, ev: PipelineEvents, cmd: GraspCommand) -> None:
         self._seq += 1
@@ -528,7 +551,8 @@ class FusionPipeline:
             fid = int(fix.id)
             xy = np.array([float(fix.x), float(fix.y)])
             ev.fixations.append(FixationEvent(fid, t, float(getattr(fix, "duration", 0.0)), xy[0], xy[1],
-                                              float(getattr(fix, "dispersion", math.nan)), frame_t, now))
+                                              float(getattr(fix, "dispersion", math.nan)), frame_t, now,
+                                              int(getattr(fix, "onset_id", -1))))
             if epoch != self._epoch or not self.streams[GAZE].live or self.worker is None:
                 continue  # glasses stale meanwhile, or no visual cue in the model: reported, not described
             self.counters["vision_submitted"] += 1

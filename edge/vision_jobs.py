@@ -9,7 +9,8 @@ Two workers share one interface (``submit(job)``, ``poll(t) -> list[VisionResult
 - :class:`VirtualLatencyWorker` (here, pure): runs ``describe`` synchronously and makes the result visible at
   data time ``t_submit + latency``, where latency is the measured compute time (``latency_s=None``) or a fixed
   value (0 = the paper's offline, zero-latency setting). Used by offline/causal evaluation: deterministic when
-  the latency is fixed, realistic when measured.
+  the latency is fixed, realistic when measured. An optional ``cache`` (fixation time → feature and measured
+  compute time) lets a second replay of the same recording skip the CNN while keeping the measured latency.
 - :class:`peers.vision_worker.ThreadVisionWorker`: a real thread for the fusion peer.
 
 Frames may be RGB arrays (H, W, 3) uint8 or encoded bytes (JPEG/PNG); bytes are decoded in the worker.
@@ -100,11 +101,13 @@ class VirtualLatencyWorker:
     a number fixes it (0.0 = paper-style zero latency). ``clock`` measures compute time (seconds).
     """
 
-    def __init__(self, describe: DescribeFn, latency_s: float | None = None,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+    def __init__(self, describe: DescribeFn | None, latency_s: float | None = None,
+                 clock: Callable[[], float] = time.perf_counter,
+                 cache: dict[float, tuple[np.ndarray, float]] | None = None) -> None:
         self.describe = describe
         self.latency_s = latency_s
         self.clock = clock
+        self.cache = cache  # fixation time (rounded to 1 us) -> (feature, measured compute s): replays skip the CNN
         self._queue: list[VisionResult] = []
 
     @property
@@ -112,9 +115,18 @@ class VirtualLatencyWorker:
         return len(self._queue)
 
     def submit(self, job: VisionJob) -> None:
-        c0 = self.clock()
-        feature, error = run_job(job, self.describe)
-        compute = self.clock() - c0
+        key = round(float(job.t), 6)
+        if self.cache is not None and key in self.cache:
+            (feature, compute), error = self.cache[key], None
+        else:
+            c0 = self.clock()
+            if self.describe is None:
+                feature, error = None, f"fixation at {job.t:.6f} s is not in the feature cache (no describe)"
+            else:
+                feature, error = run_job(job, self.describe)
+            compute = self.clock() - c0
+            if self.cache is not None and feature is not None:
+                self.cache[key] = (feature, compute)
         latency = compute if self.latency_s is None else float(self.latency_s)
         self._queue.append(VisionResult(job.fixation_id, job.t, feature, latency, compute, job.epoch, error,
                                         ready=job.submitted + latency))

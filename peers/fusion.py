@@ -257,7 +257,7 @@ class FusionPeer:
         if ev is None:
             return
         for c in ev.commands:
-            scores = np.zeros(0, np.float32)
+            scores = np.zeros(0, np.float32) if c.scores is None else np.asarray(c.scores, np.float32)
             src = {}
             if not c.safe:
                 src = {"local": float(c.t), "emg": self.maps["armband"].to_device(c.t)}
@@ -269,7 +269,8 @@ class FusionPeer:
             self.commands += 1
         for f in ev.fixations:
             self.pub_fix.put(wire.encode_fixation(wire.FixationEvent(f.id, f.t, max(f.duration, 0.0), f.x, f.y,
-                                                                     max(np.nan_to_num(f.dispersion), 0.0))))
+                                                                     max(np.nan_to_num(f.dispersion), 0.0),
+                                                                     max(f.onset_id, -1))))
             self.fixations += 1
         for a in ev.alerts:
             self.last_alert = f"{a.stream} {a.kind}"

@@ -178,7 +178,7 @@ def test_out_of_order_chunks_are_reordered_and_bad_input_is_counted_not_raised()
     bad[3, 1] = np.nan
     p.push_emg(1.0, bad, now)  # NaN
     p.push_emg(1.0, emg[:10, :1], now)  # wrong channel count
-    p.push_gaze([0.5], [[np.nan, 0.2]], [True], now)
+    p.push_gaze([np.nan], [[0.1, 0.2]], [True], now)
     p.push_gaze([0.1, 0.2], [[0.1, 0.2]], [True, True], now)  # shapes disagree
     p.push_gaze([0.5], [[0.1, 0.2]], [True], now)  # late (EMG for 0.5 s already processed)
     p.push_gaze([now + 100.0], [[0.1, 0.2]], [True], now)  # far future (bad clock)
