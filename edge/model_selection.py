@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from edge.kernels import CueKernel, distance, n_samples
-from edge.krls import NotPositiveDefinite, one_vs_all_targets
+from edge.krls import NotPositiveDefinite, cholesky_solve, one_vs_all_targets
 
 
 def _pow2(lo: int, hi: int, step: int = 2) -> tuple[float, ...]:
@@ -191,7 +191,7 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
                     factor, info = torch.linalg.cholesky_ex(k)
                     if int(info) != 0:
                         raise NotPositiveDefinite(f"fold {f}, config {w, gammas}, lambda {lam}: not PD")
-                alpha = torch.cholesky_solve(targets.to(factor.dtype), factor).to(dtype)
+                alpha = cholesky_solve(factor, targets.to(factor.dtype)).to(dtype)
                 pred = classes[torch.argmax(k_vt @ alpha, dim=1).numpy()]
                 scores[i, j, f] = float(np.mean(pred == y_va))
             bar.update(1)
