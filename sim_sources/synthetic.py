@@ -2,7 +2,8 @@
 
 The protocol follows the paper's Table I (:func:`edge.taxonomy.protocol_tasks`): 10 grasps x 3 objects x
 {seated, standing} static tasks plus 15 functional tasks, 4 repetitions each, every repetition a 4-5 s grasp
-cue followed by 3-4 s of rest (about 8 s), a short pause between task blocks while the table is rearranged.
+cue followed by 3-4 s of rest (about 8 s), a 2-4 s pause between task blocks while the table is rearranged
+(the layout switches midway between the last gaze on the previous target and the first on the next).
 One table layout per task block: the target object plus 4-6 others (never fewer than five objects).
 
 The difficulty comes from physiology and acquisition, stated here once and never tuned against a classifier.
@@ -50,7 +51,7 @@ Gaze (Tobii Pro Glasses 2-like, 100 Hz, own clock offset and 0.3 ms timestamp ji
   duration 21 ms + 2.2 ms/deg (main sequence), minimum-jerk profile. Between movements the gaze wanders:
   objects on the table 60 % (the block's target weighted twice), bare table 25 %, the cue laptop 15 %.
 - Eye leads hand: the target is fixated from ``lead`` before the true EMG onset, lead = 0.5 s + Gamma(2,
-  0.15 s) (mean 0.8 s, always >= 0.5 s), and held through the reach until 0.4-1.2 s after onset (plus a
+  0.15 s) (mean 0.8 s, always >= 0.5 s, at most 1.8 s), and held through the reach until 0.4-1.2 s after onset (plus a
   second fixation on the target with probability 0.6); the eye returns to the target 0.2-0.6 s before the
   release. Fixation points lie inside the object (anchor points of each object's shape).
 - Head motion and vestibulo-ocular reflex: a fixated world point moves in the scene image with the head,
@@ -77,7 +78,7 @@ import numpy as np
 from scipy import signal
 
 from edge.recording import GroundTruth, Labels, Movement, Recording
-from edge.taxonomy import FUNCTIONAL, GRASPS, OBJECTS, STANDING, Task, grasp_id, object_id, protocol_tasks
+from edge.taxonomy import FUNCTIONAL, GRASPS, OBJECTS, STANDING, Task, grasp_id, protocol_tasks
 from sim_sources.scene import REF_SIZE, SceneDescription, SyntheticScene, place_objects
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -197,6 +198,7 @@ class Physiology:
     # gaze
     gaze_lead_min_s: float = 0.5
     gaze_lead_gamma: tuple[float, float] = (2.0, 0.15)  # shape, scale (s)
+    gaze_lead_max_s: float = 1.8
     fixation_median_s: float = 0.28
     fixation_sigma: float = 0.45
     accuracy_deg: float = 0.5
@@ -213,7 +215,7 @@ class Protocol:
 
     grasp_s: tuple[float, float] = (4.0, 5.0)
     rest_s: tuple[float, float] = (3.0, 4.0)
-    block_pause_s: tuple[float, float] = (1.0, 3.0)
+    block_pause_s: tuple[float, float] = (2.0, 4.0)
     lead_in_s: float = 2.0
     distractors: tuple[int, int] = (4, 6)  # other objects on the table per block (inclusive)
 
@@ -261,11 +263,9 @@ def _resolve_tasks(tasks: Sequence[Task | int] | None) -> tuple[Task, ...]:
 def _timeline(tasks: tuple[Task, ...], repetitions: int, proto: Protocol, phys: Physiology,
               rng: np.random.Generator) -> tuple[list[_Plan], np.ndarray, float]:
     plans: list[_Plan] = []
-    block_starts = []
     t = proto.lead_in_s
     mu_react = rng.uniform(*phys.reaction_mean_s)
     for b, task in enumerate(tasks):
-        block_starts.append(0.0 if b == 0 else t - rng.uniform(*proto.block_pause_s) * 0.5)
         for rep in range(1, repetitions + 1):
             dur = rng.uniform(*proto.grasp_s)
             p = _Plan(task, b, rep, t, t + dur)
@@ -273,10 +273,15 @@ def _timeline(tasks: tuple[Task, ...], repetitions: int, proto: Protocol, phys: 
             p.contact = p.onset + rng.uniform(*phys.reach_s)
             p.release = p.stim_end + max(rng.normal(*phys.release_delay_s), 0.1)
             p.offset = p.release + rng.uniform(*phys.release_burst_s)
-            p.lead = phys.gaze_lead_min_s + rng.gamma(*phys.gaze_lead_gamma)
+            p.lead = min(phys.gaze_lead_min_s + rng.gamma(*phys.gaze_lead_gamma), phys.gaze_lead_max_s)
             plans.append(p)
             t = p.stim_end + rng.uniform(*proto.rest_s)
         t += rng.uniform(*proto.block_pause_s)
+    # the table is rearranged between blocks: midway between the last gaze on the previous target (up to
+    # 0.4 s after its EMG offset) and the first fixation on the next one
+    block_starts = [0.0]
+    for prev, nxt in zip(plans[repetitions - 1::repetitions], plans[repetitions::repetitions], strict=False):
+        block_starts.append(0.5 * (prev.offset + 0.4 + nxt.onset - nxt.lead))
     return plans, np.asarray(block_starts), t
 
 
@@ -637,21 +642,33 @@ def planned_duration(tasks: Sequence[Task | int] | None, repetitions: int = 4,
     return p.lead_in_s + n * (repetitions * rep + sum(p.block_pause_s) / 2.0)
 
 
-def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
-                     tasks: Sequence[Task | int] | None = None, repetitions: int = 4, *,
-                     physiology: Physiology | None = None, protocol: Protocol | None = None,
-                     gaze_fs: float = 100.0, video_fps: float = 25.0, n_channels: int = 12,
-                     progress: Callable[[int], None] | None = None) -> Recording:
-    """Generate one synthetic subject session.
+@dataclass(frozen=True)
+class SessionPlan:
+    """Everything of a synthetic session except the EMG: timeline, labels, gaze, scene, ground truth."""
 
-    ``tasks``: None for the full protocol (75 tasks, ~44 min), or a subset as :class:`Task` objects or indices
-    into :func:`edge.taxonomy.protocol_tasks`. ``progress(n)`` is called with the number of EMG samples done.
-    Returns a :class:`Recording` with EMG (T, 12) float32 volts at ``emg_fs``, gaze at ``gaze_fs`` (its own
-    clock offset), a :class:`SyntheticScene` video at ``video_fps`` (1920x1080 native), labels, movements with
-    their true EMG onset/offset and first target fixation, and ground truth (fixations, masks).
-    """
-    if not 1 <= n_channels <= 12:
-        raise ValueError(f"n_channels must be 1..12, got {n_channels}")
+    subject: str
+    seed: int
+    emg_fs: float
+    tasks: tuple[Task, ...]
+    repetitions: int
+    duration_s: float
+    emg_t: np.ndarray  # (T,) seconds
+    labels: Labels
+    movements: tuple[Movement, ...]
+    gaze_t: np.ndarray
+    gaze_xy: np.ndarray
+    gaze_valid: np.ndarray
+    fixations: np.ndarray  # (K, 3) start, end, object id
+    scene: SyntheticScene
+    block_starts: np.ndarray  # (B,) seconds, one block (table layout) per task
+    plans: tuple[_Plan, ...] = field(repr=False, default=())
+
+
+def plan_session(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
+                 tasks: Sequence[Task | int] | None = None, repetitions: int = 4, *,
+                 physiology: Physiology | None = None, protocol: Protocol | None = None,
+                 gaze_fs: float = 100.0, video_fps: float = 25.0) -> SessionPlan:
+    """The session of :func:`generate_subject` without its EMG (same seed -> same timeline, gaze and scene)."""
     if repetitions < 1:
         raise ValueError(f"repetitions must be >= 1, got {repetitions}")
     if not emg_fs > 2 * 450.0 * 1.05:
@@ -659,7 +676,6 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
     phys = physiology or Physiology()
     proto = protocol or Protocol()
     task_list = _resolve_tasks(tasks)
-
     plans, block_starts, duration = _timeline(task_list, repetitions, proto, phys, _rng(seed, subject, 1))
     # scene: one layout per block, the target plus distractors
     srng = _rng(seed, subject, 2)
@@ -676,28 +692,50 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
     desc = SceneDescription(int(seed), float(video_fps), int(duration * video_fps), 0.0, layouts, block_starts,
                             head, light, extra={"subject": subject})
     scene = SyntheticScene(desc)
-
     gaze_t, gaze_xy, gaze_valid, fixations = _gaze(plans, desc, np.arange(len(task_list)), duration, phys,
-                                                      _rng(seed, subject, 3), gaze_fs)
-
-    erng = _rng(seed, subject, 4)
-    subj = _subject_emg(erng, phys, emg_fs, n_channels)
-    block_position = np.array([t.position for t in task_list])
-    env = _envelopes(plans, duration, subj, phys, erng, block_position, block_starts)
-    events = _artefact_events(plans, phys, erng, n_channels, emg_fs)
+                                                   _rng(seed, subject, 3), gaze_fs)
     n = int(duration * emg_fs)
     emg_t = np.arange(n) / emg_fs
     block_of_sample = np.clip(np.searchsorted(block_starts, emg_t, side="right") - 1, 0, len(task_list) - 1)
-    standing = block_position[block_of_sample] == STANDING
-    emg = _emg(n, emg_fs, env, lambda a, b: standing[a:b], subj, phys, events, _rng(seed, subject, 5), progress)
-
     labels, movements = _labels(plans, emg_t, block_of_sample, task_list)
-    truth = GroundTruth(movements, fixations, scene.object_mask)
+    return SessionPlan(subject, int(seed), float(emg_fs), task_list, repetitions, duration, emg_t, labels, movements,
+                       gaze_t, gaze_xy, gaze_valid, fixations, scene, block_starts, tuple(plans))
+
+
+def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
+                     tasks: Sequence[Task | int] | None = None, repetitions: int = 4, *,
+                     physiology: Physiology | None = None, protocol: Protocol | None = None,
+                     gaze_fs: float = 100.0, video_fps: float = 25.0, n_channels: int = 12,
+                     progress: Callable[[int], None] | None = None) -> Recording:
+    """Generate one synthetic subject session.
+
+    ``tasks``: None for the full protocol (75 tasks, ~44 min), or a subset as :class:`Task` objects or indices
+    into :func:`edge.taxonomy.protocol_tasks`. ``progress(n)`` is called with the number of EMG samples done.
+    Returns a :class:`Recording` with EMG (T, 12) float32 volts at ``emg_fs``, gaze at ``gaze_fs`` (its own
+    clock offset), a :class:`SyntheticScene` video at ``video_fps`` (1920x1080 native), labels, movements with
+    their true EMG onset/offset and first target fixation, and ground truth (fixations, masks).
+    """
+    if not 1 <= n_channels <= 12:
+        raise ValueError(f"n_channels must be 1..12, got {n_channels}")
+    phys = physiology or Physiology()
+    proto = protocol or Protocol()
+    plan = plan_session(subject, seed, emg_fs, tasks, repetitions, physiology=phys, protocol=proto,
+                        gaze_fs=gaze_fs, video_fps=video_fps)
+    plans = list(plan.plans)
+    erng = _rng(seed, subject, 4)
+    subj = _subject_emg(erng, phys, emg_fs, n_channels)
+    block_position = np.array([t.position for t in plan.tasks])
+    env = _envelopes(plans, plan.duration_s, subj, phys, erng, block_position, plan.block_starts)
+    events = _artefact_events(plans, phys, erng, n_channels, emg_fs)
+    standing = plan.labels.position == STANDING
+    emg = _emg(len(plan.emg_t), emg_fs, env, lambda a, b: standing[a:b], subj, phys, events,
+               _rng(seed, subject, 5), progress)
+    truth = GroundTruth(plan.movements, plan.fixations, plan.scene.object_mask)
     meta = {"generator": "sim_sources.synthetic", "seed": int(seed), "subject": subject,
-            "tasks": [[t.grasp, t.object, t.dynamic, t.position] for t in task_list], "repetitions": repetitions,
+            "tasks": [[t.grasp, t.object, t.dynamic, t.position] for t in plan.tasks], "repetitions": repetitions,
             "gaze_fs": gaze_fs, "physiology": asdict(phys), "protocol": asdict(proto)}
-    return Recording(subject, emg, emg_t, float(emg_fs), gaze_t, gaze_xy, gaze_valid, labels, scene, truth,
-                     movements, meta)
+    return Recording(subject, emg, plan.emg_t, float(emg_fs), plan.gaze_t, plan.gaze_xy, plan.gaze_valid,
+                     plan.labels, plan.scene, truth, plan.movements, meta)
 
 
 def _labels(plans: list[_Plan], emg_t: np.ndarray, block_of_sample: np.ndarray,
@@ -732,5 +770,5 @@ def true_labels(rec: Recording) -> Labels:
     return replace(rec.labels, regrasp=regrasp, rerepetition=rerep)
 
 
-__all__ = ["FUNCTIONAL_MOTIONS", "GRASP_PATTERNS", "MUSCLES", "Physiology", "Protocol", "generate_subject",
-           "object_id", "true_labels"]
+__all__ = ["FUNCTIONAL_MOTIONS", "GRASP_PATTERNS", "MUSCLES", "Physiology", "Protocol", "SessionPlan",
+           "generate_subject", "plan_session", "planned_duration", "true_labels"]
