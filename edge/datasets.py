@@ -2,9 +2,10 @@
 
 One sample per 10 ms tick (``mdwt.step_s``; the test rate of the paper), at the tick grid of
 :mod:`edge.ticks` shared with the online front end:
-- ``emg``: mDWT (:func:`edge.mdwt.mdwt_batch`) of the 200 ms window ending at the tick, on EMG filtered with
-  the *causal* powerline filter (:func:`edge.powerline.causal_powerline`) — the filter the online front end
-  runs, so training features match what the fusion peer computes (the paper filtered offline; unstated how);
+- ``emg``: the mDWT vectors of the online front end's offline twin (:func:`edge.frontend.process_recording`:
+  causal powerline filter, then :func:`edge.mdwt.mdwt_batch` of the 200 ms window ending at each tick, windows
+  restarting after gaps) — exactly what the fusion peer computes online (the paper filtered offline; how is
+  unstated);
 - ``t``: time of the window's last EMG sample (seconds); labels are taken at that sample;
 - ``grasp``: relabeled grasp (``Labels.best_grasp``: ``regrasp`` when present);
 - visual cue: the feature of the latest detected fixation at or before ``t`` (:func:`edge.feature_hold.
@@ -24,13 +25,12 @@ hyper-parameter set every ``hyper_step_s / test_step_s``-th (400 ms), so 1926 Hz
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 
 import numpy as np
 
 from edge.feature_hold import hold_indices
-from edge.mdwt import MdwtParams, mdwt_batch, tick_end_indices
-from edge.powerline import PowerlineParams, causal_powerline
+from edge.frontend import FrontEndConfig, FrontEndOutput, process_recording
 from edge.recording import Labels, Recording, RecordingError
 
 
@@ -52,22 +52,16 @@ class SamplingParams:
 
 @dataclass(frozen=True)
 class DatasetParams:
-    mdwt: MdwtParams = field(default_factory=MdwtParams)
-    powerline: PowerlineParams | None = None  # None: the paper-less defaults of edge.powerline
-    filter_powerline: bool = True
+    frontend: FrontEndConfig = field(default_factory=FrontEndConfig)  # powerline, onsets, fixations, mDWT
     sampling: SamplingParams = field(default_factory=SamplingParams)
 
     def __post_init__(self) -> None:
-        if abs(self.mdwt.step_s - self.sampling.test_step_s) > 1e-12:
-            raise ValueError(f"mdwt step {self.mdwt.step_s} s must equal the test step {self.sampling.test_step_s} s")
+        step = self.frontend.mdwt.step_s
+        if abs(step - self.sampling.test_step_s) > 1e-12:
+            raise ValueError(f"mdwt step {step} s must equal the test step {self.sampling.test_step_s} s")
 
     def to_json(self) -> dict:
-        m = self.mdwt
-        return {"mdwt": {"window_s": m.window_s, "step_s": m.step_s, "wavelet": m.wavelet, "level": m.level,
-                         "mode": m.mode},
-                "filter_powerline": self.filter_powerline,
-                "powerline": None if self.powerline is None else vars(self.powerline),
-                "sampling": vars(self.sampling)}
+        return {"frontend": asdict(self.frontend), "sampling": asdict(self.sampling)}
 
 
 class IndexedRows:
@@ -157,26 +151,23 @@ def assign_repetitions(repetition: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return assigned, seg.astype(np.int64)
 
 
-def emg_features(rec: Recording, params: DatasetParams = DatasetParams()) -> tuple[np.ndarray, np.ndarray]:
-    """(end indices (K,), mDWT features (K, 4C) float32) at every 10 ms tick with a full window."""
-    emg = np.asarray(rec.emg)
-    if params.filter_powerline:
-        emg = causal_powerline(emg, rec.emg_fs, params.powerline)
-    ends = tick_end_indices(len(emg), rec.emg_fs, params.mdwt)
-    feats = mdwt_batch(emg, ends, params.mdwt.window_len(rec.emg_fs), params.mdwt)
-    return ends, feats.astype(np.float32)
+def emg_features(rec: Recording, params: DatasetParams = DatasetParams(),
+                 frontend_output: FrontEndOutput | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(exclusive end indices (K,), mDWT features (K, 4C) float32) at every 10 ms tick with a full window."""
+    out = frontend_output if frontend_output is not None else process_recording(rec, params.frontend)
+    return np.asarray(out.feature_end, np.int64), np.asarray(out.features, np.float32)
 
 
 def build_samples(rec: Recording, labels: Labels | None = None, fixation_times: np.ndarray | None = None,
                   fixation_features: np.ndarray | None = None, params: DatasetParams = DatasetParams(),
-                  emg: tuple[np.ndarray, np.ndarray] | None = None) -> SampleSet:
+                  frontend_output: FrontEndOutput | None = None) -> SampleSet:
     """All 10 ms samples of ``rec``. ``labels`` default to ``rec.labels`` (relabel beforehand if wanted);
     ``fixation_times`` (K,) s increasing and ``fixation_features`` (K, dim) give the visual cue (None: none);
-    ``emg`` may pass precomputed :func:`emg_features`."""
+    ``frontend_output`` may pass a precomputed :func:`edge.frontend.process_recording` of ``rec``."""
     labels = labels if labels is not None else rec.labels
     if labels is None:
         raise RecordingError(f"{rec.subject}: recording has no labels")
-    ends, feats = emg if emg is not None else emg_features(rec, params)
+    ends, feats = emg_features(rec, params, frontend_output)
     last = ends - 1
     t = np.asarray(rec.emg_t, np.float64)[last]
     assigned, segment = assign_repetitions(labels.best_repetition)
@@ -191,16 +182,16 @@ def build_samples(rec: Recording, labels: Labels | None = None, fixation_times: 
         if not np.all(np.isfinite(table)):
             raise ValueError("fixation features contain NaN or infinite values")
         vidx = hold_indices(fix_t, t)
-    # tick number k of each window end on the grid e_k = floor(k * step * fs + 0.5)
-    step = params.mdwt.step_s * rec.emg_fs
-    tick = np.rint(ends / step).astype(np.int64)  # exact inverse for step >= 1 sample
+    # tick number: 10 ms steps since the first EMG sample (by time, so gaps and 1926 Hz keep the grid)
+    step_s = params.sampling.test_step_s
+    tick = np.rint((t - float(rec.emg_t[0])) / step_s).astype(np.int64) if len(t) else np.zeros(0, np.int64)
     return SampleSet(t=t, tick=tick, emg=feats, grasp=np.asarray(labels.best_grasp, np.int64)[last],
                      repetition=assigned[last], segment=segment[last], visual_index=vidx, visual_table=table)
 
 
 def recording_samples(rec: Recording, params: DatasetParams = DatasetParams(), relabel: bool = True,
                       fixation_times: np.ndarray | None = None, fixation_features: np.ndarray | None = None,
-                      ) -> SampleSet:
+                      frontend_output: FrontEndOutput | None = None) -> SampleSet:
     """:func:`build_samples` with the paper's relabeled labels (:func:`edge.relabel.relabel`, unless the
     recording already carries ``regrasp``, as MDS1 files do, or ``relabel=False``)."""
     if rec.labels is None:
@@ -210,4 +201,4 @@ def recording_samples(rec: Recording, params: DatasetParams = DatasetParams(), r
         from edge.relabel import relabel as _relabel
 
         labels = _relabel(np.asarray(rec.emg), rec.emg_fs, labels)
-    return build_samples(rec, labels, fixation_times, fixation_features, params)
+    return build_samples(rec, labels, fixation_times, fixation_features, params, frontend_output)

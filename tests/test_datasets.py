@@ -38,7 +38,7 @@ def test_build_samples_times_labels_and_held_features():
     fix_t = np.array([0.5, 1.4996, 2.4995])
     feats = np.arange(3 * 4, dtype=np.float32).reshape(3, 4)
     s = build_samples(rec, fixation_times=fix_t, fixation_features=feats,
-                      params=DatasetParams(filter_powerline=False))
+                      params=DatasetParams())
     # one sample per 10 ms tick once a 200 ms window exists: ticks 20..300
     assert len(s) == 281 and s.tick[0] == 20 and s.tick[-1] == 300
     np.testing.assert_allclose(np.diff(s.t), 0.01, atol=1e-9)
@@ -65,7 +65,7 @@ def test_build_samples_times_labels_and_held_features():
 
 def test_sampling_at_1926_hz_is_by_time():
     rec = _recording(fs=1926.0, seconds=4.0)
-    s = build_samples(rec, params=DatasetParams(filter_powerline=False))
+    s = build_samples(rec, params=DatasetParams())
     assert np.all(s.visual_index == -1)
     np.testing.assert_allclose(np.mean(np.diff(s.t)), 0.01, rtol=2e-3)
     tr = s.every(10)

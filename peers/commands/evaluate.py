@@ -64,20 +64,23 @@ def evaluate_subject(rec, params, backbone: str | None, vision: bool, relabel: b
     """One subject's report entry."""
     from edge.datasets import recording_samples
     from edge.evaluation import evaluate_samples
+    from edge.frontend import process_recording
 
     t0 = time.perf_counter()
+    front = process_recording(rec, params.dataset.frontend)
     times = feats = None
     name = None
+    t_front = time.perf_counter() - t0
     if vision:
-        times, feats, name = visual_cue(rec, backbone, cache_dir, progress)
+        times, feats, name = visual_cue(rec, front, backbone, cache_dir)
     t1 = time.perf_counter()
-    samples = recording_samples(rec, params.dataset, relabel, times, feats)
+    samples = recording_samples(rec, params.dataset, relabel, times, feats, front)
     t2 = time.perf_counter()
     entry = evaluate_samples(samples, params, progress=progress)
     entry["n_fixations"] = 0 if times is None else len(times)
     entry["backbone"] = name
-    entry["timing_s"] = {"vision": t1 - t0, "samples": t2 - t1, "protocol": time.perf_counter() - t2,
-                         "total": time.perf_counter() - t0}
+    entry["timing_s"] = {"frontend": t_front, "vision": t1 - t0 - t_front, "samples": t2 - t1,
+                         "protocol": time.perf_counter() - t2, "total": time.perf_counter() - t0}
     entry["n_samples"] = len(samples)
     entry["has_visual_fraction"] = float(np.mean(samples.has_visual))
     return entry

@@ -34,17 +34,12 @@ def grid_by_name(name: str):
     raise ValueError(f"unknown grid {name!r}; expected one of {GRIDS}")
 
 
-def detected_fixations(rec) -> list:
-    """Fixation start events of the causal front end over the whole recording (``edge.fixations.Fixation``)."""
-    from edge.frontend import FrontEndConfig, process_recording
+def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str | Path | None = None,
+               ) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
+    """(fixation detection times (K,) s, features (K, dim), backbone name) of a recording; Nones without video.
 
-    result = process_recording(rec, FrontEndConfig())
-    return [f for f in result.fixations if not f.ended]
-
-
-def visual_cue(rec, backbone: str | None = None, cache_dir: str | Path | None = None,
-               progress: bool = False) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
-    """(fixation detection times (K,) s, features (K, dim), backbone name) of a recording; Nones without video."""
+    ``frontend_output``: :func:`edge.frontend.process_recording` of ``rec`` (its fixation start events).
+    """
     if rec.video is None or len(rec.gaze_t) == 0:
         return None, None, None
     from sim_sources.feature_cache import fixation_features
@@ -52,7 +47,7 @@ def visual_cue(rec, backbone: str | None = None, cache_dir: str | Path | None = 
     from edge.backbones import DEFAULT_BACKBONE
 
     name = backbone or DEFAULT_BACKBONE
-    fixations = detected_fixations(rec)
+    fixations = [f for f in frontend_output.fixations if not f.ended]
     if not fixations:
         return None, None, name
     feats = np.asarray(fixation_features(rec, fixations, name, None, cache_dir), np.float32)
@@ -64,16 +59,21 @@ def visual_cue(rec, backbone: str | None = None, cache_dir: str | Path | None = 
 def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
                     cache_dir: str | Path | None = None, repetitions=None, progress: bool = False):
     """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small"."""
+    from edge.datasets import recording_samples
     from edge.evaluation import TrainParams, train_model
+    from edge.frontend import process_recording
 
     params = TrainParams(grid=grid_by_name(grid))
     times = feats = name = None
     t0 = time.perf_counter()
+    front = process_recording(rec, params.dataset.frontend)
+    t1 = time.perf_counter()
     if vision:
-        times, feats, name = visual_cue(rec, backbone, cache_dir, progress)
-    t_vision = time.perf_counter() - t0
-    model = train_model(rec, params, times, feats, backbone=name, repetitions=repetitions, progress=progress)
-    model.info["vision_s"] = t_vision
+        times, feats, name = visual_cue(rec, front, backbone, cache_dir)
+    t2 = time.perf_counter()
+    samples = recording_samples(rec, params.dataset, True, times, feats, front)
+    model = train_model(rec, params, backbone=name, repetitions=repetitions, progress=progress, samples=samples)
+    model.info.update({"frontend_s": t1 - t0, "vision_s": t2 - t1, "total_s": time.perf_counter() - t0})
     model.info["n_fixations"] = 0 if times is None else len(times)
     return model
 
