@@ -123,6 +123,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
         health = HealthReporter(session, keys, device, stats).start()
         main_pub, close = setup(session, keys, stats, shutdown)
         clock_q = None
+        source_end = None
         try:
             if args.wait_subscribers > 0:
                 wait_for_subscribers(main_pub, args.wait_subscribers, shutdown)
@@ -134,6 +135,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                 if item is not None:
                     handle(item)
                     lateness.add(driver)
+            source_end = time.monotonic()
             if args.linger > 0 and not shutdown.requested:
                 shutdown.wait(args.linger)
         finally:
@@ -147,7 +149,9 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     counters, _ = stats.health_fields()
     summary = {"device": device, "stopped_by_signal": shutdown.signal is not None,
                "elapsed_s": time.monotonic() - started, "replay_start_monotonic": getattr(driver, "w_start", None),
-               "replay_start_recording": getattr(driver, "r_start", None), **counters, **lateness.summary()}
+               "replay_start_recording": getattr(driver, "r_start", None),
+               "source_wall_s": None if source_end is None or getattr(driver, "w_start", None) is None
+               else source_end - driver.w_start, **counters, **lateness.summary()}
     if args.json:
         print(json.dumps(summary), flush=True)
     else:

@@ -2,9 +2,10 @@
 
 - ``P/U/glasses/gaze``: :class:`edge.wire.GazeSamples` (express, DATA_HIGH).
 - ``P/U/glasses/frame``: :class:`edge.wire.SceneFrame` JPEG, only with ``--frames stream`` (BLOCK congestion
-  control so large fragmented frames are never dropped; DATA priority, below gaze). Frames are encoded and
-  published on a worker thread so gaze is never delayed by JPEG encoding; if the worker falls more than
-  ``--frame-backlog`` frames behind, frames are skipped and counted (``skipped.frame``).
+  control so large fragmented frames are never dropped; DATA priority, below gaze). Frames are encoded on
+  ``--frame-workers`` threads and published in order from another, so gaze is never delayed by JPEG
+  encoding; if more than ``--frame-backlog`` frames wait, new frames are skipped and counted
+  (``skipped.frame``).
 - ``P/U/glasses/frame_query``: queryable (``--frames stream|query``) answering :class:`edge.wire.FrameQuery`
   (device time ``t``, mode ``nearest`` or ``before``) with the matching frame from a bounded ring buffer of
   the last ``--ring`` captured frames (default 64, ~2.6 s at 25 Hz). A frame is JPEG-encoded only when first
@@ -47,6 +48,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-size", type=_size, default=None, metavar="WxH", help="frame size on the wire")
     parser.add_argument("--jpeg-quality", type=int, default=85)
     parser.add_argument("--frame-backlog", type=int, default=8, help="max frames queued for streaming")
+    parser.add_argument("--frame-workers", type=int, default=2, help="threads encoding streamed frames")
 
 
 class FrameRing:
@@ -135,27 +137,34 @@ class FrameServer:
 
 
 class FrameStreamer:
-    """Encodes and publishes frames on a worker thread; skips (and counts) frames beyond the backlog."""
+    """Encodes frames on ``workers`` threads and publishes them in capture order from one thread.
 
-    def __init__(self, publisher: zenoh.Publisher, stats, backlog: int) -> None:
+    OpenCV releases the GIL, so rendering/encoding of consecutive frames overlaps on several cores. More
+    than ``backlog`` frames waiting -> the new frame is skipped and counted (``skipped.frame``).
+    """
+
+    def __init__(self, publisher: zenoh.Publisher, stats, backlog: int, workers: int = 2) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
         self.publisher, self.stats = publisher, stats
+        self._pool = ThreadPoolExecutor(max_workers=max(1, workers), thread_name_prefix="frame-encode")
         self._queue: queue.Queue = queue.Queue(maxsize=max(1, backlog))
         self._thread = threading.Thread(target=self._run, name="frame-stream", daemon=True)
         self._thread.start()
 
     def submit(self, frame: Frame) -> None:
-        try:
-            self._queue.put_nowait(frame)
-        except queue.Full:
+        if self._queue.full():
             self.stats.count("skipped.frame")
+            return
+        self._queue.put_nowait(self._pool.submit(lambda: wire.encode_frame(frame.message())))
 
     def _run(self) -> None:
         while True:
-            frame = self._queue.get()
-            if frame is None:
+            future = self._queue.get()
+            if future is None:
                 return
             try:
-                payload = wire.encode_frame(frame.message())
+                payload = future.result()
                 self.publisher.put(payload)
                 self.stats.sent("frame", len(payload))
             except Exception as exc:
@@ -165,6 +174,7 @@ class FrameStreamer:
     def close(self) -> None:
         self._queue.put(None)
         self._thread.join(timeout=10.0)
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def fetch_frame(session: zenoh.Session, key: str, t: float, mode: str = "nearest",
@@ -205,7 +215,7 @@ def main(args: argparse.Namespace) -> int:
         if args.frames == "stream":
             frame_pub = session.declare_publisher(keys.frame, congestion_control=zenoh.CongestionControl.BLOCK,
                                                   priority=zenoh.Priority.DATA)
-            state["streamer"] = FrameStreamer(frame_pub, stats, args.frame_backlog)
+            state["streamer"] = FrameStreamer(frame_pub, stats, args.frame_backlog, args.frame_workers)
             closers = [state["streamer"].close, frame_pub.undeclare] + closers
         if args.frames != "off":
             state["server"] = FrameServer(session, keys.frame_query, ring, stats)

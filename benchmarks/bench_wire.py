@@ -1,0 +1,193 @@
+"""Wire and device-peer speed: codec cost, put->decoded latency over loopback, replay pacing and speed.
+
+    python3 benchmarks/bench_wire.py [--json] [--replay-seconds 20] [--latency-messages 500]
+
+1. codec: encode+decode of a 10 ms EMG chunk (20 x 12 float32 at 2 kHz) with edge.wire, against a bare
+   msgpack pack/unpack of the same bytes in a map (reference, same run).
+2. latency: a publisher process puts wire-encoded EMG chunks (t0 = its monotonic send time) and, interleaved,
+   bare Zenoh puts of the same size (send time in the first 8 bytes) at 200 Hz on two keys; this process
+   decodes and records receive - send (one host: one monotonic clock). p50/p99 for both, same run.
+3. armband peer: the real ``gazegrasp armband`` replaying a synthetic subject in real time; latency from the
+   moment a chunk's last sample was due (replay schedule) to decoded here, p50/p99.
+4. replay pacing: armband + glasses (1920x1080 frames streamed at 25 Hz) in real time for --replay-seconds:
+   release lateness p50/p99/max and the lateness trend (drift, ms per minute), frames skipped.
+5. replay speed: armband + glasses at --speed 10 and 30, frames off and frames on query: achieved speed
+   (recording seconds / wall seconds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import msgpack
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+from edge import wire  # noqa: E402
+from edge.keys import Keys  # noqa: E402
+
+
+def bench_codec(n: int = 20000) -> dict:
+    chunk = wire.EmgChunk(1, 12.345, 2000.0, np.random.default_rng(0).standard_normal((20, 12)).astype(np.float32))
+    for _ in range(1000):
+        wire.decode_emg(wire.encode_emg(chunk))
+    t = time.perf_counter()
+    for _ in range(n):
+        wire.decode_emg(wire.encode_emg(chunk))
+    ours = (time.perf_counter() - t) / n * 1e6
+    raw = chunk.samples.tobytes()
+    t = time.perf_counter()
+    for _ in range(n):
+        msgpack.unpackb(msgpack.packb({"seq": 1, "t0": 12.345, "fs": 2000.0, "x": raw}))
+    bare = (time.perf_counter() - t) / n * 1e6
+    return {"emg_chunk_bytes": len(wire.encode_emg(chunk)), "encode_decode_us": ours, "bare_msgpack_us": bare,
+            "ratio": ours / bare}
+
+
+def _publisher(endpoint: str, n: int, rate: float, size: int) -> None:
+    from zenoh_util import open_test_session
+
+    keys = Keys(prefix="bench")
+    with open_test_session(endpoint) as s:
+        wire_pub = s.declare_publisher(keys.emg, express=True)
+        bare_pub = s.declare_publisher("bench/bare", express=True)
+        time.sleep(1.0)  # let the subscriber's routes settle
+        samples = np.zeros((20, 12), np.float32)
+        pad = b"\x00" * (size - 8)
+        start = time.monotonic()
+        for i in range(n):
+            target = start + i / rate
+            while time.monotonic() < target:
+                time.sleep(max(0.0, target - time.monotonic() - 2e-4))
+            if i % 2 == 0:
+                wire_pub.put(wire.encode_emg(wire.EmgChunk(i, time.monotonic(), 2000.0, samples)))
+            else:
+                bare_pub.put(np.float64(time.monotonic()).tobytes() + pad)
+        time.sleep(0.5)
+
+
+def _pct(values) -> dict:
+    v = np.asarray(values) * 1e3
+    if not len(v):
+        return {"n": 0}
+    return {"n": int(len(v)), "p50_ms": float(np.percentile(v, 50)), "p99_ms": float(np.percentile(v, 99)),
+            "max_ms": float(v.max())}
+
+
+def bench_latency(endpoint: str, n: int) -> dict:
+    from zenoh_util import open_test_session
+
+    keys = Keys(prefix="bench")
+    size = len(wire.encode_emg(wire.EmgChunk(0, 0.0, 2000.0, np.zeros((20, 12), np.float32))))
+    lat_wire, lat_bare = [], []
+    with open_test_session(endpoint) as s:
+        subs = [s.declare_subscriber(keys.emg, lambda smp: lat_wire.append(
+                    time.monotonic() - wire.decode_emg(smp.payload.to_bytes()).t0)),
+                s.declare_subscriber("bench/bare", lambda smp: lat_bare.append(
+                    time.monotonic() - float(np.frombuffer(smp.payload.to_bytes()[:8], np.float64)[0])))]
+        proc = mp.get_context("spawn").Process(target=_publisher, args=(endpoint, 2 * n, 200.0, size))
+        proc.start()
+        proc.join(timeout=60 + n / 50)
+        for sub in subs:
+            sub.undeclare()
+    return {"payload_bytes": size, "rate_hz": 200.0, "wire_emg": _pct(lat_wire), "bare_zenoh": _pct(lat_bare)}
+
+
+def _spawn(command, *args, endpoint):
+    from zenoh_util import spawn_peer
+
+    return spawn_peer(command, *args, endpoint=endpoint)
+
+
+def _summary(proc, timeout):
+    out, err = proc.communicate(timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(err[-2000:])
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def bench_armband_latency(endpoint: str, rec_dir: str, seconds: float) -> dict:
+    from zenoh_util import open_test_session
+
+    keys = Keys()
+    rx = []
+    with open_test_session(endpoint) as s:
+        sub = s.declare_subscriber(keys.emg, lambda smp: rx.append((time.monotonic(),
+                                                                   wire.decode_emg(smp.payload.to_bytes()))))
+        proc = _spawn("armband", "--replay", rec_dir, "--start", "5", "--duration", str(seconds),
+                      "--wait-subscribers", "10", "--json", endpoint=endpoint)
+        summary = _summary(proc, seconds + 60)
+        sub.undeclare()
+    w0, r0 = summary["replay_start_monotonic"], summary["replay_start_recording"]
+    lat = [t_rx - (w0 + (c.t0 + (c.n_samples - 1) / c.fs - r0)) for t_rx, c in rx]
+    return {"chunks": len(rx), **_pct(lat), "release_late_p99_ms": summary["late_p99_ms"]}
+
+
+def bench_pacing(endpoint: str, rec_dir: str, seconds: float) -> dict:
+    common = ("--replay", rec_dir, "--start", "5", "--duration", str(seconds), "--json")
+    arm = _spawn("armband", *common, endpoint=endpoint)
+    gl = _spawn("glasses", *common, "--frames", "stream", endpoint=endpoint)
+    t = time.monotonic()
+    a, g = _summary(arm, seconds + 120), _summary(gl, seconds + 120)
+    return {"seconds": seconds, "wall_s": time.monotonic() - t,
+            "armband": {k: a.get(k) for k in ("sent.emg", "late_p50_ms", "late_p99_ms", "late_max_ms")},
+            "glasses": {k: g.get(k) for k in ("sent.gaze", "sent.frame", "captured.frame", "skipped.frame",
+                                               "late_p50_ms", "late_p99_ms", "late_max_ms")}}
+
+
+def bench_speed(endpoint: str, rec_dir: str, seconds: float, speed: float, frames: str) -> dict:
+    common = ("--replay", rec_dir, "--start", "5", "--duration", str(seconds), "--speed", str(speed), "--json")
+    t = time.monotonic()
+    arm = _spawn("armband", *common, endpoint=endpoint)
+    gl = _spawn("glasses", *common, "--frames", frames, endpoint=endpoint)
+    a, g = _summary(arm, 300), _summary(gl, 300)
+    elapsed = max(a["source_wall_s"], g["source_wall_s"])  # replay start to last message released
+    return {"speed": speed, "frames": frames, "recording_s": seconds, "replay_wall_s": elapsed,
+            "achieved_speed": seconds / elapsed, "total_wall_s": time.monotonic() - t,
+            "armband_late_p99_ms": a["late_p99_ms"], "glasses_late_p99_ms": g["late_p99_ms"]}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("--replay-seconds", type=float, default=20.0, help="real-time pacing run (600 = 10 min)")
+    parser.add_argument("--latency-messages", type=int, default=500)
+    args = parser.parse_args()
+    os.environ.setdefault("RUST_LOG", "error")
+    from zenoh_util import Router
+
+    from sim_sources import generate_subject, save_recording
+
+    results: dict = {"codec": bench_codec()}
+    if not args.json:
+        print("codec", json.dumps(results["codec"]), flush=True)
+    tasks = max(1, int(np.ceil((args.replay_seconds + 10) / 40)))
+    with tempfile.TemporaryDirectory() as tmp, Router() as router:
+        rec_dir = str(save_recording(generate_subject("S001", seed=3, tasks=tuple(range(tasks)), repetitions=4),
+                                     Path(tmp) / "S001"))
+        steps = [("latency", lambda: bench_latency(router.endpoint, args.latency_messages)),
+                 ("armband_latency", lambda: bench_armband_latency(router.endpoint, rec_dir, 5.0)),
+                 ("pacing_realtime", lambda: bench_pacing(router.endpoint, rec_dir, args.replay_seconds))]
+        for speed in (10.0, 30.0):
+            for frames in ("off", "query"):
+                steps.append((f"speed_{int(speed)}x_frames_{frames}",
+                              lambda s=speed, f=frames: bench_speed(router.endpoint, rec_dir, 20.0, s, f)))
+        for name, fn in steps:
+            results[name] = fn()
+            if not args.json:
+                print(name, json.dumps(results[name]), flush=True)
+    if args.json:
+        print(json.dumps(results))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
