@@ -127,6 +127,15 @@ def window_volatility(vxy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[
     return v, cx, cy
 
 
+def _single_volatility(pts: np.ndarray) -> tuple[float, float, float]:
+    """:func:`window_volatility` of one window (W, 2), W >= 1, with the same operations (same rounding)."""
+    n = float(len(pts))
+    csum = np.cumsum(pts, axis=0)[-1]
+    cx, cy = csum[0] / n, csum[1] / n
+    dist = np.sqrt((pts[:, 0] - cx) ** 2 + (pts[:, 1] - cy) ** 2)
+    return float(np.cumsum(dist)[-1] / n), float(cx), float(cy)
+
+
 def _window_ok(n_all: np.ndarray, n_valid: np.ndarray, newest_valid: np.ndarray, p: FixationParams) -> np.ndarray:
     return (n_all > 0) & newest_valid & (n_valid >= p.min_samples) & (n_valid >= p.min_valid_fraction * n_all)
 
@@ -299,10 +308,11 @@ class FixationDetector:
             hi_all = int(np.searchsorted(self._t, t, side="right"))
             vlo = int(np.searchsorted(self._vt, t - p.gaze_s, side="right"))
             vhi = int(np.searchsorted(self._vt, t, side="right"))
+            n_all, n_valid = hi_all - lo_all, vhi - vlo
             newest = bool(self._valid[hi_all - 1]) if hi_all > 0 else False
-            ok = bool(_window_ok(np.array(hi_all - lo_all), np.array(vhi - vlo), np.array(newest), p))
+            ok = (n_all > 0 and newest and n_valid >= p.min_samples and n_valid >= p.min_valid_fraction * n_all)
             if ok:
-                v, cx, cy = (float(a[0]) for a in window_volatility(self._vxy, np.array([vlo]), np.array([vhi])))
+                v, cx, cy = _single_volatility(self._vxy[vlo:vhi])
                 track.volatility[i], track.x[i], track.y[i] = v, cx, cy
                 track.confidence[i] = (vhi - vlo) / max(hi_all - lo_all, 1)
             v = track.volatility[i]

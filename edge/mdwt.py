@@ -18,9 +18,9 @@ Three entry points compute the same numbers:
 - :func:`mdwt` — one window, directly with pywt;
 - :class:`MdwtStream` — online: a ring buffer of the last N samples, one vector every ``step_s``;
 - :func:`mdwt_batch` — offline over a whole recording, vectorized. It uses that the DWT is linear and
-  shift-invariant away from the window edges: interior coefficients are one full-signal correlation with the
-  band's equivalent filter, summed with strided cumulative sums; the few edge coefficients touched by the
-  symmetric extension are computed with small dense matrices derived from pywt itself.
+  translation-equivariant away from the window edges: interior coefficients of every window are read from
+  one decimated wavelet pyramid of the whole signal per needed phase, summed with cumulative sums; the few
+  edge coefficients touched by the symmetric extension come from small dense matrices derived from pywt.
 """
 
 from __future__ import annotations
@@ -31,7 +31,6 @@ from functools import lru_cache
 
 import numpy as np
 import pywt
-from scipy.signal import oaconvolve
 
 from edge.ticks import SignalError, TickCounter, tick_ends
 
@@ -73,6 +72,26 @@ def _keep_counts(n: int, band_lengths: list[int], level: int) -> list[int]:
     return keep
 
 
+@lru_cache(maxsize=8)
+def _wavelet(name: str) -> pywt.Wavelet:
+    return pywt.Wavelet(name)
+
+
+def _mdwt_rows(x: np.ndarray, p: MdwtParams) -> np.ndarray:
+    """mDWT of windows laid out along the last axis: x (..., N) float64 -> (..., bands). Same calls as
+    ``pywt.wavedec`` (one ``dwt`` per level), without its per-call checks."""
+    n = x.shape[-1]
+    w = _wavelet(p.wavelet)
+    details = []
+    a = x
+    for _ in range(p.level):
+        a, d = pywt.dwt(a, w, mode=p.mode, axis=-1)
+        details.append(d)
+    bands = [a, *details[::-1]]
+    keep = _keep_counts(n, [b.shape[-1] for b in bands], p.level)
+    return np.stack([np.abs(b[..., :k]).sum(axis=-1) for b, k in zip(bands, keep, strict=True)], axis=-1)
+
+
 def mdwt(window: np.ndarray, params: MdwtParams | None = None) -> np.ndarray:
     """mDWT of one window (N, C) -> (4*C,) float64, channel-major. Direct pywt computation."""
     p = params or MdwtParams()
@@ -81,10 +100,7 @@ def mdwt(window: np.ndarray, params: MdwtParams | None = None) -> np.ndarray:
         raise MdwtError(f"mdwt window must be (N, C) with N >= 2, got {x.shape}")
     if not np.isfinite(x).all():
         raise MdwtError("mdwt window contains NaN or inf")
-    bands = pywt.wavedec(x, p.wavelet, mode=p.mode, level=p.level, axis=0)
-    keep = _keep_counts(x.shape[0], [b.shape[0] for b in bands], p.level)
-    out = np.stack([np.abs(b[:k]).sum(axis=0) for b, k in zip(bands, keep, strict=True)], axis=1)  # (C, B)
-    return out.reshape(-1)
+    return _mdwt_rows(np.ascontiguousarray(x.T), p).reshape(-1)
 
 
 def tick_end_indices(n_samples: int, fs: float, params: MdwtParams | None = None) -> np.ndarray:
@@ -97,9 +113,9 @@ def tick_end_indices(n_samples: int, fs: float, params: MdwtParams | None = None
 
 @dataclass(frozen=True)
 class _BandPlan:
-    interior_filter: np.ndarray  # (L,) equivalent correlation filter of the band's interior coefficients
-    decimation: int  # 2**(band's level in the pyramid)
-    first_offset: int  # sample offset (from window start) of the first interior coefficient's support
+    level: int  # pyramid level of the band (cA3 and cD3: 3)
+    approx: bool  # approximation (cA) or detail (cD) band
+    first_row: int  # first interior coefficient index within the window's band
     n_interior: int
 
 
@@ -119,9 +135,10 @@ def _plan(n: int, wavelet: str, level: int, mode: str) -> _Plan:
     """Split each band's (kept) coefficient rows into shift-invariant interior rows and edge rows."""
     rows_per_band = pywt.wavedec(np.eye(n), wavelet, mode=mode, level=level, axis=0)
     keep = _keep_counts(n, [b.shape[0] for b in rows_per_band], level)
-    decimations = [2**level] + [2**lv for lv in range(level, 0, -1)]
+    levels = [level] + list(range(level, 0, -1))
     bands, left_rows, left_band, right_rows, right_band = [], [], [], [], []
-    for b, (rows, k, dec) in enumerate(zip(rows_per_band, keep, decimations, strict=True)):
+    for b, (rows, k, lev) in enumerate(zip(rows_per_band, keep, levels, strict=True)):
+        dec = 2**lev
         rows = rows[:k]
         scale = np.abs(rows).max()
         mid = rows[len(rows) // 2]
@@ -140,7 +157,7 @@ def _plan(n: int, wavelet: str, level: int, mode: str) -> _Plan:
         if len(idx) == 0 or not np.array_equal(idx, np.arange(idx[0], idx[-1] + 1)):
             raise MdwtError(f"mdwt plan: no contiguous interior for band {b} (N={n}); window too short")
         j0, j1 = int(idx[0]), int(idx[-1]) + 1
-        bands.append(_BandPlan(g.copy(), dec, a0 + dec * (j0 - len(rows) // 2), j1 - j0))
+        bands.append(_BandPlan(lev, b == 0, j0, j1 - j0))
         for j in range(j0):
             left_rows.append(rows[j])
             left_band.append(b)
@@ -155,45 +172,60 @@ def _plan(n: int, wavelet: str, level: int, mode: str) -> _Plan:
                  n - right_first, np.ascontiguousarray(right[:, right_first:].T), np.array(right_band, int))
 
 
-def _batch_chunk(seg: np.ndarray, starts: np.ndarray, n: int, plan: _Plan, n_bands: int) -> np.ndarray:
-    """mDWT of windows seg[s:s+n] for each s in ``starts`` (relative to seg). Returns (K, C, B)."""
+def _batch_chunk(seg: np.ndarray, starts: np.ndarray, n: int, plan: _Plan, p: MdwtParams) -> np.ndarray:
+    """mDWT of windows seg[s:s+n] for each s in ``starts`` (relative to seg). Returns (K, C, B).
+
+    Interior coefficients: the DWT is translation-equivariant by 2 per level, so a window's interior
+    level-l coefficient j is coefficient o_l + j of the whole segment's pyramid taken at the window's phases
+    (o_0 = start, phase_i = o_{i-1} mod 2, o_i = (o_{i-1} - phase_i) / 2). Each needed phase pyramid is one
+    ``pywt.dwt`` per level on the segment; band sums come from cumulative sums of |coefficients|.
+    """
     k, c = len(starts), seg.shape[1]
-    out = np.zeros((k, c, n_bands))
+    nb = len(plan.bands)
+    out = np.zeros((k, c, nb))
+    wav = _wavelet(p.wavelet)
+    pyramid: dict[tuple[int, ...], tuple[np.ndarray, np.ndarray]] = {}
+
+    def level(phases: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+        if phases not in pyramid:
+            parent = seg if len(phases) == 1 else level(phases[:-1])[0]
+            pyramid[phases] = pywt.dwt(parent[phases[-1]:], wav, mode=p.mode, axis=0)
+        return pyramid[phases]
+
+    offsets = [np.asarray(starts, dtype=np.int64)]
+    phase_bits = []
+    for _ in range(p.level):
+        ph = offsets[-1] % 2
+        phase_bits.append(ph)
+        offsets.append((offsets[-1] - ph) // 2)
     for b, bp in enumerate(plan.bands):
-        length = len(bp.interior_filter)
-        y = np.abs(oaconvolve(seg, bp.interior_filter[::-1, None], mode="valid", axes=0))  # (P, C)
-        d = bp.decimation
-        pad = (-len(y)) % d
-        if pad:
-            y = np.concatenate([y, np.zeros((pad, c))])
-        cs = np.cumsum(y.reshape(-1, d, c), axis=0)  # cs[q, r] = sum of y[r], y[r+d], ..., y[q*d + r]
-        p0 = starts + bp.first_offset
-        last = p0 + d * (bp.n_interior - 1)
-        assert last.max() + length <= len(seg)
-        total = cs[last // d, last % d]
-        q0 = p0 // d - 1
-        before = np.where((q0 >= 0)[:, None], cs[np.maximum(q0, 0), p0 % d], 0.0)
-        out[:, :, b] = total - before
+        lev = bp.level
+        code = sum(phase_bits[i] << i for i in range(lev))
+        o = offsets[lev]
+        for key in np.unique(code):
+            sel = np.flatnonzero(code == key)
+            phases = tuple(int((key >> i) & 1) for i in range(lev))
+            approx, detail = level(phases)
+            coef = approx if bp.approx else detail
+            cs = np.concatenate([np.zeros((1, c)), np.cumsum(np.abs(coef), axis=0)])
+            first = o[sel] + bp.first_row
+            out[sel, :, b] = cs[first + bp.n_interior] - cs[first]
     view = np.lib.stride_tricks.sliding_window_view(seg, n, axis=0)  # (P, C, n)
-    if plan.left_cols:
-        edge = view[starts, :, :plan.left_cols]  # (K, C, left_cols)
-        vals = np.abs(edge @ plan.left_matrix)  # (K, C, R)
-        for b in range(n_bands):
-            sel = plan.left_band == b
-            if sel.any():
-                out[:, :, b] += vals[:, :, sel].sum(axis=2)
-    if plan.right_cols:
-        edge = view[starts, :, n - plan.right_cols:]
-        vals = np.abs(edge @ plan.right_matrix)
-        for b in range(n_bands):
-            sel = plan.right_band == b
+    for cols, matrix, band, left in ((plan.left_cols, plan.left_matrix, plan.left_band, True),
+                                     (plan.right_cols, plan.right_matrix, plan.right_band, False)):
+        if not cols:
+            continue
+        edge = view[starts, :, :cols] if left else view[starts, :, n - cols:]  # (K, C, cols)
+        vals = np.abs(edge @ matrix)  # (K, C, R); small batched products (no BLAS threads)
+        for b in range(nb):
+            sel = band == b
             if sel.any():
                 out[:, :, b] += vals[:, :, sel].sum(axis=2)
     return out
 
 
 def mdwt_batch(emg: np.ndarray, end_indices: np.ndarray, window_len: int,
-               params: MdwtParams | None = None, chunk: int = 2048) -> np.ndarray:
+               params: MdwtParams | None = None, chunk: int = 512) -> np.ndarray:
     """mDWT of the windows ``emg[e - window_len:e]`` for each ``e`` in ``end_indices`` -> (K, 4*C) float64.
 
     ``emg`` is (T, C) volts; end indices are exclusive and need ``window_len <= e <= T``. Equal to
@@ -219,7 +251,7 @@ def mdwt_batch(emg: np.ndarray, end_indices: np.ndarray, window_len: int,
         seg = np.asarray(x[lo:hi], dtype=np.float64)
         if not np.isfinite(seg).all():
             raise MdwtError(f"mdwt_batch: NaN or inf in emg rows [{lo}, {hi})")
-        out[i:i + chunk] = _batch_chunk(seg, e - n - lo, n, plan, nb)
+        out[i:i + chunk] = _batch_chunk(seg, e - n - lo, n, plan, p)
     return out.reshape(len(ends), nb * c)
 
 
@@ -236,7 +268,8 @@ class MdwtStream:
         self.fs = float(fs)
         self.n_channels = int(n_channels)
         self.window_len = self.params.window_len(fs)
-        self._buf = np.zeros((2 * self.window_len, self.n_channels))  # doubled: a window is always contiguous
+        # (C, 2N), each sample written twice: the last N samples are always the contiguous buf[:, pos:pos + N]
+        self._buf = np.zeros((self.n_channels, 2 * self.window_len))
         self._ticks = TickCounter(self.fs, self.params.step_s)
         self.reset()
 
@@ -262,7 +295,7 @@ class MdwtStream:
             self._write(x[done:off])
             done = int(off)
             if before + off >= w:
-                vecs.append(mdwt(self._buf[self._pos:self._pos + w], self.params))
+                vecs.append(_mdwt_rows(self._buf[:, self._pos:self._pos + w], self.params).reshape(-1))
                 offs.append(done)
         self._write(x[done:])
         if not vecs:
@@ -270,16 +303,16 @@ class MdwtStream:
         return np.stack(vecs), np.asarray(offs, dtype=np.int64)
 
     def _write(self, chunk: np.ndarray) -> None:
-        # Each sample is written twice (pos and pos + w) so buf[pos:pos + w] is always the last w samples.
+        # Each sample is written twice (pos and pos + w) so buf[:, pos:pos + w] is always the last w samples.
         w = self.window_len
         for row in range(0, len(chunk), w):
-            part = chunk[row:row + w]
-            m = len(part)
+            part = chunk[row:row + w].T
+            m = part.shape[1]
             first = min(m, w - self._pos)
-            self._buf[self._pos:self._pos + first] = part[:first]
-            self._buf[self._pos + w:self._pos + w + first] = part[:first]
+            self._buf[:, self._pos:self._pos + first] = part[:, :first]
+            self._buf[:, self._pos + w:self._pos + w + first] = part[:, :first]
             rest = m - first
             if rest:
-                self._buf[:rest] = part[first:]
-                self._buf[w:w + rest] = part[first:]
+                self._buf[:, :rest] = part[:, first:]
+                self._buf[:, w:w + rest] = part[:, first:]
             self._pos = (self._pos + m) % w

@@ -140,7 +140,7 @@ class OnsetDetector:
         """Restart the windows (after a gap). Onset ids keep counting."""
         self._ticks.reset()
         self._cs_hist = np.zeros((self.n_rms + 1, self.n_channels))  # prefix sums at counts count-n_rms..count
-        self._avg_hist = np.full(self.n_boll, np.nan)
+        self._avg_hist = np.full(self.n_boll - 1, np.nan)  # the AvgRmsEmg of the previous n_boll - 1 ticks
         self._was_active = False
 
     def push(self, chunk: np.ndarray) -> tuple[np.ndarray, OnsetTrack]:
@@ -153,20 +153,18 @@ class OnsetDetector:
         offs = self._ticks.advance(len(x))
         cs_chunk = np.cumsum(np.concatenate([self._cs_hist[-1:], x * x]), axis=0)[1:]
         combined = np.concatenate([self._cs_hist, cs_chunk])  # row r <-> count before - n_rms + r
-        k = len(offs)
-        avg = np.full(k, np.nan)
-        b = np.full(k, np.nan)
-        for i, off in enumerate(offs):
-            end = before + int(off)
-            if end >= self.n_rms:
-                row = self.n_rms + int(off)
-                avg[i] = avg_rms_from_prefix(combined[row][None], combined[row - self.n_rms][None], self.n_rms)[0]
-            self._avg_hist = np.roll(self._avg_hist, -1)
-            self._avg_hist[-1] = avg[i]
-            b[i] = bollinger_score(self._avg_hist[None])[0]
         self._cs_hist = combined[-(self.n_rms + 1):]
+        k = len(offs)
+        if not k:
+            return offs, OnsetTrack(np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, np.int64))
+        avg = np.full(k, np.nan)
+        ready = before + offs >= self.n_rms
+        rows = self.n_rms + offs[ready]
+        avg[ready] = avg_rms_from_prefix(combined[rows], combined[rows - self.n_rms], self.n_rms)
+        series = np.concatenate([self._avg_hist, avg])
+        b = bollinger_score(np.lib.stride_tricks.sliding_window_view(series, self.n_boll))
+        self._avg_hist = series[-(self.n_boll - 1):]
         active = b >= self.params.eta
         ids = _onset_ids(active, self._last_id, self._was_active)
-        if k:
-            self._last_id, self._was_active = int(ids[-1]), bool(active[-1])
+        self._last_id, self._was_active = int(ids[-1]), bool(active[-1])
         return offs, OnsetTrack(avg, b, active, ids)
