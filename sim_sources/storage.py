@@ -359,6 +359,9 @@ def save_recording(rec: Recording, directory: str | os.PathLike, jpeg_quality: i
     from sim_sources.scene import SyntheticScene
 
     d = Path(directory)
+    src = getattr(rec.emg, "filename", None)
+    if src is not None and (d / "emg.f32").exists() and Path(src).resolve() == (d / "emg.f32").resolve():
+        raise RecordingError(f"{d}: refusing to overwrite the recording this one is memory-mapped from")
     d.mkdir(parents=True, exist_ok=True)
     np.ascontiguousarray(rec.emg, dtype="<f4").tofile(d / "emg.f32")
     np.ascontiguousarray(rec.emg_t, dtype="<f8").tofile(d / "emg_t.f64")

@@ -30,6 +30,13 @@ def test_roundtrip_is_exact_and_memory_mapped(small_recording, small_recording_d
     assert meta["emg_channels"] == 12 and meta["video"]["kind"] == "synthetic"
 
 
+def test_refuses_to_overwrite_its_own_source(small_recording_dir):
+    rec = load_recording(small_recording_dir)
+    with pytest.raises(RecordingError, match="refusing"):
+        save_recording(rec, small_recording_dir)
+    assert load_recording(small_recording_dir).emg.shape == rec.emg.shape
+
+
 def test_multi_subject_directory(small_recording, tmp_path):
     from dataclasses import replace
 
