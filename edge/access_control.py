@@ -30,9 +30,9 @@ role        publishes                     subscribes               serves (query
 ==========  ============================  =======================  =============================  ==========
 armband     emg, own health               —                        own clock                      —
 glasses     gaze, frame, own health       —                        frame_query, own clock         —
-fusion      fixation, grasp, own health   emg, gaze, frame,        —                              frame_query,
-                                          health of all, posture                                  clocks
-actuator    posture, own health           grasp                    —                              —
+fusion      fixation, grasp, own health   emg, gaze, frame,        own clock                      frame_query,
+                                          health of all, posture                                  device clocks
+actuator    posture, own health           grasp                    —                              fusion clock
 recorder    own health                    everything of the user   —                              clocks
 monitor     own health                    everything of the user   —                              clocks
 router      everything of the user        everything               everything                     everything
@@ -91,16 +91,17 @@ def capabilities(keys: Keys, device: str, role: str) -> Capabilities:
     """What ``device`` (acting as ``role``) may do in ``keys``' user space."""
     own = (keys.health(device),)
     alive = (keys.alive(device),)
-    clocks = (keys.clock("armband"), keys.clock("glasses"))
+    clocks = (keys.clock("armband"), keys.clock("glasses"), keys.clock("fusion"))
     if role == "armband":
         return Capabilities((keys.emg, *own), (), (keys.clock(device),), (), alive)
     if role == "glasses":
         return Capabilities((keys.gaze, keys.frame, *own), (), (keys.frame_query, keys.clock(device)), (), alive)
     if role == "fusion":
         reads = (keys.emg, keys.gaze, keys.frame, keys.health_all, keys.posture)
-        return Capabilities((keys.fixation, keys.grasp, *own), reads, (), (keys.frame_query, *clocks), alive)
-    if role == "actuator":
-        return Capabilities((keys.posture, *own), (keys.grasp,), (), (), alive)
+        return Capabilities((keys.fixation, keys.grasp, *own), reads, (keys.clock(device),),
+                            (keys.frame_query, *clocks[:2]), alive)
+    if role == "actuator":  # probes the fusion clock to reject old commands
+        return Capabilities((keys.posture, *own), (keys.grasp,), (), (keys.clock("fusion"),), alive)
     if role in ("recorder", "monitor"):
         return Capabilities(own, (keys.all,), (), clocks, alive)
     if role == "router":

@@ -72,6 +72,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: until a signal)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
     parser.add_argument("--quiet", action="store_true", help="no alerts on stderr")
+    parser.add_argument("--sign-key", metavar="PEM", default=None,
+                        help="sign every grasp command with this device key (attachment; actuator --verify-cert)")
 
 
 def _build_stages(args: argparse.Namespace, model: Any):
@@ -161,6 +163,11 @@ class FusionPeer:
         self.last_health = 0.0
         self.vision_cpu_s = 0.0
         self._closing = threading.Event()
+        self.signer = None
+        if getattr(args, "sign_key", None):
+            from peers.security import CommandSigner
+
+            self.signer = CommandSigner(args.sign_key)
         self.pub_grasp = session.declare_publisher(self.keys.grasp, priority=zenoh.Priority.REAL_TIME,
                                                    congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         self.pub_fix = session.declare_publisher(self.keys.fixation)
@@ -263,7 +270,8 @@ class FusionPeer:
                 src = {"local": float(c.t), "emg": self.maps["armband"].to_device(c.t)}
             msg = wire.GraspCommand(c.seq, float(c.emitted), int(c.grasp), GRASPS[c.grasp] if c.grasp < len(GRASPS)
                                     else str(c.grasp), scores, tuple(c.cues), self.model_id, src)
-            self.pub_grasp.put(wire.encode_grasp(msg))
+            payload = wire.encode_grasp(msg)
+            self.pub_grasp.put(payload, attachment=self.signer.sign(payload) if self.signer else None)
             if not c.safe:
                 self.t2c.append(now() - c.arrival)
             self.commands += 1

@@ -10,7 +10,9 @@ Certificates are made with the ``cryptography`` library (ECDSA P-256, SHA-256; n
 
 A deployment directory (``gazegrasp certs --user U --out DIR``) holds ``ca.pem`` (public), ``ca.key``
 (secret: keep it off the devices, needed only to add devices later) and one directory per device with
-``cert.pem``, ``key.pem`` (mode 0600) and ``zenoh.json5``: the device's Zenoh config for ``-c FILE``:
+``ca.pem``, ``cert.pem``, ``key.pem`` (mode 0600), ``zenoh.json5`` (the device's Zenoh config for
+``-c FILE``) and, for the actuator, ``fusion-cert.pem`` (to verify command signatures). Copy a device's
+directory to the device (``deploy_dir``: the directory it will live in there). The configs give:
 
 - TLS on every link, mutual (``enable_mtls``), only the ``tls`` protocol accepted (a plain ``tcp`` client
   cannot even open a link), the user's CA as the only root: a certificate of another user's CA, or none,
@@ -205,8 +207,8 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
     ``router``: address the devices connect to (``host:port``); ``router_listen``: where the router listens
     (default: the port of ``router`` on all interfaces, ``0.0.0.0``; loopback if ``router`` is loopback);
     ``peer_listen``: where peers listen for direct peer links (``host:0`` picks a free port); ``hosts``:
-    extra SAN names/addresses per device; ``deploy_dir``: directory the device files will live in on the
-    device (default: the absolute path of ``out``); ``peer_mode``: ``peer`` (direct links found by gossip,
+    extra SAN names/addresses per device; ``deploy_dir``: directory a device's files will live in on the
+    device (default: the absolute path of ``out/<device>``); ``peer_mode``: ``peer`` (direct links found by gossip,
     rules enforced in every node) or ``client`` (everything through the router).
     """
     out = Path(out).resolve()
@@ -223,7 +225,6 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
     if ca is None:
         write_key(ca_key, out / "ca.key")
     acl = acl_config(keys, devices)
-    base = Path(deploy_dir) if deploy_dir else out
     router_host, _, router_port = router.rpartition(":")
     if router_listen is None:
         loop = router_host in ("127.0.0.1", "localhost", "[::1]")
@@ -234,8 +235,9 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
         key, cert = make_device_cert(ca_key, ca_cert, user, device, tuple(hosts.get(device, ())), days)
         write_key(key, ddir / "key.pem")
         write_cert(cert, ddir / "cert.pem")
-        files = TlsFiles(ca=str(base / "ca.pem"), cert=str(base / device / "cert.pem"),
-                         key=str(base / device / "key.pem"))
+        write_cert(ca_cert, ddir / "ca.pem")
+        base = Path(deploy_dir) if deploy_dir else ddir
+        files = TlsFiles(ca=str(base / "ca.pem"), cert=str(base / "cert.pem"), key=str(base / "key.pem"))
         if role == "router":
             config = secure_config(files, mode="router", listen=[f"tls/{router_listen}"], connect=[],
                                    access_control=acl, verify_name=verify_name)
@@ -244,6 +246,10 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
             config = secure_config(files, mode=peer_mode, listen=listen, connect=[f"tls/{router}"],
                                    access_control=acl, verify_name=verify_name)
         (ddir / "zenoh.json5").write_text(json.dumps(config, indent=2) + "\n")
+    fusions = [d for d, r in devices.items() if r == "fusion"]
+    for device in (d for d, r in devices.items() if r == "actuator" and len(fusions) == 1):
+        # the actuator verifies command signatures against the fusion peer's (public) certificate
+        (out / device / "fusion-cert.pem").write_bytes((out / fusions[0] / "cert.pem").read_bytes())
     return Deployment(out, user, dict(devices), router)
 
 

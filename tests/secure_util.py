@@ -110,7 +110,8 @@ def spawn_secure(dep: Deployment, command: str, device: str, *args: str, **env: 
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=peer_env(**env))
 
 
-def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, model_id: str = "test-model") -> Path:
+def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, model_id: str = "test-model",
+                   classes: tuple[int, ...] = (0, 1, 2)) -> Path:
     """A small fitted EMG-only KRLS grasp model for ``n_channels`` (mDWT: 4 features per channel).
 
     Trained on random features: the fault tests need a real model file the fusion peer loads and runs, not
@@ -123,10 +124,12 @@ def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, model_id: st
 
     rng = np.random.default_rng(seed)
     dim = 4 * n_channels
-    y = np.repeat([0, 1, 2], 20)
-    x = (np.abs(rng.normal(size=(len(y), dim))) + y[:, None]).astype(np.float32)
+    from edge.taxonomy import GRASPS
+
+    y = np.repeat(np.asarray(classes), 20)
+    x = (np.abs(rng.normal(size=(len(y), dim))) + np.searchsorted(classes, y)[:, None]).astype(np.float32)
     main = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-6).fit({"emg": x}, y)
     fallback = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-6).fit({"emg": x}, y)
-    model = GraspModel(main, fallback, np.array([0, 1, 2]), ["rest", "a", "b"], {"emg": dim}, {"emg": 1e3},
+    model = GraspModel(main, fallback, np.asarray(classes), [GRASPS[c] for c in classes], {"emg": dim}, {"emg": 1e3},
                        {"n_channels": n_channels}, None, {"model_id": model_id})
     return save_model(model, path)

@@ -51,7 +51,8 @@ def test_certs_command_writes_ca_device_certs_and_configs(tmp_path, capsys):
         tls = config["transport"]["link"]["tls"]
         assert tls["enable_mtls"] is True and tls["verify_name_on_connect"] is True
         assert tls["root_ca_certificate"] == "/etc/gazegrasp/ca.pem"
-        assert tls["connect_certificate"] == f"/etc/gazegrasp/{device}/cert.pem"
+        assert tls["connect_certificate"] == tls["listen_certificate"] == "/etc/gazegrasp/cert.pem"
+        assert load_cert(out / device / "ca.pem") == ca
         assert config["transport"]["link"]["protocols"] == ["tls"]
         assert config["access_control"]["default_permission"] == "deny"
         assert config["scouting"]["multicast"]["enabled"] is False
@@ -71,6 +72,13 @@ def test_certs_command_writes_ca_device_certs_and_configs(tmp_path, capsys):
     assert main(["certs", "--user", "alice", "--out", str(out), "--devices", "router,glasses", "--reuse-ca"]) == 0
     assert load_cert(out / "ca.pem") == ca
     check_issued_by(load_cert(out / "glasses" / "cert.pem"), ca)
+
+
+def test_actuator_gets_the_fusion_certificate(tmp_path):
+    assert main(["certs", "--user", "bob", "--out", str(tmp_path / "bob")]) == 0
+    out = tmp_path / "bob"
+    assert (out / "actuator" / "fusion-cert.pem").read_bytes() == (out / "fusion" / "cert.pem").read_bytes()
+    assert not (out / "actuator" / "key.pem").read_bytes() == (out / "fusion" / "key.pem").read_bytes()
 
 
 def test_certs_command_rejects_bad_input(tmp_path, capsys):

@@ -7,8 +7,9 @@ Example (loopback)::
     gazegrasp armband -c secure/alice/armband/zenoh.json5 --user alice ...
 
 Layout written (see :mod:`peers.security`): ``ca.pem``, ``ca.key`` (keep it offline), and per device
-``<device>/cert.pem``, ``<device>/key.pem`` (0600), ``<device>/zenoh.json5``. Copy ``ca.pem`` and the
-device's directory to each device (``--deploy-dir`` sets the paths the configs name there).
+``<device>/ca.pem``, ``<device>/cert.pem``, ``<device>/key.pem`` (0600), ``<device>/zenoh.json5`` (+
+``actuator/fusion-cert.pem``). Copy each device's directory to that device (``--deploy-dir`` sets the
+directory the configs name there).
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("peer", "client"), default="peer",
                         help="devices' Zenoh mode: peer (direct links, rules in every node) or client (star)")
     parser.add_argument("--deploy-dir", default=None,
-                        help="directory the files will live in on the devices (default: --out, absolute)")
+                        help="directory a device's files will live in on the device (default: OUT/<device>, absolute)")
     parser.add_argument("--no-verify-name", action="store_true",
                         help="don't check the peer's address against its certificate names (the CA and "
                              "the access rules still apply); for devices with changing addresses")
