@@ -15,11 +15,12 @@ Stages (injected, so tests can use small real objects):
 - a :class:`edge.majority_vote.MajorityVote` over the last k predictions.
 
 Alignment and scheduling (choices where the paper, an offline study, says nothing):
-- Watermark: EMG up to time t is handed to the front end only once every live stream has passed t (gaze is
-  pushed before the EMG it belongs to, as the front end requires). A gaze stream counts as complete up to its
-  last sample time + ``gaze_lookahead_s`` (a 100 Hz stream cannot produce a sample sooner), which keeps commands
-  from waiting a whole gaze period. Scene frames are not part of the watermark: a fixation uses the latest
-  frame at or before its time that has arrived (the worker may fetch it instead).
+- Watermark: an EMG chunk is handed to the front end only once every live stream has passed its last sample
+  (gaze is pushed before the EMG it belongs to, as the front end requires); chunks are never split (ticks
+  end on chunk boundaries, and one front-end call per chunk halves its CPU). A gaze stream counts as complete
+  up to its last sample time + ``gaze_lookahead_s`` (a 100 Hz stream cannot produce a sample sooner), which
+  keeps commands from waiting a whole gaze period. Scene frames are not part of the watermark: a fixation uses
+  the latest frame at or before its time that has arrived (the worker may fetch it instead).
 - Bounded wait: an EMG sample never waits for other streams (or for a missing earlier EMG chunk) longer than
   ``max_wait_s`` after it arrived; after that it is processed and late samples of the others are rejected.
 - Stale streams: a stream with no accepted sample for ``stale_after_s`` is declared stale (an :class:`Alert`).
@@ -77,7 +78,7 @@ class PipelineParams:
     tick_s: float = 0.01  # command period; safe commands are paced by it when the armband is stale
     max_wait_s: float = 0.05  # bounded wait of an EMG sample for the other streams / a missing chunk
     stale_after_s: float = 0.25  # no accepted sample for this long → stream stale
-    gaze_lookahead_s: float = 0.008  # gaze counted complete to last sample + this (100 Hz → next in 10 ms)
+    gaze_lookahead_s: float = 0.009  # gaze counted complete to last sample + this (100 Hz → next in 10 ms)
     emg_snap_s: float = 0.003  # a chunk starting within this of the expected time is made contiguous
     future_tolerance_s: float = 5.0  # samples this far ahead of ``now`` are rejected (bad clock map)
     max_pending_s: float = 2.0  # gaze/frames kept unaligned at most this long
@@ -443,15 +444,11 @@ class FusionPipeline:
                     c.t0 = self._emg_next  # contiguous: dejitter the chunk start
                 elif not waited:
                     break  # an earlier chunk may still arrive (reordering)
-            limit = math.inf if waited else self._gaze_complete()
-            if limit == math.inf:
-                n = len(c.x)
-            elif limit == -math.inf:
-                n = 0
-            else:
-                n = min(max(int(math.floor((limit - c.t0) / dt + 1e-9)) + 1, 0), len(c.x))
-            if n == 0:
+            # whole chunks only: a tick needs the chunk's samples anyway, and one front-end call per chunk is
+            # half the CPU of splitting at the watermark
+            if not waited and self._gaze_complete() < c.t0 + (len(c.x) - 1) * dt - 1e-9:
                 break
+            n = len(c.x)
             t_end = c.t0 + (n - 1) * dt
             self._push_gaze_until(t_end)
             self._arrival_of_last = c.arrival
@@ -461,13 +458,8 @@ class FusionPipeline:
                 self.streams[EMG].reject("front_end", n)
                 out = None
             self._emg_next = c.t0 + n * dt
-            if n < len(c.x):
-                c.t0, c.x = self._emg_next, c.x[n:]
-            else:
-                self._chunks.pop(0)
+            self._chunks.pop(0)
             self._handle_front_end(out, now, ev)
-            if n < len(c.x) and self._chunks and self._chunks[0] is c:
-                break
         # gaze that can never be aligned (no EMG for a long time) is dropped, counted
         cutoff = now - self.params.max_pending_s
         k = bisect.bisect_left(self._gaze, (cutoff,))

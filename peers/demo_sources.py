@@ -4,7 +4,8 @@ The held-out repetition of a subject is not one stretch of the recording: it is 
 task (with the rest before it). The demo replays exactly those stretches, one after the other, through the
 ordinary armband and glasses peers: ``gazegrasp armband --driver peers.demo_sources:armband`` (and
 ``glasses ... peers.demo_sources:glasses``) with the plan file named by ``$GAZEGRASP_REPLAY_PLAN``
-(JSON: ``{"recording": PATH, "subject": ID | null, "segments": [[r0, r1], ...]}``, recording seconds).
+(JSON: ``{"recording": PATH, "subject": ID | null, "segments": [[r0, r1], ...]}``, recording seconds) and,
+optionally, the shared start instant in ``$GAZEGRASP_REPLAY_START`` (monotonic seconds).
 
 The device clock runs continuously across the joins: segment i (recording times [r0_i, r1_i)) is stamped
 ``d = r - r0_i + c_i`` with ``c_i`` the summed length of the segments before it plus ``r0_0``. Joins fall
@@ -29,6 +30,7 @@ import numpy as np
 from sim_sources.replay import ReplayArmband, ReplayGlasses, ReplayParams
 
 PLAN_ENV = "GAZEGRASP_REPLAY_PLAN"
+START_ENV = "GAZEGRASP_REPLAY_START"
 
 
 @dataclass(frozen=True)
@@ -111,9 +113,12 @@ class _Chain:
         self.i = 0
 
     def start(self, w_start: float | None = None) -> None:
+        """Start all segments; ``$GAZEGRASP_REPLAY_START`` (a CLOCK_MONOTONIC time, shared by the processes of
+        one host) makes the armband and glasses start from the same instant."""
         import time
 
-        w0 = time.monotonic() if w_start is None else w_start
+        env = os.environ.get(START_ENV)
+        w0 = float(env) if env and w_start is None else (time.monotonic() if w_start is None else w_start)
         for part, c in zip(self.parts, self.starts, strict=True):
             part.start(w0 + (c - self.starts[0]) / self.speed)
 

@@ -12,6 +12,7 @@ Publishes (keys of :mod:`edge.keys`):
   a safe command repeating the last grasp while the armband is stale); ``source_t``: ``emg`` = device time of
   the window's last sample, ``local`` = the same on this machine's monotonic clock (for end-to-end latency);
 - ``P/U/fusion/fixation``: every detected fixation;
+- ``P/U/fusion/clock``: clock-probe queryable (this machine's monotonic clock), so the actuator can age commands;
 - ``P/U/fusion/health`` at 1 Hz and on every alert: status ("ok", "degraded" when a stream is stale),
   counters (per-stream accepted/rejected by reason, commands, fixations, vision jobs, queue depths) and rates
   (stream rates Hz, lateness ms, clock offsets ms, vision latency ms, tick-to-command ms p50/p99); message
@@ -50,6 +51,7 @@ from peers.session import (
     declare_presence,
     keys_from_args,
     open_session,
+    serve_clock,
 )
 
 now = time.monotonic
@@ -365,8 +367,9 @@ def main(args: argparse.Namespace) -> int:
         print(f"gazegrasp fusion: {exc}", file=sys.stderr)
         return 2
     with Shutdown() as shutdown, open_session(args) as session:
-        token = declare_presence(session, keys_from_args(args), "fusion")
         peer = FusionPeer(args, session, model)
+        clock_q = serve_clock(session, keys_from_args(args).clock("fusion"), now, peer.stats)  # for the actuator
+        token = declare_presence(session, keys_from_args(args), "fusion")  # after loading: presence = ready
         w0, c0 = now(), _cpu_s()
         try:
             peer.run(shutdown)
@@ -375,6 +378,7 @@ def main(args: argparse.Namespace) -> int:
             peer.publish_health()
             peer.close()
             token.undeclare()
+            clock_q.undeclare()
     summary = peer.summary(wall, cpu)
     if args.json:
         print(json.dumps(summary), flush=True)

@@ -103,7 +103,7 @@ def test_watermark_gaze_is_handed_over_before_the_emg_it_belongs_to():
     # so every gaze sample was handed over in order with its EMG
     assert sum(b - a + 1 / FS for a, b in emg_pushes) == pytest.approx(2.0, abs=1e-6)
     lat = np.array([c.latency_s for c in ev.commands if not c.safe])
-    assert 0.020 < np.median(lat) < 0.035  # waited for the gaze, not the 50 ms bound
+    assert 0.015 < np.median(lat) < 0.035  # waited for the gaze (28 ms later, 9 ms lookahead), not the 50 ms bound
     assert p.rejected_total() == 0
 
 
@@ -115,8 +115,9 @@ def test_bounded_wait_then_glasses_stale_then_back():
     ev.extend(replay(p, t[:1500], emg[:1500], gt[:150], gxy[:150], t_end=1.5))
     mid = replay(p, t[1500:2500], emg[1500:2500], gt[:0], gxy[:0], t_end=2.5)
     mid_cmds = [c for c in mid.commands if not c.safe]
-    # commands never stop: one per 10 ms while the glasses are silent (+ the chunk of 1.49 s arriving at 1.501)
-    assert len(mid_cmds) == 101 and not any(c.safe for c in ev.commands + mid.commands)
+    # commands never stop: one per 10 ms while the glasses are silent, none lost, none safe
+    assert len(ev.commands) + len(mid_cmds) == len(np.arange(0.199, 2.5, 0.01))
+    assert len(mid_cmds) >= 100 and not any(c.safe for c in ev.commands + mid.commands)
     lat = np.array([c.latency_s for c in mid_cmds])
     assert lat.max() <= 0.05 + 0.005 + 1e-9  # bounded wait (+ poll period)
     stale = [a for a in mid.alerts if a.stream == "gaze" and a.kind == "stale"]

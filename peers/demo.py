@@ -1,0 +1,502 @@
+"""``gazegrasp demo``: the whole system live on loopback with a synthetic subject (the README's main job).
+
+1. Generates a synthetic subject (one static task per grasp by default, 4 repetitions; ``--tasks``), or
+   reuses it from the cache (``--cache``, default ``$GAZEGRASP_CACHE_DIR/demo`` or ``~/.cache/gazegrasp/demo``).
+2. Trains the multi-cue model on repetitions 1-3 (:func:`peers.commands.train.train_recording`, the small grid
+   by default so a first run stays well under 10 minutes), cached by subject/grid/backbone.
+3. Starts a router, the fusion peer, the actuator, then the armband and glasses peers as separate processes
+   on loopback (explicit ``tcp/127.0.0.1`` endpoints, multicast scouting off). The two device peers replay the
+   held-out repetition 4 (each task's 4th movement with the rest before it, back to back:
+   :mod:`peers.demo_sources`) in real time, from one shared start instant. ``--duration`` shortens the replay.
+4. Watches the commands as the actuator receives them: live progress (true vs commanded grasp, cues,
+   fixations, latency) on stderr, once per second.
+5. Summary: accuracy of the live commands against the synthetic ground truth (true EMG activity), the EMG-only
+   and baseline (always rest) accuracy on the same stretches (the same pipeline object replayed offline with
+   the EMG-only fallback), end-to-end command latency (EMG window captured → command at the actuator side)
+   p50/p99, the fusion peer's own chunk-received → command-published latency, fixations detected (and how many
+   were on the object about to be grasped), commands received/lost, messages rejected. ``--json`` prints it as
+   one object. ``--kill-glasses-at S`` kills the glasses peer S seconds into the replay (degraded mode: the
+   commands must continue, EMG-only).
+
+Exit code 0 only if the run was clean: every peer exited normally (bar the one killed on purpose), commands
+kept coming (none lost), none rejected.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edge.taxonomy import GRASPS, protocol_tasks
+
+#: one static seated task per grasp (its first object): every grasp, with the many-to-many objects
+DEMO_TASKS = tuple(i for i, t in enumerate(protocol_tasks()) if t.dynamic == 0 and t.position == 0)[::3]
+HELD_OUT = 4
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--cache", default=None, help="cache directory for the subject and the model")
+    parser.add_argument("--subject", default="S001")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--tasks", type=int, nargs="+", default=None,
+                        help="task indices into edge.taxonomy.protocol_tasks() (default: one per grasp)")
+    parser.add_argument("--grid", choices=["small", "paper"], default="small", help="training grid (default small)")
+    parser.add_argument("--backbone", default=None, help="CNN backbone (default: edge.backbones default)")
+    parser.add_argument("--no-vision", action="store_true", help="EMG-only model and fusion")
+    parser.add_argument("--duration", type=float, default=None, help="replay at most S seconds (default: all)")
+    parser.add_argument("--speed", type=float, default=1.0, help="replay speed (1 = real time)")
+    parser.add_argument("--vote-k", type=int, default=None, help="majority vote length (fusion default if omitted)")
+    parser.add_argument("--kill-glasses-at", type=float, default=None, metavar="S",
+                        help="kill the glasses peer S seconds into the replay (degraded-mode demonstration)")
+    parser.add_argument("--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+
+
+# ---------------------------------------------------------------------------------------------------- caching
+def cache_root(arg: str | None) -> Path:
+    if arg:
+        return Path(arg)
+    base = os.environ.get("GAZEGRASP_CACHE_DIR")
+    return (Path(base) if base else Path.home() / ".cache" / "gazegrasp") / "demo"
+
+
+def _log(msg: str) -> None:
+    print(f"demo: {msg}", file=sys.stderr, flush=True)
+
+
+def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...]) -> Path:
+    """The subject's recording directory (generated once, then reused)."""
+    from sim_sources import generate_subject, save_recording
+
+    key = hashlib.sha1(json.dumps([subject, seed, list(tasks)]).encode()).hexdigest()[:10]
+    path = root / f"{subject}-{key}"
+    if (path / "meta.json").exists():
+        return path
+    t0 = time.perf_counter()
+    _log(f"generating synthetic subject {subject} ({len(tasks)} tasks x 4 repetitions)...")
+    rec = generate_subject(subject, seed=seed, tasks=tasks, repetitions=4)
+    tmp = path.with_name(path.name + ".tmp")
+    save_recording(rec, tmp)
+    tmp.rename(path)
+    _log(f"subject saved to {path} ({time.perf_counter() - t0:.1f} s)")
+    return path
+
+
+def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vision: bool) -> Path:
+    """Model trained on repetitions 1-3 (trained once, then reused)."""
+    from edge.model_io import save_model
+    from peers.commands.train import train_recording
+    from sim_sources import load_recording
+
+    path = root / f"{rec_dir.name}-model-{grid}-{backbone or 'default'}-{'vision' if vision else 'emg'}.npz"
+    if path.exists():
+        return path
+    t0 = time.perf_counter()
+    _log(f"training on repetitions 1-3 ({grid} grid{', with vision' if vision else ''})...")
+    rec = load_recording(rec_dir)
+    model = train_recording(rec, grid, backbone, vision, root / "features", repetitions=[1, 2, 3], progress=True)
+    save_model(model, path.with_suffix(".tmp.npz"))
+    path.with_suffix(".tmp.npz").rename(path)
+    _log(f"model saved to {path} ({time.perf_counter() - t0:.1f} s): {model.info.get('chosen')}")
+    return path
+
+
+# ---------------------------------------------------------------------------------------------------- processes
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Peer:
+    """One ``gazegrasp`` sub-command as a subprocess, stdout captured (JSON summaries), stderr to a log file."""
+
+    def __init__(self, name: str, argv: list[str], log_dir: Path, env: dict[str, str] | None = None) -> None:
+        self.name = name
+        self.log = log_dir / f"{name}.log"
+        self.proc = subprocess.Popen([sys.executable, "-m", "peers.cli", *argv], stdout=subprocess.PIPE,
+                                     stderr=open(self.log, "w"), env={**os.environ, **(env or {})}, text=True)
+        self.killed = False
+        self.stdout = ""
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        self.stdout = self.proc.stdout.read() if self.proc.stdout else ""
+
+    def kill(self) -> None:
+        self.killed = True
+        self.proc.kill()
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(2.0)
+        return int(self.proc.returncode)
+
+    def json(self) -> dict:
+        for line in reversed(self.stdout.strip().splitlines()):
+            try:
+                return json.loads(line)
+            except json.JSONDecodeError:
+                continue
+        return {}
+
+    def tail(self, n: int = 15) -> str:
+        try:
+            return "\n".join(self.log.read_text().splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+def zenoh_flags(port: int) -> list[str]:
+    return ["-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0", "--no-multicast-scouting"]
+
+
+class Observer:
+    """The demo's own Zenoh session: records grasp commands, fixations, health and postures as received."""
+
+    def __init__(self, port: int) -> None:
+        import zenoh
+
+        from edge import wire
+        from edge.keys import Keys
+
+        self.wire, self.keys = wire, Keys()
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        self.session = zenoh.open(conf)
+        self.lock = threading.Lock()
+        self.commands: list[tuple[float, Any]] = []
+        self.fixations: list[Any] = []
+        self.postures: list[Any] = []
+        self.health: dict[str, Any] = {}
+        self.rejected = 0
+        self.subs = [self._sub(self.keys.grasp, wire.decode_grasp, self.commands, stamp=True),
+                     self._sub(self.keys.fixation, wire.decode_fixation, self.fixations),
+                     self._sub(self.keys.posture, wire.decode_posture, self.postures),
+                     self.session.declare_subscriber(self.keys.health_all, self._on_health)]
+
+    def _sub(self, key: str, decode, into: list, stamp: bool = False):
+        def cb(sample) -> None:
+            t = time.monotonic()
+            try:
+                msg = decode(sample.payload.to_bytes())
+            except self.wire.WireError:
+                with self.lock:
+                    self.rejected += 1
+                return
+            with self.lock:
+                into.append((t, msg) if stamp else msg)
+        return self.session.declare_subscriber(key, cb)
+
+    def _on_health(self, sample) -> None:
+        try:
+            h = self.wire.decode_health(sample.payload.to_bytes())
+        except self.wire.WireError:
+            with self.lock:
+                self.rejected += 1
+            return
+        with self.lock:
+            self.health[h.device] = h
+
+    def alive(self) -> set[str]:
+        replies = self.session.liveliness().get(self.keys.alive_all, timeout=1.0)
+        return {str(r.ok.key_expr).split("/")[-2] for r in replies if r.ok is not None}
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.session.close()
+
+
+# ---------------------------------------------------------------------------------------------------- scoring
+def truth_labels(rec):
+    """Ground-truth labels (true EMG activity) for synthetic recordings, else the recording's best labels."""
+    if rec.truth is not None and rec.movements and not np.isnan(rec.movements[0].emg_onset):
+        from sim_sources.synthetic import true_labels
+
+        return true_labels(rec)
+    return rec.labels
+
+
+def fixation_targets(rec, r_times: np.ndarray) -> int:
+    """How many fixations (recording times) fall on the object of the movement they precede or belong to."""
+    if rec.truth is None or len(rec.truth.fixations) == 0 or not rec.movements:
+        return 0
+    tf = np.asarray(rec.truth.fixations)
+    hits = 0
+    for r in r_times:
+        k = np.flatnonzero((tf[:, 0] <= r + 0.05) & (tf[:, 1] >= r - 0.05))
+        if not len(k):
+            continue
+        looked = {int(tf[i, 2]) for i in k}
+        for m in rec.movements:
+            if m.stimulus_start - 1.5 <= r <= m.stimulus_end + 1.0 and m.object in looked:
+                hits += 1
+                break
+    return hits
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    return float(np.percentile(values, q)) if len(values) else None
+
+
+# ---------------------------------------------------------------------------------------------------- main
+def main(args: argparse.Namespace) -> int:
+    from edge.frontend import FrontEnd, FrontEndConfig
+    from edge.model_io import load_model
+    from edge.online_evaluation import RunParams, run_recording
+    from edge.online_predictor import OnlinePredictor
+    from edge.pipeline import PipelineParams
+    from peers.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
+    from sim_sources import load_recording
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    root = cache_root(args.cache)
+    root.mkdir(parents=True, exist_ok=True)
+    tasks = tuple(args.tasks) if args.tasks else DEMO_TASKS
+    rec_dir = prepare_subject(root, args.subject, args.seed, tasks)
+    timings["subject_s"] = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    model_path = prepare_model(root, rec_dir, args.grid, args.backbone, not args.no_vision)
+    timings["train_s"] = time.perf_counter() - t1
+
+    rec = load_recording(rec_dir)
+    labels = truth_labels(rec)
+    plan = ReplayPlan(str(rec_dir), None, repetition_segments(rec.labels.repetition, rec.emg_t, HELD_OUT))
+    plan = plan.capped(args.duration)
+    run_dir = root / "run"
+    run_dir.mkdir(exist_ok=True)
+    plan_path = plan.save(run_dir / "plan.json")
+
+    # references on the same stretches, through the same pipeline object offline: EMG-only fallback
+    model = load_model(model_path)
+    t2 = time.perf_counter()
+    emg_only = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
+                             None, RunParams(pipeline=PipelineParams()), plan.segments)
+    timings["offline_reference_s"] = time.perf_counter() - t2
+    true_ref = _labels_at(rec, labels, emg_only.t)
+    accuracy_emg_only = float(np.mean(emg_only.grasp == true_ref)) if len(true_ref) else None
+    baseline = float(np.mean(true_ref == 0)) if len(true_ref) else None
+
+    port = args.port or free_port()
+    flags = zenoh_flags(port)
+    peers: dict[str, Peer] = {}
+    summary: dict[str, Any] = {}
+    observer = None
+    try:
+        peers["router"] = Peer("router", ["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
+                               run_dir)
+        time.sleep(0.3)
+        observer = Observer(port)
+        fusion_argv = ["fusion", *flags, "--model", str(model_path), "--frames", "query", "--json"]
+        if args.vote_k:
+            fusion_argv += ["--vote-k", str(args.vote_k)]
+        if args.no_vision:
+            fusion_argv.append("--no-vision")
+        peers["fusion"] = Peer("fusion", fusion_argv, run_dir)
+        if _has_module("peers.actuator"):
+            peers["actuator"] = Peer("actuator", ["actuator", *flags, "--json"], run_dir)
+        _log(f"waiting for the fusion peer (model {model_path.name})...")
+        _wait_alive(observer, {"fusion"} | ({"actuator"} if "actuator" in peers else set()), peers, 120.0)
+        start = time.monotonic() + 1.5
+        env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
+        common = [*flags, "--speed", str(args.speed), "--linger", "1.0", "--json"]
+        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.demo_sources:armband", *common], run_dir,
+                                env)
+        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames",
+                                            "query", *common], run_dir, env)
+        _log(f"replaying held-out repetition {HELD_OUT}: {len(plan.segments)} movements, "
+             f"{plan.duration_s:.0f} s at {args.speed:g}x")
+        t3 = time.perf_counter()
+        killed_at = _watch(observer, peers, plan, rec, labels, start, args)
+        time.sleep(0.5)  # the last commands in flight
+        timings["live_s"] = time.perf_counter() - t3
+    finally:
+        codes = {}
+        for name in ("armband", "glasses", "actuator", "fusion", "router"):
+            if name in peers:
+                codes[name] = peers[name].stop()
+        if observer is not None:
+            with observer.lock:
+                commands = list(observer.commands)
+                fixations = list(observer.fixations)
+                postures = list(observer.postures)
+                wire_rejected = observer.rejected
+            observer.close()
+    if "armband" not in peers:
+        for p in peers.values():
+            print(f"--- {p.name} ---\n{p.tail()}", file=sys.stderr)
+        return 1
+
+    summary = _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at, args)
+    summary.update({"accuracy_emg_only": accuracy_emg_only, "baseline_accuracy": baseline,
+                    "wire_rejected_at_actuator_side": wire_rejected, "timings_s": timings,
+                    "model": str(model_path), "recording": str(rec_dir)})
+    summary["rejected"] += wire_rejected
+    summary["clean"] = _clean(summary, codes, peers)
+    if args.json:
+        print(json.dumps(summary), flush=True)
+    else:
+        _print_summary(summary)
+    if not summary["clean"]:
+        for p in peers.values():
+            if p.proc.returncode not in (0, None) and not p.killed:
+                print(f"--- {p.name} (exit {p.proc.returncode}) ---\n{p.tail()}", file=sys.stderr)
+    return 0 if summary["clean"] else 1
+
+
+def _has_module(name: str) -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec(name) is not None
+
+
+def _wait_alive(observer: Observer, names: set[str], peers: dict[str, Peer], timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if names <= observer.alive():
+            return
+        for p in peers.values():
+            if p.proc.poll() is not None:
+                raise RuntimeError(f"{p.name} exited with {p.proc.returncode}:\n{p.tail()}")
+        time.sleep(0.2)
+    raise RuntimeError(f"peers {sorted(names - observer.alive())} did not come up in {timeout:.0f} s")
+
+
+def _labels_at(rec, labels, r: np.ndarray) -> np.ndarray:
+    r = np.asarray(r, np.float64)
+    ok = np.isfinite(r)
+    idx = np.clip(np.searchsorted(rec.emg_t, np.where(ok, r, 0.0) - 0.25 / rec.emg_fs), 0, len(rec.emg_t) - 1)
+    out = np.asarray(labels.best_grasp)[idx].astype(np.int64)
+    return np.where(ok, out, -1)
+
+
+def _rec_times(plan, start: float, local: np.ndarray, speed: float) -> np.ndarray:
+    """Recording times of compute-unit (monotonic) times, through the shared replay start instant."""
+    return plan.to_recording_time(plan.starts[0] + (np.asarray(local, np.float64) - start) * speed)
+
+
+def _watch(observer: Observer, peers: dict[str, Peer], plan, rec, labels, start: float, args) -> float | None:
+    """Live progress until the armband's replay ends; kill the glasses on request."""
+    killed_at = None
+    end_by = start + plan.duration_s / args.speed + 30.0
+    next_print = time.monotonic() + 1.0
+    while peers["armband"].proc.poll() is None and time.monotonic() < end_by:
+        time.sleep(0.05)
+        now = time.monotonic()
+        if args.kill_glasses_at is not None and killed_at is None and now - start >= args.kill_glasses_at:
+            peers["glasses"].kill()
+            killed_at = now
+            _log(f"killed the glasses peer at {now - start:.1f} s")
+        if now >= next_print:
+            next_print += 1.0
+            with observer.lock:
+                recent = [(t, c) for t, c in observer.commands[-100:] if c.source_t]
+                n_fix, n_cmd = len(observer.fixations), len(observer.commands)
+            if not recent:
+                _log(f"t={now - start:5.1f} s  waiting for commands")
+                continue
+            t_rx, cmd = recent[-1]
+            r = _rec_times(plan, start, np.array([cmd.source_t["local"]]), args.speed)
+            true = int(_labels_at(rec, labels, r)[0])
+            lat = [(t - c.source_t["local"]) * 1e3 for t, c in recent]
+            name = GRASPS[true] if 0 <= true < len(GRASPS) else "?"
+            _log(f"t={now - start:5.1f} s  true {name:<22} command {cmd.name:<22} "
+                 f"cues {'+'.join(cmd.cues) or 'none':<8} fixations {n_fix:3d}  commands {n_cmd:5d}  "
+                 f"latency p50 {np.median(lat):5.1f} ms")
+    return killed_at
+
+
+def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at, args) -> dict:
+    live = [(t, c) for t, c in commands if c.source_t]
+    local = np.array([c.source_t["local"] for _, c in live])
+    r = _rec_times(plan, start, local, args.speed)
+    true = _labels_at(rec, labels, r)
+    pred = np.array([c.grasp for _, c in live], np.int64)
+    ok = true >= 0
+    lat = [(t - c.source_t["local"]) * 1e3 for t, c in live]
+    seqs = sorted(c.seq for _, c in commands)
+    lost = (seqs[-1] - seqs[0] + 1 - len(set(seqs))) if seqs else 0
+    fusion = peers["fusion"].json() if "fusion" in peers else {}
+    fix_r = _rec_times(plan, start, np.array([f.t for f in fixations]), args.speed)
+    out: dict[str, Any] = {
+        "accuracy": float(np.mean(pred[ok] == true[ok])) if ok.any() else None,
+        "latency_ms_p50": _pct(lat, 50), "latency_ms_p99": _pct(lat, 99),
+        "tick_to_command_ms_p50": fusion.get("tick_to_command_ms_p50"),
+        "tick_to_command_ms_p99": fusion.get("tick_to_command_ms_p99"),
+        "fixations": len(fixations), "fixations_on_target": fixation_targets(rec, fix_r[np.isfinite(fix_r)]),
+        "commands": len(commands), "commands_safe": len(commands) - len(live), "lost_commands": int(lost),
+        "commands_with_vision": int(sum("cnn" in c.cues for _, c in live)),
+        "postures": len(postures), "replayed_s": plan.duration_s,
+        "rejected": int(fusion.get("rejected") or 0), "fusion": fusion, "exit_codes": codes,
+    }
+    if killed_at is not None:
+        stale_s = 0.5  # well after the fusion's stale-stream timeout (250 ms)
+        after = [c for t, c in live if t > killed_at + stale_s]
+        before = [c for t, c in commands if t <= killed_at]
+        out["glasses_killed_at_s"] = killed_at - start
+        out["commands_after_kill"] = len(after)
+        out["cues_after_kill"] = sorted({"+".join(c.cues) for c in after})
+        out["command_gap_ms_at_kill"] = _max_gap_ms([t for t, _ in commands if killed_at - 1 <= t <= killed_at + 2])
+        out["commands_before_kill"] = len(before)
+    return out
+
+
+def _max_gap_ms(times: list[float]) -> float | None:
+    return float(np.max(np.diff(times)) * 1e3) if len(times) > 1 else None
+
+
+def _clean(summary: dict, codes: dict[str, int], peers: dict[str, Peer]) -> bool:
+    procs_ok = all(code == 0 for name, code in codes.items() if not peers[name].killed)
+    return bool(procs_ok and summary["commands"] > 0 and summary["lost_commands"] == 0 and summary["rejected"] == 0)
+
+
+def _print_summary(s: dict) -> None:
+    def pct(x):
+        return "n/a" if x is None else f"{100 * x:.1f} %"
+
+    def ms(x):
+        return "n/a" if x is None else f"{x:.2f} ms"
+
+    lines = [
+        "", "gazegrasp demo — summary (held-out repetition, live over Zenoh on loopback)",
+        f"  accuracy (EMG+vision, live)   {pct(s['accuracy'])}",
+        f"  accuracy EMG-only             {pct(s['accuracy_emg_only'])}",
+        f"  baseline (always rest)        {pct(s['baseline_accuracy'])}",
+        f"  command latency p50 / p99     {ms(s['latency_ms_p50'])} / {ms(s['latency_ms_p99'])}"
+        "  (EMG window captured -> command received)",
+        f"  fusion chunk -> command       {ms(s['tick_to_command_ms_p50'])} / {ms(s['tick_to_command_ms_p99'])}",
+        f"  fixations detected            {s['fixations']} ({s['fixations_on_target']} on the grasped object)",
+        f"  commands                      {s['commands']} ({s['commands_with_vision']} with vision, "
+        f"{s['commands_safe']} safe, {s['lost_commands']} lost)",
+        f"  messages rejected             {s['rejected']}",
+        f"  replayed                      {s['replayed_s']:.1f} s; timings {json.dumps(s['timings_s'])}",
+    ]
+    if "glasses_killed_at_s" in s:
+        lines.append(f"  glasses killed at {s['glasses_killed_at_s']:.1f} s: {s['commands_after_kill']} commands "
+                     f"after, cues {s['cues_after_kill']}, longest gap {ms(s['command_gap_ms_at_kill'])}")
+    lines.append(f"  clean run                     {'yes' if s['clean'] else 'NO'} (exit codes {s['exit_codes']})")
+    print("\n".join(lines), flush=True)
