@@ -30,13 +30,18 @@ class KernelInputError(ValueError):
     """Kernel input of the wrong shape, non-finite, or (exp-chi2) negative."""
 
 
-def _as_tensor(x: np.ndarray | torch.Tensor, name: str, dtype: torch.dtype) -> torch.Tensor:
+def _as_tensor(x: np.ndarray | torch.Tensor, name: str, dtype: torch.dtype, check: bool = True) -> torch.Tensor:
     t = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x).to(dtype)
     if t.ndim != 2:
         raise KernelInputError(f"{name} must be 2-D (n, d), got shape {tuple(t.shape)}")
+    if check:
+        _check_finite(t, name)
+    return t
+
+
+def _check_finite(t: torch.Tensor, name: str) -> None:
     if not bool(torch.isfinite(t).all()):
         raise KernelInputError(f"{name} contains NaN or infinite values")
-    return t
 
 
 def check_nonnegative(x: torch.Tensor | np.ndarray, name: str = "x") -> None:
@@ -82,11 +87,13 @@ def sq_euclidean_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Te
     Held CNN features repeat (one vector per fixation, held for many samples), so the distances are computed
     between the unique rows only and gathered: cost O(U_x U_y d) instead of O(n m d).
     """
-    xt, yt = _as_tensor(x, "x", dtype), _as_tensor(y, "y", dtype)
+    xt, yt = _as_tensor(x, "x", dtype, check=False), _as_tensor(y, "y", dtype, check=False)
     if xt.shape[1] != yt.shape[1]:
         raise KernelInputError(f"feature dimensions differ: x has {xt.shape[1]}, y has {yt.shape[1]}")
     ux, ix = torch.unique(xt, dim=0, return_inverse=True)
     uy, iy = torch.unique(yt, dim=0, return_inverse=True)
+    _check_finite(ux, "x")  # on the unique rows only: held features repeat
+    _check_finite(uy, "y")
     du = _sq_dist_dense(ux.to(torch.float64), uy.to(torch.float64)).to(dtype)
     return du[ix][:, iy]
 

@@ -16,9 +16,11 @@ Cost model (N hyper-opt samples, F folds of n_t training / n_v validation sample
 - per fold and kernel configuration (w, gamma_1, gamma_2), with w = 0 and w = 1 collapsing one gamma axis,
   C = (|W_inner|) |G_1| |G_2| + |G_1| + |G_2| configurations (152 for the paper grid): one n_t^2 weighted sum,
   then per lambda one Cholesky (n_t^3 / 3), one solve (n_t^2 c) and one validation product (n_v n_t c).
-  Cholesky per lambda beats one eigendecomposition per configuration here (torch, 2 cores, n_t = 3,000:
-  Cholesky 0.07-0.12 s, eigh 1.6-2.1 s; 6 lambdas < 1 eigh). Paper grid: F * C * |Lambda| = 3 * 152 * 6 = 2,736
-  Choleskys of ~3,000^2 for one search.
+  Cholesky per lambda (``solver="cholesky"``, default) beats one eigendecomposition per configuration
+  (``solver="eigh"``: K = Q diag(e) Q^T once, then every lambda costs O(n_v n_t c)) here: torch, 2 cores,
+  n_t = 3,000: Cholesky 0.07-0.12 s, eigh 1.6-2.1 s, so 6 lambdas < 1 eigh (benchmarks/bench_learning.py
+  measures both). Paper grid: F * C * |Lambda| = 3 * 152 * 6 = 2,736 Choleskys of ~3,300^2 (~12 GFLOP each,
+  ~33 TFLOP for one search) or 456 eigendecompositions.
 Memory: the per-cue N^2 distances plus, per fold, sum_c |G_c| (n_t^2 + n_v n_t) cached kernels (float32).
 
 Choices at the edge of a grid (lambda or a used gamma at its smallest or largest value) are reported in
@@ -52,8 +54,11 @@ class GridSpec:
     cues: tuple[tuple[str, str], ...] = (("emg", "chi2"), ("cnn", "rbf"))
     scale_lambda_by_n: bool = True
     dtype: str = "float32"
+    solver: str = "cholesky"  # "cholesky": one per lambda; "eigh": one eigendecomposition (float64) for all
 
     def __post_init__(self) -> None:
+        if self.solver not in ("cholesky", "eigh"):
+            raise ValueError(f"solver must be 'cholesky' or 'eigh', got {self.solver!r}")
         if len(self.cues) not in (1, 2) or len(self.gammas) != len(self.cues):
             raise ValueError("a grid needs one or two cues and one gamma list per cue")
         for values, what in [(self.lams, "lams"), *((g, "gammas") for g in self.gammas)]:
@@ -75,7 +80,8 @@ class GridSpec:
     def from_json(cls, d: Mapping) -> GridSpec:
         return cls(lams=tuple(d["lams"]), gammas=tuple(tuple(g) for g in d["gammas"]),
                    weights=tuple(d["weights"]), cues=tuple(tuple(c) for c in d["cues"]),
-                   scale_lambda_by_n=bool(d.get("scale_lambda_by_n", True)), dtype=str(d.get("dtype", "float32")))
+                   scale_lambda_by_n=bool(d.get("scale_lambda_by_n", True)), dtype=str(d.get("dtype", "float32")),
+                   solver=str(d.get("solver", "cholesky")))
 
     def configurations(self) -> list[tuple[float, tuple[float | None, ...]]]:
         """Kernel configurations (w_first, (gamma per cue or None if its weight is 0)), collapsed at w = 0, 1."""
@@ -179,6 +185,17 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
             parts = [(wc, cache[(c, g)]) for c, (wc, g) in enumerate(zip(cue_w, gammas, strict=True)) if g is not None]
             k_tt = sum(wc * kk[0] for wc, kk in parts)
             k_vt = sum(wc * kk[1] for wc, kk in parts)
+            if grid.solver == "eigh":  # one eigendecomposition serves every lambda
+                evals, q = torch.linalg.eigh(k_tt.to(torch.float64))
+                n_fact += 1
+                qty = q.T @ targets.to(torch.float64)
+                kvq = k_vt.to(torch.float64) @ q
+                for j, lam in enumerate(grid.lams):
+                    ridge = lam * (len(tr) if grid.scale_lambda_by_n else 1)
+                    pred = classes[torch.argmax(kvq @ (qty / (evals + ridge)[:, None]), dim=1).numpy()]
+                    scores[i, j, f] = float(np.mean(pred == y_va))
+                bar.update(1)
+                continue
             for j, lam in enumerate(grid.lams):
                 ridge = lam * (len(tr) if grid.scale_lambda_by_n else 1)
                 k = k_tt.clone()

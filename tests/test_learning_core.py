@@ -184,3 +184,16 @@ def test_grid_search_flags_edges_and_collapses_axes():
     assert GridSpec.from_json(grid.to_json()) == grid
     with pytest.raises(ValueError):
         GridSpec(weights=(1.5,))
+
+
+def test_eigh_solver_gives_the_same_scores_as_cholesky():
+    X, y, rep = _two_cue_problem(2)
+    kw = dict(lams=(2.0**-10, 2.0**-6, 2.0**-2), gammas=((0.5, 2.0), (0.01, 0.1)), weights=(0.0, 0.4, 1.0),
+              dtype="float64")
+    a = grid_search(X, y, rep, GridSpec(**kw))
+    b = grid_search(X, y, rep, GridSpec(solver="eigh", **kw))
+    np.testing.assert_allclose(a.scores, b.scores)
+    assert b.n_factorizations == len(b.configurations) * 3  # one per configuration and fold, for all lambdas
+    assert a.best == b.best
+    with pytest.raises(ValueError, match="solver"):
+        GridSpec(solver="lu")
