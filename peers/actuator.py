@@ -174,10 +174,10 @@ def main(args: argparse.Namespace) -> int:
     driver = make_driver(args)
     stats = StreamStats()
     with Shutdown() as shutdown, open_session(args) as session:
-        token = declare_presence(session, keys, "actuator")
         clock = ClockClient(session, keys.clock("fusion"), stats=stats, stream="clock.fusion").start() \
             if args.fusion_clock else None
         actuator = Actuator(session, keys, logic, driver, stats, verifier, clock).start()
+        token = declare_presence(session, keys, "actuator")  # present = subscribed to commands
 
         def status():
             return ("ok", f"posture {logic.grasps[logic.grasp]}")

@@ -178,8 +178,8 @@ def main(args: argparse.Namespace) -> int:
     keys = keys_from_args(args)
     duration = args.duration if args.duration is not None else (3.0 if args.json else None)
     with Shutdown() as shutdown, open_session(args) as session:
-        token = declare_presence(session, keys, "monitor")
         monitor = Monitor(session, keys, args.clocks).start()
+        token = declare_presence(session, keys, "monitor")  # present = subscribed
         deadline = None if duration is None else time.monotonic() + duration
         try:
             while True:

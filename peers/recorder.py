@@ -338,9 +338,9 @@ def main(args: argparse.Namespace) -> int:
         return 2
     stats = StreamStats()
     with Shutdown() as shutdown, open_session(args) as session:
-        token = declare_presence(session, keys, "recorder")
         health = HealthReporter(session, keys, "recorder", stats).start()
         recorder = Recorder(session, keys, writer, stats, args.clock, args.sync_hold, args.clock_interval).start()
+        token = declare_presence(session, keys, "recorder")  # present = subscribed and writing
         print(f"recording {keys.all} to {args.out}", file=sys.stderr, flush=True)
         try:
             shutdown.wait(args.duration)

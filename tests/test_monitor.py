@@ -21,7 +21,7 @@ def test_monitor_snapshot_shows_everything():
     with Router() as router:
         arm_args = ("--driver", "replay_fixtures:armband", "--clock-offset", "2.5", "--linger", "30")
         arm = spawn_peer("armband", *arm_args, endpoint=router.endpoint)
-        monitor = spawn_peer("monitor", "--json", "--duration", "6", endpoint=router.endpoint)
+        monitor = spawn_peer("monitor", "--json", "--duration", "120", endpoint=router.endpoint)
         with open_test_session(router.endpoint) as s:
             wait_for(lambda: list(s.liveliness().get(KEYS.alive("monitor"), timeout=1.0)), 15, what="monitor")
             wait_for(lambda: list(s.liveliness().get(KEYS.alive("armband"), timeout=1.0)), 15, what="armband")
@@ -37,7 +37,10 @@ def test_monitor_snapshot_shows_everything():
                                                                   ("emg", "vision"), "m", {})))
             s.put(KEYS.health("fusion"), wire.encode_health(wire.Health("fusion", 1.0, 1.0, "degraded",
                                                                         {"rejected.gaze": 4}, {}, "no gaze")))
-            out, err = monitor.communicate(timeout=30)
+            wait_for(lambda: list(s.liveliness().get(KEYS.alive("armband"), timeout=1.0)), 15, what="return")
+            time.sleep(2.5)  # a clock burst of the new armband, its data, the health messages
+            stop_peer(monitor)  # SIGINT: the monitor prints its snapshot and exits
+            out, err = monitor.stdout.read(), monitor.stderr.read()
         stop_peer(arm)
     assert monitor.returncode == 0, err[-2000:]
     snap = json.loads(out.strip().splitlines()[-1])

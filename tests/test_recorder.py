@@ -30,7 +30,7 @@ def router():
 def _wait_recorder(router):
     with open_test_session(router.endpoint) as s:
         wait_for(lambda: list(s.liveliness().get(KEYS.alive("recorder"), timeout=1.0)), 15, what="recorder up")
-    time.sleep(0.3)  # its data subscriber is declared right after the token
+    time.sleep(0.2)  # the token is declared once the recorder is subscribed; routes settle
 
 
 def test_record_replay_round_trip(router, tmp_path):
@@ -45,6 +45,7 @@ def test_record_replay_round_trip(router, tmp_path):
     for p in peers:
         assert p.wait(timeout=30) == 0
     with open_test_session(router.endpoint) as s:  # an event of another stream goes to events.log
+        time.sleep(0.5)  # routes of a fresh session
         s.put(KEYS.posture, wire.encode_posture(wire.PostureEvent(1.0, 0, "rest", "start")))
         time.sleep(0.5)
     assert stop_peer(recorder) == 0
@@ -72,10 +73,11 @@ def test_record_synthetic_subject_round_trip(router, tmp_path, small_recording_d
     common = ("--replay", str(small_recording_dir), "--start", "20", "--duration", "3", "--speed", "3",
               "--wait-subscribers", "10")
     peers = [spawn_peer("armband", *common, endpoint=router.endpoint),
-             spawn_peer("glasses", *common, "--frames", "stream", "--frame-size", "320x180",
+             spawn_peer("glasses", *common, "--frames", "stream", "--frame-size", "320x180", "--json",
                         endpoint=router.endpoint)]
     for p in peers:
         assert p.wait(timeout=60) == 0, p.stderr.read()[-2000:]
+    sent_frames = json.loads(peers[1].stdout.read().strip().splitlines()[-1])["sent.frame"]
     time.sleep(0.5)
     assert stop_peer(recorder) == 0
     src, got = load_recording(small_recording_dir), load_recording(out)
@@ -85,7 +87,9 @@ def test_record_synthetic_subject_round_trip(router, tmp_path, small_recording_d
     gs = src.gaze_slice(20.0, 23.0)
     np.testing.assert_array_equal(got.gaze_t, src.gaze_t[gs])
     np.testing.assert_array_equal(got.gaze_valid, src.gaze_valid[gs])
-    assert got.video.size == (320, 180) and len(got.video.frame_times) == 75
+    # frames the glasses had to skip under CPU load (counted by them) are the only ones missing
+    assert got.video.size == (320, 180) and len(got.video.frame_times) == sent_frames >= 50
+    assert np.isin(got.video.frame_times, src.video.frame_times).all()
     assert got.frame_at(21.0).shape == (180, 320, 3)
 
 
