@@ -53,6 +53,16 @@ def test_relabel_finds_true_onsets_and_offsets():
     np.testing.assert_array_equal(out.grasp, labels.grasp)  # stimulus kept
 
 
+@pytest.mark.parametrize("feature", ["log-rms", "raw"])
+def test_alternative_observations(feature):
+    x, labels, truth = _session(n_moves=2, cue_s=3.0, n_ch=4)
+    moves = relabel_intervals(x, FS, labels, RelabelParams(feature=feature))
+    for m, (a, b) in zip(moves, truth, strict=True):
+        assert abs(m.start - a) / FS <= 0.03 and abs(m.end - b) / FS <= 0.03
+    with pytest.raises(ValueError, match="feature"):
+        relabel_intervals(x, FS, labels, RelabelParams(feature="bogus"))
+
+
 def test_coarse_to_fine_equals_exhaustive():
     x, labels, _ = _session(seed=3, n_moves=3, cue_s=2.0, n_ch=4)
     fast = relabel_intervals(x, FS, labels)
