@@ -72,9 +72,26 @@ def _keep_counts(n: int, band_lengths: list[int], level: int) -> list[int]:
     return keep
 
 
+try:  # pywt.dwt's own kernel, without the wrapper's per-call argument handling (~40 % of a tick's mDWT)
+    from pywt._extensions._dwt import dwt_axis as _dwt_axis
+except ImportError:  # pragma: no cover - other PyWavelets layouts
+    _dwt_axis = None
+
+
 @lru_cache(maxsize=8)
 def _wavelet(name: str) -> pywt.Wavelet:
     return pywt.Wavelet(name)
+
+
+@lru_cache(maxsize=8)
+def _mode(name: str):
+    return pywt.Modes.from_object(name)
+
+
+def _dwt_last_axis(a: np.ndarray, w: pywt.Wavelet, mode: str) -> tuple[np.ndarray, np.ndarray]:
+    if _dwt_axis is not None and a.dtype == np.float64:
+        return _dwt_axis(a, w, _mode(mode), axis=a.ndim - 1)
+    return pywt.dwt(a, w, mode=mode, axis=-1)
 
 
 def _mdwt_rows(x: np.ndarray, p: MdwtParams) -> np.ndarray:
@@ -85,7 +102,7 @@ def _mdwt_rows(x: np.ndarray, p: MdwtParams) -> np.ndarray:
     details = []
     a = x
     for _ in range(p.level):
-        a, d = pywt.dwt(a, w, mode=p.mode, axis=-1)
+        a, d = _dwt_last_axis(a, w, p.mode)
         details.append(d)
     bands = [a, *details[::-1]]
     keep = _keep_counts(n, [b.shape[-1] for b in bands], p.level)

@@ -162,7 +162,8 @@ class OnsetDetector:
         rows = self.n_rms + offs[ready]
         avg[ready] = avg_rms_from_prefix(combined[rows], combined[rows - self.n_rms], self.n_rms)
         series = np.concatenate([self._avg_hist, avg])
-        b = bollinger_score(np.lib.stride_tricks.sliding_window_view(series, self.n_boll))
+        windows = series[None, :] if k == 1 else np.lib.stride_tricks.sliding_window_view(series, self.n_boll)
+        b = bollinger_score(windows)
         self._avg_hist = series[-(self.n_boll - 1):]
         active = b >= self.params.eta
         ids = _onset_ids(active, self._last_id, self._was_active)

@@ -45,7 +45,7 @@ class RelabelParams:
     min_fraction: float = 0.3
     pre_s: float = 1.0
     post_s: float = 2.0
-    ridge: float = 1e-3
+    ridge: float = 1e-4
     feature: str = "rms"  # "rms" (block RMS, volts), "log-rms", or "raw" (the samples themselves)
     coarse_s: float = 0.05
     refine_s: float = 0.1
