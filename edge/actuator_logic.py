@@ -6,9 +6,11 @@ Rules (all times seconds on the actuator's clock unless said otherwise):
 - **Malformed**: a command whose grasp id is outside the taxonomy, whose name does not match the id, or
   whose time is not finite is rejected and counted (``malformed``). (Undecodable payloads are counted by
   the shell before they get here, in the same counter.)
-- **Out of order**: commands are ordered by their own time ``t`` (the fusion clock, which keeps running
-  across fusion restarts); a command with ``t`` <= the newest accepted one is ignored (``out_of_order``).
-  Sequence numbers are not used for ordering (a restarted fusion peer starts again at 0).
+- **Out of order**: commands are ordered by ``(t, seq)``: their own time ``t`` (the fusion clock, which
+  keeps running across fusion restarts), then the sequence number for commands emitted at the same time
+  (the fusion peer may emit several ticks in one poll). A command not after the newest accepted one is
+  ignored (``out_of_order``): duplicates, replays, late arrivals. A restarted fusion peer starts again at
+  seq 0 but at a later ``t``, so it is followed.
 - **Stale**: if the shell can map the command time to the actuator clock (``t_local``, via clock sync), a
   command older than ``max_age_s`` on arrival is ignored (``stale``). Without a mapping only ordering
   protects against old commands.
@@ -82,7 +84,7 @@ class ActuatorLogic:
                 or not math.isfinite(t):
             self.counters["malformed"] += 1
             return None
-        if t <= self.last_cmd_t:
+        if (t, seq) <= (self.last_cmd_t, self.last_cmd_seq):
             self.counters["out_of_order"] += 1
             return None
         if t_local is not None and now - t_local > self.params.max_age_s:

@@ -69,7 +69,7 @@ def test_out_of_order_stale_and_malformed_rejected():
     lg.start(0.0)
     cmd(lg, 1.0, 10.0, 2)
     assert cmd(lg, 1.5, 9.0, 5) is None and lg.counters["out_of_order"] == 1
-    assert cmd(lg, 1.5, 10.0, 5) is None and lg.counters["out_of_order"] == 2  # duplicate time
+    assert cmd(lg, 1.5, 10.0, 5) is None and lg.counters["out_of_order"] == 2  # duplicate (t, seq)
     assert cmd(lg, 1.5, 10.5, 5, t_local=1.2) is None and lg.counters["stale"] == 1
     assert cmd(lg, 1.5, 10.6, 99, name="x") is None
     assert cmd(lg, 1.5, 10.6, 5, name="power_sphere_typo") is None
@@ -77,6 +77,15 @@ def test_out_of_order_stale_and_malformed_rejected():
     assert lg.counters["malformed"] == 3 and lg.grasp == 2
     # the stale/malformed commands did not refresh the dead man
     assert lg.tick(1.51).reason == "deadman"
+
+
+def test_same_time_ordered_by_seq():
+    lg = ActuatorLogic(ActuatorParams(min_dwell_s=0.0))
+    lg.start(0.0)
+    assert cmd(lg, 1.0, 10.0, 2, seq=7).grasp == 2
+    assert cmd(lg, 1.0, 10.0, 3, seq=8).grasp == 3  # emitted in the same poll, newer
+    assert cmd(lg, 1.0, 10.0, 4, seq=8) is None and cmd(lg, 1.0, 10.0, 4, seq=6) is None
+    assert lg.counters["out_of_order"] == 2
 
 
 def test_restarted_fusion_with_new_seq_is_followed_if_time_moves_on():
