@@ -208,8 +208,9 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
     (default: the port of ``router`` on all interfaces, ``0.0.0.0``; loopback if ``router`` is loopback);
     ``peer_listen``: where peers listen for direct peer links (``host:0`` picks a free port); ``hosts``:
     extra SAN names/addresses per device; ``deploy_dir``: directory a device's files will live in on the
-    device (default: the absolute path of ``out/<device>``); ``peer_mode``: ``peer`` (direct links found by gossip,
-    rules enforced in every node) or ``client`` (everything through the router).
+    device, ``{device}`` replaced by the device name (default: the absolute path of ``out/<device>``);
+    ``peer_mode``: ``peer`` (direct links found by gossip, rules enforced in every node) or ``client``
+    (everything through the router).
     """
     out = Path(out).resolve()
     keys = Keys(prefix=prefix, user=user)  # validates user and prefix
@@ -236,7 +237,7 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
         write_key(key, ddir / "key.pem")
         write_cert(cert, ddir / "cert.pem")
         write_cert(ca_cert, ddir / "ca.pem")
-        base = Path(deploy_dir) if deploy_dir else ddir
+        base = Path(deploy_dir.replace("{device}", device)) if deploy_dir else ddir
         files = TlsFiles(ca=str(base / "ca.pem"), cert=str(base / "cert.pem"), key=str(base / "key.pem"))
         if role == "router":
             config = secure_config(files, mode="router", listen=[f"tls/{router_listen}"], connect=[],

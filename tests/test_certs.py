@@ -72,6 +72,10 @@ def test_certs_command_writes_ca_device_certs_and_configs(tmp_path, capsys):
     assert main(["certs", "--user", "alice", "--out", str(out), "--devices", "router,glasses", "--reuse-ca"]) == 0
     assert load_cert(out / "ca.pem") == ca
     check_issued_by(load_cert(out / "glasses" / "cert.pem"), ca)
+    assert main(["certs", "--user", "alice", "--out", str(out), "--devices", "router,glasses", "--reuse-ca",
+                 "--deploy-dir", "/opt/gg/{device}"]) == 0
+    tls = json.loads((out / "glasses" / "zenoh.json5").read_text())["transport"]["link"]["tls"]
+    assert tls["listen_private_key"] == "/opt/gg/glasses/key.pem"
 
 
 def test_actuator_gets_the_fusion_certificate(tmp_path):

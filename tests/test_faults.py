@@ -15,6 +15,7 @@ import threading
 import time
 
 import numpy as np
+import pytest
 
 from edge import wire
 from edge.keys import Keys
@@ -143,4 +144,40 @@ def test_router_restart_device_loss_and_fusion_kill(tmp_path):
             sub.undeclare()
         actuator.close()
         monitor.close()
+        router.kill()
+
+
+@pytest.mark.slow  # ~20 s: python3 -m pytest -m slow tests/test_faults.py -s
+def test_router_restart_in_client_mode_commands_resume(tmp_path):
+    """Star topology (``gazegrasp certs --mode client``): every message crosses the router, so its loss stops
+    commands; they resume once the devices have reconnected (connect retry 100 ms .. 500 ms)."""
+    dep = make_deployment(tmp_path / "dep", mode="client", devices=("router", "armband", "fusion", "actuator"))
+    model = emg_only_model(tmp_path / "model.npz")
+    router = SecureRouter(dep).start()
+    watch = Watch()
+    actuator = open_device(dep, "actuator")
+    sub = actuator.declare_subscriber(KEYS.grasp, watch.on_command)
+    procs = [spawn_secure(dep, "fusion", "fusion", "--model", str(model), "--no-vision", "--quiet"),
+             spawn_secure(dep, "armband", "armband", "--driver", "replay_fixtures:armband", GG_TEST_DURATION="120")]
+    try:
+        wait_for(lambda: watch.commands_after(0, lambda c: c.cues), timeout=40, interval=0.1, what="commands")
+        time.sleep(0.5)
+        t_kill = time.monotonic()
+        router.kill()
+        time.sleep(1.0)
+        t_restart = time.monotonic()
+        router.start()
+        wait_for(lambda: watch.commands_after(t_restart, lambda c: c.cues), timeout=15, interval=0.02,
+                 what="commands after the restart")
+        resumed = _first(watch.commands_after(t_restart, lambda c: c.cues)) - t_restart
+        during = watch.commands_after(t_kill + 0.05)
+        print("CLIENT_MODE", json.dumps({"router_restart_to_commands_s": round(resumed, 4),
+                                         "commands_during_outage": len([1 for ta, _ in during if ta < t_restart])}))
+        assert resumed < 3.0
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
+        sub.undeclare()
+        actuator.close()
         router.kill()

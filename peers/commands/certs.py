@@ -44,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--mode", choices=("peer", "client"), default="peer",
                         help="devices' Zenoh mode: peer (direct links, rules in every node) or client (star)")
     parser.add_argument("--deploy-dir", default=None,
-                        help="directory a device's files will live in on the device (default: OUT/<device>, absolute)")
+                        help="directory a device's files will live in on the device; {device} is replaced by the "
+                             "device name, e.g. /etc/gazegrasp/{device} (default: OUT/<device>, absolute)")
     parser.add_argument("--no-verify-name", action="store_true",
                         help="don't check the peer's address against its certificate names (the CA and "
                              "the access rules still apply); for devices with changing addresses")

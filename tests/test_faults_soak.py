@@ -1,0 +1,39 @@
+"""Soak (marker ``soak``): an accelerated replay through the secure profile loses no EMG and does not grow.
+
+    python3 -m pytest -m soak tests/test_faults_soak.py -s          # 0.1 recording hour at 30x (~25 s)
+    python3 benchmarks/soak.py --hours 1 --speed 30 --record        # the hour-equivalent, with figures
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+SOAK = Path(__file__).resolve().parents[1] / "benchmarks" / "soak.py"
+
+
+def _soak_module():
+    spec = importlib.util.spec_from_file_location("gazegrasp_soak", SOAK)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.soak
+def test_accelerated_soak_secure_profile_loses_no_emg():
+    soak = _soak_module()
+    args = soak.argparse.Namespace(hours=0.1, speed=30.0, chunk_ms=10.0, bins=4, memory_interval=1.0, record=True,
+                                   plain=False, keep=False, json=True)
+    result = soak.run(args)
+    emg, gaze = result["streams"]["emg"], result["streams"]["gaze"]
+    assert result["emg_equal"]
+    assert emg["received_samples"] == emg["recording_samples"] == emg["recorded_samples"]
+    assert emg["seq_gaps"] == 0 and result["rejected_here"] == 0
+    assert gaze["received_samples"] == gaze["recording_samples"]
+    # no process grows without bound: well under 100 MB per recording hour after warm-up (the subscriber here
+    # keeps every arrival row and is excluded)
+    for name, m in result["memory"].items():
+        if name != "soak_subscriber":
+            assert m["growth_mb_per_recording_hour"] < 100, (name, m)
