@@ -1,0 +1,335 @@
+"""Fixation-guided active segmentation (paper III-B, after Mishra, Aloimonos & Fah, TPAMI 2012).
+
+Given a scene frame and the fixation point, find the closed contour around the fixation that best follows
+the boundary edges, and return the enclosed region:
+
+1. **Working resolution.** The frame is area-downscaled to ``work_width`` pixels wide (1920 -> 480: the
+   method is about object-scale boundaries and this keeps a 1080p frame well under 50 ms).
+2. **Cues.** CIE Lab (brightness L, colour a/b) smoothed by a Gaussian of ``smooth_sigma``, plus a texture
+   channel: the local standard deviation of L over a ``texture_window`` box (texture energy).
+3. **Polar transform** (``cv2.warpPolar``) of the cue channels centred on the fixation: ``n_angles`` rows
+   (Mishra: 360 one-degree rows; 180 here by default), one-pixel radial steps up to ``max_radius``
+   (a fraction of the working image diagonal; Mishra used the farthest corner).
+4. **Boundary map.** Mishra uses the Berkeley probabilistic boundary (pb: half-disc differences of
+   brightness, colour and texture, at the edge orientation) and keeps, in polar space, only the edge
+   component that is tangential to circles around the fixation. Here this is computed directly in polar
+   space: at each (angle, r) the difference between the mean cue values in the ``half_window`` pixels
+   just outside and just inside along the ray — a half-window contrast oriented exactly tangentially — as
+   a colour distance ``d = sqrt(dL^2 + da^2 + db^2) + texture_weight * |dT|`` (Lab units), squashed to a
+   probability ``pb = d^2 / (d^2 + edge_scale^2)`` and thinned by non-maximum suppression along the ray
+   (non-maxima are scaled by ``nms_floor``, not zeroed, so weak gaps stay passable).
+5. **Optimal closed contour.** Mishra's code solves a binary graph cut in polar space (r = 0 inside, the
+   outer column outside, theta wrapping) with pairwise cost ``exp(-eta * pb)``. We use the lighter
+   equivalent of a cut with a smoothness limit: dynamic programming over angle rows for the path r(theta)
+   minimizing ``sum exp(-eta * pb(theta, r(theta))) + jump_cost * |r(theta+1) - r(theta)|`` with
+   ``|dr| <= max_jump`` and wrap-around closure (the last row joins the first within ``max_jump``). It
+   starts at the angle with the clearest edge, considers the ``n_starts`` best radii there (from an open
+   pass), and keeps the cheapest closed path. Every contour has exactly ``n_angles`` nodes, so (as in
+   Mishra's polar formulation) short contours get no advantage over long ones.
+   **Region term (our addition, ``region_weight = 0`` turns it off):** a pure boundary contour stops at the
+   strongest *part* boundary (a bottle's label, a can's band). Each row's cost therefore also gets a
+   colour-region term from a frame-level background model (colours frequent in the frame — table, wall,
+   paper — are background; rare ones are objects): ``region_inside`` per background pixel inside the contour,
+   minus ``region_reward`` per foreground pixel inside, plus one per foreground pixel in the
+   ``region_ring`` just outside (all x ``region_weight / region_ring``), computed along each ray by cumulative
+   sums. On the synthetic frames it lifts the mean IoU from ~0.45 to ~0.68 (``gazegrasp vision-eval``).
+6. **Back to Cartesian.** The contour polygon is scaled to frame pixels and filled: the mask at frame
+   resolution.
+
+Units: ``gaze_xy`` normalized [0, 1]^2 (origin top-left); contour and bbox in frame pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+
+@dataclass(frozen=True)
+class SegmentationParams:
+    work_width: int = 480  # working width in pixels (frames narrower than this are used as they are)
+    n_angles: int = 180  # polar rows (angle samples over 2 pi)
+    max_radius: float = 0.4  # maximum contour radius, fraction of the working image diagonal
+    min_radius: float = 3.0  # minimum contour radius, working pixels (the fixation is inside)
+    smooth_sigma: float = 1.0  # Gaussian pre-smoothing of the Lab channels, working pixels
+    texture_window: int = 7  # box size of the local-std texture channel, working pixels
+    texture_weight: float = 1.0  # weight of the texture contrast in the colour distance
+    half_window: int = 3  # radial half-window of the contrast, working pixels
+    edge_scale: float = 8.0  # Lab distance at which pb = 0.5
+    nms_floor: float = 0.3  # pb multiplier for non-maxima along the ray
+    eta: float = 5.0  # Mishra's pairwise cost exp(-eta * pb)
+    max_jump: int = 4  # max radial change between adjacent angle rows, working pixels
+    jump_cost: float = 0.03  # cost per pixel of radial change between adjacent rows
+    n_starts: int = 4  # candidate start radii for the closed-contour search
+    region_weight: float = 0.5  # weight of the background-colour region term (0 = boundary only, as Mishra)
+    region_inside: float = 0.15  # relative weight of background pixels inside the contour
+    region_reward: float = 0.5  # relative reward per foreground pixel inside the contour
+    region_ring: int = 8  # width of the ring just outside the contour checked for foreground, working pixels
+    bg_bins: int = 12  # Lab histogram bins per channel of the background colour model
+    bg_frequency: float = 0.01  # a colour bin holding this fraction of the frame is fully "background"
+
+    def __post_init__(self) -> None:
+        if self.work_width < 32 or self.n_angles < 16 or not 0 < self.max_radius <= 1.5:
+            raise ValueError(f"bad segmentation params: {self}")
+        if self.max_jump < 1 or self.half_window < 1 or self.n_starts < 1 or self.eta <= 0 or self.edge_scale <= 0:
+            raise ValueError(f"bad segmentation params: {self}")
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """The segmented region: ``mask`` (H, W) bool at frame resolution; ``contour`` (n_angles, 2) float32
+    frame-pixel (x, y) polygon; ``bbox`` (x0, y0, x1, y1) ints, end-exclusive; ``center`` the fixation in
+    frame pixels; ``cost`` the mean per-row contour cost (boundary + region terms; lower = better)."""
+
+    mask: np.ndarray
+    contour: np.ndarray
+    bbox: tuple[int, int, int, int]
+    center: tuple[float, float]
+    cost: float
+
+    @property
+    def area(self) -> int:
+        return int(self.mask.sum())
+
+
+def _check_inputs(frame_rgb: np.ndarray, gaze_xy: np.ndarray) -> None:
+    if not isinstance(frame_rgb, np.ndarray) or frame_rgb.dtype != np.uint8 or frame_rgb.ndim != 3 \
+            or frame_rgb.shape[2] != 3 or frame_rgb.shape[0] < 8 or frame_rgb.shape[1] < 8:
+        raise ValueError(f"frame must be RGB uint8 (H, W, 3) with H, W >= 8, got "
+                         f"{getattr(frame_rgb, 'shape', None)} {getattr(frame_rgb, 'dtype', None)}")
+    if gaze_xy.shape != (2,) or not np.all(np.isfinite(gaze_xy)):
+        raise ValueError(f"gaze_xy must be 2 finite normalized coordinates, got {gaze_xy!r}")
+    if np.any(gaze_xy < 0.0) or np.any(gaze_xy > 1.0):
+        raise ValueError(f"gaze_xy {gaze_xy.tolist()} is outside the frame [0, 1]^2")
+
+
+def cue_channels(work_rgb: np.ndarray, params: SegmentationParams) -> np.ndarray:
+    """(h, w, 4) float32: smoothed L, a, b (CIE Lab units) and texture (local std of L)."""
+    lab = cv2.cvtColor(work_rgb.astype(np.float32) * (1.0 / 255.0), cv2.COLOR_RGB2Lab)
+    if params.smooth_sigma > 0:
+        lab = cv2.GaussianBlur(lab, (0, 0), params.smooth_sigma)
+    L = lab[..., 0]
+    k = (params.texture_window, params.texture_window)
+    mean = cv2.blur(L, k)
+    var = np.maximum(cv2.blur(L * L, k) - mean * mean, 0.0)
+    return np.dstack([lab, np.sqrt(var)]).astype(np.float32)
+
+
+def background_probability(cues: np.ndarray, params: SegmentationParams) -> np.ndarray:
+    """(h, w) float32 in [0, 1]: how typical each pixel's Lab colour is of the frame (support surface, wall).
+
+    A coarse Lab histogram of the whole working frame; a pixel whose bin holds at least ``bg_frequency`` of
+    the pixels counts as background (1), rarer colours (the objects) scale down linearly.
+    """
+    lab = cues[..., :3]
+    lo = np.array([0.0, -100.0, -100.0], np.float32)
+    span = np.array([100.0, 200.0, 200.0], np.float32)
+    q = np.clip(((lab - lo) / span * params.bg_bins).astype(np.int32), 0, params.bg_bins - 1)
+    flat = (q[..., 0] * params.bg_bins + q[..., 1]) * params.bg_bins + q[..., 2]
+    hist = np.bincount(flat.ravel(), minlength=params.bg_bins ** 3).astype(np.float32)
+    hist = hist.reshape((params.bg_bins,) * 3)
+    # spread each bin's mass to its neighbours: colours straddling a bin edge are not "rare"
+    for axis in range(3):
+        hist = hist + 0.5 * (np.roll(hist, 1, axis) + np.roll(hist, -1, axis))
+    freq = hist.ravel() / (2.0 ** 3 * flat.size)
+    return np.minimum(freq[flat] / params.bg_frequency, 1.0).astype(np.float32)
+
+
+def polar_region_cost(bg_polar: np.ndarray, r_min: int, params: SegmentationParams) -> np.ndarray:
+    """(n_angles, R): per-row region cost of a contour at r from the polar background probability: background
+    pixels inside [r_min, r) (x region_inside), minus foreground pixels inside (x region_reward), plus
+    foreground pixels in the ring [r, r + region_ring); all x region_weight / region_ring."""
+    n, R = bg_polar.shape
+    csum = np.concatenate([np.zeros((n, 1), np.float32), np.cumsum(bg_polar, axis=1)], axis=1)
+    idx = np.arange(R)
+    inside_bg = csum[:, idx] - csum[:, min(r_min, R)][:, None]
+    hi = np.minimum(idx + params.region_ring, R)
+    ring_fg = (hi - idx)[None, :] - (csum[:, hi] - csum[:, idx])
+    inside_fg = (idx - min(r_min, R))[None, :] - inside_bg
+    return params.region_weight * (params.region_inside * np.maximum(inside_bg, 0.0)
+                                   - params.region_reward * np.maximum(inside_fg, 0.0) + ring_fg) / params.region_ring
+
+
+def to_polar(image: np.ndarray, center: tuple[float, float], radius: int, n_angles: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Linear polar warp: (n_angles, radius[, C]) float32 rows = angles (2 pi / n_angles steps), columns = one
+    pixel radial steps; plus the (n_angles, radius) bool map of samples that fall inside the image."""
+    polar = cv2.warpPolar(image, (radius, n_angles), center, float(radius),
+                          cv2.WARP_POLAR_LINEAR + cv2.INTER_LINEAR + cv2.WARP_FILL_OUTLIERS)
+    h, w = image.shape[:2]
+    rr = np.arange(radius, dtype=np.float32)
+    theta = np.arange(n_angles, dtype=np.float32) * (2 * np.pi / n_angles)
+    xs = center[0] + np.cos(theta)[:, None] * rr[None, :]
+    ys = center[1] + np.sin(theta)[:, None] * rr[None, :]
+    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
+    return polar, inside
+
+
+def polar_boundary(polar: np.ndarray, inside: np.ndarray, params: SegmentationParams) -> np.ndarray:
+    """(n_angles, R) pb in [0, 1] from the polar cue channels (n_angles, R, 4): tangential boundary
+    probability around the fixation."""
+    n_angles, radius = inside.shape
+    # Past the image border the ray repeats its last valid value, so the border itself is not a boundary.
+    last = np.maximum(inside.sum(axis=1) - 1, 0)  # rays are convex: inside is a prefix
+    fill = polar[np.arange(n_angles), last]  # (n_angles, 4)
+    polar = np.where(inside[..., None], polar, fill[:, None, :])
+
+    s = params.half_window
+    csum = np.concatenate([np.zeros((n_angles, 1, 4), np.float32), np.cumsum(polar, axis=1)], axis=1)
+    idx = np.arange(radius)
+    lo = np.clip(idx - s, 0, radius)
+    hi = np.clip(idx + s, 0, radius)
+    inner = (csum[:, idx] - csum[:, lo]) / np.maximum(idx - lo, 1)[None, :, None]  # [r - s, r)
+    outer = (csum[:, hi] - csum[:, idx]) / np.maximum(hi - idx, 1)[None, :, None]  # [r, r + s)
+    diff = outer - inner
+    d = np.sqrt(np.sum(diff[..., :3] ** 2, axis=2)) + params.texture_weight * np.abs(diff[..., 3])
+    d[:, :s] = 0.0  # the half-windows need s pixels of ray on both sides
+    pb = d * d / (d * d + params.edge_scale ** 2)
+    # Non-maximum suppression along the ray (pb is a thin boundary map in Mishra's method).
+    left = np.concatenate([pb[:, :1], pb[:, :-1]], axis=1)
+    right = np.concatenate([pb[:, 1:], pb[:, -1:]], axis=1)
+    peak = (pb >= left) & (pb >= right)
+    return np.where(peak, pb, pb * params.nms_floor).astype(np.float32)
+
+
+def _cone_min(prev: np.ndarray, max_jump: int, jump_cost: float) -> np.ndarray:
+    """For every r (last axis): min over |d| <= max_jump of prev[..., r + d] + jump_cost * |d|.
+
+    ``max_jump`` rounds of one-step relaxation compose to exactly the windowed cone minimum.
+    """
+    out = prev.copy()
+    tmp = np.empty_like(out)
+    for _ in range(max_jump):
+        np.copyto(tmp, out)
+        np.minimum(out[..., 1:], tmp[..., :-1] + jump_cost, out=out[..., 1:])
+        np.minimum(out[..., :-1], tmp[..., 1:] + jump_cost, out=out[..., :-1])
+    return out
+
+
+def _best_predecessor(row: np.ndarray, r: int, max_jump: int, jump_cost: float) -> int:
+    lo, hi = max(r - max_jump, 0), min(r + max_jump + 1, row.shape[-1])
+    cand = row[lo:hi] + jump_cost * np.abs(np.arange(lo, hi) - r)
+    return lo + int(np.argmin(cand))
+
+
+def closed_contour(cost: np.ndarray, params: SegmentationParams, r_min: int | np.ndarray = 0
+                   ) -> tuple[np.ndarray, float]:
+    """Optimal closed path r(theta) through ``cost`` (n_angles, R); returns (radii (n_angles,), total cost).
+
+    Row 0 follows row n_angles - 1 (wrap-around); adjacent rows differ by at most ``max_jump`` at
+    ``jump_cost`` per pixel; r(theta) >= r_min (a scalar or one floor per row).
+    """
+    n, R = cost.shape
+    cost = cost.astype(np.float64).copy()
+    floor = np.broadcast_to(np.asarray(r_min), (n,))
+    cost[np.arange(R)[None, :] < floor[:, None]] = np.inf
+    start = int(np.argmin(cost.min(axis=1)))  # the angle with the clearest boundary
+    order = np.roll(np.arange(n), -start)
+    c = cost[order]
+    k, lam = params.max_jump, params.jump_cost
+    # Open pass ending at row 0 after a full turn (rows 1..n-1 then 0) ranks the start radii.
+    acc = c[1].copy()
+    for i in list(range(2, n)) + [0]:
+        acc = _cone_min(acc, k, lam) + c[i]
+    finite = np.isfinite(acc)
+    ranked = np.argsort(np.where(finite, acc, np.inf))
+    starts: list[int] = []
+    for r in ranked:  # distinct start radii, at least 2*max_jump apart
+        if not finite[r]:
+            break
+        if all(abs(int(r) - s) > 2 * k for s in starts):
+            starts.append(int(r))
+        if len(starts) == params.n_starts:
+            break
+    if not starts:
+        raise ValueError("no feasible contour: the polar map is too small for min_radius")
+    m = len(starts)
+    D = np.full((n, m, R), np.inf)
+    D[0, np.arange(m), starts] = c[0, starts]
+    for i in range(1, n):
+        D[i] = _cone_min(D[i - 1], k, lam) + c[i]
+    # Closure: the last row must come back to the start radius within max_jump.
+    total = np.full(m, np.inf)
+    end = np.zeros(m, np.int64)
+    for j, s in enumerate(starts):
+        lo, hi = max(s - k, 0), min(s + k + 1, R)
+        seg = D[n - 1, j, lo:hi] + lam * np.abs(np.arange(lo, hi) - s)
+        end[j] = lo + int(np.argmin(seg))
+        total[j] = float(seg.min())
+    j = int(np.argmin(total))
+    path = np.empty(n, np.int64)
+    path[n - 1] = end[j]
+    for i in range(n - 1, 0, -1):
+        path[i - 1] = _best_predecessor(D[i - 1, j], int(path[i]), k, lam)
+    radii = np.empty(n, np.int64)
+    radii[order] = path
+    return radii, float(total[j])
+
+
+def segment(frame_rgb: np.ndarray, gaze_xy: np.ndarray | tuple[float, float],
+            params: SegmentationParams | None = None) -> Segmentation:
+    """Segment the object under the fixation ``gaze_xy`` (normalized) in ``frame_rgb`` (H, W, 3) uint8."""
+    params = params or SegmentationParams()
+    gaze = np.asarray(gaze_xy, dtype=np.float64).reshape(-1)
+    _check_inputs(frame_rgb, gaze)
+    H, W = frame_rgb.shape[:2]
+    scale = min(1.0, params.work_width / W)
+    if scale < 1.0:
+        work = cv2.resize(frame_rgb, (max(int(round(W * scale)), 8), max(int(round(H * scale)), 8)),
+                          interpolation=cv2.INTER_AREA)
+    else:
+        work = frame_rgb
+    h, w = work.shape[:2]
+    sx, sy = w / W, h / H
+    cx, cy = gaze[0] * W * sx, gaze[1] * H * sy  # fixation at working resolution
+    cx, cy = min(max(cx, 0.0), w - 1.0), min(max(cy, 0.0), h - 1.0)
+    radius = max(int(params.max_radius * float(np.hypot(w, h))), params.half_window * 2 + 4)
+    cues = cue_channels(work, params)
+    if params.region_weight > 0:  # background model as a 5th channel, warped with the cues
+        cues = np.dstack([cues, background_probability(cues, params)])
+    polar, inside = to_polar(cues, (cx, cy), radius, params.n_angles)
+    pb = polar_boundary(polar[..., :4], inside, params)
+    r_min = int(min(max(params.min_radius, params.half_window), radius - 2))
+    cost = np.exp(-params.eta * pb)
+    if params.region_weight > 0:
+        bg = np.where(inside, polar[..., 4], 1.0)  # outside the frame counts as background
+        cost = cost + polar_region_cost(bg, r_min, params)
+    radii, total = closed_contour(cost, params, r_min=r_min)
+
+    theta = np.arange(params.n_angles) * (2 * np.pi / params.n_angles)
+    xs = (cx + np.cos(theta) * radii) / sx
+    ys = (cy + np.sin(theta) * radii) / sy
+    contour = np.stack([np.clip(xs, 0, W - 1), np.clip(ys, 0, H - 1)], axis=1).astype(np.float32)
+    mask8 = np.zeros((H, W), np.uint8)
+    cv2.fillPoly(mask8, [np.round(contour).astype(np.int32).reshape(-1, 1, 2)], 1)
+    mask = mask8.astype(bool)
+    x0, y0 = np.floor(contour.min(axis=0)).astype(int)
+    x1, y1 = np.ceil(contour.max(axis=0)).astype(int) + 1
+    bbox = (int(max(x0, 0)), int(max(y0, 0)), int(min(x1, W)), int(min(y1, H)))
+    return Segmentation(mask=mask, contour=contour, bbox=bbox, center=(cx / sx, cy / sy),
+                        cost=total / params.n_angles)
+
+
+def fixed_crop(frame_shape: tuple[int, ...], gaze_xy: np.ndarray | tuple[float, float],
+               size_frac: float = 0.15) -> Segmentation:
+    """Baseline: a square of side ``size_frac`` x frame width centred on the gaze, clipped to the frame."""
+    H, W = frame_shape[:2]
+    gaze = np.asarray(gaze_xy, dtype=np.float64).reshape(-1)
+    cx, cy = gaze[0] * W, gaze[1] * H
+    half = size_frac * W / 2
+    x0, y0 = int(max(round(cx - half), 0)), int(max(round(cy - half), 0))
+    x1, y1 = int(min(round(cx + half), W)), int(min(round(cy + half), H))
+    mask = np.zeros((H, W), bool)
+    mask[y0:y1, x0:x1] = True
+    contour = np.array([[x0, y0], [x1 - 1, y0], [x1 - 1, y1 - 1], [x0, y1 - 1]], np.float32)
+    return Segmentation(mask=mask, contour=contour, bbox=(x0, y0, x1, y1), center=(cx, cy), cost=float("nan"))
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two boolean masks of the same shape (0 when both are empty)."""
+    if a.shape != b.shape:
+        raise ValueError(f"mask shapes differ: {a.shape} vs {b.shape}")
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 0.0

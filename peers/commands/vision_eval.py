@@ -1,0 +1,223 @@
+"""``gazegrasp vision-eval RECORDING``: segmentation IoU and CNN feature quality on a synthetic recording.
+
+For every ground-truth fixation on an object (the generator's truth), the gaze is the mean of the valid
+tracker samples during the fixation (so it carries the generator's tracker error: 0.5 deg accuracy offset,
+drift, 0.3 deg precision), the frame is the one at the fixation's midpoint, and the reference is the fixated
+object's exact mask from the renderer. Reported:
+
+- ``iou_mean`` (active segmentation) and ``iou_crop_mean`` (baseline: fixed square crop around the gaze,
+  side ``--crop-frac`` x frame width);
+- ``iou_noise_2x`` / ``iou_noise_4x``: the same with the tracker error scaled 2x / 4x — the recording's
+  gaze is regenerated from its meta with scaled accuracy, drift and precision (same seed, same plan);
+- ``nn_object_accuracy``: nearest-neighbour (cosine) object identification from patch features, leave one
+  repetition out (each fixation's neighbour is searched among fixations of the other repetitions), with
+  ``nn_chance`` the expected accuracy of a random neighbour;
+- ``segment_ms_median`` (1920x1080 frame) and ``feature_ms_median`` (one patch per forward pass).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from edge.patches import BACKGROUNDS, PatchParams, object_patch
+from edge.recording import Recording, RecordingError, frame_index_at
+from edge.segmentation import SegmentationParams, fixed_crop, iou, segment
+
+
+def truth_fixations(rec: Recording, min_samples: int = 3) -> dict[str, np.ndarray]:
+    """Ground-truth fixations on objects: ``points`` (K, 3) (t mid, mean gaze x, y), ``objects`` (K,),
+    ``repetitions`` (K,) (of the movement each fixation precedes or falls in), ``windows`` (K, 2) start/end s."""
+    if rec.truth is None or rec.video is None:
+        raise RecordingError(f"{rec.subject}: vision-eval needs a synthetic recording with ground truth and video")
+    fx = np.asarray(rec.truth.fixations, dtype=np.float64)
+    ends = np.array([m.stimulus_end for m in rec.movements]) if rec.movements else np.zeros(0)
+    reps = np.array([m.repetition for m in rec.movements], dtype=np.int64) if rec.movements else np.zeros(0, int)
+    rows, objs, rp, win = [], [], [], []
+    for s, e, o in fx:
+        if o <= 0:
+            continue
+        a, b = np.searchsorted(rec.gaze_t, [s, e])
+        sel = rec.gaze_valid[a:b]
+        if sel.sum() < min_samples:
+            continue
+        g = rec.gaze_xy[a:b][sel].astype(np.float64).mean(axis=0)
+        rows.append((0.5 * (s + e), g[0], g[1]))
+        objs.append(int(o))
+        k = min(int(np.searchsorted(ends, s)), len(ends) - 1) if len(ends) else -1
+        rp.append(int(reps[k]) if k >= 0 else 0)
+        win.append((s, e))
+    return {"points": np.array(rows, float).reshape(-1, 3), "objects": np.array(objs, np.int64),
+            "repetitions": np.array(rp, np.int64), "windows": np.array(win, float).reshape(-1, 2)}
+
+
+def regenerate_with_gaze_error(rec: Recording, factor: float) -> Recording:
+    """The same synthetic subject with the tracker error (accuracy, drift, precision) scaled by ``factor``.
+
+    Only the gaze is of interest: EMG is regenerated with one channel at 1 kHz (it does not affect the gaze
+    plan or the scene, which use their own random streams).
+    """
+    from edge.taxonomy import protocol_tasks
+    from sim_sources.synthetic import Physiology, Protocol, generate_subject
+
+    meta = rec.meta
+    if meta.get("generator") != "sim_sources.synthetic":
+        raise RecordingError(f"{rec.subject}: gaze-noise scaling needs a synthetic recording (meta.generator)")
+    phys = Physiology(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["physiology"].items()})
+    phys = replace(phys, accuracy_deg=phys.accuracy_deg * factor, drift_deg=phys.drift_deg * factor,
+                   precision_deg=phys.precision_deg * factor)
+    proto = Protocol(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["protocol"].items()})
+    all_tasks = protocol_tasks()
+    keys = [(t.grasp, t.object, t.dynamic, t.position) for t in all_tasks]
+    tasks = [keys.index(tuple(int(v) for v in row)) for row in meta["tasks"]]
+    out = generate_subject(rec.subject, seed=int(meta["seed"]), emg_fs=1000.0, tasks=tasks,
+                           repetitions=int(meta["repetitions"]), physiology=phys, protocol=proto,
+                           gaze_fs=float(meta["gaze_fs"]), n_channels=1)
+    if len(out.gaze_t) != len(rec.gaze_t) or not np.allclose(out.gaze_t, rec.gaze_t):
+        raise RecordingError(f"{rec.subject}: regenerating from meta does not reproduce the gaze timeline")
+    return out
+
+
+def _mean_gaze(rec: Recording, windows: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    out = fallback.copy()
+    for i, (s, e) in enumerate(windows):
+        a, b = np.searchsorted(rec.gaze_t, [s, e])
+        sel = rec.gaze_valid[a:b]
+        if sel.any():
+            out[i] = rec.gaze_xy[a:b][sel].astype(np.float64).mean(axis=0)
+    return np.clip(out, 0.0, 1.0)
+
+
+def nn_identification(features: np.ndarray, objects: np.ndarray, groups: np.ndarray) -> tuple[float, float]:
+    """Leave-one-group-out 1-NN (cosine) accuracy and the random-neighbour chance level."""
+    f = features / np.maximum(np.linalg.norm(features, axis=1, keepdims=True), 1e-12)
+    sim = f @ f.T
+    hits, chance, n = 0, 0.0, 0
+    for i in range(len(f)):
+        other = groups != groups[i]
+        if not other.any():
+            continue
+        cand = np.flatnonzero(other)
+        j = cand[int(np.argmax(sim[i, cand]))]
+        hits += int(objects[j] == objects[i])
+        chance += float(np.mean(objects[cand] == objects[i]))
+        n += 1
+    return (hits / n, chance / n) if n else (float("nan"), float("nan"))
+
+
+def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: SegmentationParams | None = None,
+             patch_params: PatchParams | None = None, crop_frac: float = 0.15, max_fixations: int | None = None,
+             noise_factors: tuple[float, ...] = (2.0, 4.0), features: bool = True,
+             progress: bool = True) -> dict[str, Any]:
+    """All vision figures for one synthetic recording (see the module docstring)."""
+    from tqdm import tqdm
+
+    seg_params = seg_params or SegmentationParams()
+    patch_params = patch_params or PatchParams()
+    tf = truth_fixations(rec)
+    idx = np.arange(len(tf["objects"]))
+    if max_fixations is not None and len(idx) > max_fixations:
+        idx = np.unique(np.linspace(0, len(idx) - 1, max_fixations).round().astype(int))
+    points, objects, reps, windows = tf["points"][idx], tf["objects"][idx], tf["repetitions"][idx], tf["windows"][idx]
+    assert rec.video is not None and rec.truth is not None and rec.truth.masks is not None
+    frames_idx = [frame_index_at(rec.video.frame_times, float(t)) for t in points[:, 0]]
+
+    noisy = {}
+    for k in noise_factors:
+        noisy[k] = _mean_gaze(regenerate_with_gaze_error(rec, k), windows, points[:, 1:])
+
+    ious, crops, seg_ms, patches = [], [], [], []
+    noise_ious: dict[float, list[float]] = {k: [] for k in noise_factors}
+    for i in tqdm(range(len(points)), desc="segmenting", unit="fix", file=sys.stderr, disable=not progress):
+        frame = rec.video.frame(frames_idx[i])
+        mask = rec.truth.masks(frames_idx[i], int(objects[i]), None)
+        gaze = np.clip(points[i, 1:], 0.0, 1.0)
+        t0 = time.perf_counter()
+        seg = segment(frame, gaze, seg_params)
+        seg_ms.append(1000.0 * (time.perf_counter() - t0))
+        ious.append(iou(seg.mask, mask))
+        crops.append(iou(fixed_crop(frame.shape, gaze, crop_frac).mask, mask))
+        if features:
+            patches.append(object_patch(frame, seg, params=patch_params))
+        for k in noise_factors:
+            noise_ious[k].append(iou(segment(frame, noisy[k][i], seg_params).mask, mask))
+
+    result: dict[str, Any] = {
+        "subject": rec.subject, "n_fixations": int(len(points)), "n_objects": int(len(np.unique(objects))),
+        "iou_mean": float(np.mean(ious)), "iou_median": float(np.median(ious)),
+        "iou_crop_mean": float(np.mean(crops)), "crop_frac": crop_frac,
+        "segment_ms_median": float(np.median(seg_ms)), "segment_ms_p95": float(np.percentile(seg_ms, 95)),
+        "background": patch_params.background, "frame_size": list(rec.video.size),
+    }
+    for k in noise_factors:
+        result[f"iou_noise_{k:g}x"] = float(np.mean(noise_ious[k]))
+    if features:
+        from edge.backbones import DEFAULT_BACKBONE, load_backbone
+
+        t0 = time.perf_counter()
+        bb = load_backbone(backbone_name or DEFAULT_BACKBONE)
+        result["backbone_load_s"] = time.perf_counter() - t0
+        bb.features(patches[:1])  # warm-up
+        n_timed = min(10, len(patches))
+        one_ms = []
+        for p in patches[:n_timed]:
+            t0 = time.perf_counter()
+            bb.features([p])
+            one_ms.append(1000.0 * (time.perf_counter() - t0))
+        t0 = time.perf_counter()
+        feats = bb.features(patches)
+        result["feature_batch_ms_per_patch"] = 1000.0 * (time.perf_counter() - t0) / max(len(patches), 1)
+        acc, chance = nn_identification(feats, objects, reps)
+        result.update({"backbone": bb.name, "dim": bb.dim, "feature_ms_median": float(np.median(one_ms)),
+                       "nn_object_accuracy": acc, "nn_chance": chance})
+    else:
+        result.update({"backbone": None, "feature_ms_median": None, "nn_object_accuracy": None})
+    return result
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recording", help="synthetic recording directory (or a directory of subjects)")
+    parser.add_argument("--subject", help="subject to pick from a directory of subjects")
+    parser.add_argument("--backbone", help="vgg16-fc7 | vgg16-pool5 | efficientnet-lite0 (default: embedded)")
+    parser.add_argument("--background", choices=BACKGROUNDS, default="keep", help="patch background handling")
+    parser.add_argument("--max-fixations", type=int, default=None, help="evaluate an even subset of fixations")
+    parser.add_argument("--crop-frac", type=float, default=0.15, help="baseline crop side / frame width")
+    parser.add_argument("--no-features", action="store_true", help="segmentation figures only")
+    parser.add_argument("--no-noise", action="store_true", help="skip the 2x/4x gaze-error runs")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def main(args: argparse.Namespace) -> int:
+    from edge.backbones import BackboneUnavailable
+    from sim_sources import load_recording
+
+    try:
+        rec = load_recording(args.recording, args.subject)
+        res = evaluate(rec, args.backbone, patch_params=PatchParams(background=args.background),
+                       crop_frac=args.crop_frac, max_fixations=args.max_fixations,
+                       noise_factors=() if args.no_noise else (2.0, 4.0), features=not args.no_features,
+                       progress=not args.json or sys.stderr.isatty())
+    except (RecordingError, BackboneUnavailable, ValueError) as exc:
+        print(f"gazegrasp vision-eval: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"{res['subject']}: {res['n_fixations']} object fixations, {res['n_objects']} objects")
+    print(f"  segmentation IoU mean {res['iou_mean']:.3f} (median {res['iou_median']:.3f}); "
+          f"fixed crop {res['iou_crop_mean']:.3f}")
+    for k in ("2", "4"):
+        if f"iou_noise_{k}x" in res:
+            print(f"  IoU with {k}x gaze error {res[f'iou_noise_{k}x']:.3f}")
+    print(f"  segment {res['segment_ms_median']:.1f} ms median ({res['segment_ms_p95']:.1f} p95) per "
+          f"{res['frame_size'][0]}x{res['frame_size'][1]} frame")
+    if res.get("backbone"):
+        print(f"  {res['backbone']} ({res['dim']}-d): NN object accuracy {res['nn_object_accuracy']:.3f} "
+              f"(chance {res['nn_chance']:.3f}), {res['feature_ms_median']:.1f} ms per patch")
+    return 0

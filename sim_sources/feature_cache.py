@@ -1,0 +1,154 @@
+"""Offline visual features of a recording's fixations: frame -> segment -> patch -> CNN, cached on disk.
+
+Training and evaluation need one CNN feature per fixation (paper III-B); computing them is the slow part
+(0.02-0.3 s per patch on CPU), so :func:`fixation_features` caches the (K, dim) result under a key made of
+the recording's identity (subject, meta, video size and frame times), the fixation points, the backbone,
+the segmentation and patch parameters and a format version. A changed input gives a new key, never a stale
+hit; a broken cache file is recomputed.
+
+Fixations are given as an array (K, 3) of (t seconds, x, y normalized) or as objects with ``t``, ``x``, ``y``
+attributes (e.g. :class:`edge.fixations.Fixation`). The frame used is the latest one captured at or before
+``t`` (causal, as online). Points slightly outside the frame (tracker noise at the border) are clipped into
+it; NaN points are an error.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from edge.patches import PatchParams, object_patch
+from edge.recording import Recording, RecordingError, frame_index_at
+from edge.segmentation import SegmentationParams, segment
+
+CACHE_VERSION = 1
+
+
+def fixation_points(fixations: np.ndarray | Iterable[Any]) -> np.ndarray:
+    """(K, 3) float64 (t, x, y) from an array or from objects with ``t``, ``x``, ``y`` attributes."""
+    if isinstance(fixations, np.ndarray):
+        pts = np.asarray(fixations, dtype=np.float64)
+    else:
+        pts = np.array([(float(f.t), float(f.x), float(f.y)) for f in fixations], dtype=np.float64)
+    if pts.size == 0:
+        return np.zeros((0, 3))
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"fixations must be (K, 3) rows of (t, x, y), got shape {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("fixations contain NaN or infinite values")
+    return pts
+
+
+def recording_fingerprint(rec: Recording) -> dict[str, Any]:
+    """What identifies a recording's frames for caching (no pixels are read)."""
+    if rec.video is None:
+        raise RecordingError(f"{rec.subject}: recording has no scene video; visual features need frames")
+    ft = np.ascontiguousarray(rec.video.frame_times, dtype=np.float64)
+    return {"subject": rec.subject, "meta": json.loads(json.dumps(rec.meta, sort_keys=True, default=str)),
+            "video": {"kind": type(rec.video).__name__, "size": list(rec.video.size), "n_frames": int(len(ft)),
+                      "frame_times_sha1": hashlib.sha1(ft.tobytes()).hexdigest()}}
+
+
+def cache_key(rec: Recording, points: np.ndarray, backbone_name: str, seg_params: SegmentationParams,
+              patch_params: PatchParams) -> str:
+    blob = {"version": CACHE_VERSION, "recording": recording_fingerprint(rec), "backbone": backbone_name,
+            "points_sha1": hashlib.sha1(np.ascontiguousarray(points, np.float64).tobytes()).hexdigest(),
+            "segmentation": asdict(seg_params), "patch": asdict(patch_params)}
+    return hashlib.sha256(json.dumps(blob, sort_keys=True).encode()).hexdigest()
+
+
+def default_cache_dir() -> Path:
+    from edge.backbones import cache_dir
+
+    return cache_dir() / "features"
+
+
+def fixation_patches(rec: Recording, points: np.ndarray, seg_params: SegmentationParams | None = None,
+                     patch_params: PatchParams | None = None) -> list[np.ndarray]:
+    """The object patch (s, s, 3) uint8 of every fixation point (t, x, y)."""
+    seg_params = seg_params or SegmentationParams()
+    patch_params = patch_params or PatchParams()
+    if rec.video is None:
+        raise RecordingError(f"{rec.subject}: recording has no scene video")
+    out = []
+    for t, x, y in points:
+        frame = rec.video.frame(frame_index_at(rec.video.frame_times, float(t)))
+        gaze = np.clip([x, y], 0.0, 1.0)
+        out.append(object_patch(frame, segment(frame, gaze, seg_params), params=patch_params))
+    return out
+
+
+def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], backbone_name: str | None = None,
+                      seg_params: SegmentationParams | None = None, cache_dir: str | os.PathLike | None = None,
+                      *, patch_params: PatchParams | None = None, progress: bool = True,
+                      batch_size: int = 8) -> np.ndarray:
+    """(K, dim) float32 CNN features of the fixations' object patches, from the disk cache when possible.
+
+    ``backbone_name`` None -> :data:`edge.backbones.DEFAULT_BACKBONE`; ``cache_dir`` None -> the gazegrasp
+    cache dir's ``features/``. A tqdm progress bar goes to stderr when ``progress``.
+    """
+    from edge.backbones import DEFAULT_BACKBONE, backbone_dim, load_backbone
+
+    name = backbone_name or DEFAULT_BACKBONE
+    dim = backbone_dim(name)
+    seg_params = seg_params or SegmentationParams()
+    patch_params = patch_params or PatchParams()
+    points = fixation_points(fixations)
+    if len(points) == 0:
+        return np.zeros((0, dim), np.float32)
+    key = cache_key(rec, points, name, seg_params, patch_params)
+    directory = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = directory / f"{rec.subject}-{name}-{key[:24]}.npz"
+    cached = _read_cache(path, key, (len(points), dim))
+    if cached is not None:
+        return cached
+
+    backbone = load_backbone(name)
+    from tqdm import tqdm
+
+    feats = np.empty((len(points), dim), np.float32)
+    with tqdm(total=len(points), desc=f"{rec.subject} {name} features", unit="fix", file=sys.stderr,
+              disable=not progress) as bar:
+        for start in range(0, len(points), batch_size):
+            chunk = points[start:start + batch_size]
+            feats[start:start + len(chunk)] = backbone.features(fixation_patches(rec, chunk, seg_params,
+                                                                                 patch_params))
+            bar.update(len(chunk))
+    _write_cache(path, key, feats, points)
+    return feats
+
+
+def _read_cache(path: Path, key: str, shape: tuple[int, int]) -> np.ndarray | None:
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if str(z["key"]) != key or z["features"].shape != shape:
+                return None
+            return np.asarray(z["features"], dtype=np.float32)
+    except Exception:  # unreadable/truncated cache: recompute
+        return None
+
+
+def _write_cache(path: Path, key: str, feats: np.ndarray, points: np.ndarray) -> None:
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp.npz")
+        os.close(fd)
+        try:
+            np.savez(tmp, key=np.array(key), features=feats, points=points)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+    except OSError as exc:  # read-only cache dir: results are still returned, just not cached
+        print(f"feature cache: cannot write {path}: {exc}", file=sys.stderr)

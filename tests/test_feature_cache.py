@@ -1,0 +1,103 @@
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from edge import backbones as B
+from edge.segmentation import SegmentationParams
+from sim_sources import feature_cache as fc
+
+pytestmark = pytest.mark.skipif("efficientnet-lite0" not in B.available_backbones(),
+                                reason="efficientnet-lite0 weights not installed")
+
+
+def _points(rec, n=3):
+    from peers.commands.vision_eval import truth_fixations
+
+    tf = truth_fixations(rec)
+    return tf["points"][:n], tf["objects"][:n]
+
+
+def test_features_are_cached_and_keyed_by_parameters(small_recording, tmp_path, monkeypatch):
+    pts, _ = _points(small_recording)
+    feats = fc.fixation_features(small_recording, pts, "efficientnet-lite0", None, tmp_path, progress=False)
+    assert feats.shape == (3, 1280) and feats.dtype == np.float32
+    files = list(tmp_path.glob("S001-efficientnet-lite0-*.npz"))
+    assert len(files) == 1
+
+    def no_compute(name=None, **kw):
+        raise AssertionError("cache miss")
+
+    monkeypatch.setattr(B, "load_backbone", no_compute)
+    np.testing.assert_array_equal(fc.fixation_features(small_recording, pts, "efficientnet-lite0", None, tmp_path,
+                                                       progress=False), feats)
+    monkeypatch.undo()
+    # other parameters or other fixations: another key, never a stale hit
+    other = fc.fixation_features(small_recording, pts, "efficientnet-lite0", SegmentationParams(region_weight=0.0),
+                                 tmp_path, progress=False)
+    assert len(list(tmp_path.glob("*.npz"))) == 2 and other.shape == feats.shape
+    fc.fixation_features(small_recording, pts[:2], "efficientnet-lite0", None, tmp_path, progress=False)
+    assert len(list(tmp_path.glob("*.npz"))) == 3
+    # a broken cache file is recomputed
+    files[0].write_bytes(b"garbage")
+    np.testing.assert_allclose(fc.fixation_features(small_recording, pts, "efficientnet-lite0", None, tmp_path,
+                                                    progress=False), feats, rtol=1e-4, atol=1e-5)
+
+
+def test_fixation_objects_and_bad_input(small_recording, tmp_path):
+    from types import SimpleNamespace
+
+    pts, _ = _points(small_recording, 1)
+    objs = [SimpleNamespace(t=pts[0, 0], x=pts[0, 1], y=pts[0, 2])]
+    np.testing.assert_array_equal(fc.fixation_points(objs), pts)
+    assert fc.fixation_features(small_recording, np.zeros((0, 3)), "efficientnet-lite0", None, tmp_path).shape \
+        == (0, 1280)
+    with pytest.raises(ValueError, match="NaN"):
+        fc.fixation_features(small_recording, np.array([[1.0, np.nan, 0.5]]), "efficientnet-lite0", None, tmp_path)
+    with pytest.raises(ValueError, match=r"\(K, 3\)"):
+        fc.fixation_points(np.zeros((2, 2)))
+
+
+def test_features_identify_objects_across_repetitions(small_recording):
+    from peers.commands.vision_eval import nn_identification, truth_fixations
+
+    tf = truth_fixations(small_recording)
+    # 16 fixations spread over the recording (all 4 blocks, 4 repetitions), features straight from the backbone
+    pick = np.linspace(0, len(tf["objects"]) - 1, 16).round().astype(int)
+    patches = fc.fixation_patches(small_recording, tf["points"][pick])
+    feats = B.load_backbone("efficientnet-lite0").features(patches)
+    acc, chance = nn_identification(feats, tf["objects"][pick], tf["repetitions"][pick])
+    assert acc > chance + 0.3
+
+
+def test_gaze_error_regeneration_reproduces_the_recording(small_recording):
+    from peers.commands.vision_eval import regenerate_with_gaze_error
+
+    same = regenerate_with_gaze_error(small_recording, 1.0)
+    np.testing.assert_array_equal(same.gaze_t, small_recording.gaze_t)
+    np.testing.assert_allclose(same.gaze_xy, small_recording.gaze_xy, equal_nan=True)
+
+
+def _cli(*args, cwd=None):
+    return subprocess.run([sys.executable, "-m", "peers.cli", *args], capture_output=True, text=True, timeout=300,
+                          cwd=cwd)
+
+
+def test_vision_eval_json_and_show_fixation(small_recording_dir, tmp_path):
+    r = _cli("vision-eval", str(small_recording_dir), "--max-fixations", "8", "--no-noise", "--json")
+    assert r.returncode == 0, r.stderr
+    res = json.loads(r.stdout)
+    for key in ("backbone", "iou_mean", "iou_crop_mean", "nn_object_accuracy", "segment_ms_median",
+                "feature_ms_median"):
+        assert key in res
+    assert res["backbone"] == B.DEFAULT_BACKBONE and res["n_fixations"] == 8
+    assert 0.0 <= res["iou_crop_mean"] < res["iou_mean"] <= 1.0
+    png = tmp_path / "fix.png"
+    r = _cli("show-fixation", str(small_recording_dir), "--out", str(png))
+    assert r.returncode == 0, r.stderr
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "IoU" in r.stdout
+    r = _cli("show-fixation", str(tmp_path / "missing"), "--out", str(png))
+    assert r.returncode != 0 and "missing" in r.stderr

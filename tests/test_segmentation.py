@@ -1,0 +1,186 @@
+import cv2
+import numpy as np
+import pytest
+
+from edge.patches import PAD_RGB, PatchParams, object_patch
+from edge.segmentation import (
+    Segmentation,
+    SegmentationParams,
+    _cone_min,
+    closed_contour,
+    fixed_crop,
+    iou,
+    segment,
+)
+
+
+def _textured_scene(seed: int = 0, W: int = 1920, H: int = 1080):
+    """Wood-like textured table with a few flat-coloured objects; returns frame and object masks."""
+    rng = np.random.default_rng(seed)
+    grain = cv2.resize(rng.standard_normal((64, 12)).astype(np.float32), (W, H), interpolation=cv2.INTER_CUBIC)
+    fine = cv2.GaussianBlur(rng.standard_normal((H, W)).astype(np.float32), (0, 0), 1.5)
+    img = np.array([178, 160, 138], np.float32) * (1 + 0.06 * grain[..., None] + 0.05 * fine[..., None])
+    masks = []
+    for (cx, cy), (ax, ay), colour in (((500, 600), (150, 110), (200, 40, 40)), ((1300, 450), (90, 170), (40, 90, 200)),
+                                       ((1000, 850), (200, 80), (60, 160, 70))):
+        m = np.zeros((H, W), np.uint8)
+        cv2.ellipse(m, (cx, cy), (ax, ay), 20, 0, 360, 1, -1)
+        img[m > 0] = np.array(colour, np.float32) * (1 + 0.03 * fine[m > 0][:, None])
+        masks.append(m > 0)
+    return np.clip(img, 0, 255).astype(np.uint8), masks
+
+
+def test_segments_flat_objects_on_texture():
+    frame, masks = _textured_scene()
+    H, W = frame.shape[:2]
+    for m in masks:
+        ys, xs = np.nonzero(m)
+        seg = segment(frame, (xs.mean() / W + 0.004, ys.mean() / H - 0.006))
+        assert seg.mask.shape == (H, W) and seg.mask.dtype == bool
+        assert iou(seg.mask, m) > 0.85
+        x0, y0, x1, y1 = seg.bbox
+        assert x0 <= xs.min() + 10 and x1 >= xs.max() - 10 and y0 <= ys.min() + 10 and y1 >= ys.max() - 10
+
+
+def test_boundary_only_mode_also_works():
+    frame, masks = _textured_scene(1)
+    ys, xs = np.nonzero(masks[0])
+    seg = segment(frame, (xs.mean() / 1920, ys.mean() / 1080), SegmentationParams(region_weight=0.0))
+    assert iou(seg.mask, masks[0]) > 0.8
+
+
+def test_iou_on_generator_frames_beats_fixed_crop(small_recording):
+    from peers.commands.vision_eval import truth_fixations
+
+    rec = small_recording
+    tf = truth_fixations(rec)
+    pick = np.linspace(0, len(tf["objects"]) - 1, 14).round().astype(int)
+    ious, crops = [], []
+    for i in pick:
+        t, x, y = tf["points"][i]
+        fi = int(np.searchsorted(rec.video.frame_times, t, side="right") - 1)
+        frame = rec.video.frame(fi)
+        truth = rec.truth.masks(fi, int(tf["objects"][i]), None)
+        ious.append(iou(segment(frame, np.clip([x, y], 0, 1)).mask, truth))
+        crops.append(iou(fixed_crop(frame.shape, np.clip([x, y], 0, 1)).mask, truth))
+    # full-subject figure (gazegrasp vision-eval) is ~0.72; a 14-fixation sample gets a safety margin
+    assert np.mean(ious) > 0.6
+    assert np.mean(ious) > np.mean(crops) + 0.3
+
+
+def test_gaze_at_frame_corner_and_small_frames():
+    frame, _ = _textured_scene(2, W=320, H=240)
+    for g in ((0.0, 0.0), (1.0, 1.0), (0.0, 1.0)):
+        seg = segment(frame, g)
+        assert seg.mask.shape == (240, 320)
+        gx, gy = min(int(g[0] * 320), 319), min(int(g[1] * 240), 239)
+        assert seg.area > 0
+        x0, y0, x1, y1 = seg.bbox
+        assert 0 <= x0 <= gx < x1 <= 320 and 0 <= y0 <= gy < y1 <= 240
+
+
+@pytest.mark.parametrize("bad", [
+    np.zeros((100, 100), np.uint8), np.zeros((100, 100, 3), np.float32), np.zeros((4, 4, 3), np.uint8)])
+def test_rejects_bad_frames(bad):
+    with pytest.raises(ValueError, match="frame"):
+        segment(bad, (0.5, 0.5))
+
+
+@pytest.mark.parametrize("gaze", [(np.nan, 0.5), (1.2, 0.5), (-0.1, 0.2), (0.1, 0.2, 0.3)])
+def test_rejects_bad_gaze(gaze):
+    with pytest.raises(ValueError, match="gaze"):
+        segment(np.zeros((100, 100, 3), np.uint8), gaze)
+
+
+def test_cone_min_matches_brute_force():
+    rng = np.random.default_rng(0)
+    prev = rng.uniform(0, 1, (3, 40))
+    prev[1, 5:9] = np.inf
+    for k, lam in ((1, 0.1), (3, 0.05), (4, 0.0)):
+        got = _cone_min(prev, k, lam)
+        want = np.full_like(prev, np.inf)
+        for d in range(-k, k + 1):
+            shifted = np.full_like(prev, np.inf)
+            if d >= 0:
+                shifted[:, :prev.shape[1] - d] = prev[:, d:]
+            else:
+                shifted[:, -d:] = prev[:, :d]
+            want = np.minimum(want, shifted + lam * abs(d))
+        np.testing.assert_allclose(got, want)
+
+
+def test_closed_contour_follows_a_cheap_closed_path_and_wraps():
+    n, R = 90, 60
+    theta = np.arange(n) * 2 * np.pi / n
+    truth = np.round(30 + 8 * np.sin(2 * theta + 0.7)).astype(int)  # smooth, |dr| <= 2 per row
+    cost = np.ones((n, R))
+    cost[np.arange(n), truth] = 0.0
+    cost[: n // 3, 10] = 0.0  # a tempting open path that cannot close
+    radii, total = closed_contour(cost, SegmentationParams(n_angles=n, max_jump=4, jump_cost=0.0), r_min=3)
+    np.testing.assert_array_equal(radii, truth)
+    assert total == pytest.approx(0.0)
+    assert abs(int(radii[0]) - int(radii[-1])) <= 4
+
+
+def test_closed_contour_respects_floor():
+    cost = np.ones((32, 30))
+    cost[:, 5] = 0.0
+    cost[:, 20] = 0.1
+    radii, _ = closed_contour(cost, SegmentationParams(n_angles=32), r_min=np.full(32, 10))
+    assert np.all(radii == 20)
+
+
+def test_params_validation():
+    with pytest.raises(ValueError):
+        SegmentationParams(n_angles=4)
+    with pytest.raises(ValueError):
+        SegmentationParams(max_jump=0)
+    with pytest.raises(ValueError):
+        PatchParams(background="blur")
+
+
+def _seg_box(shape, box):
+    H, W = shape[:2]
+    x0, y0, x1, y1 = box
+    mask = np.zeros((H, W), bool)
+    mask[max(y0, 0):y1, max(x0, 0):x1] = True
+    return Segmentation(mask, np.zeros((4, 2), np.float32), box, ((x0 + x1) / 2, (y0 + y1) / 2), 0.0)
+
+
+def test_patch_is_square_with_margin_inside_frame():
+    frame = np.random.default_rng(0).integers(0, 255, (400, 600, 3), dtype=np.uint8)
+    patch = object_patch(frame, _seg_box(frame.shape, (200, 100, 300, 150)), margin=0.1)
+    assert patch.shape == (120, 120, 3) and patch.dtype == np.uint8
+    # bbox centre (250, 125), side 120 -> x 190..310, y 65..185: a plain crop
+    np.testing.assert_array_equal(patch, frame[65:185, 190:310])
+
+
+def test_patch_at_frame_borders_is_padded_and_object_stays_centred():
+    frame = np.full((300, 400, 3), 200, np.uint8)
+    frame[:50, :60] = (10, 20, 30)
+    patch = object_patch(frame, _seg_box(frame.shape, (0, 0, 60, 50)), margin=0.5)
+    assert patch.shape == (120, 120, 3)
+    # square 120 around centre (30, 25): x -30..90, y -35..85
+    np.testing.assert_array_equal(patch[0, 0], PAD_RGB)
+    np.testing.assert_array_equal(patch[35 + 10, 30 + 10], (10, 20, 30))
+    np.testing.assert_array_equal(patch[100, 100], (200, 200, 200))
+    bottom_right = object_patch(frame, _seg_box(frame.shape, (380, 290, 400, 300)), margin=0.0)
+    assert bottom_right.shape == (20, 20, 3)
+    np.testing.assert_array_equal(bottom_right[-1, -1], PAD_RGB)
+
+
+def test_patch_background_grey_keeps_only_the_mask():
+    frame = np.full((200, 200, 3), 50, np.uint8)
+    mask = np.zeros((200, 200), bool)
+    mask[80:120, 80:120] = True
+    seg = Segmentation(mask, np.zeros((4, 2), np.float32), (80, 80, 120, 120), (100.0, 100.0), 0.0)
+    patch = object_patch(frame, seg, params=PatchParams(margin=0.5, background="grey", mask_dilate=0))
+    assert patch.shape == (80, 80, 3)
+    np.testing.assert_array_equal(patch[0, 0], PAD_RGB)
+    np.testing.assert_array_equal(patch[40, 40], (50, 50, 50))
+
+
+def test_patch_of_degenerate_segmentation_has_min_side():
+    frame = np.zeros((100, 100, 3), np.uint8)
+    patch = object_patch(frame, _seg_box(frame.shape, (50, 50, 51, 51)))
+    assert patch.shape == (16, 16, 3)
