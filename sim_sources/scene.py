@@ -25,6 +25,7 @@ farther (scale 0.9, shifted up). Lighting: slow gain 1 +- 8 % and colour tempera
 from __future__ import annotations
 
 import math
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
@@ -540,8 +541,9 @@ class SyntheticScene:
         self.size = (int(desc.size[0]), int(desc.size[1]))
         self.frame_times = desc.t0 + np.arange(desc.n_frames) / desc.fps
         self._canvas: OrderedDict[tuple[int, int, int], tuple[np.ndarray, np.ndarray]] = OrderedDict()
-        self._noise: dict[tuple[int, int], list[tuple[np.ndarray, np.ndarray]]] = {}
+        self._noise: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._lut_x = np.arange(256, dtype=np.float32)
+        self._lock = threading.Lock()  # the caches may be shared by a vision worker thread
 
     def __len__(self) -> int:
         return self.desc.n_frames
@@ -556,15 +558,16 @@ class SyntheticScene:
 
     def canvas(self, layout_index: int, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
         key = (layout_index, size[0], size[1])
-        hit = self._canvas.get(key)
-        if hit is None:
-            hit = render_canvas(self.desc, layout_index, size)
-            self._canvas[key] = hit
-            while len(self._canvas) > _CANVAS_CACHE_SIZE:
-                self._canvas.popitem(last=False)
-        else:
-            self._canvas.move_to_end(key)
-        return hit
+        with self._lock:
+            hit = self._canvas.get(key)
+            if hit is None:
+                hit = render_canvas(self.desc, layout_index, size)
+                self._canvas[key] = hit
+                while len(self._canvas) > _CANVAS_CACHE_SIZE:
+                    self._canvas.popitem(last=False)
+            else:
+                self._canvas.move_to_end(key)
+            return hit
 
     def _warp(self, index: int, size: tuple[int, int]) -> tuple[int, np.ndarray]:
         t = float(self.frame_times[index])
@@ -586,7 +589,7 @@ class SyntheticScene:
         gain = self.desc.gain(float(self.frame_times[index]))
         lut = np.clip(self._lut_x[:, None] * gain[None, :], 0, 255).astype(np.uint8).reshape(256, 1, 3)
         out = cv2.LUT(out, lut)
-        pos, neg = self._sensor_noise((w, h))[index % 4]
+        pos, neg = self._sensor_noise((w, h), index)
         cv2.add(out, pos, dst=out)
         cv2.subtract(out, neg, dst=out)
         return out
@@ -604,13 +607,17 @@ class SyntheticScene:
         """Ids of the objects on the table at time ``t``."""
         return self.desc.layouts[int(self.desc.layout_index(t))].objects()
 
-    def _sensor_noise(self, size: tuple[int, int]) -> list[tuple[np.ndarray, np.ndarray]]:
-        hit = self._noise.get(size)
-        if hit is None:
-            rng = np.random.default_rng([self.desc.seed, 13, size[0], size[1]])
-            hit = []
-            for _ in range(4):  # four patterns cycled: cheap temporal sensor noise (sigma ~2 grey levels)
-                n = rng.normal(0.0, 2.0, (size[1], size[0], 1)).repeat(3, axis=2)
-                hit.append((np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8)))
-            self._noise[size] = hit
-        return hit
+    def _sensor_noise(self, size: tuple[int, int], index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Sensor noise (sigma ~2 grey levels) for frame ``index``: a shifted window of one pattern per size."""
+        with self._lock:
+            hit = self._noise.get(size)
+            if hit is None:
+                rng = np.random.default_rng([self.desc.seed, 13, size[0], size[1]])
+                n = rng.normal(0.0, 2.0, (size[1] + 8, size[0] + 8, 1)).repeat(3, axis=2)
+                hit = (np.clip(n, 0, 255).astype(np.uint8), np.clip(-n, 0, 255).astype(np.uint8))
+                self._noise[size] = hit
+                while len(self._noise) > 3:
+                    self._noise.pop(next(iter(self._noise)))
+        dy, dx = (index * 3) % 8, (index * 5) % 8
+        w, h = size
+        return hit[0][dy:dy + h, dx:dx + w], hit[1][dy:dy + h, dx:dx + w]
