@@ -130,9 +130,9 @@ class FrontEnd:
             if dt > self.config.gap_s(self.fs):
                 ends += self._reset()
                 reset = 1
-        y = self.powerline.process(x)
-        offs, track = self.onsets.push(y)
-        vecs, foffs = self.mdwt.push(y)
+        y = self.powerline.process_checked(np.asarray(x, dtype=np.float64))
+        offs, track = self.onsets.push_checked(y)
+        vecs, foffs = self.mdwt.push_checked(y)
         tick_t = t_first + (offs - 1) / self.fs
         seg = np.zeros(len(offs), bool)
         if len(offs) and self._fresh:

@@ -303,6 +303,10 @@ class MdwtStream:
             raise MdwtError(f"MdwtStream: expected (n, {self.n_channels}) samples, got {x.shape}")
         if not np.isfinite(x).all():
             raise MdwtError("MdwtStream: samples contain NaN or inf")
+        return self.push_checked(x)
+
+    def push_checked(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`push` of an already validated float64 (n, C) chunk."""
         before = self._ticks.count
         offsets = self._ticks.advance(len(x))
         w = self.window_len

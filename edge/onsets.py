@@ -149,6 +149,10 @@ class OnsetDetector:
             raise SignalError(f"OnsetDetector: expected (n, {self.n_channels}) samples, got {x.shape}")
         if not np.isfinite(x).all():
             raise SignalError("OnsetDetector: samples contain NaN or inf")
+        return self.push_checked(x)
+
+    def push_checked(self, x: np.ndarray) -> tuple[np.ndarray, OnsetTrack]:
+        """:meth:`push` of an already validated float64 (n, C) chunk."""
         before = self._ticks.count
         offs = self._ticks.advance(len(x))
         cs_chunk = np.cumsum(np.concatenate([self._cs_hist[-1:], x * x]), axis=0)[1:]

@@ -97,7 +97,10 @@ class PowerlineFilter:
         self._zi = None
 
     def process(self, chunk: np.ndarray) -> np.ndarray:
-        x = _check(np.asarray(chunk), self.n_channels).astype(np.float64)
+        return self.process_checked(_check(np.asarray(chunk), self.n_channels).astype(np.float64))
+
+    def process_checked(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`process` of an already validated float64 (n, C) chunk (the front end validates once)."""
         if len(self.sos) == 0 or len(x) == 0:
             return x
         if self._zi is None:
