@@ -18,7 +18,9 @@ atomically (write, fsync, rename) when the EMG format or the video becomes known
 Times: ``--clock device`` (default) writes each stream's own device timestamps (replayed recordings come
 back exactly); ``--clock local`` maps EMG and gaze/frame times to the recorder's monotonic clock through
 :class:`peers.session.ClockClient` probes of the armband and glasses (samples are held, up to
-``--sync-hold`` seconds' worth, until the first clock burst of their device succeeded). Either way the
+``--sync-hold`` seconds' worth, until the first clock burst of their device succeeded; mapped times are
+kept strictly increasing: a backwards correction of the estimate shifts the next chunk by at most that
+correction, a fraction of a millisecond on a LAN). Either way the
 best-RTT probe of every burst is logged to ``clock_<device>.f64`` rows (local time, offset, rtt).
 
 Rejected input (counted, visible in health and the monitor): malformed payloads, EMG whose rate or channel
@@ -286,15 +288,24 @@ class Recorder:
                 held.clear()
 
     def _write(self, msg, client: ClockClient | None) -> None:
-        m = (lambda t: np.asarray(client.to_local(t), np.float64)) if client else (lambda t: np.asarray(t, float))
+        w = self.writer
+
+        def m(t, last):
+            t = np.atleast_1d(np.asarray(t, np.float64))
+            if client is None:
+                return t
+            t = np.atleast_1d(np.asarray(client.to_local(t), np.float64))
+            # a backwards correction of the clock estimate must not make samples look stale: shift by it
+            return t + (last - t[0] + 1e-6) if t[0] <= last else t
+
         if isinstance(msg, wire.EmgChunk):
-            reason = self.writer.append_emg(np.atleast_1d(m(msg.times())), msg.samples, msg.fs)
+            reason = w.append_emg(m(msg.times(), w.last_emg_t), msg.samples, msg.fs)
             stream = "emg"
         elif isinstance(msg, wire.GazeSamples):
-            reason = self.writer.append_gaze(np.atleast_1d(m(msg.t)), msg.xy, msg.valid)
+            reason = w.append_gaze(m(msg.t, w.last_gaze_t), msg.xy, msg.valid)
             stream = "gaze"
         else:
-            reason = self.writer.append_frame(float(m(msg.t)), msg.jpeg, msg.width, msg.height)
+            reason = w.append_frame(float(m(msg.t, w.last_frame_t)[0]), msg.jpeg, msg.width, msg.height)
             stream = "frame"
         if reason is not None:
             self.stats.rejected(stream, reason)

@@ -126,3 +126,26 @@ def test_writer_rejects_stale_and_changed_format_and_existing_dir(tmp_path):
     assert len(rec.emg) == 6 and rec.emg_fs == 100.0
     with pytest.raises(FileExistsError):
         RecordingWriter(tmp_path / "w", "S9")
+
+
+def test_record_local_clock_maps_device_times(router, tmp_path):
+    """--clock local: EMG written on the recorder's clock despite a device clock 100 s ahead."""
+    out = tmp_path / "local"
+    recorder = spawn_peer("record", "--out", str(out), "--clock", "local", "--clock-interval", "0.3",
+                          endpoint=router.endpoint)
+    _wait_recorder(router)
+    arm = spawn_peer("armband", "--driver", "replay_fixtures:armband", "--clock-offset", "100", "--drift-ppm", "50",
+                     "--duration", "2", "--wait-subscribers", "10", "--linger", "0.5", "--json",
+                     endpoint=router.endpoint)
+    out_arm, err = arm.communicate(timeout=30)
+    assert arm.returncode == 0, err[-2000:]
+    summary = json.loads(out_arm.strip().splitlines()[-1])
+    time.sleep(0.5)
+    assert stop_peer(recorder) == 0
+    got = load_recording(out)
+    assert len(got.emg) == 4000  # every sample of the 2 s, none dropped by clock corrections
+    np.testing.assert_array_equal(got.emg, array_recording().emg[:4000])
+    w0, r0 = summary["replay_start_monotonic"], summary["replay_start_recording"]
+    truth = w0 + (np.arange(4000) / 2000.0 - r0)  # local time at which each sample's recording time came
+    assert np.abs(got.emg_t - truth).max() < 1e-3
+    assert (np.diff(got.emg_t) > 0).all()
