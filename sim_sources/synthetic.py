@@ -23,7 +23,7 @@ EMG (Delsys Trigno-like, 12 electrodes: 8 in an upper ring, 4 lower)
 - Grasp patterns: one activation vector per grasp over the 12 muscles, from the muscles' functional roles.
   Families share most of their pattern, so some grasps are genuinely confusable from EMG alone:
   medium wrap ~ power sphere, tripod ~ prismatic pinch, parallel extension ~ prismatic four fingers
-  (pattern distance 10-20 % of the pattern norm, less than the repetition variability).
+  (pattern distance 12-15 % of the pattern norm, comparable to the repetition variability).
 - Subject variation: electrode ring rotation N(0, 12 deg), muscle positions N(0, 6 deg), muscle strength and
   subcutaneous fat (log-normal sigma 0.2 per muscle, 0.25 global), electrode contact gain (log-normal 0.15),
   grasp pattern per subject (log-normal 0.1 per grasp and muscle).
@@ -689,8 +689,9 @@ def plan_session(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
         standing = task.position == STANDING
         layouts.append(place_objects(srng, chosen, 0.9 if standing else 1.0, 40.0 if standing else 0.0))
     head, light = SceneDescription.random_motion(srng)
-    desc = SceneDescription(int(seed), float(video_fps), int(duration * video_fps), 0.0, layouts, block_starts,
-                            head, light, extra={"subject": subject})
+    t0_video = float(srng.uniform(0.0, 1.0 / video_fps))  # the camera's first capture, not on the EMG grid
+    desc = SceneDescription(int(seed), float(video_fps), int((duration - t0_video) * video_fps), t0_video, layouts,
+                            block_starts, head, light, extra={"subject": subject})
     scene = SyntheticScene(desc)
     gaze_t, gaze_xy, gaze_valid, fixations = _gaze(plans, desc, np.arange(len(task_list)), duration, phys,
                                                    _rng(seed, subject, 3), gaze_fs)

@@ -154,3 +154,24 @@ def test_jpeg_log_video_drops_partial_tail(tmp_path, small_recording):
     assert isinstance(rec.video, JpegLogVideo) and len(rec.video.frame_times) == 2
     assert rec.video.size == (160, 90) and rec.frame_at(0.05).shape == (90, 160, 3)
     assert rec.video.frame(1, (80, 45)).shape == (45, 80, 3)
+
+
+def test_video_file_kind(tmp_path):
+    import cv2
+
+    d, _ = _tiny(tmp_path)
+    w = cv2.VideoWriter(str(d / "scene.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 25, (64, 48))
+    for i in range(4):
+        w.write(np.full((48, 64, 3), 50 * i, np.uint8))
+    w.release()
+    meta = json.loads((d / "meta.json").read_text())
+    meta["video"] = {"kind": "file", "path": "scene.avi", "t0": 1.0}
+    (d / "meta.json").write_text(json.dumps(meta))
+    rec = load_recording(d)
+    assert rec.video.size == (64, 48) and rec.video.frame_times[0] == 1.0
+    assert abs(int(rec.frame_at(1.09).mean()) - 100) < 6  # frame 2
+    assert abs(int(rec.frame_at(1.0).mean()) - 0) < 6  # seek back
+    meta["video"] = {"kind": "file"}
+    (d / "meta.json").write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match="video.path"):
+        load_recording(d)

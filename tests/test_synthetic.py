@@ -18,6 +18,8 @@ def test_same_seed_identical_different_seed_different():
     assert a.movements == b.movements
     assert not np.array_equal(a.emg[:1000], c.emg[:1000])
     assert a.movements != c.movements
+    d = generate_subject("S002", seed=5, tasks=TASKS, repetitions=2)  # another subject, same seed
+    assert not np.array_equal(a.emg[:1000], d.emg[:1000]) and a.movements != d.movements
 
 
 def test_shapes_units_and_contract(small_recording):
@@ -27,7 +29,8 @@ def test_shapes_units_and_contract(small_recording):
     assert abs(1.0 / np.median(np.diff(rec.emg_t)) - 2000.0) < 1e-6
     assert abs(rec.gaze_fs - 100.0) < 1.0 and np.all(np.diff(rec.gaze_t) >= 0)
     assert isinstance(rec.video, VideoSource) and rec.video.fps == 25.0 and rec.video.size == (1920, 1080)
-    assert rec.video.frame_times[-1] <= rec.emg_t[-1] + 0.04
+    assert 0.0 <= rec.video.frame_times[0] < 0.04 and rec.video.frame_times[-1] <= rec.emg_t[-1] + 0.04
+    assert np.allclose(np.diff(rec.video.frame_times), 0.04)
     assert rec.frame_at(3.0).shape == (1080, 1920, 3)
     assert len(rec.movements) == 16 and rec.truth is not None
     rms = np.sqrt(np.mean(rec.emg.astype(np.float64) ** 2, axis=0))
