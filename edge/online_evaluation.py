@@ -107,6 +107,17 @@ def run_recording(rec: Recording, predictor: Any, front_end: Any, describe: Desc
     ``describe=None`` and no cache → fixations are detected but never described (EMG-only run).
     Command times in the result are recording times.
     """
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # per-tick tensors are small: thread hand-offs cost more than they save (and
+    try:  # spin badly on a loaded machine); restored afterwards for whoever trains in this process
+        return _run(rec, predictor, front_end, describe, params, segments, feature_cache, progress)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _run(rec, predictor, front_end, describe, params, segments, feature_cache, progress) -> RunResult:
     params = params or RunParams()
     if params.pipeline.data_clock_delay_s is None:
         from dataclasses import replace

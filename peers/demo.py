@@ -19,7 +19,8 @@
    commands must continue, EMG-only).
 
 Exit code 0 only if the run was clean: every peer exited normally (bar the one killed on purpose), commands
-kept coming (none lost), none rejected.
+kept coming (none lost), no malformed message. Samples rejected as late (beyond the fusion's bounded wait, e.g.
+on an overloaded machine) are reported with their reasons.
 """
 
 from __future__ import annotations
@@ -129,6 +130,7 @@ class Peer:
         self.proc = subprocess.Popen([sys.executable, "-m", "peers.cli", *argv], stdout=subprocess.PIPE,
                                      stderr=open(self.log, "w"), env={**os.environ, **(env or {})}, text=True)
         self.killed = False
+        self.signaled = False
         self.stdout = ""
         self._reader = threading.Thread(target=self._read, daemon=True)
         self._reader.start()
@@ -140,9 +142,15 @@ class Peer:
         self.killed = True
         self.proc.kill()
 
-    def stop(self, timeout: float = 10.0) -> int:
-        if self.proc.poll() is None:
+    def interrupt(self) -> None:
+        if self.proc.poll() is None and not self.signaled:
+            self.signaled = True
             self.proc.send_signal(signal.SIGINT)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        """SIGINT once (a second one would hit the peer's cleanup), wait, kill after ``timeout``."""
+        if self.proc.poll() is None:
+            self.interrupt()
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
@@ -336,9 +344,18 @@ def main(args: argparse.Namespace) -> int:
         timings["live_s"] = time.perf_counter() - t3
     finally:
         codes = {}
+        for name in ("armband", "glasses"):  # they end by themselves after the replay (+ linger)
+            if name in peers and not peers[name].killed:
+                try:
+                    peers[name].proc.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    pass
+        for name in ("armband", "glasses", "actuator", "fusion"):  # signal the rest together, then collect
+            if name in peers:
+                peers[name].interrupt()
         for name in ("armband", "glasses", "actuator", "fusion", "router"):
             if name in peers:
-                codes[name] = peers[name].stop()
+                codes[name] = peers[name].stop(timeout=20.0)
         if observer is not None:
             with observer.lock:
                 commands = list(observer.commands)
@@ -356,6 +373,7 @@ def main(args: argparse.Namespace) -> int:
                     "wire_rejected_at_actuator_side": wire_rejected, "timings_s": timings,
                     "model": str(model_path), "recording": str(rec_dir)})
     summary["rejected"] += wire_rejected
+    summary["malformed"] += wire_rejected
     summary["clean"] = _clean(summary, codes, peers)
     if args.json:
         print(json.dumps(summary), flush=True)
@@ -451,7 +469,11 @@ def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, c
         "commands": len(commands), "commands_safe": len(commands) - len(live), "lost_commands": int(lost),
         "commands_with_vision": int(sum("cnn" in c.cues for _, c in live)),
         "postures": len(postures), "replayed_s": plan.duration_s,
-        "rejected": int(fusion.get("rejected") or 0), "fusion": fusion, "exit_codes": codes,
+        "rejected": int(fusion.get("rejected") or 0), "rejected_by": fusion.get("rejected_by", {}),
+        "dropped_before_clock_sync": fusion.get("dropped_unsynced", {}),
+        "malformed": int(sum(n for k, n in fusion.get("rejected_by", {}).items()
+                             if k.startswith("wire.") or k.endswith((".shape", ".non_finite", ".future")))),
+        "fusion": fusion, "exit_codes": codes,
     }
     if killed_at is not None:
         stale_s = 0.5  # well after the fusion's stale-stream timeout (250 ms)
@@ -470,8 +492,11 @@ def _max_gap_ms(times: list[float]) -> float | None:
 
 
 def _clean(summary: dict, codes: dict[str, int], peers: dict[str, Peer]) -> bool:
+    """Every peer exited normally (bar one killed on purpose), commands came and none was lost, no malformed
+    message anywhere. Late samples (beyond the fusion's bounded wait) are reported, not counted against it."""
     procs_ok = all(code == 0 for name, code in codes.items() if not peers[name].killed)
-    return bool(procs_ok and summary["commands"] > 0 and summary["lost_commands"] == 0 and summary["rejected"] == 0)
+    return bool(procs_ok and summary["commands"] > 0 and summary["lost_commands"] == 0
+                and summary["malformed"] == 0)
 
 
 def _print_summary(s: dict) -> None:
@@ -492,7 +517,8 @@ def _print_summary(s: dict) -> None:
         f"  fixations detected            {s['fixations']} ({s['fixations_on_target']} on the grasped object)",
         f"  commands                      {s['commands']} ({s['commands_with_vision']} with vision, "
         f"{s['commands_safe']} safe, {s['lost_commands']} lost)",
-        f"  messages rejected             {s['rejected']}",
+        f"  messages rejected             {s['rejected']} {json.dumps(s['rejected_by'])} "
+        f"({s['malformed']} malformed); dropped before the first clock sync {s['dropped_before_clock_sync']}",
         f"  replayed                      {s['replayed_s']:.1f} s; timings {json.dumps(s['timings_s'])}",
     ]
     if "glasses_killed_at_s" in s:

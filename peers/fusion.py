@@ -18,10 +18,11 @@ Publishes (keys of :mod:`edge.keys`):
   (stream rates Hz, lateness ms, clock offsets ms, vision latency ms, tick-to-command ms p50/p99); message
   = the mode, cues and last alert.
 
-Samples from a device whose clock has not been probed yet are held back (not rejected) until its first
-burst: mapping them with a guessed offset would misalign them. ``--no-clock-sync`` trusts device times
-as local ones. ``--json`` prints a summary on exit (commands, fixations, rejected, tick-to-command latency,
-CPU use with the vision worker's CPU time reported separately).
+Samples from a device whose clock has not been probed yet are held back until its first burst (probes every
+0.25 s until then, every 2 s after): mapping them with a guessed offset would misalign them; held samples
+older than the stale-stream time by then are dropped and counted (``clock_unsynced``).
+``--no-clock-sync`` trusts device times as local ones. ``--json`` prints a summary on exit (commands,
+fixations, rejected, tick-to-command latency, CPU use with the vision worker's CPU time reported separately).
 """
 
 from __future__ import annotations
@@ -80,16 +81,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _build_stages(args: argparse.Namespace, model: Any):
     """Predictor and the vision describe function (None when the model has no visual cue or --no-vision)."""
+    import torch
+
     from edge.online_predictor import OnlinePredictor
 
+    # one intra-op thread: per-tick tensors are small (thread hand-offs cost more than they save and spin on a
+    # loaded machine), and the CNN in the worker thread then has a measurable CPU time of its own
+    torch.set_num_threads(1)
     predictor = OnlinePredictor(model)
     describe = None
     if model.visual_cues and not args.no_vision:
-        import torch
-
         from edge import backbones
 
-        torch.set_num_threads(1)  # the CNN runs in one worker thread: its CPU time is then measurable apart
         backbone = backbones.load_backbone(model.backbone, num_threads=1)
 
         def describe(frame: np.ndarray, gaze_xy: np.ndarray) -> np.ndarray:
@@ -153,12 +156,14 @@ class FusionPeer:
         self.clients: dict[str, ClockClient | None] = {"armband": None, "glasses": None}
         if not args.no_clock_sync:
             for dev in self.clients:
-                self.clients[dev] = ClockClient(session, self.keys.clock(dev), stats=self.stats,
+                # probe every 0.25 s until the first burst succeeds, then at LSL's 2 s (see _flush_held)
+                self.clients[dev] = ClockClient(session, self.keys.clock(dev), stats=self.stats, interval_s=0.25,
                                                 stream=f"clock.{dev}").start()
         self.maps = {"armband": _Mapper(self.clients["armband"]), "glasses": _Mapper(self.clients["glasses"])}
         self.pipeline: FusionPipeline | None = None
         self.started = now()
         self.held: list[tuple[str, Any, float]] = []  # messages waiting for their device's first clock burst
+        self.dropped: dict[str, int] = {}  # held messages dropped as too old once the clock was known
         self.t2c: list[float] = []  # EMG received → command published, seconds
         self.commands = self.fixations = 0
         self.last_alert = ""
@@ -204,14 +209,14 @@ class FusionPeer:
         return None
 
     # ------------------------------------------------------------------ the loop
-    def _make_pipeline(self, fs: float, n_channels: int) -> FusionPipeline:
+    def _make_pipeline(self, fs: float, n_channels: int, t_start: float) -> FusionPipeline:
         params = PipelineParams(max_wait_s=self.args.max_wait_ms / 1e3, stale_after_s=self.args.stale_ms / 1e3,
                                 vote=MajorityVoteParams(self.args.vote_k))
         clocks = {EMG: self.maps["armband"], GAZE: self.maps["glasses"], FRAMES: self.maps["glasses"]}
         return FusionPipeline(_front_end(self.model, fs, n_channels), self.predictor, self.worker, fs, n_channels,
                               params, clocks=clocks,
                               frame_fetch=self.fetch_frame if self.args.frames == "query" else None,
-                              start=self.started)
+                              start=t_start)
 
     def _dispatch(self, stream: str, msg: Any, t_rx: float) -> PipelineEvents | None:
         device = "armband" if stream == EMG else "glasses"
@@ -219,11 +224,11 @@ class FusionPeer:
             self.held.append((stream, msg, t_rx))
             if len(self.held) > 5000:  # a device that never answers probes: drop the oldest, counted
                 old = self.held.pop(0)
-                self.stats.rejected(old[0], "clock_unsynced")
+                self.dropped[old[0]] = self.dropped.get(old[0], 0) + 1
             return None
         if stream == EMG:
             if self.pipeline is None:
-                self.pipeline = self._make_pipeline(msg.fs, msg.samples.shape[1])
+                self.pipeline = self._make_pipeline(msg.fs, msg.samples.shape[1], t_rx)
             elif abs(msg.fs - self.pipeline.emg_fs) > 1e-6 * msg.fs:
                 self.stats.rejected(EMG, "fs_changed")
                 return None
@@ -235,15 +240,24 @@ class FusionPeer:
         return self.pipeline.push_frame(msg.t, msg.jpeg, t_rx)
 
     def _flush_held(self) -> None:
+        """Process messages held for a device's first clock burst; those older than the stale-stream time
+        are dropped (counted as ``clock_unsynced``): commands from them would be too late to be of use."""
         ready = {dev for dev, m in self.maps.items() if m.ready}
+        for dev in ready:
+            client = self.clients.get(dev)
+            if client is not None:
+                client.interval_s = 2.0
         if not ready:
             return
         held, self.held = self.held, []
+        too_old = now() - self.args.stale_ms / 1e3
         for h in held:
-            if ("armband" if h[0] == EMG else "glasses") in ready:
-                self._publish(self._dispatch(*h))
-            else:
+            if ("armband" if h[0] == EMG else "glasses") not in ready:
                 self.held.append(h)
+            elif h[2] < too_old:
+                self.dropped[h[0]] = self.dropped.get(h[0], 0) + 1
+            else:
+                self._publish(self._dispatch(*h))
 
     def run(self, shutdown: Shutdown) -> None:
         deadline = self.started + self.args.duration if self.args.duration > 0 else float("inf")
@@ -311,6 +325,8 @@ class FusionPeer:
                 rates["vision.latency_ms"] = float(h["vision_latency_ms"]["last"])
         counters["queue.inbox"] = self.inbox.qsize()
         counters["held_unsynced"] = len(self.held)
+        for stream, n in self.dropped.items():
+            counters[f"dropped_unsynced.{stream}"] = n
         for dev, m in self.maps.items():
             off = m.offset_ms()
             if off is not None:
@@ -341,6 +357,11 @@ class FusionPeer:
                 "cpu_pct": 100.0 * (cpu_s - vision_cpu) / wall_s if wall_s > 0 else None,
                 "vision_cpu_pct": 100.0 * vision_cpu / wall_s if wall_s > 0 else None,
                 "counters": health.get("counters", {}), "mode": health.get("mode"),
+                "dropped_unsynced": dict(self.dropped),
+                "rejected_by": {**{f"wire.{k}": v["rejected"] for k, v in self.stats.snapshot()["streams"].items()
+                                   if v["rejected"]},
+                                **{f"{name}.{reason}": n for name, st in health.get("streams", {}).items()
+                                   for reason, n in st["rejected"].items()}},
                 "clock_offsets_ms": {d: m.offset_ms() for d, m in self.maps.items()}}
 
     def close(self) -> None:
