@@ -131,13 +131,14 @@ def bench_armband_latency(endpoint: str, rec_dir: str, seconds: float) -> dict:
     return {"chunks": len(rx), **_pct(lat), "release_late_p99_ms": summary["late_p99_ms"]}
 
 
-def bench_pacing(endpoint: str, rec_dir: str, seconds: float) -> dict:
+def bench_pacing(endpoint: str, rec_dir: str, seconds: float, frames: str = "stream") -> dict:
     common = ("--replay", rec_dir, "--start", "5", "--duration", str(seconds), "--json")
     arm = _spawn("armband", *common, endpoint=endpoint)
-    gl = _spawn("glasses", *common, "--frames", "stream", endpoint=endpoint)
-    t = time.monotonic()
+    gl = _spawn("glasses", *common, "--frames", frames, endpoint=endpoint)
     a, g = _summary(arm, seconds + 120), _summary(gl, seconds + 120)
-    return {"seconds": seconds, "wall_s": time.monotonic() - t,
+    return {"seconds": seconds, "frames": frames,
+            # source_wall_s / recording seconds - 1: > 0 means the replay ran slower than real time (drift)
+            "armband_wall_over_recording": a["source_wall_s"] / seconds - 1.0,
             "armband": {k: a.get(k) for k in ("sent.emg", "late_p50_ms", "late_p99_ms", "late_max_ms")},
             "glasses": {k: g.get(k) for k in ("sent.gaze", "sent.frame", "captured.frame", "skipped.frame",
                                                "late_p50_ms", "late_p99_ms", "late_max_ms")}}
@@ -160,6 +161,8 @@ def main() -> int:
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--replay-seconds", type=float, default=20.0, help="real-time pacing run (600 = 10 min)")
     parser.add_argument("--latency-messages", type=int, default=500)
+    parser.add_argument("--pacing-frames", choices=["stream", "query", "off"], default="stream")
+    parser.add_argument("--only", default=None, help="run only the steps whose name contains this")
     args = parser.parse_args()
     os.environ.setdefault("RUST_LOG", "error")
     from zenoh_util import Router
@@ -175,12 +178,15 @@ def main() -> int:
                                      Path(tmp) / "S001"))
         steps = [("latency", lambda: bench_latency(router.endpoint, args.latency_messages)),
                  ("armband_latency", lambda: bench_armband_latency(router.endpoint, rec_dir, 5.0)),
-                 ("pacing_realtime", lambda: bench_pacing(router.endpoint, rec_dir, args.replay_seconds))]
+                 ("pacing_realtime", lambda: bench_pacing(router.endpoint, rec_dir, args.replay_seconds,
+                                                          args.pacing_frames))]
         for speed in (10.0, 30.0):
             for frames in ("off", "query"):
                 steps.append((f"speed_{int(speed)}x_frames_{frames}",
                               lambda s=speed, f=frames: bench_speed(router.endpoint, rec_dir, 20.0, s, f)))
         for name, fn in steps:
+            if args.only and args.only not in name:
+                continue
             results[name] = fn()
             if not args.json:
                 print(name, json.dumps(results[name]), flush=True)

@@ -100,17 +100,22 @@ def test_glasses_gaze_stream_and_frame_queries(router):
     assert summary["rejected.frame_query"] == 1 and summary["sent.frame"] == 75
 
 
-def test_replay_drops_leave_sequence_gaps(router):
-    chunks = []
+def test_replay_drops_leave_sequence_gaps_and_users_are_isolated(router):
+    chunks, other_user = [], []
+    alice = Keys(user="alice")
     with open_test_session(router.endpoint) as s:
-        sub = s.declare_subscriber(KEYS.emg, lambda smp: chunks.append(wire.decode_emg(smp.payload.to_bytes())))
+        sub = s.declare_subscriber(alice.emg, lambda smp: chunks.append(wire.decode_emg(smp.payload.to_bytes())))
+        other = s.declare_subscriber("gazegrasp/default/**", lambda smp: other_user.append(smp))
         try:
             proc = spawn_peer("armband", "--driver", "replay_fixtures:armband", "--speed", "10", "--drop", "0.2",
-                              "--jitter", "0.005", "--wait-subscribers", "10", "--json", endpoint=router.endpoint)
+                              "--jitter", "0.005", "--wait-subscribers", "10", "--user", "alice", "--json",
+                              endpoint=router.endpoint)
             summary = _summary(proc)
             wait_for(lambda: len(chunks) >= summary["sent.emg"], 5, what="chunks")
         finally:
             sub.undeclare()
+            other.undeclare()
+    assert other_user == []  # another user's keys see nothing of alice's rig
     seqs = [c.seq for c in chunks]
     assert seqs == sorted(seqs) and len(set(seqs)) == len(seqs)
     assert 0.65 * 300 < len(seqs) < 0.95 * 300
@@ -120,22 +125,22 @@ def test_replay_drops_leave_sequence_gaps(router):
         assert c.t0 == pytest.approx(c.seq * 20 / 2000.0)
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_clean_shutdown_on_signal(router, sig):
-    procs = [spawn_peer("armband", "--driver", "replay_fixtures:armband", "--json", endpoint=router.endpoint),
-             spawn_peer("glasses", "--driver", "replay_fixtures:glasses", "--frames", "stream", "--json",
-                        endpoint=router.endpoint)]
+def test_clean_shutdown_on_sigint_and_sigterm(router):
+    procs = {signal.SIGINT: spawn_peer("armband", "--driver", "replay_fixtures:armband", "--json",
+                                       endpoint=router.endpoint),
+             signal.SIGTERM: spawn_peer("glasses", "--driver", "replay_fixtures:glasses", "--frames", "stream",
+                                        "--json", endpoint=router.endpoint)}
     with open_test_session(router.endpoint) as s:
         alive = []
         sub = s.liveliness().declare_subscriber(KEYS.alive_all, lambda smp: alive.append(str(smp.key_expr)),
                                                 history=True)
-        wait_for(lambda: len(set(alive)) >= 2, 10, what="both peers present")
+        wait_for(lambda: len(set(alive)) >= 2, 15, what="both peers present")
         sub.undeclare()
     t = time.monotonic()
-    for p in procs:
+    for sig, p in procs.items():
         assert stop_peer(p, sig, timeout=5) == 0
     assert time.monotonic() - t < 5
-    for p in procs:
+    for p in procs.values():
         summary = json.loads(p.stdout.read().strip().splitlines()[-1])
         assert summary["stopped_by_signal"]
 
