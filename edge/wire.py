@@ -4,7 +4,7 @@ Every payload is a msgpack map ``{"v": WIRE_VERSION, "k": <kind>, ...fields}``. 
 sender: they check the payload size, the version and kind, every field's type (``bool`` is not an int),
 array lengths against the declared shape, size limits, and finiteness, and raise :class:`WireError` (a
 ``ValueError``) with a message naming the field. Nothing else escapes a decoder, so a subscriber callback
-can ``except WireError`` and count the rejection (see ``peers.session.Decoded``).
+can ``except WireError`` and count the rejection (see ``peers.session.subscribe_decoded``).
 
 Conventions: times are float64 seconds on the *sender's* clock (capture time of the sample, never the
 Zenoh send timestamp); EMG is float32 volts, row-major (n, C), little-endian on the wire; gaze is

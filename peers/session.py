@@ -25,6 +25,10 @@ Reusable pieces (all thread-safe where they are touched from Zenoh callback thre
   every 2 s by default) and feeding an :class:`edge.clock_sync.ClockSync` (``client.sync``; read its
   mapping under ``client.lock`` or via ``client.to_local(device_t)``).
 
+Zenoh 1.10 notes learned here: a ``Query`` answered later from another thread must be released
+(``with query: query.reply(...)``) or the querier's ``get`` waits for its timeout; declare a peer's
+liveliness token after its subscribers, so "present" means "receiving".
+
 Local clock everywhere: ``time.monotonic()`` (system-wide CLOCK_MONOTONIC on Linux, so processes on one
 host share it).
 """
