@@ -1,10 +1,13 @@
 """Fault behaviour over real processes on loopback, in the secure profile (mTLS + access rules).
 
-One scenario runs the router, the replaying armband and glasses, and the fusion peer as separate processes
-(``gazegrasp ... -c <deployment>/<device>/zenoh.json5``), watches commands with the actuator's identity and
-the fusion's health with the monitor's, and injects, in turn: router killed (SIGKILL) and restarted, glasses
-killed, armband silenced without closing (SIGSTOP: link up, no data) and resumed, fusion killed. Measured
-times are printed (``pytest -s``) as one JSON line ``FAULTS {...}``.
+One scenario runs the router, the replaying armband and glasses, the fusion peer (signing its commands) and
+the actuator (accepting only commands signed by the fusion device, ``--verify-cert``) as separate processes
+(``gazegrasp ... -c <deployment>/<device>/zenoh.json5``), watches commands with the actuator's identity, the
+fusion's health and the hand's postures with the monitor's, and injects, in turn: router killed (SIGKILL)
+and restarted, glasses killed, armband silenced without closing (SIGSTOP: link up, no data) and resumed,
+hostile commands from a session holding the fusion peer's own certificate (rejected and counted, the hand
+never takes the forbidden grasp), fusion killed (the dead man takes the hand to rest). Measured times are
+printed (``pytest -s``) as one JSON line ``FAULTS {...}``.
 """
 
 from __future__ import annotations
@@ -14,16 +17,20 @@ import signal
 import threading
 import time
 
+import msgpack
 import numpy as np
 import pytest
 
 from edge import wire
 from edge.keys import Keys
+from edge.taxonomy import GRASPS
+from peers.security import CommandSigner
 from tests.secure_util import SecureRouter, emg_only_model, make_deployment, open_device, spawn_secure
 from tests.zenoh_util import wait_for
 
 KEYS = Keys(user="alice")
-STALE_S = 0.25  # fusion --stale-ms default (edge.pipeline.PipelineParams.stale_after_s)
+DEADMAN_S = 0.5  # actuator --deadman default
+FORBIDDEN = 7  # a grasp the test model (classes 1, 2) never predicts: if the hand takes it, a forgery got through
 
 
 class Watch:
@@ -31,13 +38,34 @@ class Watch:
 
     def __init__(self) -> None:
         self.commands: list[tuple[float, wire.GraspCommand]] = []
+        self.raw: list[bytes] = []
         self.health: list[tuple[float, wire.Health]] = []
+        self.actuator_health: list[wire.Health] = []
+        self.postures: list[tuple[float, wire.PostureEvent]] = []
         self.lock = threading.Lock()
 
     def on_command(self, sample) -> None:
-        msg = wire.decode_grasp(sample.payload.to_bytes())
+        payload = sample.payload.to_bytes()
+        msg = wire.decode_grasp(payload)
         with self.lock:
             self.commands.append((time.monotonic(), msg))
+            self.raw.append(payload)
+
+    def on_posture(self, sample) -> None:
+        with self.lock:
+            self.postures.append((time.monotonic(), wire.decode_posture(sample.payload.to_bytes())))
+
+    def on_actuator_health(self, sample) -> None:
+        with self.lock:
+            self.actuator_health.append(wire.decode_health(sample.payload.to_bytes()))
+
+    def posture_after(self, t: float, reason: str):
+        with self.lock:
+            return next(((ta, p) for ta, p in self.postures if ta > t and p.reason == reason), None)
+
+    def actuator_counters(self) -> dict[str, int]:
+        with self.lock:
+            return dict(self.actuator_health[-1].counters)
 
     def on_health(self, sample) -> None:
         msg = wire.decode_health(sample.payload.to_bytes())
@@ -65,19 +93,60 @@ def _first(items):
     return items[0][0] if items else None
 
 
-def test_router_restart_device_loss_and_fusion_kill(tmp_path):
+def hostile_commands(real: bytes, fusion_key, armband_key) -> tuple[dict[str, tuple[bytes, bytes | None]], int]:
+    """(name -> (payload, attachment)), and how many of them the ordering check (not the decoder) rejects."""
+    cmd = wire.decode_grasp(real)
+    raw = msgpack.unpackb(real, raw=False)
+
+    def make(**changes) -> bytes:
+        fields = {"seq": cmd.seq + 1, "t": cmd.t + 0.001, "grasp": FORBIDDEN, "name": GRASPS[FORBIDDEN],
+                  "scores": np.zeros(2, np.float32), "cues": ("emg",), "model_id": cmd.model_id,
+                  "source_t": {}, **changes}
+        return wire.encode_grasp(wire.GraspCommand(**fields))
+
+    def signed(payload: bytes) -> tuple[bytes, bytes]:
+        return payload, fusion_key.sign(payload)
+
+    good = make()
+    nan_scores = msgpack.packb({**raw, "g": FORBIDDEN, "name": GRASPS[FORBIDDEN],
+                                "sc": np.array([np.nan, 1], "<f4").tobytes()}, use_bin_type=True)
+    attacks = {
+        "garbage": signed(b"\xc1 not msgpack"),
+        "oversized": signed(b"\x00" * (wire.MAX_SMALL_PAYLOAD + 1)),
+        "nan_scores": signed(nan_scores),
+        "nan_time": signed(msgpack.packb({**raw, "t": float("nan")}, use_bin_type=True)),
+        "grasp_out_of_range": signed(msgpack.packb({**raw, "g": 200}, use_bin_type=True)),
+        "name_mismatch": signed(msgpack.packb({**raw, "g": FORBIDDEN, "name": GRASPS[1]}, use_bin_type=True)),
+        "unsigned": (good, None),
+        "signed_by_armband": (good, armband_key.sign(good)),
+        "bad_signature": (good, b"\x30\x06\x02\x01\x01\x02\x01\x01"),
+        "wrong_model": signed(make(model_id="evil-model")),
+        "replayed": signed(make(t=cmd.t)),  # the time of a command already accepted (a replay of it)
+        "time_travel_past": signed(make(t=cmd.t - 3600.0)),
+    }
+    return attacks, 2
+
+
+def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
     dep = make_deployment(tmp_path / "dep")
-    model = emg_only_model(tmp_path / "model.npz")
+    model = emg_only_model(tmp_path / "model.npz", classes=(1, 2))
+    act_dir, fusion_dir = dep.out / "actuator", dep.out / "fusion"
     figures: dict[str, float] = {}
     router = SecureRouter(dep).start()
     procs = {}
     watch = Watch()
     actuator = open_device(dep, "actuator")
     monitor = open_device(dep, "monitor")
+    hostile = open_device(dep, "fusion")  # the fusion peer's own certificate: the access rules let it through
     subs = [actuator.declare_subscriber(KEYS.grasp, watch.on_command),
-            monitor.declare_subscriber(KEYS.health("fusion"), watch.on_health)]
+            monitor.declare_subscriber(KEYS.health("fusion"), watch.on_health),
+            monitor.declare_subscriber(KEYS.posture, watch.on_posture),
+            monitor.declare_subscriber(KEYS.health("actuator"), watch.on_actuator_health)]
     try:
-        procs["fusion"] = spawn_secure(dep, "fusion", "fusion", "--model", str(model), "--no-vision", "--quiet")
+        procs["actuator"] = spawn_secure(dep, "actuator", "actuator", "--verify-cert", str(act_dir / "fusion-cert.pem"),
+                                         "--ca", str(act_dir / "ca.pem"), "--expected-model", "test-model")
+        procs["fusion"] = spawn_secure(dep, "fusion", "fusion", "--model", str(model), "--no-vision", "--quiet",
+                                       "--sign-key", str(fusion_dir / "key.pem"))
         procs["armband"] = spawn_secure(dep, "armband", "armband", "--driver", "replay_fixtures:armband",
                                         GG_TEST_DURATION="120")
         procs["glasses"] = spawn_secure(dep, "glasses", "glasses", "--driver", "replay_fixtures:glasses",
@@ -125,14 +194,44 @@ def test_router_restart_device_loss_and_fusion_kill(tmp_path):
         wait_for(lambda: watch.commands_after(t_cont, lambda c: c.cues), timeout=10, what="commands after SIGCONT")
         figures["armband_resumed_to_command_s"] = _first(watch.commands_after(t_cont, lambda c: c.cues)) - t_cont
 
-        # 4. fusion killed: commands stop at once (the actuator's dead-man timer takes over from there)
+        # 4. hostile commands with the fusion peer's credentials: rejected, counted, the hand never obeys them
+        wait_for(lambda: watch.posture_after(0, "command") and watch.actuator_health, timeout=10,
+                 what="hand moved by commands")
+        n_health = len(watch.actuator_health)
+        wait_for(lambda: len(watch.actuator_health) > n_health, timeout=5, what="actuator health")
+        c0 = watch.actuator_counters()
+        assert c0["actuator.malformed"] == 0  # the real, signed commands all pass the origin check
+        with watch.lock:
+            real = watch.raw[-1]
+        attacks, ordering_rejects = hostile_commands(real, CommandSigner(fusion_dir / "key.pem"),
+                                                     CommandSigner(dep.out / "armband" / "key.pem"))
+        t_attack = time.monotonic()
+        for payload, attachment in attacks.values():
+            hostile.put(KEYS.grasp, payload, attachment=attachment)
+        n_health = len(watch.actuator_health)
+        wait_for(lambda: len(watch.actuator_health) >= n_health + 2, timeout=5, what="fresh actuator health")
+        c1 = watch.actuator_counters()
+        figures["hostile_commands_sent"] = len(attacks)
+        figures["hostile_rejected_malformed_or_origin"] = c1["actuator.malformed"] - c0["actuator.malformed"]
+        figures["hostile_rejected_out_of_order"] = c1["actuator.out_of_order"] - c0["actuator.out_of_order"]
+        assert figures["hostile_rejected_malformed_or_origin"] == len(attacks) - ordering_rejects
+        assert figures["hostile_rejected_out_of_order"] == ordering_rejects
+        with watch.lock:
+            assert all(p.grasp != FORBIDDEN for _, p in watch.postures)
+            assert [p for ta, p in watch.postures if ta > t_attack and p.reason == "deadman"] == []
+            assert watch.postures[-1][1].grasp != 0
+
+        # 5. fusion killed: commands stop at once, the dead man takes the hand to the safe posture
         t_kill = time.monotonic()
         procs["fusion"].kill()
-        time.sleep(0.5)
+        wait_for(lambda: watch.posture_after(t_kill, "deadman"), timeout=5, what="dead-man posture")
+        ta, posture = watch.posture_after(t_kill, "deadman")
+        figures["fusion_kill_to_safe_posture_s"] = ta - t_kill
+        assert posture.grasp == 0 and ta - t_kill < DEADMAN_S + 0.3
         tail = watch.commands_after(t_kill)
-        figures["commands_after_fusion_kill"] = len(tail)
         figures["last_command_after_fusion_kill_s"] = (tail[-1][0] - t_kill) if tail else 0.0
         assert figures["last_command_after_fusion_kill_s"] < 0.1
+        assert procs["actuator"].poll() is None
         print("FAULTS", json.dumps({k: round(v, 4) for k, v in figures.items()}))
     finally:
         for proc in procs.values():
@@ -144,6 +243,7 @@ def test_router_restart_device_loss_and_fusion_kill(tmp_path):
             sub.undeclare()
         actuator.close()
         monitor.close()
+        hostile.close()
         router.kill()
 
 
