@@ -13,6 +13,9 @@ Choices where the paper is silent (documented, tested):
 - Warm-up: no value until tau_rms of samples has been seen (AvgRmsEmg NaN), and no Bollinger score (NaN,
   inactive) until the Bollinger window holds only defined values.
 - std == 0 (a constant window, e.g. a disconnected armband streaming zeros): b = 0, no onset.
+- Extension (not in the paper, off by default): ``min_relative_std`` > 0 also requires the Bollinger window's
+  std to be at least that fraction of its mean. At rest AvgRmsEmg is flat, so b >= 2 is reached by noise
+  (several times a second); a relative-width gate keeps only real rises. Paper behaviour: 0.
 - Onset ids count rising edges of the active state from 1; the id stays on the ticks after the onset ends
   (the "latest onset"), 0 before the first.
 
@@ -40,6 +43,7 @@ class OnsetParams:
     boll_s: float = 0.3
     eta: float = 2.0
     step_s: float = 0.01
+    min_relative_std: float = 0.0  # extension, off by default (paper: 0): see the module docstring
 
     def rms_len(self, fs: float) -> int:
         return max(int(round(self.rms_s * fs)), 1)
@@ -76,15 +80,28 @@ def avg_rms_from_prefix(cs_end: np.ndarray, cs_start: np.ndarray, n: int) -> np.
     return _prefix_mean(rms)
 
 
-def bollinger_score(windows: np.ndarray) -> np.ndarray:
-    """Bollinger score of the last value of each window (K, n) against the window's mean and population std.
-    NaN where the window has undefined values; 0 where the std is 0."""
+def bollinger_stats(windows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(score, mean, std) of the last value of each window (K, n) against the window's mean and population
+    std. Score NaN where the window has undefined values, 0 where the std is 0."""
     mean = _prefix_mean(windows)
     var = _prefix_mean((windows - mean[:, None]) ** 2)
     std = np.sqrt(var)
     with np.errstate(invalid="ignore", divide="ignore"):
         b = np.where(std > 0, (windows[:, -1] - mean) / np.where(std > 0, std, 1.0), 0.0)
-    return np.where(np.isfinite(windows).all(axis=1), b, np.nan)
+    return np.where(np.isfinite(windows).all(axis=1), b, np.nan), mean, std
+
+
+def bollinger_score(windows: np.ndarray) -> np.ndarray:
+    """Bollinger score of the last value of each window (K, n); see :func:`bollinger_stats`."""
+    return bollinger_stats(windows)[0]
+
+
+def onset_active(b: np.ndarray, mean: np.ndarray, std: np.ndarray, p: OnsetParams) -> np.ndarray:
+    """b >= eta, and (extension, when ``min_relative_std`` > 0) a band at least that wide relative to the mean."""
+    active = b >= p.eta
+    if p.min_relative_std > 0:
+        active &= std >= p.min_relative_std * mean
+    return active
 
 
 def _onset_ids(active: np.ndarray, last_id: int, was_active: bool) -> np.ndarray:
@@ -113,10 +130,10 @@ def onsets_offline(emg: np.ndarray, fs: float, params: OnsetParams | None = None
     avg = np.full(len(e), np.nan)
     avg[ready] = avg_rms_from_prefix(cs[e[ready]], cs[e[ready] - n], n)
     m = p.boll_len()
-    b = np.full(len(e), np.nan)
+    b, mean, std = (np.full(len(e), np.nan) for _ in range(3))
     if len(e) >= m:
-        b[m - 1:] = bollinger_score(np.lib.stride_tricks.sliding_window_view(avg, m))
-    active = b >= p.eta
+        b[m - 1:], mean[m - 1:], std[m - 1:] = bollinger_stats(np.lib.stride_tricks.sliding_window_view(avg, m))
+    active = onset_active(b, mean, std, p)
     return e, OnsetTrack(avg, b, active, _onset_ids(active, last_id, False))
 
 
@@ -167,9 +184,9 @@ class OnsetDetector:
         avg[ready] = avg_rms_from_prefix(combined[rows], combined[rows - self.n_rms], self.n_rms)
         series = np.concatenate([self._avg_hist, avg])
         windows = series[None, :] if k == 1 else np.lib.stride_tricks.sliding_window_view(series, self.n_boll)
-        b = bollinger_score(windows)
+        b, mean, std = bollinger_stats(windows)
         self._avg_hist = series[-(self.n_boll - 1):]
-        active = b >= self.params.eta
+        active = onset_active(b, mean, std, self.params)
         ids = _onset_ids(active, self._last_id, self._was_active)
         self._last_id, self._was_active = int(ids[-1]), bool(active[-1])
         return offs, OnsetTrack(avg, b, active, ids)

@@ -76,9 +76,16 @@ def remove_powerline(emg: np.ndarray, fs: float, params: PowerlineParams | None 
 
 
 def causal_powerline(emg: np.ndarray, fs: float, params: PowerlineParams | None = None) -> np.ndarray:
-    """The causal filter over a whole array in one call (float64): equals :class:`PowerlineFilter` fed in chunks."""
-    f = PowerlineFilter(fs, np.asarray(emg).shape[1] if np.ndim(emg) == 2 else 0, params)
-    return f.process(emg)
+    """The causal filter over a whole array in one call: equals :class:`PowerlineFilter` fed in chunks (the same
+    per-sample recursion and start state). Returns float64 (T, C), a transposed (column-major) array."""
+    x = _check(np.asarray(emg))
+    sos = notch_sos(fs, params)
+    if len(sos) == 0 or len(x) == 0:
+        return x.astype(np.float64)
+    xt = np.ascontiguousarray(x.T, dtype=np.float64)  # (C, T): filter along contiguous rows
+    zi = signal.sosfilt_zi(sos)[:, None, :] * xt[:, 0][None, :, None]  # (S, C, 2)
+    y, _ = signal.sosfilt(sos, xt, axis=-1, zi=zi)
+    return y.T
 
 
 class PowerlineFilter:

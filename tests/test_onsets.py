@@ -102,3 +102,19 @@ def test_bad_input():
     with pytest.raises(SignalError):
         onsets_offline(np.full((100, 2), np.nan), FS)
     assert len(tick_ends(0, FS, 0.01)) == 0
+
+
+def test_relative_std_gate_removes_rest_onsets_keeps_bursts():
+    x = _emg()
+    e, plain = onsets_offline(x, FS)
+    p = OnsetParams(min_relative_std=0.2)
+    e2, gated = onsets_offline(x, FS, p)
+    t = (e - 1) / FS
+    rest = (t > 0.8) & (t < 1.9)
+    assert plain.active[rest].any() and not gated.active[rest].any()
+    starts = t[np.flatnonzero(np.diff(gated.active.astype(int)) == 1) + 1]
+    for burst in (2.0, 6.0):
+        assert np.any((starts >= burst) & (starts < burst + 0.06))
+    assert not (gated.active & ~plain.active).any()  # the gate only removes
+    ends, on = _online(x, FS, [37] * 1000, p)
+    np.testing.assert_array_equal(on.active, gated.active)

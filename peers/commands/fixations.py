@@ -27,6 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--eta", type=float, default=None, help="Bollinger threshold (default 2)")
     parser.add_argument("--percentile", type=float, default=None, help="volatility percentile (default 40)")
     parser.add_argument("--history-s", type=float, default=None, help="threshold history, s (default 30)")
+    parser.add_argument("--min-relative-std", type=float, default=None,
+                        help="extension, off by default: onset also needs Bollinger std >= this x mean")
     parser.add_argument("--mains-hz", type=float, default=None, help="powerline frequency (default 50)")
     parser.add_argument("--plot", default=None, metavar="PNG", help="write a Fig. 1-style plot")
     parser.add_argument("--plot-range", type=float, nargs=2, default=None, metavar=("T0", "T1"),
@@ -41,6 +43,8 @@ def _config(args: argparse.Namespace):
     cfg = FrontEndConfig()
     if args.eta is not None:
         cfg = replace(cfg, onsets=replace(cfg.onsets, eta=args.eta))
+    if args.min_relative_std is not None:
+        cfg = replace(cfg, onsets=replace(cfg.onsets, min_relative_std=args.min_relative_std))
     if args.percentile is not None:
         cfg = replace(cfg, fixations=replace(cfg.fixations, percentile=args.percentile))
     if args.history_s is not None:
