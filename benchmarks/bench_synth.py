@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 import tempfile
@@ -30,15 +31,16 @@ from sim_sources import generate_subject, load_recording, save_recording
 
 
 def _generation(fs: float) -> dict:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     rec = generate_subject("S001", seed=0, emg_fs=fs)
-    gen_s = time.perf_counter() - t0
+    gen_s, gen_cpu = time.perf_counter() - t0, time.process_time() - c0
     t0 = time.perf_counter()
     rng = np.random.default_rng(0)
     rng.standard_normal(rec.emg.shape, dtype=np.float32)
     ref_s = time.perf_counter() - t0
     return {"emg_fs": fs, "duration_s": round(rec.duration_s, 1), "movements": len(rec.movements),
             "samples": int(rec.emg.shape[0]), "channels": int(rec.emg.shape[1]), "generate_s": round(gen_s, 2),
+            "generate_cpu_s": round(gen_cpu, 2),
             "realtime_factor": round(rec.duration_s / gen_s, 1), "reference_randn_s": round(ref_s, 3),
             "ratio_to_reference": round(gen_s / ref_s, 1)}, rec
 
@@ -67,10 +69,10 @@ def _rendering(rec, size: tuple[int, int], n_frames: int) -> dict:
     t0 = time.perf_counter()
     scene.frame(start, size)  # builds the canvas of this layout at this size
     canvas_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(start, start + n_frames):
         scene.frame(i, size)
-    frame_s = (time.perf_counter() - t0) / n_frames
+    frame_s, frame_cpu = (time.perf_counter() - t0) / n_frames, (time.process_time() - c0) / n_frames
     t0 = time.perf_counter()
     for i in range(start, start + n_frames):
         scene.label_map(i, size)
@@ -81,7 +83,8 @@ def _rendering(rec, size: tuple[int, int], n_frames: int) -> dict:
     for _ in range(n_frames):
         cv2.warpAffine(img, m, size, flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
     ref_s = (time.perf_counter() - t0) / n_frames
-    return {"size": list(size), "fps": round(1.0 / frame_s, 1), "mask_fps": round(1.0 / mask_s, 1),
+    return {"size": list(size), "fps": round(1.0 / frame_s, 1), "cpu_s_per_frame": round(frame_cpu, 5),
+            "mask_fps": round(1.0 / mask_s, 1),
             "canvas_build_s": round(canvas_s, 3), "reference_warp_fps": round(1.0 / ref_s, 1),
             "ratio_to_reference": round(frame_s / ref_s, 2)}
 
@@ -93,17 +96,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=150, help="frames per rendering measurement")
     args = ap.parse_args(argv)
     n_frames = 40 if args.quick else args.frames
-    out: dict = {"generation": [], "rendering": []}
+    out: dict = {"generation": [], "rendering": [], "loadavg_1min": round(os.getloadavg()[0], 2),
+                 "cpus": os.cpu_count()}
     rec = None
     for fs in (2000.0,) if args.quick else (2000.0, 1926.0):
         g, r = _generation(fs)
         out["generation"].append(g)
         rec = rec or r
         if not args.json:
-            print(f"generate full subject @ {fs:.0f} Hz: {g['generate_s']:.1f} s for {g['duration_s'] / 60:.1f} min "
+            print(f"generate full subject @ {fs:.0f} Hz: {g['generate_s']:.1f} s ({g['generate_cpu_s']:.1f} s CPU) "
+                  f"for {g['duration_s'] / 60:.1f} min "
                   f"({g['movements']} movements, {g['realtime_factor']}x real time); numpy randn of the same "
-                  f"samples {g['reference_randn_s']:.2f} s -> ratio {g['ratio_to_reference']}  [target < 60 s]",
-                  file=sys.stderr if args.json else sys.stdout)
+                  f"samples {g['reference_randn_s']:.2f} s -> ratio {g['ratio_to_reference']}  [target < 60 s]")
     out["storage"] = _storage(rec)
     if not args.json:
         s = out["storage"]
@@ -114,10 +118,13 @@ def main(argv: list[str] | None = None) -> int:
         r["target_fps"] = target
         out["rendering"].append(r)
         if not args.json:
-            print(f"render {size[0]}x{size[1]}: {r['fps']:.0f} fps (target >= {target}), masks {r['mask_fps']:.0f}/s, "
+            print(f"render {size[0]}x{size[1]}: {r['fps']:.0f} fps (target >= {target}; "
+                  f"{r['cpu_s_per_frame'] * 1e3:.1f} ms CPU/frame), masks {r['mask_fps']:.0f}/s, "
                   f"canvas build {r['canvas_build_s'] * 1e3:.0f} ms; bare warpAffine {r['reference_warp_fps']:.0f} fps "
                   f"-> ratio {r['ratio_to_reference']}")
-    if args.json:
+    if not args.json:
+        print(f"load average {out['loadavg_1min']} on {out['cpus']} CPUs (figures are wall-clock unless marked CPU)")
+    else:
         print(json.dumps(out))
     return 0
 
