@@ -17,9 +17,11 @@ the same transform (:meth:`SceneDescription.world_to_norm`), so a gaze sample on
 Object appearance (shape, colour, texture) depends only on the object id: the same physical objects for every
 subject and repetition. Table clutter, layouts, head motion and lighting depend on the scene seed.
 
-Head motion (physiological choice): translation a sum of 4 sinusoids per axis (0.05-0.6 Hz, total about
-25 reference px ~ 1.3 deg RMS), roll +-1 deg, scale +-1 %; standing blocks view the table from higher and
-farther (scale 0.9, shifted up). Lighting: slow gain 1 +- 8 % and colour temperature +- 3 %.
+Head motion (physiological choice: small, slow head movements of a seated/standing person looking at a
+table): per axis a sum of 4 sinusoids at 0.05-0.6 Hz, x 13 reference px RMS (0.7 deg), y 10 px RMS, roll
+0.3 deg RMS, scale 0.5 % RMS; standing blocks see the table from farther (scale 0.9, shifted 40 px down).
+Lighting: slow gain (up to +-8 %, 0.01-0.08 Hz) and colour temperature (+-3 % per channel); sensor noise
+sigma ~2 grey levels.
 """
 
 from __future__ import annotations

@@ -61,6 +61,9 @@ Gaze (Tobii Pro Glasses 2-like, 100 Hz, own clock offset and 0.3 ms timestamp ji
   (0.0100 normalized horizontally, 0.0178 vertically); blinks 15/min of 0.1-0.3 s, tracking losses 1/min of
   0.2-1 s, 1 % isolated invalid samples, out-of-frame samples invalid. Invalid samples have x = y = NaN.
 
+Scene video: 25 Hz from a random first-capture offset in [0, 40 ms) (the camera's own clock), rendered on
+demand by :mod:`sim_sources.scene` from the same layouts and head motion that place the gaze.
+
 Labels (per EMG sample, MeganePro style): ``grasp``/``object``/``repetition`` follow the stimulus (cue) and are
 0 at rest; ``position`` and ``dynamic`` are the task block's posture and kind, also during its rests.
 Ground truth (evaluation only): per movement true EMG onset/offset and the first target fixation, every true
