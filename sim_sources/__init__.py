@@ -6,9 +6,26 @@
 - :class:`SyntheticScene`: the on-demand scene renderer with exact object masks (:mod:`sim_sources.scene`).
 """
 
-from sim_sources.scene import SceneDescription, SyntheticScene
-from sim_sources.storage import JpegLogVideo, list_subjects, load_recording, save_recording
-from sim_sources.synthetic import Physiology, Protocol, generate_subject, true_labels
+from importlib import import_module
+
+# Exports are imported lazily (PEP 562): device peers import sim_sources.replay without paying for scipy.
+_EXPORTS = {"SceneDescription": "sim_sources.scene", "SyntheticScene": "sim_sources.scene",
+            "JpegLogVideo": "sim_sources.storage", "list_subjects": "sim_sources.storage",
+            "load_recording": "sim_sources.storage", "save_recording": "sim_sources.storage",
+            "Physiology": "sim_sources.synthetic", "Protocol": "sim_sources.synthetic",
+            "generate_subject": "sim_sources.synthetic", "true_labels": "sim_sources.synthetic"}
 
 __all__ = ["JpegLogVideo", "Physiology", "Protocol", "SceneDescription", "SyntheticScene", "generate_subject",
            "list_subjects", "load_recording", "save_recording", "true_labels"]
+
+
+def __getattr__(name: str):
+    if name not in _EXPORTS:
+        raise AttributeError(f"module 'sim_sources' has no attribute {name!r}")
+    value = getattr(import_module(_EXPORTS[name]), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
