@@ -5,6 +5,7 @@ import pytest
 
 from edge.datasets import DatasetParams, IndexedRows, SamplingParams, assign_repetitions, build_samples
 from edge.recording import Labels, Recording, RecordingError
+from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 
 def test_rest_goes_to_the_next_movement():

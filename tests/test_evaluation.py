@@ -13,6 +13,7 @@ from edge.model_io import load_model, save_model
 from edge.model_selection import GridSpec
 from edge.online_predictor import OnlinePredictor
 from sim_sources.synthetic import generate_subject
+from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 
 @pytest.fixture(scope="module")

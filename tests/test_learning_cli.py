@@ -6,6 +6,7 @@ import numpy as np
 
 from edge.model_io import load_model
 from peers.cli import main
+from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 
 def test_train_and_evaluate_commands(small_recording_dir, tmp_path, capsys):

@@ -15,6 +15,7 @@ from edge.kernels import (
 )
 from edge.krls import KRLSClassifier, one_vs_all_targets
 from edge.model_selection import GridSpec, grid_search, repetition_folds
+from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 
 def _chi2_direct(x, y):

@@ -11,6 +11,7 @@ from edge.kernels import CueKernel
 from edge.krls import KRLSClassifier
 from edge.model_io import GraspModel, ModelError, load_model, save_model
 from edge.online_predictor import OnlinePredictor
+from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 
 def _model(seed=0, n=60):
