@@ -208,6 +208,8 @@ def fixations_offline(gaze_t: np.ndarray, gaze_xy: np.ndarray, gaze_valid: np.nd
 
 def _events(tick_t, cond, active, onset_id, seg, track: GazeTrack) -> tuple[list[Fixation], list[Fixation]]:
     k = len(tick_t)
+    if k == 0:
+        return [], []
     # runs of cond, broken at segment starts
     prev = np.concatenate([[False], cond[:-1]]) & ~seg
     run_start = np.flatnonzero(cond & ~prev)
@@ -242,8 +244,12 @@ class FixationDetector:
     """Online fixation detector: ``push_gaze`` samples as they arrive, ``tick`` once per 10 ms tick.
 
     Gaze for a tick must be pushed before the tick (samples up to the tick time). Constant work per tick
-    (one window of ~30 gaze samples; a percentile of the 30 s history every 0.5 s).
+    (one window of ~30 gaze samples; a percentile of the 30 s history every 0.5 s). The gaze buffer keeps
+    ``RETENTION_S`` behind the newest gaze sample (and nothing older than a window before the last tick),
+    so it stays small even when the EMG stream stalls.
     """
+
+    RETENTION_S = 5.0
 
     def __init__(self, params: FixationParams | None = None) -> None:
         self.params = params or FixationParams()
@@ -285,9 +291,10 @@ class FixationDetector:
         self._valid = np.concatenate([self._valid, valid_ok])
         self._vt = np.concatenate([self._vt, t[valid_ok]])
         self._vxy = np.concatenate([self._vxy, xy[valid_ok]])
+        self._trim(self._last_gaze_t - self.RETENTION_S)
 
     def _trim(self, t_now: float) -> None:
-        # keep a margin of one window before the oldest point any future tick can need
+        # keep a margin of one window before the oldest point any tick at or after t_now can need
         keep_after = t_now - 2 * self.params.gaze_s
         if len(self._t) > 256 and self._t[0] < keep_after:
             i = int(np.searchsorted(self._t, keep_after))

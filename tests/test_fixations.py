@@ -185,3 +185,19 @@ def test_bad_gaze():
         det.push_gaze(np.array([2.0]), np.zeros((2, 2)), np.ones(1, bool))
     with pytest.raises(SignalError, match="increasing"):
         det.push_gaze(np.array([3.0, 3.0]), np.zeros((2, 2)), np.ones(2, bool))
+
+
+def test_gaze_buffer_bounded_without_ticks_and_empty_inputs():
+    det = FixationDetector()
+    t = np.arange(60_000) / 100.0
+    for i in range(0, len(t), 10):
+        det.push_gaze(t[i:i + 10], np.full((10, 2), 0.5), np.ones(10, bool))
+    assert len(det._t) < 1000
+    track, s, e = det.tick(np.array([599.99]), np.array([True]), np.array([1]))
+    assert np.isfinite(track.volatility[0]) and s == [] and e == []
+    tr, s, e = fixations_offline(np.zeros(0), np.zeros((0, 2)), np.zeros(0, bool), np.zeros(0), np.zeros(0, bool),
+                                 np.zeros(0, int))
+    assert len(tr.volatility) == 0 and s == [] and e == []
+    tr, s, e = fixations_offline(np.zeros(0), np.zeros((0, 2)), np.zeros(0, bool), np.arange(1, 50) * 0.01,
+                                 np.ones(49, bool), np.ones(49, int))
+    assert np.isnan(tr.volatility).all() and s == []
