@@ -109,6 +109,7 @@ class GraspCommand:
     arrival: float
     emitted: float
     scores: np.ndarray | None = None  # (n_classes,) classifier scores (None for safe commands)
+    device_t: float = math.nan  # the window end on the armband's own clock (NaN for safe commands)
 
     @property
     def latency_s(self) -> float:
@@ -216,6 +217,7 @@ class _Chunk:
     t0: float  # compute-unit time of the first sample
     x: np.ndarray  # (n, C) float32
     arrival: float
+    device_t0: float = math.nan  # the first sample on the armband's clock
 
 
 def _features(out: Any) -> list[tuple[float, np.ndarray]]:
@@ -268,6 +270,7 @@ class FusionPipeline:
         self._chunks: list[_Chunk] = []  # pending EMG, sorted by t0
         self._emg_next: float | None = None  # compute-unit time of the next EMG sample to process
         self._arrival_of_last = math.nan
+        self._device_shift = math.nan  # armband clock − compute-unit clock of the chunk being processed
         self._gaze: list[tuple[float, float, float, bool]] = []  # pending (t, x, y, valid), sorted by t
         self._gaze_done = -math.inf  # gaze up to here was handed to the front end
         self._frames: deque[tuple[float, object]] = deque()  # (t, frame), increasing t
@@ -314,7 +317,7 @@ class FusionPipeline:
             st.reject("late")  # entirely before what was already processed
             return self.poll(now)
         st.accept(now, t_last, len(x))
-        chunk = _Chunk(t0, x.astype(np.float32, copy=False), now)
+        chunk = _Chunk(t0, x.astype(np.float32, copy=False), now, float(t_first))
         bisect.insort(self._chunks, chunk, key=lambda c: c.t0)
         return self.poll(now)
 
@@ -437,10 +440,11 @@ class FusionPipeline:
                         self.streams[EMG].reject("late")
                         continue
                     self.streams[EMG].reject("overlap", n_old)
-                    c = _Chunk(c.t0 + n_old * dt, c.x[n_old:], c.arrival)
+                    c = _Chunk(c.t0 + n_old * dt, c.x[n_old:], c.arrival, c.device_t0 + n_old * dt)
                     bisect.insort(self._chunks, c, key=lambda k: k.t0)
                     continue
                 if gap <= self.params.emg_snap_s:
+                    c.device_t0 -= c.t0 - self._emg_next
                     c.t0 = self._emg_next  # contiguous: dejitter the chunk start
                 elif not waited:
                     break  # an earlier chunk may still arrive (reordering)
@@ -452,6 +456,7 @@ class FusionPipeline:
             t_end = c.t0 + (n - 1) * dt
             self._push_gaze_until(t_end)
             self._arrival_of_last = c.arrival
+            self._device_shift = c.device_t0 - c.t0
             try:
                 out = self.front_end.push_emg(c.t0, c.x[:n])
             except ValueError:  # the front end refused the samples (e.g. edge.ticks.SignalError): counted
@@ -506,7 +511,7 @@ class FusionPipeline:
             cues = ("emg", "cnn") if self._visual_fixation is not None else ("emg",)
             status = "ok" if self.streams[GAZE].live else "glasses_stale"
             self._emit(ev, GraspCommand(self._seq, t, grasp, raw, cues, status, False, self._visual_fixation,
-                                        score, self._arrival_of_last, now, scores))
+                                        score, self._arrival_of_last, now, scores, t + self._device_shift))
 
     def _emit(self, ev: PipelineEvents, cmd: GraspCommand) -> None:
         self._seq += 1

@@ -154,6 +154,9 @@ class Peer:
             try:
                 self.proc.wait(timeout)
             except subprocess.TimeoutExpired:
+                if self.name == "fusion":  # dump its threads' stacks into the log before killing it
+                    self.proc.send_signal(signal.SIGUSR1)
+                    time.sleep(1.0)
                 self.proc.kill()
                 self.proc.wait()
         self._reader.join(2.0)
@@ -412,6 +415,11 @@ def _labels_at(rec, labels, r: np.ndarray) -> np.ndarray:
     return np.where(ok, out, -1)
 
 
+def _capture_local(plan, start: float, device_t: np.ndarray, speed: float) -> np.ndarray:
+    """The monotonic instant the replay captured device time(s) ``device_t`` (exact: shared start instant)."""
+    return start + (np.asarray(device_t, np.float64) - plan.starts[0]) / speed
+
+
 def _rec_times(plan, start: float, local: np.ndarray, speed: float) -> np.ndarray:
     """Recording times of compute-unit (monotonic) times, through the shared replay start instant."""
     return plan.to_recording_time(plan.starts[0] + (np.asarray(local, np.float64) - start) * speed)
@@ -438,9 +446,10 @@ def _watch(observer: Observer, peers: dict[str, Peer], plan, rec, labels, start:
                 _log(f"t={now - start:5.1f} s  waiting for commands")
                 continue
             t_rx, cmd = recent[-1]
-            r = _rec_times(plan, start, np.array([cmd.source_t["local"]]), args.speed)
+            r = plan.to_recording_time(np.array([cmd.source_t["emg"]]))
             true = int(_labels_at(rec, labels, r)[0])
-            lat = [(t - c.source_t["local"]) * 1e3 for t, c in recent]
+            lat = (np.array([t for t, _ in recent])
+                   - _capture_local(plan, start, np.array([c.source_t["emg"] for _, c in recent]), args.speed)) * 1e3
             name = GRASPS[true] if 0 <= true < len(GRASPS) else "?"
             _log(f"t={now - start:5.1f} s  true {name:<22} command {cmd.name:<22} "
                  f"cues {'+'.join(cmd.cues) or 'none':<8} fixations {n_fix:3d}  commands {n_cmd:5d}  "
@@ -450,12 +459,14 @@ def _watch(observer: Observer, peers: dict[str, Peer], plan, rec, labels, start:
 
 def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at, args) -> dict:
     live = [(t, c) for t, c in commands if c.source_t]
-    local = np.array([c.source_t["local"] for _, c in live])
-    r = _rec_times(plan, start, local, args.speed)
+    r = plan.to_recording_time(np.array([c.source_t["emg"] for _, c in live]))
     true = _labels_at(rec, labels, r)
     pred = np.array([c.grasp for _, c in live], np.int64)
     ok = true >= 0
-    lat = [(t - c.source_t["local"]) * 1e3 for t, c in live]
+    # latency: the instant the window's last EMG sample was captured (exact, from the shared replay start and
+    # the command's device time) -> the command received here; independent of the fusion's clock estimate
+    lat = list((np.array([t for t, _ in live]) - _capture_local(plan, start, np.array([c.source_t["emg"] for _, c
+                                                                                      in live]), args.speed)) * 1e3)
     seqs = sorted(c.seq for _, c in commands)
     lost = (seqs[-1] - seqs[0] + 1 - len(set(seqs))) if seqs else 0
     fusion = peers["fusion"].json() if "fusion" in peers else {}

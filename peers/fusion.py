@@ -283,7 +283,7 @@ class FusionPeer:
             scores = np.zeros(0, np.float32) if c.scores is None else np.asarray(c.scores, np.float32)
             src = {}
             if not c.safe:
-                src = {"local": float(c.t), "emg": self.maps["armband"].to_device(c.t)}
+                src = {"local": float(c.t), "emg": float(c.device_t)}
             msg = wire.GraspCommand(c.seq, float(c.emitted), int(c.grasp), GRASPS[c.grasp] if c.grasp < len(GRASPS)
                                     else str(c.grasp), scores, tuple(c.cues), self.model_id, src)
             payload = wire.encode_grasp(msg)
@@ -380,7 +380,12 @@ def _cpu_s() -> float:
 
 
 def main(args: argparse.Namespace) -> int:
+    import faulthandler
+    import signal
+
     from edge.model_io import ModelError, load_model
+
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` dumps every thread's stack to stderr (hangs)
 
     try:
         model = load_model(args.model)

@@ -222,6 +222,8 @@ def test_clock_maps_put_streams_on_the_compute_unit_clock():
     key = [(round(c.t, 6), c.grasp, c.cues, c.safe) for c in ev.commands]
     assert key == [(round(c.t, 6), c.grasp, c.cues, c.safe) for c in ev0.commands]
     assert len(ev.fixations) == 1 and p.rejected_total() == 0
+    live = [c for c in ev.commands if not c.safe]
+    assert np.allclose([c.device_t - c.t for c in live], 1000.0)  # commands name their armband time
 
 
 def test_vision_latency_delays_the_visual_cue_in_data_time():
