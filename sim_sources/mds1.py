@@ -80,7 +80,8 @@ def load_mds1(path: str | os.PathLike, gaze_fs: float | None = 100.0) -> Recordi
     p = Path(path)
     subject = subject_from_filename(p)
     try:
-        mat = scipy.io.loadmat(str(p))
+        # only the fields used: a 40-minute subject's acc/IMU columns alone are hundreds of MB
+        mat = scipy.io.loadmat(str(p), variable_names=[*REQUIRED, "regrasp", "regrasprepetition"])
     except NotImplementedError as exc:  # MATLAB v7.3 = HDF5
         raise RecordingError(f"{p}: MATLAB v7.3 (HDF5) files are not supported; MDS1 files are classic .mat") from exc
     except Exception as exc:  # scipy's parser raises many types on a corrupt file (IndexError, MatReadError, ...)
