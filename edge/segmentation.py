@@ -106,7 +106,8 @@ def _check_inputs(frame_rgb: np.ndarray, gaze_xy: np.ndarray) -> None:
 
 
 def cue_channels(work_rgb: np.ndarray, params: SegmentationParams) -> np.ndarray:
-    """(h, w, 4) float32: smoothed L, a, b (CIE Lab units) and texture (local std of L)."""
+    """(h, w, 5) float32: smoothed L, a, b (CIE Lab units), texture (local std of L), and a zero channel
+    that :func:`segment` fills with :func:`background_probability`."""
     lab = cv2.cvtColor(work_rgb.astype(np.float32) * (1.0 / 255.0), cv2.COLOR_RGB2Lab)
     if params.smooth_sigma > 0:
         lab = cv2.GaussianBlur(lab, (0, 0), params.smooth_sigma)
@@ -114,7 +115,11 @@ def cue_channels(work_rgb: np.ndarray, params: SegmentationParams) -> np.ndarray
     k = (params.texture_window, params.texture_window)
     mean = cv2.blur(L, k)
     var = np.maximum(cv2.blur(L * L, k) - mean * mean, 0.0)
-    return np.dstack([lab, np.sqrt(var)]).astype(np.float32)
+    out = np.empty(lab.shape[:2] + (5,), np.float32)  # 5th channel: room for the background probability
+    out[..., :3] = lab
+    out[..., 3] = np.sqrt(var)
+    out[..., 4] = 0.0
+    return out
 
 
 def background_probability(cues: np.ndarray, params: SegmentationParams) -> np.ndarray:
@@ -128,12 +133,12 @@ def background_probability(cues: np.ndarray, params: SegmentationParams) -> np.n
     span = np.array([100.0, 200.0, 200.0], np.float32)
     q = np.clip(((lab - lo) / span * params.bg_bins).astype(np.int32), 0, params.bg_bins - 1)
     flat = (q[..., 0] * params.bg_bins + q[..., 1]) * params.bg_bins + q[..., 2]
-    hist = np.bincount(flat.ravel(), minlength=params.bg_bins ** 3).astype(np.float32)
+    hist = np.bincount(flat[::2, ::2].ravel(), minlength=params.bg_bins ** 3).astype(np.float32)
     hist = hist.reshape((params.bg_bins,) * 3)
     # spread each bin's mass to its neighbours: colours straddling a bin edge are not "rare"
     for axis in range(3):
         hist = hist + 0.5 * (np.roll(hist, 1, axis) + np.roll(hist, -1, axis))
-    freq = hist.ravel() / (2.0 ** 3 * flat.size)
+    freq = hist.ravel() / (2.0 ** 3 * flat[::2, ::2].size)
     return np.minimum(freq[flat] / params.bg_frequency, 1.0).astype(np.float32)
 
 
@@ -176,14 +181,11 @@ def polar_boundary(polar: np.ndarray, inside: np.ndarray, params: SegmentationPa
     fill = polar[np.arange(n_angles), last]  # (n_angles, 4)
     polar = np.where(inside[..., None], polar, fill[:, None, :])
 
+    # outer-minus-inner half-window means along the ray: mean of [r, r + s) minus mean of [r - s, r)
     s = params.half_window
-    csum = np.concatenate([np.zeros((n_angles, 1, 4), np.float32), np.cumsum(polar, axis=1)], axis=1)
-    idx = np.arange(radius)
-    lo = np.clip(idx - s, 0, radius)
-    hi = np.clip(idx + s, 0, radius)
-    inner = (csum[:, idx] - csum[:, lo]) / np.maximum(idx - lo, 1)[None, :, None]  # [r - s, r)
-    outer = (csum[:, hi] - csum[:, idx]) / np.maximum(hi - idx, 1)[None, :, None]  # [r, r + s)
-    diff = outer - inner
+    kernel = np.concatenate([np.full(s, -1.0 / s), np.full(s, 1.0 / s)]).astype(np.float32)[None, :]
+    diff = cv2.filter2D(np.ascontiguousarray(polar, dtype=np.float32), -1, kernel, anchor=(s, 0),
+                        borderType=cv2.BORDER_REPLICATE)
     d = np.sqrt(np.sum(diff[..., :3] ** 2, axis=2)) + params.texture_weight * np.abs(diff[..., 3])
     d[:, :s] = 0.0  # the half-windows need s pixels of ray on both sides
     pb = d * d / (d * d + params.edge_scale ** 2)
@@ -222,7 +224,7 @@ def closed_contour(cost: np.ndarray, params: SegmentationParams, r_min: int | np
     ``jump_cost`` per pixel; r(theta) >= r_min (a scalar or one floor per row).
     """
     n, R = cost.shape
-    cost = cost.astype(np.float64).copy()
+    cost = cost.astype(np.float32)  # astype copies; float32 halves the DP memory traffic
     floor = np.broadcast_to(np.asarray(r_min), (n,))
     cost[np.arange(R)[None, :] < floor[:, None]] = np.inf
     start = int(np.argmin(cost.min(axis=1)))  # the angle with the clearest boundary
@@ -246,7 +248,7 @@ def closed_contour(cost: np.ndarray, params: SegmentationParams, r_min: int | np
     if not starts:
         raise ValueError("no feasible contour: the polar map is too small for min_radius")
     m = len(starts)
-    D = np.full((n, m, R), np.inf)
+    D = np.full((n, m, R), np.inf, np.float32)
     D[0, np.arange(m), starts] = c[0, starts]
     for i in range(1, n):
         D[i] = _cone_min(D[i - 1], k, lam) + c[i]
@@ -287,8 +289,8 @@ def segment(frame_rgb: np.ndarray, gaze_xy: np.ndarray | tuple[float, float],
     cx, cy = min(max(cx, 0.0), w - 1.0), min(max(cy, 0.0), h - 1.0)
     radius = max(int(params.max_radius * float(np.hypot(w, h))), params.half_window * 2 + 4)
     cues = cue_channels(work, params)
-    if params.region_weight > 0:  # background model as a 5th channel, warped with the cues
-        cues = np.dstack([cues, background_probability(cues, params)])
+    if params.region_weight > 0:  # background model in the 5th channel, warped with the cues
+        cues[..., 4] = background_probability(cues, params)
     polar, inside = to_polar(cues, (cx, cy), radius, params.n_angles)
     pb = polar_boundary(polar[..., :4], inside, params)
     r_min = int(min(max(params.min_radius, params.half_window), radius - 2))

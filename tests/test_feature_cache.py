@@ -72,12 +72,17 @@ def test_features_identify_objects_across_repetitions(small_recording):
     assert acc > chance + 0.3
 
 
-def test_gaze_error_regeneration_reproduces_the_recording(small_recording):
+def test_gaze_error_regeneration_reproduces_the_recording(small_recording_dir):
     from peers.commands.vision_eval import regenerate_with_gaze_error
+    from sim_sources import load_recording
 
-    same = regenerate_with_gaze_error(small_recording, 1.0)
-    np.testing.assert_array_equal(same.gaze_t, small_recording.gaze_t)
-    np.testing.assert_allclose(same.gaze_xy, small_recording.gaze_xy, equal_nan=True)
+    rec = load_recording(small_recording_dir)  # saved meta holds the measured gaze rate, not the nominal one
+    same = regenerate_with_gaze_error(rec, 1.0)
+    np.testing.assert_array_equal(same.gaze_t, rec.gaze_t)
+    np.testing.assert_allclose(same.gaze_xy, rec.gaze_xy, equal_nan=True)
+    double = regenerate_with_gaze_error(rec, 2.0)
+    np.testing.assert_array_equal(double.gaze_t, rec.gaze_t)
+    assert not np.allclose(double.gaze_xy, rec.gaze_xy, equal_nan=True)
 
 
 def _cli(*args, cwd=None):

@@ -61,7 +61,8 @@ def regenerate_with_gaze_error(rec: Recording, factor: float) -> Recording:
     """The same synthetic subject with the tracker error (accuracy, drift, precision) scaled by ``factor``.
 
     Only the gaze is of interest: EMG is regenerated with one channel at 1 kHz (it does not affect the gaze
-    plan or the scene, which use their own random streams).
+    plan or the scene, which use their own random streams). The gaze rate is the nominal (integer) one: a
+    saved recording's meta holds the measured rate (e.g. 99.98 Hz).
     """
     from edge.taxonomy import protocol_tasks
     from sim_sources.synthetic import Physiology, Protocol, generate_subject
@@ -78,7 +79,7 @@ def regenerate_with_gaze_error(rec: Recording, factor: float) -> Recording:
     tasks = [keys.index(tuple(int(v) for v in row)) for row in meta["tasks"]]
     out = generate_subject(rec.subject, seed=int(meta["seed"]), emg_fs=1000.0, tasks=tasks,
                            repetitions=int(meta["repetitions"]), physiology=phys, protocol=proto,
-                           gaze_fs=float(meta["gaze_fs"]), n_channels=1)
+                           gaze_fs=float(round(float(meta["gaze_fs"]))), n_channels=1)
     if len(out.gaze_t) != len(rec.gaze_t) or not np.allclose(out.gaze_t, rec.gaze_t):
         raise RecordingError(f"{rec.subject}: regenerating from meta does not reproduce the gaze timeline")
     return out
