@@ -139,3 +139,14 @@ def test_bad_input_is_rejected_without_state_change():
     np.testing.assert_array_equal(out.features, out2.features)
     with pytest.raises(SignalError, match="backwards"):
         segments(np.array([0.0, 0.001, 0.0005]), 2000.0)
+
+
+def test_online_equals_offline_on_synthetic_subject(small_recording):
+    rec = small_recording
+    n = int(40 * rec.emg_fs)
+    g = int(np.searchsorted(rec.gaze_t, rec.emg_t[n - 1], side="right"))
+    part = Recording(rec.subject, np.asarray(rec.emg[:n]), rec.emg_t[:n], rec.emg_fs, rec.gaze_t[:g], rec.gaze_xy[:g],
+                     rec.gaze_valid[:g])
+    off = process_recording(part)
+    _assert_same(_run_online(part, seed=7, max_chunk=45), off)
+    assert len(off.fixations) >= 5
