@@ -8,40 +8,50 @@ one exp-chi2 row of n training vectors (O(n d)) and one (n,) x (n, n_classes) pr
 
 Without a visual feature (``set_visual(None)``, the initial state) the EMG-only fallback classifier is used.
 Inputs are raw (unnormalized) cue vectors; the model's cue scales are applied here. The chi2 row uses the
-identity ``sum (x-y)^2/(x+y) = sum x + sum y - 4 sum 1/(1/x + 1/y)`` with precomputed ``1/y`` (torch, float32).
+identity ``sum (x-y)^2/(x+y) = sum x + sum y - 4 sum 1/(1/x + 1/y)`` with precomputed ``1/y`` (numpy, float32,
+single-threaded; no torch on the tick path).
 """
 
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from edge.krls import KRLSClassifier
 from edge.model_io import GraspModel
 
 
 class _EmgRow:
-    """exp-chi2 scores part of one classifier: ``weight * k_chi2(x, X) @ alpha``."""
+    """exp-chi2 scores part of one classifier: ``weight * k_chi2(x, X) @ alpha``, in numpy.
+
+    Single-threaded on purpose: elementwise passes over a (d, n) transposed table (cache friendly) and an einsum
+    without BLAS. On a busy 2-core machine torch's/OpenBLAS's thread pools made a 1 ms tick take 20-50 ms.
+    """
 
     def __init__(self, clf: KRLSClassifier):
         cue = {c.name: c for c in clf.cues if c.weight > 0}.get("emg")
         self.active = cue is not None
-        self.alpha = torch.as_tensor(np.asarray(clf.dual_coef_, np.float32))
+        self.alpha = np.ascontiguousarray(clf.dual_coef_, np.float32)  # (n, n_classes)
         if not self.active:
             return
-        x = torch.as_tensor(np.asarray(clf.X_fit_["emg"], np.float32))
-        self.gamma, self.weight = float(cue.gamma), float(cue.weight)
-        self.inv = (1.0 / x).contiguous()  # (n, d), inf where 0
+        x = np.asarray(clf.X_fit_["emg"], np.float32)
+        self.gamma, self.weight = np.float32(cue.gamma), np.float32(cue.weight)
+        with np.errstate(divide="ignore"):
+            self.inv_t = np.ascontiguousarray((1.0 / x).T)  # (d, n), inf where 0
         self.sum = x.sum(1)
-        self.tmp = torch.empty_like(self.inv)
+        self.tmp = np.empty_like(self.inv_t)
 
-    def scores(self, x: torch.Tensor) -> torch.Tensor:
+    def scores(self, x: np.ndarray) -> np.ndarray:
         if not self.active:
-            return torch.zeros(self.alpha.shape[1])
-        torch.add(self.inv, 1.0 / x, out=self.tmp)
-        self.tmp.reciprocal_()
-        d = self.tmp.sum(1).mul_(-4.0).add_(self.sum).add_(float(x.sum())).clamp_min_(0.0)
-        return (d.mul_(-self.gamma).exp_().mul_(self.weight)) @ self.alpha
+            return np.zeros(self.alpha.shape[1], np.float32)
+        with np.errstate(divide="ignore"):
+            np.add(self.inv_t, (1.0 / x)[:, None], out=self.tmp)
+            np.reciprocal(self.tmp, out=self.tmp)
+        d = self.sum + np.float32(x.sum()) - np.float32(4.0) * self.tmp.sum(0)
+        np.maximum(d, 0.0, out=d)
+        d *= -self.gamma
+        np.exp(d, out=d)
+        d *= self.weight
+        return np.einsum("n,nc->c", d, self.alpha)
 
 
 class OnlinePredictor:
@@ -60,7 +70,7 @@ class OnlinePredictor:
         for name in self._visual_cues:
             rows, index = np.unique(np.asarray(model.main.X_fit_[name], np.float64), axis=0, return_inverse=True)
             self._visual_rows[name] = (rows, index.reshape(-1))
-        self._visual_scores: torch.Tensor | None = None
+        self._visual_scores: np.ndarray | None = None
         self.visual_updates = 0
 
     @property
@@ -77,14 +87,14 @@ class OnlinePredictor:
             self._visual_scores = None
             return
         if not self._visual_cues:  # the chosen main model uses EMG only: nothing to cache
-            self._visual_scores = torch.zeros(self._main.alpha.shape[1])
+            self._visual_scores = np.zeros(self._main.alpha.shape[1], np.float32)
             self.visual_updates += 1
             return
         if not isinstance(feature, dict):
             if len(self._visual_cues) != 1:
                 raise ValueError(f"model has visual cues {sorted(self._visual_cues)}: pass a dict")
             feature = {next(iter(self._visual_cues)): feature}
-        alpha = self._main.alpha.numpy().astype(np.float64)
+        alpha = self._main.alpha.astype(np.float64)
         total = np.zeros(alpha.shape[1])
         for name, cue in self._visual_cues.items():
             if name not in feature:
@@ -97,7 +107,7 @@ class OnlinePredictor:
             rows, index = self._visual_rows[name]
             k_unique = np.exp(-cue.gamma * ((rows - v) ** 2).sum(1))
             total += cue.weight * (k_unique[index] @ alpha)
-        self._visual_scores = torch.as_tensor(total, dtype=torch.float32)
+        self._visual_scores = total.astype(np.float32)
         self.visual_updates += 1
 
     def predict(self, emg_feature: np.ndarray) -> tuple[int, np.ndarray]:
@@ -107,10 +117,9 @@ class OnlinePredictor:
             raise ValueError(f"emg feature must have shape ({self._emg_dim},), got {np.shape(emg_feature)}")
         if not np.all(np.isfinite(x)) or x.min() < 0:
             raise ValueError("emg feature must be finite and non-negative (mDWT)")
-        xt = torch.from_numpy(x * self._emg_scale)
+        x = x * self._emg_scale
         if self._visual_scores is None:
-            scores = self._fallback.scores(xt)
+            s = self._fallback.scores(x)
         else:
-            scores = self._main.scores(xt) + self._visual_scores
-        s = scores.numpy()
+            s = self._main.scores(x) + self._visual_scores
         return int(self.class_ids[int(np.argmax(s))]), s
