@@ -10,6 +10,8 @@ Figures (targets from the issue):
   pywt mDWT loop over 1 % of the windows, extrapolated.
 - relabel: ``relabel`` of the same subject (target <= 30 s). Reference: the exhaustive 10 ms search on 3
   movements, extrapolated.
+Wall-clock and CPU (process) times are both printed, with the load average: on a shared machine the
+wall-clock figures include waiting for a core.
 Data: a deterministic synthetic subject built here (bursts every 8 s, scanning gaze with task fixations),
 so the benchmark needs nothing else.
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 
@@ -84,31 +87,33 @@ def bench_tick(rec: Recording, n_ticks: int) -> dict:
 
 
 def bench_offline(rec: Recording) -> dict:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     out = process_recording(rec)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     n_win = len(out.feature_end)
     sample = out.feature_end[:: max(n_win // 100, 1)][:max(n_win // 100, 1)]
     t1 = time.perf_counter()
     for e in sample:
         mdwt(rec.emg[e - 400:e])
     ref = (time.perf_counter() - t1) / max(len(sample), 1) * n_win
-    return {"offline_s": dt, "offline_minutes": rec.duration_s / 60, "offline_target_s_per_40min": 15.0,
-            "offline_s_per_40min": dt * 40 * 60 / rec.duration_s, "ticks": len(out.tick_t), "features": n_win,
+    return {"offline_s": dt, "offline_cpu_s": cpu, "offline_minutes": rec.duration_s / 60,
+            "offline_target_s_per_40min": 15.0, "offline_s_per_40min": dt * 40 * 60 / rec.duration_s,
+            "offline_cpu_s_per_40min": cpu * 40 * 60 / rec.duration_s, "ticks": len(out.tick_t), "features": n_win,
             "fixations": len(out.fixations), "ref_per_window_mdwt_s": ref, "mdwt_speedup_vs_ref": ref / dt}
 
 
 def bench_relabel(rec: Recording) -> dict:
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     relabel(rec.emg, FS, rec.labels)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     moves = len(relabel_intervals(rec.emg[: int(30 * FS)], FS, _cut(rec.labels, int(30 * FS))))
     t1 = time.perf_counter()
     n_ref = relabel_intervals(rec.emg[: int(26 * FS)], FS, _cut(rec.labels, int(26 * FS)),
                               RelabelParams(exhaustive=True))
     per_move = (time.perf_counter() - t1) / max(len(n_ref), 1)
     n_moves = int(np.sum(np.diff(np.concatenate([[0], rec.labels.repetition])) != 0) // 2)
-    return {"relabel_s": dt, "relabel_s_per_40min": dt * 40 * 60 / rec.duration_s, "relabel_target_s": 30.0,
+    return {"relabel_s": dt, "relabel_cpu_s": cpu, "relabel_s_per_40min": dt * 40 * 60 / rec.duration_s,
+            "relabel_cpu_s_per_40min": cpu * 40 * 60 / rec.duration_s, "relabel_target_s": 30.0,
             "movements": n_moves, "ref_exhaustive_s_extrapolated": per_move * n_moves,
             "speedup_vs_exhaustive": per_move * n_moves / dt, "check_moves_30s": moves}
 
@@ -125,7 +130,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ticks", type=int, default=3000, help="online ticks to time")
     args = ap.parse_args(argv)
     rec = synthetic_subject(args.minutes)
-    res = {"channels": rec.n_channels, "emg_fs": FS}
+    res = {"channels": rec.n_channels, "emg_fs": FS, "load_average_1min": os.getloadavg()[0],
+           "cpus": os.cpu_count()}
     res.update(bench_tick(rec, args.ticks))
     res.update(bench_offline(rec))
     res.update(bench_relabel(rec))

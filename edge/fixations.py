@@ -183,6 +183,8 @@ def fixations_offline(gaze_t: np.ndarray, gaze_xy: np.ndarray, gaze_valid: np.nd
     newest_valid = np.where(hi_all > 0, gv[np.maximum(hi_all - 1, 0)] if len(gv) else False, False)
     ok = _window_ok(hi_all - lo_all, vhi - vlo, newest_valid, p)
     v, cx, cy = (np.full(k, np.nan) for _ in range(3))
+    widest = int((vhi - vlo).max()) if k else 0
+    chunk = max(64, min(chunk, 2_000_000 // max(widest, 1)))  # bounds the (chunk, widest, 2) temporary
     for i in range(0, k, chunk):
         s = slice(i, i + chunk)
         v[s], cx[s], cy[s] = window_volatility(vxy, vlo[s], vhi[s])
