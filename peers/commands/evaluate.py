@@ -177,6 +177,10 @@ def main(args: argparse.Namespace) -> int:
                   f"   delay k=1 {_fmt(delay.get('1'), 1000)} ms k=25 {_fmt(delay.get('25'), 1000)} ms")
         if "w_emg" in s:
             print(f"  weights: w_emg {s['w_emg']:.2f}, w_cnn {s['w_cnn']:.2f}")
+        for subject, per in s.get("grid_edges", {}).items():
+            flagged = {c: e for c, e in per.items() if e}
+            if flagged:
+                print(f"  {subject}: chosen at a grid edge (widen the grid?): {flagged}")
     return 0
 
 
