@@ -46,7 +46,10 @@ class Watch:
 
     def on_command(self, sample) -> None:
         payload = sample.payload.to_bytes()
-        msg = wire.decode_grasp(payload)
+        try:
+            msg = wire.decode_grasp(payload)
+        except wire.WireError:  # the hostile phase's payloads reach this observer too
+            return
         with self.lock:
             self.commands.append((time.monotonic(), msg))
             self.raw.append(payload)
@@ -202,7 +205,7 @@ def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
         c0 = watch.actuator_counters()
         assert c0["actuator.malformed"] == 0  # the real, signed commands all pass the origin check
         with watch.lock:
-            real = watch.raw[-1]
+            real = watch.raw[-30]  # ~0.3 s old: surely processed by the actuator already (no race with it)
         attacks, ordering_rejects = hostile_commands(real, CommandSigner(fusion_dir / "key.pem"),
                                                      CommandSigner(dep.out / "armband" / "key.pem"))
         t_attack = time.monotonic()

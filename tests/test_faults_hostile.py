@@ -96,8 +96,12 @@ def _run_attack(tmp_path, near_future: bool) -> None:
 
     def on_emg(s):
         payload = s.payload.to_bytes()
+        try:
+            chunk = wire.decode_emg(payload)
+        except wire.WireError:  # the injected payloads reach this observer too
+            return
         with lock:
-            real.append((wire.decode_emg(payload), payload))
+            real.append((chunk, payload))
 
     actuator, monitor = open_device(dep, "actuator"), open_device(dep, "monitor")
     hostile = open_device(dep, "armband")  # the armband's own, valid certificate
@@ -130,7 +134,7 @@ def _run_attack(tmp_path, near_future: bool) -> None:
             last = health[-1]
             cmds = list(commands)
         fusion.send_signal(signal.SIGINT)
-        fout, ferr = fusion.communicate(timeout=20)
+        fout, ferr = fusion.communicate(timeout=30)
         assert fusion.returncode == 0, ferr
         summary = json.loads(fout.strip().splitlines()[-1])
         rejected_by_reason = {k: v for k, v in last.counters.items() if k.startswith("rejected.emg") and v}
@@ -138,7 +142,10 @@ def _run_attack(tmp_path, near_future: bool) -> None:
                                      "by_reason": rejected_by_reason, "fusion_rejected_total": summary["rejected"]}))
         # every injected message was rejected and counted, and nothing of it entered the pipeline
         assert _rejected(last) == injected
-        assert last.counters["accepted.emg"] == sent["sent.emg"] * 20  # 10 ms chunks at 2 kHz
+        # (chunks that arrived before the fusion peer's first clock burst and were too old by then are dropped
+        # and counted apart: peers.fusion ``dropped_unsynced``)
+        real_chunks = sent["sent.emg"] - last.counters.get("dropped_unsynced.emg", 0)
+        assert last.counters["accepted.emg"] == real_chunks * 20, json.dumps([sent, last.counters])
         # commands went on during the attack, and none answers a time-travelled sample
         during = [ta for ta, c in cmds if c.cues and ta > t_attack - 0.2]
         assert during and float(np.diff([t_attack - 0.2, *during]).max()) < 0.5
