@@ -161,3 +161,19 @@ def _run_attack(tmp_path, near_future: bool) -> None:
         for s in (actuator, monitor, hostile):
             s.close()
         router.kill()
+
+
+@pytest.mark.xfail(strict=True, reason="edge.actuator_logic orders commands by their own time and checks only their "
+                   "age: a command dated in the future (signed by a compromised fusion key) is obeyed and then "
+                   "blocks every real command as out of order until the dead man trips; reported to H5")
+def test_actuator_rejects_a_command_from_the_future():
+    from edge.actuator_logic import ActuatorLogic
+    from edge.taxonomy import GRASPS
+
+    logic = ActuatorLogic()
+    logic.start(0.0)
+    assert logic.on_command(1.0, 100.0, 1, GRASPS[1], 1, t_local=0.99) is not None  # a real command, 10 ms old
+    logic.on_command(1.4, 3700.0, 7, GRASPS[7], 2, t_local=3600.4)  # forged: an hour ahead of the clock map
+    assert logic.grasp == 1  # the forged one must not move the hand...
+    change = logic.on_command(1.71, 100.71, 2, GRASPS[2], 3, t_local=1.70)
+    assert change is not None and logic.grasp == 2  # ...nor lock out the real ones
