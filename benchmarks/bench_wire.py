@@ -35,21 +35,25 @@ from edge import wire  # noqa: E402
 from edge.keys import Keys  # noqa: E402
 
 
+def _per_op(fn, n: int) -> tuple[float, float]:
+    """(wall us, CPU us) per call; CPU time is what counts on a machine shared with other jobs."""
+    w, c = time.perf_counter(), time.process_time()
+    for _ in range(n):
+        fn()
+    return (time.perf_counter() - w) / n * 1e6, (time.process_time() - c) / n * 1e6
+
+
 def bench_codec(n: int = 20000) -> dict:
     chunk = wire.EmgChunk(1, 12.345, 2000.0, np.random.default_rng(0).standard_normal((20, 12)).astype(np.float32))
     for _ in range(1000):
         wire.decode_emg(wire.encode_emg(chunk))
-    t = time.perf_counter()
-    for _ in range(n):
-        wire.decode_emg(wire.encode_emg(chunk))
-    ours = (time.perf_counter() - t) / n * 1e6
+    wall, cpu = _per_op(lambda: wire.decode_emg(wire.encode_emg(chunk)), n)
     raw = chunk.samples.tobytes()
-    t = time.perf_counter()
-    for _ in range(n):
-        msgpack.unpackb(msgpack.packb({"seq": 1, "t0": 12.345, "fs": 2000.0, "x": raw}))
-    bare = (time.perf_counter() - t) / n * 1e6
-    return {"emg_chunk_bytes": len(wire.encode_emg(chunk)), "encode_decode_us": ours, "bare_msgpack_us": bare,
-            "ratio": ours / bare}
+    bare_wall, bare_cpu = _per_op(lambda: msgpack.unpackb(msgpack.packb({"seq": 1, "t0": 12.345, "fs": 2000.0,
+                                                                          "x": raw})), n)
+    return {"emg_chunk_bytes": len(wire.encode_emg(chunk)), "encode_decode_us_wall": wall,
+            "encode_decode_us_cpu": cpu, "bare_msgpack_us_wall": bare_wall, "bare_msgpack_us_cpu": bare_cpu,
+            "ratio_cpu": cpu / bare_cpu, "load_avg_1min": os.getloadavg()[0]}
 
 
 def _publisher(endpoint: str, n: int, rate: float, size: int) -> None:
@@ -172,10 +176,15 @@ def main() -> int:
     results: dict = {"codec": bench_codec()}
     if not args.json:
         print("codec", json.dumps(results["codec"]), flush=True)
-    tasks = max(1, int(np.ceil((args.replay_seconds + 10) / 40)))
+    need = max(args.replay_seconds, 20.0) + 6.0  # replays start at 5 s
+    tasks = max(1, int(np.ceil(need / 30)))
+    rec = generate_subject("S001", seed=3, tasks=tuple(range(tasks)), repetitions=4)
+    while rec.duration_s < need and tasks < 75:
+        tasks = min(75, tasks + max(1, int(np.ceil((need - rec.duration_s) / 30))))
+        rec = generate_subject("S001", seed=3, tasks=tuple(range(tasks)), repetitions=4)
+    args.replay_seconds = min(args.replay_seconds, rec.duration_s - 6.0)
     with tempfile.TemporaryDirectory() as tmp, Router() as router:
-        rec_dir = str(save_recording(generate_subject("S001", seed=3, tasks=tuple(range(tasks)), repetitions=4),
-                                     Path(tmp) / "S001"))
+        rec_dir = str(save_recording(rec, Path(tmp) / "S001"))
         steps = [("latency", lambda: bench_latency(router.endpoint, args.latency_messages)),
                  ("armband_latency", lambda: bench_armband_latency(router.endpoint, rec_dir, 5.0)),
                  ("pacing_realtime", lambda: bench_pacing(router.endpoint, rec_dir, args.replay_seconds,

@@ -190,9 +190,9 @@ def _unpack(payload: Any, kind: str, max_bytes: int) -> dict[str, Any]:
     if len(payload) > max_bytes:
         raise WireError(f"{kind}: payload of {len(payload)} bytes exceeds the limit of {max_bytes}")
     try:
-        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True, max_bin_len=max_bytes,
-                              max_str_len=max_bytes, max_array_len=MAX_ENTRIES * 4,
-                              max_map_len=MAX_ENTRIES * 2, max_ext_len=0)
+        # msgpack >= 1.0 bounds every declared str/bin/array/map length by the buffer length, so a huge
+        # declared length fails fast without allocating; the payload itself is bounded above.
+        obj = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises many exception types on garbage
         raise WireError(f"{kind}: malformed msgpack ({type(exc).__name__}: {exc})") from None
     if not isinstance(obj, dict):
@@ -281,12 +281,17 @@ def encode_emg(msg: EmgChunk) -> bytes:
 
 def decode_emg(payload: bytes) -> EmgChunk:
     obj = _unpack(payload, "emg", _EMG_MAX_BYTES)
-    seq = _int(obj, "emg", "seq", 0, 2**63 - 1)
-    t0 = _float(obj, "emg", "t0")
-    fs = _float(obj, "emg", "fs", 1e-9, 1e7)
-    ch = _int(obj, "emg", "ch", 1, MAX_EMG_CHANNELS)
-    n = _int(obj, "emg", "n", 1, MAX_EMG_SAMPLES)
-    data = _bytes(obj, "emg", "x", length=n * ch * 4)
+    seq, t0, fs, ch, n, data = (obj.get(k) for k in ("seq", "t0", "fs", "ch", "n", "x"))
+    # fast path (the hot one: 100 chunks/s per armband); anything unusual goes through the validators
+    if not (type(seq) is int and type(t0) is float and type(fs) is float and type(ch) is int and type(n) is int
+            and type(data) is bytes and 0 <= seq < 2**63 and 1 <= ch <= MAX_EMG_CHANNELS
+            and 1 <= n <= MAX_EMG_SAMPLES and math.isfinite(t0) and 1e-9 <= fs <= 1e7 and len(data) == n * ch * 4):
+        seq = _int(obj, "emg", "seq", 0, 2**63 - 1)
+        t0 = _float(obj, "emg", "t0")
+        fs = _float(obj, "emg", "fs", 1e-9, 1e7)
+        ch = _int(obj, "emg", "ch", 1, MAX_EMG_CHANNELS)
+        n = _int(obj, "emg", "n", 1, MAX_EMG_SAMPLES)
+        data = _bytes(obj, "emg", "x", length=n * ch * 4)
     samples = np.frombuffer(data, dtype="<f4").reshape(n, ch)
     if not np.isfinite(samples).all():
         raise WireError("emg.x: samples contain NaN or inf")
