@@ -12,31 +12,26 @@ normalized scene-camera coordinates [0, 1]^2, origin top-left (values outside ar
 look past the camera's field); sizes are (width, height) pixels. Decoded arrays are read-only views on
 the payload bytes (no copy); copy them if you need to write.
 
-Messages (kind tag -> dataclass, fields with units):
+Messages (kind tag -> dataclass: fields, units):
 
-=============  =================  ==========================================================================
-kind           dataclass          fields
-=============  =================  ==========================================================================
-``emg``        :class:`EmgChunk`  seq int >= 0; t0 s (device time of the first sample); fs Hz > 0;
-                                  samples float32 (n, C) volts, 1 <= n <= 8192, 1 <= C <= 64.
-                                  Sample i was captured at t0 + i / fs.
-``gaze``       :class:`GazeSamples` seq; t float64 (m,) s non-decreasing; xy float32 (m, 2) normalized
-                                  (finite where valid); valid bool (m,); 1 <= m <= 4096.
-``frame``      :class:`SceneFrame` seq; t s (capture time); width, height px (1..8192); jpeg bytes
-                                  (starts with the JPEG SOI marker, <= 16 MiB).
-``frame_query`` :class:`FrameQuery` t s (device clock); mode "nearest" | "before" (latest at or before t).
-``fixation``   :class:`FixationEvent` id int >= 0; t s (start, receiver clock); duration s >= 0; x, y
-                                  normalized; dispersion (normalized units) >= 0; onset_id int (-1 none).
-``grasp``      :class:`GraspCommand` seq; t s (decision time, fusion clock); grasp id 0..255 and name;
-                                  scores float32 (K,) K <= 64; cues tuple of names (e.g. "emg", "vision");
-                                  model_id str; source_t {stream name: time s} of the samples it answers.
-``clock_probe`` :class:`ClockProbe` id int; t0 s (requester clock at send).
-``clock_reply`` :class:`ClockReply` id; t0 (echoed); t1 s (device clock at receive); t2 s (at reply).
-``posture``    :class:`PostureEvent` t s (actuator clock); grasp id and name; reason str ("command",
-                                  "deadman", "start", "shutdown"); command_seq int (-1 none).
-``health``     :class:`Health`    device str; t s; uptime s; status "ok" | "degraded" | "error";
-                                  counters {str: int >= 0}; rates {str: float Hz}; message str.
-=============  =================  ==========================================================================
+- ``emg`` -> :class:`EmgChunk`: seq int >= 0; t0 s (device time of the first sample); fs Hz > 0; samples
+  float32 (n, C) volts, 1 <= n <= 8192, 1 <= C <= 64. Sample i was captured at t0 + i / fs.
+- ``gaze`` -> :class:`GazeSamples`: seq; t float64 (m,) s, non-decreasing; xy float32 (m, 2) normalized
+  (finite where valid; NaN allowed where invalid); valid bool (m,); 1 <= m <= 4096.
+- ``frame`` -> :class:`SceneFrame`: seq; t s (capture time); width, height px (1..8192); jpeg bytes
+  (starting with the JPEG SOI marker, <= 16 MiB).
+- ``frame_query`` -> :class:`FrameQuery`: t s (device clock); mode "nearest" | "before" (latest at or before t).
+- ``fixation`` -> :class:`FixationEvent`: id int >= 0; t s (start, receiver clock); duration s >= 0; x, y
+  normalized; dispersion (normalized units) >= 0; onset_id int (-1 none).
+- ``grasp`` -> :class:`GraspCommand`: seq; t s (decision time, fusion clock); grasp id 0..255 and name;
+  scores float32 (K,), K <= 64; cues tuple of names (e.g. "emg", "vision"); model_id str; source_t
+  {stream name: time s} of the samples it answers.
+- ``clock_probe`` -> :class:`ClockProbe`: id int; t0 s (requester clock at send).
+- ``clock_reply`` -> :class:`ClockReply`: id; t0 (echoed); t1 s (device clock at receive); t2 s (at reply).
+- ``posture`` -> :class:`PostureEvent`: t s (actuator clock); grasp id and name; reason ("command",
+  "deadman", "start", "shutdown"); command_seq int (-1 none).
+- ``health`` -> :class:`Health`: device str; t s; uptime s; status "ok" | "degraded" | "error";
+  counters {str: int >= 0}; rates {str: float Hz}; message str.
 
 ``encode(msg)`` / ``decode(payload)`` dispatch on the dataclass / the kind tag (for recorders and monitors).
 """
