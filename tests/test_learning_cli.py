@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from edge.model_io import load_model
 from peers.cli import main
@@ -38,3 +39,22 @@ def test_train_and_evaluate_commands(small_recording_dir, tmp_path, capsys):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
     assert {"accuracy.png", "normalized_error.png", "mer_delay.png"} <= set(report["figures"])
     assert np.isfinite(report["peak_rss_mb"])
+
+
+@pytest.mark.slow
+def test_train_recording_with_the_vision_stack(small_recording, tmp_path):
+    """The real chain: front-end fixations -> segmented patches -> CNN features -> multi-cue model."""
+    from edge.online_predictor import OnlinePredictor
+    from peers.commands.train import train_recording
+
+    model = train_recording(small_recording, grid="small", vision=True, cache_dir=tmp_path, repetitions=[1, 2, 3])
+    assert model.backbone and model.info["n_fixations"] > 10
+    assert [c.name for c in model.fallback.cues] == ["emg"]
+    pred = OnlinePredictor(model)
+    x = model.fallback.X_fit_["emg"][0] / model.cue_scales["emg"]
+    if model.visual_cues:
+        v = model.main.X_fit_["cnn"][0] / model.cue_scales["cnn"]
+        pred.set_visual(v)
+        assert pred.visual_active
+    cls, scores = pred.predict(x)
+    assert cls in model.class_ids and scores.shape == (len(model.class_ids),)
