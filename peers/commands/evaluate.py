@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from peers.commands.train import GRIDS, grid_by_name, visual_cue
+from peers.commands.train import grid_by_name, visual_cue
 
 FORMAT = "gazegrasp-report"
 VERSION = 1
@@ -117,7 +117,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="directory of subject recordings (or one recording / .mat)")
     parser.add_argument("--subjects", nargs="+", default=None, help="subject ids (default: all in --data)")
     parser.add_argument("--out", required=True, help="output directory for report.json and figures")
-    parser.add_argument("--grid", choices=GRIDS, default="paper", help="hyper-parameter grid (default: paper)")
+    parser.add_argument("--grid", default="paper",
+                        help="hyper-parameter grid: paper (default), small, or a JSON file of GridSpec fields")
     parser.add_argument("--backbone", default=None, help="CNN backbone name (default: edge.backbones default)")
     parser.add_argument("--no-vision", action="store_true", help="EMG only: no fixations / CNN features")
     parser.add_argument("--no-relabel", action="store_true", help="use the stimulus labels as they are")

@@ -25,13 +25,16 @@ GRIDS = ("paper", "small")
 
 
 def grid_by_name(name: str):
+    """"paper" (IV-B), "small" (demo), or a JSON file of :meth:`edge.model_selection.GridSpec.to_json` fields."""
     from edge.model_selection import GridSpec
 
     if name == "paper":
         return GridSpec()
     if name == "small":
         return GridSpec.small()
-    raise ValueError(f"unknown grid {name!r}; expected one of {GRIDS}")
+    if name.endswith(".json"):
+        return GridSpec.from_json({**GridSpec().to_json(), **json.loads(Path(name).read_text())})
+    raise ValueError(f"unknown grid {name!r}; expected one of {GRIDS} or a .json file")
 
 
 def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str | Path | None = None,
@@ -42,9 +45,8 @@ def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str
     """
     if rec.video is None or len(rec.gaze_t) == 0:
         return None, None, None
-    from sim_sources.feature_cache import fixation_features
-
     from edge.backbones import DEFAULT_BACKBONE
+    from sim_sources.feature_cache import fixation_features
 
     name = backbone or DEFAULT_BACKBONE
     fixations = [f for f in frontend_output.fixations if not f.ended]
@@ -82,7 +84,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--data", required=True, help="recording directory, directory of subjects, or MDS1 .mat")
     parser.add_argument("--subject", default=None, help="subject id inside --data (e.g. S001)")
     parser.add_argument("--out", required=True, help="model file to write (npz)")
-    parser.add_argument("--grid", choices=GRIDS, default="paper", help="hyper-parameter grid (default: paper)")
+    parser.add_argument("--grid", default="paper",
+                        help="hyper-parameter grid: paper (default), small, or a JSON file of GridSpec fields")
     parser.add_argument("--backbone", default=None, help="CNN backbone name (default: edge.backbones default)")
     parser.add_argument("--no-vision", action="store_true", help="EMG only (no fixations / CNN features)")
     parser.add_argument("--repetitions", type=int, nargs="+", default=None, help="train on these repetitions")
