@@ -148,8 +148,25 @@ class _Plan:
 
 
 @lru_cache(maxsize=16)
-def _plan(n: int, wavelet: str, level: int, mode: str) -> _Plan:
-    """Split each band's (kept) coefficient rows into shift-invariant interior rows and edge rows."""
+def _plan(n: int, wavelet: str, level: int, mode: str) -> _Plan | None:
+    """Split each band's (kept) coefficient rows into shift-invariant interior rows and edge rows.
+
+    None when the fast path does not apply (window too short for interior coefficients at every level) or
+    fails its self-check against the direct transform; :func:`mdwt_batch` then transforms window by window."""
+    try:
+        plan = _build_plan(n, wavelet, level, mode)
+    except MdwtError:
+        return None
+    p = MdwtParams(window_s=1.0, wavelet=wavelet, level=level, mode=mode)
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((n + 37, 2))
+    starts = np.array([0, 5, 16, 37])
+    fast = _batch_chunk(x, starts, n, plan, p)
+    direct = np.stack([_mdwt_rows(np.ascontiguousarray(x[s:s + n].T), p) for s in starts])
+    return plan if np.allclose(fast, direct, rtol=1e-10, atol=0) else None
+
+
+def _build_plan(n: int, wavelet: str, level: int, mode: str) -> _Plan:
     rows_per_band = pywt.wavedec(np.eye(n), wavelet, mode=mode, level=level, axis=0)
     keep = _keep_counts(n, [b.shape[0] for b in rows_per_band], level)
     levels = [level] + list(range(level, 0, -1))
@@ -162,6 +179,8 @@ def _plan(n: int, wavelet: str, level: int, mode: str) -> _Plan:
         nz = np.nonzero(np.abs(mid) > 1e-14 * scale)[0]
         a0, length = int(nz[0]), int(nz[-1] - nz[0] + 1)
         g = mid[a0:a0 + length]
+        if length != (pywt.Wavelet(wavelet).dec_len - 1) * (2**lev - 1) + 1:
+            raise MdwtError(f"mdwt plan: band {b} has no interior coefficient (N={n})")
         interior = np.zeros(len(rows), dtype=bool)
         for j, row in enumerate(rows):
             start = a0 + dec * (j - len(rows) // 2)
@@ -268,7 +287,11 @@ def mdwt_batch(emg: np.ndarray, end_indices: np.ndarray, window_len: int,
         seg = np.asarray(x[lo:hi], dtype=np.float64)
         if not np.isfinite(seg).all():
             raise MdwtError(f"mdwt_batch: NaN or inf in emg rows [{lo}, {hi})")
-        out[i:i + chunk] = _batch_chunk(seg, e - n - lo, n, plan, p)
+        if plan is None:
+            view = np.lib.stride_tricks.sliding_window_view(seg, n, axis=0)  # (P, C, n)
+            out[i:i + chunk] = _mdwt_rows(np.ascontiguousarray(view[e - n - lo]), p)
+        else:
+            out[i:i + chunk] = _batch_chunk(seg, e - n - lo, n, plan, p)
     return out.reshape(len(ends), nb * c)
 
 

@@ -126,3 +126,12 @@ def test_bad_input():
         mdwt_batch(x, np.array([300]), 400)
     with pytest.raises(MdwtError):
         MdwtStream(2000.0, 2).push(np.zeros((10, 3)))
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("n", [60, 120, 151])
+def test_batch_short_windows_fall_back_or_match(signal, n):
+    # windows too short for interior coefficients at level 3 take the direct path; results always match
+    ends = np.arange(n, 3000, 23)
+    np.testing.assert_allclose(mdwt_batch(signal, ends, n), np.stack([_ninapro_mdwt(signal[e - n:e]) for e in ends]),
+                               rtol=1e-9, atol=0)
