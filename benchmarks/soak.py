@@ -204,7 +204,8 @@ def run(args: argparse.Namespace) -> dict:
         streams[name] = {"sent_messages": sent[dev].get(f"sent.{name}", 0), "received_messages": len(rows),
                          "recording_samples": total, "received_samples": int(rows[:, 2].sum()),
                          "seq_gaps": int(np.count_nonzero(np.diff(seq) != 1)) if len(seq) > 1 else 0,
-                         "lateness": lateness_bins(rows, args.speed, args.bins)}
+                         "lateness": lateness_bins(rows, args.speed, args.bins),
+                         "lateness_all": (lateness_bins(rows, args.speed, 1) or [{}])[0]}
     if args.record:
         from sim_sources import load_recording
 
@@ -259,6 +260,10 @@ def main(argv: list[str] | None = None) -> int:
         rec = f", recorded {s['recorded_samples']}" if "recorded_samples" in s else ""
         print(f"  {name:5s} messages sent {s['sent_messages']} received {s['received_messages']}; samples "
               f"{s['recording_samples']} received {s['received_samples']}{rec}; seq gaps {s['seq_gaps']}")
+        a = s["lateness_all"]
+        if a:
+            print(f"        all       n={a['n']:6d}  lateness p50 {a['p50_ms']:6.2f} ms  p99 {a['p99_ms']:6.2f} ms  "
+                  f"max {a['max_ms']:7.2f} ms")
         for b in s["lateness"]:
             print(f"        t+{b['t_wall_s']:6.0f} s  n={b['n']:6d}  lateness p50 {b['p50_ms']:6.2f} ms  "
                   f"p99 {b['p99_ms']:6.2f} ms  max {b['max_ms']:7.2f} ms")
