@@ -202,3 +202,17 @@ def test_true_labels_follow_emg_activity(small_recording):
     assert lab.regrasp[np.searchsorted(t, m.emg_onset + 0.01)] == m.grasp
     assert lab.regrasp[np.searchsorted(t, m.stimulus_end + 0.05)] == m.grasp  # release lags the cue
     assert np.array_equal(lab.grasp, small_recording.labels.grasp)
+
+
+@pytest.mark.slow
+def test_full_subject_at_1926_hz_every_movement_active(tmp_path):
+    from sim_sources import load_recording, save_recording
+
+    rec = generate_subject("S020", seed=7, emg_fs=1926.0)
+    assert len(rec.movements) == 300 and rec.emg.shape[1] == 12
+    assert abs(1.0 / np.median(np.diff(rec.emg_t)) - 1926.0) < 1e-6
+    for m in rec.movements:
+        assert _rms(rec, m.emg_onset + 0.6, m.stimulus_end - 0.2) > 3.0 * _rms(rec, m.stimulus_start - 1.5,
+                                                                               m.stimulus_start - 0.5)
+    back = load_recording(save_recording(rec, tmp_path / "S020"))
+    assert isinstance(back.emg, np.memmap) and back.emg.shape == rec.emg.shape
