@@ -44,6 +44,7 @@ class RunParams:
     chunk_s: float = 0.1
     delay_s: float = 0.001
     vision_latency_s: float | None = None
+    frame_size: tuple[int, int] | None = None  # (width, height) of fetched frames; None = native
     pipeline: PipelineParams = field(default_factory=PipelineParams)
 
 
@@ -127,9 +128,11 @@ def _run(rec, predictor, front_end, describe, params, segments, feature_cache, p
     worker = None
     if describe is not None or feature_cache:
         worker = VirtualLatencyWorker(describe, params.vision_latency_s, cache=feature_cache)
-    fetch = (lambda t: rec.frame_at(float(_unshift(segments, np.array([t]))[0]))) if rec.video is not None else None
+    def fetch(t: float) -> np.ndarray:
+        return rec.frame_at(float(_unshift(segments, np.array([t]))[0]), params.frame_size)
+
     pipe = FusionPipeline(front_end, predictor, worker, rec.emg_fs, rec.n_channels, params.pipeline,
-                          frame_fetch=fetch, start=segments[0][0])
+                          frame_fetch=fetch if rec.video is not None else None, start=segments[0][0])
     chunk = max(1, int(round(params.chunk_s * rec.emg_fs)))
     ev = PipelineEvents()
     cmds: list = []

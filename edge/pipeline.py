@@ -332,7 +332,8 @@ class FusionPipeline:
             st.reject("shape")
             return self.poll(now)
         st.seen(now)
-        done = self._gaze_done if self._emg_next is None else max(self._gaze_done, self._emg_next - 0.5 / self.emg_fs)
+        # late = at or before the last EMG sample already handed to the front end
+        done = self._gaze_done if self._emg_next is None else max(self._gaze_done, self._emg_next - 1.0 / self.emg_fs)
         accepted_t = -math.inf
         n = 0
         for ti, (x, y), vi in zip(t, xy, valid, strict=True):

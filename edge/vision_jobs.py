@@ -135,7 +135,7 @@ class VirtualLatencyWorker:
     def poll(self, t: float) -> list[VisionResult]:
         """Results available at data time ``t`` (s), oldest first."""
         n = 0
-        while n < len(self._queue) and self._queue[n].ready <= t:
+        while n < len(self._queue) and self._queue[n].ready <= t + 1e-9:  # (float sums of the same instant)
             n += 1
         out, self._queue = self._queue[:n], self._queue[n:]
         return out

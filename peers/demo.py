@@ -77,17 +77,18 @@ def _log(msg: str) -> None:
     print(f"demo: {msg}", file=sys.stderr, flush=True)
 
 
-def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...]) -> Path:
+def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...], emg_fs: float = 2000.0) -> Path:
     """The subject's recording directory (generated once, then reused)."""
     from sim_sources import generate_subject, save_recording
 
-    key = hashlib.sha1(json.dumps([subject, seed, list(tasks)]).encode()).hexdigest()[:10]
+    spec = [subject, seed, list(tasks)] + ([] if emg_fs == 2000.0 else [emg_fs])
+    key = hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:10]
     path = root / f"{subject}-{key}"
     if (path / "meta.json").exists():
         return path
     t0 = time.perf_counter()
     _log(f"generating synthetic subject {subject} ({len(tasks)} tasks x 4 repetitions)...")
-    rec = generate_subject(subject, seed=seed, tasks=tasks, repetitions=4)
+    rec = generate_subject(subject, seed=seed, tasks=tasks, repetitions=4, emg_fs=emg_fs)
     tmp = path.with_name(path.name + ".tmp")
     save_recording(rec, tmp)
     tmp.rename(path)
