@@ -124,9 +124,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-relabel", action="store_true", help="use the stimulus labels as they are")
     parser.add_argument("--cache", default=None, help="feature cache directory (default: OUT/feature_cache)")
     parser.add_argument("--json", action="store_true", help="print the report object on stdout")
+    # causal evaluation through the online fusion pipeline (peers.commands.evaluate_online, issue 7)
+    parser.add_argument("--online", action="store_true",
+                        help="replay held-out repetitions through the online pipeline (measured vision latency)")
+    parser.add_argument("--test-repetition", type=int, default=None, help="--online: only this held-out repetition")
+    parser.add_argument("--vote-k", type=int, default=None, help="--online: majority vote length (fusion default)")
 
 
 def main(args: argparse.Namespace) -> int:
+    if getattr(args, "online", False):
+        from peers.commands.evaluate_online import main as online_main
+
+        return online_main(args)
     from tqdm import tqdm
 
     from edge.evaluation import TrainParams
