@@ -30,9 +30,11 @@ the boundary edges, and return the enclosed region:
    strongest *part* boundary (a bottle's label, a can's band). Each row's cost therefore also gets a
    colour-region term from a frame-level background model (colours frequent in the frame — table, wall,
    paper — are background; rare ones are objects): ``region_inside`` per background pixel inside the contour,
-   minus ``region_reward`` per foreground pixel inside, plus one per foreground pixel in the
-   ``region_ring`` just outside (all x ``region_weight / region_ring``), computed along each ray by cumulative
-   sums. On the synthetic frames it lifts the mean IoU from ~0.45 to ~0.68 (``gazegrasp vision-eval``).
+   minus ``region_reward`` per foreground pixel inside (only foreground reached along the ray without
+   crossing ``reward_gap`` background pixels: a neighbouring object across the table is not rewarded), plus
+   one per foreground pixel in the ``region_ring`` just outside (all x ``region_weight / region_ring``),
+   computed along each ray by cumulative sums. On the synthetic frames it lifts the mean IoU from ~0.45 to
+   ~0.7 (``gazegrasp vision-eval``).
 6. **Back to Cartesian.** The contour polygon is scaled to frame pixels and filled: the mask at frame
    resolution.
 
@@ -66,6 +68,7 @@ class SegmentationParams:
     region_weight: float = 0.5  # weight of the background-colour region term (0 = boundary only, as Mishra)
     region_inside: float = 0.15  # relative weight of background pixels inside the contour
     region_reward: float = 0.5  # relative reward per foreground pixel inside the contour
+    reward_gap: int = 20  # stop the reward past a background run this long along the ray (0 = never), px
     region_ring: int = 8  # width of the ring just outside the contour checked for foreground, working pixels
     bg_bins: int = 12  # Lab histogram bins per channel of the background colour model
     bg_frequency: float = 0.01  # a colour bin holding this fraction of the frame is fully "background"
@@ -152,7 +155,17 @@ def polar_region_cost(bg_polar: np.ndarray, r_min: int, params: SegmentationPara
     inside_bg = csum[:, idx] - csum[:, min(r_min, R)][:, None]
     hi = np.minimum(idx + params.region_ring, R)
     ring_fg = (hi - idx)[None, :] - (csum[:, hi] - csum[:, idx])
-    inside_fg = (idx - min(r_min, R))[None, :] - inside_bg
+    fg = 1.0 - bg_polar
+    if params.reward_gap > 0:
+        # reward only foreground reached without crossing a background run of reward_gap pixels along the
+        # ray: another object across the table is not part of the fixated one
+        is_bg = bg_polar > 0.5
+        last_fg = np.maximum.accumulate(np.where(is_bg, -1, idx[None, :]), axis=1)
+        run = idx[None, :] - last_fg
+        run[:, :r_min] = 0
+        fg = np.where(np.maximum.accumulate(run, axis=1) >= params.reward_gap, 0.0, fg)
+    fsum = np.concatenate([np.zeros((n, 1), np.float32), np.cumsum(fg, axis=1, dtype=np.float32)], axis=1)
+    inside_fg = fsum[:, idx] - fsum[:, min(r_min, R)][:, None]
     return params.region_weight * (params.region_inside * np.maximum(inside_bg, 0.0)
                                    - params.region_reward * np.maximum(inside_fg, 0.0) + ring_fg) / params.region_ring
 
