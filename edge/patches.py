@@ -5,9 +5,11 @@ Choices (the paper only says "crop the object patch"):
   to the CNN's square input does not distort the object's shape (aspect ratio is an affordance cue).
 - Where the square reaches past the frame border it is padded with the ImageNet mean colour
   (:data:`PAD_RGB`), which every backbone's normalization maps to about zero; the object stays centred.
-- Background: ``"keep"`` (default) keeps the surrounding pixels as context, like a crop; ``"grey"`` paints
-  everything outside the (slightly dilated) segmentation mask with the mean colour, so the feature sees
-  only the segmented object. ``gazegrasp vision-eval --background`` compares the two.
+- Background: ``"grey"`` (default) paints everything outside the (slightly dilated) segmentation mask with
+  the mean colour, so the feature sees only the segmented object; ``"keep"`` keeps the surrounding pixels as
+  context, like a plain crop. ``gazegrasp vision-eval --background`` compares the two: on a held-out
+  synthetic subject (19 objects) grey gave 0.925 vs 0.895 nearest-neighbour object accuracy with
+  efficientnet-lite0 (vgg16-pool5: 0.90 vs 0.91).
 
 Units: pixels; frames and patches RGB uint8 (H, W, 3).
 """
@@ -28,7 +30,7 @@ BACKGROUNDS = ("keep", "grey")
 @dataclass(frozen=True)
 class PatchParams:
     margin: float = 0.1  # fraction of the longer bbox side added on every side
-    background: str = "keep"  # "keep" the context or "grey" out pixels outside the mask
+    background: str = "grey"  # "grey" out pixels outside the mask or "keep" the context
     min_side: int = 16  # minimum patch side, pixels (tiny or degenerate segmentations)
     mask_dilate: int = 3  # pixels of mask dilation kept when background == "grey"
 

@@ -149,7 +149,8 @@ def _seg_box(shape, box):
 
 def test_patch_is_square_with_margin_inside_frame():
     frame = np.random.default_rng(0).integers(0, 255, (400, 600, 3), dtype=np.uint8)
-    patch = object_patch(frame, _seg_box(frame.shape, (200, 100, 300, 150)), margin=0.1)
+    patch = object_patch(frame, _seg_box(frame.shape, (200, 100, 300, 150)), margin=0.1,
+                         params=PatchParams(background="keep"))
     assert patch.shape == (120, 120, 3) and patch.dtype == np.uint8
     # bbox centre (250, 125), side 120 -> x 190..310, y 65..185: a plain crop
     np.testing.assert_array_equal(patch, frame[65:185, 190:310])
@@ -158,18 +159,20 @@ def test_patch_is_square_with_margin_inside_frame():
 def test_patch_at_frame_borders_is_padded_and_object_stays_centred():
     frame = np.full((300, 400, 3), 200, np.uint8)
     frame[:50, :60] = (10, 20, 30)
-    patch = object_patch(frame, _seg_box(frame.shape, (0, 0, 60, 50)), margin=0.5)
+    keep = PatchParams(background="keep")
+    patch = object_patch(frame, _seg_box(frame.shape, (0, 0, 60, 50)), margin=0.5, params=keep)
     assert patch.shape == (120, 120, 3)
     # square 120 around centre (30, 25): x -30..90, y -35..85
     np.testing.assert_array_equal(patch[0, 0], PAD_RGB)
     np.testing.assert_array_equal(patch[35 + 10, 30 + 10], (10, 20, 30))
     np.testing.assert_array_equal(patch[100, 100], (200, 200, 200))
-    bottom_right = object_patch(frame, _seg_box(frame.shape, (380, 290, 400, 300)), margin=0.0)
+    bottom_right = object_patch(frame, _seg_box(frame.shape, (380, 290, 400, 300)), margin=0.0, params=keep)
     assert bottom_right.shape == (20, 20, 3)
     np.testing.assert_array_equal(bottom_right[-1, -1], PAD_RGB)
 
 
 def test_patch_background_grey_keeps_only_the_mask():
+    assert PatchParams().background == "grey"
     frame = np.full((200, 200, 3), 50, np.uint8)
     mask = np.zeros((200, 200), bool)
     mask[80:120, 80:120] = True

@@ -89,7 +89,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time", type=float, help="time in seconds (default: first true object fixation)")
     parser.add_argument("--gaze", type=float, nargs=2, metavar=("X", "Y"), help="normalized gaze point")
     parser.add_argument("--window", type=float, default=0.2, help="gaze averaging window, seconds")
-    parser.add_argument("--background", choices=BACKGROUNDS, default="keep", help="patch background handling")
+    parser.add_argument("--background", choices=BACKGROUNDS, default=PatchParams().background,
+                        help="patch background handling (default: %(default)s)")
     parser.add_argument("--out", required=True, help="output PNG path")
 
 

@@ -186,7 +186,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recording", help="synthetic recording directory (or a directory of subjects)")
     parser.add_argument("--subject", help="subject to pick from a directory of subjects")
     parser.add_argument("--backbone", help="vgg16-fc7 | vgg16-pool5 | efficientnet-lite0 (default: embedded)")
-    parser.add_argument("--background", choices=BACKGROUNDS, default="keep", help="patch background handling")
+    parser.add_argument("--background", choices=BACKGROUNDS, default=PatchParams().background,
+                        help="patch background handling (default: %(default)s)")
     parser.add_argument("--max-fixations", type=int, default=None, help="evaluate an even subset of fixations")
     parser.add_argument("--crop-frac", type=float, default=0.15, help="baseline crop side / frame width")
     parser.add_argument("--no-features", action="store_true", help="segmentation figures only")
