@@ -11,9 +11,14 @@ Rules (all times seconds on the actuator's clock unless said otherwise):
   (the fusion peer may emit several ticks in one poll). A command not after the newest accepted one is
   ignored (``out_of_order``): duplicates, replays, late arrivals. A restarted fusion peer starts again at
   seq 0 but at a later ``t``, so it is followed.
-- **Stale**: if the shell can map the command time to the actuator clock (``t_local``, via clock sync), a
-  command older than ``max_age_s`` on arrival is ignored (``stale``). Without a mapping only ordering
-  protects against old commands.
+- **Stale / future**: if the shell can map the command time to the actuator clock (``t_local``, via clock
+  sync), a command older than ``max_age_s`` on arrival is ignored (``stale``), and one dated more than
+  ``max_future_s`` ahead of the actuator clock is ignored (``future``: it would otherwise lock out every
+  real command as out of order). Without a mapping: while commands flow (the newest accepted one is younger
+  than the dead-man timeout), a command whose time jumps ahead of the newest accepted one by more than the
+  actuator time elapsed since plus ``max_future_s`` is ignored (``future``); and when the dead man trips the
+  ordering is re-anchored, so the next command is accepted whatever its time (a fusion peer restarted on
+  another clock is followed again; a forged command can at worst hold the lock for one dead-man period).
 - **Dead man**: with no accepted command for ``deadman_s``, the hand goes to the safe posture immediately
   (no dwell: safety first) and a ``deadman`` change is emitted once (``deadman_trips``).
 - **Dwell**: after a change the hand holds its posture at least ``min_dwell_s``; a different grasp commanded
@@ -36,11 +41,12 @@ class ActuatorParams:
     deadman_s: float = 0.5  # no fresh command for this long -> safe posture
     min_dwell_s: float = 0.3  # hold a posture at least this long before changing to another grasp
     max_age_s: float = 0.25  # a command older than this on arrival (when its age is known) is stale
+    max_future_s: float = 0.25  # a command dated this far ahead of the actuator clock (or of the command flow)
     safe_grasp: int = 0  # rest / open hand
 
     def __post_init__(self) -> None:
-        if not (self.deadman_s > 0 and self.min_dwell_s >= 0 and self.max_age_s > 0):
-            raise ValueError("deadman_s and max_age_s must be > 0, min_dwell_s >= 0")
+        if not (self.deadman_s > 0 and self.min_dwell_s >= 0 and self.max_age_s > 0 and self.max_future_s > 0):
+            raise ValueError("deadman_s, max_age_s and max_future_s must be > 0, min_dwell_s >= 0")
         if not 0 <= self.safe_grasp < len(GRASPS):
             raise ValueError(f"safe_grasp {self.safe_grasp} is not a grasp id")
 
@@ -66,8 +72,8 @@ class ActuatorLogic:
         self.last_cmd_t = -math.inf  # command time (fusion clock) of the newest accepted command
         self.last_cmd_seq = -1
         self.pending: tuple[int, int] | None = None  # (grasp, seq) waiting for the dwell
-        self.counters = {"accepted": 0, "malformed": 0, "out_of_order": 0, "stale": 0, "held_by_dwell": 0,
-                         "deadman_trips": 0, "changes": 0}
+        self.counters = {"accepted": 0, "malformed": 0, "out_of_order": 0, "stale": 0, "future": 0,
+                         "held_by_dwell": 0, "deadman_trips": 0, "changes": 0}
 
     def start(self, now: float) -> Change:
         """The initial (safe) posture, as a change to drive the hand into."""
@@ -83,6 +89,13 @@ class ActuatorLogic:
         if not (isinstance(grasp, int) and 0 <= grasp < len(self.grasps)) or name != self.grasps[grasp] \
                 or not math.isfinite(t):
             self.counters["malformed"] += 1
+            return None
+        if t_local is not None and t_local - now > self.params.max_future_s:
+            self.counters["future"] += 1
+            return None
+        since = now - self.last_accept_local
+        if since <= self.params.deadman_s and t - self.last_cmd_t > since + self.params.max_future_s:
+            self.counters["future"] += 1  # jumps ahead of the command flow
             return None
         if (t, seq) <= (self.last_cmd_t, self.last_cmd_seq):
             self.counters["out_of_order"] += 1
@@ -117,6 +130,7 @@ class ActuatorLogic:
         """Call periodically (e.g. every 10 ms): dead man and pending changes."""
         if now - self.last_accept_local > self.params.deadman_s:
             self.pending = None
+            self.last_cmd_t, self.last_cmd_seq = -math.inf, -1  # re-anchor the ordering (see module doc)
             if self.grasp != self.params.safe_grasp:
                 self.counters["deadman_trips"] += 1
                 return self._change(now, self.params.safe_grasp, "deadman")

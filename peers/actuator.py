@@ -70,6 +70,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--deadman", type=float, default=d.deadman_s, help=f"dead-man timeout, s ({d.deadman_s})")
     parser.add_argument("--dwell", type=float, default=d.min_dwell_s, help=f"minimum dwell, s ({d.min_dwell_s})")
     parser.add_argument("--max-age", type=float, default=d.max_age_s, help=f"max command age, s ({d.max_age_s})")
+    parser.add_argument("--max-future", type=float, default=d.max_future_s,
+                        help=f"max command time ahead of the clock map / command flow, s ({d.max_future_s})")
     parser.add_argument("--safe-grasp", type=int, default=d.safe_grasp, help="safe posture grasp id (0 rest)")
     parser.add_argument("--driver", metavar="MODULE:FACTORY", help="hand driver factory (default: simulated hand)")
     parser.add_argument("--log", metavar="FILE", help="simulated hand: append posture changes as JSON lines")
@@ -162,7 +164,7 @@ class Actuator:
 
 def main(args: argparse.Namespace) -> int:
     keys = keys_from_args(args)
-    logic = ActuatorLogic(ActuatorParams(args.deadman, args.dwell, args.max_age, args.safe_grasp))
+    logic = ActuatorLogic(ActuatorParams(args.deadman, args.dwell, args.max_age, args.max_future, args.safe_grasp))
     verifier = None
     if args.verify_cert:
         from edge.access_control import common_name

@@ -138,7 +138,7 @@ class Monitor:
             sub.undeclare()
 
 
-_REJECTION_COUNTERS = ("actuator.malformed", "actuator.out_of_order", "actuator.stale")
+_REJECTION_COUNTERS = ("actuator.malformed", "actuator.out_of_order", "actuator.stale", "actuator.future")
 
 
 def _is_rejection(counter: str) -> bool:

@@ -108,3 +108,25 @@ def test_params_validated():
         ActuatorParams(deadman_s=0)
     with pytest.raises(ValueError):
         ActuatorParams(safe_grasp=42)
+
+
+def test_future_commands_rejected_with_and_without_clock_map():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    assert cmd(lg, 1.0, 100.0, 1, seq=1, t_local=0.99).grasp == 1
+    assert cmd(lg, 1.4, 3700.0, 7, seq=2, t_local=3600.4) is None  # an hour ahead of the clock map
+    assert cmd(lg, 1.5, 3700.0, 7, seq=3) is None  # no map: jumps ahead of the command flow
+    assert lg.counters["future"] == 2 and lg.grasp == 1
+    assert cmd(lg, 1.71, 100.71, 2, seq=4, t_local=1.70).grasp == 2  # real commands are not locked out
+    assert cmd(lg, 1.9, 100.95, 3, seq=5) is None and lg.counters["future"] == 2  # normal advance + jitter ok
+
+
+def test_ordering_reanchored_after_deadman():
+    """A fusion peer restarted on another (earlier) clock is followed again once the dead man tripped."""
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    cmd(lg, 1.0, 500.0, 2)
+    assert cmd(lg, 1.2, 10.0, 3) is None and lg.counters["out_of_order"] == 1
+    assert lg.tick(1.6).reason == "deadman"
+    assert cmd(lg, 1.7, 10.5, 3) is None  # accepted (new anchor), held by the dwell since the dead-man change
+    assert lg.counters["accepted"] == 2 and lg.tick(1.91).grasp == 3

@@ -163,10 +163,7 @@ def _run_attack(tmp_path, near_future: bool) -> None:
         router.kill()
 
 
-@pytest.mark.xfail(strict=True, reason="edge.actuator_logic orders commands by their own time and checks only their "
-                   "age: a command dated in the future (signed by a compromised fusion key) is obeyed and then "
-                   "blocks every real command as out of order until the dead man trips; reported to H5")
-def test_actuator_rejects_a_command_from_the_future():
+def test_actuator_rejects_a_command_from_the_future():  # fixed by H5: ActuatorParams.max_future_s
     from edge.actuator_logic import ActuatorLogic
     from edge.taxonomy import GRASPS
 

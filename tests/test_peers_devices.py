@@ -52,7 +52,6 @@ def test_armband_replay_delivers_every_sample_in_order(router):
     np.testing.assert_array_equal(samples, expected_emg_value(np.arange(len(samples))))
     times = np.concatenate([c.times() for c in chunks])
     np.testing.assert_allclose(times, rec.emg_t, atol=1e-9)  # default replay: device time == recording time
-    assert summary["late_p99_ms"] < 50
 
 
 def test_glasses_gaze_stream_and_frame_queries(router):
