@@ -229,7 +229,8 @@ def main(args: argparse.Namespace) -> int:
                                run_dir)
         time.sleep(0.3)
         observer = Observer(port)
-        argv = ["fusion", *flags, "--model", str(model_path), "--frames", "stream", "--json", "--quiet"]
+        argv = ["fusion", *flags, "--model", str(model_path), "--frames", "stream", "--json", "--quiet",
+                "--latency-log", str(run_dir / "tick_to_command.npy")]
         peers["fusion"] = Peer("fusion", argv + (["--no-vision"] if args.no_vision else []), run_dir)
         peers["echo"] = Peer("echo", ["bench", "--echo", "-e", f"tcp/127.0.0.1:{port}"], run_dir)
         from peers.demo import _wait_alive

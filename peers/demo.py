@@ -154,12 +154,16 @@ class Peer:
             self.interrupt()
             try:
                 self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                if self.name == "fusion":  # dump its threads' stacks into the log before killing it
-                    self.proc.send_signal(signal.SIGUSR1)
-                    time.sleep(1.0)
-                self.proc.kill()
-                self.proc.wait()
+            except subprocess.TimeoutExpired:  # (seen rarely on a loaded machine) try SIGTERM, then kill
+                self.proc.send_signal(signal.SIGTERM)
+                try:
+                    self.proc.wait(5.0)
+                except subprocess.TimeoutExpired:
+                    if self.name == "fusion":  # dump its threads' stacks into the log before killing it
+                        self.proc.send_signal(signal.SIGUSR1)
+                        time.sleep(1.0)
+                    self.proc.kill()
+                    self.proc.wait()
         self._reader.join(2.0)
         return int(self.proc.returncode)
 

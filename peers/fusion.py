@@ -75,6 +75,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: until a signal)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
     parser.add_argument("--quiet", action="store_true", help="no alerts on stderr")
+    parser.add_argument("--latency-log", metavar="FILE", default=None,
+                        help="write (publish time, EMG received -> published s, has vision) per command as .npy")
     parser.add_argument("--sign-key", metavar="PEM", default=None,
                         help="sign every grasp command with this device key (attachment; actuator --verify-cert)")
 
@@ -148,6 +150,7 @@ class FusionPeer:
         self.inbox: queue.SimpleQueue = queue.SimpleQueue()
         self.model_id = str(model.info.get("model_id", "")) if isinstance(model.info, dict) else ""
         self.predictor, self.describe = _build_stages(args, model)
+        self._warm_up()
         self.worker = None
         if self.describe is not None:
             from peers.vision_worker import ThreadVisionWorker
@@ -165,6 +168,7 @@ class FusionPeer:
         self.held: list[tuple[str, Any, float]] = []  # messages waiting for their device's first clock burst
         self.dropped: dict[str, int] = {}  # held messages dropped as too old once the clock was known
         self.t2c: list[float] = []  # EMG received → command published, seconds
+        self.t2c_log: list[tuple[float, float, float]] = []
         self.commands = self.fixations = 0
         self.last_alert = ""
         self.last_health = 0.0
@@ -183,6 +187,19 @@ class FusionPeer:
                      self._subscribe(self.keys.gaze, wire.decode_gaze, GAZE)]
         if args.frames == "stream" and self.worker is not None:
             self.subs.append(self._subscribe(self.keys.frame, wire.decode_frame, FRAMES))
+
+    def _warm_up(self) -> None:
+        """Import and run the front end and predictor once on dummy data before the peer announces itself, so
+        the first real chunks do not pay for imports and first-call allocations (hundreds of ms)."""
+        settings = self.model.feature_settings or {}
+        fs, n_ch = float(settings.get("emg_fs", 2000.0)), int(settings.get("n_channels", 12))
+        fe = _front_end(self.model, fs, n_ch)
+        rng = np.random.default_rng(0)
+        fe.push_gaze(np.arange(30) / 100.0, np.full((30, 2), 0.5), np.ones(30, bool))
+        out = fe.push_emg(0.0, (1e-5 * rng.standard_normal((int(0.3 * fs), n_ch))).astype(np.float32))
+        for f in np.asarray(out.features)[:3]:
+            self.predictor.predict(f)
+        self.predictor.set_visual(None)
 
     def _subscribe(self, key: str, decoder, stream: str):
         def callback(sample: zenoh.Sample) -> None:
@@ -289,7 +306,10 @@ class FusionPeer:
             payload = wire.encode_grasp(msg)
             self.pub_grasp.put(payload, attachment=self.signer.sign(payload) if self.signer else None)
             if not c.safe:
-                self.t2c.append(now() - c.arrival)
+                t_pub = now()
+                self.t2c.append(t_pub - c.arrival)
+                if self.args.latency_log:
+                    self.t2c_log.append((t_pub, t_pub - c.arrival, float("cnn" in c.cues)))
             self.commands += 1
         for f in ev.fixations:
             self.pub_fix.put(wire.encode_fixation(wire.FixationEvent(f.id, f.t, max(f.duration, 0.0), f.x, f.y,
@@ -406,6 +426,8 @@ def main(args: argparse.Namespace) -> int:
             token.undeclare()
             clock_q.undeclare()
     summary = peer.summary(wall, cpu)
+    if args.latency_log:
+        np.save(args.latency_log, np.asarray(peer.t2c_log, np.float64).reshape(-1, 3))
     if args.json:
         print(json.dumps(summary), flush=True)
     elif not args.quiet:
