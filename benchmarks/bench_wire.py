@@ -13,6 +13,8 @@
    release lateness p50/p99/max and the lateness trend (drift, ms per minute), frames skipped.
 5. replay speed: armband + glasses at --speed 10 and 30, frames off and frames on query: achieved speed
    (recording seconds / wall seconds).
+6. frame query: round trip of a query for the latest 1920x1080 frame (render + JPEG on first query) and of
+   the same query again (cached), p50/p99.
 """
 
 from __future__ import annotations
@@ -148,6 +150,43 @@ def bench_pacing(endpoint: str, rec_dir: str, seconds: float, frames: str = "str
                                                "late_p50_ms", "late_p99_ms", "late_max_ms")}}
 
 
+def bench_frame_query(endpoint: str, rec_dir: str, n: int = 40) -> dict:
+    """Round trip of a frame query for the latest 1920x1080 frame (rendered + JPEG-encoded on first query),
+    and of the same query again (already encoded: the ring caches it)."""
+    from zenoh_util import open_test_session
+
+    from peers.glasses import fetch_frame
+
+    keys = Keys()
+    proc = _spawn("glasses", "--replay", rec_dir, "--start", "5", "--duration", "30", "--frames", "query",
+                  "--json", endpoint=endpoint)
+    first, again, sizes = [], [], []
+    try:
+        with open_test_session(endpoint) as s:
+            deadline = time.monotonic() + 30
+            while time.monotonic() < deadline:
+                try:
+                    fetch_frame(s, keys.frame_query, 1e9, timeout_s=2.0)
+                    break
+                except LookupError:
+                    time.sleep(0.1)
+            for _ in range(n):
+                time.sleep(0.1)
+                t = time.monotonic()
+                frame = fetch_frame(s, keys.frame_query, 1e9, timeout_s=2.0)
+                first.append(time.monotonic() - t)
+                t = time.monotonic()
+                fetch_frame(s, keys.frame_query, frame.t, timeout_s=2.0)
+                again.append(time.monotonic() - t)
+                sizes.append(len(frame.jpeg))
+    finally:
+        from zenoh_util import stop_peer
+
+        stop_peer(proc)
+    return {"frame": "1920x1080", "jpeg_kb_mean": float(np.mean(sizes)) / 1024, "first_query": _pct(first),
+            "cached_query": _pct(again)}
+
+
 def bench_speed(endpoint: str, rec_dir: str, seconds: float, speed: float, frames: str) -> dict:
     common = ("--replay", rec_dir, "--start", "5", "--duration", str(seconds), "--speed", str(speed), "--json")
     t = time.monotonic()
@@ -187,6 +226,7 @@ def main() -> int:
         rec_dir = str(save_recording(rec, Path(tmp) / "S001"))
         steps = [("latency", lambda: bench_latency(router.endpoint, args.latency_messages)),
                  ("armband_latency", lambda: bench_armband_latency(router.endpoint, rec_dir, 5.0)),
+                 ("frame_query", lambda: bench_frame_query(router.endpoint, rec_dir)),
                  ("pacing_realtime", lambda: bench_pacing(router.endpoint, rec_dir, args.replay_seconds,
                                                           args.pacing_frames))]
         for speed in (10.0, 30.0):
