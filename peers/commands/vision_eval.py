@@ -156,6 +156,9 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
         "segment_ms_median": float(np.median(seg_ms)), "segment_ms_p95": float(np.percentile(seg_ms, 95)),
         "background": patch_params.background, "frame_size": list(rec.video.size),
     }
+    from edge.taxonomy import OBJECTS
+
+    result["iou_per_object"] = {OBJECTS[o]: float(np.mean(np.asarray(ious)[objects == o])) for o in np.unique(objects)}
     for k in noise_factors:
         result[f"iou_noise_{k:g}x"] = float(np.mean(noise_ious[k]))
     if features:
@@ -217,6 +220,7 @@ def main(args: argparse.Namespace) -> int:
     for k in ("2", "4"):
         if f"iou_noise_{k}x" in res:
             print(f"  IoU with {k}x gaze error {res[f'iou_noise_{k}x']:.3f}")
+    print("  per object: " + ", ".join(f"{k} {v:.2f}" for k, v in res["iou_per_object"].items()))
     print(f"  segment {res['segment_ms_median']:.1f} ms median ({res['segment_ms_p95']:.1f} p95) per "
           f"{res['frame_size'][0]}x{res['frame_size'][1]} frame")
     if res.get("backbone"):
