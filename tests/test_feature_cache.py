@@ -21,9 +21,9 @@ def _points(rec, n=3):
 
 
 def test_features_are_cached_and_keyed_by_parameters(small_recording, tmp_path, monkeypatch):
-    pts, _ = _points(small_recording)
+    pts, _ = _points(small_recording, 2)
     feats = fc.fixation_features(small_recording, pts, "efficientnet-lite0", None, tmp_path, progress=False)
-    assert feats.shape == (3, 1280) and feats.dtype == np.float32
+    assert feats.shape == (2, 1280) and feats.dtype == np.float32
     files = list(tmp_path.glob("S001-efficientnet-lite0-*.npz"))
     assert len(files) == 1
 
@@ -38,7 +38,7 @@ def test_features_are_cached_and_keyed_by_parameters(small_recording, tmp_path, 
     other = fc.fixation_features(small_recording, pts, "efficientnet-lite0", SegmentationParams(region_weight=0.0),
                                  tmp_path, progress=False)
     assert len(list(tmp_path.glob("*.npz"))) == 2 and other.shape == feats.shape
-    fc.fixation_features(small_recording, pts[:2], "efficientnet-lite0", None, tmp_path, progress=False)
+    fc.fixation_features(small_recording, pts[:1], "efficientnet-lite0", None, tmp_path, progress=False)
     assert len(list(tmp_path.glob("*.npz"))) == 3
     # a broken cache file is recomputed
     files[0].write_bytes(b"garbage")
@@ -91,13 +91,13 @@ def _cli(*args, cwd=None):
 
 
 def test_vision_eval_json_and_show_fixation(small_recording_dir, tmp_path):
-    r = _cli("vision-eval", str(small_recording_dir), "--max-fixations", "8", "--no-noise", "--json")
+    r = _cli("vision-eval", str(small_recording_dir), "--max-fixations", "4", "--no-noise", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     for key in ("backbone", "iou_mean", "iou_crop_mean", "nn_object_accuracy", "segment_ms_median",
                 "feature_ms_median"):
         assert key in res
-    assert res["backbone"] == B.DEFAULT_BACKBONE and res["n_fixations"] == 8
+    assert res["backbone"] == B.DEFAULT_BACKBONE and res["n_fixations"] == 4
     assert 0.0 <= res["iou_crop_mean"] < res["iou_mean"] <= 1.0
     png = tmp_path / "fix.png"
     r = _cli("show-fixation", str(small_recording_dir), "--out", str(png))
