@@ -52,11 +52,13 @@ def test_zero_latency_replay_equals_offline_predictions(trained):
 
     rec, model, times, feats = trained
     assert model.visual_cues == ["cnn"]
-    run = _run(rec, model)
+    run = _run(rec, model, segments=((0.0, 60.0),))  # causal: the first minute is the offline's first minute
     s = build_samples(rec, rec.labels, times, feats)
+    s = s.take(np.flatnonzero(s.t < 60.0))
     cues = model.scale({"emg": s.emg, "cnn": s.visual_table[np.maximum(s.visual_index, 0)]})
     offline = np.where(s.has_visual, model.main.predict(cues), model.fallback.predict({"emg": cues["emg"]}))
     assert len(run.t) == len(s.t) and np.allclose(run.t, s.t)
+    assert s.has_visual.any() and (~s.has_visual).any()
     assert np.array_equal(run.visual, s.has_visual)  # the feature is held from the fixation's own tick
     assert np.array_equal(run.raw, offline)
     assert run.rejected == 0
