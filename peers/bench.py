@@ -11,8 +11,10 @@ One run, all figures from it (ratios against references measured in the same run
   thread, one torch thread) excluded and reported apart as ``vision_cpu_pct`` (budget: <= 35 % of one core);
 - ``tick_to_command_ms_p50/p99``: EMG chunk received (Zenoh callback) -> grasp command published, measured in
   the fusion peer (budget 1 / 5 ms);
-- ``e2e_ms_p50/p99``: the EMG window's last sample captured by the armband (the exact replay instant) ->
-  command received by a subscriber in this process, where the actuator would be (budget p99 10 ms);
+- ``e2e_ms_p50/p99``: the armband's put of the EMG chunk that completes a window (the exact replay instant
+  the chunk's last sample is captured and released) -> command received by a subscriber in this process,
+  where the actuator would be (budget p99 10 ms); ``e2e_from_window_end_ms_*`` start at the window's last
+  sample instead (adds the wait for the rest of its chunk: ticks and 19-sample chunks are not aligned);
 - ``zenoh_rtt_ms_p50/p99``: bare Zenoh round trip of an EMG-chunk-sized payload (12 x 19 float32 + header)
   between this process and an echo peer process through the same router, at 100 Hz, during the run;
   ``e2e_over_rtt_p99`` is the ratio;
@@ -263,14 +265,27 @@ def main(args: argparse.Namespace) -> int:
             observer.close()
     fusion = peers["fusion"].json()
     live = [(t, c) for t, c in commands if c.source_t]
-    cap = start + (np.array([c.source_t["emg"] for _, c in live]) - plan.starts[0])
-    e2e = (np.array([t for t, _ in live]) - cap) * 1e3
+    # the armband puts a chunk when its last sample is captured; a 10 ms tick usually ends inside a chunk
+    # (1926 Hz: 19.26 samples per tick, 19-sample chunks), so "put -> received" starts at the put of the chunk
+    # holding the window's last sample, "capture -> received" at that sample itself
+    dev = np.array([c.source_t["emg"] for _, c in live])
+    t_rx = np.array([t for t, _ in live])
+    r = plan.to_recording_time(dev)
+    i0 = int(np.searchsorted(rec.emg_t, plan.segments[0][0]))
+    chunk = max(1, int(round(0.01 * rec.emg_fs)))
+    idx = np.searchsorted(rec.emg_t, np.nan_to_num(r) - 0.25 / rec.emg_fs)
+    end = np.minimum(i0 + ((idx - i0) // chunk + 1) * chunk - 1, len(rec.emg_t) - 1)
+    put = start + (rec.emg_t[end] - plan.segments[0][0])
+    ok = np.isfinite(r)
+    e2e = (t_rx - put)[ok] * 1e3
+    e2e_capture = (t_rx - (start + (dev - plan.starts[0])))[ok] * 1e3
     rtt = np.asarray(pinger.rtt) * 1e3 if pinger is not None else np.zeros(0)
     out.update({
         "fusion_cpu_pct": fusion.get("cpu_pct"), "vision_cpu_pct": fusion.get("vision_cpu_pct"),
         "tick_to_command_ms_p50": fusion.get("tick_to_command_ms_p50"),
         "tick_to_command_ms_p99": fusion.get("tick_to_command_ms_p99"),
         "e2e_ms_p50": _pct(e2e, 50), "e2e_ms_p99": _pct(e2e, 99),
+        "e2e_from_window_end_ms_p50": _pct(e2e_capture, 50), "e2e_from_window_end_ms_p99": _pct(e2e_capture, 99),
         "zenoh_rtt_ms_p50": _pct(rtt, 50), "zenoh_rtt_ms_p99": _pct(rtt, 99), "zenoh_rtt_bytes": size,
         "commands": len(commands), "fixations": fusion.get("fixations"), "frames_sent": frames.sent if frames else 0,
         "fusion_rejected": fusion.get("rejected"), "emg_fs": rec.emg_fs, "emg_channels": rec.n_channels,
