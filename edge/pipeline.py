@@ -565,8 +565,8 @@ class FusionPipeline:
                 self.counters["vision_failed"] += 1
             elif r.epoch != self._epoch or not self.streams[GAZE].live:
                 self.counters["vision_discarded"] += 1
-            elif not self._hold(r):
-                self.counters["vision_discarded"] += 1
+            elif (why := self._hold(r)) is not None:
+                self.counters[why] += 1
             else:
                 self._visual_fixation = r.fixation_id
                 self.counters["vision_done"] += 1
@@ -574,17 +574,17 @@ class FusionPipeline:
                 applied = True
             ev.features.append(FeatureEvent(r.fixation_id, r.t, r.latency_s, r.compute_s, applied, r.error, now))
 
-    def _hold(self, r: VisionResult) -> bool:
-        """Hand a finished feature to the predictor unless a newer fixation's feature is already held."""
+    def _hold(self, r: VisionResult) -> str | None:
+        """Hand a finished feature to the predictor unless a newer fixation's feature is already held;
+        returns None when held, else the counter to bump."""
         if self._held_t is not None and r.t <= self._held_t:
-            return False
+            return "vision_discarded"
         try:
             self.predictor.set_visual(r.feature)
         except ValueError:  # wrong dimension for the model
-            self.counters["vision_failed"] += 1
-            return False
+            return "vision_failed"
         self._held_t = r.t
-        return True
+        return None
 
     def _safe_commands(self, now: float, ev: PipelineEvents) -> None:
         if not self.streams[EMG].declared_stale or self._next_safe > now:
