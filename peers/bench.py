@@ -51,25 +51,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-e", "--connect", default=None, help=argparse.SUPPRESS)
 
 
-def _session(port: int):
-    import zenoh
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
-
-
 def echo_main(endpoint: str) -> int:
     """Republish every ping as a pong until SIGINT."""
     import zenoh
 
-    from peers.session import Shutdown
+    from peers.session import Shutdown, open_loopback_session
 
     port = int(endpoint.rsplit(":", 1)[1])
-    with Shutdown() as shutdown, _session(port) as session:
+    with Shutdown() as shutdown, open_loopback_session(port) as session:
         pub = session.declare_publisher(PONG, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
         sub = session.declare_subscriber(PING, lambda s: pub.put(s.payload.to_bytes()))
         session.liveliness().declare_token("gazegrasp/bench/echo")

@@ -190,18 +190,14 @@ class Observer:
     """The demo's own Zenoh session: records grasp commands, fixations, health and postures as received."""
 
     def __init__(self, port: int) -> None:
-        import zenoh
 
         from edge import wire
         from edge.keys import Keys
 
         self.wire, self.keys = wire, Keys()
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"peer"')
-        conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        self.session = zenoh.open(conf)
+        from peers.session import open_loopback_session
+
+        self.session = open_loopback_session(port)
         self.lock = threading.Lock()
         self.commands: list[tuple[float, Any]] = []
         self.fixations: list[Any] = []

@@ -109,6 +109,14 @@ def open_session(args: argparse.Namespace) -> zenoh.Session:
     return zenoh.open(zenoh_config(args))
 
 
+def open_loopback_session(port: int) -> zenoh.Session:
+    """A peer session connected to a router on ``127.0.0.1:port``, listening on a free loopback port, multicast
+    scouting off: how the demo and the bench attach their own observers."""
+    args = argparse.Namespace(mode="peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"],
+                              config=None, no_multicast_scouting=True, cfg=[])
+    return open_session(args)
+
+
 # --------------------------------------------------------------------------------------------- shutdown
 class Shutdown:
     """SIGINT/SIGTERM -> ``event``; restores the previous handlers on exit. Main thread only."""

@@ -16,12 +16,11 @@ import time
 
 import numpy as np
 import pytest
-import zenoh
 
 from edge import wire
 from edge.keys import Keys
 from peers.demo import free_port
-from peers.session import serve_clock
+from peers.session import open_loopback_session, serve_clock
 
 OFFSET = 100.0
 
@@ -33,15 +32,6 @@ def emg_model(small_recording, tmp_path_factory):
 
     model = train_recording(small_recording, "small", vision=False, repetitions=[1, 2, 3])
     return save_model(model, tmp_path_factory.mktemp("model") / "emg.npz")
-
-
-def _session(port: int) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
 
 
 def _peer(*argv: str) -> subprocess.Popen:
@@ -62,7 +52,7 @@ def test_fusion_peer_maps_clocks_commands_every_step_and_counts_bad_input(small_
         keys = Keys()
         got: list[tuple[float, wire.GraspCommand]] = []
         health: list[wire.Health] = []
-        with _session(port) as s:
+        with open_loopback_session(port) as s:
             def device_clock() -> float:
                 return time.monotonic() + OFFSET
 
