@@ -5,7 +5,10 @@ threshold and fixation events -> mDWT feature vectors, all on the shared 10 ms t
 Input is ALREADY TIME-ALIGNED (one clock for EMG and gaze; the fusion pipeline aligns devices first).
 
 Online: ``FrontEnd.push_gaze(t, xy, valid)`` as gaze arrives, ``FrontEnd.push_emg(t_first, samples)`` per EMG
-chunk; gaze up to the chunk's last sample time must have been pushed before the chunk. Offline:
+chunk; gaze up to the chunk's last sample time must have been pushed before the chunk. A live caller can split
+``push_emg`` into ``begin_emg`` (filter + mDWT: what the grasp decision needs) and ``finish_emg`` (onsets, gaze
+volatility, fixations), pushing the chunk's gaze in between, so its command goes out before the tracking work.
+Offline:
 ``process_recording(rec, config)`` gives the same :class:`FrontEndOutput` for the whole recording.
 
 Time and bad input (documented, tested):
@@ -88,6 +91,16 @@ class FrontEndOutput:
             sum(p.resets for p in parts))
 
 
+@dataclass(frozen=True)
+class EmgFeatures:
+    """The mDWT vectors of one chunk: ``vectors`` (M, 4C) volts, tick times ``t`` (M,) s, absolute exclusive end
+    sample indices ``end`` (M,)."""
+
+    vectors: np.ndarray
+    t: np.ndarray
+    end: np.ndarray
+
+
 class FrontEnd:
     """Online, causal front end for one user (see the module docstring)."""
 
@@ -105,6 +118,7 @@ class FrontEnd:
         self._total = 0  # samples pushed since creation
         self._fresh = True  # next tick is a segment start
         self.resets = 0
+        self._pending: tuple | None = None  # (t_first, filtered chunk, features, fixation ends, reset) begun
 
     def push_gaze(self, t: np.ndarray, xy: np.ndarray, valid: np.ndarray) -> None:
         """Gaze samples: times (m,) s, positions (m, 2) normalized, validity (m,). Strictly increasing times."""
@@ -112,6 +126,16 @@ class FrontEnd:
 
     def push_emg(self, t_first: float, samples: np.ndarray) -> FrontEndOutput:
         """One EMG chunk (n, C) volts whose first sample is at ``t_first`` s. Returns this chunk's ticks."""
+        self.begin_emg(t_first, samples)
+        return self.finish_emg()
+
+    def begin_emg(self, t_first: float, samples: np.ndarray) -> EmgFeatures:
+        """First half of :meth:`push_emg`: validate, filter and compute the chunk's mDWT vectors (what a grasp
+        decision needs); :meth:`finish_emg` then tracks onsets and fixations on the same filtered samples and
+        returns the full output. Splitting lets a live caller publish its command before the tracking work.
+        Raises SignalError (no state changed) on bad input, RuntimeError if the previous chunk is unfinished."""
+        if self._pending is not None:
+            raise RuntimeError("FrontEnd.begin_emg: finish_emg() the previous chunk first")
         x = np.asarray(samples)
         if x.ndim != 2 or x.shape[1] != self.n_channels:
             raise SignalError(f"EMG chunk must be (n, {self.n_channels}), got shape {x.shape}")
@@ -131,20 +155,35 @@ class FrontEnd:
                 ends += self._reset()
                 reset = 1
         y = self.powerline.process_checked(np.asarray(x, dtype=np.float64))
-        offs, track = self.onsets.push_checked(y)
         vecs, foffs = self.mdwt.push_checked(y)
+        features = EmgFeatures(vecs, t_first + (foffs - 1) / self.fs, self._total + foffs)
+        self._pending = (t_first, y, features, ends, reset)
+        if len(x):
+            self._total += len(x)
+            self._last_t = t_first + (len(x) - 1) / self.fs
+        return features
+
+    def finish_emg(self) -> FrontEndOutput:
+        """Second half of :meth:`push_emg` for the chunk given to :meth:`begin_emg`: onsets, gaze volatility and
+        fixations (gaze up to the chunk's last sample must have been pushed). Returns the chunk's full output."""
+        if self._pending is None:
+            raise RuntimeError("FrontEnd.finish_emg: no chunk begun")
+        t_first, y, features, ends, reset = self._pending
+        self._pending = None
+        offs, track = self.onsets.push_checked(y)
         tick_t = t_first + (offs - 1) / self.fs
         seg = np.zeros(len(offs), bool)
         if len(offs) and self._fresh:
             seg[0] = True
             self._fresh = False
         gaze, starts, more_ends = self.fixations.tick(tick_t, track.active, track.onset_id)
-        out = FrontEndOutput(tick_t, seg, track, gaze, vecs, t_first + (foffs - 1) / self.fs,
-                             self._total + foffs, starts, ends + more_ends, reset)
-        if len(x):
-            self._total += len(x)
-            self._last_t = t_first + (len(x) - 1) / self.fs
-        return out
+        return FrontEndOutput(tick_t, seg, track, gaze, features.vectors, features.t, features.end,
+                              starts, ends + more_ends, reset)
+
+    @property
+    def emg_pending(self) -> bool:
+        """True between :meth:`begin_emg` and :meth:`finish_emg`."""
+        return self._pending is not None
 
     def _reset(self) -> list[Fixation]:
         self.powerline.reset()

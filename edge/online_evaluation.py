@@ -153,6 +153,7 @@ def _run(rec, predictor, front_end, describe, params, segments, feature_cache, p
     t_last = float(sched[-1, 0]) if len(sched) else 0.0
     end = pipe.poll(t_last + 2 * params.pipeline.max_wait_s)
     cmds += end.commands
+    ev.fixations += end.fixations
     wall = time.perf_counter() - w0
     cmds = [c for c in cmds if not c.safe]
     lat = np.array([f.latency_s for f in ev.features if f.applied], np.float64)

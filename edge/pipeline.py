@@ -21,6 +21,10 @@ Alignment and scheduling (choices where the paper, an offline study, says nothin
   up to its last sample time + ``gaze_lookahead_s`` (a 100 Hz stream cannot produce a sample sooner), which
   keeps commands from waiting a whole gaze period. Scene frames are not part of the watermark: a fixation uses
   the latest frame at or before its time that has arrived (the worker may fetch it instead).
+- Commands first (live): a released chunk is filtered and its mDWT vectors predicted and emitted at once; its
+  onset/fixation tracking (and the gaze push it needs) runs at the start of the next call, which the shell
+  makes right after publishing (``tracking_pending``), so the tick-to-command path is filter + mDWT + KRLS +
+  vote only. Data-clock replays keep the strict order (``PipelineParams.commands_first``).
 - Bounded wait: an EMG sample never waits for other streams (or for a missing earlier EMG chunk) longer than
   ``max_wait_s`` after it arrived; after that it is processed and late samples of the others are rejected.
 - Stale streams: a stream with no accepted sample for ``stale_after_s`` is declared stale (an :class:`Alert`).
@@ -55,7 +59,10 @@ ClockMap = Callable[[float], float]
 
 class FrontEndLike(Protocol):
     def push_gaze(self, t: np.ndarray, xy: np.ndarray, valid: np.ndarray) -> Any: ...
-    def push_emg(self, t_first: float, samples: np.ndarray) -> Any: ...
+    def begin_emg(self, t_first: float, samples: np.ndarray) -> Any: ...  # -> features (vectors, t)
+    def finish_emg(self) -> Any: ...  # -> the chunk's output (fixations)
+    @property
+    def emg_pending(self) -> bool: ...
 
 
 class PredictorLike(Protocol):
@@ -87,6 +94,11 @@ class PipelineParams:
     # None (live): vision jobs are submitted and results picked up at ``now``. A number d (offline replays):
     # at data time + d, as a live system receiving 10 ms chunks with delay d would, whatever the push size.
     data_clock_delay_s: float | None = None
+    # A chunk's commands before its onset/fixation tracking (the tracking runs at the next call: poll() right
+    # after publishing). None = live mode only: a live CNN result cannot arrive within the chunk that found the
+    # fixation, so commands are the same, ~40 % sooner; data-clock replays keep the strict order, so a
+    # zero-latency feature applies from the fixation's own tick as in the paper.
+    commands_first: bool | None = None
     vote: MajorityVoteParams = field(default_factory=MajorityVoteParams)
 
 
@@ -221,11 +233,11 @@ class _Chunk:
 
 
 def _features(out: Any) -> list[tuple[float, np.ndarray]]:
-    """(end time, mDWT vector) pairs from a front-end output."""
+    """(end time, mDWT vector) pairs from the front end's features of a chunk."""
     if out is None:
         return []
-    feats = getattr(out, "features", None)
-    times = getattr(out, "feature_t", None)
+    feats = getattr(out, "vectors", None)
+    times = getattr(out, "t", None)
     if feats is None or times is None or len(times) == 0:
         return []
     return [(float(t), np.asarray(f)) for t, f in zip(times, feats, strict=True)]
@@ -262,6 +274,8 @@ class FusionPipeline:
         self.emg_fs = float(emg_fs)
         self.n_channels = int(n_channels)
         self.params = params or PipelineParams()
+        self._commands_first = (self.params.data_clock_delay_s is None if self.params.commands_first is None
+                                else bool(self.params.commands_first))
         self.clocks = dict(clocks or {})
         self.frame_fetch = frame_fetch
         self.start = float(start)
@@ -273,6 +287,7 @@ class FusionPipeline:
         self._device_shift = math.nan  # armband clock − compute-unit clock of the chunk being processed
         self._gaze: list[tuple[float, float, float, bool]] = []  # pending (t, x, y, valid), sorted by t
         self._gaze_done = -math.inf  # gaze up to here was handed to the front end
+        self._tracking_t_end: float | None = None  # last sample time of the chunk whose tracking is pending
         self._frames: deque[tuple[float, object]] = deque()  # (t, frame), increasing t
         self._visual_fixation: int | None = None
         self._held_t: float | None = None  # time of the fixation whose feature is held
@@ -380,9 +395,11 @@ class FusionPipeline:
 
     # ---------------------------------------------------------------- scheduling
     def poll(self, now: float) -> PipelineEvents:
-        """Advance: liveness, vision results, everything the watermark allows, safe commands. Call every few ms."""
+        """Advance: the last chunk's onset/fixation tracking, liveness, vision results, everything the watermark
+        allows, safe commands. Call every few ms, and right after publishing the commands of a push."""
         now = self._tick(now)
         ev = PipelineEvents()
+        self._finish_tracking(now, ev)
         self._update_liveness(now, ev)
         if self.worker is not None and self.params.data_clock_delay_s is None:
             self._apply_vision(self.worker.poll(now), now, ev)
@@ -455,17 +472,20 @@ class FusionPipeline:
                 break
             n = len(c.x)
             t_end = c.t0 + (n - 1) * dt
-            self._push_gaze_until(t_end)
+            self._finish_tracking(now, ev)  # the previous chunk's, before gaze past it reaches the front end
+            self._tracking_t_end = t_end
             self._arrival_of_last = c.arrival
             self._device_shift = c.device_t0 - c.t0
             try:
-                out = self.front_end.push_emg(c.t0, c.x[:n])
+                features = self.front_end.begin_emg(c.t0, c.x[:n])
             except ValueError:  # the front end refused the samples (e.g. edge.ticks.SignalError): counted
                 self.streams[EMG].reject("front_end", n)
-                out = None
+                features = None
             self._emg_next = c.t0 + n * dt
             self._chunks.pop(0)
-            self._handle_front_end(out, now, ev)
+            if not self._commands_first:
+                self._finish_tracking(now, ev)
+            self._predict(features, now, ev)
         # gaze that can never be aligned (no EMG for a long time) is dropped, counted
         cutoff = now - self.params.max_pending_s
         k = bisect.bisect_left(self._gaze, (cutoff,))
@@ -491,10 +511,20 @@ class FusionPipeline:
         d = self.params.data_clock_delay_s
         return now if d is None else t + d
 
-    def _handle_front_end(self, out: Any, now: float, ev: PipelineEvents) -> None:
-        for fix in _fixations(out):
+    def _finish_tracking(self, now: float, ev: PipelineEvents) -> None:
+        """Onsets and fixations of the chunk whose features were already used (see ``commands_first``)."""
+        if not self.front_end.emg_pending:
+            if self._tracking_t_end is not None:  # the chunk was refused: its gaze still goes in, in order
+                self._push_gaze_until(self._tracking_t_end)
+                self._tracking_t_end = None
+            return
+        self._push_gaze_until(self._tracking_t_end)
+        self._tracking_t_end = None
+        for fix in _fixations(self.front_end.finish_emg()):
             self._on_fixation(fix, self._decide(float(fix.t), now), ev)
-        for t, feature in _features(out):
+
+    def _predict(self, features: Any, now: float, ev: PipelineEvents) -> None:
+        for t, feature in _features(features):
             if self.worker is not None and self.params.data_clock_delay_s is not None:
                 self._apply_vision(self.worker.poll(self._decide(t, now)), now, ev)
             if feature.ndim != 1 or not np.all(np.isfinite(feature)):
@@ -596,6 +626,11 @@ class FusionPipeline:
             self._next_safe = now + self.params.tick_s
 
     # ---------------------------------------------------------------- health
+    @property
+    def tracking_pending(self) -> bool:
+        """True when the last chunk's onset/fixation tracking waits for the next call (``commands_first``)."""
+        return bool(self.front_end.emg_pending)
+
     @property
     def visual_fixation(self) -> int | None:
         """Id of the fixation whose feature the predictor currently holds (None: EMG-only)."""

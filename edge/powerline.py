@@ -25,6 +25,11 @@ from scipy import signal
 
 from edge.ticks import SignalError
 
+try:  # sosfilt's C kernel: ~60 % of a 10 ms chunk's filter time is the wrapper's argument handling
+    from scipy.signal._sosfilt import _sosfilt
+except ImportError:  # pragma: no cover - other SciPy layouts
+    _sosfilt = None
+
 
 class PowerlineError(SignalError):
     """Bad input to the powerline filters (shape, channel count, NaN/inf)."""
@@ -97,6 +102,7 @@ class PowerlineFilter:
         self.params = params or PowerlineParams()
         self.sos = notch_sos(self.fs, self.params)
         self._zi_unit = signal.sosfilt_zi(self.sos) if len(self.sos) else np.zeros((0, 2))
+        self._sos64 = np.ascontiguousarray(self.sos, dtype=np.float64)
         self._zi: np.ndarray | None = None
 
     def reset(self) -> None:
@@ -107,10 +113,16 @@ class PowerlineFilter:
         return self.process_checked(_check(np.asarray(chunk), self.n_channels).astype(np.float64))
 
     def process_checked(self, x: np.ndarray) -> np.ndarray:
-        """:meth:`process` of an already validated float64 (n, C) chunk (the front end validates once)."""
+        """:meth:`process` of an already validated float64 (n, C) chunk (the front end validates once).
+        Returns (n, C) float64, a transposed view of a (C, n) array (filtered along contiguous rows)."""
         if len(self.sos) == 0 or len(x) == 0:
             return x
-        if self._zi is None:
-            self._zi = self._zi_unit[:, :, None] * x[0][None, None, :]
-        y, self._zi = signal.sosfilt(self.sos, x, axis=0, zi=self._zi)
-        return y
+        if self._zi is None:  # (C, S, 2): the layout of scipy's kernel, kept between chunks
+            self._zi = np.ascontiguousarray(self._zi_unit[None, :, :] * x[0][:, None, None])
+        y = np.array(x.T, dtype=np.float64, order="C")  # filtered in place
+        if _sosfilt is not None:
+            _sosfilt(self._sos64, y, self._zi)  # the kernel signal.sosfilt calls, without its per-call checks
+        else:  # pragma: no cover - other SciPy layouts
+            y, zi = signal.sosfilt(self.sos, y, axis=-1, zi=self._zi.transpose(1, 0, 2))
+            self._zi = np.ascontiguousarray(zi.transpose(1, 0, 2))
+        return y.T

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import queue
 import resource
 import sys
 import threading
@@ -141,13 +140,13 @@ class _Mapper:
 
 
 class FusionPeer:
-    """The shell: Zenoh callbacks enqueue decoded messages; one loop thread owns the pipeline."""
+    """The shell: Zenoh callbacks decode and process messages under one lock; the main loop polls."""
 
     def __init__(self, args: argparse.Namespace, session: zenoh.Session, model: Any) -> None:
         self.args, self.session, self.model = args, session, model
         self.keys = keys_from_args(args)
         self.stats = StreamStats()
-        self.inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self.lock = threading.Lock()  # the pipeline and its counters: Zenoh callbacks and the main loop
         self.model_id = str(model.info.get("model_id", "")) if isinstance(model.info, dict) else ""
         self.predictor, self.describe = _build_stages(args, model)
         self._warm_up()
@@ -211,7 +210,7 @@ class FusionPeer:
                 self.stats.rejected(stream, f"{type(exc).__name__}: {exc}")
                 return
             self.stats.received(stream, len(payload), getattr(msg, "n_samples", 1), getattr(msg, "seq", None))
-            self.inbox.put((stream, msg, t_rx))
+            self._on_message(stream, msg, t_rx)
 
         return self.session.declare_subscriber(key, callback)
 
@@ -276,22 +275,39 @@ class FusionPeer:
             else:
                 self._publish(self._dispatch(*h))
 
+    def _on_message(self, stream: str, msg: Any, t_rx: float) -> None:
+        """Process a decoded message in the Zenoh callback that delivered it, under the pipeline lock.
+
+        No hand-off to another thread: waking a second thread and re-warming its caches cost more than the
+        tick itself (measured: the same tick takes ~2x as long after a thread wake-up). A failure inside the
+        pipeline is counted and reported, never raised into Zenoh's thread."""
+        with self.lock:
+            if self._closing.is_set():
+                return
+            try:
+                if self.held:
+                    self._flush_held()
+                self._publish(self._dispatch(stream, msg, t_rx))
+                if self.pipeline is not None and self.pipeline.tracking_pending:
+                    self._publish(self.pipeline.poll(now()))  # the chunk's onsets/fixations, after its command
+            except Exception as exc:  # a bug must not silently stop one stream's callback: count, report
+                self.stats.rejected(stream, f"internal: {type(exc).__name__}: {exc}")
+                self.last_alert = f"{stream} internal error"
+
     def run(self, shutdown: Shutdown) -> None:
+        """The main thread: bounded-wait releases, safe commands, held-sample flushes and health every ~2 ms
+        (messages themselves are processed in their callbacks, see :meth:`_on_message`)."""
         deadline = self.started + self.args.duration if self.args.duration > 0 else float("inf")
         while not shutdown.requested and now() < deadline:
-            try:
-                item = self.inbox.get(timeout=0.002)
-            except queue.Empty:
-                item = None
-            if self.held:
-                self._flush_held()
-            if item is not None:
-                self._publish(self._dispatch(*item))
-                continue  # drain the inbox first; poll when idle
-            if self.pipeline is not None:
-                self._publish(self.pipeline.poll(now()))
-            if now() - self.last_health >= 1.0:
-                self.publish_health()
+            shutdown.wait(0.002)
+            with self.lock:
+                if self.held:
+                    self._flush_held()
+                if self.pipeline is not None:
+                    self._publish(self.pipeline.poll(now()))
+                if now() - self.last_health >= 1.0:
+                    self.publish_health()
+        self._closing.set()
 
     def _publish(self, ev: PipelineEvents | None) -> None:
         if ev is None:
@@ -343,7 +359,6 @@ class FusionPeer:
             counters.update({k: int(v) for k, v in h["counters"].items()})
             if h["vision_latency_ms"]["last"] is not None:
                 rates["vision.latency_ms"] = float(h["vision_latency_ms"]["last"])
-        counters["queue.inbox"] = self.inbox.qsize()
         counters["held_unsynced"] = len(self.held)
         for stream, n in self.dropped.items():
             counters[f"dropped_unsynced.{stream}"] = n
@@ -421,7 +436,9 @@ def main(args: argparse.Namespace) -> int:
             peer.run(shutdown)
         finally:
             wall, cpu = now() - w0, _cpu_s() - c0
-            peer.publish_health()
+            peer._closing.set()
+            with peer.lock:
+                peer.publish_health()
             peer.close()
             token.undeclare()
             clock_q.undeclare()

@@ -2,7 +2,7 @@
 
 - :class:`TinyFrontEnd`: mean-absolute EMG over a 200 ms window every 10 ms, and a dispersion fixation detector
   (gaze within ``radius`` for 300 ms while EMG is active); it asserts the front-end contract (gaze is pushed
-  before the EMG it belongs to, times never run backwards) and logs every push.
+  before the EMG chunk it belongs to is tracked by ``finish_emg``, times never run backwards) and logs every push.
 - :class:`TinyPredictor`: class 1 when EMG is active, 0 otherwise; with a visual feature, the active class is
   ``int(feature[0])`` (so tests can see which cue decided).
 """
@@ -25,9 +25,13 @@ class TinyFixation:
 
 
 @dataclass
+class TinyFeatures:
+    vectors: np.ndarray
+    t: np.ndarray
+
+
+@dataclass
 class TinyOutput:
-    features: np.ndarray
-    feature_t: np.ndarray
     fixations: list = field(default_factory=list)
 
 
@@ -46,17 +50,23 @@ class TinyFrontEnd:
         self.fix_id = 0
         self.in_fix = False
         self.level = 0.0
+        self.pending: list | None = None  # fixations of the begun chunk, until finish_emg
+
+    @property
+    def emg_pending(self) -> bool:
+        return self.pending is not None
 
     def push_gaze(self, t, xy, valid):
         t = np.asarray(t)
         assert np.all(np.diff(t) > 0) and t[0] > self.last_gaze_t, "gaze times must increase"
-        assert t[0] > self.last_emg_t, "gaze pushed after the EMG it belongs to"
+        assert t[0] > self.last_emg_t, "gaze pushed after the EMG it belongs to was tracked"
         self.last_gaze_t = float(t[-1])
         self.log.append(("gaze", float(t[0]), float(t[-1])))
         self.gaze += [(float(a), float(b[0]), float(b[1]), bool(v)) for a, b, v in zip(t, xy, valid, strict=True)]
         self.gaze = self.gaze[-200:]
 
-    def push_emg(self, t_first, samples):
+    def begin_emg(self, t_first, samples):
+        assert self.pending is None, "begin_emg before finish_emg of the previous chunk"
         samples = np.asarray(samples)
         if self.t0 is None:
             self.t0 = t_first
@@ -66,8 +76,7 @@ class TinyFrontEnd:
             self.t0, self.n = t_first, 0
         t_last = t_first + (len(samples) - 1) / self.fs
         self.log.append(("emg", float(t_first), float(t_last)))
-        self.last_emg_t = t_last
-        feats, times, fixes = [], [], []
+        feats, times, ticks = [], [], []
         for i in range(len(samples)):
             self.buf = np.vstack([self.buf[-(self.win - 1):], samples[i:i + 1]])
             self.n += 1
@@ -76,9 +85,19 @@ class TinyFrontEnd:
                 f = np.abs(self.buf).mean(axis=0)
                 feats.append(f)
                 times.append(t)
-                self.level = float(f.mean())
-                fixes += self._fixation(t)
-        return TinyOutput(np.asarray(feats).reshape(-1, self.c), np.asarray(times), fixes)
+                ticks.append((t, float(f.mean())))
+        self.pending = (t_last, ticks)
+        return TinyFeatures(np.asarray(feats).reshape(-1, self.c), np.asarray(times))
+
+    def finish_emg(self):
+        assert self.pending is not None, "finish_emg without begin_emg"
+        (t_last, ticks), self.pending = self.pending, None
+        self.last_emg_t = t_last  # gaze up to here must be in by now, and nothing older may come after
+        fixes = []
+        for t, level in ticks:
+            self.level = level
+            fixes += self._fixation(t)
+        return TinyOutput(fixes)
 
     def _fixation(self, t):
         recent = [g for g in self.gaze if t - 0.3 <= g[0] <= t and g[3]]

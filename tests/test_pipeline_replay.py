@@ -40,9 +40,9 @@ def trained(small_recording):
     return rec, model, times[keep], feats[keep]
 
 
-def _run(rec, model, chunk_s=0.1, latency=0.0, k=1, describe=colour_describe, segments=None):
+def _run(rec, model, chunk_s=0.1, latency=0.0, k=1, describe=colour_describe, segments=None, commands_first=None):
     params = RunParams(chunk_s=chunk_s, vision_latency_s=latency, frame_size=SIZE,
-                       pipeline=PipelineParams(vote=MajorityVoteParams(k)))
+                       pipeline=PipelineParams(vote=MajorityVoteParams(k), commands_first=commands_first))
     return run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
                          describe, params, segments)
 
@@ -62,6 +62,23 @@ def test_zero_latency_replay_equals_offline_predictions(trained):
     assert np.array_equal(run.visual, s.has_visual)  # the feature is held from the fixation's own tick
     assert np.array_equal(run.raw, offline)
     assert run.rejected == 0
+
+
+def test_commands_before_tracking_change_nothing_once_vision_takes_longer_than_a_chunk(trained):
+    """The live order (a chunk's commands first, its onset/fixation tracking after) gives the same commands and
+    fixations as the strict order whenever the CNN needs more than one chunk; at zero latency it can only start
+    the visual cue one chunk later (why data-clock replays keep the strict order)."""
+    rec, model, _, _ = trained
+    part = ((0.0, 40.0),)
+    strict = _run(rec, model, chunk_s=0.01, latency=0.03, segments=part, commands_first=False)
+    live = _run(rec, model, chunk_s=0.01, latency=0.03, segments=part, commands_first=True)
+    assert strict.visual.any()
+    assert np.array_equal(strict.t, live.t) and np.array_equal(strict.raw, live.raw)
+    assert np.array_equal(strict.visual, live.visual)
+    assert [(f.id, f.t) for f in strict.fixations] == [(f.id, f.t) for f in live.fixations]
+    z_strict = _run(rec, model, chunk_s=0.01, latency=0.0, segments=part, commands_first=False)
+    z_live = _run(rec, model, chunk_s=0.01, latency=0.0, segments=part, commands_first=True)
+    assert not np.any(z_live.visual & ~z_strict.visual) and z_live.visual.sum() < z_strict.visual.sum()
 
 
 def test_push_size_never_changes_the_result_and_latency_only_delays_vision(trained):
