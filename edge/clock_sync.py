@@ -15,6 +15,11 @@ per local second; ppm = 1e6 b). With a single point the drift is 0. The fit is r
 Mapping: a device time ``D`` corresponds to the local time ``L`` solving ``D = L + offset(L)``, i.e.
 ``L = (D - a + b L_ref) / (1 + b)``. All times are float64 seconds. The estimate can jump a little when a
 burst arrives; consumers that need monotonic times clamp them (``MonotonicMapper``).
+
+Clock steps: a device that restarts (or has its clock set) comes back with another offset. A burst whose offset
+differs from the fit's prediction by more than its own error bound (``rtt / 2``) plus ``max_step_s`` cannot be
+explained by drift or delay: the history is dropped and the fit restarts from that burst (``n_steps_`` counts
+them), instead of averaging two clocks for a whole window.
 """
 
 from __future__ import annotations
@@ -31,6 +36,7 @@ class ClockSyncParams:
     min_points_for_drift: int = 3  # fewer bursts: offset only, drift 0
     rtt_outlier_factor: float = 4.0  # drop bursts whose best RTT exceeds this x the median best RTT
     max_rtt_s: float = 0.5  # probes slower than this are useless for sub-ms sync
+    max_step_s: float = 0.005  # a burst this far (beyond its rtt/2 error bound) off the fit is a clock step
 
 
 @dataclass(frozen=True)
@@ -68,6 +74,7 @@ class ClockSync:
         self.ref_ = 0.0
         self.n_bursts_ = 0
         self.n_rejected_ = 0
+        self.n_steps_ = 0
         self.last_rtt_ = float("nan")
 
     @property
@@ -105,6 +112,10 @@ class ClockSync:
         if self._points and best.local_mid <= self._points[-1][0]:
             self.n_rejected_ += 1  # out of order
             return False
+        if self._points and abs(best.offset - float(self.offset_at(best.local_mid))) \
+                > best.rtt / 2 + self.params.max_step_s:
+            self._points.clear()  # the device clock stepped: the old points describe another clock
+            self.n_steps_ += 1
         self._points.append((best.local_mid, best.offset, best.rtt))
         self.last_rtt_ = best.rtt
         self.n_bursts_ += 1
@@ -139,7 +150,7 @@ class ClockSync:
     def snapshot(self) -> dict:
         return {"ready": self.ready, "offset_s": float(self.offset) if self.ready else None,
                 "drift_ppm": self.b_ * 1e6, "bursts": self.n_bursts_, "rejected": self.n_rejected_,
-                "rtt_s": None if np.isnan(self.last_rtt_) else self.last_rtt_}
+                "steps": self.n_steps_, "rtt_s": None if np.isnan(self.last_rtt_) else self.last_rtt_}
 
 
 class MonotonicMapper:

@@ -80,8 +80,10 @@ def _log(msg: str) -> None:
 def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...], emg_fs: float = 2000.0) -> Path:
     """The subject's recording directory (generated once, then reused)."""
     from sim_sources import generate_subject, save_recording
+    from sim_sources.synthetic import GENERATOR_VERSION
 
-    spec = [subject, seed, list(tasks)] + ([] if emg_fs == 2000.0 else [emg_fs])
+    # the generator's version is part of the key: a newer generator never reuses an older one's subject
+    spec = [subject, seed, list(tasks)] + ([] if emg_fs == 2000.0 else [emg_fs]) + [f"gen{GENERATOR_VERSION}"]
     key = hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:10]
     path = root / f"{subject}-{key}"
     if (path / "meta.json").exists():

@@ -21,6 +21,9 @@ Publishes (keys of :mod:`edge.keys`):
 Samples from a device whose clock has not been probed yet are held back until its first burst (probes every
 0.25 s until then, every 2 s after): mapping them with a guessed offset would misalign them; held samples
 older than the stale-stream time by then are dropped and counted (``clock_unsynced``).
+A device that leaves and comes back (its presence token deleted, then declared again: a restart or reboot,
+which may bring another clock) has its clock re-measured before any of its new samples is mapped; they are held
+meanwhile (one probe, ~1 ms once its clock answers), and ``clock_resync.<device>`` counts it in the health.
 ``--no-clock-sync`` trusts device times as local ones. ``--json`` prints a summary on exit (commands,
 fixations, rejected, tick-to-command latency, CPU use with the vision worker's CPU time reported separately).
 """
@@ -162,6 +165,8 @@ class FusionPeer:
                 self.clients[dev] = ClockClient(session, self.keys.clock(dev), stats=self.stats, interval_s=0.25,
                                                 stream=f"clock.{dev}").start()
         self.maps = {"armband": _Mapper(self.clients["armband"]), "glasses": _Mapper(self.clients["glasses"])}
+        self.present: dict[str, bool | None] = {dev: None for dev in self.clients}  # None: not seen yet
+        self.resyncs: dict[str, int] = {dev: 0 for dev in self.clients}
         self.pipeline: FusionPipeline | None = None
         self.started = now()
         self.held: list[tuple[str, Any, float]] = []  # messages waiting for their device's first clock burst
@@ -186,6 +191,26 @@ class FusionPeer:
                      self._subscribe(self.keys.gaze, wire.decode_gaze, GAZE)]
         if args.frames == "stream" and self.worker is not None:
             self.subs.append(self._subscribe(self.keys.frame, wire.decode_frame, FRAMES))
+        self.subs += [session.liveliness().declare_subscriber(self.keys.alive(dev), self._presence_callback(dev),
+                                                              history=True) for dev in self.clients]
+
+    def _presence_callback(self, device: str):
+        def callback(sample: zenoh.Sample) -> None:
+            """A device that leaves and comes back (restart, reboot) may bring another clock: its offset is
+            re-measured before any of its new samples are mapped (they are held meanwhile)."""
+            here = sample.kind == zenoh.SampleKind.PUT
+            with self.lock:
+                returned = here and self.present[device] is False
+                self.present[device] = here
+                client = self.clients[device]
+                if returned and client is not None:
+                    client.resync()
+                    self.resyncs[device] += 1
+                    self.last_alert = f"{device} returned: clock re-synced"
+                if not self.args.quiet:
+                    print(f"fusion: {device} {'present' if here else 'left'}", file=sys.stderr, flush=True)
+
+        return callback
 
     def _warm_up(self) -> None:
         """Import and run the front end and predictor once on dummy data before the peer announces itself, so
@@ -362,6 +387,8 @@ class FusionPeer:
         counters["held_unsynced"] = len(self.held)
         for stream, n in self.dropped.items():
             counters[f"dropped_unsynced.{stream}"] = n
+        for dev, n in self.resyncs.items():
+            counters[f"clock_resync.{dev}"] = n
         for dev, m in self.maps.items():
             off = m.offset_ms()
             if off is not None:

@@ -350,8 +350,10 @@ class ClockClient:
         self.sync = sync or ClockSync()
         self.interval_s, self.burst, self.spacing_s, self.timeout_s = interval_s, burst, spacing_s, timeout_s
         self.stats, self.stream = stats, stream
+        self.unsynced_interval_s = 0.05  # until the first burst: samples wait for it (a probe to nobody is cheap)
         self.lock = threading.Lock()
         self._stop = threading.Event()
+        self._wake = threading.Event()  # set by stop() and resync(): probe now
         self._next_id = 0
         self._thread = threading.Thread(target=self._run, name=f"clock-{key}", daemon=True)
 
@@ -382,7 +384,10 @@ class ClockClient:
         return None
 
     def run_burst(self) -> bool:
+        """One burst of probes. While unsynced, the first good probe is used at once (error <= its rtt / 2,
+        ~0.1 ms on a LAN): samples held for the first sync then wait one round trip, not a whole burst."""
         probes = []
+        used_first = False
         for i in range(self.burst):
             if self._stop.is_set():
                 return False
@@ -390,16 +395,29 @@ class ClockClient:
             if p is None:
                 break  # device absent or not answering: don't spend the burst on timeouts
             probes.append(p)
+            if i == 0 and not self.sync.ready:
+                with self.lock:
+                    used_first = self.sync.add_burst([p])
             if i + 1 < self.burst:
                 self._stop.wait(self.spacing_s)
+        rest = probes[1:] if used_first else probes
         with self.lock:
-            return self.sync.add_burst(probes) if probes else False
+            return (self.sync.add_burst(rest) if rest else False) or used_first
+
+    def resync(self) -> None:
+        """Forget the estimate (the device restarted: its clock may have stepped) and probe at once; until the
+        next burst ``sync.ready`` is False, so consumers hold the device's samples instead of mis-mapping them."""
+        with self.lock:
+            self.sync = ClockSync(self.sync.params)
+        self._wake.set()
 
     def _run(self) -> None:
         while not self._stop.is_set():
             started = now()
             self.run_burst()
-            self._stop.wait(max(0.0, self.interval_s - (now() - started)))
+            interval = self.interval_s if self.sync.ready else min(self.interval_s, self.unsynced_interval_s)
+            self._wake.wait(max(0.0, interval - (now() - started)))
+            self._wake.clear()
 
     def to_local(self, device_t):
         with self.lock:
@@ -411,5 +429,6 @@ class ClockClient:
 
     def stop(self) -> None:
         self._stop.set()
+        self._wake.set()
         if self._thread.is_alive():
             self._thread.join(timeout=3.0)

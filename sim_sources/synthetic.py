@@ -291,6 +291,11 @@ def plan_session(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
                        gaze_t, gaze_xy, gaze_valid, fixations, scene, block_starts, tuple(plans))
 
 
+# Bump whenever the generator's output for a given seed and arguments changes: caches of generated subjects (the
+# demo's, the bench's) are keyed by it, so an old cache is never mistaken for the new generator's output.
+GENERATOR_VERSION = 1
+
+
 def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
                      tasks: Sequence[Task | int] | None = None, repetitions: int = 4, *,
                      physiology: Physiology | None = None, protocol: Protocol | None = None,
@@ -320,7 +325,8 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
     emg = synthesize_emg(len(plan.emg_t), emg_fs, env, lambda a, b: standing[a:b], subj, phys, events,
                _rng(seed, subject, 5), progress)
     truth = GroundTruth(plan.movements, plan.fixations, plan.scene.object_mask)
-    meta = {"generator": "sim_sources.synthetic", "seed": int(seed), "subject": subject,
+    meta = {"generator": "sim_sources.synthetic", "generator_version": GENERATOR_VERSION, "seed": int(seed),
+            "subject": subject,
             "tasks": [[t.grasp, t.object, t.dynamic, t.position] for t in plan.tasks], "repetitions": repetitions,
             "gaze_fs": gaze_fs, "physiology": asdict(phys), "protocol": asdict(proto)}
     return Recording(subject, emg, plan.emg_t, float(emg_fs), plan.gaze_t, plan.gaze_xy, plan.gaze_valid,

@@ -47,6 +47,25 @@ def test_estimator_recovers_offset_and_drift(offset, drift):
     assert sync.drift == pytest.approx(drift, abs=3e-6)
 
 
+def test_clock_step_restarts_the_fit_drift_and_delay_do_not():
+    """A device restarted with another clock is followed from its first burst; +-100 ppm drift, delay noise and
+    a congested burst over 60 bursts never count as a step."""
+    rng = np.random.default_rng(2)
+    for drift in (100e-6, -100e-6):
+        sync = ClockSync()
+        _simulate(sync, 7.0, drift, 60, rng)
+        assert sync.n_steps_ == 0
+    sync = ClockSync()
+    _simulate(sync, 7.0, 50e-6, 10, rng)
+    t0 = 100.0 + 10 * 2.0
+    restarted = [ProbeResult(t0 + i * 0.064, t0 + i * 0.064 + 3.0001, t0 + i * 0.064 + 3.0001, t0 + i * 0.064 + 2e-4)
+                 for i in range(8)]  # the device came back 3 s behind its old clock
+    assert sync.add_burst(restarted)
+    assert sync.n_steps_ == 1 and sync.snapshot()["steps"] == 1
+    assert sync.offset == pytest.approx(3.0, abs=2e-4) and sync.drift == 0.0
+    assert sync.to_local(t0 + 5.0 + 3.0) == pytest.approx(t0 + 5.0, abs=2e-4)
+
+
 def test_min_rtt_probe_is_kept():
     sync = ClockSync()
     slow = ProbeResult(0.0, 10.004, 10.004, 0.010)  # rtt 10 ms, offset 9.999
