@@ -7,11 +7,18 @@ from edge.segmentation import (
     Segmentation,
     SegmentationParams,
     _cone_min,
+    _path_min,
     closed_contour,
+    cue_channels,
+    fixation_foreground,
     fixed_crop,
     iou,
     segment,
 )
+
+# the first version's contour and region settings (bounded uniform jumps, frame-level colour model only)
+FIRST_VERSION = SegmentationParams(max_jump=4, jump_cost=0.03, radial_eta=0.0, region_model="frame",
+                                   region_weight=0.5, frame_reward=0.0)
 
 
 def _textured_scene(seed: int = 0, W: int = 1920, H: int = 1080):
@@ -63,9 +70,88 @@ def test_iou_on_generator_frames_beats_fixed_crop(small_recording):
         truth = rec.truth.masks(fi, int(tf["objects"][i]), None)
         ious.append(iou(segment(frame, np.clip([x, y], 0, 1)).mask, truth))
         crops.append(iou(fixed_crop(frame.shape, np.clip([x, y], 0, 1)).mask, truth))
-    # full-subject figure (gazegrasp vision-eval) is ~0.72; a 14-fixation sample gets a safety margin
-    assert np.mean(ious) > 0.6
+    # full-subject figure (gazegrasp vision-eval) is ~0.75-0.77 (this sample: 0.75); a 14-fixation sample
+    # gets a safety margin
+    assert np.mean(ious) > 0.65
     assert np.mean(ious) > np.mean(crops) + 0.3
+
+
+def _thin_scene(seed: int, angle: float):
+    """A grey fork-handle-like bar (260 x 22 px at 1080p, the colour of the generator's cutlery) on the wood
+    table next to a white paper sheet; returns frame, bar mask and a fixation a third along the bar, 4 px
+    off its axis (tracker error)."""
+    frame, _ = _textured_scene(seed)
+    img = frame.astype(np.float32)
+    H, W = frame.shape[:2]
+    paper = np.zeros((H, W), np.uint8)
+    cv2.fillPoly(paper, [np.array([[200, 150], [700, 120], [740, 500], [230, 520]], np.int32)], 1)
+    img[paper > 0] = (238, 236, 228)
+    c, s = np.cos(np.radians(angle)), np.sin(np.radians(angle))
+    pts = np.array([[-150, -11], [110, -11], [110, 11], [-150, 11]], float) @ np.array([[c, s], [-s, c]]) + (900, 300)
+    m = np.zeros((H, W), np.uint8)
+    cv2.fillPoly(m, [np.round(pts).astype(np.int32)], 1)
+    img[m > 0] = (195, 195, 205)
+    p = pts[0] + (pts[1] - pts[0]) * 0.35 + (pts[3] - pts[0]) * 0.5 + np.array([0.0, 4.0])
+    return np.clip(img, 0, 255).astype(np.uint8), m > 0, (p[0] / W, p[1] / H)
+
+
+@pytest.mark.parametrize("seed,angle", [(0, 20.0), (1, -35.0), (2, 70.0), (3, 0.0)])
+def test_thin_elongated_object_is_followed(seed, angle):
+    frame, truth, gaze = _thin_scene(seed, angle)
+    assert iou(segment(frame, gaze).mask, truth) > 0.75
+    # the first version (max_jump 4 px per row, uniform jump cost, frame colour model) stopped near the
+    # fixation (IoU 0.49-0.64 on these bars)
+    assert iou(segment(frame, gaze, FIRST_VERSION).mask, truth) < 0.7
+
+
+def test_path_min_matches_brute_force():
+    rng = np.random.default_rng(1)
+    R = 30
+    prev = rng.uniform(0, 5, (2, R)).astype(np.float32)
+    prev[0, 3:7] = np.inf
+    step = rng.uniform(0.0, 1.0, R).astype(np.float32)
+    cum = np.concatenate([[0.0], np.cumsum(step[:-1])]).astype(np.float32)
+    for k in (0, 1, 3):
+        got = _path_min(prev, cum, k)
+        want = np.full_like(prev, np.inf)
+        for r in range(R):
+            for q in range(R):
+                if k == 0 or abs(r - q) <= k:
+                    want[:, r] = np.minimum(want[:, r], prev[:, q] + abs(cum[r] - cum[q]))
+        np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_closed_contour_takes_cheap_radial_cuts_only():
+    """A circle at r = 10 with a one-row-wide spike to r = 40 (a thin object's tip): the spike is taken when
+    the radial cuts along its sides are cheap (radial edges), not when every radial pixel costs jump_cost."""
+    n, R = 90, 60
+    truth = np.full(n, 10)
+    truth[30:33] = 40
+    cost = np.ones((n, R))
+    cost[np.arange(n), truth] = 0.0
+    cost[30:33, 10] = 0.6  # cutting the spike off is cheaper than the edgeless rows, dearer than its tip
+    params = SegmentationParams(n_angles=n, max_jump=0, jump_cost=1.0)
+    step = np.ones((n, R))
+    step[[30, 33], 10:40] = 0.01  # radial edges along both sides of the spike
+    radii, total = closed_contour(cost, params, r_min=3, step_cost=step)
+    np.testing.assert_array_equal(radii, truth)
+    assert total == pytest.approx(2 * 30 * 0.01, abs=1e-3)
+    radii_uniform, _ = closed_contour(cost, params, r_min=3)
+    assert np.all(radii_uniform == 10)
+
+
+def test_fixation_foreground_is_the_fixated_colour():
+    frame, masks = _textured_scene(3)
+    work = cv2.resize(frame, (480, 270), interpolation=cv2.INTER_AREA)
+    params = SegmentationParams()
+    small = [cv2.resize(m.astype(np.uint8), (480, 270), interpolation=cv2.INTER_NEAREST) > 0 for m in masks]
+    ys, xs = np.nonzero(small[1])
+    fg = fixation_foreground(cue_channels(work, params), (float(xs.mean()), float(ys.mean())), params)
+    assert fg.shape == (270, 480) and 0.0 <= fg.min() and fg.max() <= 1.0
+    assert fg[small[1]].mean() > 0.8  # the fixated (blue) object
+    assert fg[small[0]].mean() < 0.1 and fg[small[2]].mean() < 0.1  # other objects: rare but not fixated
+    table = ~(small[0] | small[1] | small[2])
+    assert fg[table].mean() < 0.1
 
 
 def test_gaze_at_frame_corner_and_small_frames():
@@ -134,7 +220,11 @@ def test_params_validation():
     with pytest.raises(ValueError):
         SegmentationParams(n_angles=4)
     with pytest.raises(ValueError):
-        SegmentationParams(max_jump=0)
+        SegmentationParams(max_jump=-1)
+    with pytest.raises(ValueError):
+        SegmentationParams(region_model="grabcut")
+    with pytest.raises(ValueError):
+        SegmentationParams(frame_reward=1.5)
     with pytest.raises(ValueError):
         PatchParams(background="blur")
 
