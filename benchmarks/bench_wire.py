@@ -9,8 +9,9 @@
    decodes and records receive - send (one host: one monotonic clock). p50/p99 for both, same run.
 3. armband peer: the real ``gazegrasp armband`` replaying a synthetic subject in real time; latency from the
    moment a chunk's last sample was due (replay schedule) to decoded here, p50/p99.
-4. replay pacing: armband + glasses (1920x1080 frames streamed at 25 Hz) in real time for --replay-seconds:
-   release lateness p50/p99/max and the lateness trend (drift, ms per minute), frames skipped.
+4. replay pacing: armband + glasses (1920x1080 frames streamed at 25 Hz) in real time for --replay-seconds,
+   every stream subscribed by this process: release lateness p50/p99/max, wall time over recording time
+   (drift), frames captured / sent / skipped / received, frame bandwidth and inter-arrival gaps.
 5. replay speed: armband + glasses at --speed 10 and 30, frames off and frames on query: achieved speed
    (recording seconds / wall seconds).
 6. frame query: round trip of a query for the latest 1920x1080 frame (render + JPEG on first query) and of
@@ -138,16 +139,45 @@ def bench_armband_latency(endpoint: str, rec_dir: str, seconds: float) -> dict:
 
 
 def bench_pacing(endpoint: str, rec_dir: str, seconds: float, frames: str = "stream") -> dict:
+    """Both device peers replaying in real time, with a subscriber (this process) receiving every stream, as
+    the fusion peer would: frames that are not subscribed are never sent, so they would cost nothing."""
+    from zenoh_util import open_test_session
+
+    keys = Keys()
+    got = {"emg": 0, "gaze": 0, "frame": 0, "frame_bytes": 0}
+    frame_gaps: list[float] = []
+    last = [None]
+
+    def on_frame(smp) -> None:
+        t = time.monotonic()
+        got["frame"] += 1
+        got["frame_bytes"] += len(smp.payload)
+        if last[0] is not None:
+            frame_gaps.append(t - last[0])
+        last[0] = t
+
     common = ("--replay", rec_dir, "--start", "5", "--duration", str(seconds), "--json")
-    arm = _spawn("armband", *common, endpoint=endpoint)
-    gl = _spawn("glasses", *common, "--frames", frames, endpoint=endpoint)
-    a, g = _summary(arm, seconds + 120), _summary(gl, seconds + 120)
+    with open_test_session(endpoint) as s:
+        subs = [s.declare_subscriber(keys.emg, lambda _: got.__setitem__("emg", got["emg"] + 1)),
+                s.declare_subscriber(keys.gaze, lambda _: got.__setitem__("gaze", got["gaze"] + 1)),
+                s.declare_subscriber(keys.frame, on_frame)]
+        arm = _spawn("armband", *common, endpoint=endpoint)
+        gl = _spawn("glasses", *common, "--frames", frames, endpoint=endpoint)
+        a, g = _summary(arm, seconds + 120), _summary(gl, seconds + 120)
+        time.sleep(0.5)
+        for sub in subs:
+            sub.undeclare()
+    gaps = np.asarray(frame_gaps) * 1e3
     return {"seconds": seconds, "frames": frames,
             # source_wall_s / recording seconds - 1: > 0 means the replay ran slower than real time (drift)
             "armband_wall_over_recording": a["source_wall_s"] / seconds - 1.0,
+            "glasses_wall_over_recording": g["source_wall_s"] / seconds - 1.0,
             "armband": {k: a.get(k) for k in ("sent.emg", "late_p50_ms", "late_p99_ms", "late_max_ms")},
             "glasses": {k: g.get(k) for k in ("sent.gaze", "sent.frame", "captured.frame", "skipped.frame",
-                                               "late_p50_ms", "late_p99_ms", "late_max_ms")}}
+                                               "late_p50_ms", "late_p99_ms", "late_max_ms")},
+            "received": {**got, "frame_mbit_s": 8e-6 * got["frame_bytes"] / seconds,
+                         "frame_gap_ms_p50": float(np.percentile(gaps, 50)) if gaps.size else None,
+                         "frame_gap_ms_max": float(gaps.max()) if gaps.size else None}}
 
 
 def bench_frame_query(endpoint: str, rec_dir: str, n: int = 40) -> dict:

@@ -69,6 +69,9 @@ class GlassesDriver(Protocol):
     def close(self) -> None: ...
 
 
+PREFETCH_S = 3.0  # a scene canvas is built this long before its frames are due (see SceneVideo.prefetch)
+
+
 def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
     """RGB uint8 (H, W, 3) -> JPEG bytes."""
     import cv2
@@ -254,6 +257,12 @@ class ReplayGlasses(_Replay):
         video = rec.video if self.params.frames else None
         self.video = video
         self.frame_size = None if video is None else tuple(self.params.frame_size or video.size)
+        if video is not None and len(video.frame_times):
+            # the first frame's one-time costs (scene canvas, sensor-noise pattern, JPEG encoder: ~0.4 s at
+            # 1080p) are paid here, before the replay clock starts, not by the live frame stream
+            first = min(self._range(np.asarray(video.frame_times, np.float64))[0], len(video.frame_times) - 1)
+            size = None if self.frame_size == tuple(video.size) else self.frame_size
+            encode_jpeg(video.frame(first, size), self.params.jpeg_quality)
         self._items = heapq.merge(self._gaze(), self._frames(), key=lambda x: (x[0], x[1]))
 
     def _gaze(self):
@@ -278,7 +287,12 @@ class ReplayGlasses(_Replay):
             return
         times = np.asarray(self.video.frame_times, dtype=np.float64)
         i0, i1 = self._range(times)
+        prefetch = getattr(self.video, "prefetch", None)  # optional VideoSource method (the synthetic scene)
+        w, h = self.frame_size
+        size = None if (w, h) == tuple(self.video.size) else (w, h)
         for seq, index in enumerate(range(i0, i1)):
+            if prefetch is not None and seq % 25 == 0:  # once a second: the layout PREFETCH_S ahead
+                prefetch(float(times[index]) + PREFETCH_S, size)
             if not self._drop():
                 yield float(times[index]), 1, self._frame_factory(seq, index, float(times[index]))
 

@@ -546,6 +546,7 @@ class SyntheticScene:
         self._noise: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}
         self._lut_x = np.arange(256, dtype=np.float32)
         self._lock = threading.Lock()  # the caches may be shared by a vision worker thread
+        self._building: dict[tuple[int, int, int], threading.Event] = {}  # canvases being built, by key
 
     def __len__(self) -> int:
         return self.desc.n_frames
@@ -559,17 +560,51 @@ class SyntheticScene:
         return w, h
 
     def canvas(self, layout_index: int, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        key = (layout_index, size[0], size[1])
-        with self._lock:
-            hit = self._canvas.get(key)
-            if hit is None:
-                hit = render_canvas(self.desc, layout_index, size)
+        """The (image, label) canvas of a layout at ``size``, built once (a few hundred ms) and cached. The
+        build runs outside the cache lock, so threads rendering frames of other layouts never wait for it;
+        threads wanting the same canvas wait for the one building it."""
+        key = (int(layout_index), int(size[0]), int(size[1]))
+        while True:
+            with self._lock:
+                hit = self._canvas.get(key)
+                if hit is not None:
+                    self._canvas.move_to_end(key)
+                    return hit
+                building = self._building.get(key)
+                if building is None:
+                    building = self._building[key] = threading.Event()
+                    mine = True
+                else:
+                    mine = False
+            if mine:
+                return self._build(key, building)
+            building.wait()  # then take it from the cache (or build it again if it was evicted meanwhile)
+
+    def _build(self, key: tuple[int, int, int], building: threading.Event) -> tuple[np.ndarray, np.ndarray]:
+        try:
+            hit = render_canvas(self.desc, key[0], key[1:])
+            with self._lock:
                 self._canvas[key] = hit
                 while len(self._canvas) > _CANVAS_CACHE_SIZE:
                     self._canvas.popitem(last=False)
-            else:
-                self._canvas.move_to_end(key)
             return hit
+        finally:
+            with self._lock:
+                self._building.pop(key, None)
+            building.set()
+
+    def prefetch(self, t: float, size: tuple[int, int] | None = None) -> bool:
+        """Build the canvas of the layout on the table at time ``t`` (s) on a background thread if it is neither
+        cached nor being built. A real-time replay calls it a few seconds ahead of its frames so that a layout
+        change never stalls the frame stream. Returns True if a build was started."""
+        w, h = self._check(0, size)
+        key = (int(self.desc.layout_index(float(t))), w, h)
+        with self._lock:
+            if key in self._canvas or key in self._building:
+                return False
+            building = self._building[key] = threading.Event()
+        threading.Thread(target=self._build, args=(key, building), name="canvas-prefetch", daemon=True).start()
+        return True
 
     def _warp(self, index: int, size: tuple[int, int]) -> tuple[int, np.ndarray]:
         t = float(self.frame_times[index])

@@ -115,3 +115,37 @@ def test_every_object_has_anchors_inside_its_shape():
         for ax, ay in pl.anchors():
             for dx, dy in ((0, 0), (pl.anchor_radius() * 0.6, 0), (0, -pl.anchor_radius() * 0.6)):
                 assert lab[int((ay + dy) / 2), int((ax + dx) / 2)] == oid, (st.name, ax, ay)
+
+
+def test_prefetch_builds_a_layout_once_in_the_background_with_identical_frames(small_recording, monkeypatch):
+    import threading
+
+    import sim_sources.scene as scene_mod
+
+    desc = small_recording.video.desc
+    builds = []
+    real = scene_mod.render_canvas
+
+    def counting(d, li, size):
+        builds.append((li, size))
+        return real(d, li, size)
+
+    monkeypatch.setattr(scene_mod, "render_canvas", counting)
+    size = (320, 180)
+    later = SyntheticScene(desc)
+    t_next = float(desc.layout_starts[1]) + 0.01
+    index = int(np.searchsorted(later.frame_times, t_next))
+    assert later.prefetch(t_next, size) and not later.prefetch(t_next, size)  # second call: already building
+    out = []
+    threads = [threading.Thread(target=lambda: out.append(later.frame(index, size))) for _ in range(3)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    assert builds == [(1, size)]  # one build, shared by the prefetch and three waiting renders
+    reference = real(desc, 1, size)
+    assert all(np.array_equal(o, out[0]) for o in out)
+    assert np.array_equal(later.canvas(1, size)[0], reference[0])
+    fresh = SyntheticScene(desc)
+    assert np.array_equal(fresh.frame(index, size), out[0])
+    assert len(builds) == 2 and not fresh.prefetch(t_next, size)  # cached: nothing to build
