@@ -100,11 +100,18 @@ def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...],
 
 def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vision: bool) -> Path:
     """Model trained on repetitions 1-3 (trained once, then reused)."""
+    from dataclasses import asdict
+
     from edge.model_io import save_model
+    from edge.patches import PatchParams
+    from edge.segmentation import SegmentationParams
     from peers.commands.train import train_recording
     from sim_sources import load_recording
 
-    path = root / f"{rec_dir.name}-model-{grid}-{backbone or 'default'}-{'vision' if vision else 'emg'}.npz"
+    # the visual features' parameters are part of the key: a changed segmentation never reuses an old model
+    feature_params = json.dumps([asdict(SegmentationParams()), asdict(PatchParams())], sort_keys=True, default=str)
+    tag = hashlib.sha1(feature_params.encode()).hexdigest()[:8] if vision else "emg"
+    path = root / f"{rec_dir.name}-model-{grid}-{backbone or 'default'}-{'vision' if vision else 'emg'}-{tag}.npz"
     if path.exists():
         return path
     t0 = time.perf_counter()
