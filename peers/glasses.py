@@ -47,7 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--ring", type=int, default=64, help="frames kept for queries (default 64)")
     parser.add_argument("--frame-size", type=_size, default=None, metavar="WxH", help="frame size on the wire")
     parser.add_argument("--jpeg-quality", type=int, default=85)
-    parser.add_argument("--frame-backlog", type=int, default=8, help="max frames queued for streaming")
+    parser.add_argument("--frame-backlog", type=int, default=25,
+                        help="max frames queued for streaming (default 25: 1 s at 25 Hz)")
     parser.add_argument("--frame-workers", type=int, default=2, help="threads encoding streamed frames")
 
 

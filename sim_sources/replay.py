@@ -257,12 +257,12 @@ class ReplayGlasses(_Replay):
         video = rec.video if self.params.frames else None
         self.video = video
         self.frame_size = None if video is None else tuple(self.params.frame_size or video.size)
-        if video is not None and len(video.frame_times):
-            # the first frame's one-time costs (scene canvas, sensor-noise pattern, JPEG encoder: ~0.4 s at
-            # 1080p) are paid here, before the replay clock starts, not by the live frame stream
+        if video is not None and hasattr(video, "prefetch") and len(video.frame_times):
+            # the first frame's one-time costs (scene canvas, sensor-noise pattern: ~0.4 s at 1080p) start now,
+            # in the background, while the peer opens its session (segments sharing one video share the work)
             first = min(self._range(np.asarray(video.frame_times, np.float64))[0], len(video.frame_times) - 1)
-            size = None if self.frame_size == tuple(video.size) else self.frame_size
-            encode_jpeg(video.frame(first, size), self.params.jpeg_quality)
+            video.prefetch(float(video.frame_times[first]), None if self.frame_size == tuple(video.size)
+                           else self.frame_size)
         self._items = heapq.merge(self._gaze(), self._frames(), key=lambda x: (x[0], x[1]))
 
     def _gaze(self):

@@ -583,6 +583,7 @@ class SyntheticScene:
     def _build(self, key: tuple[int, int, int], building: threading.Event) -> tuple[np.ndarray, np.ndarray]:
         try:
             hit = render_canvas(self.desc, key[0], key[1:])
+            self._sensor_noise(key[1:], 0)  # the size's noise pattern too: the first frame pays for neither
             with self._lock:
                 self._canvas[key] = hit
                 while len(self._canvas) > _CANVAS_CACHE_SIZE:
