@@ -521,7 +521,7 @@ def peek_kind(payload: bytes) -> str:
     except Exception as exc:
         raise WireError(f"malformed msgpack ({type(exc).__name__})") from None
     kind = obj.get("k") if isinstance(obj, dict) else None
-    if kind not in DECODERS:
+    if type(kind) is not str or kind not in DECODERS:  # (an unhashable tag must not raise TypeError)
         raise WireError(f"unknown message kind {kind!r}")
     return kind
 

@@ -3,7 +3,7 @@ import math
 import msgpack
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from edge import wire
@@ -194,6 +194,8 @@ def test_fuzz_random_bytes(payload):
 
 @settings(max_examples=300, deadline=None)
 @given(msgpack_values)
+@example({"k": []})  # an unhashable kind tag once raised TypeError (found by this test)
+@example({"k": {"a": 1}})
 def test_fuzz_random_msgpack(value):
     _only_wire_errors(msgpack.packb(value, use_bin_type=True))
 
