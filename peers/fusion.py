@@ -448,6 +448,9 @@ def main(args: argparse.Namespace) -> int:
     from edge.model_io import ModelError, load_model
 
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` dumps every thread's stack to stderr (hangs)
+    # a Zenoh callback waiting for the GIL while the vision worker holds it gets it within 1 ms, not Python's
+    # default 5 ms: the worker's segmentation is numpy-heavy and must not add milliseconds to a tick
+    sys.setswitchinterval(0.001)
 
     try:
         model = load_model(args.model)
