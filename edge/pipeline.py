@@ -512,14 +512,14 @@ class FusionPipeline:
         return now if d is None else t + d
 
     def _finish_tracking(self, now: float, ev: PipelineEvents) -> None:
-        """Onsets and fixations of the chunk whose features were already used (see ``commands_first``)."""
-        if not self.front_end.emg_pending:
-            if self._tracking_t_end is not None:  # the chunk was refused: its gaze still goes in, in order
-                self._push_gaze_until(self._tracking_t_end)
-                self._tracking_t_end = None
+        """The released chunk's gaze (also when the front end refused the chunk), then its onset and fixation
+        tracking, after its features were used (see ``commands_first``)."""
+        if self._tracking_t_end is None:
             return
         self._push_gaze_until(self._tracking_t_end)
         self._tracking_t_end = None
+        if not self.front_end.emg_pending:
+            return
         for fix in _fixations(self.front_end.finish_emg()):
             self._on_fixation(fix, self._decide(float(fix.t), now), ev)
 
@@ -629,7 +629,7 @@ class FusionPipeline:
     @property
     def tracking_pending(self) -> bool:
         """True when the last chunk's onset/fixation tracking waits for the next call (``commands_first``)."""
-        return bool(self.front_end.emg_pending)
+        return self._tracking_t_end is not None
 
     @property
     def visual_fixation(self) -> int | None:
