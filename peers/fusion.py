@@ -332,7 +332,6 @@ class FusionPeer:
                     self._publish(self.pipeline.poll(now()))
                 if now() - self.last_health >= 1.0:
                     self.publish_health()
-        self._closing.set()
 
     def _publish(self, ev: PipelineEvents | None) -> None:
         if ev is None:
@@ -466,7 +465,7 @@ def main(args: argparse.Namespace) -> int:
             peer.run(shutdown)
         finally:
             wall, cpu = now() - w0, _cpu_s() - c0
-            peer._closing.set()
+            peer._closing.set()  # callbacks still in flight return without touching the pipeline
             with peer.lock:
                 peer.publish_health()
             peer.close()
