@@ -70,6 +70,7 @@ class GlassesDriver(Protocol):
 
 
 PREFETCH_S = 3.0  # a scene canvas is built this long before its frames are due (see SceneVideo.prefetch)
+PREFETCH_MAX_SPEED = 2.0  # replays faster than this build canvases when first needed instead
 
 
 def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
@@ -287,7 +288,9 @@ class ReplayGlasses(_Replay):
             return
         times = np.asarray(self.video.frame_times, dtype=np.float64)
         i0, i1 = self._range(times)
-        prefetch = getattr(self.video, "prefetch", None)  # optional VideoSource method (the synthetic scene)
+        # optional VideoSource method (the synthetic scene). Only near real time: a fast replay would build a
+        # canvas per layout every few wall seconds, mostly for frames nobody queries, delaying its releases
+        prefetch = getattr(self.video, "prefetch", None) if self.params.speed <= PREFETCH_MAX_SPEED else None
         w, h = self.frame_size
         size = None if (w, h) == tuple(self.video.size) else (w, h)
         for seq, index in enumerate(range(i0, i1)):
