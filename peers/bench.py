@@ -3,10 +3,12 @@
 One run, all figures from it (ratios against references measured in the same run):
 - a router, the fusion peer (``--frames stream``) and the armband and glasses peers as separate processes on
   loopback; the device peers replay a synthetic subject at 1926 Hz x 12 channels (MeganePro's real rate),
-  100 Hz gaze, from one shared start instant (:mod:`peers.demo_sources`), and this process publishes 25 Hz
-  1920x1080 JPEG scene frames on the glasses' frame key, stamped on the glasses' clock (the synthetic
-  renderer cannot draw 25 full-HD frames a second on a small machine, so 25 frames of the recording are
-  rendered once and cycled: the fusion peer's receive/buffer cost is the real one);
+  100 Hz gaze, from one shared start instant (:mod:`peers.demo_sources`), and a frame-source process
+  publishes 25 Hz 1920x1080 JPEG scene frames on the glasses' frame key, stamped on the glasses' clock
+  (25 frames of the recording rendered once and cycled: a real camera renders nothing, so the 2 cores are not
+  spent on the synthetic renderer; the fusion peer's receive/buffer cost is the real one). This process is
+  only the actuator stand-in (command subscriber) and the pinger, so its timestamps are not delayed by frame
+  publishing;
 - ``fusion_cpu_pct``: the fusion process's CPU time over the run / wall time, CNN work (its vision worker
   thread, one torch thread) excluded and reported apart as ``vision_cpu_pct`` (budget: <= 35 % of one core);
 - ``tick_to_command_ms_p50/p99``: EMG chunk received (Zenoh callback) -> grasp command published, measured in
@@ -48,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-vision", action="store_true", help="EMG-only model (no CNN worker)")
     parser.add_argument("--json", action="store_true", help="print the figures as one JSON object")
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--frame-source", default=None, help=argparse.SUPPRESS)
     parser.add_argument("-e", "--connect", default=None, help=argparse.SUPPRESS)
 
 
@@ -110,6 +113,32 @@ class Pinger:
         self._thread.join(2.0)
         self.sub.undeclare()
         self.pub.undeclare()
+
+
+def save_frames(path: Path, jpegs: list[bytes], size: tuple[int, int], start: float, c0: float) -> Path:
+    """The frame source's input: JPEGs (concatenated, with offsets), frame size, start instant, first stamp."""
+    offsets = np.cumsum([0] + [len(j) for j in jpegs])
+    np.savez(path, data=np.frombuffer(b"".join(jpegs), np.uint8), offsets=offsets, size=np.asarray(size),
+             times=np.asarray([start, c0]))
+    return path
+
+
+def frame_source_main(path: str, endpoint: str) -> int:
+    """Publish the saved frames at 25 Hz until SIGINT; print {"sent": n}."""
+    from edge.keys import Keys
+    from peers.session import Shutdown, open_loopback_session
+
+    z = np.load(path)
+    data, off = z["data"].tobytes(), z["offsets"]
+    jpegs = [data[a:b] for a, b in zip(off[:-1], off[1:], strict=True)]
+    start, c0 = (float(v) for v in z["times"])
+    port = int(endpoint.rsplit(":", 1)[1])
+    with Shutdown() as shutdown, open_loopback_session(port) as session:
+        frames = FramePublisher(session, Keys(), jpegs, tuple(int(v) for v in z["size"]), start, c0).start()
+        shutdown.wait()
+        frames.stop()
+    print(json.dumps({"sent": frames.sent}), flush=True)
+    return 0
 
 
 class FramePublisher:
@@ -190,7 +219,8 @@ def offline_factor(rec, model_path: Path, vision: bool) -> dict[str, Any]:
 def main(args: argparse.Namespace) -> int:
     if args.echo:
         return echo_main(args.connect)
-    from edge.keys import Keys
+    if args.frame_source:
+        return frame_source_main(args.frame_source, args.connect)
     from peers.demo import Observer, Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
     from peers.demo_sources import PLAN_ENV, START_ENV, ReplayPlan
     from sim_sources import load_recording
@@ -212,9 +242,8 @@ def main(args: argparse.Namespace) -> int:
     port = free_port()
     flags = zenoh_flags(port)
     peers: dict[str, Peer] = {}
-    keys = Keys()
     out: dict[str, Any] = {}
-    observer = pinger = frames = None
+    observer = pinger = None
     try:
         peers["router"] = Peer("router", ["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
                                run_dir)
@@ -236,15 +265,16 @@ def main(args: argparse.Namespace) -> int:
                                             *common], run_dir, env)
         size = 8 + 4 * 12 * 19 + 60  # an EMG chunk's wire size (19 samples x 12 channels float32 + header)
         pinger = Pinger(observer.session, size).start()
-        frames = FramePublisher(observer.session, keys, jpegs, rec.video.size, start, plan.starts[0]).start()
+        frames_path = save_frames(run_dir / "frames.npz", jpegs, rec.video.size, start, plan.starts[0])
+        peers["frames"] = Peer("frames", ["bench", "--frame-source", str(frames_path), "-e",
+                                          f"tcp/127.0.0.1:{port}"], run_dir)
         print(f"bench: live run of {plan.duration_s:.0f} s...", file=sys.stderr, flush=True)
         peers["armband"].proc.wait(plan.duration_s + 60)
         time.sleep(0.3)
     finally:
-        for p in (pinger, frames):
-            if p is not None:
-                p.stop()
-        for name in ("glasses", "fusion", "echo"):
+        if pinger is not None:
+            pinger.stop()
+        for name in ("frames", "glasses", "fusion", "echo"):
             if name in peers:
                 peers[name].interrupt()
         codes = {name: p.stop(timeout=20.0) for name, p in peers.items()}
@@ -276,7 +306,8 @@ def main(args: argparse.Namespace) -> int:
         "e2e_ms_p50": _pct(e2e, 50), "e2e_ms_p99": _pct(e2e, 99),
         "e2e_from_window_end_ms_p50": _pct(e2e_capture, 50), "e2e_from_window_end_ms_p99": _pct(e2e_capture, 99),
         "zenoh_rtt_ms_p50": _pct(rtt, 50), "zenoh_rtt_ms_p99": _pct(rtt, 99), "zenoh_rtt_bytes": size,
-        "commands": len(commands), "fixations": fusion.get("fixations"), "frames_sent": frames.sent if frames else 0,
+        "commands": len(commands), "fixations": fusion.get("fixations"),
+        "frames_sent": peers["frames"].json().get("sent", 0) if "frames" in peers else 0,
         "fusion_rejected": fusion.get("rejected"), "emg_fs": rec.emg_fs, "emg_channels": rec.n_channels,
         "live_s": plan.duration_s, "exit_codes": codes,
     })
