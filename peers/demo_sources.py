@@ -111,6 +111,14 @@ class _Chain:
     def __init__(self, parts: Sequence, speed: float, starts: np.ndarray) -> None:
         self.parts, self.speed, self.starts = list(parts), speed, starts
         self.i = 0
+        self._prefetch(0)
+        self._prefetch(1)
+
+    def _prefetch(self, i: int) -> None:
+        """Let segment ``i`` (a glasses replay) prepare its first frame in the background, one segment ahead:
+        not all at once, which would build every layout's canvas together at start-up."""
+        if i < len(self.parts) and hasattr(self.parts[i], "prefetch_first_frame"):
+            self.parts[i].prefetch_first_frame()
 
     def start(self, w_start: float | None = None) -> None:
         """Start all segments; ``$GAZEGRASP_REPLAY_START`` (a CLOCK_MONOTONIC time, shared by the processes of
@@ -141,6 +149,7 @@ class _Chain:
             if not self.parts[self.i].done:
                 return None
             self.i += 1
+            self._prefetch(self.i + 1)
         return None
 
     def close(self) -> None:

@@ -197,9 +197,11 @@ def fetch_frame(session: zenoh.Session, key: str, t: float, mode: str = "nearest
 def make_driver(args: argparse.Namespace):
     if args.driver:
         return load_driver(args.driver, args)
-    return ReplayGlasses(load_replay_recording(args),
-                         replay_params(args, frames=args.frames != "off", frame_size=args.frame_size,
-                                       jpeg_quality=args.jpeg_quality))
+    driver = ReplayGlasses(load_replay_recording(args),
+                           replay_params(args, frames=args.frames != "off", frame_size=args.frame_size,
+                                         jpeg_quality=args.jpeg_quality))
+    driver.prefetch_first_frame()  # while the session opens
+    return driver
 
 
 def main(args: argparse.Namespace) -> int:

@@ -258,13 +258,18 @@ class ReplayGlasses(_Replay):
         video = rec.video if self.params.frames else None
         self.video = video
         self.frame_size = None if video is None else tuple(self.params.frame_size or video.size)
-        if video is not None and hasattr(video, "prefetch") and len(video.frame_times):
-            # the first frame's one-time costs (scene canvas, sensor-noise pattern: ~0.4 s at 1080p) start now,
-            # in the background, while the peer opens its session (segments sharing one video share the work)
-            first = min(self._range(np.asarray(video.frame_times, np.float64))[0], len(video.frame_times) - 1)
-            video.prefetch(float(video.frame_times[first]), None if self.frame_size == tuple(video.size)
-                           else self.frame_size)
         self._items = heapq.merge(self._gaze(), self._frames(), key=lambda x: (x[0], x[1]))
+
+    def prefetch_first_frame(self) -> None:
+        """Start building, in the background, what this replay's first frame needs (scene canvas, sensor-noise
+        pattern: ~0.4 s at 1080p), so the live frame stream does not pay for it. Its owner calls it ahead of
+        :meth:`start` (the glasses peer at once, a chain of segments one segment ahead)."""
+        video = self.video
+        if video is None or not hasattr(video, "prefetch") or not len(video.frame_times):
+            return
+        first = min(self._range(np.asarray(video.frame_times, np.float64))[0], len(video.frame_times) - 1)
+        video.prefetch(float(video.frame_times[first]), None if self.frame_size == tuple(video.size)
+                       else self.frame_size)
 
     def _gaze(self):
         i0, i1 = self._range(self.rec.gaze_t)
