@@ -13,10 +13,12 @@ One run, all figures from it (ratios against references measured in the same run
   thread, one torch thread) excluded and reported apart as ``vision_cpu_pct`` (budget: <= 35 % of one core);
 - ``tick_to_command_ms_p50/p99``: EMG chunk received (Zenoh callback) -> grasp command published, measured in
   the fusion peer (budget 1 / 5 ms);
-- ``e2e_ms_p50/p99``: the armband's put of the EMG chunk that completes a window (the exact replay instant
-  the chunk's last sample is captured and released) -> command received by a subscriber in this process,
-  where the actuator would be (budget p99 10 ms); ``e2e_from_window_end_ms_*`` start at the window's last
-  sample instead (adds the wait for the rest of its chunk: ticks and 19-sample chunks are not aligned);
+- ``e2e_ms_p50/p99``: the armband's put of the EMG chunk that completes a window (when the put returned, from
+  the armband's ``--release-log``) -> command received by a subscriber in this process, where the actuator
+  would be (budget p99 10 ms); ``e2e_from_scheduled_put_ms_*`` start at the replay instant the chunk was due
+  instead (adds the replay's own release lateness, ``armband_release_late_ms_p99``);
+  ``e2e_from_window_end_ms_*`` start at the window's last sample (adds the wait for the rest of its chunk:
+  ticks and 19-sample chunks are not aligned);
 - ``zenoh_rtt_ms_p50/p99``: bare Zenoh round trip of an EMG-chunk-sized payload (12 x 19 float32 + header)
   between this process and an echo peer process through the same router, at 100 Hz, during the run;
   ``e2e_over_rtt_p99`` is the ratio;
@@ -259,8 +261,8 @@ def main(args: argparse.Namespace) -> int:
         start = time.monotonic() + 1.5
         env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
         common = [*flags, "--linger", "0.5", "--json"]
-        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.demo_sources:armband", *common], run_dir,
-                                env)
+        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.demo_sources:armband", *common,
+                                            "--release-log", str(run_dir / "armband_releases.npy")], run_dir, env)
         peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames", "off",
                                             *common], run_dir, env)
         size = 8 + 4 * 12 * 19 + 60  # an EMG chunk's wire size (19 samples x 12 channels float32 + header)
@@ -294,9 +296,15 @@ def main(args: argparse.Namespace) -> int:
     chunk = max(1, int(round(0.01 * rec.emg_fs)))
     idx = np.searchsorted(rec.emg_t, np.nan_to_num(r) - 0.25 / rec.emg_fs)
     end = np.minimum(i0 + ((idx - i0) // chunk + 1) * chunk - 1, len(rec.emg_t) - 1)
-    put = start + (rec.emg_t[end] - plan.segments[0][0])
-    ok = np.isfinite(r)
-    e2e = (t_rx - put)[ok] * 1e3
+    scheduled = start + (rec.emg_t[end] - plan.segments[0][0])
+    # the armband's own log: when each chunk's put really returned (a replay may release a chunk late)
+    releases = np.load(run_dir / "armband_releases.npy")
+    k = (end - i0) // chunk
+    ok = np.isfinite(r) & (k < len(releases))
+    k = np.minimum(k, len(releases) - 1)
+    assert np.allclose(releases[k[ok], 0], scheduled[ok], atol=1e-6), "release log does not match the chunks"
+    e2e = (t_rx - releases[k, 1])[ok] * 1e3
+    e2e_scheduled = (t_rx - scheduled)[ok] * 1e3
     e2e_capture = (t_rx - (start + (dev - plan.starts[0])))[ok] * 1e3
     rtt = np.asarray(pinger.rtt) * 1e3 if pinger is not None else np.zeros(0)
     out.update({
@@ -304,6 +312,9 @@ def main(args: argparse.Namespace) -> int:
         "tick_to_command_ms_p50": fusion.get("tick_to_command_ms_p50"),
         "tick_to_command_ms_p99": fusion.get("tick_to_command_ms_p99"),
         "e2e_ms_p50": _pct(e2e, 50), "e2e_ms_p99": _pct(e2e, 99),
+        "e2e_from_scheduled_put_ms_p50": _pct(e2e_scheduled, 50),
+        "e2e_from_scheduled_put_ms_p99": _pct(e2e_scheduled, 99),
+        "armband_release_late_ms_p99": _pct((releases[:, 1] - releases[:, 0]) * 1e3, 99),
         "e2e_from_window_end_ms_p50": _pct(e2e_capture, 50), "e2e_from_window_end_ms_p99": _pct(e2e_capture, 99),
         "zenoh_rtt_ms_p50": _pct(rtt, 50), "zenoh_rtt_ms_p99": _pct(rtt, 99), "zenoh_rtt_bytes": size,
         "commands": len(commands), "fixations": fusion.get("fixations"),

@@ -56,6 +56,8 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
                    help="wait up to S s for a subscriber before starting")
     g.add_argument("--linger", type=float, default=0.0, metavar="S", help="keep serving S s after the source ends")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
+    parser.add_argument("--release-log", metavar="FILE", default=None,
+                        help="write (scheduled release, put done) monotonic s per message as .npy on exit")
 
 
 def replay_params(args: argparse.Namespace, **extra: Any) -> ReplayParams:
@@ -96,11 +98,14 @@ class Lateness:
 
     def __init__(self) -> None:
         self.values: list[float] = []
+        self.log: list[tuple[float, float]] = []  # (scheduled release, put done), monotonic seconds
 
     def add(self, driver: Any) -> None:
         sched = getattr(driver, "last_release_wall", None)
         if sched is not None:
-            self.values.append(time.monotonic() - sched)
+            t = time.monotonic()
+            self.values.append(t - sched)
+            self.log.append((sched, t))
 
     def summary(self) -> dict[str, float | None]:
         if not self.values:
@@ -146,6 +151,8 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                 clock_q.undeclare()
             token.undeclare()
             driver.close()
+    if getattr(args, "release_log", None):
+        np.save(args.release_log, np.asarray(lateness.log, np.float64).reshape(-1, 2))
     counters, _ = stats.health_fields()
     summary = {"device": device, "stopped_by_signal": shutdown.signal is not None,
                "elapsed_s": time.monotonic() - started, "replay_start_monotonic": getattr(driver, "w_start", None),

@@ -34,13 +34,15 @@ def _summary(proc, timeout=30):
     return json.loads(out.strip().splitlines()[-1])
 
 
-def test_armband_replay_delivers_every_sample_in_order(router):
+def test_armband_replay_delivers_every_sample_in_order(router, tmp_path):
     chunks = []
+    log = tmp_path / "releases.npy"
     with open_test_session(router.endpoint) as s:
         sub = s.declare_subscriber(KEYS.emg, lambda smp: chunks.append(wire.decode_emg(smp.payload.to_bytes())))
         try:
             proc = spawn_peer("armband", "--driver", "replay_fixtures:armband", "--speed", "5",
-                              "--wait-subscribers", "10", "--json", endpoint=router.endpoint)
+                              "--wait-subscribers", "10", "--json", "--release-log", str(log),
+                              endpoint=router.endpoint)
             summary = _summary(proc)
             wait_for(lambda: len(chunks) >= summary["sent.emg"], 5, what="all chunks")
         finally:
@@ -52,6 +54,10 @@ def test_armband_replay_delivers_every_sample_in_order(router):
     np.testing.assert_array_equal(samples, expected_emg_value(np.arange(len(samples))))
     times = np.concatenate([c.times() for c in chunks])
     np.testing.assert_allclose(times, rec.emg_t, atol=1e-9)  # default replay: device time == recording time
+    releases = np.load(log)  # (scheduled release, put done) per chunk, in order, on this host's monotonic clock
+    assert releases.shape == (summary["sent.emg"], 2)
+    assert np.all(np.diff(releases[:, 0]) > 0) and np.all(releases[:, 1] >= releases[:, 0])
+    np.testing.assert_allclose(np.diff(releases[:, 0]), 0.01 / 5, atol=1e-9)  # 10 ms chunks at --speed 5
 
 
 def test_glasses_gaze_stream_and_frame_queries(router):
