@@ -301,20 +301,6 @@ def polar_radial_boundary(grad_polar: np.ndarray, inside: np.ndarray, params: Se
     return np.where(inside, pb, 0.0).astype(np.float32)
 
 
-def _cone_min(prev: np.ndarray, max_jump: int, jump_cost: float) -> np.ndarray:
-    """For every r (last axis): min over |d| <= max_jump of prev[..., r + d] + jump_cost * |d|.
-
-    ``max_jump`` rounds of one-step relaxation compose to exactly the windowed cone minimum.
-    """
-    out = prev.copy()
-    tmp = np.empty_like(out)
-    for _ in range(max_jump):
-        np.copyto(tmp, out)
-        np.minimum(out[..., 1:], tmp[..., :-1] + jump_cost, out=out[..., 1:])
-        np.minimum(out[..., :-1], tmp[..., 1:] + jump_cost, out=out[..., :-1])
-    return out
-
-
 def _path_min(prev: np.ndarray, cum: np.ndarray, max_jump: int) -> np.ndarray:
     """For every r (last axis): min over r' of prev[..., r'] + |cum[r] - cum[r']|, with |r - r'| <= max_jump
     (``max_jump = 0``: any r').

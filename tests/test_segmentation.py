@@ -6,7 +6,6 @@ from edge.patches import PAD_RGB, PatchParams, object_patch
 from edge.segmentation import (
     Segmentation,
     SegmentationParams,
-    _cone_min,
     _path_min,
     closed_contour,
     cue_channels,
@@ -178,12 +177,12 @@ def test_rejects_bad_gaze(gaze):
         segment(np.zeros((100, 100, 3), np.uint8), gaze)
 
 
-def test_cone_min_matches_brute_force():
+def test_uniform_step_path_min_is_the_windowed_cone_minimum():
     rng = np.random.default_rng(0)
     prev = rng.uniform(0, 1, (3, 40))
     prev[1, 5:9] = np.inf
     for k, lam in ((1, 0.1), (3, 0.05), (4, 0.0)):
-        got = _cone_min(prev, k, lam)
+        got = _path_min(prev, lam * np.arange(prev.shape[1], dtype=np.float64), k)
         want = np.full_like(prev, np.inf)
         for d in range(-k, k + 1):
             shifted = np.full_like(prev, np.inf)
