@@ -26,6 +26,16 @@ import numpy as np
 import torch
 
 
+def _time_each(fn, items) -> list[float]:
+    """Seconds of ``fn(item)`` for every item, one call at a time."""
+    times = []
+    for item in items:
+        t0 = time.perf_counter()
+        fn(item)
+        times.append(time.perf_counter() - t0)
+    return times
+
+
 def _stats(samples: list[float]) -> dict:
     a = np.asarray(samples) * 1e3
     return {"median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)), "n": len(a)}
@@ -41,25 +51,10 @@ def bench_online(model, emg: np.ndarray, visual: np.ndarray | None, ticks: int) 
                  "n_train_fallback": int(model.fallback.dual_coef_.shape[0]), "visual_cues": model.visual_cues}
     for _ in range(20):  # warm-up
         pred.predict(x[0])
-    times = []
-    for i in range(n):
-        t0 = time.perf_counter()
-        pred.predict(x[i])
-        times.append(time.perf_counter() - t0)
-    out["tick_fallback"] = _stats(times)
+    out["tick_fallback"] = _stats(_time_each(pred.predict, x[:n]))
     if visual is not None and model.visual_cues:
-        set_times = []
-        for v in visual[: min(50, len(visual))]:
-            t0 = time.perf_counter()
-            pred.set_visual(v)
-            set_times.append(time.perf_counter() - t0)
-        out["set_visual"] = _stats(set_times)
-        times = []
-        for i in range(n):
-            t0 = time.perf_counter()
-            pred.predict(x[i])
-            times.append(time.perf_counter() - t0)
-        out["tick_visual"] = _stats(times)
+        out["set_visual"] = _stats(_time_each(pred.set_visual, visual[: min(50, len(visual))]))
+        out["tick_visual"] = _stats(_time_each(pred.predict, x[:n]))
     # reference: the batch classifier on the same vectors, per sample
     t0 = time.perf_counter()
     model.fallback.decision_function(model.scale({"emg": x}))
