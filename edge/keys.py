@@ -18,6 +18,8 @@ key                             kind          who             how
 ``P/U/fusion/fixation``         fixation      fusion          put, one per detected fixation
 ``P/U/fusion/grasp``            grasp         fusion          put, every 10 ms, real-time prio
 ``P/U/actuator/posture``        posture       actuator        put, on every posture change
+``P/U/protocol/cue``            cue           protocol        put, one per phase change / keyboard event
+``P/U/fusion/model``            (model file)  fusion          queryable: push a model file -> answer
 ``P/U/<device>/health``         health        every peer      put, 1 Hz (counters incl. rejections)
 ``P/U/<device>/alive``          —             every peer      liveliness token (presence)
 ==============================  ============  ==============  ==========================================
@@ -32,7 +34,7 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-DEVICES = ("armband", "glasses", "fusion", "actuator", "recorder", "monitor")
+DEVICES = ("armband", "glasses", "fusion", "actuator", "recorder", "monitor", "protocol")
 STREAMS = {  # stream name -> (device that owns it, wire kind); "alive" and "health" exist for every device
     "emg": ("armband", "emg"),
     "gaze": ("glasses", "gaze"),
@@ -41,6 +43,7 @@ STREAMS = {  # stream name -> (device that owns it, wire kind); "alive" and "hea
     "fixation": ("fusion", "fixation"),
     "grasp": ("fusion", "grasp"),
     "posture": ("actuator", "posture"),
+    "cue": ("protocol", "cue"),
 }
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -100,6 +103,15 @@ class Keys:
     @property
     def posture(self) -> str:
         return self.key("actuator", "posture")
+
+    @property
+    def cue(self) -> str:
+        return self.key("protocol", "cue")
+
+    @property
+    def model(self) -> str:
+        """The fusion peer's model queryable (push a model file, get accepted/refused)."""
+        return self.key("fusion", "model")
 
     def clock(self, device: str) -> str:
         """Clock-probe queryable of a device (``armband`` or ``glasses``)."""

@@ -30,6 +30,10 @@ Messages (kind tag -> dataclass: fields, units):
 - ``clock_reply`` -> :class:`ClockReply`: id; t0 (echoed); t1 s (device clock at receive); t2 s (at reply).
 - ``posture`` -> :class:`PostureEvent`: t s (actuator clock); grasp id and name; reason ("command",
   "deadman", "start", "shutdown"); command_seq int (-1 none).
+- ``cue`` -> :class:`ProtocolCue`: seq; t s (phase start, protocol clock); duration s >= 0 (planned length);
+  phase "rest" | "grasp" | "end"; task int (-1 none); grasp id 0..255 and grasp_name; object str ("" none);
+  repetition int >= 0 (1-based, 0 none); event "cue" | "pause" | "resume" | "skip" | "abort" | "end";
+  run_id str (one per protocol run, so a restarted protocol is recognisable).
 - ``health`` -> :class:`Health`: device str; t s; uptime s; status "ok" | "degraded" | "error";
   counters {str: int >= 0}; rates {str: float Hz}; message str.
 
@@ -154,6 +158,23 @@ class PostureEvent:
 
 
 @dataclass(frozen=True)
+class ProtocolCue:
+    """One instruction of an acquisition protocol (what the subject is asked to do from time ``t``)."""
+
+    seq: int
+    t: float  # phase start, protocol clock, s
+    duration: float  # planned phase length, s
+    phase: str  # CUE_PHASES
+    task: int = -1
+    grasp: int = 0
+    grasp_name: str = "rest"
+    object: str = ""
+    repetition: int = 0
+    event: str = "cue"  # CUE_EVENTS
+    run_id: str = ""
+
+
+@dataclass(frozen=True)
 class Health:
     device: str
     t: float
@@ -166,6 +187,8 @@ class Health:
 
 HEALTH_STATUS = ("ok", "degraded", "error")
 FRAME_QUERY_MODES = ("nearest", "before")
+CUE_PHASES = ("rest", "grasp", "end")
+CUE_EVENTS = ("cue", "pause", "resume", "skip", "abort", "end")
 
 # --------------------------------------------------------------------------------------------- helpers
 _packer_opts: dict[str, Any] = {"use_bin_type": True}
@@ -458,6 +481,34 @@ def decode_posture(payload: bytes) -> PostureEvent:
                         _int(obj, k, "cseq", -1, 2**63 - 1))
 
 
+# --------------------------------------------------------------------------------------------- cue
+def encode_cue(msg: ProtocolCue) -> bytes:
+    k = "cue"
+    if msg.phase not in CUE_PHASES:
+        raise WireError(f"cue.phase: {msg.phase!r} is not one of {CUE_PHASES}")
+    if msg.event not in CUE_EVENTS:
+        raise WireError(f"cue.event: {msg.event!r} is not one of {CUE_EVENTS}")
+    if not (0 <= int(msg.grasp) <= 255) or int(msg.repetition) < 0 or int(msg.task) < -1 or int(msg.seq) < 0:
+        raise WireError("cue: grasp outside [0, 255], or negative seq/repetition, or task < -1")
+    duration = _finite_float(msg.duration, k, "duration")
+    if duration < 0:
+        raise WireError(f"cue.duration: {duration} < 0")
+    return _pack(k, {"seq": int(msg.seq), "t": _finite_float(msg.t, k, "t"), "dur": duration, "ph": msg.phase,
+                     "task": int(msg.task), "g": int(msg.grasp), "gname": _check_name(msg.grasp_name, k, "grasp_name"),
+                     "obj": _check_name(msg.object, k, "object"), "rep": int(msg.repetition), "ev": msg.event,
+                     "run": _check_name(msg.run_id, k, "run_id")})
+
+
+def decode_cue(payload: bytes) -> ProtocolCue:
+    k = "cue"
+    obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
+    return ProtocolCue(_int(obj, k, "seq", 0, 2**63 - 1), _float(obj, k, "t"), _float(obj, k, "dur", 0.0),
+                       _str(obj, k, "ph", choices=CUE_PHASES), _int(obj, k, "task", -1, 2**31 - 1),
+                       _int(obj, k, "g", 0, 255), _str(obj, k, "gname"), _str(obj, k, "obj"),
+                       _int(obj, k, "rep", 0, 2**31 - 1), _str(obj, k, "ev", choices=CUE_EVENTS),
+                       _str(obj, k, "run"))
+
+
 # --------------------------------------------------------------------------------------------- health
 def encode_health(msg: Health) -> bytes:
     k = "health"
@@ -496,13 +547,14 @@ def decode_health(payload: bytes) -> Health:
 # --------------------------------------------------------------------------------------------- dispatch
 ENCODERS = {EmgChunk: encode_emg, GazeSamples: encode_gaze, SceneFrame: encode_frame, FrameQuery: encode_frame_query,
             FixationEvent: encode_fixation, GraspCommand: encode_grasp, ClockProbe: encode_clock_probe,
-            ClockReply: encode_clock_reply, PostureEvent: encode_posture, Health: encode_health}
+            ClockReply: encode_clock_reply, PostureEvent: encode_posture, ProtocolCue: encode_cue,
+            Health: encode_health}
 DECODERS = {"emg": decode_emg, "gaze": decode_gaze, "frame": decode_frame, "frame_query": decode_frame_query,
             "fixation": decode_fixation, "grasp": decode_grasp, "clock_probe": decode_clock_probe,
-            "clock_reply": decode_clock_reply, "posture": decode_posture, "health": decode_health}
+            "clock_reply": decode_clock_reply, "posture": decode_posture, "cue": decode_cue, "health": decode_health}
 
 Message = (EmgChunk | GazeSamples | SceneFrame | FrameQuery | FixationEvent | GraspCommand | ClockProbe | ClockReply
-           | PostureEvent | Health)
+           | PostureEvent | ProtocolCue | Health)
 
 
 def encode(msg: Message) -> bytes:

@@ -17,6 +17,7 @@ from edge.wire import (
     GraspCommand,
     Health,
     PostureEvent,
+    ProtocolCue,
     SceneFrame,
     WireError,
 )
@@ -38,6 +39,7 @@ def examples():
         ClockProbe(1, 5.0),
         ClockReply(1, 5.0, 1005.0, 1005.0001),
         PostureEvent(12.0, 0, "rest", "deadman", 9),
+        ProtocolCue(3, 40.0, 5.0, "grasp", 9, 4, "tripod", "bottle", 2, "cue", "run-1"),
         Health("armband", 3.0, 2.5, "ok", {"sent.emg": 100, "rejected.clock": 1}, {"emg": 100.0}, "fine"),
     ]
 
@@ -238,3 +240,17 @@ def test_huge_declared_lengths_rejected_without_allocation():
         wire.decode_grasp(b"\xdf\xff\xff\xff\xff")
     with pytest.raises(WireError):
         wire.decode(b"\xdd\xff\xff\xff\xff")
+
+
+def test_cue_rejects_bad_fields():
+    good = ProtocolCue(0, 1.0, 5.0, "rest")
+    assert wire.decode_cue(wire.encode_cue(good)) == good
+    for bad in (ProtocolCue(0, 1.0, 5.0, "dance"), ProtocolCue(0, 1.0, -1.0, "rest"),
+                ProtocolCue(0, math.nan, 5.0, "rest"), ProtocolCue(0, 1.0, 5.0, "grasp", grasp=300),
+                ProtocolCue(0, 1.0, 5.0, "rest", event="jump")):
+        with pytest.raises(WireError):
+            wire.encode_cue(bad)
+    obj = msgpack.unpackb(wire.encode_cue(good))
+    obj["ph"] = "nap"
+    with pytest.raises(WireError, match="cue.ph"):
+        wire.decode_cue(msgpack.packb(obj))
