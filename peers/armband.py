@@ -16,7 +16,14 @@ import argparse
 import zenoh
 
 from edge import wire
-from peers.devices import add_source_arguments, load_driver, load_replay_recording, replay_params, run_device
+from peers.devices import (
+    add_source_arguments,
+    load_driver,
+    load_replay_recording,
+    print_driver_list_if_asked,
+    replay_params,
+    run_device,
+)
 from sim_sources.replay import ReplayArmband
 
 
@@ -27,11 +34,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def make_driver(args: argparse.Namespace):
     if args.driver:
-        return load_driver(args.driver, args)
+        return load_driver("armband", args)
     return ReplayArmband(load_replay_recording(args), replay_params(args, emg_chunk_s=args.chunk_ms / 1e3))
 
 
 def main(args: argparse.Namespace) -> int:
+    if print_driver_list_if_asked("armband", args):
+        return 0
     driver = make_driver(args)
     state = {}
 

@@ -12,6 +12,8 @@ import importlib
 import sys
 from collections.abc import Sequence
 
+from peers.errors import UsageError
+
 #: command name -> (module, one-line help). Order is the order shown by ``gazegrasp --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("peers.demo", "run the whole system on loopback with a synthetic subject (the main job)"),
@@ -38,8 +40,19 @@ def _usage() -> str:
     width = max(len(name) for name in COMMANDS)
     lines = ["usage: gazegrasp COMMAND [options]", "", "commands:"]
     lines += [f"  {name.ljust(width)}  {help_}" for name, (_, help_) in COMMANDS.items()]
-    lines += ["", "Run 'gazegrasp COMMAND --help' for a command's options."]
+    lines += ["", "Run 'gazegrasp COMMAND --help' for a command's options; 'gazegrasp --version' for the version.",
+              "Exit codes: 0 success, 1 runtime failure, 2 usage error, 130 interrupted."]
     return "\n".join(lines)
+
+
+def version() -> str:
+    from importlib.metadata import PackageNotFoundError
+    from importlib.metadata import version as dist_version
+
+    try:
+        return dist_version("gazegrasp")
+    except PackageNotFoundError:  # running from a source tree that was never installed
+        return "unknown (not installed)"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -47,6 +60,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
+    if argv[0] in ("-V", "--version"):
+        print(f"gazegrasp {version()}")
+        return 0
     name, rest = argv[0], argv[1:]
     if name not in COMMANDS:
         print(f"gazegrasp: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
@@ -64,6 +80,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(rest)
     try:
         return int(module.main(args) or 0)
+    except UsageError as exc:
+        print(f"gazegrasp {name}: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
 

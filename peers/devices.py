@@ -1,8 +1,14 @@
 """Shared shell of the device peers (armband, glasses): source flags, driver loading, the publish loop.
 
 Source flags: ``--replay PATH [--subject ID]`` (a recording directory, a directory of subjects, or an
-MDS1 ``.mat``; loaded with ``sim_sources.load_recording``) or ``--driver MODULE:FACTORY`` (a real device
-driver, ``FACTORY(args)`` returns an ``EmgDriver`` / ``GlassesDriver`` of :mod:`sim_sources.replay`).
+MDS1 ``.mat``; loaded with ``sim_sources.load_recording``) or ``--driver NAME`` (a real device, built-in
+drivers of :mod:`peers.drivers`, options as repeatable ``--driver-opt KEY=VALUE``; ``--driver list`` prints
+them) or ``--driver MODULE:FACTORY`` (a third-party driver, ``FACTORY(**options)`` returns an
+``EmgDriver`` / ``GlassesDriver`` of :mod:`sim_sources.replay`).
+
+A driver that exposes ``connected`` (False while its device link is down) gets the device reported lost:
+health turns "degraded" with the reason and the presence token is withdrawn until the link is back (so
+the fusion peer falls back and later re-syncs the clock, as for a restarted device); the session stays up.
 Replay flags: ``--speed K``, ``--clock-offset S``, ``--drift-ppm P``, ``--jitter S``, ``--drop P``,
 ``--seed``, ``--start S``, ``--duration S``. Start flags: ``--wait-subscribers S`` (wait up to S seconds for
 a subscriber of the main stream before the replay starts; the replay clock starts then), ``--linger S``
@@ -13,7 +19,6 @@ a subscriber of the main stream before the replay starts; the replay clock start
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 import time
@@ -42,7 +47,10 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("source")
     src = g.add_mutually_exclusive_group(required=True)
     src.add_argument("--replay", metavar="PATH", help="replay a recording (directory or MDS1 .mat)")
-    src.add_argument("--driver", metavar="MODULE:FACTORY", help="device driver factory, called with the args")
+    src.add_argument("--driver", metavar="NAME",
+                     help="device driver: a built-in NAME, 'list' to show them, or MODULE:FACTORY")
+    g.add_argument("--driver-opt", action="append", default=[], metavar="KEY=VALUE",
+                   help="driver option (repeatable); see --driver list")
     g.add_argument("--subject", help="subject to replay when PATH holds several")
     g.add_argument("--speed", type=float, default=1.0, help="replay speed (recording s per second, default 1)")
     g.add_argument("--clock-offset", type=float, default=0.0, help="injected device clock offset, s")
@@ -72,11 +80,60 @@ def load_replay_recording(args: argparse.Namespace):
     return load_recording(args.replay, subject=args.subject)
 
 
-def load_driver(spec: str, args: argparse.Namespace):
-    module_name, sep, factory = spec.partition(":")
-    if not sep:
-        raise SystemExit(f"--driver expects MODULE:FACTORY, got {spec!r}")
-    return getattr(importlib.import_module(module_name), factory)(args)
+def load_driver(kind: str, args: argparse.Namespace):
+    """The driver named by ``--driver`` with its ``--driver-opt`` options (UsageError on bad ones)."""
+    from peers import drivers
+
+    return drivers.create_driver(kind, args.driver, drivers.parse_driver_opts(args.driver_opt))
+
+
+def print_driver_list_if_asked(kind: str, args: argparse.Namespace) -> bool:
+    """``--driver list``: print the drivers of this kind and their options; True if it did."""
+    if getattr(args, "driver", None) != "list":
+        return False
+    from peers import drivers
+
+    print(drivers.describe(kind))
+    return True
+
+
+class DevicePresence:
+    """The device's liveliness token, withdrawn while a driver reports its device link down."""
+
+    def __init__(self, session: zenoh.Session, keys, device: str, driver: Any) -> None:
+        self.session, self.keys, self.device, self.driver = session, keys, device, driver
+        self.token: zenoh.LivelinessToken | None = declare_presence(session, keys, device)
+        self.lost_count = 0
+
+    @property
+    def device_connected(self) -> bool:
+        return bool(getattr(self.driver, "connected", True))
+
+    def update(self) -> None:
+        up = self.device_connected
+        if up and self.token is None:
+            self.token = declare_presence(self.session, self.keys, self.device)
+        elif not up and self.token is not None:
+            self.token.undeclare()
+            self.token = None
+            self.lost_count += 1
+
+    def status(self) -> tuple[str, str]:
+        if self.device_connected:
+            return "ok", ""
+        reason = getattr(self.driver, "lost_reason", "") or "no data from the device"
+        return "degraded", f"device lost: {reason}"
+
+    def counters(self) -> dict[str, int]:
+        out = {"device.lost": self.lost_count}
+        if hasattr(self.driver, "counters"):
+            out.update({str(k): int(v) for k, v in self.driver.counters().items()})
+        return out
+
+    def undeclare(self) -> None:
+        if self.token is not None:
+            self.token.undeclare()
+            self.token = None
 
 
 def _matching(publisher: zenoh.Publisher) -> bool:
@@ -124,8 +181,9 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     lateness = Lateness()
     started = time.monotonic()
     with Shutdown() as shutdown, open_session(args) as session:
-        token = declare_presence(session, keys, device)
-        health = HealthReporter(session, keys, device, stats).start()
+        presence = DevicePresence(session, keys, device, driver)
+        health = HealthReporter(session, keys, device, stats, status=presence.status,
+                                extra_counters=presence.counters).start()
         main_pub, close = setup(session, keys, stats, shutdown)
         clock_q = None
         source_end = None
@@ -137,6 +195,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
             clock_q = serve_clock(session, keys.clock(device), driver.clock, stats)
             while not shutdown.requested and not driver.done:
                 item = driver.read(0.05)
+                presence.update()
                 if item is not None:
                     handle(item)
                     lateness.add(driver)
@@ -149,7 +208,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
             close()
             if clock_q is not None:
                 clock_q.undeclare()
-            token.undeclare()
+            presence.undeclare()
             driver.close()
     if getattr(args, "release_log", None):
         np.save(args.release_log, np.asarray(lateness.log, np.float64).reshape(-1, 2))

@@ -29,7 +29,14 @@ from collections import deque
 import zenoh
 
 from edge import wire
-from peers.devices import add_source_arguments, load_driver, load_replay_recording, replay_params, run_device
+from peers.devices import (
+    add_source_arguments,
+    load_driver,
+    load_replay_recording,
+    print_driver_list_if_asked,
+    replay_params,
+    run_device,
+)
 from sim_sources.replay import Frame, ReplayGlasses
 
 
@@ -196,7 +203,7 @@ def fetch_frame(session: zenoh.Session, key: str, t: float, mode: str = "nearest
 
 def make_driver(args: argparse.Namespace):
     if args.driver:
-        return load_driver(args.driver, args)
+        return load_driver("glasses", args)
     driver = ReplayGlasses(load_replay_recording(args),
                            replay_params(args, frames=args.frames != "off", frame_size=args.frame_size,
                                          jpeg_quality=args.jpeg_quality))
@@ -205,6 +212,8 @@ def make_driver(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
+    if print_driver_list_if_asked("glasses", args):
+        return 0
     driver = make_driver(args)
     ring = FrameRing(args.ring)
     state: dict = {}
