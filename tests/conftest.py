@@ -7,7 +7,13 @@ EMG-confusable tripod / prismatic pinch pair.
 
 from __future__ import annotations
 
+import os
+from pathlib import Path
+
 import pytest
+
+# liblsl reads this when pylsl is first imported (here and in every peer process a test spawns).
+os.environ.setdefault("LSLAPICFG", str(Path(__file__).with_name("lsl_api.cfg")))
 
 SMALL_TASKS = (0, 9, 48, 67)  # indices into edge.taxonomy.protocol_tasks()
 
