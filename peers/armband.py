@@ -33,9 +33,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def make_driver(args: argparse.Namespace):
+    params = replay_params(args, emg_chunk_s=args.chunk_ms / 1e3)
     if args.driver:
-        return load_driver("armband", args)
-    return ReplayArmband(load_replay_recording(args), replay_params(args, emg_chunk_s=args.chunk_ms / 1e3))
+        return load_driver("armband", args, replay=params)
+    return ReplayArmband(load_replay_recording(args), params)
 
 
 def main(args: argparse.Namespace) -> int:

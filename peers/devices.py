@@ -80,11 +80,12 @@ def load_replay_recording(args: argparse.Namespace):
     return load_recording(args.replay, subject=args.subject)
 
 
-def load_driver(kind: str, args: argparse.Namespace):
-    """The driver named by ``--driver`` with its ``--driver-opt`` options (UsageError on bad ones)."""
+def load_driver(kind: str, args: argparse.Namespace, replay: ReplayParams | None = None):
+    """The driver named by ``--driver`` with its ``--driver-opt`` options (UsageError on bad ones);
+    ``replay`` (the replay flags) goes to third-party factories that take it."""
     from peers import drivers
 
-    return drivers.create_driver(kind, args.driver, drivers.parse_driver_opts(args.driver_opt))
+    return drivers.create_driver(kind, args.driver, drivers.parse_driver_opts(args.driver_opt), replay=replay)
 
 
 def print_driver_list_if_asked(kind: str, args: argparse.Namespace) -> bool:

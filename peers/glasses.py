@@ -202,11 +202,11 @@ def fetch_frame(session: zenoh.Session, key: str, t: float, mode: str = "nearest
 
 
 def make_driver(args: argparse.Namespace):
+    params = replay_params(args, frames=args.frames != "off", frame_size=args.frame_size,
+                           jpeg_quality=args.jpeg_quality)
     if args.driver:
-        return load_driver("glasses", args)
-    driver = ReplayGlasses(load_replay_recording(args),
-                           replay_params(args, frames=args.frames != "off", frame_size=args.frame_size,
-                                         jpeg_quality=args.jpeg_quality))
+        return load_driver("glasses", args, replay=params)
+    driver = ReplayGlasses(load_replay_recording(args), params)
     driver.prefetch_first_frame()  # while the session opens
     return driver
 

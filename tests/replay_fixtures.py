@@ -2,8 +2,8 @@
 
 ``array_recording(duration_s, fs, channels)``: EMG sample k of channel c is ``(k * 16 + c) * 1e-6`` V (exact in
 float32 up to 2^24, so the receiver can check order and values), gaze at 100 Hz, a 25 Hz video of small
-frames whose colour encodes the frame index. ``armband(args)`` / ``glasses(args)`` build replay drivers
-from it with the replay flags (usable as ``--driver replay_fixtures:armband`` with tests/ on PYTHONPATH).
+frames whose colour encodes the frame index. ``armband(replay)`` / ``glasses(replay)`` build replay drivers
+from it with the peer's replay flags (usable as ``--driver replay_fixtures:armband`` with tests/ on PYTHONPATH).
 """
 
 from __future__ import annotations
@@ -13,8 +13,7 @@ import os
 import numpy as np
 
 from edge.recording import Recording
-from peers.devices import replay_params
-from sim_sources.replay import ReplayArmband, ReplayGlasses
+from sim_sources.replay import ReplayArmband, ReplayGlasses, ReplayParams
 
 
 class ColourVideo:
@@ -52,10 +51,9 @@ def _duration() -> float:
     return float(os.environ.get("GG_TEST_DURATION", "3.0"))
 
 
-def armband(args):
-    return ReplayArmband(array_recording(_duration()), replay_params(args, emg_chunk_s=args.chunk_ms / 1e3))
+def armband(replay: ReplayParams) -> ReplayArmband:
+    return ReplayArmband(array_recording(_duration()), replay)
 
 
-def glasses(args):
-    return ReplayGlasses(array_recording(_duration()),
-                         replay_params(args, frames=args.frames != "off", frame_size=args.frame_size))
+def glasses(replay: ReplayParams) -> ReplayGlasses:
+    return ReplayGlasses(array_recording(_duration()), replay)

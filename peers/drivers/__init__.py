@@ -16,12 +16,15 @@ health and withdraws its presence token while False) and ``counters() -> dict[st
 gaps, reconnects; merged into health).
 
 A third-party driver plugs in with ``--driver MODULE:FACTORY``: ``FACTORY(**options)`` with the
-``--driver-opt`` values as strings.
+``--driver-opt`` values as strings. A factory that declares a ``replay`` parameter also gets the peer's
+replay flags (``--speed``, ``--clock-offset``, ... as a :class:`sim_sources.replay.ReplayParams`): that is
+how replay-like drivers (the tests' array recordings) take them.
 """
 
 from __future__ import annotations
 
 import importlib
+import inspect
 import pkgutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -104,8 +107,9 @@ def resolve_options(module: ModuleType, given: dict[str, str]) -> dict[str, Any]
     return out
 
 
-def create_driver(kind: str, spec: str, given: dict[str, str]) -> Any:
-    """A driver from a built-in NAME or a ``MODULE:FACTORY`` spec, with ``--driver-opt`` strings."""
+def create_driver(kind: str, spec: str, given: dict[str, str], replay: Any = None) -> Any:
+    """A driver from a built-in NAME or a ``MODULE:FACTORY`` spec, with ``--driver-opt`` strings (and the
+    replay flags for a factory that takes ``replay``)."""
     if ":" in spec:
         module_name, _, factory = spec.partition(":")
         try:
@@ -113,6 +117,8 @@ def create_driver(kind: str, spec: str, given: dict[str, str]) -> Any:
             make = getattr(module, factory)
         except (ImportError, AttributeError) as exc:
             raise UsageError(f"--driver {spec}: {exc}") from None
+        if replay is not None and "replay" in inspect.signature(make).parameters:
+            return make(replay=replay, **given)
         return make(**given)
     drivers = available(kind)
     if spec not in drivers:
