@@ -196,17 +196,37 @@ def test_out_of_order_chunks_are_reordered_and_bad_input_is_counted_not_raised()
 
 
 def test_missing_chunk_is_waited_for_then_skipped():
+    """A lost chunk holds the chunks after it for max_wait_s (it may still arrive), then they all go through."""
     t, emg, gt, gxy = make_session(1.0)
-    p, fe, _ = pipeline(max_wait_s=0.05)
+    max_wait = 0.05
+    p, fe, _ = pipeline(max_wait_s=max_wait)
     p.push_gaze(gt, gxy, np.ones(len(gt), bool), now=0.0)
+    released_at = {}  # command time (rounded) -> the push's `now` that produced it
+    first_after_gap_arrival = None
     for i in range(0, 1000, 10):
-        if i != 300:  # chunk 300..309 lost
-            p.push_emg(t[i], emg[i:i + 10], t[i + 9] + 0.001)
-    pushed = [a for k, a, _ in fe.log if k == "emg"]
-    assert 0.31 in [round(a, 3) for a in pushed] and 0.3 not in [round(a, 3) for a in pushed]
-    # the chunk after the gap waited for the lost one: its arrival was 0.3200, released at the next push
-    # 10 ms later, ... until the bound: it is processed once it waited 50 ms
+        if i == 300:  # chunk 300..309 (0.300-0.309 s) is lost
+            continue
+        now = t[i + 9] + 0.001
+        if i == 310:
+            first_after_gap_arrival = now
+        for c in p.push_emg(t[i], emg[i:i + 10], now).commands:
+            released_at[round(c.t, 3)] = now
+    # before the gap: each chunk's command at its own arrival
+    assert released_at[0.299] == pytest.approx(t[299] + 0.001)
+    # after the gap: nothing until the bound has passed, then everything held at once, in order
+    held = [k for k in released_at if 0.31 <= k < 0.37]
+    assert held and all(released_at[k] >= first_after_gap_arrival + max_wait - 1e-9 for k in held)
+    assert all(released_at[k] <= first_after_gap_arrival + max_wait + 0.0101 for k in held)
+    pushed = [round(a, 3) for k, a, _ in fe.log if k == "emg"]
+    assert 0.31 in pushed and 0.3 not in pushed and pushed == sorted(pushed)
+    # the samples after the gap are processed, not dropped as late
     assert p.streams["emg"].rejected == {}
+    # without the gap, the same chunk is not held
+    p2, _, _ = pipeline(max_wait_s=max_wait)
+    p2.push_gaze(gt, gxy, np.ones(len(gt), bool), now=0.0)
+    for i in range(0, 320, 10):
+        cmds = p2.push_emg(t[i], emg[i:i + 10], t[i + 9] + 0.001).commands
+    assert [round(c.t, 3) for c in cmds] == [0.319]
 
 
 def test_clock_maps_put_streams_on_the_compute_unit_clock():
