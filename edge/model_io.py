@@ -141,11 +141,20 @@ def load_model(path: str | os.PathLike) -> GraspModel:
     path = Path(path)
     try:
         data = path.read_bytes()
+        if not data.startswith(b"PK"):  # np.load would try it as a pickle and advise allowing pickles
+            raise ModelError(f"{path}: not a readable npz model file (not a zip archive)")
         npz = np.load(io.BytesIO(data), allow_pickle=False)
         arrays = {k: npz[k] for k in npz.files}
     except FileNotFoundError:
         raise ModelError(f"{path}: no such model file") from None
-    except (OSError, ValueError, EOFError) as exc:  # zip errors are OSError/ValueError subclasses
+    except ModelError:
+        raise
+    except ValueError as exc:
+        if "pickle" in str(exc):  # numpy's advice to allow pickles would be wrong here: never load code
+            raise ModelError(f"{path}: holds Python objects (pickled arrays); a model file holds only plain "
+                             "arrays and JSON, so this is not one (or it was tampered with)") from None
+        raise ModelError(f"{path}: not a readable npz model file ({exc})") from None
+    except (OSError, EOFError) as exc:  # zip errors are OSError/ValueError subclasses
         raise ModelError(f"{path}: not a readable npz model file ({exc})") from None
     except Exception as exc:  # zipfile.BadZipFile and friends
         raise ModelError(f"{path}: not a readable npz model file ({type(exc).__name__}: {exc})") from None

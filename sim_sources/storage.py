@@ -17,7 +17,10 @@ A recording directory holds one subject session::
 Several subjects: ``DIR/S001/``, ``DIR/S002/``, ...
 
 Reading: ``emg.f32`` and ``emg_t.f64`` are memory-mapped (never copied) and truncated to whole rows, then to
-the shorter of the two (a partial tail from a crash is dropped); the same for gaze rows and frame index rows
+the shorter of the two when they differ by at most a crash tail (``MAX_TAIL_S`` of samples: the recorder
+appends both per chunk, so a crash leaves at most a few chunks in one and not the other); the repair is
+loud (a ``RecordingWarning`` and ``meta["repairs"]``). Files that disagree by more are refused. The same
+truncation applies to gaze rows and frame index rows
 (a frame whose bytes are not all in ``frames.bin`` is dropped). Labels longer than the EMG are truncated
 with it. Anything else wrong raises :class:`edge.recording.RecordingError` naming the file and field.
 Gaze x, y of invalid samples are NaN in memory (whatever the file holds).
@@ -28,6 +31,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import warnings
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -39,6 +43,13 @@ from edge.recording import GroundTruth, Labels, Movement, Recording, RecordingEr
 
 FORMAT = "gazegrasp-recording"
 VERSION = 1
+MAX_TAIL_S = 1.0  # the most EMG one of emg.f32 / emg_t.f64 may hold beyond the other (a crash tail), s
+
+
+class RecordingWarning(UserWarning):
+    """A recording was loaded after a repair (the message says which)."""
+
+
 _LABEL_FIELDS = ("grasp", "repetition", "object", "position", "dynamic", "regrasp", "rerepetition")
 _LABEL_DTYPES = {"position": np.int8, "dynamic": np.int8}
 
@@ -256,6 +267,13 @@ def _load_dir(d: Path) -> Recording:
     emg = _read_rows(d / "emg.f32", np.dtype("<f4"), n_ch)
     emg_t = _read_rows(d / "emg_t.f64", np.dtype("<f8"), 1)[:, 0]
     n = min(len(emg), len(emg_t))
+    repairs = []
+    if len(emg) != len(emg_t):
+        what = (f"emg.f32 holds {len(emg)} samples ({len(emg) / emg_fs:.1f} s), emg_t.f64 {len(emg_t)} "
+                f"({len(emg_t) / emg_fs:.1f} s)")
+        if abs(len(emg) - len(emg_t)) > MAX_TAIL_S * emg_fs:
+            raise RecordingError(f"{d}: {what}: the files disagree by more than a crash tail; refusing to guess")
+        repairs.append(f"{what}: truncated both to {n} (a crash tail)")
     emg, emg_t = emg[:n], emg_t[:n]
     if (d / "gaze.f64").is_file():
         gaze = _read_rows(d / "gaze.f64", np.dtype("<f8"), 4)
@@ -265,6 +283,10 @@ def _load_dir(d: Path) -> Recording:
     gaze_valid = np.asarray(gaze[:, 3]) > 0.5
     gaze_xy = np.array(gaze[:, 1:3], np.float32)
     gaze_xy[~gaze_valid] = np.nan
+    if repairs:
+        meta = {**meta, "repairs": repairs}
+        for text in repairs:
+            warnings.warn(f"{d}: {text}", RecordingWarning, stacklevel=2)
 
     labels = _load_labels(d / "labels.npz", n) if (d / "labels.npz").is_file() else None
     movements = _movements_from_json(_load_json(d / "movements.json"), d / "movements.json") \

@@ -84,8 +84,9 @@ def test_load_errors(tmp_path):
     buf = io.BytesIO()
     np.savez(buf, meta=np.array([{"a": 1}], dtype=object))
     (tmp_path / "p.npz").write_bytes(buf.getvalue())
-    with pytest.raises(ModelError):
+    with pytest.raises(ModelError, match="Python objects") as err:
         load_model(tmp_path / "p.npz")
+    assert "allow_pickle" not in str(err.value)
     # a truncated file
     data = path.read_bytes()
     (tmp_path / "t.npz").write_bytes(data[: len(data) // 2])

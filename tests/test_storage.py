@@ -5,7 +5,7 @@ import pytest
 
 from edge.recording import RecordingError
 from sim_sources import list_subjects, load_recording, save_recording
-from sim_sources.storage import JpegLogVideo
+from sim_sources.storage import JpegLogVideo, RecordingWarning
 
 
 def test_roundtrip_is_exact_and_memory_mapped(small_recording, small_recording_dir):
@@ -67,11 +67,21 @@ def test_partial_rows_are_dropped_consistently(tmp_path):
     rec = load_recording(d)
     assert rec.emg.shape == (100, 3) and len(rec.emg_t) == 100
     np.testing.assert_array_equal(rec.emg, emg)
-    # emg_t shorter than emg (crash between the two writes): both truncated to the minimum
+    assert "repairs" not in rec.meta
+    # emg_t shorter than emg (crash between the two writes): both truncated to the minimum, loudly
     (d / "emg_t.f64").write_bytes((np.arange(60) / 1000.0).astype("<f8").tobytes())
-    rec = load_recording(d)
+    with pytest.warns(RecordingWarning, match="emg.f32 holds 100 samples"):
+        rec = load_recording(d)
     assert rec.emg.shape == (60, 3) and len(rec.emg_t) == 60
+    assert rec.meta["repairs"] and "truncated both to 60" in rec.meta["repairs"][0]
     assert rec.gaze_t.shape == (0,) and rec.video is None and rec.labels is None
+
+
+def test_emg_files_that_disagree_by_more_than_a_crash_tail_are_refused(tmp_path):
+    d, _ = _tiny(tmp_path, n=3000)  # 3 s at 1 kHz
+    (d / "emg_t.f64").write_bytes((np.arange(1000) / 1000.0).astype("<f8").tobytes())  # 1 s of times
+    with pytest.raises(RecordingError, match=r"emg.f32 holds 3000 samples \(3.0 s\), emg_t.f64 1000"):
+        load_recording(d)
 
 
 def test_gaze_partial_row_and_invalid_nan(tmp_path):
