@@ -55,6 +55,20 @@ def version() -> str:
         return "unknown (not installed)"
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with a one-line error (the usage block of a big command buries the message): exit 2."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _is_data_error(exc: BaseException) -> bool:
+    """A RecordingError or ModelError (checked without importing their modules: one holds torch)."""
+    kinds = [getattr(sys.modules.get(mod), cls, None) for mod, cls in
+             (("edge.recording", "RecordingError"), ("edge.model_io", "ModelError"))]
+    return any(k is not None and isinstance(exc, k) for k in kinds)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     if not argv or argv[0] in ("-h", "--help"):
@@ -68,6 +82,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"gazegrasp: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     module_name, help_ = COMMANDS[name]
+
     try:
         module = importlib.import_module(module_name)
     except ModuleNotFoundError as exc:
@@ -75,7 +90,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"gazegrasp: command {name!r} is not available in this installation", file=sys.stderr)
             return 2
         raise
-    parser = argparse.ArgumentParser(prog=f"gazegrasp {name}", description=help_)
+    parser = OneLineParser(prog=f"gazegrasp {name}", description=help_)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
     try:
@@ -83,6 +98,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"gazegrasp {name}: {exc}", file=sys.stderr)
         return 2
+    except ValueError as exc:
+        if not _is_data_error(exc):
+            raise
+        print(f"gazegrasp {name}: {exc}", file=sys.stderr)  # a file that cannot be used: one line
+        return 1
     except KeyboardInterrupt:
         return 130
 

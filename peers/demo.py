@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from edge.taxonomy import GRASPS, protocol_tasks
+from peers.arguments import add_backbone_argument, positive_float
 
 #: one static seated task per grasp (its first object): every grasp, with the many-to-many objects
 DEMO_TASKS = tuple(i for i, t in enumerate(protocol_tasks()) if t.dynamic == 0 and t.position == 0)[::3]
@@ -49,15 +50,15 @@ HELD_OUT = 4
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", default=None, help="cache directory for the subject and the model")
-    parser.add_argument("--subject", default="S001")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--subject", default="S001", help="id of the synthetic subject to generate (default S001)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic subject (default 0)")
     parser.add_argument("--tasks", type=int, nargs="+", default=None,
                         help="task indices into edge.taxonomy.protocol_tasks() (default: one per grasp)")
     parser.add_argument("--grid", choices=["small", "paper"], default="small", help="training grid (default small)")
-    parser.add_argument("--backbone", default=None, help="CNN backbone (default: edge.backbones default)")
+    add_backbone_argument(parser)
     parser.add_argument("--no-vision", action="store_true", help="EMG-only model and fusion")
     parser.add_argument("--duration", type=float, default=None, help="replay at most S seconds (default: all)")
-    parser.add_argument("--speed", type=float, default=1.0, help="replay speed (1 = real time)")
+    parser.add_argument("--speed", type=positive_float, default=1.0, help="replay speed (1 = real time)")
     parser.add_argument("--vote-k", type=int, default=None, help="majority vote length (fusion default if omitted)")
     parser.add_argument("--kill-glasses-at", type=float, default=None, metavar="S",
                         help="kill the glasses peer S seconds into the replay (degraded-mode demonstration)")

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from peers.arguments import existing_path, positive_float
 from peers.session import (
     HealthReporter,
     Shutdown,
@@ -46,13 +47,14 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
     add_key_arguments(parser)
     g = parser.add_argument_group("source")
     src = g.add_mutually_exclusive_group(required=True)
-    src.add_argument("--replay", metavar="PATH", help="replay a recording (directory or MDS1 .mat)")
+    src.add_argument("--replay", metavar="PATH", type=existing_path,
+                     help="replay a recording (directory, directory of subjects, MDS1 .mat)")
     src.add_argument("--driver", metavar="NAME",
                      help="device driver: a built-in NAME, 'list' to show them, or MODULE:FACTORY")
     g.add_argument("--driver-opt", action="append", default=[], metavar="KEY=VALUE",
                    help="driver option (repeatable); see --driver list")
     g.add_argument("--subject", help="subject to replay when PATH holds several")
-    g.add_argument("--speed", type=float, default=1.0, help="replay speed (recording s per second, default 1)")
+    g.add_argument("--speed", type=positive_float, default=1.0, help="replay speed (recording s per second, default 1)")
     g.add_argument("--clock-offset", type=float, default=0.0, help="injected device clock offset, s")
     g.add_argument("--drift-ppm", type=float, default=0.0, help="injected device clock drift, ppm")
     g.add_argument("--jitter", type=float, default=0.0, help="max random extra release delay, s")

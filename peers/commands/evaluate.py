@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from peers.arguments import add_backbone_argument, add_grid_argument, check_subject, existing_path
 from peers.commands.train import grid_by_name, visual_cue
 
 FORMAT = "gazegrasp-report"
@@ -114,12 +115,12 @@ def _clean(o):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="directory of subject recordings (or one recording / .mat)")
+    parser.add_argument("--data", required=True, type=existing_path,
+                        help="directory of subject recordings (or one recording / .mat)")
     parser.add_argument("--subjects", nargs="+", default=None, help="subject ids (default: all in --data)")
     parser.add_argument("--out", required=True, help="output directory for report.json and figures")
-    parser.add_argument("--grid", default="paper",
-                        help="hyper-parameter grid: paper (default), small, or a JSON file of GridSpec fields")
-    parser.add_argument("--backbone", default=None, help="CNN backbone name (default: edge.backbones default)")
+    add_grid_argument(parser, "paper")
+    add_backbone_argument(parser)
     parser.add_argument("--no-vision", action="store_true", help="EMG only: no fixations / CNN features")
     parser.add_argument("--no-relabel", action="store_true", help="use the stimulus labels as they are")
     parser.add_argument("--cache", default=None, help="feature cache directory (default: OUT/feature_cache)")
@@ -147,6 +148,8 @@ def main(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache else out / "feature_cache"
     params = TrainParams(grid=grid_by_name(args.grid))
+    for subject in args.subjects or ():
+        check_subject(args.data, subject)
     subjects = args.subjects or list_subjects(args.data)
     if not subjects:
         print(f"gazegrasp evaluate: no subjects found in {args.data}", file=sys.stderr)

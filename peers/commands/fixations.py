@@ -17,9 +17,12 @@ import time
 
 import numpy as np
 
+from peers.arguments import existing_path
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", help="recording directory, directory of subjects, or MDS1 .mat file")
+    parser.add_argument("recording", type=existing_path,
+                        help="recording directory, directory of subjects, or MDS1 .mat file")
     parser.add_argument("--subject", default=None, help="subject to pick from a multi-subject directory")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--offline", action="store_true", help="use the vectorized offline twin (same results)")

@@ -16,6 +16,7 @@ import numpy as np
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, iou, segment
+from peers.arguments import existing_path
 
 
 def gaze_near(rec: Recording, t: float, window_s: float) -> np.ndarray:
@@ -84,7 +85,7 @@ def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, w
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", help="recording directory (or a directory of subjects)")
+    parser.add_argument("recording", type=existing_path, help="recording directory (or a directory of subjects)")
     parser.add_argument("--subject", help="subject to pick from a directory of subjects")
     parser.add_argument("--time", type=float, help="time in seconds (default: first true object fixation)")
     parser.add_argument("--gaze", type=float, nargs=2, metavar=("X", "Y"), help="normalized gaze point")

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from peers.arguments import add_backbone_argument, add_grid_argument, check_subject, existing_path
+
 GRIDS = ("paper", "small")
 
 
@@ -81,12 +83,12 @@ def train_recording(rec, grid: str = "paper", backbone: str | None = None, visio
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, help="recording directory, directory of subjects, or MDS1 .mat")
+    parser.add_argument("--data", required=True, type=existing_path,
+                        help="recording directory, directory of subjects, or MDS1 .mat")
     parser.add_argument("--subject", default=None, help="subject id inside --data (e.g. S001)")
     parser.add_argument("--out", required=True, help="model file to write (npz)")
-    parser.add_argument("--grid", default="paper",
-                        help="hyper-parameter grid: paper (default), small, or a JSON file of GridSpec fields")
-    parser.add_argument("--backbone", default=None, help="CNN backbone name (default: edge.backbones default)")
+    add_grid_argument(parser, "paper")
+    add_backbone_argument(parser)
     parser.add_argument("--no-vision", action="store_true", help="EMG only (no fixations / CNN features)")
     parser.add_argument("--repetitions", type=int, nargs="+", default=None, help="train on these repetitions")
     parser.add_argument("--cache", default=None, help="feature cache directory")
@@ -100,6 +102,7 @@ def main(args: argparse.Namespace) -> int:
     from sim_sources import load_recording
 
     t0 = time.perf_counter()
+    check_subject(args.data, args.subject)
     rec = load_recording(args.data, args.subject)
     model = train_recording(rec, args.grid, args.backbone, not args.no_vision, args.cache, args.repetitions,
                             progress=True)

@@ -29,6 +29,7 @@ import numpy as np
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, fixed_crop, iou, segment
+from peers.arguments import add_backbone_argument, existing_path
 
 
 def truth_fixations(rec: Recording, min_samples: int = 3) -> dict[str, np.ndarray]:
@@ -186,9 +187,10 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", help="synthetic recording directory (or a directory of subjects)")
+    parser.add_argument("recording", type=existing_path,
+                        help="synthetic recording directory (or a directory of subjects)")
     parser.add_argument("--subject", help="subject to pick from a directory of subjects")
-    parser.add_argument("--backbone", help="vgg16-fc7 | vgg16-pool5 | efficientnet-lite0 (default: embedded)")
+    add_backbone_argument(parser)
     parser.add_argument("--background", choices=BACKGROUNDS, default=PatchParams().background,
                         help="patch background handling (default: %(default)s)")
     parser.add_argument("--max-fixations", type=int, default=None, help="evaluate an even subset of fixations")

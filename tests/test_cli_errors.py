@@ -1,0 +1,69 @@
+"""Usage errors are one line and exit 2 before any work; unusable files are one line and exit 1."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+
+import pytest
+
+
+def run(*argv: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "peers.cli", *argv], capture_output=True, text=True, timeout=60)
+
+
+def one_line(text: str) -> str:
+    lines = [ln for ln in text.strip().splitlines() if not ln.startswith("usage:") and ln.strip()]
+    assert len(lines) == 1, text
+    assert "Traceback" not in text
+    return lines[0]
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["demo", "--speed", "-1"], "--speed: must be a finite number > 0"),
+    (["demo", "--speed", "0"], "--speed"),
+    (["armband", "--replay", "/no/such/dir"], "no such file or directory"),
+    (["glasses", "--driver", "replay_fixtures:glasses", "--speed", "nan"], "--speed"),
+    (["train", "--data", "/no/such/dir", "--out", "m.npz"], "--data"),
+    (["vision-eval", ".", "--backbone", "resnet"], "invalid choice: 'resnet'"),
+    (["evaluate", "--data", ".", "--out", "o", "--grid", "huge"], "unknown grid 'huge'"),
+    (["evaluate", "--data", ".", "--out", "o", "--grid", "missing.json"], "cannot read grid file"),
+    (["armband", "--driver", "no-such-driver"], "unknown armband driver 'no-such-driver'"),
+    (["armband", "--driver", "list", "--driver-opt", "novalue"], None),  # list wins: nothing to check
+])
+def test_usage_errors_are_one_line_exit_2_and_fast(argv, needle):
+    t0 = time.monotonic()
+    r = run(*argv)
+    if needle is None:
+        assert r.returncode == 0 and "drivers" in r.stdout
+        return
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert needle in one_line(r.stderr)
+    assert time.monotonic() - t0 < 30  # refused before any work (demo would first start every peer)
+
+
+def test_unknown_subject_and_broken_recording(small_recording_dir, tmp_path):
+    r = run("train", "--data", str(small_recording_dir), "--subject", "S999", "--out", str(tmp_path / "m.npz"))
+    assert r.returncode == 2 and "no subject 'S999'" in one_line(r.stderr)
+    bad = tmp_path / "S001"
+    bad.mkdir()
+    (bad / "meta.json").write_text(json.dumps({"format": "gazegrasp-recording", "version": 7}))
+    r = run("inspect", str(bad))
+    assert r.returncode == 1 and "version" in one_line(r.stderr)
+
+
+def test_version_and_exit_code_convention():
+    r = run("--version")
+    assert r.returncode == 0 and r.stdout.startswith("gazegrasp ")
+    r = run("--help")
+    assert r.returncode == 0 and "2 usage error" in r.stdout
+
+
+def test_backbone_names_match_the_registry():
+    from edge.backbones import BACKBONES, DEFAULT_BACKBONE
+    from peers.arguments import BACKBONE_NAMES
+    from peers.arguments import DEFAULT_BACKBONE as ARG_DEFAULT
+
+    assert set(BACKBONE_NAMES) == set(BACKBONES) and ARG_DEFAULT == DEFAULT_BACKBONE
