@@ -92,7 +92,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise
     parser = OneLineParser(prog=f"gazegrasp {name}", description=help_)
     module.add_arguments(parser)
-    args = parser.parse_args(rest)
+    try:
+        args = parser.parse_args(rest)
+    except SystemExit as exc:  # --help (0) or a usage error (2): already printed
+        return int(exc.code or 0)
     try:
         return int(module.main(args) or 0)
     except UsageError as exc:
