@@ -12,7 +12,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from peers.errors import UsageError
+from peers.errors import RuntimeFailure, UsageError
 
 #: command name -> (module, one-line help). Order is the order shown by ``gazegrasp --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -101,6 +101,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except UsageError as exc:
         print(f"gazegrasp {name}: {exc}", file=sys.stderr)
         return 2
+    except RuntimeFailure as exc:
+        print(f"gazegrasp {name}: {exc}", file=sys.stderr)
+        return 1
     except ValueError as exc:
         if not _is_data_error(exc):
             raise

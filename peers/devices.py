@@ -100,6 +100,36 @@ def print_driver_list_if_asked(kind: str, args: argparse.Namespace) -> bool:
     return True
 
 
+NO_SUBSCRIBER_WARN_S = 5.0  # publishing this long with no subscriber matched prints a warning
+
+
+class AudienceWatch:
+    """Whether anyone ever subscribed to the device's main stream; warns once when nobody has for a while.
+
+    A replay that ends having published into the void is a failure (exit 1), not a success: the usual cause
+    is a wrong ``-e``/``-c``, ``--user`` or ``--prefix``."""
+
+    def __init__(self, publisher: zenoh.Publisher, device: str, warn_after_s: float = NO_SUBSCRIBER_WARN_S) -> None:
+        self.publisher, self.device, self.warn_after_s = publisher, device, warn_after_s
+        self.key = str(publisher.key_expr)
+        self.started = time.monotonic()
+        self.ever_matched = False
+        self.warned = False
+        self._next_check = 0.0
+
+    def update(self) -> None:
+        t = time.monotonic()
+        if self.ever_matched or t < self._next_check:
+            return
+        self._next_check = t + 0.5
+        self.ever_matched = _matching(self.publisher)
+        if not self.ever_matched and not self.warned and t - self.started >= self.warn_after_s:
+            self.warned = True
+            print(f"warning: {self.device}: no subscriber for {self.key} after {self.warn_after_s:g} s: "
+                  "is the fusion peer or recorder running with the same --user/--prefix, reachable through -e/-c?",
+                  file=sys.stderr, flush=True)
+
+
 class DevicePresence:
     """The device's liveliness token, withdrawn while a driver reports its device link down."""
 
@@ -189,6 +219,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                                 extra_counters=presence.counters).start()
         main_pub, close = setup(session, keys, stats, shutdown)
         clock_q = None
+        audience = AudienceWatch(main_pub, device)
         source_end = None
         try:
             if args.wait_subscribers > 0:
@@ -199,6 +230,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
             while not shutdown.requested and not driver.done:
                 item = driver.read(0.05)
                 presence.update()
+                audience.update()
                 if item is not None:
                     handle(item)
                     lateness.add(driver)
@@ -221,8 +253,13 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                "replay_start_recording": getattr(driver, "r_start", None),
                "source_wall_s": None if source_end is None or getattr(driver, "w_start", None) is None
                else source_end - driver.w_start, **counters, **lateness.summary()}
+    summary["subscribed"] = audience.ever_matched
     if args.json:
         print(json.dumps(summary), flush=True)
     else:
         print(f"{device}: {json.dumps(summary)}", file=sys.stderr)
+    if source_end is not None and not shutdown.requested and not audience.ever_matched:
+        print(f"{device}: the source ended and no subscriber ever received {audience.key}: nothing was "
+              "delivered (check -e/-c, --user, --prefix)", file=sys.stderr)
+        return 1
     return 0

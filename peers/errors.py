@@ -9,3 +9,7 @@ from __future__ import annotations
 
 class UsageError(Exception):
     """The command cannot run as asked (bad argument, unknown name, missing extra): exit 2, one line."""
+
+
+class RuntimeFailure(Exception):
+    """The command was tried and failed for a reason the message states (no router, refused TLS): exit 1."""

@@ -1,6 +1,7 @@
 """``gazegrasp router``: a Zenoh router run from the Python package (no zenohd binary needed).
 
-Default listen endpoint is ``tcp/[::]:7447`` (Zenoh's router default) unless ``-l`` is given. Peers and
+Default listen endpoint is ``tcp/[::]:7447`` (Zenoh's router default) unless ``-l`` or the ``-c`` file gives
+others; the ready line reports the endpoints really configured (e.g. ``tls/0.0.0.0:7447`` under ``-c``). Peers and
 clients on other devices connect with ``-e tcp/<router-ip>:7447``. With ``--json`` one line
 ``{"zid": ..., "listen": [...]}`` is printed on stdout once the router is up (tests wait for it).
 Stops cleanly on SIGINT/SIGTERM.
@@ -12,7 +13,20 @@ import argparse
 import json
 import sys
 
-from peers.session import Shutdown, add_zenoh_arguments, open_session
+from peers.session import Shutdown, add_zenoh_arguments, open_session, zenoh_config
+
+ZENOH_ROUTER_DEFAULT_LISTEN = "tcp/[::]:7447"
+
+
+def listen_endpoints(args: argparse.Namespace) -> list[str]:
+    """The endpoints the router listens on: from -l, else from the -c file, else Zenoh's router default."""
+    try:
+        configured = json.loads(zenoh_config(args).get_json("listen/endpoints"))
+    except Exception:
+        configured = None
+    if isinstance(configured, dict):  # per-mode form {"router": [...], "peer": [...]}
+        configured = configured.get("router")
+    return [str(e) for e in configured] if configured else [ZENOH_ROUTER_DEFAULT_LISTEN]
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -22,7 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     with Shutdown() as shutdown, open_session(args) as session:
-        info = {"zid": str(session.zid()), "listen": list(args.listen) or ["tcp/[::]:7447"]}
+        info = {"zid": str(session.zid()), "listen": listen_endpoints(args)}
         if args.json:
             print(json.dumps(info), flush=True)
         print(f"gazegrasp router {info['zid']} listening on {', '.join(info['listen'])}", file=sys.stderr, flush=True)

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import sys
 import threading
@@ -104,9 +105,69 @@ def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
     return config
 
 
-def open_session(args: argparse.Namespace) -> zenoh.Session:
-    """Open a Zenoh session from the flags. Use as ``with open_session(args) as session:``."""
-    return zenoh.open(zenoh_config(args))
+UNREACHED_WARN_S = 5.0  # a session that reached no router or peer by then gets a warning naming the flags
+
+
+def open_session(args: argparse.Namespace, warn_unreached_s: float | None = UNREACHED_WARN_S) -> zenoh.Session:
+    """Open a Zenoh session from the flags. Use as ``with open_session(args) as session:``.
+
+    A session Zenoh cannot open (bad ``-c`` file, unreadable certificates, no router for a client) is a
+    :class:`peers.errors.RuntimeFailure` (one line, exit 1) naming the flags to check. A session (not a
+    router) that has reached no router and no peer after ``warn_unreached_s`` seconds prints one warning
+    naming the likely causes (Zenoh keeps trying; the warning is printed once)."""
+    from peers.errors import RuntimeFailure
+
+    config = zenoh_config(args)
+    try:
+        session = zenoh.open(config)
+    except zenoh.ZError as exc:
+        text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()  # drop the Rust source location
+        source = f"-c {args.config}" if getattr(args, "config", None) else "-e/-l/--cfg"
+        raise RuntimeFailure(f"cannot open a Zenoh session ({text}); {unreached_hint(config, args)} (check {source})"
+                         ) from None
+    if warn_unreached_s is not None and _mode_of(config) != "router":
+        _warn_if_unreached(session, config, args, warn_unreached_s)
+    return session
+
+
+def _mode_of(config: zenoh.Config) -> str:
+    try:
+        return str(json.loads(config.get_json("mode")))
+    except Exception:
+        return "peer"
+
+
+def unreached_hint(config: zenoh.Config, args: argparse.Namespace) -> str:
+    """What to check when a session reached nobody: the endpoints it tried, TLS, scouting."""
+    try:
+        endpoints = json.loads(config.get_json("connect/endpoints")) or []
+    except Exception:
+        endpoints = []
+    hints = [f"is a router or peer running at {', '.join(endpoints)}?" if endpoints else
+             "no -e/--connect endpoint given and multicast scouting found nobody: give -e tcp/HOST:7447"]
+    if any(str(e).startswith(("tls/", "quic/")) for e in endpoints) or getattr(args, "config", None):
+        hints.append(f"are the certificates in {getattr(args, 'config', None) or 'the config'} the ones of this "
+                     "deployment (same CA, this device's own)?")
+    return "; ".join(hints)
+
+
+def _warn_if_unreached(session: zenoh.Session, config: zenoh.Config, args: argparse.Namespace,
+                       after_s: float) -> None:
+    def check() -> None:
+        try:
+            if session.is_closed():
+                return
+            info = session.info
+            if list(info.routers_zid()) or list(info.peers_zid()):
+                return
+        except Exception:  # session closing under us
+            return
+        print(f"warning: this Zenoh session reached no router and no peer after {after_s:g} s (still trying): "
+              f"{unreached_hint(config, args)}", file=sys.stderr, flush=True)
+
+    timer = threading.Timer(after_s, check)
+    timer.daemon = True
+    timer.start()
 
 
 def open_loopback_session(port: int) -> zenoh.Session:
