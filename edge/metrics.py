@@ -5,7 +5,7 @@ Sequences are per test sample in time order; ``segment`` (n,) ids mark contiguou
 (the test data of one split is one repetition of every task: consecutive samples of different tasks are
 seconds apart). Smoothing and sequence metrics never cross a segment boundary.
 
-Exact definitions implemented (Gijsberts et al. 2014, as described in DESIGN.md; not verified against its text):
+Exact definitions implemented (Gijsberts et al. 2014, from a secondary description; not verified against its text):
 - majority vote of length k (:func:`majority_vote`): causal; the output at sample i is the most frequent
   prediction among samples max(i-k+1, segment start) .. i; ties go to the tied class predicted most recently
   (the online vote of :mod:`edge.majority_vote`, restarted per segment).

@@ -37,7 +37,7 @@ from edge.ticks import SignalError, tick_ends
 
 @dataclass(frozen=True)
 class RelabelParams:
-    """Relabeling settings, seconds. Defaults follow the description in DESIGN.md section 2."""
+    """Relabeling settings, seconds. Defaults follow the description in the module docstring."""
 
     grid_s: float = 0.01
     onset_min_delay_s: float = 0.1
