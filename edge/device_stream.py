@@ -8,6 +8,9 @@
   arrival time, or the host timestamps a library stamped them with); the anchor follows the lower envelope
   of ``t_seen - k / fs`` over a sliding window (delivery only ever adds delay, so the smallest value is the
   least delayed), moving at most ``max_step`` sample periods per block so published times stay increasing.
+- :class:`SampleIndexer`: sample indices for timestamps that jitter (host-stamped LSL chunks): the next
+  index unless the time step exceeds ``gap_s`` (then the step says how many samples are missing); a time
+  not after the previous one is refused. Indices then go through :class:`GridClock`.
 - :class:`EmgAssembler`: validated sample blocks -> :class:`edge.wire.EmgChunk` in volts. Rejects (counted,
   never published) samples with a non-finite value or one beyond ``max_abs_v``, samples whose time is not
   after the last accepted one, and blocks with the wrong channel count; splits chunks at gaps
@@ -109,6 +112,42 @@ class GridClock:
         return self.anchor + k / self.fs
 
 
+class SampleIndexer:
+    """Raw timestamps (s) -> sample indices: ``+1`` per step up to ``gap_s``, ``+round(step * fs)`` beyond.
+
+    ``index(t) -> (k, ok)``: ``ok`` False for a time not after the previous accepted one (the sample is
+    refused but keeps its index, so the samples after it are not shifted);
+    ``gaps`` / ``gap_samples`` count the jumps and the samples they skip.
+    """
+
+    def __init__(self, fs: float, gap_s: float) -> None:
+        self.fs, self.gap_s = float(fs), float(gap_s)
+        self.k_next = 0
+        self.t_prev: float | None = None
+        self.gaps = self.gap_samples = 0
+
+    def index(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=np.float64)
+        k = np.zeros(len(t), np.int64)
+        ok = np.ones(len(t), bool)
+        for i, ti in enumerate(t):
+            if self.t_prev is not None:
+                step = ti - self.t_prev
+                if not step > 0:  # a sample with a bad stamp: refused, but it still takes its index
+                    ok[i] = False
+                    self.k_next += 1
+                    continue
+                if step > self.gap_s:
+                    skip = max(int(round(step * self.fs)), 1)
+                    self.gaps += 1
+                    self.gap_samples += skip - 1
+                    self.k_next += skip - 1
+            k[i] = self.k_next
+            self.k_next += 1
+            self.t_prev = float(ti)
+        return k, ok
+
+
 class EmgAssembler:
     """Validated blocks of samples (volts) with their times -> EmgChunks; rejections counted in ``counts``.
 
@@ -129,7 +168,9 @@ class EmgAssembler:
     def reject(self, reason: str, n: int = 1) -> None:
         self.counts[f"rejected_{reason}"] += int(n)
 
-    def feed(self, x: np.ndarray, t: np.ndarray) -> list[wire.EmgChunk]:
+    def feed(self, x: np.ndarray, t: np.ndarray, refused: np.ndarray | None = None) -> list[wire.EmgChunk]:
+        """``refused``: (n,) bool, samples the caller already rejected (and counted): dropped here, and the
+        samples after them start a new run without counting a gap."""
         x = np.asarray(x)
         t = np.asarray(t, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.n_channels or t.shape != (x.shape[0],):
@@ -138,12 +179,13 @@ class EmgAssembler:
             return []
         if len(t) == 0:
             return []
+        refused = np.zeros(len(t), bool) if refused is None else np.asarray(refused, bool)
         with np.errstate(invalid="ignore", over="ignore"):
-            finite = np.isfinite(x).all(axis=1) & np.isfinite(t)
+            finite = (np.isfinite(x).all(axis=1) & np.isfinite(t)) | refused  # refused: counted by the caller
             in_range = (np.abs(np.where(np.isfinite(x), x, 0.0)) <= self.max_abs_v).all(axis=1)
         self.reject("nan", int((~finite).sum()))
-        ok = finite & in_range
-        self.reject("range", int((finite & ~in_range).sum()))
+        self.reject("range", int((finite & ~in_range & ~refused).sum()))
+        ok = finite & in_range & ~refused
         idx = np.flatnonzero(ok)
         tv = t[idx]
         if len(tv) and not (tv[0] > self.last_t and np.all(np.diff(tv) > 0)):

@@ -103,7 +103,9 @@ class DevicePresence:
 
     def __init__(self, session: zenoh.Session, keys, device: str, driver: Any) -> None:
         self.session, self.keys, self.device, self.driver = session, keys, device, driver
-        self.token: zenoh.LivelinessToken | None = declare_presence(session, keys, device)
+        # a driver whose device is not up yet declares presence once it is (not counted as a loss)
+        self.token: zenoh.LivelinessToken | None = (declare_presence(session, keys, device)
+                                                    if self.device_connected else None)
         self.lost_count = 0
 
     @property

@@ -1,11 +1,13 @@
 """Shared machinery of the real-armband drivers: a reader thread that connects, reads and reconnects.
 
 A subclass implements ``_connect()`` (open the device link; set ``fs`` and ``n_channels`` the first
-time), ``_read_block()`` (block briefly for data; return ``(samples volts (n, C), times (n,))`` in the
-driver's clock, or None if nothing came; raise :class:`DeviceLost` when the link is gone) and
+time), ``_read_block()`` (block briefly for data; return ``(samples volts (n, C), times (n,)[, refused (n,)])``
+in the driver's clock, ``refused`` marking samples the driver rejected itself, or None if nothing came;
+raise :class:`DeviceLost` when the link is gone) and
 ``_disconnect()``. The base class runs them on a daemon thread: chunks from :class:`EmgAssembler` go to a
-queue that ``read(timeout)`` drains; while the link is down ``connected`` is False and ``lost_reason`` says
-why, and it retries every ``retry_s`` seconds (``reconnects`` counts the successful re-connections).
+queue that ``read(timeout)`` drains; ``connected`` is True while data flow (from the first block after a
+connect until the link drops or the subclass calls ``mark_silent``), otherwise ``lost_reason`` says why;
+it retries every ``retry_s`` seconds (``reconnects`` counts the successful re-connections).
 ``counters()`` merges the assembler's rejections with the driver's own link counters (``emg.`` prefix).
 """
 
@@ -87,6 +89,10 @@ class ThreadedEmgDriver:
         """A rejection found before the assembler (bad bytes, bad timestamps at the source)."""
         self.count(f"rejected_{reason}", n)
 
+    def mark_silent(self, reason: str) -> None:
+        """The link is open but no data flow: reported lost until the next block arrives."""
+        self.connected, self.lost_reason = False, reason
+
     def _run(self) -> None:
         ever = False
         while not self._stop.is_set():
@@ -102,15 +108,16 @@ class ThreadedEmgDriver:
                 self._assembler = EmgAssembler(self.fs, self.n_channels, max_abs_v=self.max_abs_v)
             self.count("reconnects" if ever else "connects")
             ever = True
-            self.connected, self.lost_reason = True, ""
+            self.lost_reason = "connected, waiting for data"
             try:
                 while not self._stop.is_set():
                     block = self._read_block()
                     if block is None:
                         continue
-                    x, t = block
+                    if not self.connected:
+                        self.connected, self.lost_reason = True, ""
                     with self._lock:
-                        chunks = self._assembler.feed(x, t)
+                        chunks = self._assembler.feed(*block)
                     for c in chunks:
                         self._put(c)
             except (DeviceLost, OSError) as exc:
