@@ -9,7 +9,8 @@ must reassemble samples across TCP reads).
 
 ``value(k)`` -> (16,) float32: the deterministic sample values (``expected(k)`` for tests). Faults:
 ``corrupt[k] = row`` replaces sample k's 16 values (NaN, out of range); ``truncate_after(k)`` closes the
-EMG connection in the middle of sample k; ``kill()`` closes every socket (connections refused until
+EMG connection in the middle of sample k; ``stray_bytes`` are sent once before the next block (the framing
+shifts); ``kill()`` closes every socket (connections refused until
 ``revive()``).
 """
 
@@ -29,7 +30,7 @@ def value(k: np.ndarray | int) -> np.ndarray:
     """Sample values (volts, float32): a slow ramp per sensor, distinct per sensor, exact in float32."""
     k = np.atleast_1d(np.asarray(k, dtype=np.int64))
     ch = np.arange(16)
-    v = ((k[:, None] % 2001) - 1000) * 1e-5 + ch[None, :] * 1e-4
+    v = ((k[:, None] % 2001) - 1000 + 10 * ch[None, :]) * 1e-5  # whole 10 µV steps: 0 is exactly 0
     return v.astype("<f4")
 
 
@@ -41,6 +42,7 @@ class TrignoSimulator:
         self.rng = np.random.default_rng(seed)
         self.corrupt: dict[int, np.ndarray] = {}
         self._truncate_at: int | None = None
+        self.stray_bytes = b""  # sent once before the next block (shifts the framing)
         self.t_start: float | None = None  # monotonic time of sample 0 of the current START
         self.starts: list[float] = []
         self.sent = 0  # samples sent since the current START
@@ -187,6 +189,8 @@ class TrignoSimulator:
                         self._data_conn = None
                         self.sent = trunc
                     continue
+                if self.stray_bytes:
+                    data, self.stray_bytes = self.stray_bytes + data, b""
                 cut = int(self.rng.integers(0, len(data) + 1))
                 conn.sendall(data[:cut])
                 conn.sendall(data[cut:])

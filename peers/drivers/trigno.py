@@ -14,10 +14,14 @@ a connection is stamped ``anchor + k / rate`` (:class:`edge.device_stream.GridCl
 the lower envelope of the arrival times over 10 s, i.e. the least-delayed delivery, so transport jitter
 does not reach the timestamps and a crystal that differs a little from the nominal rate is followed).
 
-Bad input: a value that is not finite or beyond ``max_abs_v`` (default 0.05 V, 4.5 x the sensors' range)
-is rejected with its sample; a quarter second of consecutive rejected samples means the framing is lost
-(bytes inserted or dropped on the link): the driver drops the connection and reconnects, so the stream
-re-aligns on a sample boundary. A connection that closes inside a sample counts ``rejected_truncated``.
+Bad input: a sample is rejected when a selected value is not finite or beyond ``max_abs_v`` (default
+0.05 V, 4.5 x the sensors' range; counted ``rejected_nan`` / ``rejected_range``) or when any of its 16 values
+is implausible (also a nonzero magnitude below 1 nV, under any ADC step: ``rejected_garbage``). 32
+implausible samples in a row (17 ms) mean the framing is lost (bytes inserted or dropped on the link): the
+driver drops the connection and reconnects, so the stream re-aligns on a sample boundary
+(``garbage_resyncs``). A headerless float stream cannot prove a sample genuine: a shifted framing whose
+values all happen to look plausible would pass; with 16 values per sample that needs all 16 to land in the
+plausible range at once. A connection that closes inside a sample counts ``rejected_truncated``.
 No data for ``timeout`` s, a closed port or a refused connection: the device is lost (health, presence);
 the driver retries every half second and counts ``reconnects``.
 """
@@ -40,10 +44,19 @@ EXTRA = None
 N_SENSORS = 16
 DEFAULT_RATE_HZ = 1925.926  # the TCU's EMG rate without upsampling (its RATE? answer)
 TERM = b"\r\n\r\n"
+TINY_V = 1e-9  # |value| below this but not 0 is no measurement (the sensors' ADC step is ~0.3 µV)
+RESYNC_SAMPLES = 32  # this many implausible samples in a row: the framing is lost, re-connect
+
+
+
+def _channels(text: str) -> str:
+    parse_channels(text, N_SENSORS)  # checked here, so a bad range is a usage error
+    return text
+
 
 OPTIONS = {
     "host": Option("localhost", "host running the Trigno Control Utility"),
-    "channels": Option("1-12", "sensors to publish, 1-based (e.g. 1-12 or 1,2,5-8)"),
+    "channels": Option("1-12", "sensors to publish, 1-based (e.g. 1-12 or 1,2,5-8)", _channels),
     "cmd_port": Option(50040, "TCU command port", int),
     "emg_port": Option(50041, "TCU EMG data port", int),
     "timeout": Option(1.0, "seconds without EMG data before the device counts as lost", float),
@@ -174,13 +187,22 @@ class TrignoDriver(ThreadedEmgDriver):
         self._k += n
         t = self._grid.stamp(k, arrival)
         with np.errstate(invalid="ignore"):
-            bad = ~(np.abs(frames) <= self.max_abs_v).all(axis=1)
+            mag = np.abs(frames)
+            # any of the 16 values implausible: beyond the range, or a nonzero value below every ADC step
+            # (a shifted framing reads mantissa bits as exponents: tiny or huge numbers)
+            bad = ~((mag <= self.max_abs_v) & ((mag == 0) | (mag >= TINY_V))).all(axis=1)
         self._bad_run = self._bad_run + n if bad.all() else int(n - 1 - np.flatnonzero(~bad)[-1])
-        if self._bad_run > 0.25 * self.fs:
+        if self._bad_run > RESYNC_SAMPLES:
             self.count("garbage_resyncs")
             self.reject("garbage", n)
-            raise DeviceLost(f"garbage on the EMG port ({self._bad_run} samples out of range): re-connecting")
-        return frames[:, self.channels], t
+            raise DeviceLost(f"garbage on the EMG port ({self._bad_run} samples implausible): re-connecting")
+        x = frames[:, self.channels]
+        with np.errstate(invalid="ignore"):
+            selected_ok = (np.abs(x) <= self.max_abs_v).all(axis=1)  # else the assembler rejects and counts it
+        refused = bad & selected_ok
+        if refused.any():
+            self.reject("garbage", int(refused.sum()))
+        return x, t, refused
 
     def _disconnect(self) -> None:
         cmd, data = self._cmd, self._data

@@ -1,0 +1,115 @@
+"""``gazegrasp armband --driver trigno`` against our Trigno Control Utility simulator over loopback."""
+
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from armband_watch import ArmbandWatch
+from trigno_sim import TrignoSimulator, value
+from zenoh_util import Router, free_port, wait_for
+
+from peers.drivers.trigno import TrignoDriver
+
+FS = 1925.926
+
+
+@pytest.fixture(scope="module")
+def router():
+    with Router() as r:
+        yield r
+
+
+def _driver_args(cmd_port, emg_port, *extra):
+    return ("--driver", "trigno", "--driver-opt", "host=127.0.0.1", "--driver-opt", f"cmd_port={cmd_port}",
+            "--driver-opt", f"emg_port={emg_port}", "--driver-opt", "timeout=0.5", *extra)
+
+
+def _segments(times, fs):
+    """Split indices where the sample times jump (a reconnect restarts the device's sample counter)."""
+    cut = np.flatnonzero(np.diff(times) > 0.1) + 1
+    return np.split(np.arange(len(times)), cut)
+
+
+def test_trigno_peer_every_sample_in_order_with_clock_faults_and_reconnect(router):
+    """Values, order, units and the synced clock (<= 2 ms); NaN / out-of-range samples and a connection cut
+    inside a sample are counted, never published; the TCU killed -> device lost in health and presence,
+    back when it returns."""
+    cmd_port, emg_port = free_port(), free_port()
+    with TrignoSimulator(cmd_port, emg_port, fs=FS, seed=3) as sim, ArmbandWatch(router.endpoint) as w:
+        sim.corrupt[300] = np.full(16, np.nan, "<f4")
+        sim.corrupt[700] = np.full(16, 0.5, "<f4")  # 0.5 V: far beyond the sensors' ±11 mV
+        sim.truncate_after(2000)  # the TCU drops the link 30 bytes into sample 2000
+        w.spawn(*_driver_args(cmd_port, emg_port))
+        wait_for(lambda: len(sim.starts) >= 2, 15, what="a reconnect after the truncated sample")
+        w.wait_samples(2000 - 2 + 1500)
+        wait_for(lambda: zenoh.SampleKind.PUT in w.presence, 5, what="presence")
+        sim.kill()  # the TCU disappears: connections refused
+        lost = w.wait_health(lambda h: h.status == "degraded" and "device lost" in h.message and "refused" in h.message)
+        wait_for(lambda: zenoh.SampleKind.DELETE in w.presence, 5, what="presence withdrawn")
+        n_before = w.n_samples()
+        sim.revive()
+        wait_for(lambda: w.presence.count(zenoh.SampleKind.PUT) >= 2, 10, what="presence back")
+        w.wait_samples(n_before + 1000)  # past sample 700 of the third connection
+        back = w.wait_health(lambda h: h.status == "ok" and h.counters.get("emg.reconnects", 0) >= 2)
+        assert w.stop() == 0
+        x, t = w.samples()
+        local = w.to_local(t)
+        seqs = [c.seq for c in w.chunks]
+    assert lost.counters["emg.connect_failures"] >= 1
+    assert seqs == list(range(len(seqs)))  # every chunk, in order
+    assert x.shape[1] == 12 and x.dtype == np.float32
+    segs = _segments(t, FS)
+    assert len(segs) == 3, [len(s) for s in segs]
+    # each connection: samples from 0 on, minus the two rejected ones (the faults recur at every START);
+    # connection 1 ends with sample 1999, the last whole one before the cut
+    good = np.setdiff1d(np.arange(100000), [300, 700])
+    expected_k = [good[: len(seg)] for seg in segs]
+    assert len(segs[0]) == 2000 - 2
+    for start, (seg, k) in enumerate(zip(segs, expected_k, strict=True)):
+        np.testing.assert_array_equal(x[seg], value(k)[:, :12])  # exact volts, sensors 1-12
+        err = local[seg] - sim.expected_times(start, k)
+        assert np.abs(err).max() <= 2e-3, (start, np.abs(err).max())
+    c = back.counters
+    assert c["emg.rejected_nan"] == c["emg.rejected_range"] == 3  # samples 300 and 700 of each connection
+    assert c["emg.rejected_truncated"] == 1
+    assert c["emg.reconnects"] == 2 and c["device.lost"] >= 1
+
+
+def test_trigno_driver_resyncs_after_misaligned_bytes_and_selects_channels():
+    """Two stray bytes shift the framing: the garbage is rejected, the link re-opened, the stream re-aligned;
+    channels=1,3,16 picks those sensors."""
+    cmd_port, emg_port = free_port(), free_port()
+    with TrignoSimulator(cmd_port, emg_port, fs=FS) as sim:
+        driver = TrignoDriver("127.0.0.1", [0, 2, 15], cmd_port, emg_port, timeout=0.5)
+        driver.start()
+        try:
+            wait_for(lambda: driver.connected, 10, what="connected")
+            time.sleep(0.3)
+            sim.stray_bytes = b"\x01\x02"
+            wait_for(lambda: driver.counters().get("emg.garbage_resyncs", 0) >= 1, 10, what="a resync")
+            wait_for(lambda: len(sim.starts) >= 2 and driver.connected, 10, what="re-connected")
+            time.sleep(0.3)
+            chunks = []
+            while (c := driver.read(0.01)) is not None:
+                chunks.append(c)
+        finally:
+            driver.close()
+    x = np.concatenate([c.samples for c in chunks])
+    assert x.shape[1] == 3
+    # every published sample is a true sample of sensors 1, 3, 16 (garbage never passed for data)
+    k = np.round((x[:, 0] + 1000 * 1e-5) / 1e-5).astype(int)
+    np.testing.assert_array_equal(x, value(k)[:, [0, 2, 15]])
+    counts = driver.counters()
+    assert counts["emg.rejected_range"] + counts["emg.rejected_nan"] + counts.get("emg.rejected_garbage", 0) > 0
+    assert "STOP" in sim.commands  # the driver stopped the acquisition before re-connecting
+
+
+def test_trigno_option_errors_are_one_line(router):
+    import subprocess
+    import sys
+
+    for opt, needle in (("channels=0-3", "channel range"), ("cmd_port=abc", "cmd_port"), ("bogus=1", "no option")):
+        proc = subprocess.run([sys.executable, "-m", "peers.cli", "armband", "--driver", "trigno",
+                               "--driver-opt", opt], capture_output=True, text=True, timeout=60)
+        assert proc.returncode == 2 and needle in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
