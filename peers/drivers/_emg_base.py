@@ -98,9 +98,11 @@ class ThreadedEmgDriver:
         while not self._stop.is_set():
             try:
                 self._connect()
-            except (DeviceLost, OSError) as exc:
+            except Exception as exc:  # noqa: BLE001 - DeviceLost, OSError, or a library error: retry, never die
                 self.lost_reason = str(exc) or exc.__class__.__name__
                 self.count("connect_failures")
+                if not isinstance(exc, DeviceLost | OSError):
+                    self.count("driver_errors")
                 self._safe_disconnect()
                 self._stop.wait(self.retry_s)
                 continue
@@ -120,8 +122,10 @@ class ThreadedEmgDriver:
                         chunks = self._assembler.feed(*block)
                     for c in chunks:
                         self._put(c)
-            except (DeviceLost, OSError) as exc:
+            except Exception as exc:  # noqa: BLE001 - as above: the link is re-opened
                 self.lost_reason = str(exc) or exc.__class__.__name__
+                if not isinstance(exc, DeviceLost | OSError):
+                    self.count("driver_errors")
             self.connected = False
             if self._stop.is_set():
                 break

@@ -27,6 +27,7 @@ drops the inlet and resolves the stream again.
 
 from __future__ import annotations
 
+import importlib
 import time
 
 import numpy as np
@@ -97,6 +98,7 @@ class LslEmgDriver(ThreadedEmgDriver):
                  unit: str = "auto", max_abs_v: float = 10.0, dejitter: str = "grid", gap_s: float = 0.005) -> None:
         super().__init__()
         self.lsl = pylsl
+        self._errors = importlib.import_module("pylsl.util")  # TimeoutError, LostError (not re-exported)
         self.stream_name, self.stream_type = name, type
         self.timeout, self.channel_spec, self.unit = float(timeout), channels, unit
         self.max_abs_v = float(max_abs_v)
@@ -147,7 +149,7 @@ class LslEmgDriver(ThreadedEmgDriver):
             select = (np.arange(n_total) if self.channel_spec.strip().lower() == "all"
                       else np.asarray(parse_channels(self.channel_spec, n_total)))
             inlet.open_stream(self.timeout)
-        except (lsl.TimeoutError, lsl.LostError, ValueError) as exc:
+        except (self._errors.TimeoutError, self._errors.LostError, ValueError) as exc:
             inlet.close_stream()
             raise DeviceLost(f"LSL stream {info.name()!r}: {exc}") from None
         self._inlet, self._select, self._scale = inlet, select, scale[select]
@@ -166,10 +168,9 @@ class LslEmgDriver(ThreadedEmgDriver):
         return np.asarray([unit_scale(u) for u in units])
 
     def _read_block(self):
-        lsl = self.lsl
         try:
             x, t = self._inlet.pull_chunk(timeout=0.05, max_samples=1024, min_samples=1, as_numpy=True)
-        except lsl.LostError:
+        except self._errors.LostError:
             raise DeviceLost("LSL stream lost") from None
         now = time.monotonic()
         if len(t) == 0:
