@@ -83,9 +83,10 @@ class ArmbandWatch:
     def wait_samples(self, n: int, timeout: float = 15.0) -> None:
         wait_for(lambda: self.n_samples() >= n, timeout, what=f"{n} EMG samples (have {self.n_samples()})")
 
-    def wait_health(self, predicate, timeout: float = 10.0) -> wire.Health:
+    def wait_health(self, predicate, timeout: float = 10.0, first: bool = False) -> wire.Health:
+        """The latest (or the first) health message matching ``predicate``, waiting for one."""
         def found():
-            return next((h for h in reversed(self.health) if predicate(h)), None)
+            return next((h for h in (self.health if first else reversed(self.health)) if predicate(h)), None)
         return wait_for(found, timeout, what="a health message")
 
     def samples(self) -> tuple[np.ndarray, np.ndarray]:
