@@ -163,7 +163,7 @@ class EmgAssembler:
         self.counts: Counter[str] = Counter()
         self.seq = 0
         self.last_t = -np.inf  # time of the last accepted sample
-        self._rejected_tail = False
+        self._rejected_since = 0  # samples rejected since the last accepted one
 
     def reject(self, reason: str, n: int = 1) -> None:
         self.counts[f"rejected_{reason}"] += int(n)
@@ -174,8 +174,9 @@ class EmgAssembler:
         x = np.asarray(x)
         t = np.asarray(t, dtype=np.float64)
         if x.ndim != 2 or x.shape[1] != self.n_channels or t.shape != (x.shape[0],):
-            self.reject("shape", max(len(t), 1) if t.ndim == 1 else 1)
-            self._rejected_tail = True
+            n_bad = max(len(t), 1) if t.ndim == 1 else 1
+            self.reject("shape", n_bad)
+            self._rejected_since += n_bad
             return []
         if len(t) == 0:
             return []
@@ -197,23 +198,24 @@ class EmgAssembler:
             self.reject("backwards", int((~keep).sum()))
             idx, tv = idx[keep], tv[keep]
         if not len(idx):
-            self._rejected_tail = True
+            self._rejected_since += len(t)
             return []
         period = 1.0 / self.fs
-        after_reject = np.empty(len(idx), bool)  # a rejected sample lies between this one and the previous
-        after_reject[0] = idx[0] > 0 or self._rejected_tail
-        after_reject[1:] = np.diff(idx) > 1
-        self._rejected_tail = bool(idx[-1] < len(t) - 1)
+        between = np.empty(len(idx), np.int64)  # rejected samples between each accepted one and the previous
+        between[0] = idx[0] + self._rejected_since
+        between[1:] = np.diff(idx) - 1
+        self._rejected_since = int(len(t) - 1 - idx[-1])
         dt = np.diff(np.concatenate(([self.last_t], tv)))
         gap = dt > self.gap_factor * period
         if not np.isfinite(self.last_t):
             gap[0] = False
-        device_gap = gap & ~after_reject  # missing samples we never saw (not ones we rejected)
-        n_gaps = int(device_gap.sum())
-        if n_gaps:
-            self.counts["gaps"] += n_gaps
-            self.counts["gap_samples"] += int(np.round(dt[device_gap] * self.fs).sum()) - n_gaps
-        breaks = gap | after_reject
+        # samples missing beyond the ones we rejected ourselves: never delivered by the device
+        missing = np.round(np.where(gap, dt, 0.0) * self.fs).astype(np.int64) - 1 - between
+        device_gap = gap & (missing > 0)
+        if device_gap.any():
+            self.counts["gaps"] += int(device_gap.sum())
+            self.counts["gap_samples"] += int(missing[device_gap].sum())
+        breaks = gap | (between > 0)
         breaks[0] = True
         starts = np.flatnonzero(breaks)
         ends = np.append(starts[1:], len(idx))

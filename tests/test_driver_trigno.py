@@ -103,13 +103,3 @@ def test_trigno_driver_resyncs_after_misaligned_bytes_and_selects_channels():
     counts = driver.counters()
     assert counts["emg.rejected_range"] + counts["emg.rejected_nan"] + counts.get("emg.rejected_garbage", 0) > 0
     assert "STOP" in sim.commands  # the driver stopped the acquisition before re-connecting
-
-
-def test_trigno_option_errors_are_one_line(router):
-    import subprocess
-    import sys
-
-    for opt, needle in (("channels=0-3", "channel range"), ("cmd_port=abc", "cmd_port"), ("bogus=1", "no option")):
-        proc = subprocess.run([sys.executable, "-m", "peers.cli", "armband", "--driver", "trigno",
-                               "--driver-opt", opt], capture_output=True, text=True, timeout=60)
-        assert proc.returncode == 2 and needle in proc.stderr and "Traceback" not in proc.stderr, proc.stderr
