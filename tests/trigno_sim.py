@@ -47,6 +47,7 @@ class TrignoSimulator:
         self.starts: list[float] = []
         self.sent = 0  # samples sent since the current START
         self.commands: list[str] = []
+        self.send_log: list[tuple[int, int, float]] = []  # (START number, last sample k, monotonic s before send)
         self._stop = threading.Event()
         self._alive = threading.Event()
         self._streaming = threading.Event()
@@ -192,6 +193,7 @@ class TrignoSimulator:
                 if self.stray_bytes:
                     data, self.stray_bytes = self.stray_bytes + data, b""
                 cut = int(self.rng.integers(0, len(data) + 1))
+                self.send_log.append((len(self.starts) - 1, int(k[-1]), time.monotonic()))
                 conn.sendall(data[:cut])
                 conn.sendall(data[cut:])
             except OSError:

@@ -8,7 +8,9 @@ raise :class:`DeviceLost` when the link is gone) and
 queue that ``read(timeout)`` drains; ``connected`` is True while data flow (from the first block after a
 connect until the link drops or the subclass calls ``mark_silent``), otherwise ``lost_reason`` says why;
 it retries every ``retry_s`` seconds (``reconnects`` counts the successful re-connections).
-``counters()`` merges the assembler's rejections with the driver's own link counters (``emg.`` prefix).
+``last_release_wall`` is when the chunk just returned by ``read`` was taken from the device (monotonic s;
+the peer's ``--release-log`` / ``--json`` lateness is then the driver-to-put time). ``counters()`` merges
+the assembler's rejections with the driver's own link counters (``emg.`` prefix).
 """
 
 from __future__ import annotations
@@ -40,7 +42,8 @@ class ThreadedEmgDriver:
         self.lost_reason = "connecting"
         self.link: Counter[str] = Counter()  # connects, reconnects, link errors ...
         self._assembler: EmgAssembler | None = None
-        self._queue: queue.Queue[wire.EmgChunk] = queue.Queue(maxsize=10000)
+        self._queue: queue.Queue[tuple[wire.EmgChunk, float]] = queue.Queue(maxsize=10000)
+        self.last_release_wall: float | None = None  # when the last chunk read was taken from the device (monotonic)
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -59,9 +62,10 @@ class ThreadedEmgDriver:
         if self._thread is None:
             self.start()
         try:
-            return self._queue.get(timeout=timeout_s)
+            chunk, self.last_release_wall = self._queue.get(timeout=timeout_s)
         except queue.Empty:
             return None
+        return chunk
 
     @property
     def done(self) -> bool:
@@ -116,12 +120,13 @@ class ThreadedEmgDriver:
                     block = self._read_block()
                     if block is None:
                         continue
+                    taken = time.monotonic()
                     if not self.connected:
                         self.connected, self.lost_reason = True, ""
                     with self._lock:
                         chunks = self._assembler.feed(*block)
                     for c in chunks:
-                        self._put(c)
+                        self._put((c, taken))
             except Exception as exc:  # noqa: BLE001 - as above: the link is re-opened
                 self.lost_reason = str(exc) or exc.__class__.__name__
                 if not isinstance(exc, DeviceLost | OSError):
@@ -133,12 +138,12 @@ class ThreadedEmgDriver:
             self._safe_disconnect()
             self._stop.wait(self.retry_s)
 
-    def _put(self, chunk: wire.EmgChunk) -> None:
+    def _put(self, item: tuple[wire.EmgChunk, float]) -> None:
         try:
-            self._queue.put_nowait(chunk)
+            self._queue.put_nowait(item)
         except queue.Full:  # the peer stopped reading: keep the newest, count the oldest as dropped
             self._queue.get_nowait()
-            self._queue.put_nowait(chunk)
+            self._queue.put_nowait(item)
             self.count("queue_dropped")
 
     def _safe_disconnect(self) -> None:
