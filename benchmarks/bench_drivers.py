@@ -66,7 +66,9 @@ class PeerRun:
 
         self.session = open_test_session(self.endpoint)
         self.sub = self.session.declare_subscriber(KEYS.emg, self._on)
-        self.proc = spawn_peer("armband", *self.driver_args, "--release-log", str(self.log), endpoint=self.endpoint)
+        self.stderr = tempfile.TemporaryFile(mode="w+")  # not a pipe nobody reads while the peer runs
+        self.proc = spawn_peer("armband", *self.driver_args, "--release-log", str(self.log), endpoint=self.endpoint,
+                               stderr=self.stderr)
         return self
 
     def _on(self, smp) -> None:
@@ -79,7 +81,8 @@ class PeerRun:
         while not self.chunks and time.monotonic() < end:
             time.sleep(0.01)
         if not self.chunks:
-            raise RuntimeError(f"no EMG from the peer: {self.proc.stderr.read() if self.proc.poll() else ''}")
+            self.stderr.seek(0)
+            raise RuntimeError(f"no EMG from the armband peer: {self.stderr.read()[-2000:]}")
         time.sleep(0.5)  # connections settle; only samples emitted from now on are measured, on both paths
         self.measure_from = time.monotonic()
 

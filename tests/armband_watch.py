@@ -10,6 +10,7 @@ peer; ``stop()`` stops it with SIGINT and returns its exit code.
 from __future__ import annotations
 
 import os
+import tempfile
 import threading
 import time
 
@@ -60,11 +61,18 @@ class ArmbandWatch:
         self.health.append(wire.decode_health(smp.payload.to_bytes()))
 
     def spawn(self, *args: str):
-        self.proc = spawn_peer("armband", *args, endpoint=self.endpoint)
+        # stderr to a file, not a pipe nobody reads while the peer runs (liblsl and BrainFlow log there)
+        self.stderr = tempfile.TemporaryFile(mode="w+")
+        self.proc = spawn_peer("armband", *args, endpoint=self.endpoint, stderr=self.stderr)
         return self.proc
+
+    def peer_stderr(self) -> str:
+        self.stderr.seek(0)
+        return self.stderr.read()
 
     def stop(self) -> int:
         code = stop_peer(self.proc)
+        assert code == 0, self.peer_stderr()[-3000:]
         return code
 
     def __exit__(self, *_exc) -> None:
@@ -81,7 +89,12 @@ class ArmbandWatch:
             return sum(c.n_samples for c in self.chunks)
 
     def wait_samples(self, n: int, timeout: float = 15.0) -> None:
-        wait_for(lambda: self.n_samples() >= n, timeout, what=f"{n} EMG samples (have {self.n_samples()})")
+        try:
+            wait_for(lambda: self.n_samples() >= n, timeout, what=f"{n} EMG samples")
+        except TimeoutError:
+            last = self.health[-1] if self.health else None
+            raise AssertionError(f"{self.n_samples()} of {n} EMG samples; last health {last}; peer stderr: "
+                                 f"{self.peer_stderr()[-2000:] if self.proc else ''}") from None
 
     def wait_health(self, predicate, timeout: float = 10.0, first: bool = False) -> wire.Health:
         """The latest (or the first) health message matching ``predicate``, waiting for one."""

@@ -45,9 +45,9 @@ def write(path, data) -> None:
     np.savetxt(path, data.T, delimiter="\t", fmt="%.6f")
 
 
-def _args(path, *opts):
+def _args(path, *opts, timeout=0.5):
     out = ["--driver", "brainflow", "--driver-opt", "board=PLAYBACK_FILE_BOARD", "--driver-opt",
-           "master_board=SYNTHETIC_BOARD", "--driver-opt", f"file={path}", "--driver-opt", "timeout=0.5"]
+           "master_board=SYNTHETIC_BOARD", "--driver-opt", f"file={path}", "--driver-opt", f"timeout={timeout}"]
     for o in opts:
         out += ["--driver-opt", o]
     return out
@@ -65,9 +65,9 @@ def test_brainflow_playback_values_clock_gaps_and_bad_rows(router, tmp_path):
     data[:, 180] = data[:, 179]  # duplicated package (same counter, same time)
     write(path, data)
     with ArmbandWatch(router.endpoint) as w:
-        w.spawn(*_args(path, "config=old_timestamps"))
+        w.spawn(*_args(path, "config=old_timestamps", timeout=1.5))
         w.wait_samples(400 - 3, timeout=20)
-        # the first report with every sample: before the board is re-opened (>= 1 s after the last sample)
+        # the first report with every sample (1 Hz): before the board is re-opened (>= 2 s after the last one)
         done = w.wait_health(lambda h: h.counters.get("emg.samples") == 400 - 3, timeout=10, first=True)
         w.wait_health(lambda h: h.status == "degraded" and "no data" in h.message, timeout=10)
         time.sleep(1.0)  # the driver re-opens the board: the file replays with stamps from the past
