@@ -103,3 +103,57 @@ def test_trigno_driver_resyncs_after_misaligned_bytes_and_selects_channels():
     counts = driver.counters()
     assert counts["emg.rejected_range"] + counts["emg.rejected_nan"] + counts.get("emg.rejected_garbage", 0) > 0
     assert "STOP" in sim.commands  # the driver stopped the acquisition before re-connecting
+
+
+@pytest.mark.slow
+def test_fusion_follows_a_lost_and_returning_trigno(tmp_path):
+    """The fusion peer with a real-driver armband: EMG commands; the TCU killed -> the armband's presence goes,
+    fusion sends safe commands; the TCU back -> presence back, the clock re-synced, EMG commands resume with
+    no EMG rejected. (~15 s)"""
+    import signal
+
+    from secure_util import emg_only_model
+    from test_peer_restart import Watch, _spawn
+    from zenoh_util import open_test_session, stop_peer
+
+    from edge.keys import Keys
+
+    keys = Keys()
+    model = emg_only_model(tmp_path / "model.npz", classes=(1, 2))
+    watch = Watch()
+    cmd_port, emg_port = free_port(), free_port()
+    with TrignoSimulator(cmd_port, emg_port, fs=FS) as sim, Router() as router:
+        session = open_test_session(router.endpoint)
+        subs = [session.declare_subscriber(keys.grasp, watch.on_command),
+                session.declare_subscriber(keys.health("fusion"), watch.on_health),
+                session.liveliness().declare_subscriber(keys.alive_all, watch.on_presence, history=True)]
+        procs = {}
+        try:
+            procs["fusion"] = _spawn(tmp_path, "fusion", router.endpoint, "fusion", "--model", str(model),
+                                     "--no-vision", "--json")
+            wait_for(lambda: watch.seen(0, "fusion", True), 60, what="fusion present")
+            procs["armband"] = _spawn(tmp_path, "armband", router.endpoint, "armband",
+                                      *_driver_args(cmd_port, emg_port))
+            wait_for(lambda: len(watch.commands_after(0, ("emg",))) >= 50, 40, what="EMG commands")
+            t_kill = time.monotonic()
+            sim.kill()
+            wait_for(lambda: watch.seen(t_kill, "armband", False), 10, what="armband presence withdrawn")
+            wait_for(lambda: watch.commands_after(t_kill, ()), 10, what="safe commands")
+            t_back = time.monotonic()
+            sim.revive()
+            wait_for(lambda: watch.seen(t_back, "armband", True), 15, what="armband presence back")
+            wait_for(lambda: len(watch.commands_after(t_back, ("emg",))) >= 50, 30, what="EMG commands resume")
+            n = len(watch.health)
+            wait_for(lambda: len(watch.health) > n + 1, 5, what="fresh health")
+            h = watch.last_health()
+            rejected = {k: v for k, v in h.counters.items() if k.startswith("rejected.emg") and v}
+            assert not rejected, rejected
+            assert procs["armband"].poll() is None  # the armband peer kept running through the loss
+        finally:
+            for name in ("armband", "fusion"):
+                if name in procs and procs[name].poll() is None:
+                    assert stop_peer(procs[name], signal.SIGINT, timeout=20) == 0, \
+                        (tmp_path / f"{name}.log").read_text()[-3000:]
+            for sub in subs:
+                sub.undeclare()
+            session.close()
