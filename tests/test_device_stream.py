@@ -50,6 +50,21 @@ def test_grid_clock_follows_least_delayed_arrivals_and_steps_slowly():
     assert np.abs(steps).max() <= 0.25 / fs + 1e-12
 
 
+@pytest.mark.parametrize("ppm", [-50.0, 50.0])
+def test_grid_clock_error_with_a_crystal_off_the_nominal_rate(ppm):
+    """A device 50 ppm faster or slower than its nominal rate: the error stays below window x rate error."""
+    fs = 1925.926
+    true_fs = fs * (1 + ppm * 1e-6)
+    grid = GridClock(fs, window_s=10.0)
+    rng = np.random.default_rng(2)
+    errs = []
+    for b in range(3000):  # 30 s of 10 ms blocks
+        k = np.arange(b * 19, b * 19 + 19)
+        t = grid.stamp(k, 5.0 + k[-1] / true_fs + rng.uniform(1e-4, 2e-3))
+        errs.append(np.abs(t - (5.0 + k / true_fs)).max())
+    assert max(errs[1000:]) < 10.0 * 50e-6 + 5e-4
+
+
 def test_sample_indexer_gaps_and_backwards():
     idx = SampleIndexer(fs=100.0, gap_s=0.05)
     t = np.array([0.0, 0.01, 0.021, 0.029, 0.2, 0.19, 0.21])

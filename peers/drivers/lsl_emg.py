@@ -1,6 +1,8 @@
 """Any Lab Streaming Layer EMG outlet (OpenBCI GUI, Delsys/Myo bridges, vendor apps) as the armband.
 
-The stream is found by ``name`` and/or ``type`` (default type ``EMG``; both given: both must match) and
+The stream is found by ``name`` and/or ``type`` (``type=auto``, the default: ``EMG`` when no name is given,
+any type when one is, since vendor apps label EMG streams differently, e.g. the OpenBCI GUI's are ``EEG``;
+both given: both must match) and
 read with pylsl: ``pull_chunk(min_samples=1)`` (returns as soon as a sample is there: a plain timed pull
 waits for its whole timeout) and liblsl's ``clocksync`` post-processing, so timestamps arrive mapped onto
 this host's LSL clock (``pylsl.local_clock()``, the driver clock served to the fusion peer).
@@ -62,7 +64,7 @@ def _unit_option(text: str) -> str:
 
 OPTIONS = {
     "name": Option("", "stream name to resolve (empty: any name)"),
-    "type": Option("EMG", "stream type to resolve (empty: any type)"),
+    "type": Option("auto", "stream type to resolve: auto (EMG unless a name is given), a type, or empty for any"),
     "timeout": Option(2.0, "seconds to resolve the stream, and without samples before it counts as lost", float),
     "channels": Option("all", "channels to publish, 1-based (e.g. 1-12), or all"),
     "unit": Option("auto", "sample unit: auto (from the stream's channel descriptions), V, mV or uV", _unit_option),
@@ -75,6 +77,8 @@ OPTIONS = {
 
 def create(name: str, type: str, timeout: float, channels: str, unit: str, max_abs_v: float, dejitter: str,
            gap_ms: float) -> LslEmgDriver:
+    if type == "auto":
+        type = "" if name else "EMG"
     if not name and not type:
         raise UsageError("driver 'lsl' needs --driver-opt name=... and/or type=...")
     pylsl = require("pylsl", EXTRA, NAME)
