@@ -114,7 +114,7 @@ class ThreadedEmgDriver:
                 self._assembler = EmgAssembler(self.fs, self.n_channels, max_abs_v=self.max_abs_v)
             self.count("reconnects" if ever else "connects")
             ever = True
-            self.lost_reason = "connected, waiting for data"
+            self.lost_reason = "link open, no samples yet"
             try:
                 while not self._stop.is_set():
                     block = self._read_block()
