@@ -117,13 +117,13 @@ def test_brainflow_synthetic_board_peer(router):
     their arrival."""
     with ArmbandWatch(router.endpoint) as w:
         w.spawn("--driver", "brainflow", "--driver-opt", "board=synthetic", "--driver-opt", "channels=1-12")
-        w.wait_samples(250, timeout=20)
+        w.wait_samples(375, timeout=20)
         assert w.stop() == 0
         x, t = w.samples()
-        local = w.to_local(t)
-        received = np.repeat(w.received, [c.n_samples for c in w.chunks])
+        last = w.to_local([c.times()[-1] for c in w.chunks])  # each chunk's last sample, on this clock
+        received = np.asarray(w.received)
         assert [c.fs for c in w.chunks] == [FS] * len(w.chunks)
-    assert x.shape[1] == 12 and np.isfinite(x).all()
+    assert x.shape[1] == 12 and np.isfinite(x).all() and np.all(np.diff(t) > 0)
     assert 1e-6 < np.abs(x).max() < 1e-2  # µV-scale values converted to volts (synthetic EMG is ~1 mV)
-    lag = received - local
-    assert np.all(lag > -2e-3) and np.median(lag) < 0.05
+    lag = received - last  # never before the sample was taken; after the start-up backlog, soon after it
+    assert np.all(lag > -2e-3) and np.median(lag[len(lag) // 2:]) < 0.05
