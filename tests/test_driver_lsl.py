@@ -144,3 +144,30 @@ def test_lsl_driver_refuses_changed_channel_count_and_missing_units():
         del other
     finally:
         driver.close()
+
+
+def test_lsl_driver_with_liblsl_dejitter_on_a_gap_free_stream():
+    """dejitter=liblsl (liblsl's own smoothing) on a gap-free stream: every sample, times on the LSL clock."""
+    from peers.drivers.lsl_emg import LslEmgDriver
+
+    name = f"gg-test-emg-{uuid.uuid4().hex[:8]}"
+    outlet = make_outlet(name, name)
+    driver = LslEmgDriver(pylsl, name=name, type="", timeout=1.0, dejitter="liblsl")
+    driver.start()
+    try:
+        wait_for(outlet.have_consumers, 10, what="inlet")
+        t0 = pylsl.local_clock() + 0.05
+        with Pusher(outlet, t0) as p:
+            time.sleep(1.0)
+            p.stop.set()
+        chunks = []
+        while (c := driver.read(0.3)) is not None:
+            chunks.append(c)
+    finally:
+        driver.close()
+    x = np.concatenate([c.samples for c in chunks])
+    t = np.concatenate([c.times() for c in chunks])
+    k = np.round((t - t0) * FS).astype(int)
+    np.testing.assert_array_equal(k, np.arange(k[0], k[0] + len(k)))  # contiguous, in order
+    np.testing.assert_array_equal(x, (value_uv(k).astype(np.float64) * 1e-6).astype(np.float32))
+    assert np.abs(t - (t0 + k / FS)).max() <= 2e-3
