@@ -129,6 +129,8 @@ def test_driver_usage_errors_are_one_line(capsys):
 
     for args in (["--driver", "brainflow"], ["--driver", "brainflow", "--driver-opt", "board=nosuchboard"],
                  ["--driver", "lsl", "--driver-opt", "unit=furlongs"],
+                 ["--driver", "lsl", "--driver-opt", "channels=3-1"],
+                 ["--driver", "brainflow", "--driver-opt", "board=synthetic", "--driver-opt", "channels=1-17"],
                  ["--driver", "lsl", "--driver-opt", "name=", "--driver-opt", "type="],
                  ["--driver", "trigno", "--driver-opt", "channels=0-3"],
                  ["--driver", "trigno", "--driver-opt", "cmd_port=abc"],

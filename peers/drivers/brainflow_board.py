@@ -118,8 +118,12 @@ def create(board, serial_port, mac_address, ip_address, ip_port, serial_number, 
     emg_rows = list(bf.BoardShim.get_emg_channels(descr_id))
     if not emg_rows:
         raise UsageError(f"BrainFlow board {board!r} has no EMG channels")
-    pick = (list(range(len(emg_rows))) if channels.strip().lower() == "all"
-            else parse_channels(channels, len(emg_rows)))
+    try:
+        pick = (list(range(len(emg_rows))) if channels.strip().lower() == "all"
+                else parse_channels(channels, len(emg_rows)))
+    except ValueError as exc:
+        raise UsageError(f"driver 'brainflow' option channels={channels!r}: {exc} "
+                         f"(the board has {len(emg_rows)} EMG rows)") from None
     return BrainFlowDriver(bf, bid, descr_id, params, [emg_rows[i] for i in pick],
                            [c for c in config.split(";") if c.strip()], UNITS[unit], timeout, poll_ms / 1e3,
                            max_abs_v)

@@ -62,11 +62,17 @@ def _unit_option(text: str) -> str:
     return text
 
 
+def _channels_option(text: str) -> str:
+    if text.strip().lower() != "all":
+        parse_channels(text, 1 << 20)  # the syntax now; the range once the stream's channel count is known
+    return text
+
+
 OPTIONS = {
     "name": Option("", "stream name to resolve (empty: any name)"),
     "type": Option("auto", "stream type to resolve: auto (EMG unless a name is given), a type, or empty for any"),
     "timeout": Option(2.0, "seconds to resolve the stream, and without samples before it counts as lost", float),
-    "channels": Option("all", "channels to publish, 1-based (e.g. 1-12), or all"),
+    "channels": Option("all", "channels to publish, 1-based (e.g. 1-12), or all", _channels_option),
     "unit": Option("auto", "sample unit: auto (from the stream's channel descriptions), V, mV or uV", _unit_option),
     "max_abs_v": Option(10.0, "values beyond this many volts are garbage and rejected", float),
     "dejitter": Option("grid", "timestamp smoothing: grid (ours, keeps gaps) or liblsl (liblsl's, blurs gaps)",
