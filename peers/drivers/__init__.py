@@ -57,7 +57,7 @@ def require(module: str, extra: str | None, driver: str) -> ModuleType:
     """Import a driver's library, or raise a one-line UsageError naming the pip extra that brings it."""
     try:
         return importlib.import_module(module)
-    except ImportError as exc:
+    except (ImportError, OSError, RuntimeError) as exc:  # pylsl raises RuntimeError when liblsl is missing
         hint = f"pip install 'gazegrasp[{extra}]'" if extra else f"install {module.split('.')[0]}"
         raise UsageError(f"driver {driver!r} needs {module} ({exc.__class__.__name__}: {exc}); {hint}") from None
 
