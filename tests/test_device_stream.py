@@ -118,7 +118,8 @@ def test_missing_library_names_the_extra():
 def test_brainflow_imports_without_pkg_resources():
     """brainflow 5.24 would import pkg_resources (absent with setuptools >= 81); our import avoids it."""
     pytest.importorskip("brainflow")
-    code = ("import sys; from peers.drivers.brainflow_board import import_brainflow; bf = import_brainflow(); "
+    code = ("import sys, brainflow; from peers.drivers.brainflow_board import import_brainflow; "
+            "bf = import_brainflow(); "  # brainflow imported before: still fine
             "bf.BoardShim.get_sampling_rate(-1); print('pkg_resources' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and proc.stdout.strip() == "False", proc.stderr

@@ -61,30 +61,33 @@ OPTIONS = {
 }
 
 
+def _files(anchor=None):
+    """``importlib.resources.files`` that also takes a module name (its package's directory), as on 3.12."""
+    try:
+        return importlib.resources.files(anchor)
+    except TypeError:
+        if isinstance(anchor, str) and "." in anchor:
+            return importlib.resources.files(anchor.rpartition(".")[0])
+        raise
+
+
 def import_brainflow():
     """``brainflow.board_shim``, working around brainflow 5.24's fallback to ``pkg_resources``.
 
-    On Python < 3.12 ``importlib.resources.files("brainflow.board_shim")`` raises TypeError (not a package)
-    and brainflow then imports ``pkg_resources``, which setuptools >= 81 no longer ships. During the import
-    ``files`` resolves a module name to its package's directory, which is what brainflow means.
+    brainflow finds its native libraries with ``importlib.resources.files(__name__)`` from its modules, which
+    on Python < 3.12 raises TypeError (a module is not a package), and then imports ``pkg_resources``, which
+    setuptools >= 81 no longer ships. The libraries are loaded lazily (at the first BoardShim call), so
+    giving those modules a ``files`` that resolves a module name to its package's directory (what brainflow
+    means) is enough, whenever brainflow was imported.
     """
     from peers.drivers import require
 
-    original = importlib.resources.files
-
-    def files(anchor=None):
-        try:
-            return original(anchor)
-        except TypeError:
-            if isinstance(anchor, str) and "." in anchor:
-                return original(anchor.rpartition(".")[0])
-            raise
-
-    importlib.resources.files = files
-    try:
-        return require("brainflow.board_shim", EXTRA, NAME)
-    finally:
-        importlib.resources.files = original
+    shim = require("brainflow.board_shim", EXTRA, NAME)
+    for name in ("brainflow.board_shim", "brainflow.data_filter", "brainflow.ml_model"):
+        module = importlib.import_module(name)
+        if getattr(module, "files", None) is importlib.resources.files:
+            module.files = _files
+    return shim
 
 
 def board_id(bf, text: str) -> int:
