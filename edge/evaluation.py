@@ -192,38 +192,62 @@ def split_metrics(test: SampleSet, pred: np.ndarray, classes: np.ndarray, params
             "confusion": confusion_matrix(test.grasp, pred, classes).tolist()}
 
 
-def evaluate_samples(samples: SampleSet, params: TrainParams = TrainParams(), progress: bool = False,
-                     on_split: Callable[[int, dict], None] | None = None) -> dict:
-    """All splits of one subject's samples -> the subject's part of the report (see :func:`subject_summary`)."""
-    from tqdm import tqdm
-
+def check_repetitions(samples: SampleSet) -> list[int]:
+    """The repetitions of ``samples`` (sorted); raises unless there are >= 3 (2 to cross-validate + 1 test)."""
     reps = [int(r) for r in np.unique(samples.repetition)]
     if len(reps) < 3:
         raise ValueError(f"the protocol needs >= 3 repetitions (2 to cross-validate), got {reps}")
+    return reps
+
+
+def evaluate_split(samples: SampleSet, test_rep: int, params: TrainParams = TrainParams(),
+                   progress: bool = False) -> dict:
+    """One split of the protocol: train on every repetition but ``test_rep``, test on ``test_rep``.
+
+    Returns the split's report entry (chosen hyper-parameters, sizes, times in seconds, per-classifier
+    :func:`split_metrics`). The classes are those of all of ``samples`` (the subject), so splits can be merged
+    by :func:`subject_summary`.
+    """
+    reps = check_repetitions(samples)
+    if test_rep not in reps:
+        raise ValueError(f"test repetition {test_rep} not in the samples' repetitions {reps}")
     sampling = params.dataset.sampling
     classes = np.unique(samples.grasp)
+    t0 = time.perf_counter()
+    train_reps = [r for r in reps if r != test_rep]
+    train_all = samples.repetitions(train_reps)
+    train = train_all.every(sampling.stride(sampling.train_step_s))
+    hyper = train_all.every(sampling.stride(sampling.hyper_step_s))
+    test = samples.repetitions([test_rep])
+    fit = fit_classifiers(train, hyper, params, progress)
+    t1 = time.perf_counter()
+    preds = predict_all(fit, test)
+    predict_s = time.perf_counter() - t1
+    return {"test_repetition": test_rep, "train_repetitions": train_reps, "n_train": len(train),
+            "n_hyper": len(hyper), "n_test": len(test), "scales": fit.scales,
+            "chosen": {name: c.to_json(fit.search.grid) for name, c in fit.choices.items()},
+            "n_factorizations": fit.search.n_factorizations,
+            "times_s": {**fit.times_s, "predict": predict_s, "total": time.perf_counter() - t0},
+            "classifiers": {name: split_metrics(test, p, classes, params) for name, p in preds.items()}}
+
+
+def evaluate_samples(samples: SampleSet, params: TrainParams = TrainParams(), progress: bool = False,
+                     on_split: Callable[[int, dict], None] | None = None) -> dict:
+    """All splits of one subject's samples -> the subject's part of the report (see :func:`subject_summary`).
+
+    In one process, one split after the other (:func:`evaluate_split`); ``gazegrasp evaluate`` runs the same
+    splits as separate jobs.
+    """
+    from tqdm import tqdm
+
+    reps = check_repetitions(samples)
     splits = []
     for test_rep in tqdm(reps, desc="splits", unit="split", disable=not progress, leave=False):
-        t0 = time.perf_counter()
-        train_reps = [r for r in reps if r != test_rep]
-        train_all = samples.repetitions(train_reps)
-        train = train_all.every(sampling.stride(sampling.train_step_s))
-        hyper = train_all.every(sampling.stride(sampling.hyper_step_s))
-        test = samples.repetitions([test_rep])
-        fit = fit_classifiers(train, hyper, params, progress)
-        t1 = time.perf_counter()
-        preds = predict_all(fit, test)
-        predict_s = time.perf_counter() - t1
-        split = {"test_repetition": test_rep, "train_repetitions": train_reps, "n_train": len(train),
-                 "n_hyper": len(hyper), "n_test": len(test), "scales": fit.scales,
-                 "chosen": {name: c.to_json(fit.search.grid) for name, c in fit.choices.items()},
-                 "n_factorizations": fit.search.n_factorizations,
-                 "times_s": {**fit.times_s, "predict": predict_s, "total": time.perf_counter() - t0},
-                 "classifiers": {name: split_metrics(test, p, classes, params) for name, p in preds.items()}}
+        split = evaluate_split(samples, test_rep, params, progress)
         splits.append(split)
         if on_split is not None:
             on_split(test_rep, split)
-    return subject_summary(splits, classes, params)
+    return subject_summary(splits, np.unique(samples.grasp), params)
 
 
 def subject_summary(splits: list[dict], classes: np.ndarray, params: TrainParams) -> dict:

@@ -24,32 +24,38 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--offline", action="store_true", help="use the vectorized offline twin (same results)")
     parser.add_argument("--no-relabel", action="store_true", help="skip the relabeling part of the quality block")
-    parser.add_argument("--eta", type=float, default=None, help="Bollinger threshold (default 2)")
-    parser.add_argument("--percentile", type=float, default=None, help="volatility percentile (default 40)")
-    parser.add_argument("--history-s", type=float, default=None, help="threshold history, s (default 30)")
-    parser.add_argument("--min-relative-std", type=float, default=None,
-                        help="extension, off by default: onset also needs Bollinger std >= this x mean")
-    parser.add_argument("--mains-hz", type=float, default=None, help="powerline frequency (default 50)")
+    add_frontend_arguments(parser)
     parser.add_argument("--plot", default=None, metavar="PNG", help="write a Fig. 1-style plot")
     parser.add_argument("--plot-range", type=float, nargs=2, default=None, metavar=("T0", "T1"),
                         help="time range of the plot, s (default: the first 30 s)")
 
 
-def _config(args: argparse.Namespace):
+def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> None:
+    """The front-end flags (also ``gazegrasp evaluate``'s and its ``--variant`` options)."""
+    parser.add_argument("--eta", type=float, default=default, help="Bollinger threshold (default 2)")
+    parser.add_argument("--percentile", type=float, default=default, help="volatility percentile (default 40)")
+    parser.add_argument("--history-s", type=float, default=default, help="threshold history, s (default 30)")
+    parser.add_argument("--min-relative-std", type=float, default=default,
+                        help="extension, off by default: onset also needs Bollinger std >= this x mean")
+    parser.add_argument("--mains-hz", type=float, default=default, help="powerline frequency (default 50)")
+
+
+def frontend_config(args: argparse.Namespace, cfg=None):
+    """``cfg`` (default :class:`edge.frontend.FrontEndConfig`) with the front-end flags of ``args`` applied."""
     from dataclasses import replace
 
     from edge.frontend import FrontEndConfig
 
-    cfg = FrontEndConfig()
-    if args.eta is not None:
+    cfg = cfg or FrontEndConfig()
+    if getattr(args, "eta", None) is not None:
         cfg = replace(cfg, onsets=replace(cfg.onsets, eta=args.eta))
-    if args.min_relative_std is not None:
+    if getattr(args, "min_relative_std", None) is not None:
         cfg = replace(cfg, onsets=replace(cfg.onsets, min_relative_std=args.min_relative_std))
-    if args.percentile is not None:
+    if getattr(args, "percentile", None) is not None:
         cfg = replace(cfg, fixations=replace(cfg.fixations, percentile=args.percentile))
-    if args.history_s is not None:
+    if getattr(args, "history_s", None) is not None:
         cfg = replace(cfg, fixations=replace(cfg.fixations, history_s=args.history_s))
-    if args.mains_hz is not None:
+    if getattr(args, "mains_hz", None) is not None:
         cfg = replace(cfg, powerline=replace(cfg.powerline, mains_hz=args.mains_hz))
     return cfg
 
@@ -100,7 +106,7 @@ def main(args: argparse.Namespace) -> int:
     except (RecordingError, OSError, ValueError) as exc:
         print(f"gazegrasp fixations: {exc}", file=sys.stderr)
         return 2
-    cfg = _config(args)
+    cfg = frontend_config(args)
     t0 = time.perf_counter()
     try:
         out = process_recording(rec, cfg) if args.offline else run_online(rec, cfg, progress=not args.json)

@@ -5,12 +5,19 @@
 - ``normalized_error.png``: error over normalized rest [-1, 0] and grasp [0, 1] time, EMG vs EMG+CNN;
 - ``confusion_difference.png``: row-normalized confusion of EMG+CNN minus EMG (mean over subjects);
 - ``mer_delay.png``: MER against prediction delay for every majority-vote k, EMG and EMG+CNN, error bars one
-  standard deviation over subjects x splits.
+  standard deviation over subjects x splits;
+- ``mer_delay_k.png``: MER and delay against the vote length k (log axis), every classifier but Baseline, mean
+  over subjects with error bars of one standard deviation across subjects (per-subject means over splits).
 Figures whose classifiers are missing (no visual cue) are skipped.
+
+:func:`write_variant_figures` (``gazegrasp evaluate --variant``): each variant's figures in ``variants/NAME/`` and
+``variants.png``: accuracy per classifier and variant (mean over subjects, one dot per subject) and the
+per-subject paired accuracy difference of each variant against the reference (first variant).
 """
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -120,6 +127,84 @@ def write_figures(report: dict, out_dir: str | Path) -> list[Path]:
     ax.legend(fontsize=8)
     ax.set_title("MER vs delay over majority vote k")
     save(fig, "mer_delay.png")
+
+    voted = [c for c in clfs if c != "Baseline"]
+    if voted:
+        ks = list(subjects[names[0]]["classifiers"][voted[0]]["mer"])
+        fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+        for c in voted:
+            for ax, key, scale in ((axes[0], "mer", 1.0), (axes[1], "delay_s", 1000.0)):
+                v = scale * np.array([[_val(subjects[s]["classifiers"][c][key][k]) for k in ks] for s in names])
+                with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN k (no delay measured)
+                    mean = np.nanmean(v, 0)
+                    sd = np.nanstd(v, 0, ddof=1) if len(names) > 1 else np.zeros(len(ks))
+                ax.errorbar([int(k) for k in ks], mean, yerr=sd, marker="o", ms=3, capsize=2, label=c,
+                            color=COLORS[c])
+        for ax, label in ((axes[0], "movement error rate"), (axes[1], "prediction delay (ms)")):
+            ax.set_xscale("log")
+            ax.set_xlabel("majority vote length k")
+            ax.set_ylabel(label)
+        axes[0].set_yscale("log")
+        axes[0].legend(fontsize=8)
+        fig.suptitle(f"MER and delay vs k (mean, sd across {len(names)} subjects)", fontsize=10)
+        save(fig, "mer_delay_k.png")
+    return written
+
+
+def write_variant_figures(report: dict, out_dir: str | Path) -> list[Path]:
+    """Each variant's figures in ``variants/NAME/`` and the side-by-side ``variants.png`` (module doc)."""
+    out_dir = Path(out_dir)
+    variants = report.get("variants", {})
+    written: list[Path] = []
+    for name, v in variants.items():
+        written += write_figures(v, out_dir / "variants" / name)
+    names = list(variants)
+    cmp = report.get("comparison", {})
+    if len(names) < 2 or not cmp:
+        return written
+    plt = _plt()
+    clfs = [c for c in ("Baseline", "CNN", "EMG", "EMG+CNN")
+            if any(c in s["classifiers"] for v in variants.values() for s in v["subjects"].values())]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    width = 0.8 / len(names)
+    for i, vname in enumerate(names):
+        subj = variants[vname]["subjects"]
+        for j, c in enumerate(clfs):
+            acc = [100 * s["classifiers"][c]["accuracy"] for s in subj.values() if c in s["classifiers"]]
+            if not acc:
+                continue
+            x = j + (i - (len(names) - 1) / 2) * width
+            axes[0].bar(x, np.mean(acc), width, color=f"C{i}", alpha=0.6, label=vname if j == 0 else None)
+            axes[0].plot([x] * len(acc), acc, "k.", ms=3)
+    axes[0].set_xticks(range(len(clfs)), clfs)
+    axes[0].set_ylabel("accuracy (%)")
+    axes[0].set_ylim(0, 100)
+    axes[0].legend(fontsize=8)
+    axes[0].set_title("Accuracy per variant (bars: mean, dots: subjects)", fontsize=9)
+    ref = cmp["reference"]
+    pair = [c for c in ("EMG", "EMG+CNN") if c in clfs]
+    for i, vname in enumerate(names[1:]):
+        per = cmp["variants"][vname]
+        subjects = per["subjects"]
+        for j, c in enumerate(pair):
+            if c not in per["classifiers"]:
+                continue
+            d = per["classifiers"][c]["accuracy"]["per_subject"]
+            x = np.arange(len(subjects)) + (i * len(pair) + j - (len(pair) * (len(names) - 1) - 1) / 2) * 0.8 / (
+                len(pair) * (len(names) - 1))
+            axes[1].bar(x, [100 * d.get(s, np.nan) for s in subjects], 0.8 / (len(pair) * (len(names) - 1)),
+                        color=COLORS[c], alpha=1.0 if i == 0 else 0.5, label=f"{vname}: {c}")
+        axes[1].set_xticks(range(len(subjects)), subjects, fontsize=7)
+    axes[1].axhline(0, color="k", lw=0.5)
+    axes[1].set_ylabel(f"accuracy - {ref} (points)")
+    axes[1].legend(fontsize=7)
+    axes[1].set_title(f"Per-subject paired difference vs {ref}", fontsize=9)
+    fig.tight_layout()
+    path = out_dir / "variants.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    written.append(path)
     return written
 
 
