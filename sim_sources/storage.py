@@ -28,6 +28,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import zipfile
 from dataclasses import asdict, fields
 from pathlib import Path
 from typing import Any
@@ -291,8 +292,8 @@ def _load_dir(d: Path) -> Recording:
 def _load_labels(path: Path, n: int) -> Labels:
     try:
         z = np.load(path)
-    except (OSError, ValueError) as exc:
-        raise RecordingError(f"{path}: unreadable ({exc})") from exc
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:  # a truncated .npz is a BadZipFile
+        raise RecordingError(f"{path}: unreadable ({type(exc).__name__}: {exc})") from exc
     with z:
         arrays: dict[str, np.ndarray | None] = {}
         for name in _LABEL_FIELDS:
