@@ -232,7 +232,7 @@ def run_prepare(job: PrepareJob) -> dict:
         t1 = time.perf_counter()
         times = feats = name = None
         if job.vision:
-            times, feats, name = visual_cue(rec, front, job.backbone, job.cache)
+            times, feats, name = visual_cue(rec, front, job.backbone, job.cache, progress=False)
         t2 = time.perf_counter()
         samples = recording_samples(rec, job.params.dataset, job.relabel, times, feats, front)
         t3 = time.perf_counter()

@@ -109,6 +109,7 @@ def run_jobs(units: list[Unit], executor, threads: int, progress: bool = True, m
             if u.finished and on_unit_done:
                 on_unit_done(u)
 
+    todo = []
     for key, job in prepares.items():
         meta = load_prepare_meta(job.path)
         if meta is not None:
@@ -116,7 +117,8 @@ def run_jobs(units: list[Unit], executor, threads: int, progress: bool = True, m
             release_splits(key, meta)
         else:
             count()
-            queue.appendleft(job)  # prepares first: they release the splits
+            todo.append(job)
+    queue.extendleft(reversed(todo))  # prepares first, in subject order: they release the splits
 
     def estimate(job) -> int:
         if isinstance(job, PrepareJob):

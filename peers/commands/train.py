@@ -38,7 +38,7 @@ def grid_by_name(name: str):
 
 
 def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str | Path | None = None,
-               ) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
+               progress: bool = True) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
     """(fixation detection times (K,) s, features (K, dim), backbone name) of a recording; Nones without video.
 
     ``frontend_output``: :func:`edge.frontend.process_recording` of ``rec`` (its fixation start events).
@@ -52,7 +52,7 @@ def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str
     fixations = [f for f in frontend_output.fixations if not f.ended]
     if not fixations:
         return None, None, name
-    feats = np.asarray(fixation_features(rec, fixations, name, None, cache_dir), np.float32)
+    feats = np.asarray(fixation_features(rec, fixations, name, None, cache_dir, progress=progress), np.float32)
     times = np.array([f.t for f in fixations], np.float64)
     keep = np.r_[True, np.diff(times) > 0]  # one feature per detection time (hold needs increasing times)
     return times[keep], feats[keep], name
