@@ -117,6 +117,7 @@ class FittedClassifiers:
     choices: dict[str, Choice]
     search: SearchResult
     times_s: dict[str, float]
+    visual_rows: np.ndarray | None = None  # rows of the EMG fit's training set that EMG+CNN and CNN were fit on
 
 
 def fit_classifiers(train: SampleSet, hyper: SampleSet, params: TrainParams = TrainParams(),
@@ -140,14 +141,25 @@ def fit_classifiers(train: SampleSet, hyper: SampleSet, params: TrainParams = Tr
     kw = {"scale_lambda_by_n": grid.scale_lambda_by_n, "dtype": grid.dtype}
     t1 = time.perf_counter()
     classes = np.unique(train.grasp)
-    emg = KRLSClassifier(choices["EMG"].cue_kernels(grid), choices["EMG"].lam, **kw)
-    emg.fit(_scaled_cues(train, scales, False), train.grasp)
-    times["fit_emg"] = time.perf_counter() - t1
-    cnn = emg_cnn = None
     if has_visual:
         choices["CNN"] = search.best_single["cnn"]
         choices["EMG+CNN"] = search.best
-        train_v = train.take(np.flatnonzero(train.has_visual))
+    xe = _scaled_cues(train, scales, False)
+    # EMG and EMG+CNN share one chi2 matrix: EMG+CNN's training rows are a subset of EMG's, and the distance of
+    # a pair does not depend on the other rows, so the sub-matrix equals its own computation (tested)
+    emg_dist = chi2_distance(xe["emg"], xe["emg"], getattr(torch, grid.dtype))
+    shared = None
+    vis_rows = np.flatnonzero(train.has_visual)
+    if has_visual and choices["EMG+CNN"].weights[0] > 0:
+        idx = torch.as_tensor(vis_rows)
+        shared = {"emg": emg_dist[idx][:, idx]}
+    emg = KRLSClassifier(choices["EMG"].cue_kernels(grid), choices["EMG"].lam, **kw)
+    emg.fit(xe, train.grasp, distances={"emg": emg_dist})
+    del emg_dist
+    times["fit_emg"] = time.perf_counter() - t1
+    cnn = emg_cnn = None
+    if has_visual:
+        train_v = train.take(vis_rows)
         if not np.array_equal(np.unique(train_v.grasp), classes):
             raise ValueError("training samples with a visual feature miss some classes; cannot train EMG+CNN")
         xv = _scaled_cues(train_v, scales, True)
@@ -156,24 +168,51 @@ def fit_classifiers(train: SampleSet, hyper: SampleSet, params: TrainParams = Tr
         times["fit_cnn"] = time.perf_counter() - t2
         t3 = time.perf_counter()
         emg_cnn = KRLSClassifier(choices["EMG+CNN"].cue_kernels(grid), choices["EMG+CNN"].lam, **kw)
-        emg_cnn.fit(xv, train_v.grasp)
+        emg_cnn.fit(xv, train_v.grasp, distances=shared)
+        del shared
         times["fit_emg_cnn"] = time.perf_counter() - t3
     values, counts = np.unique(train.grasp, return_counts=True)
     return FittedClassifiers(emg, cnn, emg_cnn, int(values[np.argmax(counts)]), classes, scales, choices, search,
-                             times)
+                             times, vis_rows if has_visual else None)
 
 
 def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray]:
-    """Predicted class per test sample for each classifier of the protocol (module doc for missing visuals)."""
+    """Predicted class per test sample for each classifier of the protocol (module doc for missing visuals).
+
+    In blocks of test rows, the chi2 distances of a block to the EMG training rows are computed once and serve
+    EMG and (their visual-row / visual-column sub-matrix) EMG+CNN; EMG's scores are those of
+    ``fit.emg.predict`` exactly, EMG+CNN's equal ``fit.emg_cnn.predict`` up to float rounding of the products
+    (blocks of other rows; tested equal predictions)."""
+    from edge.krls import _PREDICT_BLOCK
+
     out = {"Baseline": np.full(len(test), fit.baseline_class, np.int64)}
-    out["EMG"] = fit.emg.predict(_scaled_cues(test, fit.scales, False))
-    if fit.emg_cnn is not None and fit.cnn is not None:
-        vis = np.flatnonzero(test.has_visual)
-        xv = _scaled_cues(test.take(vis), fit.scales, True)
+    xe = _scaled_cues(test, fit.scales, False)
+    multi = fit.emg_cnn is not None and fit.cnn is not None
+    share = multi and fit.visual_rows is not None and any(c.name == "emg" for c in fit.emg_cnn.kernel.active)
+    if not share:
+        out["EMG"] = fit.emg.predict(xe)
+    vis = np.flatnonzero(test.has_visual)
+    xv = _scaled_cues(test.take(vis), fit.scales, True) if multi else {}
+    if share:
+        dtype = fit.emg._torch_dtype
+        cols = torch.as_tensor(fit.visual_rows)
+        emg_scores = np.empty((len(test), len(fit.emg.classes_)))
+        mc_scores = np.empty((len(vis), len(fit.emg_cnn.classes_)))
+        for r0 in range(0, len(test), _PREDICT_BLOCK):
+            r1 = min(r0 + _PREDICT_BLOCK, len(test))
+            d = chi2_distance(xe["emg"][r0:r1], fit.emg.X_fit_["emg"], dtype)
+            lo, hi = np.searchsorted(vis, [r0, r1])
+            dv = d[torch.as_tensor(vis[lo:hi] - r0)][:, cols] if hi > lo else None
+            emg_scores[r0:r1] = fit.emg.decision_function({"emg": xe["emg"][r0:r1]}, {"emg": d})
+            if dv is not None:
+                mc_scores[lo:hi] = fit.emg_cnn.decision_function({k: v[lo:hi] for k, v in xv.items()}, {"emg": dv})
+        out["EMG"] = fit.emg.classes_[np.argmax(emg_scores, axis=1)]
+    if multi:
         out["EMG+CNN"] = out["EMG"].copy()
         out["CNN"] = out["Baseline"].copy()
         if len(vis):
-            out["EMG+CNN"][vis] = fit.emg_cnn.predict(xv)
+            out["EMG+CNN"][vis] = (fit.emg_cnn.classes_[np.argmax(mc_scores, axis=1)] if share
+                                   else fit.emg_cnn.predict(xv))
             out["CNN"][vis] = fit.cnn.predict(xv)
     return out
 

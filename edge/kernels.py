@@ -170,12 +170,22 @@ class MultiCueKernel:
     def active(self) -> tuple[CueKernel, ...]:
         return tuple(c for c in self.cues if c.weight > 0)
 
-    def __call__(self, x: Cues, y: Cues, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    def __call__(self, x: Cues, y: Cues, dtype: torch.dtype = torch.float32,
+                 distances: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
+        """Kernel matrix (n, m). ``distances`` may give a cue's precomputed (n, m) distance matrix in ``dtype``
+        (e.g. a sub-matrix of one computed for a larger set); it is consumed (overwritten in place)."""
         out = None
         for cue in self.active:
             if cue.name not in x or cue.name not in y:
                 raise KernelInputError(f"cue {cue.name!r} missing from the samples (have {sorted(x)})")
-            k = distance(cue.kind, x[cue.name], y[cue.name], dtype).mul_(-cue.gamma).exp_()  # in place: memory
+            if distances is not None and cue.name in distances:
+                d = distances[cue.name]
+                if d.dtype != dtype or tuple(d.shape) != (len(x[cue.name]), len(y[cue.name])):
+                    raise KernelInputError(f"cue {cue.name!r}: precomputed distances {tuple(d.shape)} {d.dtype}, "
+                                           f"need {(len(x[cue.name]), len(y[cue.name]))} {dtype}")
+            else:
+                d = distance(cue.kind, x[cue.name], y[cue.name], dtype)
+            k = d.mul_(-cue.gamma).exp_()  # in place: memory
             out = k.mul_(cue.weight) if out is None else out.add_(k, alpha=cue.weight)
             del k
         assert out is not None

@@ -68,7 +68,11 @@ class KRLSClassifier:
     def ridge(self, n: int) -> float:
         return float(self.lam) * (n if self.scale_lambda_by_n else 1)
 
-    def fit(self, X: Mapping[str, np.ndarray], y: np.ndarray) -> KRLSClassifier:
+    def fit(self, X: Mapping[str, np.ndarray], y: np.ndarray,
+            distances: Mapping[str, torch.Tensor] | None = None) -> KRLSClassifier:
+        """Fit on ``X``; ``distances`` may give precomputed (n, n) training distances per cue (in ``dtype``,
+        consumed: :class:`edge.kernels.MultiCueKernel`) so a caller fitting several classifiers on the same
+        samples computes each distance matrix once."""
         if not self.lam > 0:
             raise ValueError(f"lam must be > 0, got {self.lam}")
         kernel = self.kernel
@@ -80,7 +84,8 @@ class KRLSClassifier:
         self.X_fit_ = {c.name: np.ascontiguousarray(X[c.name], dtype=self.dtype) for c in kernel.active}
         targets = torch.as_tensor(one_vs_all_targets(y, self.classes_))
         try:
-            alpha = fit_dual(kernel(self.X_fit_, self.X_fit_, self._torch_dtype), targets, self.ridge(n))
+            alpha = fit_dual(kernel(self.X_fit_, self.X_fit_, self._torch_dtype, distances), targets,
+                             self.ridge(n))
         except NotPositiveDefinite:
             if self._torch_dtype == torch.float64:
                 raise
@@ -88,15 +93,19 @@ class KRLSClassifier:
         self.dual_coef_ = alpha.to(self._torch_dtype).numpy()
         return self
 
-    def decision_function(self, X: Mapping[str, np.ndarray]) -> np.ndarray:
-        """(m, n_classes) one-vs-all scores ``K(X, X_fit) @ dual_coef``."""
+    def decision_function(self, X: Mapping[str, np.ndarray],
+                          distances: Mapping[str, torch.Tensor] | None = None) -> np.ndarray:
+        """(m, n_classes) one-vs-all scores ``K(X, X_fit) @ dual_coef``, in row blocks of :data:`_PREDICT_BLOCK`.
+
+        ``distances`` may give precomputed (m, n_fit) distances per cue (in ``dtype``; consumed)."""
         kernel = self.kernel
         m = n_samples({c.name: X[c.name] for c in kernel.active})
         alpha = torch.as_tensor(self.dual_coef_, dtype=self._torch_dtype)
         out = np.empty((m, alpha.shape[1]), np.float64)
         for r0 in range(0, m, _PREDICT_BLOCK):
             block = {c.name: np.asarray(X[c.name][r0:r0 + _PREDICT_BLOCK]) for c in kernel.active}
-            out[r0:r0 + _PREDICT_BLOCK] = (kernel(block, self.X_fit_, self._torch_dtype) @ alpha).numpy()
+            dist = None if distances is None else {k: d[r0:r0 + _PREDICT_BLOCK] for k, d in distances.items()}
+            out[r0:r0 + _PREDICT_BLOCK] = (kernel(block, self.X_fit_, self._torch_dtype, dist) @ alpha).numpy()
         return out
 
     def predict(self, X: Mapping[str, np.ndarray]) -> np.ndarray:

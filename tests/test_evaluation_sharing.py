@@ -1,0 +1,75 @@
+"""The protocol's shared chi2 matrices (fit and test-set prediction) give the unshared computation's results.
+
+EMG and EMG+CNN are fitted on one chi2 matrix (EMG+CNN's rows are a subset) and predicted from one chi2 block
+per test block; here every shared result is compared with the independent path on a small synthetic subject
+(visual cue: the constructed one-hot stand-in of tests/test_evaluation.py, only to exercise the multi-cue path).
+"""
+
+import numpy as np
+import pytest
+import torch
+
+from edge.datasets import recording_samples
+from edge.evaluation import TrainParams, _scaled_cues, fit_classifiers, predict_all
+from edge.kernels import chi2_distance
+from edge.krls import KRLSClassifier
+from edge.model_selection import GridSpec
+from sim_sources.synthetic import generate_subject
+from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
+
+PARAMS = TrainParams(grid=GridSpec(lams=(2.0**-10, 2.0**-6), gammas=((2.0**-12, 2.0**-10), (2.0**-17,)),
+                                   weights=(0.0, 0.5, 1.0)))
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rec = generate_subject("S019", seed=5, tasks=[0, 10, 22], repetitions=3)
+    fx = rec.truth.fixations
+    times = fx[:, 0] + 0.25
+    keep = np.r_[True, np.diff(times) > 0]
+    feats = np.eye(20, dtype=np.float32)[fx[keep, 2].astype(int)] * 3.0
+    samples = recording_samples(rec, relabel=False, fixation_times=times[keep], fixation_features=feats)
+    train_all = samples.repetitions([1, 2])
+    train, hyper = train_all.every(10), train_all.every(40)
+    fit = fit_classifiers(train, hyper, PARAMS)
+    return samples, train, fit
+
+
+def test_chi2_submatrix_equals_its_own_computation(fitted):
+    _, train, _ = fitted
+    x = train.emg * np.float32(1e4)
+    rows = np.flatnonzero(train.has_visual)
+    full = chi2_distance(x, x)
+    idx = torch.as_tensor(rows)
+    assert torch.equal(full[idx][:, idx], chi2_distance(x[rows], x[rows]))
+
+
+def test_shared_fits_equal_independent_fits(fitted):
+    _, train, fit = fitted
+    assert fit.emg_cnn is not None and fit.choices["EMG+CNN"].weights[0] > 0, "the test needs a multi-cue choice"
+    grid = PARAMS.grid
+    kw = {"scale_lambda_by_n": grid.scale_lambda_by_n, "dtype": grid.dtype}
+    emg = KRLSClassifier(fit.choices["EMG"].cue_kernels(grid), fit.choices["EMG"].lam, **kw)
+    emg.fit(_scaled_cues(train, fit.scales, False), train.grasp)
+    assert np.array_equal(emg.dual_coef_, fit.emg.dual_coef_)
+    train_v = train.take(np.flatnonzero(train.has_visual))
+    mc = KRLSClassifier(fit.choices["EMG+CNN"].cue_kernels(grid), fit.choices["EMG+CNN"].lam, **kw)
+    mc.fit(_scaled_cues(train_v, fit.scales, True), train_v.grasp)
+    assert np.array_equal(mc.dual_coef_, fit.emg_cnn.dual_coef_)
+
+
+def test_shared_prediction_equals_independent_prediction(fitted, monkeypatch):
+    samples, _, fit = fitted
+    import edge.krls
+
+    monkeypatch.setattr(edge.krls, "_PREDICT_BLOCK", 1000)  # several blocks, visual rows split across them
+    test = samples.repetitions([1])  # starts before the first fixation: rows without a visual feature
+    assert len(test) > 2000 and 0 < test.has_visual.sum() < len(test)
+    shared = predict_all(fit, test)
+    assert np.array_equal(shared["EMG"], fit.emg.predict(_scaled_cues(test, fit.scales, False)))
+    vis = np.flatnonzero(test.has_visual)
+    xv = _scaled_cues(test.take(vis), fit.scales, True)
+    assert np.array_equal(shared["EMG+CNN"][vis], fit.emg_cnn.predict(xv))
+    assert np.array_equal(shared["CNN"][vis], fit.cnn.predict(xv))
+    novis = np.flatnonzero(~test.has_visual)
+    assert np.array_equal(shared["EMG+CNN"][novis], shared["EMG"][novis])
