@@ -286,10 +286,12 @@ def _print_summary(report: dict, out: Path) -> None:
                   f"   delay k=1 {_fmt(delay.get('1'), 1000)} ms k=25 {_fmt(delay.get('25'), 1000)} ms")
         if "w_emg" in s:
             print(f"  weights: w_emg {s['w_emg']:.2f}, w_cnn {s['w_cnn']:.2f}")
-        for subject, per in s.get("grid_edges", {}).items():
-            flagged = {c: e for c, e in per.items() if e}
-            if flagged:
-                print(f"  {subject}: chosen at a grid edge (widen the grid?): {flagged}")
+        edges = {subject: {c: e for c, e in per.items() if e} for subject, per in s.get("grid_edges", {}).items()}
+        edges = {subject: per for subject, per in edges.items() if per}
+        if len(edges) == 1:
+            print(f"  {next(iter(edges))}: chosen at a grid edge (widen the grid?): {next(iter(edges.values()))}")
+        elif edges:
+            print(f"  {len(edges)} subjects chosen at a grid edge (widen the grid?): see summary.grid_edges")
     for vname, cmp in report.get("comparison", {}).get("variants", {}).items():
         for clf in ("EMG", "EMG+CNN"):
             c = cmp["classifiers"].get(clf)
