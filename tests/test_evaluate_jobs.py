@@ -230,3 +230,47 @@ def test_bad_variant_is_a_usage_error(data_dir, tmp_path, capsys, variant, messa
     assert main(_args(data_dir, tmp_path / "o", "--variant", variant)) == 2
     err = capsys.readouterr().err
     assert message in err and len(err.strip().splitlines()) == 1
+
+
+def _pool_workers(pid: int) -> list[int]:
+    """The spawn pool's worker processes among ``pid``'s children (not its resource tracker)."""
+    try:
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+    except OSError:
+        return []
+    out = []
+    for c in children:
+        try:
+            cmd = Path(f"/proc/{c}/cmdline").read_bytes().replace(b"\0", b" ")
+        except OSError:
+            continue
+        if b"spawn_main" in cmd and b"resource_tracker" not in cmd:
+            out.append(int(c))
+    return out
+
+
+@pytest.mark.slow
+def test_killed_local_pool_worker_job_is_rerun(data_dir, local_run, tmp_path):
+    """A local pool worker killed mid-job: the broken pool is replaced and its jobs rerun (~15 s)."""
+    out = tmp_path / "killed-local"
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    proc = subprocess.Popen([sys.executable, "-m", "peers.cli", *_args(data_dir, out, "--workers", "2")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, start_new_session=True)
+    killed = None
+    try:
+        deadline = time.monotonic() + 120
+        while killed is None and time.monotonic() < deadline and proc.poll() is None:
+            workers = _pool_workers(proc.pid)
+            if workers and list((out / "jobs" / "prepare").glob("*.npz")):
+                killed = workers[0]
+                os.kill(killed, signal.SIGKILL)
+            time.sleep(0.05)
+        stdout, stderr = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert killed is not None, "no pool worker found"
+    assert proc.returncode == 0, stderr.decode()[-2000:]
+    report = json.loads(stdout)
+    assert report["jobs"]["retried"] >= 1
+    assert numbers(report) == numbers(local_run[0])
