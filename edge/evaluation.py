@@ -8,6 +8,12 @@ Protocol per subject: 4 splits, each repetition tested once and the other three 
    10 ms; Baseline predicts the most common training class;
 3. metrics (:mod:`edge.metrics`): accuracy, MER and delay after majority votes of every k, normalized error,
    confusion matrices.
+Shared work (same results, tested): EMG+CNN's training rows are a subset of EMG's, so both fits use one exp-chi2
+distance matrix (peak memory: the n_train^2 matrix and its n_visual^2 sub-matrix at once, about what EMG+CNN's
+two cue kernels needed before), and test prediction computes the chi2 block of each test block once for EMG and
+EMG+CNN (:func:`predict_all`). Splits are independent (:func:`evaluate_split`): ``gazegrasp evaluate`` runs them
+as separate jobs.
+
 Samples without a visual feature (before the first detected fixation) are left out of the multi-cue and CNN
 training and hyper-parameter sets; at test time EMG+CNN predicts them with its EMG-only fallback (as the online
 predictor does) and CNN with the Baseline class.
