@@ -207,11 +207,13 @@ def test_variants_side_by_side_with_paired_differences(data_dir, local_run, tmp_
     grid2 = tmp_path / "grid2.json"
     grid2.write_text(json.dumps({**GRID, "lams": [2.0**-4]}))
     assert main(_args(data_dir, out, "--workers", "2", "--variant", "ref=", "--variant",
-                      f"lam4=--grid {grid2}")) == 0
+                      f"lam4=--grid {grid2}", "--variant", "same=--eta 2")) == 0  # eta 2 is the default
     report = json.loads(capsys.readouterr().out)
     assert report["jobs"]["reused"] == 2 + 6 and report["jobs"]["run"] == 6  # prepares shared, ref reused
     assert strip_timing(report["subjects"]) == strip_timing(local_run[0]["subjects"])
-    assert list(report["variants"]) == ["ref", "lam4"]
+    assert list(report["variants"]) == ["ref", "lam4", "same"]
+    assert report["variants"]["same"]["subjects"] == report["variants"]["ref"]["subjects"]  # the same jobs
+    assert report["comparison"]["variants"]["same"]["classifiers"]["EMG"]["accuracy"]["max"] == 0.0
     cmp = report["comparison"]
     assert cmp["reference"] == "ref"
     acc = cmp["variants"]["lam4"]["classifiers"]["EMG"]["accuracy"]

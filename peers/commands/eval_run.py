@@ -98,6 +98,8 @@ def run_jobs(units: list[Unit], executor, threads: int, progress: bool = True, m
             for sj in u.splits:
                 if sj.key in split_owners:  # the same split in another variant with identical settings
                     split_owners[sj.key].append(u)
+                    if load_split(sj.path) is not None:
+                        u.done.add(sj.test_repetition)
                     continue
                 split_owners[sj.key] = [u]
                 if load_split(sj.path) is not None:

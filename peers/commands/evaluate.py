@@ -221,7 +221,8 @@ def main(args: argparse.Namespace) -> int:
         if getattr(args, flag) is not None and getattr(args, flag) < 1:
             raise UsageError(f"--{flag} must be >= 1, got {getattr(args, flag)}")
     if args.workers is not None and (args.scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS")):
-        raise UsageError("--workers is for the local pool; a Dask cluster's size is its workers'")
+        raise UsageError("--workers is for the local pool (unset DASK_SCHEDULER_ADDRESS to use it); a Dask "
+                         "cluster's size is its workers'")
     variants = parse_variants(args)
     data = os.path.abspath(args.data)
     if args.subjects:
@@ -249,8 +250,10 @@ def main(args: argparse.Namespace) -> int:
 
     try:
         holder["stats"] = run_jobs(units, executor, threads, progress=not args.no_progress, on_unit_done=interim)
-    finally:
-        executor.close(cancel=sys.exc_info()[0] is not None)
+    except BaseException:  # Ctrl-C: cancel what has not started; stored jobs stay for the rerun
+        executor.close(cancel=True)
+        raise
+    executor.close()
     report = _assemble(units, variants, args, holder["stats"], executor.describe(), t0)
     figures = [p.name for p in write_figures(report, out)]
     if len(variants) > 1:
