@@ -135,7 +135,7 @@ def test_killed_dask_worker_job_is_rerun(data_dir, local_run, cluster, tmp_path)
     try:
         pids = client.run(os.getpid)
         victim = None
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600
         while victim is None and time.monotonic() < deadline and proc.poll() is None:
             busy = {w: ts for w, ts in client.processing().items() if any("run_job" in str(t) for t in ts)}
             split_busy = [w for w in busy if list((out / "jobs" / "prepare").glob("*.npz"))]
@@ -187,8 +187,9 @@ def test_resume_after_an_interrupted_run(data_dir, local_run, tmp_path, capsys):
                                                                       "--subjects", "S001")],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
     try:
-        deadline = time.monotonic() + 120
-        while not list((out / "jobs" / "split").glob("*.json")) and time.monotonic() < deadline:
+        deadline = time.monotonic() + 600  # generous: a loaded shared machine is 10-20x slower
+        while (not list((out / "jobs" / "split").glob("*.json")) and time.monotonic() < deadline
+               and proc.poll() is None):
             time.sleep(0.05)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)  # the command and its pool's worker, mid-run
@@ -260,7 +261,7 @@ def test_killed_local_pool_worker_job_is_rerun(data_dir, local_run, tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, start_new_session=True)
     killed = None
     try:
-        deadline = time.monotonic() + 120
+        deadline = time.monotonic() + 600
         while killed is None and time.monotonic() < deadline and proc.poll() is None:
             workers = _pool_workers(proc.pid)
             if workers and list((out / "jobs" / "prepare").glob("*.npz")):
