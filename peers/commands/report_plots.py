@@ -60,8 +60,8 @@ def write_figures(report: dict, out_dir: str | Path) -> list[Path]:
         ax.bar(np.arange(len(names)) + (i - (len(clfs) - 1) / 2) * width, acc, width, label=c, color=COLORS[c])
     ax.set_xticks(np.arange(len(names)), names)
     ax.set_ylabel("accuracy (%)")
-    ax.set_ylim(0, 100)
-    ax.legend(fontsize=8, ncol=len(clfs), loc="lower center")
+    ax.set_ylim(0, 112)  # headroom for the legend above the bars
+    ax.legend(fontsize=8, ncol=len(clfs), loc="upper center")
     ax.set_title("Per-subject accuracy (mean over splits)")
     save(fig, "accuracy.png")
 
