@@ -8,6 +8,12 @@ Protocol per subject: 4 splits, each repetition tested once and the other three 
    10 ms; Baseline predicts the most common training class;
 3. metrics (:mod:`edge.metrics`): accuracy, MER and delay after majority votes of every k, normalized error,
    confusion matrices.
+Shared work (same results, tested): EMG+CNN's training rows are a subset of EMG's, so both fits use one exp-chi2
+distance matrix (peak memory: the n_train^2 matrix and its n_visual^2 sub-matrix at once, about what EMG+CNN's
+two cue kernels needed before), and test prediction computes the chi2 block of each test block once for EMG and
+EMG+CNN (:func:`predict_all`). Splits are independent (:func:`evaluate_split`): ``gazegrasp evaluate`` runs them
+as separate jobs.
+
 Samples without a visual feature (before the first detected fixation) are left out of the multi-cue and CNN
 training and hyper-parameter sets; at test time EMG+CNN predicts them with its EMG-only fallback (as the online
 predictor does) and CNN with the Baseline class.
@@ -117,6 +123,7 @@ class FittedClassifiers:
     choices: dict[str, Choice]
     search: SearchResult
     times_s: dict[str, float]
+    visual_rows: np.ndarray | None = None  # rows of the EMG fit's training set that EMG+CNN and CNN were fit on
 
 
 def fit_classifiers(train: SampleSet, hyper: SampleSet, params: TrainParams = TrainParams(),
@@ -140,14 +147,25 @@ def fit_classifiers(train: SampleSet, hyper: SampleSet, params: TrainParams = Tr
     kw = {"scale_lambda_by_n": grid.scale_lambda_by_n, "dtype": grid.dtype}
     t1 = time.perf_counter()
     classes = np.unique(train.grasp)
-    emg = KRLSClassifier(choices["EMG"].cue_kernels(grid), choices["EMG"].lam, **kw)
-    emg.fit(_scaled_cues(train, scales, False), train.grasp)
-    times["fit_emg"] = time.perf_counter() - t1
-    cnn = emg_cnn = None
     if has_visual:
         choices["CNN"] = search.best_single["cnn"]
         choices["EMG+CNN"] = search.best
-        train_v = train.take(np.flatnonzero(train.has_visual))
+    xe = _scaled_cues(train, scales, False)
+    # EMG and EMG+CNN share one chi2 matrix: EMG+CNN's training rows are a subset of EMG's, and the distance of
+    # a pair does not depend on the other rows, so the sub-matrix equals its own computation (tested)
+    emg_dist = chi2_distance(xe["emg"], xe["emg"], getattr(torch, grid.dtype))
+    shared = None
+    vis_rows = np.flatnonzero(train.has_visual)
+    if has_visual and choices["EMG+CNN"].weights[0] > 0:
+        idx = torch.as_tensor(vis_rows)
+        shared = {"emg": emg_dist[idx][:, idx]}
+    emg = KRLSClassifier(choices["EMG"].cue_kernels(grid), choices["EMG"].lam, **kw)
+    emg.fit(xe, train.grasp, distances={"emg": emg_dist})
+    del emg_dist
+    times["fit_emg"] = time.perf_counter() - t1
+    cnn = emg_cnn = None
+    if has_visual:
+        train_v = train.take(vis_rows)
         if not np.array_equal(np.unique(train_v.grasp), classes):
             raise ValueError("training samples with a visual feature miss some classes; cannot train EMG+CNN")
         xv = _scaled_cues(train_v, scales, True)
@@ -156,24 +174,51 @@ def fit_classifiers(train: SampleSet, hyper: SampleSet, params: TrainParams = Tr
         times["fit_cnn"] = time.perf_counter() - t2
         t3 = time.perf_counter()
         emg_cnn = KRLSClassifier(choices["EMG+CNN"].cue_kernels(grid), choices["EMG+CNN"].lam, **kw)
-        emg_cnn.fit(xv, train_v.grasp)
+        emg_cnn.fit(xv, train_v.grasp, distances=shared)
+        del shared
         times["fit_emg_cnn"] = time.perf_counter() - t3
     values, counts = np.unique(train.grasp, return_counts=True)
     return FittedClassifiers(emg, cnn, emg_cnn, int(values[np.argmax(counts)]), classes, scales, choices, search,
-                             times)
+                             times, vis_rows if has_visual else None)
 
 
 def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray]:
-    """Predicted class per test sample for each classifier of the protocol (module doc for missing visuals)."""
+    """Predicted class per test sample for each classifier of the protocol (module doc for missing visuals).
+
+    In blocks of test rows, the chi2 distances of a block to the EMG training rows are computed once and serve
+    EMG and (their visual-row / visual-column sub-matrix) EMG+CNN; EMG's scores are those of
+    ``fit.emg.predict`` exactly, EMG+CNN's equal ``fit.emg_cnn.predict`` up to float rounding of the products
+    (blocks of other rows; tested equal predictions)."""
+    from edge.krls import _PREDICT_BLOCK
+
     out = {"Baseline": np.full(len(test), fit.baseline_class, np.int64)}
-    out["EMG"] = fit.emg.predict(_scaled_cues(test, fit.scales, False))
-    if fit.emg_cnn is not None and fit.cnn is not None:
-        vis = np.flatnonzero(test.has_visual)
-        xv = _scaled_cues(test.take(vis), fit.scales, True)
+    xe = _scaled_cues(test, fit.scales, False)
+    multi = fit.emg_cnn is not None and fit.cnn is not None
+    share = multi and fit.visual_rows is not None and any(c.name == "emg" for c in fit.emg_cnn.kernel.active)
+    if not share:
+        out["EMG"] = fit.emg.predict(xe)
+    vis = np.flatnonzero(test.has_visual)
+    xv = _scaled_cues(test.take(vis), fit.scales, True) if multi else {}
+    if share:
+        dtype = fit.emg._torch_dtype
+        cols = torch.as_tensor(fit.visual_rows)
+        emg_scores = np.empty((len(test), len(fit.emg.classes_)))
+        mc_scores = np.empty((len(vis), len(fit.emg_cnn.classes_)))
+        for r0 in range(0, len(test), _PREDICT_BLOCK):
+            r1 = min(r0 + _PREDICT_BLOCK, len(test))
+            d = chi2_distance(xe["emg"][r0:r1], fit.emg.X_fit_["emg"], dtype)
+            lo, hi = np.searchsorted(vis, [r0, r1])
+            dv = d[torch.as_tensor(vis[lo:hi] - r0)][:, cols] if hi > lo else None
+            emg_scores[r0:r1] = fit.emg.decision_function({"emg": xe["emg"][r0:r1]}, {"emg": d})
+            if dv is not None:
+                mc_scores[lo:hi] = fit.emg_cnn.decision_function({k: v[lo:hi] for k, v in xv.items()}, {"emg": dv})
+        out["EMG"] = fit.emg.classes_[np.argmax(emg_scores, axis=1)]
+    if multi:
         out["EMG+CNN"] = out["EMG"].copy()
         out["CNN"] = out["Baseline"].copy()
         if len(vis):
-            out["EMG+CNN"][vis] = fit.emg_cnn.predict(xv)
+            out["EMG+CNN"][vis] = (fit.emg_cnn.classes_[np.argmax(mc_scores, axis=1)] if share
+                                   else fit.emg_cnn.predict(xv))
             out["CNN"][vis] = fit.cnn.predict(xv)
     return out
 
@@ -192,38 +237,62 @@ def split_metrics(test: SampleSet, pred: np.ndarray, classes: np.ndarray, params
             "confusion": confusion_matrix(test.grasp, pred, classes).tolist()}
 
 
-def evaluate_samples(samples: SampleSet, params: TrainParams = TrainParams(), progress: bool = False,
-                     on_split: Callable[[int, dict], None] | None = None) -> dict:
-    """All splits of one subject's samples -> the subject's part of the report (see :func:`subject_summary`)."""
-    from tqdm import tqdm
-
+def check_repetitions(samples: SampleSet) -> list[int]:
+    """The repetitions of ``samples`` (sorted); raises unless there are >= 3 (2 to cross-validate + 1 test)."""
     reps = [int(r) for r in np.unique(samples.repetition)]
     if len(reps) < 3:
         raise ValueError(f"the protocol needs >= 3 repetitions (2 to cross-validate), got {reps}")
+    return reps
+
+
+def evaluate_split(samples: SampleSet, test_rep: int, params: TrainParams = TrainParams(),
+                   progress: bool = False) -> dict:
+    """One split of the protocol: train on every repetition but ``test_rep``, test on ``test_rep``.
+
+    Returns the split's report entry (chosen hyper-parameters, sizes, times in seconds, per-classifier
+    :func:`split_metrics`). The classes are those of all of ``samples`` (the subject), so splits can be merged
+    by :func:`subject_summary`.
+    """
+    reps = check_repetitions(samples)
+    if test_rep not in reps:
+        raise ValueError(f"test repetition {test_rep} not in the samples' repetitions {reps}")
     sampling = params.dataset.sampling
     classes = np.unique(samples.grasp)
+    t0 = time.perf_counter()
+    train_reps = [r for r in reps if r != test_rep]
+    train_all = samples.repetitions(train_reps)
+    train = train_all.every(sampling.stride(sampling.train_step_s))
+    hyper = train_all.every(sampling.stride(sampling.hyper_step_s))
+    test = samples.repetitions([test_rep])
+    fit = fit_classifiers(train, hyper, params, progress)
+    t1 = time.perf_counter()
+    preds = predict_all(fit, test)
+    predict_s = time.perf_counter() - t1
+    return {"test_repetition": test_rep, "train_repetitions": train_reps, "n_train": len(train),
+            "n_hyper": len(hyper), "n_test": len(test), "scales": fit.scales,
+            "chosen": {name: c.to_json(fit.search.grid) for name, c in fit.choices.items()},
+            "n_factorizations": fit.search.n_factorizations,
+            "times_s": {**fit.times_s, "predict": predict_s, "total": time.perf_counter() - t0},
+            "classifiers": {name: split_metrics(test, p, classes, params) for name, p in preds.items()}}
+
+
+def evaluate_samples(samples: SampleSet, params: TrainParams = TrainParams(), progress: bool = False,
+                     on_split: Callable[[int, dict], None] | None = None) -> dict:
+    """All splits of one subject's samples -> the subject's part of the report (see :func:`subject_summary`).
+
+    In one process, one split after the other (:func:`evaluate_split`); ``gazegrasp evaluate`` runs the same
+    splits as separate jobs.
+    """
+    from tqdm import tqdm
+
+    reps = check_repetitions(samples)
     splits = []
     for test_rep in tqdm(reps, desc="splits", unit="split", disable=not progress, leave=False):
-        t0 = time.perf_counter()
-        train_reps = [r for r in reps if r != test_rep]
-        train_all = samples.repetitions(train_reps)
-        train = train_all.every(sampling.stride(sampling.train_step_s))
-        hyper = train_all.every(sampling.stride(sampling.hyper_step_s))
-        test = samples.repetitions([test_rep])
-        fit = fit_classifiers(train, hyper, params, progress)
-        t1 = time.perf_counter()
-        preds = predict_all(fit, test)
-        predict_s = time.perf_counter() - t1
-        split = {"test_repetition": test_rep, "train_repetitions": train_reps, "n_train": len(train),
-                 "n_hyper": len(hyper), "n_test": len(test), "scales": fit.scales,
-                 "chosen": {name: c.to_json(fit.search.grid) for name, c in fit.choices.items()},
-                 "n_factorizations": fit.search.n_factorizations,
-                 "times_s": {**fit.times_s, "predict": predict_s, "total": time.perf_counter() - t0},
-                 "classifiers": {name: split_metrics(test, p, classes, params) for name, p in preds.items()}}
+        split = evaluate_split(samples, test_rep, params, progress)
         splits.append(split)
         if on_split is not None:
             on_split(test_rep, split)
-    return subject_summary(splits, classes, params)
+    return subject_summary(splits, np.unique(samples.grasp), params)
 
 
 def subject_summary(splits: list[dict], classes: np.ndarray, params: TrainParams) -> dict:
