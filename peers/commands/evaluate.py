@@ -45,10 +45,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from peers.arguments import BACKBONE_NAMES, DEFAULT_BACKBONE, existing_path, grid_name
 from peers.commands.eval_jobs import clean as _clean
 from peers.commands.eval_jobs import write_json
 from peers.commands.eval_report import compare_variants, subject_entry, summarize, tables
-from peers.arguments import BACKBONE_NAMES, DEFAULT_BACKBONE, existing_path, grid_name
 from peers.errors import UsageError
 
 FORMAT = "gazegrasp-report"
