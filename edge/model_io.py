@@ -18,10 +18,19 @@ File layout (one ``.npz``, loaded with ``allow_pickle=False``):
   unique training vectors: held CNN features repeat) and ``<clf>/<cue>/index`` (n,) int32 into them.
 Loading checks format, version, presence, shapes, index ranges and finiteness; problems raise
 :class:`ModelError` naming the file and the field.
+
+Identity: ``meta.model_id`` is a content hash (first 16 hex digits of SHA-256 over every array's name, dtype,
+shape and bytes, in name order, and the canonical JSON of ``meta`` without ``model_id``), written by
+:func:`save_model` and re-checked by :func:`load_model` (a mismatch is a corrupt or edited file). ``meta`` also
+carries ``subject``, ``created`` (UTC, ISO 8601), ``grid``, ``cv_accuracy`` and ``cues`` (:func:`model_card`);
+``model.info["model_id"]`` holds the id once saved or loaded. :func:`load_model_bytes` reads a model sent over
+the network (same checks).
 """
 
 from __future__ import annotations
 
+import datetime
+import hashlib
 import io
 import json
 import os
@@ -121,11 +130,16 @@ def save_model(model: GraspModel, path: str | os.PathLike) -> Path:
             rows, index = np.unique(np.asarray(clf.X_fit_[cue.name], np.float32), axis=0, return_inverse=True)
             arrays[f"{name}/{cue.name}/rows"] = rows
             arrays[f"{name}/{cue.name}/index"] = index.reshape(-1).astype(np.int32)
+    info = {k: v for k, v in model.info.items() if k != "model_id"}
+    info.setdefault("created", datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
     meta = {"format": FORMAT, "version": VERSION, "class_ids": model.class_ids.tolist(),
             "class_names": list(model.class_names), "cue_dims": {k: int(v) for k, v in model.cue_dims.items()},
             "cue_scales": {k: float(v) for k, v in model.cue_scales.items()},
-            "feature_settings": model.feature_settings, "backbone": model.backbone, "info": model.info,
+            "feature_settings": model.feature_settings, "backbone": model.backbone, "info": info,
             "classifiers": classifiers}
+    meta.update(_card_fields(model, info))
+    meta["model_id"] = content_hash(arrays, meta)
+    model.info = {**info, "model_id": meta["model_id"]}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -136,15 +150,51 @@ def save_model(model: GraspModel, path: str | os.PathLike) -> Path:
     return path
 
 
+def content_hash(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> str:
+    """The model id: SHA-256 (16 hex digits) of the arrays (name, dtype, shape, bytes) and meta w/o model_id."""
+    h = hashlib.sha256()
+    for name in sorted(k for k in arrays if k != "meta"):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{a.shape}|".encode())
+        h.update(a.tobytes())
+    h.update(json.dumps({k: v for k, v in meta.items() if k != "model_id"}, sort_keys=True).encode())
+    return h.hexdigest()[:16]
+
+
+def _card_fields(model: GraspModel, info: Mapping[str, Any]) -> dict[str, Any]:
+    chosen = info.get("chosen") or {}
+    main = chosen.get("EMG+CNN") or chosen.get("EMG") or {}
+    return {"subject": info.get("subject"), "created": info.get("created"),
+            "grid": info.get("grid_name", info.get("grid")),
+            "cv_accuracy": main.get("cv_accuracy"),
+            "cues": [c.name for c in model.main.cues if c.weight > 0]}
+
+
+def model_card(model: GraspModel) -> dict[str, Any]:
+    """``model_id``, ``subject``, ``created``, ``grid``, ``cv_accuracy``, ``cues`` (plus classes, backbone)."""
+    return {"model_id": model.info.get("model_id"), **_card_fields(model, model.info),
+            "classes": list(model.class_names), "backbone": model.backbone,
+            "excluded_samples": model.info.get("excluded_samples"), "n_train": model.info.get("n_train")}
+
+
 def load_model(path: str | os.PathLike) -> GraspModel:
     """Read and validate a model written by :func:`save_model`."""
     path = Path(path)
     try:
         data = path.read_bytes()
-        npz = np.load(io.BytesIO(data), allow_pickle=False)
-        arrays = {k: npz[k] for k in npz.files}
     except FileNotFoundError:
         raise ModelError(f"{path}: no such model file") from None
+    except OSError as exc:
+        raise ModelError(f"{path}: cannot read ({exc.strerror})") from None
+    return load_model_bytes(data, str(path))
+
+
+def load_model_bytes(data: bytes, where: str = "model") -> GraspModel:
+    """Read and validate a model file's bytes (``where`` names it in errors)."""
+    path = where
+    try:
+        npz = np.load(io.BytesIO(data), allow_pickle=False)
+        arrays = {k: npz[k] for k in npz.files}
     except (OSError, ValueError, EOFError) as exc:  # zip errors are OSError/ValueError subclasses
         raise ModelError(f"{path}: not a readable npz model file ({exc})") from None
     except Exception as exc:  # zipfile.BadZipFile and friends
@@ -160,6 +210,7 @@ def load_model(path: str | os.PathLike) -> GraspModel:
         raise ModelError(f"{path}: not a {FORMAT} file (format {found!r})")
     if meta.get("version") != VERSION:
         raise ModelError(f"{path}: unsupported model version {meta.get('version')!r} (this code reads {VERSION})")
+    model_id = meta.get("model_id")
     try:
         classifiers = {}
         for name in CLASSIFIERS:
@@ -185,6 +236,11 @@ def load_model(path: str | os.PathLike) -> GraspModel:
                            list(meta["class_names"]), {k: int(v) for k, v in meta["cue_dims"].items()},
                            {k: float(v) for k, v in meta["cue_scales"].items()}, dict(meta["feature_settings"]),
                            meta.get("backbone"), dict(meta.get("info", {})))
+        # checked after the structure, so a broken field is reported by name rather than as a hash mismatch
+        if model_id is not None and model_id != content_hash(arrays, meta):
+            raise ModelError(f"{path}: content does not match its model_id {model_id!r} (corrupt or edited file)")
+        if model_id is not None:
+            model.info["model_id"] = str(model_id)
     except ModelError:
         raise
     except (KeyError, TypeError, ValueError) as exc:
@@ -192,7 +248,7 @@ def load_model(path: str | os.PathLike) -> GraspModel:
     return model
 
 
-def _array(arrays: Mapping[str, np.ndarray], key: str, path: Path, dtype, ndim: int) -> np.ndarray:
+def _array(arrays: Mapping[str, np.ndarray], key: str, path: Any, dtype, ndim: int) -> np.ndarray:
     if key not in arrays:
         raise ModelError(f"{path}: missing array {key!r}")
     a = arrays[key]

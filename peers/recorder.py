@@ -34,11 +34,9 @@ import argparse
 import json
 import os
 import queue
-import struct
 import sys
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -55,8 +53,9 @@ from peers.session import (
     keys_from_args,
     open_session,
 )
+from sim_sources.event_log import EVENT_HEAD, read_event_log  # noqa: F401 (the format lives there)
 
-_EVENT_HEAD = struct.Struct("<dHI")
+_EVENT_HEAD = EVENT_HEAD
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -192,19 +191,6 @@ class RecordingWriter:
         for fd in self._fds.values():
             os.close(fd)
         self._fds.clear()
-
-
-def read_event_log(path: str | os.PathLike) -> Iterator[tuple[float, str, bytes]]:
-    """(receive time, key, raw payload) records of an ``events.log``; a partial tail record is ignored."""
-    data = Path(path).read_bytes()
-    i = 0
-    while i + _EVENT_HEAD.size <= len(data):
-        t, nk, np_ = _EVENT_HEAD.unpack_from(data, i)
-        j = i + _EVENT_HEAD.size
-        if j + nk + np_ > len(data):
-            return
-        yield t, data[j:j + nk].decode(), data[j + nk:j + nk + np_]
-        i = j + nk + np_
 
 
 class Recorder:

@@ -12,6 +12,9 @@ A recording directory holds one subject session::
     labels.npz    optional: int16 grasp, repetition, object, position, dynamic[, regrasp, rerepetition]
     movements.json  optional: list of :class:`edge.recording.Movement` fields (NaN stored as null)
     truth.npz     optional: ``fixations`` (K, 3) start s, end s, object id (synthetic ground truth)
+    events.log    optional (``gazegrasp record``): other messages with their receive time
+                  (:mod:`sim_sources.event_log`); protocol cues in it label a session without labels.npz
+    clock_<dev>.f64  optional (``gazegrasp record``): clock bursts (local time, offset device - local, rtt)
     scene.json    optional: the synthetic scene description (video kind "synthetic" renders from it)
 
 Several subjects: ``DIR/S001/``, ``DIR/S002/``, ...
@@ -21,6 +24,13 @@ the shorter of the two (a partial tail from a crash is dropped); the same for ga
 (a frame whose bytes are not all in ``frames.bin`` is dropped). Labels longer than the EMG are truncated
 with it. Anything else wrong raises :class:`edge.recording.RecordingError` naming the file and field.
 Gaze x, y of invalid samples are NaN in memory (whatever the file holds).
+
+A session recorded live (``gazegrasp record`` while ``gazegrasp protocol`` ran) has no ``labels.npz``: its labels,
+movements and excluded spans come from the cues in ``events.log`` (:func:`edge.cue_labels.labels_from_cues`),
+mapped to the EMG axis: identity when the recorder wrote local times (``meta.clock == "local"``), else through the
+armband's clock bursts (``clock_armband.f64``: EMG time = local + offset, offset interpolated between bursts).
+``meta`` then carries ``excluded_spans`` ([start s, end s, reason] on the EMG axis, left out of training) and
+``cue_labels`` (a summary: runs, movements, clock steps, spans per reason).
 """
 
 from __future__ import annotations
@@ -269,6 +279,12 @@ def _load_dir(d: Path) -> Recording:
     labels = _load_labels(d / "labels.npz", n) if (d / "labels.npz").is_file() else None
     movements = _movements_from_json(_load_json(d / "movements.json"), d / "movements.json") \
         if (d / "movements.json").is_file() else ()
+    if labels is None and (d / "events.log").is_file():
+        cue_labels = _labels_from_events(d, np.asarray(emg_t), meta)
+        if cue_labels is not None:
+            labels, movements = cue_labels.labels, cue_labels.movements
+            meta = {**meta, "excluded_spans": [list(sp) for sp in cue_labels.spans],
+                    "cue_labels": cue_labels.summary()}
     video = _load_video(d, meta.get("video"), meta_path)
     truth = None
     if (d / "truth.npz").is_file():
@@ -286,6 +302,37 @@ def _load_dir(d: Path) -> Recording:
                          movements, dict(meta))
     except RecordingError as exc:
         raise RecordingError(f"{d}: {exc}") from exc
+
+
+def _labels_from_events(d: Path, emg_t: np.ndarray, meta: dict[str, Any]):
+    """Cue-derived labels of a recorded session, or None when ``events.log`` holds no valid cue."""
+    from edge import wire
+    from edge.cue_labels import labels_from_cues
+    from sim_sources.event_log import read_event_log
+
+    records = []
+    for t_rx, key, payload in read_event_log(d / "events.log"):
+        if not key.endswith("/protocol/cue"):
+            continue
+        try:
+            records.append((t_rx, wire.decode_cue(payload)))
+        except wire.WireError:
+            continue  # the recorder keeps whatever arrived; a malformed cue is simply not a cue
+    if not records:
+        return None
+    to_emg = None
+    if meta.get("clock", "device") != "local":
+        rows = _read_rows(d / "clock_armband.f64", np.dtype("<f8"), 3) if (d / "clock_armband.f64").is_file() \
+            else np.zeros((0, 3))
+        if len(rows) == 0:
+            raise RecordingError(f"{d}: cues need the armband's clock bursts (clock_armband.f64) to be mapped to "
+                                 "its EMG times; none were recorded")
+        loc, off = np.array(rows[:, 0]), np.array(rows[:, 1])
+
+        def to_emg(x):
+            x = np.asarray(x, np.float64)
+            return x + np.interp(x, loc, off)
+    return labels_from_cues(records, emg_t, to_emg)
 
 
 def _load_labels(path: Path, n: int) -> Labels:

@@ -38,7 +38,8 @@ def test_save_load_round_trip(tmp_path):
         assert npz["main/cnn/rows"].shape == (5, 16)  # stored as unique rows + index
     loaded = load_model(path)
     assert loaded.class_names == model.class_names and loaded.backbone == "test-backbone"
-    assert loaded.cue_scales == model.cue_scales and loaded.info == {"subject": "S1"}
+    assert loaded.cue_scales == model.cue_scales and loaded.info["subject"] == "S1"
+    assert loaded.info["model_id"] == model.info["model_id"] and len(model.info["model_id"]) == 16
     raw = {"emg": emg[:10], "cnn": cnn[:10]}
     np.testing.assert_allclose(loaded.main.decision_function(loaded.scale(raw)),
                                model.main.decision_function(model.scale(raw)), rtol=1e-5, atol=1e-6)

@@ -1,4 +1,10 @@
-"""``gazegrasp inspect PATH [--subject ID] [--json]``: summarize a recording (directory or MDS1 .mat file).
+"""``gazegrasp inspect PATH [--subject ID] [--json]``: summarize a recording (directory or MDS1 .mat file)
+or a model file (``.npz`` of ``gazegrasp train``).
+
+A model: ``--json`` prints ``model_id``, ``subject``, ``created``, ``grid``, ``cv_accuracy``, ``cues`` (and
+``classes``, ``backbone``, ``n_train``, ``excluded_samples``); a file that fails validation exits 1 with the reason.
+A recorded session labelled from protocol cues adds ``cue_labels`` (runs, movements, clock steps, excluded
+spans per reason, excluded seconds).
 
 Reports subject, duration (s), EMG rate and channels, gaze rate and valid fraction, video fps and size,
 number of movements, EMG samples per grasp label, repetitions present. ``--json`` prints one JSON object
@@ -53,13 +59,36 @@ def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
         "movements": len(rec.movements),
         "grasps": grasps,
         "repetitions": repetitions,
+        **({"cue_labels": rec.meta["cue_labels"]} if "cue_labels" in rec.meta else {}),
     }
+
+
+def _inspect_model(args: argparse.Namespace) -> int:
+    from edge.model_io import ModelError, load_model, model_card
+
+    try:
+        card = model_card(load_model(args.path))
+    except ModelError as exc:
+        print(f"gazegrasp inspect: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(card))
+        return 0
+    cv = card["cv_accuracy"]
+    print(f"model        {card['model_id']}")
+    print(f"subject      {card['subject']}   created {card['created']}")
+    print(f"grid         {card['grid'] if isinstance(card['grid'], str) else json.dumps(card['grid'])}")
+    print(f"cv accuracy  {'n/a' if cv is None else f'{cv:.3f}'}   cues {', '.join(card['cues'])}")
+    print(f"classes      {', '.join(card['classes'])}")
+    return 0
 
 
 def main(args: argparse.Namespace) -> int:
     from edge.recording import RecordingError
     from edge.taxonomy import GRASPS
 
+    if args.path.is_file() and args.path.suffix == ".npz":
+        return _inspect_model(args)
     try:
         info = summarize(args.path, args.subject)
     except RecordingError as exc:
@@ -77,6 +106,10 @@ def main(args: argparse.Namespace) -> int:
     print("video        " + ("none" if vs is None else
                              f"{info['video_fps']:.1f} fps, {vs[0]}x{vs[1]}, {info['video_frames']} frames"))
     print(f"movements    {info['movements']}   repetitions {info['repetitions']}")
+    if "cue_labels" in info:
+        c = info["cue_labels"]
+        print(f"cues         {len(c['runs'])} run(s), {c['clock_steps']} clock step(s), excluded "
+              f"{c['excluded_s']:.1f} s: {json.dumps(c['excluded_spans'])}")
     print("samples per grasp label:")
     for gid, count in info["grasps"].items():
         name = GRASPS[int(gid)] if 0 <= int(gid) < len(GRASPS) else "?"

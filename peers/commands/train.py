@@ -9,6 +9,12 @@ Bollinger onsets + gaze volatility, causal), the CNN feature of each detected fi
 disk), held from the fixation's detection time until the next one. ``--no-vision`` (or a recording without
 video/gaze) trains the EMG-only model (main = fallback).
 
+A session recorded with ``gazegrasp record`` while ``gazegrasp protocol`` ran trains directly
+(``--data SESSION_DIR``): its labels come from the cues (:mod:`edge.cue_labels`), relabeled to the EMG
+activity as the paper does (subjects react late to cues: :mod:`edge.relabel`), and the samples whose
+200 ms window overlaps an excluded span (missing cues, interruptions, clock steps, ...) are left out and counted
+(``excluded_samples`` in the model's info and the summary).
+
 Python entry point for the demo: :func:`train_recording`.
 """
 
@@ -74,8 +80,18 @@ def train_recording(rec, grid: str = "paper", backbone: str | None = None, visio
         times, feats, name = visual_cue(rec, front, backbone, cache_dir)
     t2 = time.perf_counter()
     samples = recording_samples(rec, params.dataset, True, times, feats, front)
+    excluded = 0
+    spans = rec.meta.get("excluded_spans") or []
+    if spans:
+        from edge.cue_labels import excluded_mask
+
+        drop = excluded_mask(samples.t, spans, params.dataset.frontend.mdwt.window_s)
+        excluded = int(drop.sum())
+        samples = samples.take(np.flatnonzero(~drop))
     model = train_model(rec, params, backbone=name, repetitions=repetitions, progress=progress, samples=samples)
-    model.info.update({"frontend_s": t1 - t0, "vision_s": t2 - t1, "total_s": time.perf_counter() - t0})
+    model.info.update({"frontend_s": t1 - t0, "vision_s": t2 - t1, "total_s": time.perf_counter() - t0,
+                       "grid_name": grid if grid in GRIDS else Path(grid).name, "excluded_samples": excluded,
+                       "cue_labels": rec.meta.get("cue_labels")})
     model.info["n_fixations"] = 0 if times is None else len(times)
     return model
 
@@ -96,7 +112,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import resource
 
-    from edge.model_io import save_model
+    from edge.model_io import model_card, save_model
     from sim_sources import load_recording
 
     t0 = time.perf_counter()
@@ -104,7 +120,9 @@ def main(args: argparse.Namespace) -> int:
     model = train_recording(rec, args.grid, args.backbone, not args.no_vision, args.cache, args.repetitions,
                             progress=True)
     path = save_model(model, args.out)
-    summary = {"model": str(path), "subject": rec.subject, "classes": model.class_names,
+    summary = {"model": str(path), "model_id": model.info["model_id"], "subject": rec.subject,
+               "cv_accuracy": model_card(model)["cv_accuracy"], "excluded_samples": model.info["excluded_samples"],
+               "classes": model.class_names,
                "cues": {k: v for k, v in model.cue_dims.items()}, "backbone": model.backbone,
                "chosen": model.info.get("chosen"), "n_train": model.info.get("n_train"),
                "n_fixations": model.info.get("n_fixations"), "total_s": time.perf_counter() - t0,
@@ -112,7 +130,7 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"wrote {path}: {rec.subject}, {summary['n_train']} training samples, "
+        print(f"wrote {path} (model_id {summary['model_id']}): {rec.subject}, {summary['n_train']} training samples, "
               f"{summary['n_fixations']} fixations, {summary['total_s']:.1f} s, peak {summary['peak_rss_mb']:.0f} MB")
         for name, c in (summary["chosen"] or {}).items():
             print(f"  {name}: {c}")
