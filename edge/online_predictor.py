@@ -123,3 +123,74 @@ class OnlinePredictor:
         else:
             s = self._main.scores(x) + self._visual_scores
         return int(self.class_ids[int(np.argmax(s))]), s
+
+
+def swap_compatible(running: GraspModel, new: GraspModel) -> str | None:
+    """Why ``new`` cannot replace ``running`` in a live pipeline (None if it can).
+
+    The front end stays (same EMG rate, channels and feature settings, same EMG feature size) and the visual
+    cue keeps its meaning (same backbone and dimension when both models use one), so the swap needs no restart.
+    """
+    a, b = running.feature_settings or {}, new.feature_settings or {}
+    for key in ("emg_fs", "n_channels"):
+        if key in a and key in b and float(a[key]) != float(b[key]):
+            return f"feature setting {key} is {b[key]}, the running model's is {a[key]}"
+    if (a.get("frontend") or {}).get("mdwt") != (b.get("frontend") or {}).get("mdwt"):
+        return "mDWT settings differ from the running model's (window/step): the front end would change"
+    if new.cue_dims.get("emg") != running.cue_dims.get("emg"):
+        return f"EMG feature size {new.cue_dims.get('emg')} != running model's {running.cue_dims.get('emg')}"
+    if new.visual_cues and running.visual_cues:
+        if new.backbone != running.backbone:
+            return f"backbone {new.backbone!r} differs from the running {running.backbone!r}"
+        for cue in new.visual_cues:
+            if new.cue_dims.get(cue) != running.cue_dims.get(cue):
+                return f"visual cue {cue!r} has size {new.cue_dims.get(cue)}, running {running.cue_dims.get(cue)}"
+    return None
+
+
+class SwappablePredictor:
+    """An :class:`OnlinePredictor` that can be replaced between two ticks (live model swap).
+
+    It remembers the last visual feature it was given, so the new predictor starts with the same held feature
+    (the vision stage is not re-run); :meth:`swap` is one reference assignment, done under the caller's lock.
+    """
+
+    def __init__(self, predictor: OnlinePredictor) -> None:
+        self.current = predictor
+        self._feature = None
+
+    @property
+    def model(self) -> GraspModel:
+        return self.current.model
+
+    @property
+    def class_ids(self) -> np.ndarray:
+        return self.current.class_ids
+
+    @property
+    def visual_active(self) -> bool:
+        return self.current.visual_active
+
+    def set_visual(self, feature) -> None:
+        self.current.set_visual(feature)
+        self._feature = feature
+
+    def predict(self, emg_feature: np.ndarray) -> tuple[int, np.ndarray]:
+        return self.current.predict(emg_feature)
+
+    def prepare(self, model: GraspModel) -> tuple[OnlinePredictor, object]:
+        """A ready predictor for ``model`` holding the current visual feature (the slow part: call it off the
+        tick path), and the feature it holds (pass both to :meth:`swap`)."""
+        new = OnlinePredictor(model)
+        feature = self._feature
+        new.set_visual(feature)
+        if model.cue_dims.get("emg"):  # first call allocates: pay it here, not on the first live tick
+            new.predict(np.full(model.cue_dims["emg"], 1e-6, np.float32))
+        return new, feature
+
+    def swap(self, prepared: tuple[OnlinePredictor, object]) -> None:
+        """Use the prepared predictor from now on; a feature that arrived since :meth:`prepare` is applied."""
+        new, feature = prepared
+        if feature is not self._feature:
+            new.set_visual(self._feature)
+        self.current = new

@@ -33,6 +33,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("peers.monitor", "live terminal view of peers, rates, clocks and rejections"),
     "certs": ("peers.commands.certs", "create a CA and per-device certificates and access rules"),
     "bench": ("peers.bench", "measure end-to-end performance figures"),
+    "protocol": ("peers.protocol", "run an acquisition protocol: cue the subject, publish the cues"),
+    "push-model": ("peers.commands.push_model", "send a model file to the running fusion peer (live swap)"),
 }
 
 

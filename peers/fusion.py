@@ -24,7 +24,18 @@ older than the stale-stream time by then are dropped and counted (``clock_unsync
 A device that leaves and comes back (its presence token deleted, then declared again: a restart or reboot,
 which may bring another clock) has its clock re-measured before any of its new samples is mapped; they are held
 meanwhile (one probe, ~1 ms once its clock answers), and ``clock_resync.<device>`` counts it in the health.
-``--no-clock-sync`` trusts device times as local ones. ``--json`` prints a summary on exit (commands,
+``--no-clock-sync`` trusts device times as local ones.
+
+Live model swap (no restart, no gap in commands): ``P/U/fusion/model`` is a queryable taking a model file's bytes
+(``gazegrasp push-model MODEL.npz``); ``--model-watch`` reloads the ``--model`` file when it is replaced (checked
+every ``--model-watch-interval`` s). The new model is validated (:func:`edge.model_io.load_model_bytes`: format,
+shapes, finiteness, content hash) and checked against the running one
+(:func:`edge.online_predictor.swap_compatible`: same EMG rate, channels, feature settings, backbone); its
+predictor is built and warmed up on a worker thread, then swapped in between two ticks (one assignment under the
+pipeline lock; the held visual feature carries over). The reply is JSON ``{"accepted": true, "model_id": ...}``
+or ``{"accepted": false, "reason": ..., "model_id": <the one still in use>}``; counters ``model.accepted`` /
+``model.refused`` (and ``model_id`` in the health message). Every command carries the ``model_id`` in use.
+``--json`` prints a summary on exit (commands,
 fixations, rejected, tick-to-command latency, CPU use with the vision worker's CPU time reported separately).
 """
 
@@ -32,6 +43,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import queue
 import resource
 import sys
 import threading
@@ -64,6 +77,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
     add_key_arguments(parser)
     parser.add_argument("--model", required=True, help="trained model file (.npz, gazegrasp train)")
+    parser.add_argument("--model-watch", action="store_true",
+                        help="reload --model when the file is replaced (no restart, no gap in commands)")
+    parser.add_argument("--model-watch-interval", type=float, default=1.0, help="seconds between checks")
     parser.add_argument("--frames", choices=["stream", "query"], default="query",
                         help="scene frames: subscribe to the 25 Hz stream, or query the fixation's frame (default)")
     parser.add_argument("--vote-k", type=int, default=MajorityVoteParams().k,
@@ -87,12 +103,12 @@ def _build_stages(args: argparse.Namespace, model: Any):
     """Predictor and the vision describe function (None when the model has no visual cue or --no-vision)."""
     import torch
 
-    from edge.online_predictor import OnlinePredictor
+    from edge.online_predictor import OnlinePredictor, SwappablePredictor
 
     # one intra-op thread: per-tick tensors are small (thread hand-offs cost more than they save and spin on a
     # loaded machine), and the CNN in the worker thread then has a measurable CPU time of its own
     torch.set_num_threads(1)
-    predictor = OnlinePredictor(model)
+    predictor = SwappablePredictor(OnlinePredictor(model))
     describe = None
     if model.visual_cues and not args.no_vision:
         from edge import backbones
@@ -193,6 +209,83 @@ class FusionPeer:
             self.subs.append(self._subscribe(self.keys.frame, wire.decode_frame, FRAMES))
         self.subs += [session.liveliness().declare_subscriber(self.keys.alive(dev), self._presence_callback(dev),
                                                               history=True) for dev in self.clients]
+        self.model_counts = {"accepted": 0, "refused": 0}
+        self.model_reason = ""
+        self._model_jobs: queue.Queue = queue.Queue()
+        self._model_thread = threading.Thread(target=self._model_worker, name="model-swap", daemon=True)
+        self._model_thread.start()
+        self.subs.append(session.declare_queryable(self.keys.model, self._model_jobs.put))
+        self._watch_state = _file_state(args.model) if getattr(args, "model_watch", False) else None
+        self._next_watch = now()
+
+    # ------------------------------------------------------------------ live model swap
+    def swap_model(self, data: bytes, source: str) -> dict[str, Any]:
+        """Validate a model file's bytes and swap it in (see the module docstring); returns the answer."""
+        from edge.model_io import ModelError, load_model_bytes
+        from edge.online_predictor import swap_compatible
+
+        try:
+            model = load_model_bytes(data, source)
+            why = swap_compatible(self.model, model)
+            if why is not None:
+                raise ModelError(f"{source}: {why}")
+            prepared = self.predictor.prepare(model)
+        except (ModelError, ValueError, KeyError) as exc:
+            with self.lock:
+                self.model_counts["refused"] += 1
+                self.model_reason = str(exc)[:300]
+            if not self.args.quiet:
+                print(f"fusion: model refused: {exc}", file=sys.stderr, flush=True)
+            return {"accepted": False, "reason": str(exc), "model_id": self.model_id}
+        with self.lock:  # between two ticks: the next command uses the new model
+            self.predictor.swap(prepared)
+            self.model = model
+            self.model_id = str(model.info.get("model_id", ""))
+            self.model_counts["accepted"] += 1
+            self.last_alert = f"model {self.model_id} loaded"
+        if not self.args.quiet:
+            print(f"fusion: model {self.model_id} accepted from {source}", file=sys.stderr, flush=True)
+        return {"accepted": True, "model_id": self.model_id}
+
+    def _model_worker(self) -> None:
+        """Model pushes are handled here, never in Zenoh's callback threads (that would delay EMG delivery)."""
+        while True:
+            query = self._model_jobs.get()
+            if query is None:
+                return
+            if isinstance(query, _FileJob):
+                self.swap_model(query.data, query.source)
+                continue
+            with query:  # released after replying, so the pusher's get() returns at once
+                try:
+                    data = query.payload.to_bytes() if query.payload is not None else b""
+                    answer = self.swap_model(data, "pushed model") if data else \
+                        {"accepted": False, "reason": "empty payload: send the model file's bytes",
+                         "model_id": self.model_id}
+                    if not data:
+                        with self.lock:
+                            self.model_counts["refused"] += 1
+                    query.reply(self.keys.model, json.dumps(answer).encode())
+                except Exception as exc:  # the querier gets an error, the peer goes on
+                    print(f"fusion: model query failed: {exc!r}", file=sys.stderr)
+
+    def _check_model_file(self) -> None:
+        """--model-watch: swap in the --model file when its (mtime, size, inode) changed since the last try."""
+        if self._watch_state is None or now() < self._next_watch:
+            return
+        self._next_watch = now() + self.args.model_watch_interval
+        state = _file_state(self.args.model)
+        if state is None or state == self._watch_state:
+            return
+        self._watch_state = state
+        try:
+            with open(self.args.model, "rb") as fh:
+                data = fh.read()
+        except OSError as exc:
+            data = b""
+            print(f"fusion: cannot read {self.args.model}: {exc}", file=sys.stderr)
+        if data:
+            self._model_jobs.put(_FileJob(self, data, str(self.args.model)))
 
     def _presence_callback(self, device: str):
         def callback(sample: zenoh.Sample) -> None:
@@ -325,6 +418,7 @@ class FusionPeer:
         deadline = self.started + self.args.duration if self.args.duration > 0 else float("inf")
         while not shutdown.requested and now() < deadline:
             shutdown.wait(0.002)
+            self._check_model_file()
             with self.lock:
                 if self.held:
                     self._flush_held()
@@ -396,7 +490,10 @@ class FusionPeer:
             lat = np.asarray(self.t2c[-2000:]) * 1e3
             rates["tick_to_command_ms.p50"] = float(np.percentile(lat, 50))
             rates["tick_to_command_ms.p99"] = float(np.percentile(lat, 99))
-        text = json.dumps({"mode": mode, "cues": cues, "last_alert": self.last_alert})
+        counters["model.accepted"] = self.model_counts["accepted"]
+        counters["model.refused"] = self.model_counts["refused"]
+        text = json.dumps({"mode": mode, "cues": cues, "last_alert": self.last_alert, "model_id": self.model_id,
+                           "model_refused": self.model_reason})
         return wire.Health("fusion", t, t - self.started, status, counters, rates, text)
 
     def publish_health(self) -> None:
@@ -423,16 +520,34 @@ class FusionPeer:
                                    if v["rejected"]},
                                 **{f"{name}.{reason}": n for name, st in health.get("streams", {}).items()
                                    for reason, n in st["rejected"].items()}},
-                "clock_offsets_ms": {d: m.offset_ms() for d, m in self.maps.items()}}
+                "clock_offsets_ms": {d: m.offset_ms() for d, m in self.maps.items()},
+                "model_id": self.model_id, "models": dict(self.model_counts)}
 
     def close(self) -> None:
         for s in self.subs:
             s.undeclare()
+        self._model_jobs.put(None)
+        self._model_thread.join(timeout=5.0)
         for c in self.clients.values():
             if c is not None:
                 c.stop()
         if self.worker is not None:
             self.worker.close()
+
+
+def _file_state(path) -> tuple[int, int, int] | None:
+    try:
+        st = os.stat(path)
+    except OSError:
+        return None
+    return st.st_mtime_ns, st.st_size, st.st_ino
+
+
+class _FileJob:
+    """A --model-watch reload, queued to the same worker as pushed models (same validation, no reply)."""
+
+    def __init__(self, peer: FusionPeer, data: bytes, source: str) -> None:
+        self.peer, self.data, self.source = peer, data, source
 
 
 def _cpu_s() -> float:

@@ -1,0 +1,70 @@
+"""``gazegrasp push-model MODEL.npz``: send a model file to the running fusion peer (live swap, no restart).
+
+    gazegrasp push-model S001.npz -e tcp/ROUTER:7447 --user alice [--timeout 10] [--json]
+
+The file's bytes go to the fusion peer's queryable ``P/U/fusion/model``; the peer validates the model and swaps
+it in between two ticks (see :mod:`peers.fusion`). Prints ``accepted <model_id>`` or ``refused: <reason>``
+(``--json``: the peer's answer as one object). The file is checked here first (:func:`edge.model_io.load_model`),
+so an unreadable file is a usage error (exit 2) before anything is sent (``--no-check`` sends it anyway, e.g. to
+test the peer's refusal). Exit 0 accepted, 1 refused or no answer (no fusion peer, or access denied: in the
+secure profile only the ``admin`` certificate may push models).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from peers.errors import UsageError
+from peers.session import add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_zenoh_arguments(parser)
+    add_key_arguments(parser)
+    parser.add_argument("model", type=Path, help="model file (.npz, gazegrasp train)")
+    parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the answer")
+    parser.add_argument("--no-check", action="store_true", help="send without validating the file here")
+    parser.add_argument("--json", action="store_true", help="print the answer as JSON")
+
+
+def push(session, keys, data: bytes, timeout: float = 10.0) -> dict:
+    """Send model bytes to the fusion peer; its answer, or ``{"accepted": False, "reason": "no answer ..."}``."""
+    for reply in session.get(keys.model, payload=data, timeout=timeout):
+        if reply.ok is not None:
+            try:
+                answer = json.loads(reply.ok.payload.to_bytes().decode())
+            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+                return {"accepted": False, "reason": f"unreadable answer ({exc})"}
+            if isinstance(answer, dict):
+                return answer
+        elif reply.err is not None:
+            return {"accepted": False, "reason": f"error reply: {reply.err.payload.to_bytes().decode(errors='replace')}"}
+    return {"accepted": False, "reason": f"no answer from a fusion peer on {keys.model} within {timeout:g} s"}
+
+
+def main(args: argparse.Namespace) -> int:
+    from edge.model_io import ModelError, load_model
+
+    if not args.model.is_file():
+        raise UsageError(f"{args.model}: no such model file")
+    if args.timeout <= 0:
+        raise UsageError("--timeout must be > 0")
+    if not args.no_check:
+        try:
+            load_model(args.model)
+        except ModelError as exc:
+            raise UsageError(str(exc)) from None
+    data = args.model.read_bytes()
+    keys = keys_from_args(args)
+    with open_session(args) as session:
+        answer = push(session, keys, data, args.timeout)
+    if args.json:
+        print(json.dumps(answer))
+    elif answer.get("accepted"):
+        print(f"accepted {answer.get('model_id')}")
+    else:
+        print(f"refused: {answer.get('reason')}", file=sys.stderr)
+    return 0 if answer.get("accepted") else 1
