@@ -41,7 +41,8 @@ def push(session, keys, data: bytes, timeout: float = 10.0) -> dict:
             if isinstance(answer, dict):
                 return answer
         elif reply.err is not None:
-            return {"accepted": False, "reason": f"error reply: {reply.err.payload.to_bytes().decode(errors='replace')}"}
+            text = reply.err.payload.to_bytes().decode(errors="replace")
+            return {"accepted": False, "reason": f"error reply: {text}"}
     return {"accepted": False, "reason": f"no answer from a fusion peer on {keys.model} within {timeout:g} s"}
 
 
