@@ -300,7 +300,7 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
                      tasks: Sequence[Task | int] | None = None, repetitions: int = 4, *,
                      physiology: Physiology | None = None, protocol: Protocol | None = None,
                      gaze_fs: float = 100.0, video_fps: float = 25.0, n_channels: int = 12,
-                     progress: Callable[[int], None] | None = None) -> Recording:
+                     progress: Callable[[int], None] | None = None, subject_seed: int | None = None) -> Recording:
     """Generate one synthetic subject session.
 
     ``tasks``: None for the full protocol (75 tasks, ~44 min), or a subset as :class:`Task` objects or indices
@@ -308,6 +308,10 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
     Returns a :class:`Recording` with EMG (T, 12) float32 volts at ``emg_fs``, gaze at ``gaze_fs`` (its own
     clock offset), a :class:`SyntheticScene` video at ``video_fps`` (1920x1080 native), labels, movements with
     their true EMG onset/offset and first target fixation, and ground truth (fixations, masks).
+
+    ``subject_seed``: when given, the subject's anatomy and EMG patterns (electrodes, muscles, grasp patterns)
+    come from it and everything else (timeline, repetition variability, noise, gaze, scene) from ``seed``: several
+    short sessions of one subject (the closed-loop subject generates one per cue). None: both from ``seed``.
     """
     if not 1 <= n_channels <= 12:
         raise ValueError(f"n_channels must be 1..12, got {n_channels}")
@@ -317,7 +321,7 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
                         gaze_fs=gaze_fs, video_fps=video_fps)
     plans = list(plan.plans)
     erng = _rng(seed, subject, 4)
-    subj = subject_emg(erng, phys, emg_fs, n_channels)
+    subj = subject_emg(erng if subject_seed is None else _rng(subject_seed, subject, 4), phys, emg_fs, n_channels)
     block_position = np.array([t.position for t in plan.tasks])
     env = envelopes(plans, plan.duration_s, subj, phys, erng, block_position, plan.block_starts)
     events = artefact_events(plans, phys, erng, n_channels, emg_fs)

@@ -1,0 +1,116 @@
+"""Shared shell of the closed-loop synthetic subject drivers (``--driver subject`` of the armband and glasses).
+
+The driver opens its own Zenoh session (``connect=ENDPOINT``, repeatable as a comma list; ``mode``), subscribes
+to the protocol cues (``P/U/protocol/cue``; ``prefix``/``user`` options), maps each cue's time from the protocol
+peer's clock to this machine's with :class:`peers.session.ClockClient` probes of ``P/U/protocol/clock`` (the
+receive time until the first probe burst), and hands the cue to a
+:class:`sim_sources.closed_loop.ClosedLoopSubject` on a worker thread (generation never runs in Zenoh's
+callback). Both drivers derive every segment from the same cue and seed, so armband and glasses in different
+processes play the same subject. The device clock is ``time.monotonic() + clock_offset``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import sys
+import threading
+import time
+
+from edge import wire
+from edge.keys import Keys
+from peers.drivers import Option
+from sim_sources.closed_loop import ClosedLoopSubject
+
+
+def _floats(text: str) -> float:
+    return float(text)
+
+
+OPTIONS = {
+    "connect": Option("", "Zenoh endpoint(s) to reach the protocol peer, comma separated (default: scouting)"),
+    "mode": Option("peer", "Zenoh mode of the driver's own session (peer or client)"),
+    "prefix": Option("gazegrasp", "key prefix of the cues"),
+    "user": Option("default", "user of the cues"),
+    "subject": Option("S001", "synthetic subject id (part of the seed)"),
+    "seed": Option(0, "session seed: same seed, same subject", int),
+    "emg_fs": Option(2000.0, "EMG rate, Hz", _floats),
+    "channels": Option(12, "EMG channels (1-12)", int),
+    "grasp_s": Option(4.5, "grasp length the subject expects before the first grasp cue, s", _floats),
+    "clock_offset": Option(0.0, "device clock minus this machine's monotonic clock, s", _floats),
+}
+
+
+class CueFollower:
+    """Zenoh session + cue subscription + protocol clock probes, feeding a ClosedLoopSubject."""
+
+    def __init__(self, subject: ClosedLoopSubject, connect: str, mode: str, prefix: str, user: str,
+                 clock_offset: float) -> None:
+        import zenoh
+
+        from peers.session import ClockClient, open_session
+
+        self.subject, self.clock_offset = subject, clock_offset
+        endpoints = [e.strip() for e in connect.split(",") if e.strip()]
+        args = argparse.Namespace(mode=mode, connect=endpoints, listen=["tcp/127.0.0.1:0"] if endpoints else [],
+                                  config=None, no_multicast_scouting=bool(endpoints), cfg=[])
+        self.keys = Keys(prefix=prefix, user=user)
+        self.session = open_session(args)
+        self.jobs: queue.Queue = queue.Queue()
+        self.errors = 0
+        self.clock = ClockClient(self.session, self.keys.clock("protocol"), interval_s=2.0).start()
+        self._thread = threading.Thread(target=self._run, name="cue-follower", daemon=True)
+        self._thread.start()
+        self.sub = self.session.declare_subscriber(self.keys.cue, self._on_sample)
+        self._zenoh = zenoh
+
+    def device_time(self) -> float:
+        return time.monotonic() + self.clock_offset
+
+    def _on_sample(self, sample) -> None:
+        t_rx = time.monotonic()
+        try:
+            cue = wire.decode_cue(sample.payload.to_bytes())
+        except wire.WireError:
+            self.errors += 1
+            return
+        self.jobs.put((cue, t_rx))
+
+    def _run(self) -> None:
+        while True:
+            job = self.jobs.get()
+            if job is None:
+                return
+            cue, t_rx = job
+            local = t_rx
+            if self.clock.sync.ready:
+                mapped = float(self.clock.to_local(cue.t))
+                if abs(mapped - t_rx) < 1.0:  # a clock the protocol stepped since the last burst: trust receipt
+                    local = mapped
+            try:
+                self.subject.on_cue(cue, local + self.clock_offset)
+            except Exception as exc:  # a bad cue must not stop the subject
+                self.errors += 1
+                print(f"subject driver: cue {cue.seq} failed: {exc!r}", file=sys.stderr)
+
+    def counters(self) -> dict[str, int]:
+        return {**{f"subject.{k}": v for k, v in self.subject.counts.items()}, "subject.cue_errors": self.errors}
+
+    def close(self) -> None:
+        self.jobs.put(None)
+        self._thread.join(timeout=5.0)
+        self.clock.stop()
+        try:
+            self.sub.undeclare()
+            self.session.close()
+        except Exception:
+            pass
+
+
+def make_subject(options: dict, emg: bool) -> tuple[ClosedLoopSubject, CueFollower]:
+    subject = ClosedLoopSubject(options["subject"], options["seed"], options["emg_fs"], options["channels"],
+                                emg=emg, grasp_s=options["grasp_s"])
+    follower = CueFollower(subject, options["connect"], options["mode"], options["prefix"], options["user"],
+                           options["clock_offset"])
+    subject.rest(follower.device_time(), ("start",))
+    return subject, follower
