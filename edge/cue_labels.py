@@ -8,8 +8,9 @@ trusted, marked with a reason, labelled rest and left out of training (counted).
 
 Clock: cue times are mapped to local time with one offset per *clock segment* of a run,
 ``offset = min(t_rx - t)`` over the segment's cues (the smallest observed delay: error <= the minimum one-way
-latency, sub-millisecond on a LAN). A new segment starts when ``t_rx - t`` jumps by more than
-``step_tol_s`` between consecutive cues: the protocol's clock stepped. Both ends of every phase keep exact
+latency, sub-millisecond on a LAN). A new segment starts when ``t_rx - t`` changes lastingly by more than
+``step_tol_s`` (0.2 s; smaller steps are not told apart from delivery delays on a busy machine and shift labels
+by less than that, which relabeling absorbs): the protocol's clock stepped. Both ends of every phase keep exact
 times that way; the phase during which the step happened is still excluded (``clock_step``): its countdown
 jumped on the subject's screen.
 
@@ -45,7 +46,7 @@ REASONS = ("missing_cues", "missed_start", "interrupted", "paused", "clock_step"
 
 @dataclass(frozen=True)
 class CueLabelParams:
-    step_tol_s: float = 0.1  # a jump of (receive - protocol) time larger than this is a clock step
+    step_tol_s: float = 0.2  # a lasting jump of (receive - protocol) time larger than this is a clock step
 
 
 @dataclass
@@ -76,10 +77,22 @@ def _runs(records: Sequence[tuple[float, ProtocolCue]]) -> list[list[tuple[float
 
 
 def _local_times(run: list[tuple[float, ProtocolCue]], tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """Local time of each cue and whether a clock step precedes it (per clock-segment minimum delay)."""
+    """Local time of each cue and whether a clock step precedes it (see the module docstring).
+
+    ``d = t_rx - t`` is the clock offset plus the delivery delay (>= 0). A drop of ``d`` below the segment's
+    minimum by more than ``tol`` cannot be a delay: a step. A rise by more than ``tol`` is a step only if the
+    next cue confirms it (a single late delivery on a busy machine is not one)."""
     d = np.array([t_rx - c.t for t_rx, c in run])
     step = np.zeros(len(run), bool)
-    step[1:] = np.abs(np.diff(d)) > tol
+    base = d[0] if len(d) else 0.0
+    for i in range(1, len(d)):
+        if d[i] < base - tol:
+            step[i], base = True, d[i]
+        elif d[i] > base + tol:
+            if i + 1 < len(d) and d[i + 1] > base + tol:
+                step[i], base = True, min(d[i], d[i + 1])
+        else:
+            base = min(base, d[i])
     seg = np.cumsum(step)
     offsets = np.array([d[seg == s].min() for s in range(int(seg[-1]) + 1)]) if len(run) else np.zeros(0)
     return np.array([c.t for _, c in run]) + offsets[seg], step

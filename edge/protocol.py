@@ -224,14 +224,13 @@ class ProtocolRunner:
         return self._enter(0, t)
 
     def poll(self, t: float) -> list[ProtocolCue]:
-        """Phase changes due at time ``t`` (several if the caller was late: each at its planned time)."""
-        out: list[ProtocolCue] = []
-        while not self.finished and self.index >= 0 and self.paused_at is None:
-            end = self.phase_start + self.steps[self.index].duration
-            if t < end:
-                break
-            out += self._enter(self.index + 1, end)
-        return out
+        """The phase change due at time ``t``, if any. The next phase starts at ``t`` (when it is shown), not at
+        the planned instant: a late caller (a busy machine) lengthens the phase instead of back-dating the cue."""
+        if self.finished or self.index < 0 or self.paused_at is not None:
+            return []
+        if t < self.phase_start + self.steps[self.index].duration:
+            return []
+        return self._enter(self.index + 1, t)
 
     def pause(self, t: float) -> list[ProtocolCue]:
         if self.finished or self.index < 0 or self.paused_at is not None:
