@@ -94,8 +94,8 @@ class ClosedLoopSubject:
         with self.lock:
             self.segments = [s for s in self.segments if s.start < seg.start]
             self.segments.append(seg)
-            if len(self.segments) > 3:  # older ones can no longer be needed (samples are released in order)
-                self.segments = self.segments[-3:]
+            if len(self.segments) > 8:  # older ones can no longer be needed (samples are released in order)
+                self.segments = self.segments[-8:]
             self.counts["segments"] += 1
 
     def on_cue(self, cue: ProtocolCue, t: float) -> None:
