@@ -30,13 +30,19 @@ role        publishes                     subscribes               serves (query
 ==========  ============================  =======================  =============================  ==========
 armband     emg, own health               —                        own clock                      —
 glasses     gaze, frame, own health       —                        frame_query, own clock         —
-fusion      fixation, grasp, own health   emg, gaze, frame,        own clock                      frame_query,
+fusion      fixation, grasp, own health   emg, gaze, frame,        own clock, model               frame_query,
                                           health of all, posture                                  device clocks
 actuator    posture, own health           grasp                    —                              fusion clock
 recorder    own health                    everything of the user   —                              clocks
 monitor     own health                    everything of the user   —                              clocks
+protocol    cue, own health               —                        own clock                      —
+admin       own health                    health of all            —                              fusion model
 router      everything of the user        everything               everything                     everything
 ==========  ============================  =======================  =============================  ==========
+
+Only the ``admin`` role may push a model to the fusion peer (``gazegrasp push-model``): the fusion peer's model
+queryable answers nobody else (a denied push gets no answer). Keep the admin certificate on the machine that
+trains models, not on the devices.
 
 Publishing is tied to the *role's* key (``fusion/grasp``), not to the device's name, so a second recorder
 ``recorder2`` gets the recorder role but no right to publish as the fusion peer.
@@ -50,7 +56,7 @@ from dataclasses import dataclass
 
 from edge.keys import Keys, check_chunk
 
-ROLE_NAMES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", "monitor")
+ROLE_NAMES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", "monitor", "protocol", "admin")
 CN_PREFIX = "gazegrasp"
 
 
@@ -98,10 +104,14 @@ def capabilities(keys: Keys, device: str, role: str) -> Capabilities:
         return Capabilities((keys.gaze, keys.frame, *own), (), (keys.frame_query, keys.clock(device)), (), alive)
     if role == "fusion":
         reads = (keys.emg, keys.gaze, keys.frame, keys.health_all, keys.posture)
-        return Capabilities((keys.fixation, keys.grasp, *own), reads, (keys.clock(device),),
+        return Capabilities((keys.fixation, keys.grasp, *own), reads, (keys.clock(device), keys.model),
                             (keys.frame_query, *clocks[:2]), alive)
     if role == "actuator":  # probes the fusion clock to reject old commands
         return Capabilities((keys.posture, *own), (keys.grasp,), (), (keys.clock("fusion"),), alive)
+    if role == "protocol":
+        return Capabilities((keys.cue, *own), (), (keys.clock(device),), (), alive)
+    if role == "admin":
+        return Capabilities(own, (keys.health_all,), (), (keys.model,), alive)
     if role in ("recorder", "monitor"):
         return Capabilities(own, (keys.all,), (), clocks, alive)
     if role == "router":

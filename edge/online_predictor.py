@@ -131,14 +131,14 @@ def swap_compatible(running: GraspModel, new: GraspModel) -> str | None:
     The front end stays (same EMG rate, channels and feature settings, same EMG feature size) and the visual
     cue keeps its meaning (same backbone and dimension when both models use one), so the swap needs no restart.
     """
+    if new.cue_dims.get("emg") != running.cue_dims.get("emg"):
+        return f"EMG feature size {new.cue_dims.get('emg')} != running model's {running.cue_dims.get('emg')}"
     a, b = running.feature_settings or {}, new.feature_settings or {}
     for key in ("emg_fs", "n_channels"):
         if key in a and key in b and float(a[key]) != float(b[key]):
             return f"feature setting {key} is {b[key]}, the running model's is {a[key]}"
     if (a.get("frontend") or {}).get("mdwt") != (b.get("frontend") or {}).get("mdwt"):
         return "mDWT settings differ from the running model's (window/step): the front end would change"
-    if new.cue_dims.get("emg") != running.cue_dims.get("emg"):
-        return f"EMG feature size {new.cue_dims.get('emg')} != running model's {running.cue_dims.get('emg')}"
     if new.visual_cues and running.visual_cues:
         if new.backbone != running.backbone:
             return f"backbone {new.backbone!r} differs from the running {running.backbone!r}"

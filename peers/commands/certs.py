@@ -22,7 +22,7 @@ from pathlib import Path
 from edge.access_control import ROLE_NAMES, common_name, parse_devices
 from peers.security import DEFAULT_ROUTER_PORT, load_cert, load_key, write_deployment
 
-DEFAULT_DEVICES = "router,armband,glasses,fusion,actuator,recorder,monitor"
+DEFAULT_DEVICES = "router,armband,glasses,fusion,actuator,recorder,monitor,protocol,admin"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

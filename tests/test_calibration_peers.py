@@ -1,0 +1,201 @@
+"""Calibration day with real processes: a recorded protocol session loads labelled, the fusion peer swaps models
+live (push-model and --model-watch), bad models are refused and counted, the actuator's --expected-model, and
+only the admin certificate may push models in the secure profile."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from edge import wire
+from edge.keys import Keys
+from tests.zenoh_util import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer, wait_for
+
+KEYS = Keys()
+
+
+def _cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "peers.cli", *args], capture_output=True, text=True, env=PEER_ENV,
+                          timeout=timeout)
+
+
+def _flags(endpoint: str) -> list[str]:
+    return ["-m", "peer", "-e", endpoint, "--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"]
+
+
+class Collector:
+    """Decoded messages of one key with their receive times (thread-safe)."""
+
+    def __init__(self, session, key, decode) -> None:
+        self.items: list[tuple[float, object]] = []
+        self.lock = threading.Lock()
+
+        def cb(sample):
+            try:
+                msg = decode(sample.payload.to_bytes())
+            except wire.WireError:
+                return
+            with self.lock:
+                self.items.append((time.monotonic(), msg))
+
+        self.sub = session.declare_subscriber(key, cb)
+
+    def snapshot(self):
+        with self.lock:
+            return list(self.items)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    """A short synthetic recording and two EMG-only models of it (different repetitions: different ids)."""
+    from edge.model_io import save_model
+    from peers.commands.train import train_recording
+    from sim_sources import generate_subject, save_recording
+
+    d = tmp_path_factory.mktemp("calib")
+    rec = generate_subject("S001", seed=1, emg_fs=2000.0, tasks=(0, 9), repetitions=3)
+    save_recording(rec, d / "rec")
+    a = save_model(train_recording(rec, "small", vision=False, repetitions=[1, 2]), d / "a.npz")
+    b = save_model(train_recording(rec, "small", vision=False, repetitions=[2, 3]), d / "b.npz")
+    return d, a, b
+
+
+def _model_id(path) -> str:
+    from edge.model_io import load_model
+
+    return load_model(path).info["model_id"]
+
+
+def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
+    from tests.test_model_io import _model
+
+    d, a, b = models
+    id_a, id_b = _model_id(a), _model_id(b)
+    assert id_a != id_b
+    live = tmp_path / "live.npz"
+    shutil.copy(a, live)
+    wrong = tmp_path / "wrong_shape.npz"
+    from edge.model_io import save_model
+
+    save_model(_model()[0], wrong)  # a valid model file of 8-d EMG features: the running front end makes 48
+    (tmp_path / "corrupt.npz").write_bytes(os.urandom(5000))
+    (tmp_path / "truncated.npz").write_bytes(b.read_bytes()[: b.stat().st_size // 2])
+    with Router() as router:
+        ep = router.endpoint
+        err = open(tmp_path / "fusion.err", "w")
+        fusion = spawn_peer("fusion", "--model", str(live), "--model-watch", "--model-watch-interval", "0.2",
+                            "--no-vision", "--json", endpoint=ep, stderr=err)
+        session = open_test_session(ep)
+        try:
+            grasps = Collector(session, KEYS.grasp, wire.decode_grasp)
+            health = Collector(session, KEYS.health("fusion"), wire.decode_health)
+            wait_for(lambda: any(r.ok is not None for r in session.liveliness().get(KEYS.alive("fusion"), timeout=1.0)),
+                     60, what="fusion")
+            arm = spawn_peer("armband", "--replay", str(d / "rec"), "--duration", "40", endpoint=ep)
+            wait_for(lambda: len(grasps.snapshot()) > 100, 30, what="commands")
+            assert {m.model_id for _, m in grasps.snapshot()} == {id_a}
+            pushed = _cli("push-model", str(b), *_flags(ep))
+            assert pushed.returncode == 0 and pushed.stdout.strip() == f"accepted {id_b}", pushed.stderr
+            n_swap = len(grasps.snapshot())
+            for bad, why in ((tmp_path / "corrupt.npz", "readable"), (tmp_path / "truncated.npz", "readable"),
+                             (wrong, "EMG feature size")):
+                out = _cli("push-model", str(bad), "--no-check", "--json", *_flags(ep))
+                answer = json.loads(out.stdout)
+                assert out.returncode == 1 and not answer["accepted"] and why in answer["reason"], out.stdout
+                assert answer["model_id"] == id_b  # the old model stays
+            # a bad file is refused by push-model itself before sending (usage error)
+            assert _cli("push-model", str(tmp_path / "corrupt.npz"), *_flags(ep)).returncode == 2
+            wait_for(lambda: len(grasps.snapshot()) > n_swap + 100, 20, what="commands after the swap")
+            # --model-watch: the file replaced atomically -> back to model A, no restart
+            tmp = tmp_path / "live.tmp"
+            shutil.copy(a, tmp)
+            os.replace(tmp, live)
+            wait_for(lambda: grasps.snapshot()[-1][1].model_id == id_a, 10, what="watched model")
+            time.sleep(0.5)
+            items = grasps.snapshot()
+            ids = [m.model_id for _, m in items]
+            seqs = np.array([m.seq for _, m in items])
+            first_b = ids.index(id_b)
+            assert set(ids[first_b:ids.index(id_a, first_b)]) == {id_b}  # B from its swap to the watched reload
+            assert np.all(np.diff(seqs) == 1), "commands lost across the swaps"
+            last = wait_for(lambda: [m for _, m in health.snapshot() if m.counters.get("model.accepted", 0) >= 2],
+                            5, what="health")[-1]
+            assert last.counters["model.accepted"] == 2 and last.counters["model.refused"] == 3
+            assert json.loads(last.message)["model_id"] == id_a
+        finally:
+            session.close()
+            stop_peer(arm)
+            assert stop_peer(fusion) == 0
+        summary = json.loads(fusion.stdout.read().strip().splitlines()[-1])
+        assert summary["models"] == {"accepted": 2, "refused": 3} and summary["model_id"] == id_a
+
+
+def test_recorded_protocol_session_loads_labelled(tmp_path):
+    """Router, closed-loop armband, recorder started after the protocol (missed start), the protocol restarted
+    mid-way: the session loads labelled, the affected spans marked, counted and left out of training."""
+    from edge.cue_labels import excluded_mask
+    from sim_sources import load_recording
+
+    out = tmp_path / "session"
+    short = ["--tasks", "0", "9", "--repetitions", "1", "--grasp-s", "1.5", "--rest-s", "1.5", "--pause-s", "0",
+             "--lead-in-s", "1", "--json"]
+    with Router() as router:
+        ep = router.endpoint
+        arm = spawn_peer("armband", "--driver", "subject", "--driver-opt", f"connect={ep}", endpoint=ep)
+        first = spawn_peer("protocol", *short, "--wait-for", "armband", endpoint=ep)
+        time.sleep(2.5)  # the protocol has started: the recorder misses its first cues
+        rec = spawn_peer("record", "--out", str(out), "--json", endpoint=ep)
+        try:
+            wait_for(lambda: os.path.exists(out / "meta.json"), 20, what="recorder")
+            time.sleep(2.0)
+            stop_peer(first, timeout=10)  # interrupted: publishes an abort
+            second = _cli("protocol", *short, *_flags(ep), "--wait-for", "recorder", "armband", timeout=60)
+            assert second.returncode == 0, second.stderr
+            time.sleep(0.5)
+        finally:
+            stop_peer(rec)
+            stop_peer(arm)
+    session = load_recording(out)
+    cl = session.meta["cue_labels"]
+    assert len(cl["runs"]) == 2
+    assert cl["excluded_spans"].get("missed_start") == 1
+    assert cl["excluded_spans"].get("interrupted", 0) + cl["excluded_spans"].get("paused", 0) \
+        + cl["excluded_spans"].get("protocol_restart", 0) <= 2
+    grasp_ids = {m.grasp for m in session.movements}
+    assert grasp_ids >= {1, 4}  # the second run's two movements (medium wrap, tripod) are complete
+    spans = session.meta["excluded_spans"]
+    keep = ~excluded_mask(session.emg_t, spans)
+    labelled = session.labels.grasp > 0
+    assert labelled.any() and not (labelled & ~keep).any()  # never a grasp label inside an excluded span
+    # the inspect command reports it
+    info = json.loads(_cli("inspect", str(out), "--json").stdout)
+    assert info["cue_labels"]["runs"] == cl["runs"] and info["movements"] == len(session.movements)
+
+
+def test_only_admin_may_push_models_in_the_secure_profile(models, tmp_path):
+    from tests.secure_util import SecureRouter, make_deployment
+
+    _, a, b = models
+    dep = make_deployment(tmp_path / "dep", devices=("router", "fusion", "monitor", "admin"))
+    with SecureRouter(dep):
+        cfg = lambda dev: ["-c", str(dep.config_path(dev)), "--user", "alice"]  # noqa: E731
+        fusion = subprocess.Popen([sys.executable, "-m", "peers.cli", "fusion", *cfg("fusion"), "--model", str(a),
+                                   "--no-vision", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                  text=True, env=PEER_ENV)
+        try:
+            time.sleep(1.0)
+            ok = wait_for(lambda: (r := _cli("push-model", str(b), *cfg("admin"), "--timeout", "2")).returncode == 0
+                          and r, 60, interval=0.5, what="admin push")
+            assert ok.stdout.strip() == f"accepted {_model_id(b)}"
+            denied = _cli("push-model", str(a), *cfg("monitor"), "--timeout", "2")
+            assert denied.returncode == 1 and "admin" in denied.stderr
+        finally:
+            stop_peer(fusion)
