@@ -150,10 +150,13 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
     with Router() as router:
         ep = router.endpoint
         arm = spawn_peer("armband", "--driver", "subject", "--driver-opt", f"connect={ep}", endpoint=ep)
+        watch = open_test_session(ep)
+        cues = Collector(watch, KEYS.cue, wire.decode_cue)
         first = spawn_peer("protocol", *short, "--wait-for", "armband", endpoint=ep)
-        time.sleep(2.5)  # the protocol has started: the recorder misses its first cues
-        rec = spawn_peer("record", "--out", str(out), "--json", endpoint=ep)
+        rec = None
         try:
+            wait_for(lambda: len(cues.snapshot()) >= 2, 60, what="first cues")  # the recorder misses them
+            rec = spawn_peer("record", "--out", str(out), "--json", endpoint=ep)
             wait_for(lambda: os.path.exists(out / "meta.json"), 20, what="recorder")
             time.sleep(2.0)
             stop_peer(first, timeout=10)  # interrupted: publishes an abort
@@ -161,7 +164,10 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
             assert second.returncode == 0, second.stderr
             time.sleep(0.5)
         finally:
-            stop_peer(rec)
+            watch.close()
+            if rec is not None:
+                stop_peer(rec)
+            stop_peer(first)
             stop_peer(arm)
     session = load_recording(out)
     cl = session.meta["cue_labels"]
@@ -180,6 +186,7 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
     assert info["cue_labels"]["runs"] == cl["runs"] and info["movements"] == len(session.movements)
 
 
+@pytest.mark.slow  # ~20 s: a TLS deployment, a fusion peer
 def test_only_admin_may_push_models_in_the_secure_profile(models, tmp_path):
     from tests.secure_util import SecureRouter, make_deployment
 
@@ -196,6 +203,6 @@ def test_only_admin_may_push_models_in_the_secure_profile(models, tmp_path):
                           and r, 60, interval=0.5, what="admin push")
             assert ok.stdout.strip() == f"accepted {_model_id(b)}"
             denied = _cli("push-model", str(a), *cfg("monitor"), "--timeout", "2")
-            assert denied.returncode == 1 and "admin" in denied.stderr
+            assert denied.returncode == 1 and "no answer" in denied.stderr  # the access rules dropped the query
         finally:
             stop_peer(fusion)

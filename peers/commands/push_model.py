@@ -58,7 +58,8 @@ def push(session, keys, data: bytes, timeout: float = 10.0) -> dict:
         elif reply.err is not None:
             text = reply.err.payload.to_bytes().decode(errors="replace")
             return {"accepted": False, "reason": f"error reply: {text}"}
-    return {"accepted": False, "reason": f"no answer from a fusion peer on {keys.model} within {timeout:g} s"}
+    return {"accepted": False, "reason": f"no answer from a fusion peer on {keys.model} within {timeout:g} s (in the "
+                                         "secure profile only the admin certificate may push)"}
 
 
 def main(args: argparse.Namespace) -> int:
