@@ -110,9 +110,9 @@ def spawn_secure(dep: Deployment, command: str, device: str, *args: str, **env: 
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=peer_env(**env))
 
 
-def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, model_id: str = "test-model",
-                   classes: tuple[int, ...] = (0, 1, 2)) -> Path:
-    """A small fitted EMG-only KRLS grasp model for ``n_channels`` (mDWT: 4 features per channel).
+def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, classes: tuple[int, ...] = (0, 1, 2)) -> Path:
+    """A small fitted EMG-only KRLS grasp model for ``n_channels`` (mDWT: 4 features per channel). Its model id
+    (a content hash) is :func:`model_id_of` the file.
 
     Trained on random features: the fault tests need a real model file the fusion peer loads and runs, not
     accuracy."""
@@ -131,5 +131,11 @@ def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, model_id: st
     main = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-6).fit({"emg": x}, y)
     fallback = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-6).fit({"emg": x}, y)
     model = GraspModel(main, fallback, np.asarray(classes), [GRASPS[c] for c in classes], {"emg": dim}, {"emg": 1e3},
-                       {"n_channels": n_channels}, None, {"model_id": model_id})
+                       {"n_channels": n_channels}, None, {})
     return save_model(model, path)
+
+
+def model_id_of(path: Path) -> str:
+    from edge.model_io import load_model
+
+    return load_model(path).info["model_id"]

@@ -23,10 +23,10 @@ from tests.zenoh_util import PEER_ENV, Router, open_test_session, spawn_peer, st
 TASKS = ["0", "3", "9"]  # medium wrap / bottle, lateral / cup, tripod / bottle (seated)
 
 
-def _protocol(ep: str, repetitions: int) -> subprocess.CompletedProcess:
+def _protocol(ep: str, repetitions: int, *wait: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "peers.cli", "protocol", *_flags(ep), "--tasks", *TASKS,
                            "--repetitions", str(repetitions), "--grasp-s", "3", "--rest-s", "3", "--pause-s", "1",
-                           "--lead-in-s", "2", "--wait-for", "recorder", "armband", "glasses", "fusion", "--json"],
+                           "--lead-in-s", "2", "--wait-for", "armband", "glasses", "fusion", *wait, "--json"],
                           capture_output=True, text=True, env=PEER_ENV, timeout=300)
 
 
@@ -61,7 +61,7 @@ def test_calibration_day_end_to_end(tmp_path):
         try:
             grasps = Collector(watch, KEYS.grasp, wire.decode_grasp)
             cues = Collector(watch, KEYS.cue, wire.decode_cue)
-            calib = _protocol(ep, 3)
+            calib = _protocol(ep, 3, "recorder")
             assert calib.returncode == 0, calib.stderr
             assert stop_peer(procs.pop("record")) == 0
             trained = _cli("train", "--data", str(session_dir), "--out", str(tmp_path / "S001.npz"), "--grid", "small",

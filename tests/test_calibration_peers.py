@@ -186,23 +186,41 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
     assert info["cue_labels"]["runs"] == cl["runs"] and info["movements"] == len(session.movements)
 
 
-@pytest.mark.slow  # ~20 s: a TLS deployment, a fusion peer
-def test_only_admin_may_push_models_in_the_secure_profile(models, tmp_path):
-    from tests.secure_util import SecureRouter, make_deployment
+@pytest.mark.slow  # ~30 s: a TLS deployment with router, fusion, actuator, armband
+def test_secure_push_only_by_admin_and_the_actuator_expects_the_new_model(models, tmp_path):
+    """Only the admin certificate may push models; the actuator (``--expected-model B``) rejects, counted, the
+    signed commands of model A and obeys those of B once B was pushed."""
+    from tests.secure_util import SecureRouter, make_deployment, open_device, spawn_secure
 
     _, a, b = models
-    dep = make_deployment(tmp_path / "dep", devices=("router", "fusion", "monitor", "admin"))
+    id_b = _model_id(b)
+    dep = make_deployment(tmp_path / "dep", devices=("router", "fusion", "monitor", "admin", "actuator", "armband"))
+    act_dir = dep.out / "actuator"
+    keys = Keys(user="alice")
     with SecureRouter(dep):
-        cfg = lambda dev: ["-c", str(dep.config_path(dev)), "--user", "alice"]  # noqa: E731
-        fusion = subprocess.Popen([sys.executable, "-m", "peers.cli", "fusion", *cfg("fusion"), "--model", str(a),
-                                   "--no-vision", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  text=True, env=PEER_ENV)
+        procs = [spawn_secure(dep, "actuator", "actuator", "--verify-cert", str(act_dir / "fusion-cert.pem"),
+                              "--ca", str(act_dir / "ca.pem"), "--expected-model", id_b),
+                 spawn_secure(dep, "fusion", "fusion", "--model", str(a), "--no-vision", "--quiet", "--sign-key",
+                              str(dep.out / "fusion" / "key.pem")),
+                 spawn_secure(dep, "armband", "armband", "--driver", "replay_fixtures:armband",
+                              GG_TEST_DURATION="120")]
+        monitor = open_device(dep, "monitor")
         try:
-            time.sleep(1.0)
-            ok = wait_for(lambda: (r := _cli("push-model", str(b), *cfg("admin"), "--timeout", "2")).returncode == 0
-                          and r, 60, interval=0.5, what="admin push")
-            assert ok.stdout.strip() == f"accepted {_model_id(b)}"
-            denied = _cli("push-model", str(a), *cfg("monitor"), "--timeout", "2")
+            health = Collector(monitor, keys.health("actuator"), wire.decode_health)
+
+            def counters():
+                items = health.snapshot()
+                return items[-1][1].counters if items else {}
+
+            wait_for(lambda: counters().get("rejected.grasp", 0) > 50, 60, interval=0.2, what="rejected commands")
+            assert counters().get("received.grasp", 0) == 0  # model A's commands: wrong model, never obeyed
+            denied = _cli("push-model", str(b), "-c", str(dep.config_path("monitor")), "--user", "alice",
+                          "--timeout", "3")
             assert denied.returncode == 1 and "no answer" in denied.stderr  # the access rules dropped the query
+            ok = _cli("push-model", str(b), "-c", str(dep.config_path("admin")), "--user", "alice", "--timeout", "10")
+            assert ok.returncode == 0 and ok.stdout.strip() == f"accepted {id_b}", ok.stderr
+            wait_for(lambda: counters().get("received.grasp", 0) > 50, 10, interval=0.2, what="obeyed commands")
         finally:
-            stop_peer(fusion)
+            monitor.close()
+            for p in procs:
+                stop_peer(p)

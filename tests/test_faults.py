@@ -25,7 +25,7 @@ from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
 from peers.security import CommandSigner
-from tests.secure_util import SecureRouter, emg_only_model, make_deployment, open_device, spawn_secure
+from tests.secure_util import SecureRouter, emg_only_model, make_deployment, model_id_of, open_device, spawn_secure
 from tests.zenoh_util import wait_for
 
 KEYS = Keys(user="alice")
@@ -147,7 +147,7 @@ def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
             monitor.declare_subscriber(KEYS.health("actuator"), watch.on_actuator_health)]
     try:
         procs["actuator"] = spawn_secure(dep, "actuator", "actuator", "--verify-cert", str(act_dir / "fusion-cert.pem"),
-                                         "--ca", str(act_dir / "ca.pem"), "--expected-model", "test-model")
+                                         "--ca", str(act_dir / "ca.pem"), "--expected-model", model_id_of(model))
         procs["fusion"] = spawn_secure(dep, "fusion", "fusion", "--model", str(model), "--no-vision", "--quiet",
                                        "--sign-key", str(fusion_dir / "key.pem"))
         procs["armband"] = spawn_secure(dep, "armband", "armband", "--driver", "replay_fixtures:armband",
