@@ -224,3 +224,41 @@ def test_secure_push_only_by_admin_and_the_actuator_expects_the_new_model(models
             monitor.close()
             for p in procs:
                 stop_peer(p)
+
+
+def test_protocol_peer_keyboard_file_and_usage_errors(tmp_path):
+    """Pause / resume / skip / abort from the keyboard (lines on a pipe), each published as a cue; the clock
+    queryable and presence; a protocol file; a bad option is one line and exit 2."""
+    (tmp_path / "p.json").write_text(json.dumps({"tasks": [0, 9], "repetitions": 2, "grasp_s": 1.0, "rest_s": 1.0,
+                                                 "lead_in_s": 0.5, "block_pause_s": 0.0}))
+    bad = _cli("protocol", "--tasks", "99", "-m", "peer", "--no-multicast-scouting")
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1 and "task indices" in bad.stderr
+    with Router() as router:
+        ep = router.endpoint
+        watch = open_test_session(ep)
+        cues = Collector(watch, KEYS.cue, wire.decode_cue)
+        proc = subprocess.Popen([sys.executable, "-m", "peers.cli", "protocol", *_flags(ep), "--protocol",
+                                 str(tmp_path / "p.json"), "--grasp-s", "2", "--json"], stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=PEER_ENV)
+        try:
+            wait_for(lambda: len(cues.snapshot()) >= 1, 30, what="first cue")
+            probe = wire.encode_clock_probe(wire.ClockProbe(1, time.monotonic()))
+            replies = list(watch.get(KEYS.clock("protocol"), payload=probe, timeout=2.0))
+            assert replies and replies[0].ok is not None
+            assert any(r.ok is not None for r in watch.liveliness().get(KEYS.alive("protocol"), timeout=2.0))
+            for word in ("pause", "resume", "skip", "abort"):
+                proc.stdin.write(word + "\n")
+                proc.stdin.flush()
+                n = len(cues.snapshot())
+                wait_for(lambda n=n: len(cues.snapshot()) > n, 10, what=f"cue after {word}")
+            out, _ = proc.communicate(timeout=20)
+        finally:
+            watch.close()
+            if proc.poll() is None:
+                stop_peer(proc)
+    events = [m.event for _, m in cues.snapshot()]
+    assert "pause" in events and "resume" in events and "skip" in events and events[-1] == "abort"
+    grasps = [m for _, m in cues.snapshot() if m.phase == "grasp"]
+    assert all(m.duration == 2.0 for m in grasps)  # the command line overrides the file
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["aborted"] and summary["pause"] == 1 and summary["skip"] == 1 and proc.returncode == 0
