@@ -245,7 +245,8 @@ def test_protocol_peer_keyboard_file_and_usage_errors(tmp_path):
             probe = wire.encode_clock_probe(wire.ClockProbe(1, time.monotonic()))
             replies = list(watch.get(KEYS.clock("protocol"), payload=probe, timeout=2.0))
             assert replies and replies[0].ok is not None
-            assert any(r.ok is not None for r in watch.liveliness().get(KEYS.alive("protocol"), timeout=2.0))
+            wait_for(lambda: any(r.ok is not None for r in watch.liveliness().get(KEYS.alive("protocol"), timeout=1.0)),
+                     10, what="protocol presence")
             for word in ("pause", "resume", "skip", "abort"):
                 proc.stdin.write(word + "\n")
                 proc.stdin.flush()
