@@ -188,3 +188,43 @@ def test_closed_loop_subject_follows_the_cues():
     np.testing.assert_array_equal(np.nan_to_num(g.gaze(tg)[0]), np.nan_to_num(subj.gaze(tg)[0]))
     video, index = g.frame_source(3.0)
     assert video.frame(index, (64, 36)).shape == (36, 64, 3)
+
+
+def test_swappable_predictor_equals_a_fresh_one_and_refuses_misfits():
+    """After a swap the predictor answers exactly as a fresh predictor of the new model holding the same visual
+    feature (the offline twin); models that do not fit the running front end are refused with a reason."""
+    from edge.online_predictor import OnlinePredictor, SwappablePredictor, swap_compatible
+    from tests.test_model_io import _model
+
+    a, emg, cnn = _model()
+    b, _, _ = _model()
+    b.main.dual_coef_ = b.main.dual_coef_ * -1.0  # a different model of the same shapes
+    live = SwappablePredictor(OnlinePredictor(a))
+    live.set_visual(cnn[0])
+    prepared = live.prepare(b)
+    live.set_visual(cnn[1])  # a feature arriving between prepare and swap is not lost
+    live.swap(prepared)
+    fresh = OnlinePredictor(b)
+    fresh.set_visual(cnn[1])
+    for x in emg[:5]:
+        assert live.predict(x)[0] == fresh.predict(x)[0]
+        np.testing.assert_allclose(live.predict(x)[1], fresh.predict(x)[1], rtol=1e-6)
+    assert swap_compatible(a, b) is None
+    other = _model()[0]
+    other.backbone = "another-backbone"
+    assert "backbone" in swap_compatible(a, other)
+    other = _model()[0]
+    other.cue_dims = {**other.cue_dims, "emg": 12}
+    assert "EMG feature size" in swap_compatible(a, other)
+
+
+def test_protocol_screen_shows_phase_countdown_and_task():
+    from peers.protocol import cue_line, render_screen
+
+    runner = ProtocolRunner(SPEC)
+    cues = runner.start(0.0) + runner.poll(0.6)
+    screen = render_screen(runner, 0.9, {"recorder": True})
+    assert "G R A S P" in screen and "medium wrap" in screen and "0.7 s" in screen and "recorder:up" in screen
+    runner.pause(1.0)
+    assert "P A U S E D" in render_screen(runner, 1.2, {})
+    assert "medium_wrap / bottle" in cue_line(cues[1])
