@@ -139,8 +139,9 @@ def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
 
 
 def test_recorded_protocol_session_loads_labelled(tmp_path):
-    """Router, closed-loop armband, recorder started after the protocol (missed start), the protocol restarted
-    mid-way: the session loads labelled, the affected spans marked, counted and left out of training."""
+    """Router, closed-loop armband and glasses, recorder started after the protocol (missed start), the protocol
+    restarted mid-way: the session loads labelled (gaze recorded too), the affected spans marked, counted and left
+    out of training."""
     from edge.cue_labels import excluded_mask
     from sim_sources import load_recording
 
@@ -150,6 +151,8 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
     with Router() as router:
         ep = router.endpoint
         arm = spawn_peer("armband", "--driver", "subject", "--driver-opt", f"connect={ep}", endpoint=ep)
+        glasses = spawn_peer("glasses", "--driver", "subject", "--driver-opt", f"connect={ep}", "--driver-opt",
+                             "frame_size=320x180", endpoint=ep)
         watch = open_test_session(ep)
         cues = Collector(watch, KEYS.cue, wire.decode_cue)
         first = spawn_peer("protocol", *short, "--wait-for", "armband", endpoint=ep)
@@ -163,18 +166,31 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
             second = _cli("protocol", *short, *_flags(ep), "--wait-for", "recorder", "armband", timeout=60)
             assert second.returncode == 0, second.stderr
             time.sleep(0.5)
+            from peers.glasses import fetch_frame
+            from sim_sources.replay import decode_jpeg
+
+            frame = fetch_frame(watch, KEYS.frame_query, time.monotonic() - 0.2, "before")
+            assert decode_jpeg(frame.jpeg).shape == (180, 320, 3)  # the subject's scene, served by the glasses
         finally:
             watch.close()
             if rec is not None:
                 stop_peer(rec)
             stop_peer(first)
             stop_peer(arm)
+            stop_peer(glasses)
     session = load_recording(out)
+    assert len(session.gaze_t) > 100 and session.gaze_valid.mean() > 0.5
     cl = session.meta["cue_labels"]
     assert len(cl["runs"]) == 2
     assert cl["excluded_spans"].get("missed_start") == 1
     assert cl["excluded_spans"].get("interrupted", 0) + cl["excluded_spans"].get("paused", 0) \
         + cl["excluded_spans"].get("protocol_restart", 0) <= 2
+    # on one host every clock is CLOCK_MONOTONIC: the EMG-axis movement times equal the cues' own times
+    observed = [c for _, c in cues.snapshot() if c.phase == "grasp"]
+    for m in session.movements:
+        nearest = min(observed, key=lambda c: abs(c.t - m.stimulus_start))
+        assert (nearest.grasp, nearest.repetition) == (m.grasp, m.repetition)
+        assert abs(nearest.t - m.stimulus_start) < 0.05
     grasp_ids = {m.grasp for m in session.movements}
     assert grasp_ids >= {1, 4}  # the second run's two movements (medium wrap, tripod) are complete
     spans = session.meta["excluded_spans"]
