@@ -20,8 +20,9 @@ How cues are followed (a rest cue announces the next movement, see :mod:`edge.pr
 Samples: uniform grids on the device clock (EMG at ``emg_fs``, gaze at 100 Hz, frames at 25 Hz); the sample at
 device time d comes from the latest segment whose start is <= d, at segment time d - start (the first samples of
 a segment that were already released from the previous one are skipped: the switch is causal). A segment that
-runs out loops over its last ``loop_s`` seconds (rest). Limitation: each segment has its own table layout
-(the generator draws one per session), so the scene is rearranged at every cue.
+runs out loops over its last ``loop_s`` seconds (rest). The table layout (and head motion, lighting) of a segment
+comes from the session seed and the task, so the table stays the same through a task's repetitions and is
+rearranged between tasks, as in the real protocol.
 
 Thread safety: :meth:`ClosedLoopSubject.on_cue` (cue thread) and the sample methods (driver thread) share a lock;
 generation runs outside it.
@@ -74,19 +75,23 @@ class ClosedLoopSubject:
               expect=None, label: str = "") -> Segment:
         proto = Protocol(grasp_s=(grasp, grasp), rest_s=(self.tail_s, self.tail_s), block_pause_s=(0.0, 0.0),
                          lead_in_s=lead_in)
+        scene_seed = self._seed("table", task)
         if self.want_emg:
             rec = generate_subject(self.subject, seed=seed, emg_fs=self.emg_fs, tasks=[task], repetitions=1,
-                                   protocol=proto, n_channels=self.n_channels, subject_seed=self.seed)
+                                   protocol=proto, n_channels=self.n_channels, subject_seed=self.seed,
+                                   scene_seed=scene_seed)
             return Segment(start, rec.duration_s, np.asarray(rec.emg, np.float32), rec.gaze_t, rec.gaze_xy,
                            rec.gaze_valid, rec.video, expect, label)
-        plan = plan_session(self.subject, seed=seed, emg_fs=self.emg_fs, tasks=[task], repetitions=1, protocol=proto)
+        plan = plan_session(self.subject, seed=seed, emg_fs=self.emg_fs, tasks=[task], repetitions=1, protocol=proto,
+                            scene_seed=scene_seed)
         return Segment(start, plan.duration_s, None, plan.gaze_t, plan.gaze_xy, plan.gaze_valid, plan.scene,
                        expect, label)
 
-    def rest(self, start: float, seed_parts=("rest",)) -> None:
-        """Rest from ``start`` (device time): a movement planned after ``rest_s`` is never reached (loop)."""
-        seg = self._make(start, 0, self.rest_s + self.loop_s + 5.0, self.grasp_s, self._seed(*seed_parts),
-                         label="rest")
+    def rest(self, start: float, seed_parts=("rest",), task: int = 0) -> None:
+        """Rest from ``start`` (device time) at the table of ``task``: a movement planned after ``rest_s`` is never
+        reached (the segment loops before it)."""
+        seg = self._make(start, max(task, 0), self.rest_s + self.loop_s + 5.0, self.grasp_s,
+                         self._seed(*seed_parts), label="rest")
         seg.duration = self.rest_s + self.loop_s  # use only the rest before the planned movement
         self._add(seg)
 
@@ -119,7 +124,7 @@ class ClosedLoopSubject:
             self._add(self._make(t, cue.task, float(cue.duration), self.grasp_s, self._seed(*key), expect,
                                  f"rest->task {cue.task}"))
             return
-        self.rest(t, key)
+        self.rest(t, key, cue.task)
 
     # ------------------------------------------------------------------ samples
     def _locate(self, d: np.ndarray) -> list[tuple[Segment, np.ndarray, np.ndarray]]:

@@ -255,8 +255,10 @@ class SessionPlan:
 def plan_session(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
                  tasks: Sequence[Task | int] | None = None, repetitions: int = 4, *,
                  physiology: Physiology | None = None, protocol: Protocol | None = None,
-                 gaze_fs: float = 100.0, video_fps: float = 25.0) -> SessionPlan:
-    """The session of :func:`generate_subject` without its EMG (same seed -> same timeline, gaze and scene)."""
+                 gaze_fs: float = 100.0, video_fps: float = 25.0, scene_seed: int | None = None) -> SessionPlan:
+    """The session of :func:`generate_subject` without its EMG (same seed -> same timeline, gaze and scene).
+
+    ``scene_seed``: when given, the table layouts, head motion and lighting come from it instead of ``seed``."""
     if repetitions < 1:
         raise ValueError(f"repetitions must be >= 1, got {repetitions}")
     if not emg_fs > 2 * 450.0 * 1.05:
@@ -266,7 +268,7 @@ def plan_session(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
     task_list = _resolve_tasks(tasks)
     plans, block_starts, duration = _timeline(task_list, repetitions, proto, phys, _rng(seed, subject, 1))
     # scene: one layout per block, the target plus distractors
-    srng = _rng(seed, subject, 2)
+    srng = _rng(seed if scene_seed is None else scene_seed, subject, 2)
     layouts = []
     all_objects = list(range(1, len(OBJECTS)))
     for task in task_list:
@@ -300,7 +302,8 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
                      tasks: Sequence[Task | int] | None = None, repetitions: int = 4, *,
                      physiology: Physiology | None = None, protocol: Protocol | None = None,
                      gaze_fs: float = 100.0, video_fps: float = 25.0, n_channels: int = 12,
-                     progress: Callable[[int], None] | None = None, subject_seed: int | None = None) -> Recording:
+                     progress: Callable[[int], None] | None = None, subject_seed: int | None = None,
+                     scene_seed: int | None = None) -> Recording:
     """Generate one synthetic subject session.
 
     ``tasks``: None for the full protocol (75 tasks, ~44 min), or a subset as :class:`Task` objects or indices
@@ -312,13 +315,14 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
     ``subject_seed``: when given, the subject's anatomy and EMG patterns (electrodes, muscles, grasp patterns)
     come from it and everything else (timeline, repetition variability, noise, gaze, scene) from ``seed``: several
     short sessions of one subject (the closed-loop subject generates one per cue). None: both from ``seed``.
+    ``scene_seed``: the table layouts, head motion and lighting from it (see :func:`plan_session`).
     """
     if not 1 <= n_channels <= 12:
         raise ValueError(f"n_channels must be 1..12, got {n_channels}")
     phys = physiology or Physiology()
     proto = protocol or Protocol()
     plan = plan_session(subject, seed, emg_fs, tasks, repetitions, physiology=phys, protocol=proto,
-                        gaze_fs=gaze_fs, video_fps=video_fps)
+                        gaze_fs=gaze_fs, video_fps=video_fps, scene_seed=scene_seed)
     plans = list(plan.plans)
     erng = _rng(seed, subject, 4)
     subj = subject_emg(erng if subject_seed is None else _rng(subject_seed, subject, 4), phys, emg_fs, n_channels)

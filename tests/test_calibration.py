@@ -228,3 +228,17 @@ def test_protocol_screen_shows_phase_countdown_and_task():
     runner.pause(1.0)
     assert "P A U S E D" in render_screen(runner, 1.2, {})
     assert "medium_wrap / bottle" in cue_line(cues[1])
+
+
+def test_closed_loop_table_stays_within_a_task():
+    from sim_sources.closed_loop import ClosedLoopSubject
+
+    cues = _run(ProtocolRunner(SPEC), {})
+    g = ClosedLoopSubject("S001", seed=3, emg=False, grasp_s=1.0)
+    layouts = {}
+    for c in cues:
+        g.on_cue(c, c.t)
+        if c.task >= 0 and c.phase == "rest":
+            layouts.setdefault(c.task, set()).add(json.dumps(g.segments[-1].video.desc.layouts[0], default=str))
+    assert all(len(v) == 1 for v in layouts.values()) and len(layouts) == 2
+    assert layouts[0] != layouts[9]
