@@ -17,7 +17,9 @@ The subject's view: on a terminal, a full-screen panel redrawn 10 times a second
 letters, countdown, repetition, progress); otherwise one line per cue on stdout. Keys on a terminal (no Enter
 needed): ``p`` or space pause/resume, ``s`` skip, ``a`` or ``q`` abort; from a pipe, lines ``pause``, ``resume``,
 ``skip``, ``abort`` (or their first letter). Each is a cue, so it is recorded. Ctrl-C / SIGTERM aborts (an
-``abort`` cue is published first). Exit 0 when the protocol ended or was aborted.
+``abort`` cue is published first). Exit 0 when the protocol ended or was aborted; 1 when ``--wait-for`` peers
+did not appear within ``--wait-timeout``; 2 on a bad option or protocol file. ``--clock-offset S`` runs the
+peer's clock S seconds ahead of this machine's monotonic clock (a protocol machine with another clock; tests).
 """
 
 from __future__ import annotations
@@ -49,7 +51,6 @@ from peers.session import (
     serve_clock,
 )
 
-now = time.monotonic
 KEY_EVENTS = {"p": "toggle", " ": "toggle", "pause": "pause", "r": "resume", "resume": "resume", "s": "skip",
               "skip": "skip", "a": "abort", "q": "abort", "abort": "abort"}
 
@@ -70,6 +71,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--wait-timeout", type=float, default=60.0, help="give up waiting after S seconds")
     parser.add_argument("--view", choices=["auto", "screen", "lines", "none"], default="auto",
                         help="subject's view: full-screen panel on a terminal (auto), one line per cue, or none")
+    parser.add_argument("--clock-offset", type=float, default=0.0,
+                        help="protocol clock = monotonic + S seconds (a machine whose clock differs; tests)")
     parser.add_argument("--list-tasks", action="store_true", help="print the paper's task list and exit")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
 
@@ -177,8 +180,8 @@ def cue_line(cue: wire.ProtocolCue) -> str:
 
 # --------------------------------------------------------------------------------------------- peer
 class ProtocolPeer:
-    def __init__(self, session: zenoh.Session, keys, spec: ProtocolSpec, view: str) -> None:
-        self.session, self.keys, self.view = session, keys, view
+    def __init__(self, session: zenoh.Session, keys, spec: ProtocolSpec, view: str, clock=time.monotonic) -> None:
+        self.session, self.keys, self.view, self.clock = session, keys, view, clock
         self.runner = ProtocolRunner(spec)
         self.stats = StreamStats()
         self.pub = session.declare_publisher(keys.cue, congestion_control=zenoh.CongestionControl.BLOCK,
@@ -212,7 +215,7 @@ class ProtocolPeer:
             return "ok", "waiting to start"
         state = "paused" if self.runner.paused else step.phase
         return "ok", json.dumps({"phase": state, "task": step.task, "repetition": step.repetition,
-                                 "remaining_s": round(self.runner.remaining(now()), 2)})
+                                 "remaining_s": round(self.runner.remaining(self.clock()), 2)})
 
     def present(self, devices: list[str]) -> dict[str, bool]:
         out = {}
@@ -226,6 +229,11 @@ class ProtocolPeer:
 
 
 def main(args: argparse.Namespace) -> int:
+    offset = float(args.clock_offset)
+
+    def now() -> float:  # the peer's clock: cue times and the clock queryable
+        return time.monotonic() + offset
+
     if args.list_tasks:
         for i, task in enumerate(protocol_tasks()):
             print(f"{i:3d}  {GRASPS[task.grasp]:<24} {task.description}")
@@ -237,7 +245,7 @@ def main(args: argparse.Namespace) -> int:
     keys = keys_from_args(args)
     keyboard = Keyboard(sys.stdin if sys.stdin is not None else None)
     with Shutdown() as shutdown, open_session(args) as session:
-        peer = ProtocolPeer(session, keys, spec, view)
+        peer = ProtocolPeer(session, keys, spec, view, now)
         clock_q = serve_clock(session, keys.clock("protocol"), now, peer.stats)
         health = HealthReporter(session, keys, "protocol", peer.stats, status=peer.status,
                                 extra_counters=lambda: {f"{k}": v for k, v in peer.counts.items()}).start()

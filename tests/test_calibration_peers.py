@@ -163,7 +163,9 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
             wait_for(lambda: os.path.exists(out / "meta.json"), 20, what="recorder")
             time.sleep(2.0)
             stop_peer(first, timeout=10)  # interrupted: publishes an abort
-            second = _cli("protocol", *short, *_flags(ep), "--wait-for", "recorder", "armband", timeout=60)
+            # restarted on a machine whose clock is 50 s ahead: the new run's cue times map through their own offset
+            second = _cli("protocol", *short, *_flags(ep), "--wait-for", "recorder", "armband", "--clock-offset", "50",
+                          timeout=60)
             assert second.returncode == 0, second.stderr
             time.sleep(0.5)
             from peers.glasses import fetch_frame
@@ -186,11 +188,12 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
     assert cl["excluded_spans"].get("interrupted", 0) + cl["excluded_spans"].get("paused", 0) \
         + cl["excluded_spans"].get("protocol_restart", 0) <= 2
     # on one host every clock is CLOCK_MONOTONIC: the EMG-axis movement times equal the cues' own times
-    observed = [c for _, c in cues.snapshot() if c.phase == "grasp"]
+    runs = list(dict.fromkeys(c.run_id for _, c in cues.snapshot()))
+    observed = [(c.t - (50.0 if c.run_id == runs[-1] else 0.0), c) for _, c in cues.snapshot() if c.phase == "grasp"]
     for m in session.movements:
-        nearest = min(observed, key=lambda c: abs(c.t - m.stimulus_start))
+        t_cue, nearest = min(observed, key=lambda tc: abs(tc[0] - m.stimulus_start))
         assert (nearest.grasp, nearest.repetition) == (m.grasp, m.repetition)
-        assert abs(nearest.t - m.stimulus_start) < 0.05
+        assert abs(t_cue - m.stimulus_start) < 0.05
     grasp_ids = {m.grasp for m in session.movements}
     assert grasp_ids >= {1, 4}  # the second run's two movements (medium wrap, tripod) are complete
     spans = session.meta["excluded_spans"]
