@@ -113,10 +113,19 @@ def main(args: argparse.Namespace) -> int:
     import resource
 
     from edge.model_io import model_card, save_model
+    from edge.recording import RecordingError
+    from peers.errors import UsageError
     from sim_sources import load_recording
 
     t0 = time.perf_counter()
-    rec = load_recording(args.data, args.subject)
+    try:
+        grid_by_name(args.grid)
+        rec = load_recording(args.data, args.subject)
+        if rec.labels is None:
+            raise RecordingError(f"{args.data}: no labels (a recorded session needs the protocol's cues in "
+                                 "events.log: run gazegrasp protocol while recording)")
+    except (RecordingError, ValueError, OSError) as exc:
+        raise UsageError(str(exc)) from None
     model = train_recording(rec, args.grid, args.backbone, not args.no_vision, args.cache, args.repetitions,
                             progress=True)
     path = save_model(model, args.out)
