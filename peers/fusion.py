@@ -230,7 +230,7 @@ class FusionPeer:
             if why is not None:
                 raise ModelError(f"{source}: {why}")
             prepared = self.predictor.prepare(model)
-        except (ModelError, ValueError, KeyError) as exc:
+        except Exception as exc:  # ModelError, or anything a malformed model triggers: refused, never fatal
             with self.lock:
                 self.model_counts["refused"] += 1
                 self.model_reason = str(exc)[:300]
