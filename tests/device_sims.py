@@ -121,8 +121,9 @@ class PupilCoreSim:
         self.rep = self.ctx.socket(zmq.REP)
         self.rep.setsockopt(zmq.LINGER, 0)
         self.rep.bind(f"tcp://127.0.0.1:{remote_port}")
-        self.pub = self.ctx.socket(zmq.PUB)
+        self.pub = self.ctx.socket(zmq.XPUB)  # XPUB: the test can wait for the driver's subscriptions
         self.pub.setsockopt(zmq.LINGER, 0)
+        self.subscriptions: list[bytes] = []
         if pub_port:
             self.pub.bind(f"tcp://127.0.0.1:{pub_port}")
             self.sub_port = pub_port
@@ -143,8 +144,15 @@ class PupilCoreSim:
 
         poller = zmq.Poller()
         poller.register(self.rep, zmq.POLLIN)
+        poller.register(self.pub, zmq.POLLIN)
         while not self._stop.is_set():
-            if not poller.poll(20):
+            ready = dict(poller.poll(20))
+            if self.pub in ready:
+                with self._pub_lock:
+                    msg = self.pub.recv()
+                if msg[:1] == b"\x01":
+                    self.subscriptions.append(msg[1:])
+            if self.rep not in ready:
                 continue
             req = self.rep.recv_string()
             self.requests.append(req)
@@ -158,6 +166,14 @@ class PupilCoreSim:
                 self.rep.send_string("3.5.1")
             else:
                 self.rep.send_string("Unknown command.")
+
+    def wait_subscribed(self, topic: bytes = b"gaze.", timeout: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout
+        while topic not in self.subscriptions:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no subscription to {topic!r}")
+            time.sleep(0.01)
+        time.sleep(0.05)  # the subscription reached the XPUB; let the filter settle
 
     def send_multipart(self, parts: list[bytes]) -> None:
         with self._pub_lock:
