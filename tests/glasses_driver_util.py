@@ -80,15 +80,16 @@ class GlassesPeer:
         return json.loads(out.strip().splitlines()[-1])
 
 
-def check_sent(peer: GlassesPeer, sent: list[tuple], clock_tol_s: float = 0.002) -> None:
+def check_sent(peer: GlassesPeer, sent: list[tuple], clock_tol_s: float = 0.002, t_atol: float = 1e-6) -> None:
     """Every sent (device t, local send t, x, y, valid) arrived once, in order, with its values, and the
-    device time maps back to the local send time within ``clock_tol_s`` through the peer's clock."""
+    device time maps back to the local send time within ``clock_tol_s`` through the peer's clock. ``t_atol``:
+    allowed difference of the published time from the sent one (LSL adds its clock-sync correction)."""
     t, xy, valid = peer.samples()
     assert len(t) == len(sent), (len(t), len(sent))
     seqs = [g.seq for g in peer.gaze]
     assert seqs == list(range(len(seqs)))
     exp = np.asarray([s[0] for s in sent])
-    np.testing.assert_allclose(t, exp, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(t, exp, rtol=0, atol=t_atol)
     exp_valid = np.asarray([bool(s[4]) for s in sent])
     np.testing.assert_array_equal(valid, exp_valid)
     exp_xy = np.asarray([(s[2], s[3]) for s in sent], np.float32)
