@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("peers.monitor", "live terminal view of peers, rates, clocks and rejections"),
     "certs": ("peers.commands.certs", "create a CA and per-device certificates and access rules"),
     "bench": ("peers.bench", "measure end-to-end performance figures"),
+    "lsl-bridge": ("peers.lsl_bridge", "republish a user's streams as LSL outlets (LabRecorder, XDF)"),
 }
 
 
