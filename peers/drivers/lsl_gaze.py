@@ -7,7 +7,8 @@ Layouts (``layout``):
   flipped), ...; ``confidence < min_confidence`` -> invalid.
 - ``neon``: Pupil Labs' Neon / Invisible relays (type ``Gaze``): ``x``, ``y`` in scene-camera pixels, divided
   by ``scene_size`` (Neon 1600x1200; Invisible 1088x1080); NaN -> invalid.
-- ``auto`` (default): chosen from the stream's channel labels (``norm_pos_x`` -> pupil-capture, else neon).
+- ``gazegrasp``: the ``gazegrasp lsl-bridge`` gaze outlet (x, y normalized top-left, valid).
+- ``auto`` (default): chosen from the stream's channel labels (:mod:`edge.gaze_layouts`).
 
 Channels are found by their ``label`` in the stream's ``desc/channels``; without labels the layout's
 documented positions are used. Timestamps: the inlet's clock sync (``proc_clocksync``) maps the outlet's
@@ -22,9 +23,11 @@ counted rejections.
 
 from __future__ import annotations
 
-import math
 import threading
 
+import numpy as np
+
+from edge import gaze_layouts
 from peers.drivers import Option, require
 from peers.drivers._gaze import MAX_BATCH, Counts, GazeGate, ItemQueue, Link, parse_size
 
@@ -32,7 +35,7 @@ KIND = "glasses"
 NAME = "lsl"
 SUMMARY = "gaze from an LSL outlet (Pupil Capture relay, Neon/Invisible relay); no frames: --frames off"
 EXTRA = "lsl"
-LAYOUTS = ("auto", "pupil-capture", "neon")
+LAYOUTS = ("auto", *gaze_layouts.LAYOUTS)
 
 
 def _layout(text: str) -> str:
@@ -44,12 +47,11 @@ def _layout(text: str) -> str:
 OPTIONS = {
     "name": Option("", "LSL stream name (empty: any)"),
     "type": Option("Gaze", "LSL stream type (empty: any)"),
-    "layout": Option("auto", "channel layout: auto, pupil-capture, neon", _layout),
+    "layout": Option("auto", "channel layout: auto, pupil-capture, neon, gazegrasp (the LSL bridge's)", _layout),
     "scene_size": Option((1600, 1200), "scene camera size for pixel layouts, WxH", parse_size),
     "min_confidence": Option(0.6, "pupil-capture layout: samples below are invalid", float),
     "timeout": Option(2.0, "no data for this long = device lost, s", float),
 }
-POSITIONS = {"pupil-capture": {"confidence": 0, "norm_pos_x": 1, "norm_pos_y": 2}, "neon": {"x": 0, "y": 1}}
 
 
 def create(**options) -> LslGaze:
@@ -116,15 +118,8 @@ class LslGaze:
     # ------------------------------------------------------------------
     def _columns(self, info) -> tuple[str, dict[str, int]]:
         labels = channel_labels(info)
-        layout = self.layout
-        if layout == "auto":
-            layout = "pupil-capture" if "norm_pos_x" in labels else "neon"
-        cols = {}
-        for key, pos in POSITIONS[layout].items():
-            cols[key] = labels.index(key) if key in labels else pos
-        if max(cols.values()) >= info.channel_count():
-            raise ValueError(f"stream has {info.channel_count()} channels, layout {layout} needs {len(cols)}")
-        return layout, cols
+        layout = gaze_layouts.detect_layout(labels) if self.layout == "auto" else self.layout
+        return layout, gaze_layouts.columns(layout, labels, info.channel_count())
 
     def _open(self):
         lsl = self.lsl
@@ -173,15 +168,10 @@ class LslGaze:
                 self._samples(data, stamps, layout, cols)
 
     def _samples(self, data, stamps, layout: str, cols: dict[str, int]) -> None:
-        w, h = self.scene_size
-        for row, ts in zip(data, stamps, strict=True):
-            if layout == "pupil-capture":
-                conf, x, yb = row[cols["confidence"]], row[cols["norm_pos_x"]], row[cols["norm_pos_y"]]
-                valid = math.isfinite(conf) and conf >= self.min_confidence and math.isfinite(x) and math.isfinite(yb)
-                self.gate.add(ts, x, 1.0 - yb, valid)
-            else:
-                x, y = row[cols["x"]] / w, row[cols["y"]] / h
-                self.gate.add(ts, x, y, math.isfinite(x) and math.isfinite(y))
+        xy, valid = gaze_layouts.to_gaze(layout, np.asarray(data, np.float64), cols, self.scene_size,
+                                         self.min_confidence)
+        for ts, (x, y), ok in zip(stamps, xy.tolist(), valid.tolist(), strict=True):
+            self.gate.add(ts, x, y, ok)
         msg = self.gate.flush()
         if msg is not None:
             self.items.put(msg)
