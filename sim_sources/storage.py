@@ -205,11 +205,16 @@ def list_subjects(path: str | os.PathLike) -> list[str]:
 
 
 def load_recording(path: str | os.PathLike, subject: str | None = None) -> Recording:
-    """Load a recording directory, one subject of a directory of them, or an MDS1 ``S<NNN>_ex1.mat`` file.
+    """Load a recording directory, one subject of a directory of them, an MDS1 ``S<NNN>_ex1.mat`` file, or an
+    XDF file (LabRecorder; :mod:`sim_sources.xdf`, ``subject`` names it, default the file's stem).
 
     For a directory of subjects, ``subject`` picks one (default: the first in sorted order).
     """
     p = Path(path)
+    if p.is_file() and p.suffix.lower() == ".xdf":
+        from sim_sources.xdf import load_xdf
+
+        return load_xdf(p, subject)
     if p.is_file():
         from sim_sources.mds1 import load_mds1
 
