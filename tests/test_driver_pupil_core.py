@@ -16,6 +16,8 @@ from device_sims import PupilCoreSim
 from glasses_driver_util import KEYS, GlassesPeer, check_sent
 from zenoh_util import Router, free_port, wait_for
 
+pytest.importorskip("zmq")
+
 from peers.glasses import fetch_frame
 from sim_sources.replay import decode_jpeg
 
