@@ -76,6 +76,7 @@ class GlassesPeer:
             for sub in self.subs:
                 sub.undeclare()
             self.session.close()
+        print("glasses peer stderr:", err[-3000:])  # shown by pytest when the test fails
         assert self.proc.returncode == 0, err[-3000:]
         return json.loads(out.strip().splitlines()[-1])
 

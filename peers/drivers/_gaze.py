@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import queue
+import sys
 import threading
 import time
 from collections import Counter, deque
@@ -207,6 +208,16 @@ class ItemQueue:
             return self._q.get(timeout=max(0.0, timeout_s))
         except queue.Empty:
             return None
+
+
+def report_error(counts: Counts, link: Link, exc: BaseException) -> None:
+    """An unexpected error in a driver's reader thread: counted (``device.errors``), shown as the lost reason
+    and printed once per kind to stderr; the thread goes on (a driver thread never dies)."""
+    counts.add("device.errors")
+    link.failed(f"{type(exc).__name__}: {exc}")
+    if counts.get("device.errors." + type(exc).__name__) == 0:
+        print(f"{link.what}: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+    counts.add("device.errors." + type(exc).__name__)
 
 
 def bgr_frame_jpeg(bgr: np.ndarray, quality: int = 85) -> bytes:

@@ -29,7 +29,7 @@ import numpy as np
 
 from edge import gaze_layouts
 from peers.drivers import Option, require
-from peers.drivers._gaze import MAX_BATCH, Counts, GazeGate, ItemQueue, Link, parse_size
+from peers.drivers._gaze import MAX_BATCH, Counts, GazeGate, ItemQueue, Link, parse_size, report_error
 
 KIND = "glasses"
 NAME = "lsl"
@@ -157,15 +157,19 @@ class LslGaze:
             inlet, layout, cols = opened
             try:
                 data, stamps = inlet.pull_chunk(timeout=0.05, max_samples=MAX_BATCH, min_samples=1)
+                if stamps:
+                    if self.link.data():
+                        self.gate.reset_time()
+                    self._samples(data, stamps, layout, cols)
             except lsl_lost:
                 self.link.failed("outlet lost")
                 inlet.close_stream()
                 opened = None
-                continue
-            if stamps:
-                if self.link.data():
-                    self.gate.reset_time()
-                self._samples(data, stamps, layout, cols)
+            except Exception as exc:
+                report_error(self.counts, self.link, exc)
+                inlet.close_stream()
+                opened = None
+                self._stop.wait(0.2)
 
     def _samples(self, data, stamps, layout: str, cols: dict[str, int]) -> None:
         xy, valid = gaze_layouts.to_gaze(layout, np.asarray(data, np.float64), cols, self.scene_size,

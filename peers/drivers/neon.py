@@ -27,7 +27,16 @@ import threading
 import time
 
 from peers.drivers import Option, require
-from peers.drivers._gaze import Counts, GazeGate, ItemQueue, Link, bgr_frame_jpeg, parse_bool, parse_size
+from peers.drivers._gaze import (
+    Counts,
+    GazeGate,
+    ItemQueue,
+    Link,
+    bgr_frame_jpeg,
+    parse_bool,
+    parse_size,
+    report_error,
+)
 from sim_sources.replay import Frame
 
 KIND = "glasses"
@@ -173,7 +182,11 @@ class Neon:
                 break
             if datum is None:
                 continue
-            self._gaze_datum(datum)
+            try:
+                self._gaze_datum(datum)
+            except Exception as exc:  # an object of an unexpected kind from the API
+                report_error(self.counts, self.link, exc)
+                continue
             msg = self.gate.flush()
             if msg is not None:
                 self.items.put(msg)

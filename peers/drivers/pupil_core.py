@@ -35,7 +35,16 @@ import numpy as np
 
 from edge.clock_sync import ClockSync, ProbeResult
 from peers.drivers import Option, require
-from peers.drivers._gaze import MAX_BATCH, Counts, GazeGate, ItemQueue, Link, bgr_frame_jpeg, parse_bool
+from peers.drivers._gaze import (
+    MAX_BATCH,
+    Counts,
+    GazeGate,
+    ItemQueue,
+    Link,
+    bgr_frame_jpeg,
+    parse_bool,
+    report_error,
+)
 from sim_sources.replay import Frame
 
 KIND = "glasses"
@@ -87,6 +96,7 @@ class PupilCore:
         self._last_frame_t = -math.inf
         self._ctx = self.zmq.Context()
         self._req = self._sub = None
+        self._next_sync = 0.0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="pupil-core", daemon=True)
         self._thread.start()
@@ -185,24 +195,36 @@ class PupilCore:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
-                if self._sub is None:
-                    if not self._connect():
-                        self._stop.wait(0.5)
-                        continue
-                    self.gate.reset_time()
-                    next_sync = time.monotonic() + self.sync_interval
-                if time.monotonic() >= next_sync:
-                    next_sync = time.monotonic() + self.sync_interval
-                    if not self._sync_clock():
-                        self.link.failed(f"not answering within {self.req_timeout} s")
-                        self._flush()
-                        self._disconnect()
-                        continue
-                self._receive()
+                try:
+                    self._step()
+                except Exception as exc:  # e.g. a ZMQ socket in a bad state after the device vanished
+                    report_error(self.counts, self.link, exc)
+                    self._disconnect()
+                    if self._req is not None:
+                        self._req.close(0)
+                        self._req = None
+                    self._stop.wait(0.5)
         finally:
             self._disconnect()
             if self._req is not None:
                 self._req.close(0)
+
+    def _step(self) -> None:
+        """Connect if needed, re-sync the clock when due, receive what is there (<= 50 ms)."""
+        if self._sub is None:
+            if not self._connect():
+                self._stop.wait(0.5)
+                return
+            self.gate.reset_time()
+            self._next_sync = time.monotonic() + self.sync_interval
+        if time.monotonic() >= self._next_sync:
+            self._next_sync = time.monotonic() + self.sync_interval
+            if not self._sync_clock():
+                self.link.failed(f"not answering within {self.req_timeout} s")
+                self._flush()
+                self._disconnect()
+                return
+        self._receive()
 
     def _receive(self) -> None:
         if not self._sub.poll(50):

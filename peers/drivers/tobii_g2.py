@@ -39,7 +39,16 @@ import time
 import uuid
 
 from peers.drivers import Option
-from peers.drivers._gaze import MAX_BATCH, ArrivalClock, Counts, GazeGate, ItemQueue, Link, bgr_frame_jpeg
+from peers.drivers._gaze import (
+    MAX_BATCH,
+    ArrivalClock,
+    Counts,
+    GazeGate,
+    ItemQueue,
+    Link,
+    bgr_frame_jpeg,
+    report_error,
+)
 from sim_sources.replay import Frame
 
 KIND = "glasses"
@@ -137,6 +146,14 @@ class TobiiG2:
             self.link.failed(f"keep-alive failed: {exc}")
 
     def _data_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                self._receive_data()
+            except Exception as exc:
+                report_error(self.counts, self.link, exc)
+                self._stop.wait(0.1)
+
+    def _receive_data(self) -> None:
         next_ka = 0.0
         while not self._stop.is_set():
             now = time.monotonic()
