@@ -141,5 +141,5 @@ def test_tobii_video_over_udp_mpegts_and_from_a_file(router, tmp_path):
     levels = [int(decode_jpeg(f.jpeg())[24, 32].mean()) for f in frames]
     np.testing.assert_allclose(levels, [(10 + 8 * i) % 256 for i in range(25)], atol=4)
     assert elapsed >= 0.9  # paced at 25 fps, not decoded as fast as possible
-    np.testing.assert_allclose(np.diff([f.t for f in frames]), 0.04, atol=0.02)
+    np.testing.assert_allclose(np.diff([f.t for f in frames]), 0.04, atol=1e-6)  # the file's own times
     assert json.dumps(drv.counters())  # counters are plain ints

@@ -10,9 +10,10 @@ invalid sample (published with ``valid`` False). ``ts`` is the device clock in m
 Scene video (``video``): ``rtsp`` opens the glasses' RTSP stream ``rtsp://HOST:RTSP_PORT/live/scene``;
 ``udp`` sends the ``live.video.unicast`` keep-alive from a second socket and relays the MPEG-TS datagrams
 the glasses send back to a loopback port that OpenCV's FFmpeg backend reads; any other value is a URL or a
-file path opened as is (a file is played once, paced at its frame rate); ``off`` for none. A frame's
-device time is the device clock when it is decoded (OpenCV does not expose the MPEG-TS timestamps the
-glasses' ``pts`` sync objects refer to), i.e. late by the decoding delay (tens of ms over RTSP).
+file path opened as is (a file is played once, paced at its frame rate, each frame stamped with the device
+clock at the start of playback plus its time in the file); ``off`` for none. A live frame's device time is
+the device clock when it is decoded (OpenCV does not expose the MPEG-TS timestamps the glasses' ``pts``
+sync objects refer to), i.e. late by the decoding delay (tens of ms over RTSP).
 
 Clock: the protocol has no clock query, so the device clock is estimated from arrivals
 (:class:`peers.drivers._gaze.ArrivalClock`: device time minus arrival time, least-delayed sample over
@@ -291,17 +292,19 @@ class TobiiG2:
     def _play(self, cap, paced: bool) -> None:
         import cv2
 
-        start = time.monotonic()
+        start, device_start = time.monotonic(), self.clock()
         while not self._stop.is_set():
             ok, bgr = cap.read()
             if not ok or bgr is None:
                 if not paced:
                     self.counts.add("video.read_failed")
                 return
-            if paced:  # a file stands in for a live stream: deliver each frame at its time
-                due = start + cap.get(cv2.CAP_PROP_POS_MSEC) / 1e3
-                self._stop.wait(max(0.0, due - time.monotonic()))
-            t = self.clock()
+            if paced:  # a file stands in for a live stream: each frame at its own time from the start
+                pos = cap.get(cv2.CAP_PROP_POS_MSEC) / 1e3
+                self._stop.wait(max(0.0, start + pos - time.monotonic()))
+                t = device_start + pos
+            else:
+                t = self.clock()
             if not t > self._last_frame_t:
                 self.counts.add("rejected.frame_backwards")
                 continue
