@@ -50,6 +50,20 @@ class GazeArrivals:
         with self._lock:
             return len(self.times)
 
+    def reset(self) -> None:
+        with self._lock:
+            self.times.clear()
+
+
+def _warm_up(n: int, rate: float, send, arrivals: GazeArrivals, bare_got: list) -> None:
+    """1 s of samples nobody measures: connection set-up and LSL's first clock-sync estimate (its first
+    samples wait for it, ~0.7 s) are start-up costs, not per-sample latency."""
+    _pace(n, rate, send)
+    _wait(lambda: arrivals.count() >= n and len(bare_got) >= n, 10)
+    time.sleep(0.2)
+    arrivals.reset()
+    bare_got.clear()
+
 
 def _stats(sent: list[float], got: list[float]) -> dict:
     n = min(len(sent), len(got))
@@ -111,6 +125,7 @@ def bench_tobii(endpoint: str, session, n: int, rate: float) -> dict:
     try:
         _wait(lambda: len(sim.data_clients) >= 2, 20)
         time.sleep(0.5)
+        _warm_up(int(rate), rate, lambda i: sim.send_gaze(0.5, 0.5)[1], arrivals, bare_got)
         sent = _pace(n, rate, lambda i: sim.send_gaze(0.5, 0.5)[1])
         _wait(lambda: arrivals.count() >= n and len(bare_got) >= n, 10)
     finally:
@@ -154,6 +169,7 @@ def bench_pupil(endpoint: str, session, n: int, rate: float) -> dict:
     try:
         _wait(lambda: sim.subscriptions.count(b"gaze.") >= 2, 20)
         time.sleep(0.5)
+        _warm_up(int(rate), rate, lambda i: sim.send_gaze(0.5, 0.5, 0.9)[1], arrivals, bare_got)
         sent = _pace(n, rate, lambda i: sim.send_gaze(0.5, 0.5, 0.9)[1])
         _wait(lambda: arrivals.count() >= n and len(bare_got) >= n, 10)
     finally:
@@ -199,6 +215,7 @@ def bench_lsl(endpoint: str, session, n: int, rate: float) -> dict:
             t = time.monotonic()
             outlet.push_sample([0.9, 0.5, 0.5], pylsl.local_clock())
             return t
+        _warm_up(int(rate), rate, send, arrivals, bare_got)
         sent = _pace(n, rate, send)
         _wait(lambda: arrivals.count() >= n and len(bare_got) >= n, 10)
     finally:
