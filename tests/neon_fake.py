@@ -4,7 +4,8 @@
 ``out`` (file: one JSON line per gaze sample / frame emitted: i, device t, local monotonic, x, y px, worn),
 ``n`` (gaze samples at 200 Hz), ``lose_after`` (the connection breaks before this sample), ``down_s`` (connecting
 fails this long afterwards), ``offset_s`` (Companion clock minus local wall clock), ``bad`` (sample indices
-after which a NaN, a wrong-typed and a backwards datum are injected).
+after which a NaN, a wrong-typed and a backwards datum are injected), ``skip`` (sample indices never delivered,
+as when the simple API's one-datum buffer is overwritten before it is read).
 
 Timing: sample i is due at local monotonic ``base + i / 200`` and stamped with the Companion's Unix time of that
 instant; after a reconnect the samples whose time passed while down are lost (as on the real link).
@@ -86,6 +87,8 @@ class FakeDevice:
         if self._pending:
             return self._pending.pop(0)
         i = st["next_i"]
+        if i in cfg.get("skip", []):  # overwritten in the API's one-datum buffer before anyone read it
+            i = st["next_i"] = i + 1
         if i >= cfg["n"]:
             time.sleep(timeout_seconds or 0)
             return None

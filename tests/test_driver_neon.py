@@ -31,7 +31,8 @@ def _records(path, kind):
 
 def test_neon_fake_device_gaze_frames_offset_and_reconnect(router, tmp_path, monkeypatch):
     out = tmp_path / "emitted.jsonl"
-    cfg = {"out": str(out), "n": 900, "lose_after": 200, "down_s": 1.5, "offset_s": 3600.25, "bad": [100]}
+    cfg = {"out": str(out), "n": 900, "lose_after": 200, "down_s": 1.5, "offset_s": 3600.25, "bad": [100],
+           "skip": [150]}
     monkeypatch.setitem(zenoh_util.PEER_ENV, "GG_NEON_FAKE", json.dumps(cfg))
     monkeypatch.setitem(zenoh_util.PEER_ENV, "PYTHONPATH",
                         os.pathsep.join([os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")]))
@@ -53,9 +54,10 @@ def test_neon_fake_device_gaze_frames_offset_and_reconnect(router, tmp_path, mon
         sent = [(r["t"], r["local"], r["x"] / 160, r["y"] / 120, r["worn"]) for r in gaze]
         check_sent(peer, sent, t_atol=1e-6)
         idx = [r["i"] for r in gaze]
-        assert idx[:200] == list(range(200)) and idx[200] > 200  # samples due while down are lost, not invented
+        assert idx[:199] == [*range(150), *range(151, 200)] and idx[199] > 200  # lost while down, not invented
         h = peer.wait_health(lambda h: h.counters.get("rejected.backwards", 0) == 1)
         assert h.counters["rejected.nan"] == 1 and h.counters["rejected.shape"] == 1
+        assert h.counters["gaps.gaze"] == 1  # sample 150; the outage is reported as device lost, not a gap
         assert [f.seq for f in peer.frames] == list(range(len(frames)))
         np.testing.assert_allclose([f.t for f in peer.frames], [r["t"] for r in frames], atol=1e-6)
         assert (peer.frames[0].width, peer.frames[0].height) == (160, 120)

@@ -5,7 +5,9 @@ from ``address``/``port``) delivers gaze with ``receive_gaze_datum(timeout_secon
 scene-camera pixels, ``worn``, ``timestamp_unix_seconds`` on the Companion phone's clock) and scene frames
 with ``receive_scene_video_frame(timeout_seconds)`` (``bgr_pixels`` or ``av_frame``,
 ``timestamp_unix_seconds``). Gaze is divided by the scene frame size (the first frame's, else
-``scene_size``, Neon 1600x1200) to normalized top-left coordinates; ``worn`` False -> invalid.
+``scene_size``, Neon 1600x1200) to normalized top-left coordinates; ``worn`` False -> invalid. The simple
+interface keeps only the newest datum per sensor (a deque of length 1), so a reader that falls behind
+loses samples: a step between accepted gaze times above 1.5 periods of ``rate`` is counted (``gaps.gaze``).
 
 Clock: samples keep the Companion's Unix time. ``estimate_time_offset()`` (the API's time-echo protocol;
 ``time_offset_ms.mean`` = Companion clock minus this computer's wall clock) is run at connect and every
@@ -48,6 +50,7 @@ OPTIONS = {
     "port": Option(8080, "Companion real-time API port", int),
     "frames": Option(True, "receive scene video frames", parse_bool),
     "scene_size": Option((1600, 1200), "scene camera size until the first frame, WxH", parse_size),
+    "rate": Option(200.0, "nominal gaze rate, Hz (for counting lost samples)", float),
     "offset_interval": Option(10.0, "time-offset estimation interval, s", float),
     "timeout": Option(2.0, "no gaze for this long = device lost, s", float),
     "retry": Option(1.0, "reconnect interval, s", float),
@@ -69,10 +72,11 @@ class Neon:
     """GlassesDriver for Neon / Invisible (see the module docstring)."""
 
     def __init__(self, address: str = "", port: int = 8080, frames: bool = True, scene_size=(1600, 1200),
-                 offset_interval: float = 10.0, timeout: float = 2.0, retry: float = 1.0,
+                 rate: float = 200.0, offset_interval: float = 10.0, timeout: float = 2.0, retry: float = 1.0,
                  discover_timeout: float = 10.0, jpeg_quality: int = 85, factory: str = "") -> None:
         self.address, self.port, self.want_frames = address, port, frames
         self.scene_size, self.offset_interval, self.retry = tuple(scene_size), offset_interval, retry
+        self.max_step_s = 1.5 / rate if rate > 0 else math.inf
         self.discover_timeout, self.jpeg_quality = discover_timeout, jpeg_quality
         self._factory = self._load_factory(factory)
         self.counts = Counts()
@@ -200,7 +204,9 @@ class Neon:
         if self.link.data():
             self.gate.reset_time()
         w, h = self.frame_size or self.scene_size
-        self.gate.add(ts, x / w, y / h, bool(worn))
+        last = self.gate.last_t
+        if self.gate.add(ts, x / w, y / h, bool(worn)) and math.isfinite(last) and ts - last > self.max_step_s:
+            self.counts.add("gaps.gaze")
 
     def _frames(self, device, session: threading.Event) -> None:
         while not (self._stop.is_set() or session.is_set()):
