@@ -18,7 +18,8 @@ Timestamps: every sample gets the LSL clock of this machine (``pylsl.local_clock
 CLOCK_MONOTONIC as ``time.monotonic()`` on Linux). The bridge syncs to the armband's, glasses' and fusion's
 clock queryables (:class:`peers.session.ClockClient`, LSL-style bursts, min-RTT and drift fit of
 :mod:`edge.clock_sync`) and maps each sample's device time to local time; samples arriving before the first
-sync wait (bounded, ``--hold`` messages per stream, then dropped and counted) and go out once it is there.
+sync wait (bounded, ``--hold`` messages per stream, then dropped and counted) and go out once it is there. A
+device whose presence token appears again (a restart: maybe another clock) is re-synced the same way.
 The actuator serves no clock: posture times are taken as this machine's (run the bridge on the actuator's
 host, or accept that offset). ``--no-clock-sync``: all times as they are (every peer on this host).
 
@@ -39,6 +40,7 @@ from collections import deque
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from edge import wire
 from peers.errors import UsageError
@@ -150,10 +152,21 @@ class Bridge:
             for owner in sorted({CLOCK_OWNER[s] for s in streams} - {None}):
                 self.clients[owner] = ClockClient(session, self.keys.clock(owner), stats=self.stats,
                                                   interval_s=2.0).start()
+        # a device that comes back (presence declared again) may have restarted with another clock: re-sync, and
+        # hold its samples until then instead of mapping them with the old offset
+        self.presence = [session.liveliness().declare_subscriber(self.keys.alive(owner), self._on_presence(client))
+                         for owner, client in self.clients.items()]
         self.held: dict[str, deque] = {s: deque() for s in streams}
         self.lock = threading.Lock()
         self.subs = [subscribe_decoded(session, self._key(s), DECODERS[s], self._on_message(s), self.stats, s)
                      for s in streams]
+
+    def _on_presence(self, client: ClockClient):
+        def handle(sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                client.resync()
+                self.stats.count("resync.clock")
+        return handle
 
     def _key(self, stream: str) -> str:
         return getattr(self.keys, stream)
@@ -201,7 +214,7 @@ class Bridge:
             return {f"held.{s}": len(q) for s, q in self.held.items()}
 
     def close(self) -> None:
-        for sub in self.subs:
+        for sub in self.subs + self.presence:
             sub.undeclare()
         for client in self.clients.values():
             client.stop()

@@ -2,7 +2,7 @@
 outlets; a plain pylsl inlet resolves them by source_id, checks the metadata (type, channel labels, units,
 nominal rate), the values, and that every timestamp is the sender's time mapped to this machine's LSL clock
 through the bridge's clock sync (the test session serves the armband's, glasses' and fusion's clocks with
-known offsets) within 2 ms."""
+known offsets) within 2 ms, also after the armband comes back with another clock."""
 
 import json
 import time
@@ -40,9 +40,10 @@ def _pull_all(inlet, n, timeout=10.0):
 
 
 def test_lsl_bridge_streams_metadata_values_and_clock_mapping():
+    offsets = dict(OFFSETS)
     with Router() as router, open_test_session(router.endpoint) as s:
-        clocks = [serve_clock(s, KEYS.clock(dev), lambda off=off: time.monotonic() + off)
-                  for dev, off in OFFSETS.items()]
+        clocks = [serve_clock(s, KEYS.clock(dev), lambda dev=dev: time.monotonic() + offsets[dev])
+                  for dev in offsets]
         proc = spawn_peer("lsl-bridge", "--user", "bridgetest", "--emg-channels", "4", "--emg-rate", "1000",
                           "--json", endpoint=router.endpoint)
         inlets = {}
@@ -65,21 +66,21 @@ def test_lsl_bridge_streams_metadata_values_and_clock_mapping():
             for k in range(30):
                 local0 = time.monotonic()
                 samples = (np.arange(40, dtype=np.float32).reshape(10, 4) + 40 * k) * 1e-6
-                chunk = wire.EmgChunk(k, local0 + OFFSETS["armband"], 1000.0, samples)
+                chunk = wire.EmgChunk(k, local0 + offsets["armband"], 1000.0, samples)
                 pubs["emg"].put(wire.encode_emg(chunk))
                 emg_sent.append((samples, local0 + np.arange(10) / 1000.0))
                 if k % 3 == 0:
                     t = np.asarray([local0, local0 + 0.005])
                     xy = np.asarray([[0.1 * (k % 10), 0.5], [0.2, 0.3]], np.float32)
                     valid = np.asarray([True, k % 2 == 0])
-                    pubs["gaze"].put(wire.encode_gaze(wire.GazeSamples(k, t + OFFSETS["glasses"], xy, valid)))
+                    pubs["gaze"].put(wire.encode_gaze(wire.GazeSamples(k, t + offsets["glasses"], xy, valid)))
                     gaze_sent.append((np.column_stack([xy, valid]), t))
                 time.sleep(0.01)
             fus = [(time.monotonic() - 0.3, i) for i in range(3)]
             for t, i in fus:
-                pubs["fixation"].put(wire.encode_fixation(wire.FixationEvent(i, t + OFFSETS["fusion"], 0.25, 0.4,
+                pubs["fixation"].put(wire.encode_fixation(wire.FixationEvent(i, t + offsets["fusion"], 0.25, 0.4,
                                                                              0.6, 0.01)))
-                pubs["grasp"].put(wire.encode_grasp(wire.GraspCommand(i, t + OFFSETS["fusion"], 3 + i, f"g{i}",
+                pubs["grasp"].put(wire.encode_grasp(wire.GraspCommand(i, t + offsets["fusion"], 3 + i, f"g{i}",
                                                                       np.zeros(4, np.float32))))
                 pubs["posture"].put(wire.encode_posture(wire.PostureEvent(t, 3 + i, f"g{i}", "command", i)))
 
@@ -100,6 +101,21 @@ def test_lsl_bridge_streams_metadata_values_and_clock_mapping():
             assert data == [[str(3 + i), f"g{i}", "command"] for i in range(3)]
             np.testing.assert_allclose(stamps, [t for t, _ in fus], atol=1e-9)  # no actuator clock: as sent
 
+            # the armband restarts with another clock: its presence comes back, the bridge re-syncs before mapping
+            health = []
+            hsub = s.declare_subscriber(KEYS.health("lsl-bridge"),
+                                        lambda m: health.append(wire.decode_health(m.payload.to_bytes())))
+            offsets["armband"] = 250.0
+            token = s.liveliness().declare_token(KEYS.alive("armband"))
+            wait_for(lambda: health and health[-1].counters.get("resync.clock", 0) >= 1, 10, what="resync")
+            local0 = time.monotonic()
+            samples = np.full((10, 4), 7e-6, np.float32)
+            pubs["emg"].put(wire.encode_emg(wire.EmgChunk(30, local0 + 250.0, 1000.0, samples)))
+            data, stamps = _pull_all(inlets["emg"], 10)
+            assert np.abs(stamps - (local0 + np.arange(10) / 1000.0)).max() < 0.002
+            token.undeclare()
+            hsub.undeclare()
+
             pubs["emg"].put(wire.encode_emg(wire.EmgChunk(99, 1.0, 1000.0, np.zeros((5, 3), np.float32))))
             pubs["gaze"].put(b"\x93 not a message")
             time.sleep(0.3)
@@ -113,7 +129,7 @@ def test_lsl_bridge_streams_metadata_values_and_clock_mapping():
                 c.undeclare()
         assert proc.returncode == 0, err[-2000:]
         summary = json.loads(out.strip().splitlines()[-1])
-        assert summary["sent.emg"] == 30 and summary["rejected.emg"] == 1 and summary["rejected.gaze"] == 1
+        assert summary["sent.emg"] == 31 and summary["rejected.emg"] == 1 and summary["rejected.gaze"] == 1
 
 
 def test_lsl_bridge_usage_errors():
