@@ -128,7 +128,8 @@ class PupilCore:
     def close(self) -> None:
         self._stop.set()
         self._thread.join(timeout=5.0)
-        self._ctx.term()
+        if not self._thread.is_alive():  # term() would wait for a stuck thread's sockets forever
+            self._ctx.term()
 
     # ------------------------------------------------------------------ Pupil Remote
     def _request(self, text: str) -> str | None:
