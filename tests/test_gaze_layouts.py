@@ -28,6 +28,7 @@ def test_to_gaze_flip_confidence_pixels_and_nan():
     np.testing.assert_allclose(xy[0], [0.2, 0.7], atol=1e-7)
     assert valid.tolist() == [True, False, False] and np.isnan(xy[2]).all()
     xy, valid = gl.to_gaze("neon", np.array([[800.0, 300.0]]), {"x": 0, "y": 1}, (1600, 1200))
-    np.testing.assert_allclose(xy, [[0.5, 0.25]]) and valid.tolist() == [True]
+    np.testing.assert_allclose(xy, [[0.5, 0.25]])
+    assert valid.tolist() == [True]
     xy, valid = gl.to_gaze("gazegrasp", np.array([[0.1, 0.2, 0.0], [0.3, 0.4, 1.0]]), {"x": 0, "y": 1, "valid": 2})
     assert valid.tolist() == [False, True] and xy.dtype == np.float32
