@@ -274,14 +274,17 @@ class TobiiG2:
             source, relay = self._udp_relay()
             self._threads.append(relay)
         is_file = os.path.isfile(source)
+        backoff = 1.0
         while not self._stop.is_set():
             cap = cv2.VideoCapture(source, cv2.CAP_FFMPEG)
             if not cap.isOpened():
                 self.counts.add("video.open_failed")
                 if is_file:
                     break
-                self._stop.wait(1.0)
+                self._stop.wait(backoff)
+                backoff = min(10.0, backoff * 2)  # the glasses may be off for long: retry less often
                 continue
+            backoff = 1.0
             self._play(cap, is_file)
             cap.release()
             if is_file:
