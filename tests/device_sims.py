@@ -3,7 +3,8 @@
 - :class:`TobiiG2Sim`: Tobii Pro Glasses 2 live API: a UDP socket at the glasses' data port that registers
   every client sending a ``live.data.unicast`` (or ``live.video.unicast``) keep-alive and sends it JSON
   objects, one per datagram (``{"ts": µs, "s": 0, "gidx": n, "gp": [x, y]}``), on the device clock
-  ``monotonic + offset_s``; the video clients get MPEG-TS datagrams (188-byte packets, 7 per datagram)
+  ``monotonic + offset_s``, and accelerometer objects (``"ac"``) at 50 Hz in the background; the video
+  clients get MPEG-TS datagrams (188-byte packets, 7 per datagram)
   from a file.
 - :class:`PupilCoreSim`: Pupil Capture's network API: Pupil Remote (ZMQ REP) answering ``SUB_PORT``,
   ``PUB_PORT``, ``t`` (Pupil time), ``v``; an IPC backbone PUB socket sending multipart
@@ -37,8 +38,10 @@ class TobiiG2Sim:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._gidx = 0
-        self._threads = [threading.Thread(target=self._serve, daemon=True)]
-        self._threads[0].start()
+        self._threads = [threading.Thread(target=self._serve, daemon=True),
+                         threading.Thread(target=self._imu, daemon=True)]
+        for t in self._threads:
+            t.start()
 
     def device_time(self) -> float:
         return time.monotonic() + self.offset_s
@@ -57,6 +60,15 @@ class TobiiG2Sim:
                 self.keepalives += 1
                 with self._lock:
                     (self.data_clients if msg.get("type") == "live.data.unicast" else self.video_clients).add(addr)
+
+    def _imu(self) -> None:
+        """Accelerometer objects at 50 Hz, as the glasses send besides gaze (the link stays alive between the
+        test's gaze bursts)."""
+        while not self._stop.wait(0.02):
+            try:
+                self.send_object({"ts": int(self.device_time() * 1e6), "s": 0, "ac": [0.0, -9.8, 0.1]})
+            except OSError:
+                pass
 
     def wait_client(self, timeout: float = 10.0, video: bool = False) -> None:
         deadline = time.monotonic() + timeout
@@ -82,7 +94,7 @@ class TobiiG2Sim:
         self.send_object({"ts": ts, "s": s, "gidx": self._gidx, "l": 48, "gp": [x, y]})
         return ts * 1e-6, local, x, y, s == 0
 
-    def stream_video(self, ts_bytes: bytes, fps_bytes_per_s: float = 200_000.0) -> None:
+    def stream_video(self, ts_bytes: bytes, bytes_per_s: float = 200_000.0) -> None:
         """Send an MPEG-TS byte string to the video clients in 1316-byte datagrams, looping, paced."""
         def run() -> None:
             chunk = 188 * 7
@@ -97,7 +109,7 @@ class TobiiG2Sim:
                     except OSError:
                         pass
                 i = (i + chunk) % len(ts_bytes)
-                time.sleep(chunk / fps_bytes_per_s)
+                time.sleep(chunk / bytes_per_s)
 
         thread = threading.Thread(target=run, daemon=True)
         thread.start()

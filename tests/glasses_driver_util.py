@@ -35,7 +35,9 @@ class GlassesPeer:
         args = ["--driver", driver]
         for k, v in opts.items():
             args += ["--driver-opt", f"{k}={v}"]
-        self.proc = spawn_peer("glasses", *args, *extra, "--json", endpoint=endpoint)
+        # --wait-subscribers: the peer reads its driver only once our subscriber is matched (nothing lost to
+        # route set-up on a loaded machine)
+        self.proc = spawn_peer("glasses", *args, *extra, "--wait-subscribers", "20", "--json", endpoint=endpoint)
         self.clock = ClockClient(s, KEYS.clock("glasses"), interval_s=0.5).start()
 
     def _add(self, items: list, item) -> None:
@@ -54,7 +56,7 @@ class GlassesPeer:
         wait_for(lambda: len(self.samples()[0]) >= n, timeout, what=f"{n} gaze samples")
 
     def present(self) -> bool:
-        return bool(list(self.session.liveliness().get(KEYS.alive("glasses"), timeout=1.0)))
+        return bool(list(self.session.liveliness().get(KEYS.alive("glasses"), timeout=5.0)))
 
     def last_health(self) -> wire.Health | None:
         with self._lock:

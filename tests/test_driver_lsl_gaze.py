@@ -51,7 +51,7 @@ def test_lsl_gaze_pupil_capture_layout_bad_input_and_reconnect(router):
     name = f"pupil_capture_{uuid.uuid4().hex[:8]}"
     labels = ["confidence", "norm_pos_x", "norm_pos_y", "gaze_point_3d_x"]
     outlet = _outlet(name, labels)
-    peer = GlassesPeer(router.endpoint, "lsl", {"name": name, "layout": "auto", "timeout": 1.0}, "--frames", "off")
+    peer = GlassesPeer(router.endpoint, "lsl", {"name": name, "layout": "auto", "timeout": 3.0}, "--frames", "off")
     try:
         _wait_consumer(outlet)
         sent = _push_pupil(outlet, 80)

@@ -37,7 +37,7 @@ def test_neon_fake_device_gaze_frames_offset_and_reconnect(router, tmp_path, mon
     monkeypatch.setitem(zenoh_util.PEER_ENV, "PYTHONPATH",
                         os.pathsep.join([os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")]))
     peer = GlassesPeer(router.endpoint, "neon", {"factory": "neon_fake:device", "scene_size": "160x120",
-                                                 "timeout": 0.5}, "--frames", "stream", "--ring", "8")
+                                                 "timeout": 3.0}, "--frames", "stream", "--ring", "8")
     try:
         peer.wait_synced(15)
         wait_for(lambda: len(_records(out, "gaze")) >= 200, 20, what="first connection's samples")

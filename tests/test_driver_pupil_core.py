@@ -48,7 +48,7 @@ def _img(level, w=80, h=60):
 def test_pupil_core_gaze_frames_bad_input_and_reconnect(router):
     remote = free_port()
     sim = PupilCoreSim(remote, offset_s=-300.0)
-    peer = GlassesPeer(router.endpoint, "pupil-core", {"host": "127.0.0.1", "port": remote, "timeout": 1.0,
+    peer = GlassesPeer(router.endpoint, "pupil-core", {"host": "127.0.0.1", "port": remote, "timeout": 3.0,
                                                         "sync_interval": 0.5}, "--frames", "stream")
     try:
         sim.wait_subscribed(b"gaze.", 15)

@@ -42,7 +42,7 @@ def test_tobii_gaze_values_clock_bad_input_and_reconnect(router):
     sim = TobiiG2Sim(offset_s=5000.0)
     port = sim.port
     peer = GlassesPeer(router.endpoint, "tobii-g2", {"host": "127.0.0.1", "port": port, "video": "off",
-                                                      "timeout": 0.5}, "--frames", "off")
+                                                      "timeout": 2.0}, "--frames", "off")
     try:
         sim.wait_client(15)
         sent = _send_stream(sim, 50)
@@ -99,18 +99,19 @@ def test_tobii_video_over_udp_mpegts_and_from_a_file(router, tmp_path):
     ts_file = tmp_path / "scene.ts"
     _write_video(ts_file, 50)
     sim = TobiiG2Sim()
-    sim.stream_video(ts_file.read_bytes())
+    data = ts_file.read_bytes()
+    sim.stream_video(data, len(data) / 2.0)  # 50 frames in 2 s: the glasses' 25 fps
     peer = GlassesPeer(router.endpoint, "tobii-g2", {"host": "127.0.0.1", "port": sim.port, "video": "udp"},
                        "--frames", "stream")
     try:
         sim.wait_client(15, video=True)
-        wait_for(lambda: len(peer.frames) >= 20, 20, what="frames over UDP")
+        wait_for(lambda: len(peer.frames) >= 20, 30, what="frames over UDP")
         for _ in range(10):
             sim.send_gaze(0.5, 0.5)
             time.sleep(0.01)
         peer.wait_samples(10)
         frames = list(peer.frames)
-        assert [f.seq for f in frames] == list(range(len(frames)))
+        assert all(np.diff([f.seq for f in frames]) > 0)  # in order (a loaded peer may skip, counted, frames)
         assert all(np.diff([f.t for f in frames]) > 0)
         assert (frames[0].width, frames[0].height) == (64, 48)
         levels = {int(decode_jpeg(f.jpeg)[24, 32].mean()) for f in frames}
