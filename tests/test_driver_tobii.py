@@ -144,3 +144,38 @@ def test_tobii_video_over_udp_mpegts_and_from_a_file(router, tmp_path):
     assert elapsed >= 0.9  # paced at 25 fps, not decoded as fast as possible
     np.testing.assert_allclose(np.diff([f.t for f in frames]), 0.04, atol=1e-6)  # the file's own times
     assert json.dumps(drv.counters())  # counters are plain ints
+
+
+def _drain(drv, until, timeout=10.0):
+    got = []
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and not until(got):
+        item = drv.read(0.05)
+        if isinstance(item, wire.GazeSamples):
+            got.append(item)
+    return got
+
+
+def test_tobii_clock_step_without_loss_is_taken_after_a_run_of_samples():
+    """The glasses restart (or their clock is set back) faster than the loss timeout: the first 24 samples of
+    the new clock are rejected as backwards, then the run is taken as a clock step and gaze flows again."""
+    sim = TobiiG2Sim(offset_s=900.0)
+    drv = tobii_g2.create(host="127.0.0.1", port=sim.port, video="off", rtsp_port=8554, keepalive=1.0, timeout=5.0,
+                          max_jump=5.0, jpeg_quality=85)
+    try:
+        sim.wait_client(10)
+        old = [sim.send_gaze(0.2, 0.2) for _ in range(30)]
+        sim.offset_s = 10.0
+        new = []
+        for _ in range(40):
+            new.append(sim.send_gaze(0.7, 0.7))
+            time.sleep(0.002)
+        got = _drain(drv, lambda g: sum(len(m.t) for m in g) >= 30 + 16)
+        t = np.concatenate([m.t for m in got])
+        np.testing.assert_allclose(t, [s[0] for s in old] + [s[0] for s in new[24:]], atol=1e-6)
+        c = drv.counters()
+        assert c["rejected.backwards"] == 24 and c["device.clock_steps"] == 1 and c["device.reconnects"] == 0
+        assert abs(drv.clock() - (time.monotonic() + 10.0)) < 0.01  # the clock estimate follows the new clock
+    finally:
+        drv.close()
+        sim.close()

@@ -1,7 +1,8 @@
 """Shared parts of the glasses drivers: sample checks with counted rejections, link state, clock estimate.
 
-- :class:`GazeGate`: checks each device sample (finite time, time strictly after the last accepted one,
-  finite coordinates where the device calls it valid) and batches the accepted ones into
+- :class:`GazeGate`: checks each device sample (finite time, time strictly after the last accepted one
+  unless a run of samples shows a new device clock, finite coordinates where the device calls it valid)
+  and batches the accepted ones into
   :class:`edge.wire.GazeSamples` with consecutive ``seq``; every rejection is counted by reason
   (``rejected.nan``, ``rejected.backwards``, ``rejected.shape``, ``rejected.garbage``...).
 - :class:`Link`: ``connected`` / ``lost_reason`` as the peer's ``DevicePresence`` reads them, from the time
@@ -49,11 +50,39 @@ class Counts:
             return dict(self._c)
 
 
-class GazeGate:
-    """Accepts device gaze samples (device time s, normalized x, y with origin top-left, valid) one by one."""
+class StepDetector:
+    """Tells a device clock step from stray bad timestamps: ``n`` consecutive rejected samples whose times
+    increase among themselves are a new clock (the device restarted or its clock was set), not garbage."""
 
-    def __init__(self, counts: Counts) -> None:
+    def __init__(self, n: int = 25) -> None:
+        self.n = n
+        self._run = 0
+        self._last = -math.inf
+
+    def rejected(self, t: float) -> bool:
+        """Count a rejected sample at device time ``t``; True when the run is long enough to be a step."""
+        self._run = self._run + 1 if t > self._last else 1
+        self._last = t
+        if self._run >= self.n:
+            self.clear()
+            return True
+        return False
+
+    def clear(self) -> None:
+        self._run, self._last = 0, -math.inf
+
+
+class GazeGate:
+    """Accepts device gaze samples (device time s, normalized x, y with origin top-left, valid) one by one.
+
+    A time not after the last accepted one is rejected (``rejected.backwards``), unless
+    :class:`StepDetector` sees a run of them that is a new device clock: then the gate restarts from it
+    (``device.clock_steps``) and calls ``on_step`` (e.g. to reset the driver's clock estimate)."""
+
+    def __init__(self, counts: Counts, on_step=None, step_after: int = 25) -> None:
         self.counts = counts
+        self.on_step = on_step
+        self.steps = StepDetector(step_after)
         self.seq = 0
         self.last_t = -math.inf
         self._t: list[float] = []
@@ -63,6 +92,7 @@ class GazeGate:
     def reset_time(self) -> None:
         """The device came back (it may have restarted with a new clock): accept any time again."""
         self.last_t = -math.inf
+        self.steps.clear()
 
     def add(self, t: Any, x: Any, y: Any, valid: bool) -> bool:
         try:
@@ -77,8 +107,14 @@ class GazeGate:
             self.counts.add("rejected.nan")
             return False
         if t <= self.last_t:
-            self.counts.add("rejected.backwards")
-            return False
+            if not self.steps.rejected(t):
+                self.counts.add("rejected.backwards")
+                return False
+            self.counts.add("device.clock_steps")
+            if self.on_step is not None:
+                self.on_step()
+        else:
+            self.steps.clear()
         if not valid:
             x = x if math.isfinite(x) else math.nan
             y = y if math.isfinite(y) else math.nan

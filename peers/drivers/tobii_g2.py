@@ -22,7 +22,9 @@ Clock: the protocol has no clock query, so the device clock is estimated from ar
 Bad input: a datagram that is not a JSON object (``rejected.garbage``), a ``gp`` that is not two numbers or
 a non-numeric ``ts`` (``rejected.shape``), NaN (``rejected.nan``), a time not after the last one
 (``rejected.backwards``), a time more than ``max_jump`` s ahead of the clock estimate (``rejected.future``):
-counted, never published. No data for ``timeout`` s, or a socket error -> ``connected`` False with the
+counted, never published; but 25 such samples in a row with increasing times are a device clock step (the
+glasses restarted or their clock was set within the loss timeout): the driver restarts its clock estimate
+from them (``device.clock_steps``). No data for ``timeout`` s, or a socket error -> ``connected`` False with the
 reason; keep-alives continue, and when data returns the driver accepts the (possibly restarted) device
 clock afresh and counts ``device.reconnects``.
 
@@ -47,6 +49,7 @@ from peers.drivers._gaze import (
     GazeGate,
     ItemQueue,
     Link,
+    StepDetector,
     bgr_frame_jpeg,
     report_error,
 )
@@ -86,7 +89,8 @@ class TobiiG2:
         self.counts = Counts()
         self.link = Link(timeout, f"Tobii glasses {host}:{port}")
         self.arrival_clock = ArrivalClock()
-        self.gate = GazeGate(self.counts)
+        self.gate = GazeGate(self.counts, on_step=self._clock_step)
+        self.future_steps = StepDetector()
         self.items = ItemQueue(self.counts)
         self.frame_size: tuple[int, int] | None = None
         self._stop = threading.Event()
@@ -214,10 +218,20 @@ class TobiiG2:
         t = ts * 1e-6
         off = self.arrival_clock.offset
         if math.isfinite(t) and not math.isnan(off) and t - (arrival + off) > self.max_jump:
-            self.counts.add("rejected.future")
-            return
+            if not self.future_steps.rejected(t):
+                self.counts.add("rejected.future")
+                return
+            self.counts.add("device.clock_steps")  # a run of them: the device clock was set forward
+            self._clock_step()
+            self.gate.reset_time()
+        else:
+            self.future_steps.clear()
         if self.gate.add(t, gp[0], gp[1], obj.get("s", 0) == 0):
             self.arrival_clock.observe(t, arrival)
+
+    def _clock_step(self) -> None:
+        self._flush()
+        self.arrival_clock.reset()
 
     def _alive(self, arrival: float) -> None:
         if self.link.data(arrival):  # back after a loss: the device may have restarted with another clock
