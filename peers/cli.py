@@ -35,6 +35,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("peers.bench", "measure end-to-end performance figures"),
     "protocol": ("peers.protocol", "run an acquisition protocol: cue the subject, publish the cues"),
     "push-model": ("peers.commands.push_model", "send a model file to the running fusion peer (live swap)"),
+    "lsl-bridge": ("peers.lsl_bridge", "republish a user's streams as LSL outlets (LabRecorder, XDF)"),
 }
 
 
