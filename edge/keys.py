@@ -20,6 +20,7 @@ key                             kind          who             how
 ``P/U/actuator/posture``        posture       actuator        put, on every posture change
 ``P/U/protocol/cue``            cue           protocol        put, one per phase change / keyboard event
 ``P/U/fusion/model``            (model file)  fusion          queryable: push a model file -> answer
+``P/U/fusion/segment``          segment       fusion          put, best effort, one per described fixation
 ``P/U/<device>/health``         health        every peer      put, 1 Hz (counters incl. rejections)
 ``P/U/<device>/alive``          —             every peer      liveliness token (presence)
 ==============================  ============  ==============  ==========================================
@@ -44,6 +45,7 @@ STREAMS = {  # stream name -> (device that owns it, wire kind); "alive" and "hea
     "grasp": ("fusion", "grasp"),
     "posture": ("actuator", "posture"),
     "cue": ("protocol", "cue"),
+    "segment": ("fusion", "segment"),
 }
 
 _CHUNK = re.compile(r"^[A-Za-z0-9_.\-]+$")
@@ -112,6 +114,11 @@ class Keys:
     def model(self) -> str:
         """The fusion peer's model queryable (push a model file, get accepted/refused)."""
         return self.key("fusion", "model")
+
+    @property
+    def segment(self) -> str:
+        """The fusion peer's segmentation results (contour and patch box per described fixation)."""
+        return self.key("fusion", "segment")
 
     def clock(self, device: str) -> str:
         """Clock-probe queryable of a device (``armband`` or ``glasses``)."""

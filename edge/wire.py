@@ -36,6 +36,10 @@ Messages (kind tag -> dataclass: fields, units):
   run_id str (one per protocol run, so a restarted protocol is recognisable).
 - ``health`` -> :class:`Health`: device str; t s; uptime s; status "ok" | "degraded" | "error";
   counters {str: int >= 0}; rates {str: float Hz}; message str.
+- ``segment`` -> :class:`SegmentResult`: fixation_id int >= 0; t s (fixation time, fusion clock); frame_t s
+  (the described frame's capture time, glasses clock: ask ``frame_query`` "nearest" for it); width, height px
+  (1..8192); contour float32 (n, 2) normalized (x, y) polygon, 3 <= n <= 512; box (x0, y0, x1, y1) the patch
+  fed to the CNN, normalized, end-exclusive, may reach past [0, 1] (padded); cost float (contour cost).
 
 ``encode(msg)`` / ``decode(payload)`` dispatch on the dataclass / the kind tag (for recorders and monitors).
 """
@@ -59,6 +63,7 @@ MAX_JPEG_BYTES = 16 * 1024 * 1024
 MAX_SCORES = 64
 MAX_NAME = 128
 MAX_ENTRIES = 256  # dict entries / cue names
+MAX_CONTOUR = 512  # points of a segment's contour polygon
 MAX_SMALL_PAYLOAD = 64 * 1024  # every kind except emg, gaze, frame
 JPEG_SOI = b"\xff\xd8"
 
@@ -183,6 +188,20 @@ class Health:
     counters: dict[str, int] = field(default_factory=dict)
     rates: dict[str, float] = field(default_factory=dict)
     message: str = ""
+
+
+@dataclass(frozen=True)
+class SegmentResult:
+    """What the fusion peer's vision worker segmented for one fixation (for observers; not on the control path)."""
+
+    fixation_id: int
+    t: float  # fixation time, fusion clock, s
+    frame_t: float  # capture time of the described frame, glasses clock, s
+    width: int  # frame size, px
+    height: int
+    contour: np.ndarray  # (n, 2) float32 normalized (x, y)
+    box: tuple[float, float, float, float]  # patch (x0, y0, x1, y1), normalized
+    cost: float = 0.0
 
 
 HEALTH_STATUS = ("ok", "degraded", "error")
@@ -544,17 +563,53 @@ def decode_health(payload: bytes) -> Health:
                   _str(obj, k, "msg", max_len=1024))
 
 
+# --------------------------------------------------------------------------------------------- segment
+def encode_segment(msg: SegmentResult) -> bytes:
+    k = "segment"
+    contour = np.ascontiguousarray(msg.contour, dtype="<f4")
+    if contour.ndim != 2 or contour.shape[1] != 2 or not 3 <= len(contour) <= MAX_CONTOUR:
+        raise WireError(f"segment.contour: expected (n, 2) with 3 <= n <= {MAX_CONTOUR}, got {contour.shape}")
+    if not np.isfinite(contour).all():
+        raise WireError("segment.contour: NaN or inf")
+    if not (1 <= int(msg.width) <= MAX_FRAME_SIDE and 1 <= int(msg.height) <= MAX_FRAME_SIDE):
+        raise WireError(f"segment: frame size {msg.width}x{msg.height} outside 1..{MAX_FRAME_SIDE}")
+    if len(msg.box) != 4 or int(msg.fixation_id) < 0:
+        raise WireError("segment: box needs 4 values and fixation_id must be >= 0")
+    return _pack(k, {"id": int(msg.fixation_id), "t": _finite_float(msg.t, k, "t"),
+                     "ft": _finite_float(msg.frame_t, k, "frame_t"), "w": int(msg.width), "h": int(msg.height),
+                     "n": len(contour), "ct": contour.tobytes(),
+                     "box": [_finite_float(v, k, "box") for v in msg.box], "cost": _finite_float(msg.cost, k, "cost")})
+
+
+def decode_segment(payload: bytes) -> SegmentResult:
+    k = "segment"
+    obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
+    fid = _int(obj, k, "id", 0, 2**63 - 1)
+    t, frame_t = _float(obj, k, "t"), _float(obj, k, "ft")
+    width, height = _int(obj, k, "w", 1, MAX_FRAME_SIDE), _int(obj, k, "h", 1, MAX_FRAME_SIDE)
+    n = _int(obj, k, "n", 3, MAX_CONTOUR)
+    contour = np.frombuffer(_bytes(obj, k, "ct", length=8 * n), dtype="<f4").reshape(n, 2)
+    if not np.isfinite(contour).all():
+        raise WireError("segment.ct: contour contains NaN or inf")
+    box = obj.get("box")
+    if type(box) is not list or len(box) != 4 or not all(type(v) in (int, float) for v in box):
+        raise WireError("segment.box: expected 4 numbers")
+    box_t = tuple(_float({"box": v}, k, "box") for v in box)
+    return SegmentResult(fid, t, frame_t, width, height, contour, box_t, _float(obj, k, "cost"))
+
+
 # --------------------------------------------------------------------------------------------- dispatch
 ENCODERS = {EmgChunk: encode_emg, GazeSamples: encode_gaze, SceneFrame: encode_frame, FrameQuery: encode_frame_query,
             FixationEvent: encode_fixation, GraspCommand: encode_grasp, ClockProbe: encode_clock_probe,
             ClockReply: encode_clock_reply, PostureEvent: encode_posture, ProtocolCue: encode_cue,
-            Health: encode_health}
+            Health: encode_health, SegmentResult: encode_segment}
 DECODERS = {"emg": decode_emg, "gaze": decode_gaze, "frame": decode_frame, "frame_query": decode_frame_query,
             "fixation": decode_fixation, "grasp": decode_grasp, "clock_probe": decode_clock_probe,
-            "clock_reply": decode_clock_reply, "posture": decode_posture, "cue": decode_cue, "health": decode_health}
+            "clock_reply": decode_clock_reply, "posture": decode_posture, "cue": decode_cue, "health": decode_health,
+            "segment": decode_segment}
 
 Message = (EmgChunk | GazeSamples | SceneFrame | FrameQuery | FixationEvent | GraspCommand | ClockProbe | ClockReply
-           | PostureEvent | ProtocolCue | Health)
+           | PostureEvent | ProtocolCue | Health | SegmentResult)
 
 
 def encode(msg: Message) -> bytes:

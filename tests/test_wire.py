@@ -19,6 +19,7 @@ from edge.wire import (
     PostureEvent,
     ProtocolCue,
     SceneFrame,
+    SegmentResult,
     WireError,
 )
 
@@ -41,6 +42,7 @@ def examples():
         PostureEvent(12.0, 0, "rest", "deadman", 9),
         ProtocolCue(3, 40.0, 5.0, "grasp", 9, 4, "tripod", "bottle", 2, "cue", "run-1"),
         Health("armband", 3.0, 2.5, "ok", {"sent.emg": 100, "rejected.clock": 1}, {"emg": 100.0}, "fine"),
+        SegmentResult(4, 10.0, 9.96, 640, 480, rng.random((64, 2)).astype(np.float32), (0.2, 0.3, 0.55, 0.75), 0.4),
     ]
 
 
@@ -254,3 +256,29 @@ def test_cue_rejects_bad_fields():
     obj["ph"] = "nap"
     with pytest.raises(WireError, match="cue.ph"):
         wire.decode_cue(msgpack.packb(obj))
+
+
+def test_segment_rejects_bad_fields():
+    ring = np.stack([np.cos(np.linspace(0, 6, 8)), np.sin(np.linspace(0, 6, 8))], 1).astype(np.float32)
+    good = SegmentResult(1, 2.0, 1.9, 320, 240, ring, (0.1, 0.1, 0.5, 0.5))
+    back = wire.decode_segment(wire.encode_segment(good))
+    np.testing.assert_array_equal(back.contour, ring)
+    assert back.box == good.box and back.frame_t == 1.9
+    for contour in (ring[:2], np.zeros((wire.MAX_CONTOUR + 1, 2), np.float32), ring[:, :1],
+                    np.where(np.arange(16).reshape(8, 2) == 3, np.nan, ring)):
+        with pytest.raises(WireError, match="segment.contour"):
+            wire.encode_segment(SegmentResult(1, 2.0, 1.9, 320, 240, contour, good.box))
+    for bad in (SegmentResult(1, 2.0, math.inf, 320, 240, ring, good.box),
+                SegmentResult(1, 2.0, 1.9, 0, 240, ring, good.box),
+                SegmentResult(-1, 2.0, 1.9, 320, 240, ring, good.box),
+                SegmentResult(1, 2.0, 1.9, 320, 240, ring, (0.1, 0.2, 0.3))):
+        with pytest.raises(WireError):
+            wire.encode_segment(bad)
+    obj = msgpack.unpackb(wire.encode_segment(good))
+    obj["n"] = 9  # declared length does not match the contour bytes
+    with pytest.raises(WireError, match="segment.ct"):
+        wire.decode_segment(msgpack.packb(obj))
+    obj["n"] = 8
+    obj["box"] = [0.1, 0.2, "x", 0.4]
+    with pytest.raises(WireError, match="segment.box"):
+        wire.decode_segment(msgpack.packb(obj))
