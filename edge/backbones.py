@@ -426,6 +426,12 @@ def describe(frame_rgb: np.ndarray, gaze_xy: Sequence[float] | np.ndarray, backb
     ``frame_rgb`` RGB uint8 (H, W, 3); ``gaze_xy`` normalized [0, 1]^2; ``backbone`` a loaded Backbone or a
     name; ``seg_params`` a :class:`edge.segmentation.SegmentationParams` (None -> defaults). Thread-safe.
     """
+    return describe_segmented(frame_rgb, gaze_xy, backbone, seg_params)[0]
+
+
+def describe_segmented(frame_rgb: np.ndarray, gaze_xy: Sequence[float] | np.ndarray, backbone: Backbone | str | None,
+                       seg_params: object | None = None) -> tuple[np.ndarray, object]:
+    """:func:`describe` that also returns the :class:`edge.segmentation.Segmentation` it cut the patch from."""
     from edge.patches import object_patch
     from edge.segmentation import SegmentationParams, segment
 
@@ -433,4 +439,4 @@ def describe(frame_rgb: np.ndarray, gaze_xy: Sequence[float] | np.ndarray, backb
         backbone = load_backbone(backbone)
     params = seg_params if seg_params is not None else SegmentationParams()
     seg = segment(frame_rgb, gaze_xy, params)  # type: ignore[arg-type]
-    return backbone.features([object_patch(frame_rgb, seg)])[0]
+    return backbone.features([object_patch(frame_rgb, seg)])[0], seg

@@ -51,6 +51,12 @@ def square_box(bbox: tuple[int, int, int, int], margin: float, min_side: int) ->
     return sx0, sy0, sx0 + side, sy0 + side
 
 
+def patch_box(segmentation: Segmentation, params: PatchParams | None = None) -> tuple[int, int, int, int]:
+    """The square box (x0, y0, x1, y1) pixels, end-exclusive, that :func:`object_patch` cuts (may pass the frame)."""
+    params = params or PatchParams()
+    return square_box(segmentation.bbox, params.margin, params.min_side)
+
+
 def crop_padded(image: np.ndarray, box: tuple[int, int, int, int], fill: tuple[int, ...] | int) -> np.ndarray:
     """``image[y0:y1, x0:x1]`` where the box may extend past the borders; outside pixels are ``fill``."""
     x0, y0, x1, y1 = box
@@ -82,7 +88,7 @@ def object_patch(frame_rgb: np.ndarray, segmentation: Segmentation, margin: floa
         raise ValueError(f"frame must be RGB uint8 (H, W, 3), got {frame_rgb.shape} {frame_rgb.dtype}")
     if segmentation.mask.shape != frame_rgb.shape[:2]:
         raise ValueError(f"mask shape {segmentation.mask.shape} does not match frame {frame_rgb.shape[:2]}")
-    box = square_box(segmentation.bbox, params.margin, params.min_side)
+    box = patch_box(segmentation, params)
     patch = crop_padded(frame_rgb, box, PAD_RGB)
     if params.background == "grey":
         mask = crop_padded(segmentation.mask.astype(np.uint8), box, 0)

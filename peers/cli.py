@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("peers.monitor", "live terminal view of peers, rates, clocks and rejections"),
     "certs": ("peers.commands.certs", "create a CA and per-device certificates and access rules"),
     "bench": ("peers.bench", "measure end-to-end performance figures"),
+    "dashboard": ("peers.dashboard", "live web dashboard: peers, EMG and onsets, scene and fixation, grasps"),
 }
 
 

@@ -63,6 +63,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="kill the glasses peer S seconds into the replay (degraded-mode demonstration)")
     parser.add_argument("--port", type=int, default=0, help="router port on 127.0.0.1 (default: a free one)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    parser.add_argument("--dashboard", nargs="?", const="127.0.0.1:8080", default=None, metavar="HOST:PORT",
+                        help="also run the web dashboard (default address 127.0.0.1:8080; true grasps shown)")
+    parser.add_argument("--dashboard-token", default=None, help="the dashboard's --token (needed off loopback)")
 
 
 # ---------------------------------------------------------------------------------------------------- caching
@@ -332,6 +335,11 @@ def main(args: argparse.Namespace) -> int:
                                run_dir)
         time.sleep(0.3)
         observer = Observer(port)
+        if args.dashboard:
+            dash_argv = ["dashboard", *flags, "--http", args.dashboard, "--truth", str(plan_path), "--json"]
+            peers["dashboard"] = Peer("dashboard", dash_argv + (["--token", args.dashboard_token]
+                                                                if args.dashboard_token else []), run_dir)
+            _log(f"dashboard: http://{args.dashboard}/ (log {peers['dashboard'].log})")
         fusion_argv = ["fusion", *flags, "--model", str(model_path), "--frames", "query", "--json"]
         if args.vote_k:
             fusion_argv += ["--vote-k", str(args.vote_k)]
@@ -363,10 +371,10 @@ def main(args: argparse.Namespace) -> int:
                     peers[name].proc.wait(5.0)
                 except subprocess.TimeoutExpired:
                     pass
-        for name in ("armband", "glasses", "actuator", "fusion"):  # signal the rest together, then collect
+        for name in ("armband", "glasses", "actuator", "fusion", "dashboard"):  # signal the rest, then collect
             if name in peers:
                 peers[name].interrupt()
-        for name in ("armband", "glasses", "actuator", "fusion", "router"):
+        for name in ("armband", "glasses", "actuator", "fusion", "dashboard", "router"):
             if name in peers:
                 codes[name] = peers[name].stop(timeout=20.0)
         if observer is not None:
@@ -387,6 +395,8 @@ def main(args: argparse.Namespace) -> int:
                     "model": str(model_path), "recording": str(rec_dir)})
     summary["rejected"] += wire_rejected
     summary["malformed"] += wire_rejected
+    if "dashboard" in peers:
+        summary["dashboard"] = peers["dashboard"].json()
     summary["clean"] = _clean(summary, codes, peers)
     if args.json:
         print(json.dumps(summary), flush=True)

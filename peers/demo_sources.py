@@ -158,38 +158,35 @@ class _Chain:
         self.i = len(self.parts)
 
 
-def _plan_and_params(args, **extra):
+def _plan_and_params(replay: ReplayParams):
+    """The plan's recording and one ReplayParams per segment, from the peer's replay flags (``duration_s`` caps
+    the plan; the segment's own start, length and clock offset replace ``start_s``/``duration_s``)."""
     from sim_sources import load_recording
 
     path = os.environ.get(PLAN_ENV)
     if not path:
         raise SystemExit(f"peers.demo_sources needs ${PLAN_ENV} (a replay plan JSON file)")
-    plan = ReplayPlan.load(path).capped(getattr(args, "duration", None))
+    plan = ReplayPlan.load(path).capped(replay.duration_s)
     rec = load_recording(plan.recording, subject=plan.subject)
-    base = ReplayParams(speed=args.speed, drift_ppm=args.drift_ppm, jitter_s=args.jitter, drop_prob=args.drop,
-                        seed=args.seed, **extra)
-    params = [replace(base, start_s=r0, duration_s=r1 - r0, clock_offset_s=c - r0 + args.clock_offset,
-                      seed=args.seed + i)
+    params = [replace(replay, start_s=r0, duration_s=r1 - r0, clock_offset_s=c - r0 + replay.clock_offset_s,
+                      seed=replay.seed + i)
               for i, ((r0, r1), c) in enumerate(zip(plan.segments, plan.starts, strict=True))]
     return rec, plan, params
 
 
-def armband(args) -> _Chain:
-    """``--driver peers.demo_sources:armband``."""
-    rec, plan, params = _plan_and_params(args, emg_chunk_s=getattr(args, "chunk_ms", 10.0) / 1e3)
-    chain = _Chain([ReplayArmband(rec, p) for p in params], args.speed, plan.starts)
+def armband(replay: ReplayParams) -> _Chain:
+    """``--driver peers.demo_sources:armband`` (``replay``: the peer's replay flags)."""
+    rec, plan, params = _plan_and_params(replay)
+    chain = _Chain([ReplayArmband(rec, p) for p in params], replay.speed, plan.starts)
     chain.fs, chain.n_channels = float(rec.emg_fs), rec.n_channels
     return chain
 
 
-def glasses(args) -> _Chain:
-    """``--driver peers.demo_sources:glasses``."""
-    frames = getattr(args, "frames", "query") != "off"
-    size = getattr(args, "frame_size", None)
-    rec, plan, params = _plan_and_params(args, frames=frames, frame_size=size,
-                                         jpeg_quality=getattr(args, "jpeg_quality", 85))
+def glasses(replay: ReplayParams) -> _Chain:
+    """``--driver peers.demo_sources:glasses`` (``replay``: the peer's replay flags, frames included)."""
+    rec, plan, params = _plan_and_params(replay)
     parts = [ReplayGlasses(rec, p) for p in params]
-    chain = _Chain(parts, args.speed, plan.starts)
+    chain = _Chain(parts, replay.speed, plan.starts)
     chain.frame_size = parts[0].frame_size
     chain.video = parts[0].video
     return chain

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import resource
 import sys
 import threading
@@ -45,6 +46,7 @@ from edge import wire
 from edge.majority_vote import MajorityVoteParams
 from edge.pipeline import EMG, FRAMES, GAZE, FusionPipeline, PipelineEvents, PipelineParams
 from edge.taxonomy import GRASPS
+from peers.segments import SegmentPublisher
 from peers.session import (
     ClockClient,
     Shutdown,
@@ -83,8 +85,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sign every grasp command with this device key (attachment; actuator --verify-cert)")
 
 
-def _build_stages(args: argparse.Namespace, model: Any):
-    """Predictor and the vision describe function (None when the model has no visual cue or --no-vision)."""
+def _build_stages(args: argparse.Namespace, model: Any, on_segment=None):
+    """Predictor and the vision describe function (None when the model has no visual cue or --no-vision);
+    ``on_segment(segmentation, frame_hw)`` sees every segmentation the CNN's patch was cut from."""
     import torch
 
     from edge.online_predictor import OnlinePredictor
@@ -100,7 +103,10 @@ def _build_stages(args: argparse.Namespace, model: Any):
         backbone = backbones.load_backbone(model.backbone, num_threads=1)
 
         def describe(frame: np.ndarray, gaze_xy: np.ndarray) -> np.ndarray:
-            return backbones.describe(frame, gaze_xy, backbone)
+            feature, seg = backbones.describe_segmented(frame, gaze_xy, backbone)
+            if on_segment is not None:
+                on_segment(seg, frame.shape[:2])
+            return feature
 
         describe(np.zeros((64, 64, 3), np.uint8), np.array([0.5, 0.5]))  # warm-up: first call is slow
     return predictor, describe
@@ -151,7 +157,8 @@ class FusionPeer:
         self.stats = StreamStats()
         self.lock = threading.Lock()  # the pipeline and its counters: Zenoh callbacks and the main loop
         self.model_id = str(model.info.get("model_id", "")) if isinstance(model.info, dict) else ""
-        self.predictor, self.describe = _build_stages(args, model)
+        self.segments = None  # SegmentPublisher, once the session's publishers exist
+        self.predictor, self.describe = _build_stages(args, model, self._on_segment)
         self._warm_up()
         self.worker = None
         if self.describe is not None:
@@ -177,6 +184,7 @@ class FusionPeer:
         self.last_alert = ""
         self.last_health = 0.0
         self.vision_cpu_s = 0.0
+        self._fetched_t = math.nan
         self._closing = threading.Event()
         self.signer = None
         if getattr(args, "sign_key", None):
@@ -187,6 +195,7 @@ class FusionPeer:
                                                    congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         self.pub_fix = session.declare_publisher(self.keys.fixation)
         self.pub_health = session.declare_publisher(self.keys.health("fusion"))
+        self.segments = SegmentPublisher(session, self.keys, self.stats)
         self.subs = [self._subscribe(self.keys.emg, wire.decode_emg, EMG),
                      self._subscribe(self.keys.gaze, wire.decode_gaze, GAZE)]
         if args.frames == "stream" and self.worker is not None:
@@ -239,6 +248,14 @@ class FusionPeer:
 
         return self.session.declare_subscriber(key, callback)
 
+    def _on_segment(self, seg: Any, frame_hw: tuple[int, int]) -> None:
+        """Vision worker thread: the described fixation's segmentation, for observers (best effort)."""
+        job = getattr(getattr(self, "worker", None), "current", None)
+        if self.segments is None or job is None:
+            return  # the warm-up call
+        frame_t = self._fetched_t if job.frame_t is None else self.maps["glasses"].to_device(job.frame_t)
+        self.segments.publish(job.fixation_id, job.t, frame_t, seg, frame_hw)
+
     # ------------------------------------------------------------------ frames by query (worker thread)
     def fetch_frame(self, t_local: float) -> bytes | None:
         t_dev = self.maps["glasses"].to_device(t_local)
@@ -246,7 +263,9 @@ class FusionPeer:
                                    payload=wire.encode_frame_query(wire.FrameQuery(t_dev, "before")), timeout=1.0)
         for reply in replies:
             if reply.ok is not None:
-                return wire.decode_frame(reply.ok.payload.to_bytes()).jpeg
+                frame = wire.decode_frame(reply.ok.payload.to_bytes())
+                self._fetched_t = frame.t  # (glasses clock) for the segment report
+                return frame.jpeg
         return None
 
     # ------------------------------------------------------------------ the loop

@@ -17,6 +17,7 @@ import json
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import zenoh
@@ -53,7 +54,7 @@ class Monitor:
         self.stats = StreamStats()
         self.lock = threading.Lock()
         self.present: dict[str, dict[str, Any]] = {}
-        self.events: list[dict[str, Any]] = []
+        self.events: deque[dict[str, Any]] = deque(maxlen=1000)  # bounded: a long run with flapping peers
         self.health: dict[str, wire.Health] = {}
         self.grasp: wire.GraspCommand | None = None
         self.posture: wire.PostureEvent | None = None
@@ -81,21 +82,22 @@ class Monitor:
             self.present[device] = {"present": joined, "since_s": t}
             self.events.append({"t_s": round(t, 4), "device": device, "event": "join" if joined else "leave"})
 
-    def _on_sample(self, sample: zenoh.Sample) -> None:
+    def _on_sample(self, sample: zenoh.Sample) -> tuple[str, str, Any] | None:
+        """Decode, count and keep the latest health/grasp/posture; ``(device, stream, message)`` or None."""
         try:
             device, stream = self.keys.parse(str(sample.key_expr))
         except ValueError:
-            return
+            return None
         decoder = _DECODERS.get(stream)
         if decoder is None:
-            return
+            return None
         name = f"{device}/{stream}"
         try:
             payload = sample.payload.to_bytes()
             msg = decoder(payload)
         except Exception as exc:  # WireError or a broken sample: counted, shown
             self.stats.rejected(name, str(exc))
-            return
+            return None
         samples = msg.n_samples if isinstance(msg, wire.EmgChunk) else (
             len(msg.t) if isinstance(msg, wire.GazeSamples) else 1)
         self.stats.received(name, len(payload), samples, getattr(msg, "seq", None) if stream != "health" else None)
@@ -106,6 +108,7 @@ class Monitor:
                 self.grasp = msg
             elif isinstance(msg, wire.PostureEvent):
                 self.posture = msg
+        return device, stream, msg
 
     def snapshot(self) -> dict[str, Any]:
         streams = self.stats.snapshot()["streams"]

@@ -23,6 +23,7 @@ class ThreadVisionWorker:
         self.clock = clock
         self.superseded = 0
         self.cpu_s = 0.0  # CPU time spent in this thread (decode, segmentation, CNN with 1 torch thread)
+        self.current: VisionJob | None = None  # the job being described (read by ``describe`` in this thread)
         self._cv = threading.Condition()
         self._job: tuple[VisionJob, float] | None = None
         self._busy = False
@@ -59,7 +60,9 @@ class ThreadVisionWorker:
                     return
                 (job, submitted), self._job, self._busy = self._job, None, True
             c0, cpu0 = time.perf_counter(), time.thread_time()
+            self.current = job
             feature, error = run_job(job, self.describe)
+            self.current = None
             compute = time.perf_counter() - c0
             cpu = time.thread_time() - cpu0
             ready = self.clock()

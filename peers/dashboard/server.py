@@ -1,0 +1,165 @@
+"""The dashboard's web side: a Starlette app served by uvicorn (HTTP + WebSocket).
+
+Routes: ``/`` the page and ``/static/...`` its assets (files of this package only: Starlette's StaticFiles
+refuses any path outside its directory), ``/api/auth`` (200 if the token is right, else 401; the page asks it
+before connecting), ``/api/state`` (the full current message as JSON, for scripts), ``/ws`` (the live updates).
+With a token set, ``/api/*`` and ``/ws`` need it (``Authorization: Bearer T``, or ``?token=T``; compared in
+constant time); without it they are refused (HTTP 401, or the WebSocket handshake refused with 403). The page
+and its assets hold no data and load without it, so the page can ask for the token.
+
+Fan-out: the hub's tick thread wakes the event loop once per update; each browser has one coroutine that
+sends the newest update when it is free: the delta if the browser got the previous one, else one *full*
+message (the current window, built once per update however many browsers lag). So a slow or stalled browser
+skips updates instead of queueing them: at most one message per browser is in flight; a send that does not
+finish in ``send_timeout_s`` closes that browser's connection (the page reconnects by itself).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import hmac
+from pathlib import Path
+from typing import Any
+
+from starlette.applications import Starlette
+from starlette.requests import Request
+from starlette.responses import FileResponse, JSONResponse, Response
+from starlette.routing import Mount, Route, WebSocketRoute
+from starlette.staticfiles import StaticFiles
+from starlette.websockets import WebSocket, WebSocketDisconnect
+
+STATIC = Path(__file__).with_name("static")
+
+
+class Broadcaster:
+    """Thread -> event loop wake-ups: ``notify(seq)`` from any thread; coroutines ``await wait(seen)``."""
+
+    def __init__(self) -> None:
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.seq = 0
+        self._event: asyncio.Event | None = None
+
+    def bind(self, loop: asyncio.AbstractEventLoop) -> None:
+        self.loop, self._event = loop, asyncio.Event()
+
+    def notify(self, seq: int) -> None:
+        loop = self.loop
+        if loop is not None and not loop.is_closed():
+            with contextlib.suppress(RuntimeError):  # the loop is closing
+                loop.call_soon_threadsafe(self._wake, seq)
+
+    def _wake(self, seq: int) -> None:
+        self.seq = seq
+        event, self._event = self._event, asyncio.Event()
+        event.set()
+
+    async def wait(self, seen: int | None, timeout: float) -> int:
+        """The newest seq once it differs from ``seen`` (or after ``timeout`` s)."""
+        if self.seq == seen or self.seq == 0:
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(self._event.wait(), timeout)
+        return self.seq
+
+
+class ClientStats:
+    def __init__(self) -> None:
+        self.connected = self.served = self.refused = self.timed_out = 0
+        self.full_sent = self.delta_sent = 0
+
+    def snapshot(self) -> dict[str, int]:
+        return dict(vars(self))
+
+
+def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_clients: int = 64) -> Starlette:
+    """The ASGI app over a :class:`peers.dashboard.hub.Hub` (``token`` None: no authentication)."""
+    broadcaster = Broadcaster()
+    hub.notify = broadcaster.notify
+    stats = ClientStats()
+
+    def authorized(conn: Request | WebSocket) -> bool:
+        if token is None:
+            return True
+        given = conn.query_params.get("token", "")
+        header = conn.headers.get("authorization", "")
+        if header.lower().startswith("bearer "):
+            given = header[7:].strip()
+        return hmac.compare_digest(given.encode(), token.encode())
+
+    async def index(_request: Request) -> Response:
+        return FileResponse(STATIC / "index.html", headers={"Cache-Control": "no-cache"})
+
+    async def auth(request: Request) -> Response:
+        if not authorized(request):
+            stats.refused += 1
+            return JSONResponse({"ok": False, "error": "token required"}, status_code=401)
+        return JSONResponse({"ok": True, "base": hub.keys.base})
+
+    async def state(request: Request) -> Response:
+        if not authorized(request):
+            stats.refused += 1
+            return JSONResponse({"ok": False, "error": "token required"}, status_code=401)
+        return Response(hub.full(), media_type="application/json")
+
+    async def ws_endpoint(ws: WebSocket) -> None:
+        if not authorized(ws):
+            stats.refused += 1
+            await ws.close(code=1008)  # before accept: the handshake is refused (HTTP 403)
+            return
+        if stats.connected >= max_clients:
+            stats.refused += 1
+            await ws.close(code=1013)
+            return
+        await ws.accept()
+        stats.connected += 1
+        stats.served += 1
+        closed = asyncio.Event()
+
+        async def reader() -> None:  # the page sends nothing we need; this notices a closed connection
+            with contextlib.suppress(Exception):
+                while True:
+                    msg = await ws.receive()
+                    if msg["type"] == "websocket.disconnect":
+                        break
+            closed.set()
+
+        reading = asyncio.create_task(reader())
+        cursor: int | None = None
+        try:
+            while not closed.is_set():
+                seq = await broadcaster.wait(cursor, 1.0)
+                if closed.is_set():
+                    break
+                if seq == cursor or seq == 0:
+                    continue
+                text = hub.delta(seq) if cursor is not None and seq == cursor + 1 else None
+                if text is None:
+                    seq, text = hub.full_message()
+                    stats.full_sent += 1
+                else:
+                    stats.delta_sent += 1
+                try:
+                    await asyncio.wait_for(ws.send_text(text), send_timeout_s)
+                except asyncio.TimeoutError:
+                    stats.timed_out += 1
+                    break
+                cursor = seq
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            pass  # the browser went away mid-send
+        finally:
+            stats.connected -= 1
+            reading.cancel()
+            with contextlib.suppress(Exception):
+                await ws.close()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(_app: Starlette):
+        broadcaster.bind(asyncio.get_running_loop())
+        yield
+
+    app = Starlette(routes=[Route("/", index), Route("/api/auth", auth), Route("/api/state", state),
+                            WebSocketRoute("/ws", ws_endpoint),
+                            Mount("/static", StaticFiles(directory=STATIC), name="static")],
+                    lifespan=lifespan)
+    app.state.clients = stats
+    return app
