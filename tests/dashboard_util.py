@@ -66,10 +66,17 @@ class Dashboard:
     def __enter__(self) -> Dashboard:
         return self
 
-    def __exit__(self, *_exc) -> None:
-        if self.proc.poll() is None:
-            self.stop()
-        os.unlink(self.err.name)
+    def __exit__(self, exc_type, *_exc) -> None:
+        try:
+            if self.proc.poll() is None:
+                self.stop()
+        except AssertionError:
+            if exc_type is None:  # (never hide the test's own failure behind the shutdown's)
+                raise
+        finally:
+            if exc_type is not None:
+                print(f"--- dashboard log ---\n{self.log()[-3000:]}")
+            os.unlink(self.err.name)
 
 
 @contextlib.contextmanager

@@ -61,6 +61,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--window", type=float, default=d.window_s, help="trace window, s")
     parser.add_argument("--frame-hz", type=float, default=d.frame_hz, help="scene frames pulled per second at most")
     parser.add_argument("--max-clients", type=int, default=64, help="browsers served at once")
+    parser.add_argument("--send-timeout", type=float, default=10.0, metavar="S",
+                        help="close a browser connection whose update is not taken within S s (stalled)")
     parser.add_argument("--no-clocks", dest="clocks", action="store_false", help="do not probe device clocks")
     parser.add_argument("--duration", type=float, default=0.0, help="stop after S seconds (0: until a signal)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
@@ -148,8 +150,8 @@ def main(args: argparse.Namespace) -> int:
                            frame_hz=args.frame_hz, probe_clocks=args.clocks)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
-    if args.max_clients < 1 or args.duration < 0:
-        raise UsageError("--max-clients must be >= 1 and --duration >= 0")
+    if args.max_clients < 1 or args.duration < 0 or not args.send_timeout > 0:
+        raise UsageError("--max-clients must be >= 1, --duration >= 0 and --send-timeout > 0")
     keys = keys_from_args(args)
     truth = None
     if args.truth:
@@ -163,9 +165,10 @@ def main(args: argparse.Namespace) -> int:
     with open_session(args) as session:
         hub = Hub(session, keys, params, truth).start()
         presence = declare_presence(session, keys, "dashboard")
-        app = build_app(hub, token, max_clients=args.max_clients)
+        app = build_app(hub, token, send_timeout_s=args.send_timeout, max_clients=args.max_clients)
         server = _Server(uvicorn.Config(app, log_level="warning", access_log=False, ws="websockets-sansio",
-                                               ws_max_size=64 * 1024, ws_ping_interval=20.0, ws_ping_timeout=20.0))
+                                               ws_max_size=64 * 1024, ws_ping_interval=20.0, ws_ping_timeout=20.0,
+                                         timeout_graceful_shutdown=3.0))
         print(f"dashboard: serving {keys.base} on {url}" + (f"#token={token}" if token else ""),
               file=sys.stderr, flush=True)
         if args.duration > 0:

@@ -145,10 +145,11 @@ class Hub:
         self._frame_versions = {"scene": 0, "fixation": 0}
         self._health_status: dict[str, tuple[str, str]] = {}
         self.seq = 0
-        self.updates: deque = deque(maxlen=4)  # (seq, json) of the latest deltas
+        self.updates: deque = deque(maxlen=int(2 * self.p.update_hz))  # (seq, json): the last 2 s of deltas
         self._full_cache: tuple[int, str] | None = None
         self.frame_counters = {"frame_queries": 0, "frame_failures": 0, "segments": 0}
         self.tick_cpu_s = 0.0
+        self.clients: Callable[[], dict] | None = None  # the web side's client counters (shown, and for tests)
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._tick_loop, name="dash-tick", daemon=True),
                          threading.Thread(target=self._frame_loop, name="dash-frames", daemon=True)]
@@ -365,6 +366,7 @@ class Hub:
                 "streams": streams, "clocks": clocks, "rejected": rejected, "alerts": list(self.alerts)[-12:],
                 "grasp": self.grasp, "latency": latency, "posture": self.posture, "safety": list(self.safety)[-10:],
                 "safety_counters": safety_counters, "cue": self.cue, "gaze": self.gaze, "fixation": self.fixation,
+                "clients": self.clients() if self.clients is not None else {},
                 "dashboard": {"emg_dropped": self.emg_dropped, "window_s": self.p.window_s,
                               "channels": self.n_channels, "fs": self.fs, **self.frame_counters}}
 
@@ -374,6 +376,12 @@ class Hub:
                 if s == seq:
                     return text
         return None
+
+    def deltas_since(self, cursor: int, seq: int) -> list[str] | None:
+        """The deltas cursor+1..seq in order if all are still kept (a browser a little behind), else None."""
+        with self.lock:
+            kept = {s: text for s, text in self.updates if cursor < s <= seq}
+        return [kept[s] for s in range(cursor + 1, seq + 1)] if len(kept) == seq - cursor else None
 
     def full(self) -> str:
         """The whole current window as JSON (see :meth:`full_message`)."""

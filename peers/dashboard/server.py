@@ -8,10 +8,12 @@ constant time); without it they are refused (HTTP 401, or the WebSocket handshak
 and its assets hold no data and load without it, so the page can ask for the token.
 
 Fan-out: the hub's tick thread wakes the event loop once per update; each browser has one coroutine that
-sends the newest update when it is free: the delta if the browser got the previous one, else one *full*
-message (the current window, built once per update however many browsers lag). So a slow or stalled browser
-skips updates instead of queueing them: at most one message per browser is in flight; a send that does not
-finish in ``send_timeout_s`` closes that browser's connection (the page reconnects by itself).
+sends what the browser has not had yet when it is free: the deltas it missed if the hub still keeps them (2 s),
+else one *full* message (the current window, built once per update however many browsers lag). Nothing is
+queued per browser. The page acknowledges every update it applied (``{"ack": seq}``); a browser more than
+``max_unacked`` updates behind gets nothing more until it acknowledges (a frozen tab, whose network stack keeps
+reading, does not pile up data either), and one silent for ``send_timeout_s`` is disconnected (the page
+reconnects by itself and starts from a full message). uvicorn's send also waits for the socket to drain.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import hmac
+import json
 from pathlib import Path
 from typing import Any
 
@@ -71,11 +74,14 @@ class ClientStats:
         return dict(vars(self))
 
 
-def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_clients: int = 64) -> Starlette:
-    """The ASGI app over a :class:`peers.dashboard.hub.Hub` (``token`` None: no authentication)."""
+def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_clients: int = 64,
+              max_unacked: int = 20) -> Starlette:
+    """The ASGI app over a :class:`peers.dashboard.hub.Hub` (``token`` None: no authentication); a browser gets
+    at most ``max_unacked`` updates (seq numbers) ahead of its last acknowledgement."""
     broadcaster = Broadcaster()
     hub.notify = broadcaster.notify
     stats = ClientStats()
+    hub.clients = stats.snapshot
 
     def authorized(conn: Request | WebSocket) -> bool:
         if token is None:
@@ -113,33 +119,55 @@ def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_cli
         await ws.accept()
         stats.connected += 1
         stats.served += 1
-        closed = asyncio.Event()
+        closed, acked = asyncio.Event(), asyncio.Event()
+        loop = asyncio.get_running_loop()
+        ack = {"seq": 0, "t": loop.time()}
 
-        async def reader() -> None:  # the page sends nothing we need; this notices a closed connection
+        async def reader() -> None:  # acknowledgements ({"ack": seq}) from the page; notices a closed connection
             with contextlib.suppress(Exception):
                 while True:
                     msg = await ws.receive()
                     if msg["type"] == "websocket.disconnect":
                         break
+                    text = msg.get("text") or ""
+                    if len(text) <= 100:
+                        with contextlib.suppress(ValueError, TypeError, AttributeError):
+                            seq = int(json.loads(text).get("ack"))
+                            if seq > ack["seq"]:
+                                ack["seq"], ack["t"] = seq, loop.time()
+                                acked.set()
             closed.set()
 
         reading = asyncio.create_task(reader())
         cursor: int | None = None
         try:
             while not closed.is_set():
+                if cursor is not None and cursor - ack["seq"] >= max_unacked:
+                    # the browser has not taken the last updates: send nothing more until it does
+                    if loop.time() - ack["t"] > send_timeout_s:
+                        stats.timed_out += 1
+                        break
+                    acked.clear()
+                    with contextlib.suppress(asyncio.TimeoutError):
+                        await asyncio.wait_for(acked.wait(), 0.5)
+                    continue
                 seq = await broadcaster.wait(cursor, 1.0)
                 if closed.is_set():
                     break
                 if seq == cursor or seq == 0:
                     continue
-                text = hub.delta(seq) if cursor is not None and seq == cursor + 1 else None
-                if text is None:
+                texts = hub.deltas_since(cursor, seq) if cursor is not None else None
+                if texts is None:
                     seq, text = hub.full_message()
+                    texts = [text]
                     stats.full_sent += 1
                 else:
-                    stats.delta_sent += 1
+                    stats.delta_sent += len(texts)
+                if cursor is None or ack["seq"] >= cursor:
+                    ack["t"] = loop.time()  # (the timeout runs from the first unanswered update)
                 try:
-                    await asyncio.wait_for(ws.send_text(text), send_timeout_s)
+                    for text in texts:
+                        await asyncio.wait_for(ws.send_text(text), send_timeout_s)
                 except asyncio.TimeoutError:
                     stats.timed_out += 1
                     break

@@ -40,7 +40,11 @@ function connect() {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
   ws = new WebSocket(`${proto}//${location.host}/ws` + (token ? "?token=" + encodeURIComponent(token) : ""));
   ws.onopen = () => { backoff = 500; gg.connected = true; setConn("live", "ok"); };
-  ws.onmessage = (ev) => { apply(JSON.parse(ev.data)); };
+  ws.onmessage = (ev) => {
+    const m = JSON.parse(ev.data);
+    apply(m);
+    if (ws.readyState === WebSocket.OPEN) ws.send(`{"ack":${m.seq}}`);  // the dashboard sends ahead only so far
+  };
   ws.onclose = () => { gg.connected = false; gg.closes += 1; retry("connection to the dashboard lost"); };
 }
 
@@ -121,7 +125,7 @@ function showMissing(text) { const b = $("missing"); b.hidden = !text; b.textCon
 
 function drawStatus(st) {
   const names = Object.keys(st.peers).sort();
-  if (!names.length) showMissing("No peers seen yet: waiting for " + st.missing.join(", ") + ` on ${st.base}/…`);
+  if (!names.some((d) => d !== "dashboard" && st.peers[d].present)) showMissing("No peers seen yet: waiting for " + st.missing.join(", ") + ` on ${st.base}/…`);
   else if (st.missing.length) showMissing("Missing: " + st.missing.join(", ") + " (not present on the network)");
   else showMissing("");
   const mode = $("mode");
