@@ -166,13 +166,18 @@ def _rss_kb(pid: int) -> int:
 
 
 # ------------------------------------------------------------------------------------------------ tests
-def test_usage_errors_are_one_line_exit_2():
+def test_usage_errors_are_one_line_exit_2(capsys):
+    from peers.cli import main
+
     for argv, text in ((["--http", "0.0.0.0:0"], "needs --token"), (["--http", "nonsense"], "HOST:PORT"),
                        (["--token", "short"], "at least 8"), (["--update-hz", "0"], "bad dashboard params"),
-                       (["--truth", "/nonexistent/plan.json"], "--truth")):
-        p = subprocess.run([sys.executable, "-m", "peers.cli", "dashboard", "--no-multicast-scouting", *argv],
-                           capture_output=True, text=True, timeout=60, env=PEER_ENV)
-        assert p.returncode == 2 and text in p.stderr and len(p.stderr.strip().splitlines()) == 1, (argv, p.stderr)
+                       (["--send-timeout", "0"], "--send-timeout"), (["--truth", "/nonexistent/plan.json"], "--truth")):
+        assert main(["dashboard", "--no-multicast-scouting", *argv]) == 2, argv
+        err = capsys.readouterr().err
+        assert text in err and len(err.strip().splitlines()) == 1, (argv, err)
+    p = subprocess.run([sys.executable, "-m", "peers.cli", "dashboard", "--http", "10.1.2.3:8080"],
+                       capture_output=True, text=True, timeout=60, env=PEER_ENV)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "needs --token" in p.stderr
 
 
 def test_token_required_and_only_own_files_served():
@@ -316,3 +321,26 @@ def test_onsets_on_the_page_are_the_pipelines():
         got = wait_for(onset_avg, 20.0, 0.2, "all onset ticks")
     got = np.array([np.nan if v is None else v for v in got], np.float64)
     np.testing.assert_allclose(got, np.round(want, 2), atol=0.006, equal_nan=True)
+
+
+@needs_chromium
+def test_page_asks_for_the_token():
+    from playwright.sync_api import sync_playwright
+
+    with Dashboard(None, "--token", "s3cret-token", "--no-clocks") as dash, sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        page = browser.new_page()
+        page.goto(dash.url)
+        page.wait_for_selector("#token-form:not([hidden])", timeout=15_000)
+        assert page.evaluate("window.__gg.updates") == 0
+        page.fill("#token-input", "wrong-token")
+        page.click("#token-form button")
+        page.wait_for_function("() => document.getElementById('token-error').textContent === 'wrong token'")
+        page.fill("#token-input", "s3cret-token")
+        page.click("#token-form button")
+        page.wait_for_function("() => window.__gg.connected && window.__gg.updates > 2", timeout=15_000)
+        assert page.is_hidden("#token-form")
+        fresh = browser.new_context().new_page()  # a link with the token in its fragment connects directly
+        fresh.goto(dash.url + "#token=s3cret-token")
+        fresh.wait_for_function("() => window.__gg.connected && window.__gg.updates > 2", timeout=15_000)
+        browser.close()

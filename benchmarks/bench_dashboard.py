@@ -1,0 +1,219 @@
+"""What the dashboard costs the live system, and how fresh its page is.
+
+    python3 benchmarks/bench_dashboard.py [--tasks 0 3 6 9] [--cache DIR] [--json]
+
+One live run on loopback (router, fusion ``--frames query``, actuator, armband and glasses replaying the held-out
+repetition of a synthetic subject in real time: :mod:`peers.demo`'s subject, model and processes), in three
+phases of equal length:
+- A1: no dashboard;
+- B: ``gazegrasp dashboard`` (its own process) with one headless Chromium page attached (Debian's chromium
+  through Playwright);
+- A2: dashboard and browser stopped again.
+The first 3 s after the dashboard and browser start and 2 s after they stop are left out of every phase.
+
+Figures:
+- ``tick_to_command_ms_p50/p99`` per phase: the fusion peer's own EMG received -> command published (its
+  ``--latency-log``), and ``delta_p50_ms`` = B - mean(A1, A2) (the issue's bar: within noise, <= 0.1 ms);
+- ``page_latency_ms_p50/p99``: a command's decision time (fusion clock, monotonic, same host) -> the page drew an
+  update showing it (``Date.now()`` after the draw; wall clock, mapped through this process's clocks);
+- ``dashboard_cpu_pct``: the dashboard process's CPU time over phase B / wall time (100 = one core), and
+  ``browser_cpu_pct`` for the Chromium processes (drawing at 20 Hz: the operator's device, not the rig's).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                 "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"]
+
+
+def _cpu_s(pids: list[int]) -> float:
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0.0
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                parts = f.read().rsplit(")", 1)[1].split()
+            total += (int(parts[11]) + int(parts[12])) / tick
+        except (OSError, IndexError, ValueError):
+            pass
+    return total
+
+
+def _children(pid: int) -> list[int]:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            with open(f"/proc/{p}/task/{p}/children") as f:
+                kids = [int(x) for x in f.read().split()]
+        except OSError:
+            kids = []
+        out += kids
+        todo += kids
+    return out
+
+
+def _pct(v, q):
+    return float(np.percentile(v, q)) if len(v) else None
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tasks", type=int, nargs="+", default=[0, 3, 6, 9])
+    ap.add_argument("--cache", default=None, help="demo cache directory (default: the demo's)")
+    ap.add_argument("--chromium", default=os.environ.get("GAZEGRASP_CHROMIUM", "/usr/bin/chromium"))
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+
+    from playwright.sync_api import sync_playwright
+
+    from edge import wire
+    from edge.keys import Keys
+    from peers.demo import HELD_OUT, Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
+    from peers.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
+    from peers.session import open_loopback_session
+    from sim_sources import load_recording
+
+    root = cache_root(args.cache)
+    root.mkdir(parents=True, exist_ok=True)
+    rec_dir = prepare_subject(root, "S001", 0, tuple(args.tasks))
+    model_path = prepare_model(root, rec_dir, "small", None, True)
+    rec = load_recording(rec_dir)
+    plan = ReplayPlan(str(rec_dir), None, repetition_segments(rec.labels.repetition, rec.emg_t, HELD_OUT))
+    run_dir = root / "bench_dashboard"
+    run_dir.mkdir(exist_ok=True)
+    plan_path = plan.save(run_dir / "plan.json")
+    lat_log = run_dir / "tick_to_command.npy"
+    port, http = free_port(), free_port()
+    flags = zenoh_flags(port)
+    peers: dict[str, Peer] = {}
+    drawn_cmds: dict[int, float] = {}  # seq -> decision time (monotonic)
+    phases: dict[str, tuple[float, float]] = {}
+    try:
+        peers["router"] = Peer("router", ["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
+                               run_dir)
+        time.sleep(0.3)
+        peers["fusion"] = Peer("fusion", ["fusion", *flags, "--model", str(model_path), "--frames", "query",
+                                          "--json", "--quiet", "--latency-log", str(lat_log)], run_dir)
+        peers["actuator"] = Peer("actuator", ["actuator", *flags, "--json"], run_dir)
+        session = open_loopback_session(port)
+        lock = threading.Lock()
+
+        def on_grasp(sample) -> None:
+            c = wire.decode_grasp(sample.payload.to_bytes())
+            with lock:
+                drawn_cmds[c.seq] = c.t
+
+        sub = session.declare_subscriber(Keys().grasp, on_grasp)
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            alive = {str(s.key_expr).split("/")[2] for s in session.liveliness().get(Keys().alive_all, timeout=1.0)}
+            if {"fusion", "actuator"} <= alive:
+                break
+            time.sleep(0.2)
+        start = time.monotonic() + 1.5
+        env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
+        common = [*flags, "--speed", "1", "--linger", "1.0", "--json"]
+        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.demo_sources:armband", *common],
+                                run_dir, env)
+        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames",
+                                            "query", *common], run_dir, env)
+        third = plan.duration_s / 3.0
+        print(f"live replay {plan.duration_s:.0f} s: phases of {third:.1f} s (A1 / B with dashboard + browser / A2)",
+              file=sys.stderr)
+        time.sleep(max(0.0, start + 2.0 - time.monotonic()))
+        phases["A1"] = (start + 2.0, start + third)
+        time.sleep(max(0.0, start + third - time.monotonic()))
+        dash = Peer("dashboard", ["dashboard", *flags, "--http", f"127.0.0.1:{http}", "--truth", str(plan_path),
+                                  "--json"], run_dir)
+        peers["dashboard"] = dash
+        with sync_playwright() as pw:
+            browser = pw.chromium.launch(executable_path=args.chromium, headless=True, args=CHROMIUM_ARGS)
+            page = browser.new_page(viewport={"width": 1400, "height": 1400})
+            for _ in range(100):
+                try:
+                    page.goto(f"http://127.0.0.1:{http}/")
+                    break
+                except Exception:
+                    time.sleep(0.1)
+            b0 = time.monotonic() + 3.0
+            time.sleep(3.0)
+            browser_pids = _children(os.getpid())
+            browser_pids = [p for p in browser_pids if p not in {q.proc.pid for q in peers.values()}]
+            cpu_d0, cpu_b0 = _cpu_s([dash.proc.pid]), _cpu_s(browser_pids)
+            b1 = start + 2 * third
+            time.sleep(max(0.0, b1 - time.monotonic()))
+            cpu_d1, cpu_b1 = _cpu_s([dash.proc.pid]), _cpu_s(browser_pids)
+            phases["B"] = (b0, b1)
+            drawn = page.evaluate("window.__gg.drawn")
+            mono_to_wall = time.time() - time.monotonic()
+            browser.close()
+        dash_code = dash.stop()
+        phases["A2"] = (time.monotonic() + 2.0, start + plan.duration_s)
+        while peers["armband"].proc.poll() is None and time.monotonic() < start + plan.duration_s + 30:
+            time.sleep(0.2)
+        sub.undeclare()
+        session.close()
+    finally:
+        for name in ("armband", "glasses", "actuator", "fusion", "dashboard"):
+            if name in peers:
+                peers[name].interrupt()
+        codes = {name: p.stop(timeout=20.0) for name, p in peers.items() if name != "router"}
+        if "router" in peers:
+            codes["router"] = peers["router"].stop()
+
+    log = np.load(lat_log)  # (publish time monotonic, received -> published s, has vision)
+    out: dict = {"phases_s": {k: round(b - a, 2) for k, (a, b) in phases.items()}}
+    for name, (a, b) in phases.items():
+        lat = log[(log[:, 0] >= a) & (log[:, 0] < b), 1] * 1e3
+        out[name] = {"commands": int(len(lat)), "tick_to_command_ms_p50": _pct(lat, 50),
+                     "tick_to_command_ms_p99": _pct(lat, 99)}
+    ref50 = np.mean([out[k]["tick_to_command_ms_p50"] for k in ("A1", "A2")])
+    ref99 = np.mean([out[k]["tick_to_command_ms_p99"] for k in ("A1", "A2")])
+    out["delta_p50_ms"] = out["B"]["tick_to_command_ms_p50"] - ref50
+    out["delta_p99_ms"] = out["B"]["tick_to_command_ms_p99"] - ref99
+    out["noise_p50_ms"] = abs(out["A1"]["tick_to_command_ms_p50"] - out["A2"]["tick_to_command_ms_p50"])
+    page_lat = []
+    seen = set()
+    for seq, wall_ms in drawn:
+        if seq in drawn_cmds and seq not in seen:  # first draw showing that command
+            seen.add(seq)
+            page_lat.append(wall_ms - (drawn_cmds[seq] + mono_to_wall) * 1e3)
+    out["page_latency_ms_p50"] = _pct(page_lat, 50)
+    out["page_latency_ms_p99"] = _pct(page_lat, 99)
+    out["page_updates_drawn"] = len(page_lat)
+    wall_b = phases["B"][1] - phases["B"][0]
+    out["dashboard_cpu_pct"] = 100.0 * (cpu_d1 - cpu_d0) / wall_b
+    out["browser_cpu_pct"] = 100.0 * (cpu_b1 - cpu_b0) / wall_b
+    out["exit_codes"] = {**codes, "dashboard": dash_code}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        for k in ("A1", "B", "A2"):
+            v = out[k]
+            print(f"{k:>3}: tick->command p50 {v['tick_to_command_ms_p50']:.3f} ms  "
+                  f"p99 {v['tick_to_command_ms_p99']:.3f} ms  ({v['commands']} commands, {out['phases_s'][k]:.1f} s)")
+        print(f"with dashboard - without: p50 {out['delta_p50_ms']:+.3f} ms  p99 {out['delta_p99_ms']:+.3f} ms  "
+              f"(A1 vs A2 p50 differ by {out['noise_p50_ms']:.3f} ms)")
+        print(f"page latency (decision -> drawn): p50 {out['page_latency_ms_p50']:.1f} ms  "
+              f"p99 {out['page_latency_ms_p99']:.1f} ms  ({out['page_updates_drawn']} draws)")
+        print(f"dashboard CPU {out['dashboard_cpu_pct']:.1f} %  browser CPU {out['browser_cpu_pct']:.1f} % "
+              "(100 % = one core)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
