@@ -120,7 +120,8 @@ def main() -> int:
         sub = session.declare_subscriber(Keys().grasp, on_grasp)
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline:
-            alive = {str(s.key_expr).split("/")[2] for s in session.liveliness().get(Keys().alive_all, timeout=1.0)}
+            alive = {str(r.ok.key_expr).split("/")[2] for r in session.liveliness().get(Keys().alive_all, timeout=1.0)
+                     if r.ok is not None}
             if {"fusion", "actuator"} <= alive:
                 break
             time.sleep(0.2)

@@ -296,6 +296,10 @@ def main(args: argparse.Namespace) -> int:
     from peers.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
     from sim_sources import load_recording
 
+    if args.dashboard:  # check its address before any work
+        from peers.dashboard import parse_http, resolve_token
+
+        resolve_token(argparse.Namespace(token=args.dashboard_token), parse_http(args.dashboard)[0])
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     root = cache_root(args.cache)

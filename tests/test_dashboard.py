@@ -208,6 +208,10 @@ def test_token_required_and_only_own_files_served():
             assert b"import" not in body and b"root:" not in body, path
         code, summary = dash.stop()
     assert code == 0 and summary["clients"]["refused"] >= 5
+    with Dashboard(None, "--no-clocks") as dash:  # no token: loopback names only (no DNS rebinding)
+        assert _get(dash.url, "/api/state")[0] == 200
+        assert _get(dash.url, "/api/state", {"Host": "localhost:1234"})[0] == 200
+        assert _get(dash.url, "/api/state", {"Host": "evil.example:8080"})[0] == 400
 
 
 @needs_chromium

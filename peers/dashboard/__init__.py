@@ -165,7 +165,7 @@ def main(args: argparse.Namespace) -> int:
     with open_session(args) as session:
         hub = Hub(session, keys, params, truth).start()
         presence = declare_presence(session, keys, "dashboard")
-        app = build_app(hub, token, send_timeout_s=args.send_timeout, max_clients=args.max_clients)
+        app = build_app(hub, token, send_timeout_s=args.send_timeout, max_clients=args.max_clients, hosts=(host,))
         server = _Server(uvicorn.Config(app, log_level="warning", access_log=False, ws="websockets-sansio",
                                                ws_max_size=64 * 1024, ws_ping_interval=20.0, ws_ping_timeout=20.0,
                                          timeout_graceful_shutdown=3.0))

@@ -65,10 +65,25 @@ class DashboardMonitor(Monitor):
     """The terminal monitor's bookkeeping (presence, health, stream stats, clocks) on the dashboard's own keys,
     handing every decoded message to ``on_message(device, stream, msg, t_rx)``."""
 
+    MAX_DEVICES = 64  # distinct device names tracked (a flood of invented names must not grow memory)
+
     def __init__(self, session: zenoh.Session, keys: Keys, on_message: Callable, probe_clocks: bool) -> None:
         super().__init__(session, keys, probe_clocks)
         self.on_message = on_message
         self.on_presence: Callable[[str, bool], None] | None = None
+        self.devices: set[str] = set()
+        self.ignored = 0  # samples of devices beyond MAX_DEVICES
+
+    def _known(self, sample: zenoh.Sample) -> bool:
+        device = str(sample.key_expr)[len(self.keys.base) + 1:].split("/", 1)[0]
+        if device in self.devices:
+            return True
+        with self.lock:
+            if len(self.devices) < self.MAX_DEVICES:
+                self.devices.add(device)
+                return True
+        self.ignored += 1
+        return False
 
     def start(self) -> DashboardMonitor:
         k = self.keys
@@ -80,6 +95,8 @@ class DashboardMonitor(Monitor):
         return self
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
+        if not self._known(sample):
+            return
         super()._on_alive(sample)
         if self.on_presence is not None:
             try:
@@ -89,6 +106,8 @@ class DashboardMonitor(Monitor):
             self.on_presence(device, sample.kind == zenoh.SampleKind.PUT)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
+        if not self._known(sample):
+            return
         got = super()._on_sample(sample)
         if got is not None:
             self.on_message(*got, now())
@@ -367,8 +386,9 @@ class Hub:
                 "grasp": self.grasp, "latency": latency, "posture": self.posture, "safety": list(self.safety)[-10:],
                 "safety_counters": safety_counters, "cue": self.cue, "gaze": self.gaze, "fixation": self.fixation,
                 "clients": self.clients() if self.clients is not None else {},
-                "dashboard": {"emg_dropped": self.emg_dropped, "window_s": self.p.window_s,
-                              "channels": self.n_channels, "fs": self.fs, **self.frame_counters}}
+                "dashboard": {"emg_dropped": self.emg_dropped, "ignored_devices": self.monitor.ignored,
+                              "window_s": self.p.window_s, "channels": self.n_channels, "fs": self.fs,
+                              **self.frame_counters}}
 
     def delta(self, seq: int) -> str | None:
         with self.lock:

@@ -26,6 +26,8 @@ from pathlib import Path
 from typing import Any
 
 from starlette.applications import Starlette
+from starlette.middleware import Middleware
+from starlette.middleware.trustedhost import TrustedHostMiddleware
 from starlette.requests import Request
 from starlette.responses import FileResponse, JSONResponse, Response
 from starlette.routing import Mount, Route, WebSocketRoute
@@ -75,9 +77,11 @@ class ClientStats:
 
 
 def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_clients: int = 64,
-              max_unacked: int = 20) -> Starlette:
+              max_unacked: int = 20, hosts: tuple[str, ...] = ()) -> Starlette:
     """The ASGI app over a :class:`peers.dashboard.hub.Hub` (``token`` None: no authentication); a browser gets
-    at most ``max_unacked`` updates (seq numbers) ahead of its last acknowledgement."""
+    at most ``max_unacked`` updates (seq numbers) ahead of its last acknowledgement. Without a token only
+    requests naming a loopback host (or one of ``hosts``) in their Host header are served: a web page elsewhere
+    cannot read a loopback dashboard by pointing its own domain name at 127.0.0.1 (DNS rebinding)."""
     broadcaster = Broadcaster()
     hub.notify = broadcaster.notify
     stats = ClientStats()
@@ -185,7 +189,10 @@ def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_cli
         broadcaster.bind(asyncio.get_running_loop())
         yield
 
-    app = Starlette(routes=[Route("/", index), Route("/api/auth", auth), Route("/api/state", state),
+    middleware = [] if token is not None else [
+        Middleware(TrustedHostMiddleware, allowed_hosts=["127.0.0.1", "localhost", "::1", "[::1]", *hosts])]
+    app = Starlette(middleware=middleware,
+                    routes=[Route("/", index), Route("/api/auth", auth), Route("/api/state", state),
                             WebSocketRoute("/ws", ws_endpoint),
                             Mount("/static", StaticFiles(directory=STATIC), name="static")],
                     lifespan=lifespan)
