@@ -9,7 +9,8 @@ phases of equal length:
 - B: ``gazegrasp dashboard`` (its own process) with one headless Chromium page attached (Debian's chromium
   through Playwright);
 - A2: dashboard and browser stopped again.
-The first 3 s after the dashboard and browser start and 2 s after they stop are left out of every phase.
+Chromium is started before the replay and stays idle on about:blank outside B; B starts 1 s after the page
+shows its first updates, A2 2 s after the dashboard stopped (start-up and shutdown are left out).
 
 Figures:
 - ``tick_to_command_ms_p50/p99`` per phase: the fusion peer's own EMG received -> command published (its
@@ -64,6 +65,18 @@ def _children(pid: int) -> list[int]:
         out += kids
         todo += kids
     return out
+
+
+def wait_port(port: int, timeout: float) -> None:
+    import socket
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    raise TimeoutError(f"the dashboard did not listen on {port} within {timeout} s")
 
 
 def _pct(v, q):
@@ -133,41 +146,40 @@ def main() -> int:
         peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames",
                                             "query", *common], run_dir, env)
         third = plan.duration_s / 3.0
-        print(f"live replay {plan.duration_s:.0f} s: phases of {third:.1f} s (A1 / B with dashboard + browser / A2)",
+        print(f"live replay {plan.duration_s:.0f} s: phases of ~{third:.1f} s (A1 / B with dashboard + browser / A2)",
               file=sys.stderr)
+        pw = sync_playwright().start()
+        browser = pw.chromium.launch(executable_path=args.chromium, headless=True, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1400, "height": 1400})  # idle on about:blank outside B
+        browser_pids = [p for p in _children(os.getpid()) if p not in {q.proc.pid for q in peers.values()}]
         time.sleep(max(0.0, start + 2.0 - time.monotonic()))
-        phases["A1"] = (start + 2.0, start + third)
-        time.sleep(max(0.0, start + third - time.monotonic()))
+        a1_end = start + third
+        phases["A1"] = (start + 2.0, a1_end)
+        time.sleep(max(0.0, a1_end - time.monotonic()))
         dash = Peer("dashboard", ["dashboard", *flags, "--http", f"127.0.0.1:{http}", "--truth", str(plan_path),
                                   "--json"], run_dir)
         peers["dashboard"] = dash
-        with sync_playwright() as pw:
-            browser = pw.chromium.launch(executable_path=args.chromium, headless=True, args=CHROMIUM_ARGS)
-            page = browser.new_page(viewport={"width": 1400, "height": 1400})
-            for _ in range(100):
-                try:
-                    page.goto(f"http://127.0.0.1:{http}/")
-                    break
-                except Exception:
-                    time.sleep(0.1)
-            b0 = time.monotonic() + 3.0
-            time.sleep(3.0)
-            browser_pids = _children(os.getpid())
-            browser_pids = [p for p in browser_pids if p not in {q.proc.pid for q in peers.values()}]
-            cpu_d0, cpu_b0 = _cpu_s([dash.proc.pid]), _cpu_s(browser_pids)
-            b1 = start + 2 * third
-            time.sleep(max(0.0, b1 - time.monotonic()))
-            cpu_d1, cpu_b1 = _cpu_s([dash.proc.pid]), _cpu_s(browser_pids)
-            phases["B"] = (b0, b1)
-            drawn = page.evaluate("window.__gg.drawn")
-            mono_to_wall = time.time() - time.monotonic()
-            browser.close()
+        wait_port(http, 60.0)
+        page.goto(f"http://127.0.0.1:{http}/")
+        page.wait_for_function("() => window.__gg.updates > 5 && window.__gg.graspSeq !== null", timeout=60_000)
+        b0 = time.monotonic() + 1.0
+        time.sleep(1.0)
+        cpu_d0, cpu_b0 = _cpu_s([dash.proc.pid]), _cpu_s(browser_pids)
+        b1 = max(start + 2 * third, b0 + 5.0)
+        time.sleep(max(0.0, b1 - time.monotonic()))
+        cpu_d1, cpu_b1 = _cpu_s([dash.proc.pid]), _cpu_s(browser_pids)
+        phases["B"] = (b0, b1)
+        drawn = page.evaluate("window.__gg.drawn")
+        mono_to_wall = time.time() - time.monotonic()
+        page.goto("about:blank")
         dash_code = dash.stop()
         phases["A2"] = (time.monotonic() + 2.0, start + plan.duration_s)
         while peers["armband"].proc.poll() is None and time.monotonic() < start + plan.duration_s + 30:
             time.sleep(0.2)
         sub.undeclare()
         session.close()
+        browser.close()
+        pw.stop()
     finally:
         for name in ("armband", "glasses", "actuator", "fusion", "dashboard"):
             if name in peers:

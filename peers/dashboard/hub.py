@@ -234,8 +234,9 @@ class Hub:
         truth = -1
         if self.truth is not None and "emg" in msg.source_t:
             truth = self.truth.at(msg.source_t["emg"])
-        if msg.source_t:  # (a safe command answers no samples)
-            self.cmd_ages.append((t_rx - msg.t) * 1e3)
+        age = t_rx - msg.t  # meaningful when fusion runs on this host (one CLOCK_MONOTONIC): else not shown
+        if msg.source_t and 0.0 <= age < 5.0:  # (a safe command answers no samples)
+            self.cmd_ages.append(age * 1e3)
         scores = np.asarray(msg.scores, np.float64)
         self.grasp = {"seq": msg.seq, "grasp": msg.grasp, "name": msg.name, "cues": list(msg.cues),
                       "model_id": msg.model_id, "scores": [_r(s, 4) for s in scores],
@@ -279,40 +280,58 @@ class Hub:
             self.tick_cpu_s += time.thread_time() - c0
 
     def _process_emg(self) -> tuple[list, list, list]:
-        emg, onset, marks = [], [], []
+        """The EMG chunks received since the last tick, contiguous runs concatenated (one filter/onset/decimation
+        call per run, not per 10 ms chunk)."""
+        emg: list = []
+        onset: list = []
+        marks: list = []
+        run: list = []
         while self.emg_queue:
             t_rx, msg = self.emg_queue.popleft()
-            fs, n_ch = float(msg.fs), int(msg.samples.shape[1])
-            t_end = msg.t0 + msg.n_samples / fs
-            if self._proc is None or fs != self.fs or n_ch != self.n_channels:
-                self.fs, self.n_channels = fs, n_ch
-                self._proc = (PowerlineFilter(fs, n_ch, PowerlineParams()), OnsetDetector(fs, n_ch, OnsetParams()),
-                              MinMaxDecimator(fs, n_ch, self.p.trace_hz))
-                self._next_t = None
-            lag = t_rx - t_end
+            if not np.isfinite(msg.samples).all():
+                continue  # never filter or plot a non-finite sample
+            fs = float(msg.fs)
+            if run and (fs != float(run[-1][1].fs) or msg.samples.shape[1] != run[-1][1].samples.shape[1]
+                        or abs(msg.t0 - (run[-1][1].t0 + run[-1][1].n_samples / fs)) > 0.5 / fs):
+                self._process_run(run, emg, onset, marks)
+                run = []
+            run.append((t_rx, msg))
+        if run:
+            self._process_run(run, emg, onset, marks)
+        return emg, onset, marks
+
+    def _process_run(self, run: list, emg: list, onset: list, marks: list) -> None:
+        first, last = run[0][1], run[-1][1]
+        fs, n_ch = float(first.fs), int(first.samples.shape[1])
+        if self._proc is None or fs != self.fs or n_ch != self.n_channels:
+            self.fs, self.n_channels = fs, n_ch
+            self._proc = (PowerlineFilter(fs, n_ch, PowerlineParams()), OnsetDetector(fs, n_ch, OnsetParams()),
+                          MinMaxDecimator(fs, n_ch, self.p.trace_hz))
+            self._next_t = None
+        for t_rx, msg in run:
+            lag = t_rx - (msg.t0 + msg.n_samples / fs)
             if self._offset is None or lag < self._offset or lag - self._offset > 1.0:
                 self._offset = lag
-            power, onsets, deci = self._proc
-            if self._next_t is not None and abs(msg.t0 - self._next_t) > 0.1:  # a gap or a restart
-                power.reset()
-                onsets.reset()
-            self._next_t = t_end
-            x = np.asarray(msg.samples, np.float64)
-            if not np.isfinite(x).all():
-                continue  # (the wire decoder lets NaN through for EMG? never plot or filter it)
-            y = power.process_checked(x)
-            offs, track = onsets.push_checked(y)
-            base = msg.t0 + self._offset - self.t0
-            for off, a, b, oid in zip(offs, track.avg_rms, track.bollinger, track.onset_id, strict=True):
-                t = round(base + off / fs, 4)
-                onset.append((t, _r(a * 1e6, 2), _r(b, 3)))
-                if oid != self.last_onset_id:
-                    self.last_onset_id = int(oid)
-                    marks.append((t, int(oid)))
-            times, lo, hi = deci.push(msg.t0, y)
-            for t, lo_i, hi_i in zip(times, np.round(lo * 1e6, 1), np.round(hi * 1e6, 1), strict=True):
-                emg.append((round(t + self._offset - self.t0, 4), lo_i.tolist(), hi_i.tolist()))
-        return emg, onset, marks
+        power, onsets, deci = self._proc
+        if self._next_t is not None and abs(first.t0 - self._next_t) > 0.1:  # a gap or a restart
+            power.reset()
+            onsets.reset()
+        self._next_t = last.t0 + last.n_samples / fs
+        x = np.concatenate([np.asarray(m.samples, np.float64) for _, m in run]) if len(run) > 1 else \
+            np.asarray(first.samples, np.float64)
+        y = power.process_checked(x)
+        offs, track = onsets.push_checked(y)
+        base = first.t0 + self._offset - self.t0
+        for off, a, b, oid in zip(offs, track.avg_rms, track.bollinger, track.onset_id, strict=True):
+            t = round(base + off / fs, 4)
+            onset.append((t, _r(a * 1e6, 2), _r(b, 3)))
+            if oid != self.last_onset_id:
+                self.last_onset_id = int(oid)
+                marks.append((t, int(oid)))
+        times, lo, hi = deci.push(first.t0, y)
+        shift = self._offset - self.t0
+        for t, lo_i, hi_i in zip(times, np.round(lo * 1e6, 1).tolist(), np.round(hi * 1e6, 1).tolist(), strict=True):
+            emg.append((round(t + shift, 4), lo_i, hi_i))
 
     def tick(self) -> None:
         emg, onset, marks = self._process_emg()
