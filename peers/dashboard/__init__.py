@@ -37,7 +37,15 @@ import threading
 import time
 
 from peers.errors import UsageError
-from peers.session import add_key_arguments, add_zenoh_arguments, declare_presence, keys_from_args, open_session
+from peers.session import (
+    HealthReporter,
+    StreamStats,
+    add_key_arguments,
+    add_zenoh_arguments,
+    declare_presence,
+    keys_from_args,
+    open_session,
+)
 
 TOKEN_ENV = "GAZEGRASP_DASHBOARD_TOKEN"
 
@@ -166,6 +174,9 @@ def main(args: argparse.Namespace) -> int:
         hub = Hub(session, keys, params, truth).start()
         presence = declare_presence(session, keys, "dashboard")
         app = build_app(hub, token, send_timeout_s=args.send_timeout, max_clients=args.max_clients, hosts=(host,))
+        health = HealthReporter(session, keys, "dashboard", StreamStats(), extra_counters=lambda: {
+            **{f"clients.{k}": v for k, v in app.state.clients.snapshot().items()}, "emg_dropped": hub.emg_dropped,
+            **hub.frame_counters}).start()
         server = _Server(uvicorn.Config(app, log_level="warning", access_log=False, ws="websockets-sansio",
                                                ws_max_size=64 * 1024, ws_ping_interval=20.0, ws_ping_timeout=20.0,
                                          timeout_graceful_shutdown=3.0))
@@ -178,6 +189,7 @@ def main(args: argparse.Namespace) -> int:
         try:
             server.run(sockets=[sock])
         finally:
+            health.stop()
             presence.undeclare()
             hub.stop()
             sock.close()
