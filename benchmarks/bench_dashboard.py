@@ -1,20 +1,22 @@
 """What the dashboard costs the live system, and how fresh its page is.
 
-    python3 benchmarks/bench_dashboard.py [--tasks 0 3 6 9] [--cache DIR] [--json]
+    python3 benchmarks/bench_dashboard.py [--tasks 0 3 6 9] [--repetitions 3 4] [--cache DIR] [--json]
 
-One live run on loopback (router, fusion ``--frames query``, actuator, armband and glasses replaying the held-out
-repetition of a synthetic subject in real time: :mod:`peers.demo`'s subject, model and processes), in three
-phases of equal length:
+One live run on loopback (router, fusion ``--frames query``, actuator, armband and glasses replaying repetitions
+3 and 4 of a synthetic subject back to back in real time, ~76 s: :mod:`peers.demo`'s subject, model trained on
+1-3, and processes), in four phases of equal length:
 - A1: no dashboard;
-- B: ``gazegrasp dashboard`` (its own process) with one headless Chromium page attached (Debian's chromium
-  through Playwright);
+- D: ``gazegrasp dashboard`` (its own process), no browser;
+- B: the dashboard with one headless Chromium page attached (Debian's chromium through Playwright, on the same
+  2 cores: in use the page is drawn on the operator's device, not the rig);
 - A2: dashboard and browser stopped again.
 Chromium is started before the replay and stays idle on about:blank outside B; B starts 1 s after the page
 shows its first updates, A2 2 s after the dashboard stopped (start-up and shutdown are left out).
 
 Figures:
 - ``tick_to_command_ms_p50/p99`` per phase: the fusion peer's own EMG received -> command published (its
-  ``--latency-log``), and ``delta_p50_ms`` = B - mean(A1, A2) (the issue's bar: within noise, <= 0.1 ms);
+  ``--latency-log``), ``delta_p50_ms`` = B - mean(A1, A2) (the issue's bar: within noise, <= 0.1 ms),
+  ``dashboard_only_delta_p50_ms`` = D - mean(A1, A2), ``noise_p50_ms`` = |A1 - A2|;
 - ``page_latency_ms_p50/p99``: a command's decision time (fusion clock, monotonic, same host) -> the page drew an
   update showing it (``Date.now()`` after the draw; wall clock, mapped through this process's clocks);
 - ``dashboard_cpu_pct``: the dashboard process's CPU time over phase B / wall time (100 = one core), and
@@ -36,6 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+HELD_OUT_REP = 4  # peers.demo.HELD_OUT
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"]
 
@@ -86,6 +89,8 @@ def _pct(v, q):
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tasks", type=int, nargs="+", default=[0, 3, 6, 9])
+    ap.add_argument("--repetitions", type=int, nargs="+", default=[3, HELD_OUT_REP],
+                    help="repetitions replayed back to back (latency does not care that 3 was trained on)")
     ap.add_argument("--cache", default=None, help="demo cache directory (default: the demo's)")
     ap.add_argument("--chromium", default=os.environ.get("GAZEGRASP_CHROMIUM", "/usr/bin/chromium"))
     ap.add_argument("--json", action="store_true")
@@ -95,7 +100,7 @@ def main() -> int:
 
     from edge import wire
     from edge.keys import Keys
-    from peers.demo import HELD_OUT, Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
+    from peers.demo import Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
     from peers.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
     from peers.session import open_loopback_session
     from sim_sources import load_recording
@@ -105,7 +110,8 @@ def main() -> int:
     rec_dir = prepare_subject(root, "S001", 0, tuple(args.tasks))
     model_path = prepare_model(root, rec_dir, "small", None, True)
     rec = load_recording(rec_dir)
-    plan = ReplayPlan(str(rec_dir), None, repetition_segments(rec.labels.repetition, rec.emg_t, HELD_OUT))
+    segments = sorted(s for r in args.repetitions for s in repetition_segments(rec.labels.repetition, rec.emg_t, r))
+    plan = ReplayPlan(str(rec_dir), None, tuple(segments))
     run_dir = root / "bench_dashboard"
     run_dir.mkdir(exist_ok=True)
     plan_path = plan.save(run_dir / "plan.json")
@@ -145,27 +151,33 @@ def main() -> int:
                                 run_dir, env)
         peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames",
                                             "query", *common], run_dir, env)
-        third = plan.duration_s / 3.0
-        print(f"live replay {plan.duration_s:.0f} s: phases of ~{third:.1f} s (A1 / B with dashboard + browser / A2)",
-              file=sys.stderr)
+        q = plan.duration_s / 4.0
+        print(f"live replay {plan.duration_s:.0f} s: phases of ~{q:.1f} s (A1 / D dashboard / B dashboard + browser"
+              " / A2)", file=sys.stderr)
         pw = sync_playwright().start()
         browser = pw.chromium.launch(executable_path=args.chromium, headless=True, args=CHROMIUM_ARGS)
         page = browser.new_page(viewport={"width": 1400, "height": 1400})  # idle on about:blank outside B
-        browser_pids = [p for p in _children(os.getpid()) if p not in {q.proc.pid for q in peers.values()}]
+        browser_pids = [p for p in _children(os.getpid()) if p not in {x.proc.pid for x in peers.values()}]
         time.sleep(max(0.0, start + 2.0 - time.monotonic()))
-        a1_end = start + third
-        phases["A1"] = (start + 2.0, a1_end)
-        time.sleep(max(0.0, a1_end - time.monotonic()))
+        phases["A1"] = (start + 2.0, start + q)
+        time.sleep(max(0.0, start + q - time.monotonic()))
         dash = Peer("dashboard", ["dashboard", *flags, "--http", f"127.0.0.1:{http}", "--truth", str(plan_path),
                                   "--json"], run_dir)
         peers["dashboard"] = dash
         wait_port(http, 60.0)
+        d0 = time.monotonic() + 2.0
+        time.sleep(2.0)
+        cpu_dd0 = _cpu_s([dash.proc.pid])
+        d1 = max(start + 2 * q, d0 + 5.0)
+        time.sleep(max(0.0, d1 - time.monotonic()))
+        cpu_dd1 = _cpu_s([dash.proc.pid])
+        phases["D"] = (d0, d1)
         page.goto(f"http://127.0.0.1:{http}/")
         page.wait_for_function("() => window.__gg.updates > 5 && window.__gg.graspSeq !== null", timeout=60_000)
         b0 = time.monotonic() + 1.0
         time.sleep(1.0)
         cpu_d0, cpu_b0 = _cpu_s([dash.proc.pid]), _cpu_s(browser_pids)
-        b1 = max(start + 2 * third, b0 + 5.0)
+        b1 = max(start + 3 * q, b0 + 5.0)
         time.sleep(max(0.0, b1 - time.monotonic()))
         cpu_d1, cpu_b1 = _cpu_s([dash.proc.pid]), _cpu_s(browser_pids)
         phases["B"] = (b0, b1)
@@ -194,10 +206,14 @@ def main() -> int:
         lat = log[(log[:, 0] >= a) & (log[:, 0] < b), 1] * 1e3
         out[name] = {"commands": int(len(lat)), "tick_to_command_ms_p50": _pct(lat, 50),
                      "tick_to_command_ms_p99": _pct(lat, 99)}
+    if any(out[k]["commands"] == 0 for k in ("A1", "D", "B", "A2")):
+        raise SystemExit(f"a phase has no commands (machine too loaded for these phase lengths?): {out}")
     ref50 = np.mean([out[k]["tick_to_command_ms_p50"] for k in ("A1", "A2")])
     ref99 = np.mean([out[k]["tick_to_command_ms_p99"] for k in ("A1", "A2")])
     out["delta_p50_ms"] = out["B"]["tick_to_command_ms_p50"] - ref50
     out["delta_p99_ms"] = out["B"]["tick_to_command_ms_p99"] - ref99
+    out["dashboard_only_delta_p50_ms"] = out["D"]["tick_to_command_ms_p50"] - ref50
+    out["dashboard_only_delta_p99_ms"] = out["D"]["tick_to_command_ms_p99"] - ref99
     out["noise_p50_ms"] = abs(out["A1"]["tick_to_command_ms_p50"] - out["A2"]["tick_to_command_ms_p50"])
     page_lat = []
     seen = set()
@@ -210,20 +226,24 @@ def main() -> int:
     out["page_updates_drawn"] = len(page_lat)
     wall_b = phases["B"][1] - phases["B"][0]
     out["dashboard_cpu_pct"] = 100.0 * (cpu_d1 - cpu_d0) / wall_b
+    out["dashboard_cpu_pct_no_browser"] = 100.0 * (cpu_dd1 - cpu_dd0) / (phases["D"][1] - phases["D"][0])
     out["browser_cpu_pct"] = 100.0 * (cpu_b1 - cpu_b0) / wall_b
     out["exit_codes"] = {**codes, "dashboard": dash_code}
     if args.json:
         print(json.dumps(out))
     else:
-        for k in ("A1", "B", "A2"):
+        for k in ("A1", "D", "B", "A2"):
             v = out[k]
             print(f"{k:>3}: tick->command p50 {v['tick_to_command_ms_p50']:.3f} ms  "
                   f"p99 {v['tick_to_command_ms_p99']:.3f} ms  ({v['commands']} commands, {out['phases_s'][k]:.1f} s)")
-        print(f"with dashboard - without: p50 {out['delta_p50_ms']:+.3f} ms  p99 {out['delta_p99_ms']:+.3f} ms  "
+        print(f"dashboard + browser - without: p50 {out['delta_p50_ms']:+.3f} ms  p99 {out['delta_p99_ms']:+.3f} ms; "
+              f"dashboard alone: p50 {out['dashboard_only_delta_p50_ms']:+.3f} ms  "
+              f"p99 {out['dashboard_only_delta_p99_ms']:+.3f} ms  "
               f"(A1 vs A2 p50 differ by {out['noise_p50_ms']:.3f} ms)")
         print(f"page latency (decision -> drawn): p50 {out['page_latency_ms_p50']:.1f} ms  "
               f"p99 {out['page_latency_ms_p99']:.1f} ms  ({out['page_updates_drawn']} draws)")
-        print(f"dashboard CPU {out['dashboard_cpu_pct']:.1f} %  browser CPU {out['browser_cpu_pct']:.1f} % "
+        print(f"dashboard CPU {out['dashboard_cpu_pct']:.1f} % with the browser, "
+              f"{out['dashboard_cpu_pct_no_browser']:.1f} % without; browser CPU {out['browser_cpu_pct']:.1f} % "
               "(100 % = one core)")
     return 0
 

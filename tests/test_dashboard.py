@@ -254,7 +254,7 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
                                    timeout=10_000)
 
             # 20 browsers at once (2 Chromium pages, 18 WebSocket clients reading like one: 20 Chromium pages
-            # drawing at 20 Hz would measure the 2 shared cores, not the dashboard), while raw clients connect,
+            # drawing at 10 Hz would measure the 2 shared cores, not the dashboard), while raw clients connect,
             # take one update and drop 60 times, and one stalls (handshake, then never reads)
             rss0 = _rss_kb(dash.proc.pid)
             page2 = browser.new_page()
@@ -265,7 +265,7 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
             stall.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 2048)  # (before connect: a small TCP window)
             stall.connect(("127.0.0.1", dash.port))
             key = base64.b64encode(b"0123456789abcdef").decode()
-            stall.sendall(f"GET /ws HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+            stall.sendall(f"GET /ws HTTP/1.1\r\nHost: 127.0.0.1\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
                           f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n".encode())
             for _ in range(60):
                 with connect(ws_url, open_timeout=10) as ws:
@@ -274,8 +274,8 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
             counts = [r.count for r in readers]
             before = page.evaluate("window.__gg.updates")
             time.sleep(2.0)
-            assert page.evaluate("window.__gg.updates") - before >= 10  # ~20 Hz, not held up by the staller
-            assert all(r.count - c >= 10 and r.error is None for r, c in zip(readers, counts, strict=True))
+            assert page.evaluate("window.__gg.updates") - before >= 8  # ~10 Hz, not held up by the staller
+            assert all(r.count - c >= 8 and r.error is None for r, c in zip(readers, counts, strict=True))
             # a browser that goes away and comes back gets a full message again, then deltas
             page2.reload()
             page2.wait_for_function("() => window.__gg.fulls >= 1 && window.__gg.updates > 3", timeout=10_000)

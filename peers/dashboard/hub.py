@@ -1,7 +1,7 @@
 """The dashboard's Zenoh side: what it subscribes to, what it computes, and the update messages it builds.
 
 Zenoh callbacks only decode, count (:class:`peers.monitor.Monitor`'s stream statistics) and keep the latest
-value or append to a bounded queue; nothing in them waits. One *tick* thread (``update_hz``, default 20 Hz)
+value or append to a bounded queue; nothing in them waits. One *tick* thread (``update_hz``, default 10 Hz)
 does the work: powerline filter -> :class:`edge.onsets.OnsetDetector` (the pipeline's own code, causal and
 incremental) over the EMG chunks received since the last tick, min/max decimation of every channel to
 ``trace_hz`` points/s (:class:`edge.trace_decimation.MinMaxDecimator`), and one *update* message (JSON, the new
@@ -49,7 +49,7 @@ now = time.monotonic
 
 @dataclass(frozen=True)
 class HubParams:
-    update_hz: float = 20.0  # update messages per second (browser refresh)
+    update_hz: float = 10.0  # update messages per second (browser refresh; 20 is smoother, costs twice the CPU)
     trace_hz: float = 100.0  # EMG min/max points per second per channel
     window_s: float = 10.0  # trace window kept and drawn, s
     frame_hz: float = 2.0  # scene frames pulled per second at most

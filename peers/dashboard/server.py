@@ -59,11 +59,14 @@ class Broadcaster:
         event, self._event = self._event, asyncio.Event()
         event.set()
 
-    async def wait(self, seen: int | None, timeout: float) -> int:
-        """The newest seq once it differs from ``seen`` (or after ``timeout`` s)."""
-        if self.seq == seen or self.seq == 0:
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._event.wait(), timeout)
+    async def wait(self, seen: int | None, timeout: float, closed: asyncio.Event) -> int:
+        """The newest seq once it differs from ``seen`` (or after ``timeout`` s, or as soon as ``closed`` is set:
+        a browser that left frees its connection slot at once)."""
+        if (self.seq == seen or self.seq == 0) and not closed.is_set():
+            waits = [asyncio.ensure_future(self._event.wait()), asyncio.ensure_future(closed.wait())]
+            _, pending = await asyncio.wait(waits, timeout=timeout, return_when=asyncio.FIRST_COMPLETED)
+            for w in pending:
+                w.cancel()
         return self.seq
 
 
@@ -152,10 +155,12 @@ def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_cli
                         stats.timed_out += 1
                         break
                     acked.clear()
-                    with contextlib.suppress(asyncio.TimeoutError):
-                        await asyncio.wait_for(acked.wait(), 0.5)
+                    waits = [asyncio.ensure_future(acked.wait()), asyncio.ensure_future(closed.wait())]
+                    _, pending = await asyncio.wait(waits, timeout=0.5, return_when=asyncio.FIRST_COMPLETED)
+                    for w in pending:
+                        w.cancel()
                     continue
-                seq = await broadcaster.wait(cursor, 1.0)
+                seq = await broadcaster.wait(cursor, 1.0, closed)
                 if closed.is_set():
                     break
                 if seq == cursor or seq == 0:

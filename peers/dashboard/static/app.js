@@ -7,7 +7,8 @@ const CONTOUR = "#00ffff";  // the segmentation contour (a colour the scenes do 
 const gg = (window.__gg = { updates: 0, fulls: 0, draws: 0, lastEmgT: null, emgPoints: 0, contourDrawn: null,
   graspSeq: null, drawn: [], connected: false, closes: 0 });
 const S = { state: null, emg: { t: [], lo: [], hi: [] }, onset: { t: [], avg: [], boll: [] }, marks: [],
-  timeline: [], scene: null, fixation: null, sceneImg: null, fixImg: null, window: 10, dirty: false };
+  timeline: [], scene: null, fixation: null, sceneImg: null, fixImg: null, window: 10, dirty: false,
+  statusDrawn: -1e9 };
 let token = new URLSearchParams(location.hash.slice(1)).get("token") || localStorage.getItem("gg-token") || "";
 let ws = null, backoff = 500, onsetPlot = null;
 
@@ -103,7 +104,8 @@ function draw() {
   if (!st) return;
   $("base").textContent = st.base;
   $("clock").textContent = `t = ${st.now.toFixed(1)} s`;
-  drawStatus(st);
+  const t = performance.now();
+  if (t - S.statusDrawn > 500) { S.statusDrawn = t; drawStatus(st); }  // tables: 2 Hz is plenty, and DOM is dear
   drawGrasp(st);
   drawCue(st);
   drawEmg(st);
@@ -171,12 +173,14 @@ function drawGrasp(st) {
   $("lat-fusion").textContent = L.fusion_ms_p50 !== undefined ? `${fmt(L.fusion_ms_p50, 2)} / ${fmt(L.fusion_ms_p99, 2)} ms` : "–";
   $("lat-age").textContent = `${fmt(L.age_ms_p50, 1)} / ${fmt(L.age_ms_p99, 1)} ms`;
   $("lat-vision").textContent = L.vision_ms ? `${fmt(L.vision_ms, 0)} ms` : "–";
-  if (g && g.scores.length) {
-    const max = Math.max(...g.scores.map(Math.abs), 1e-9);
-    $("scores").innerHTML = g.scores.map((s, i) =>
+  const key = g ? g.seq : null;
+  if (key !== S.scoresKey) {  // (the DOM only when the command changes)
+    S.scoresKey = key;
+    const max = g && g.scores.length ? Math.max(...g.scores.map(Math.abs), 1e-9) : 1;
+    $("scores").innerHTML = !g ? "" : g.scores.map((s, i) =>
       `<div class="score ${i === g.grasp ? "top" : ""}"><span>${esc(g.classes[i])}</span>` +
       `<div class="bar" style="width:${Math.max(1, 80 * Math.max(s, 0) / max)}px"></div>${fmt(s, 2)}</div>`).join("");
-  } else $("scores").innerHTML = "";
+  }
   // timeline
   const c = sized($("timeline")), ctx = c.getContext("2d"), W = c.width, H = c.height;
   const span = 3 * S.window, t1 = st.now, t0 = t1 - span;
