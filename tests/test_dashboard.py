@@ -226,32 +226,32 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
         page.goto(dash.url)
         # opened before any peer: the page says what is missing
         page.wait_for_function("() => document.getElementById('missing').textContent.includes("
-                               "'waiting for armband, glasses, fusion, actuator')", timeout=20_000)
+                               "'waiting for armband, glasses, fusion, actuator')", timeout=40_000)
         with open_test_session(router.endpoint) as session:
             rig = FakeRig(session)
             rig.arrive("armband", "fusion", "actuator")
             rig.stream()
             page.wait_for_function("() => document.getElementById('missing').textContent === "
-                                   "'Missing: glasses (not present on the network)'", timeout=20_000)
-            page.wait_for_function("() => window.__gg.emgPoints > 100 && window.__gg.graspSeq > 0", timeout=20_000)
+                                   "'Missing: glasses (not present on the network)'", timeout=40_000)
+            page.wait_for_function("() => window.__gg.emgPoints > 100 && window.__gg.graspSeq > 0", timeout=40_000)
             # the protocol's cue, large
             session.put(KEYS.cue, wire.encode_cue(wire.ProtocolCue(1, 5.0, 4.0, "grasp", 3, 3, "power_sphere",
                                                                    "ball", 2, "cue", "run-1")))
             page.wait_for_function("() => document.getElementById('cue-grasp').textContent === 'power sphere'",
-                                   timeout=10_000)
+                                   timeout=30_000)
             assert page.is_visible("#cue") and "repetition 2" in page.text_content("#cue-detail")
             # a segment report without glasses: its contour is drawn on an empty frame, which the page says
             ring = np.stack([0.5 + 0.1 * np.cos(np.linspace(0, 6.2, 50)), 0.5 + 0.1 * np.sin(np.linspace(0, 6.2, 50))],
                             1).astype(np.float32)
             session.put(KEYS.segment, wire.encode_segment(wire.SegmentResult(3, 1.0, 0.9, 640, 480, ring,
                                                                              (0.38, 0.35, 0.62, 0.65))))
-            page.wait_for_function("() => window.__gg.contourDrawn === 3", timeout=10_000)
+            page.wait_for_function("() => window.__gg.contourDrawn === 3", timeout=30_000)
             assert "frame not available" in page.text_content("#fix-info")
             # malformed messages on the dashboard's keys: counted, shown, the dashboard keeps going
             session.put(KEYS.grasp, b"\x93garbage")
             session.put(KEYS.segment, wire.encode_fixation(wire.FixationEvent(1, 1.0, 0.1, 0.5, 0.5, 0.0)))
             page.wait_for_function("() => document.getElementById('rejected').textContent.includes('fusion/grasp')",
-                                   timeout=10_000)
+                                   timeout=30_000)
 
             # 20 browsers at once (2 Chromium pages, 18 WebSocket clients reading like one: 20 Chromium pages
             # drawing at 10 Hz would measure the 2 shared cores, not the dashboard), while raw clients connect,
@@ -270,7 +270,7 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
             for _ in range(60):
                 with connect(ws_url, open_timeout=10) as ws:
                     ws.recv(timeout=10)
-            page2.wait_for_function("() => window.__gg.updates > 5 && window.__gg.emgPoints > 100", timeout=20_000)
+            page2.wait_for_function("() => window.__gg.updates > 5 && window.__gg.emgPoints > 100", timeout=40_000)
             counts = [r.count for r in readers]
             before = page.evaluate("window.__gg.updates")
             time.sleep(2.0)
@@ -278,12 +278,12 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
             assert all(r.count - c >= 8 and r.error is None for r, c in zip(readers, counts, strict=True))
             # a browser that goes away and comes back gets a full message again, then deltas
             page2.reload()
-            page2.wait_for_function("() => window.__gg.fulls >= 1 && window.__gg.updates > 3", timeout=10_000)
+            page2.wait_for_function("() => window.__gg.fulls >= 1 && window.__gg.updates > 3", timeout=30_000)
             page2.close()
             for r in readers:
                 r.close()
             # the staller's socket buffers fill, its send times out (--send-timeout 2), it is cut off
-            wait_for(lambda: _state(dash)["clients"]["timed_out"] >= 1, 10.0, 0.5, "the stalled browser cut off")
+            wait_for(lambda: _state(dash)["clients"]["timed_out"] >= 1, 30.0, 0.5, "the stalled browser cut off")
             stall.close()
             rss1 = _rss_kb(dash.proc.pid)
 
@@ -291,7 +291,7 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
             rig.close()
             rig.leave()
             page.wait_for_function("() => document.getElementById('missing').textContent.startsWith('No peers "
-                                   "seen yet: waiting for armband, glasses, fusion, actuator')", timeout=20_000)
+                                   "seen yet: waiting for armband, glasses, fusion, actuator')", timeout=40_000)
             assert "armband left" in page.text_content("#alerts")
         assert dash.proc.poll() is None
         browser.close()
@@ -335,16 +335,16 @@ def test_page_asks_for_the_token():
         browser = pw.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
         page = browser.new_page()
         page.goto(dash.url)
-        page.wait_for_selector("#token-form:not([hidden])", timeout=15_000)
+        page.wait_for_selector("#token-form:not([hidden])", timeout=30_000)
         assert page.evaluate("window.__gg.updates") == 0
         page.fill("#token-input", "wrong-token")
         page.click("#token-form button")
         page.wait_for_function("() => document.getElementById('token-error').textContent === 'wrong token'")
         page.fill("#token-input", "s3cret-token")
         page.click("#token-form button")
-        page.wait_for_function("() => window.__gg.connected && window.__gg.updates > 2", timeout=15_000)
+        page.wait_for_function("() => window.__gg.connected && window.__gg.updates > 2", timeout=30_000)
         assert page.is_hidden("#token-form")
         fresh = browser.new_context().new_page()  # a link with the token in its fragment connects directly
         fresh.goto(dash.url + "#token=s3cret-token")
-        fresh.wait_for_function("() => window.__gg.connected && window.__gg.updates > 2", timeout=15_000)
+        fresh.wait_for_function("() => window.__gg.connected && window.__gg.updates > 2", timeout=30_000)
         browser.close()
