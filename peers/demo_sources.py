@@ -159,7 +159,8 @@ class _Chain:
 
 
 def _plan_and_params(replay: ReplayParams):
-    """The replay plan of ``$GAZEGRASP_DEMO_PLAN`` and one ReplayParams per segment, from the peer's flags."""
+    """The plan's recording and one ReplayParams per segment, from the peer's replay flags (``duration_s`` caps
+    the plan; the segment's own start, length and clock offset replace ``start_s``/``duration_s``)."""
     from sim_sources import load_recording
 
     path = os.environ.get(PLAN_ENV)
@@ -174,7 +175,7 @@ def _plan_and_params(replay: ReplayParams):
 
 
 def armband(replay: ReplayParams) -> _Chain:
-    """``--driver peers.demo_sources:armband``."""
+    """``--driver peers.demo_sources:armband`` (``replay``: the peer's replay flags)."""
     rec, plan, params = _plan_and_params(replay)
     chain = _Chain([ReplayArmband(rec, p) for p in params], replay.speed, plan.starts)
     chain.fs, chain.n_channels = float(rec.emg_fs), rec.n_channels
@@ -182,7 +183,7 @@ def armband(replay: ReplayParams) -> _Chain:
 
 
 def glasses(replay: ReplayParams) -> _Chain:
-    """``--driver peers.demo_sources:glasses``."""
+    """``--driver peers.demo_sources:glasses`` (``replay``: the peer's replay flags, frames included)."""
     rec, plan, params = _plan_and_params(replay)
     parts = [ReplayGlasses(rec, p) for p in params]
     chain = _Chain(parts, replay.speed, plan.starts)
