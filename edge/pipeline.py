@@ -37,6 +37,13 @@ Alignment and scheduling (choices where the paper, an offline study, says nothin
 - Rejections (counted per stream and reason, never raised): wrong shapes, non-finite values, samples older
   than what was already processed (late/out-of-order beyond the reorder window), duplicates, far-future times.
   EMG chunks that arrive out of order are put back in order while waiting (the reorder window is the wait).
+- Chunks from the future: an EMG chunk whose last sample maps more than ``future_hold_s`` ahead of ``now`` cannot
+  have been captured yet (a forged timestamp, or a clock map that is off). Up to ``future_tolerance_s`` it is
+  *held*, not trusted: it counts as arriving when the clock reaches its last sample, so it is released only
+  ``max_wait_s`` after that, it is not counted as accepted until released, and genuine samples for the same
+  time (a chunk that arrives overlapping it, not itself from the future) displace it (``rejected.future``).
+  So a forged chunk can never move the EMG watermark past real samples still to come and make them "late";
+  the price is that with a clock map wrong by more than ``future_hold_s`` commands wait for the clock.
 """
 
 from __future__ import annotations
@@ -88,6 +95,7 @@ class PipelineParams:
     gaze_lookahead_s: float = 0.009  # gaze counted complete to last sample + this (100 Hz → next in 10 ms)
     emg_snap_s: float = 0.003  # a chunk starting within this of the expected time is made contiguous
     future_tolerance_s: float = 5.0  # samples this far ahead of ``now`` are rejected (bad clock map)
+    future_hold_s: float = 0.05  # EMG ending further ahead of ``now`` is held until the clock reaches it
     max_pending_s: float = 2.0  # gaze/frames kept unaligned at most this long
     frame_buffer_s: float = 1.0  # scene frames kept for fixation look-up
     frame_wait_s: float = 0.1  # a fixation waits at most this for its frame to arrive (off the tick path)
@@ -228,8 +236,9 @@ class _Stream:
 class _Chunk:
     t0: float  # compute-unit time of the first sample
     x: np.ndarray  # (n, C) float32
-    arrival: float
+    arrival: float  # local time it arrived; for a held chunk, the time its last sample maps to
     device_t0: float = math.nan  # the first sample on the armband's clock
+    held: bool = False  # arrived from the future (see the module docstring): not yet trusted
 
 
 def _features(out: Any) -> list[tuple[float, np.ndarray]]:
@@ -331,10 +340,24 @@ class FusionPipeline:
         if self._emg_next is not None and t_last < self._emg_next - self.params.emg_snap_s:
             st.reject("late")  # entirely before what was already processed
             return self.poll(now)
-        st.accept(now, t_last, len(x))
-        chunk = _Chunk(t0, x.astype(np.float32, copy=False), now, float(t_first))
+        held = t_last > now + self.params.future_hold_s
+        if held:  # not captured yet by the clock map: trusted (accepted) only once released
+            chunk = _Chunk(t0, x.astype(np.float32, copy=False), t_last, float(t_first), held=True)
+        else:
+            self._displace_held(t0, t_last)
+            st.accept(now, t_last, len(x))
+            chunk = _Chunk(t0, x.astype(np.float32, copy=False), now, float(t_first))
         bisect.insort(self._chunks, chunk, key=lambda c: c.t0)
         return self.poll(now)
+
+    def _displace_held(self, t0: float, t_last: float) -> None:
+        """Genuine samples for [t0, t_last] arrived: held (future-dated) chunks claiming that time are dropped."""
+        snap, dt = self.params.emg_snap_s, 1.0 / self.emg_fs
+        keep = [c for c in self._chunks
+                if not (c.held and c.t0 <= t_last + snap and c.t0 + (len(c.x) - 1) * dt >= t0 - snap)]
+        if len(keep) != len(self._chunks):
+            self.streams[EMG].reject("future", len(self._chunks) - len(keep))
+            self._chunks = keep
 
     def push_gaze(self, t: np.ndarray, xy: np.ndarray, valid: np.ndarray, now: float) -> PipelineEvents:
         """Gaze samples: device times ``t`` (m,) s, ``xy`` (m, 2) normalized [0, 1]^2, ``valid`` (m,) bool."""
@@ -458,7 +481,7 @@ class FusionPipeline:
                         self.streams[EMG].reject("late")
                         continue
                     self.streams[EMG].reject("overlap", n_old)
-                    c = _Chunk(c.t0 + n_old * dt, c.x[n_old:], c.arrival, c.device_t0 + n_old * dt)
+                    c = _Chunk(c.t0 + n_old * dt, c.x[n_old:], c.arrival, c.device_t0 + n_old * dt, c.held)
                     bisect.insort(self._chunks, c, key=lambda k: k.t0)
                     continue
                 if gap <= self.params.emg_snap_s:
@@ -468,10 +491,12 @@ class FusionPipeline:
                     break  # an earlier chunk may still arrive (reordering)
             # whole chunks only: a tick needs the chunk's samples anyway, and one front-end call per chunk is
             # half the CPU of splitting at the watermark
-            if not waited and self._gaze_complete() < c.t0 + (len(c.x) - 1) * dt - 1e-9:
+            if not waited and (c.held or self._gaze_complete() < c.t0 + (len(c.x) - 1) * dt - 1e-9):
                 break
             n = len(c.x)
             t_end = c.t0 + (n - 1) * dt
+            if c.held:  # nothing genuine claimed its time: trusted now
+                self.streams[EMG].accept(now, t_end, n)
             self._finish_tracking(now, ev)  # the previous chunk's, before gaze past it reaches the front end
             self._tracking_t_end = t_end
             self._arrival_of_last = c.arrival

@@ -15,7 +15,6 @@ import time
 
 import msgpack
 import numpy as np
-import pytest
 
 from edge import wire
 from edge.keys import Keys
@@ -70,10 +69,9 @@ def test_hostile_emg_from_a_credentialed_peer_is_rejected_and_counted(tmp_path):
     _run_attack(tmp_path, near_future=False)
 
 
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="edge.pipeline accepts EMG up to future_tolerance_s=5 s ahead of now: one "
-                   "forged chunk 2 s ahead makes the next ~2 s of real EMG 'late' (rejected); reported to H6")
 def test_near_future_emg_does_not_displace_real_samples(tmp_path):
+    """A forged chunk 2 s ahead (inside future_tolerance_s) is held, displaced by the real chunk for that time
+    and counted as rejected; it never makes real EMG 'late' (edge.pipeline, future_hold_s)."""
     _run_attack(tmp_path, near_future=True)
 
 

@@ -209,6 +209,37 @@ def test_missing_chunk_is_waited_for_then_skipped():
     assert p.streams["emg"].rejected == {}
 
 
+def test_future_dated_chunk_is_held_and_displaced_by_the_real_samples_never_making_them_late():
+    """A forged chunk 0.5 s ahead of the clock (inside future_tolerance_s) does not move the watermark: the real
+    chunk for its time displaces it (rejected.future); a future chunk nothing contradicts is processed once the
+    clock reaches it (a clock map that is off delays, never loses)."""
+    t, emg, gt, gxy = make_session(1.0)
+    p, fe, _ = pipeline(max_wait_s=0.05)
+    p.push_gaze(gt, gxy, np.ones(len(gt), bool), now=0.0)
+    forged = np.full((10, C), 9.0, np.float32)
+    for i in range(0, 1000, 10):
+        now = t[i + 9] + 0.001
+        if i == 200:
+            p.push_emg(t[700], forged, now)  # 0.5 s ahead, twice
+            p.push_emg(t[700], forged, now)
+        p.push_emg(t[i], emg[i:i + 10], now)
+    p.poll(1.2)
+    st = p.streams["emg"]
+    assert st.rejected == {"future": 2}
+    assert st.accepted == 1000  # every real sample, nothing forged
+    pushed = [(a, b) for k, a, b in fe.log if k == "emg"]
+    assert sum(b - a + 1 / FS for a, b in pushed) == pytest.approx(1.0)
+    # alone (the armband's clock map 0.3 s ahead): held until the clock reaches it, then processed
+    p2, fe2, _ = pipeline(max_wait_s=0.05)
+    p2.push_gaze(gt, gxy, np.ones(len(gt), bool), now=0.0)
+    p2.push_emg(t[500], emg[500:510], now=0.209)
+    assert not [e for e in fe2.log if e[0] == "emg"] and p2.streams["emg"].accepted == 0
+    p2.poll(0.55)
+    assert not [e for e in fe2.log if e[0] == "emg"]
+    p2.poll(0.51 + 0.05)
+    assert [round(a, 3) for k, a, _ in fe2.log if k == "emg"] == [0.5] and p2.streams["emg"].accepted == 10
+
+
 def test_clock_maps_put_streams_on_the_compute_unit_clock():
     t, emg, gt, gxy = make_session(3.0)
     p0, _, _ = pipeline()
