@@ -19,9 +19,11 @@ a subscriber of the main stream before the replay starts; the replay clock start
 from __future__ import annotations
 
 import argparse
+import bisect
 import json
 import sys
 import time
+from array import array
 from typing import Any
 
 import numpy as np
@@ -152,25 +154,43 @@ def wait_for_subscribers(publisher: zenoh.Publisher, timeout_s: float, shutdown:
 
 
 class Lateness:
-    """Release lateness (publish time minus scheduled release time), seconds."""
+    """Release lateness (publish time minus scheduled release time), seconds, in bounded memory.
 
-    def __init__(self) -> None:
-        self.values: list[float] = []
-        self.log: list[tuple[float, float]] = []  # (scheduled release, put done), monotonic seconds
+    Percentiles come from a fixed log-spaced histogram (1 us to 100 s, 1 % wide bins), the maximum is exact:
+    a day-long replay (millions of messages) keeps the same few kB. The per-message log of (scheduled release,
+    put done) is kept only when asked for (``keep_log``: ``--release-log``), 16 bytes a message.
+    """
+
+    _EDGES = np.geomspace(1e-6, 100.0, 1852).tolist()  # ratio 1.01 between edges
+
+    def __init__(self, keep_log: bool = False) -> None:
+        self._counts = [0] * (len(self._EDGES) + 1)  # [0]: below 1 us (or negative), [-1]: above 100 s
+        self._max = -np.inf
+        self.n = 0
+        self.log: array | None = array("d") if keep_log else None  # flat (scheduled release, put done)
 
     def add(self, driver: Any) -> None:
         sched = getattr(driver, "last_release_wall", None)
         if sched is not None:
             t = time.monotonic()
-            self.values.append(t - sched)
-            self.log.append((sched, t))
+            late = t - sched
+            self._counts[bisect.bisect_right(self._EDGES, late)] += 1
+            self._max = max(self._max, late)
+            self.n += 1
+            if self.log is not None:
+                self.log.extend((sched, t))
+
+    def _percentile(self, q: float) -> float:
+        """Upper edge of the bin holding the q-th percentile (within 1 %), never above the maximum."""
+        i = int(np.searchsorted(np.cumsum(self._counts), q / 100.0 * self.n, side="left"))
+        edge = self._EDGES[i] if i < len(self._EDGES) else self._max  # bin i: [EDGES[i-1], EDGES[i])
+        return float(min(edge, self._max))
 
     def summary(self) -> dict[str, float | None]:
-        if not self.values:
+        if not self.n:
             return {"late_p50_ms": None, "late_p99_ms": None, "late_max_ms": None}
-        v = np.asarray(self.values) * 1e3
-        return {"late_p50_ms": float(np.percentile(v, 50)), "late_p99_ms": float(np.percentile(v, 99)),
-                "late_max_ms": float(v.max())}
+        return {"late_p50_ms": self._percentile(50) * 1e3, "late_p99_ms": self._percentile(99) * 1e3,
+                "late_max_ms": float(self._max) * 1e3}
 
 
 def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle) -> int:
@@ -179,7 +199,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     source ends or a signal arrives."""
     stats = StreamStats()
     keys = keys_from_args(args)
-    lateness = Lateness()
+    lateness = Lateness(keep_log=bool(getattr(args, "release_log", None)))
     started = time.monotonic()
     with Shutdown() as shutdown, open_session(args) as session:
         presence = DevicePresence(session, keys, device, driver)
@@ -212,7 +232,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
             presence.undeclare()
             driver.close()
     if getattr(args, "release_log", None):
-        np.save(args.release_log, np.asarray(lateness.log, np.float64).reshape(-1, 2))
+        np.save(args.release_log, np.frombuffer(lateness.log or array("d"), np.float64).reshape(-1, 2))
     counters, _ = stats.health_fields()
     summary = {"device": device, "stopped_by_signal": shutdown.signal is not None,
                "elapsed_s": time.monotonic() - started, "replay_start_monotonic": getattr(driver, "w_start", None),

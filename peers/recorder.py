@@ -23,6 +23,16 @@ kept strictly increasing: a backwards correction of the estimate shifts the next
 correction, a fraction of a millisecond on a LAN). Either way the
 best-RTT probe of every burst is logged to ``clock_<device>.f64`` rows (local time, offset, rtt).
 
+Back-pressure, not overflow: the queue between the Zenoh callbacks and the writer thread holds
+``--queue`` messages; when it is full the callback waits for room (counted ``backpressure``), which slows the
+link to this recorder (publishers use BLOCK congestion control) instead of dropping accepted samples; only
+after ``--max-block`` seconds without room (a stuck disk) is a message dropped, counted ``overflow``.
+
+Gaps: a sequence number jump in EMG, gaze or frames (messages lost before they reached this recorder, e.g.
+a dropped connection) is counted in health (``gaps``, ``missing``) and written to ``events.log`` as a record
+under ``P/U/recorder/gap`` (msgpack: stream, after_seq, seq, missing, t_last, t_next in device time), so a
+recording shows where it has a hole, never silently.
+
 Rejected input (counted, visible in health and the monitor): malformed payloads, EMG whose rate or channel
 count differs from the first chunk, samples not newer than the last written ones (stale/out of order, e.g.
 a restarted replay).
@@ -41,6 +51,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import msgpack
 import numpy as np
 
 from edge import wire
@@ -69,6 +80,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sync-hold", type=float, default=10.0, help="--clock local: max seconds held")
     parser.add_argument("--clock-interval", type=float, default=2.0, help="seconds between clock probe bursts")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
+    parser.add_argument("--queue", type=int, default=4000, help="messages queued for the writer (default 4000)")
+    parser.add_argument("--max-block", type=float, default=5.0,
+                        help="seconds a full queue holds up the link before a message is dropped (default 5)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
 
 
@@ -211,11 +225,14 @@ class Recorder:
     """Subscribes to every key of the user, decodes in the Zenoh thread, writes on one writer thread."""
 
     def __init__(self, session, keys, writer: RecordingWriter, stats: StreamStats, clock: str = "device",
-                 sync_hold_s: float = 10.0, clock_interval_s: float = 2.0) -> None:
+                 sync_hold_s: float = 10.0, clock_interval_s: float = 2.0, queue_size: int = 4000,
+                 max_block_s: float = 5.0) -> None:
         self.session, self.keys, self.writer, self.stats = session, keys, writer, stats
         self.clock_interval_s = clock_interval_s
         self.clock, self.sync_hold_s = clock, sync_hold_s
-        self._queue: queue.Queue = queue.Queue(maxsize=10000)
+        self.max_block_s = max_block_s
+        self._queue: queue.Queue = queue.Queue(maxsize=max(1, queue_size))
+        self._last_seq: dict[str, tuple[int, float]] = {}  # stream -> (seq, last sample time) of the last message
         self._stop = threading.Event()
         self._held: dict[str, list] = {"armband": [], "glasses": []}
         self.clients: dict[str, ClockClient] = {}
@@ -233,11 +250,21 @@ class Recorder:
         return self
 
     def _on_sample(self, sample) -> None:
-        key = str(sample.key_expr)
+        item = (time.monotonic(), str(sample.key_expr), sample.payload.to_bytes())
         try:
-            self._queue.put_nowait((time.monotonic(), key, sample.payload.to_bytes()))
+            self._queue.put_nowait(item)
+            return
         except queue.Full:
-            self.stats.count("overflow")
+            self.stats.count("backpressure")
+        deadline = time.monotonic() + self.max_block_s
+        while not self._stop.is_set():  # hold up this link (back-pressure) until the writer makes room
+            try:
+                self._queue.put(item, timeout=min(0.1, max(0.0, deadline - time.monotonic())))
+                return
+            except queue.Full:
+                if time.monotonic() >= deadline:
+                    break
+        self.stats.count("overflow")
 
     def _run(self) -> None:
         while not self._stop.is_set() or not self._queue.empty():
@@ -267,11 +294,22 @@ class Recorder:
             self.stats.rejected(stream, str(exc))
             return
         self.stats.received(stream, len(payload), getattr(msg, "n_samples", 1), msg.seq)
+        self._note_gap(stream, msg, t_rx)
         if self.clock == "local":
             self._held[device].append(msg)
             self._trim_held(device)
         else:
             self._write(msg, None)
+
+    def _note_gap(self, stream: str, msg, t_rx: float) -> None:
+        """A sequence jump (messages lost upstream) becomes a ``recorder/gap`` record in events.log."""
+        last = self._last_seq.get(stream)
+        t_first, t_last = _msg_time(msg), _msg_last_time(msg)
+        self._last_seq[stream] = (msg.seq, t_last)
+        if last is not None and msg.seq > last[0] + 1:
+            gap = {"stream": stream, "after_seq": last[0], "seq": msg.seq, "missing": msg.seq - last[0] - 1,
+                   "t_last": last[1], "t_next": t_first}
+            self.writer.append_event(t_rx, f"{self.keys.base}/recorder/gap", msgpack.packb(gap))
 
     def _trim_held(self, device: str) -> None:
         held = self._held[device]
@@ -338,6 +376,12 @@ def _msg_time(msg) -> float:
                                                                   else msg.t))
 
 
+def _msg_last_time(msg) -> float:
+    if isinstance(msg, wire.EmgChunk):
+        return float(msg.t0 + (msg.n_samples - 1) / msg.fs)
+    return float(msg.t[-1] if isinstance(msg, wire.GazeSamples) else msg.t)
+
+
 def main(args: argparse.Namespace) -> int:
     keys = keys_from_args(args)
     try:
@@ -350,7 +394,8 @@ def main(args: argparse.Namespace) -> int:
     stats = StreamStats()
     with Shutdown() as shutdown, open_session(args) as session:
         health = HealthReporter(session, keys, "recorder", stats).start()
-        recorder = Recorder(session, keys, writer, stats, args.clock, args.sync_hold, args.clock_interval).start()
+        recorder = Recorder(session, keys, writer, stats, args.clock, args.sync_hold, args.clock_interval,
+                            args.queue, args.max_block).start()
         token = declare_presence(session, keys, "recorder")  # present = subscribed and writing
         print(f"recording {keys.all} to {args.out}", file=sys.stderr, flush=True)
         try:
