@@ -1,18 +1,28 @@
-"""Soak: replay an hour-equivalent at accelerated speed through a secure deployment and watch for decay.
+"""Soak: replay hours of recording at accelerated speed through a secure deployment and watch for decay.
 
-    python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--json]
+    python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--no-fusion] [--json]
+    python3 benchmarks/soak.py --hours 8 --speed 30 --record --json     # the day-long session (~17 min)
 
 Builds a deterministic recording of ``--hours`` (12-channel EMG at 2 kHz, 100 Hz gaze, no video) in a
-temporary directory, runs the router, the armband and the glasses (``--replay DIR --speed K``) and, with
-``--record``, the recorder as real processes in the secure profile (mTLS + access rules; ``--plain``: TCP,
-no rules, the reference), and subscribes to EMG and gaze here with the fusion peer's identity. Reports:
+temporary directory, runs the router, the armband and the glasses (``--replay DIR --speed K``), the monitor,
+the fusion peer without a dashboard (``--no-vision``, a small EMG-only model, ``--no-clock-sync``: a replay's
+device clock runs ``--speed`` times faster than the fusion peer's, which no clock map follows, so device
+times are taken as they are and every chunk is processed; ``--no-fusion``: without it)
+and, with ``--record``, the recorder as real processes in the secure profile (mTLS + access rules;
+``--plain``: TCP, no rules, the reference), and subscribes to EMG and gaze here with an observer identity
+(monitor role). Reports:
 
 - per stream: messages sent (the device peers' own counts) vs received here (and samples: the recording's
-  rows vs what arrived, and vs what the recorder wrote); sequence gaps. EMG must be equal.
+  rows vs what arrived, and vs what the recorder wrote); sequence gaps; ``emg_lost`` (samples of the
+  recording missing here / in the recording). EMG must be equal;
+- ``counters``: every peer's own final summary (armband, glasses, recorder, fusion, and the monitor's
+  last snapshot of everyone's health), captured when the replay has ended;
 - memory: anonymous resident memory (RssAnon: heap, buffers; not file pages) of every process, first
-  sample after warm-up vs last, and the growth rate in MB per recording hour;
+  sample after warm-up vs last, the growth rate in MB per recording hour, and the growth within each
+  recording hour (``per_hour_mb``; the observer here keeps every arrival row and is not a peer);
 - latency over time: each EMG/gaze message's lateness (arrival minus capture of its last sample, scaled
-  to wall time, relative to the least-late message: clock offsets cancel) in ``--bins`` time bins, p50/p99.
+  to wall time, relative to the least-late message: clock offsets cancel) per recording hour (``--bins``
+  to choose), p50/p99, and the p50/p99 trend (least-squares slope, ms per recording hour).
 
 Wall time is ``hours * 3600 / speed`` plus start-up (``--hours 1 --speed 20``: 3 minutes).
 """
@@ -140,14 +150,64 @@ def lateness_bins(rows: np.ndarray, speed: float, bins: int) -> list[dict[str, f
     return out
 
 
+def trend(bins: list[dict[str, float]], hours: float, key: str) -> float | None:
+    """Least-squares slope of ``key`` over the bins, ms per recording hour (None with fewer than 3 bins)."""
+    if len(bins) < 3:
+        return None
+    x = np.array([b["bin"] for b in bins], float) * hours / len(bins)
+    return float(np.polyfit(x, [b[key] for b in bins], 1)[0])
+
+
+def memory_summary(series: list[tuple[float, float]], speed: float, hours: float) -> dict[str, object]:
+    """RSS after warm-up vs last, growth per recording hour overall and within each recording hour."""
+    v = np.array(series)
+    warm = v[v[:, 0] >= min(10.0, v[-1, 0] / 4)] if len(v) > 2 else v
+    growth = float(warm[-1, 1] - warm[0, 1]) if len(warm) else 0.0
+    span_h = (warm[-1, 0] - warm[0, 0]) * speed / 3600 if len(warm) > 1 else 0.0
+    per_hour = []
+    hour_s = 3600.0 / speed
+    for h in range(int(np.ceil(hours))):
+        sel = warm[(warm[:, 0] >= h * hour_s) & (warm[:, 0] <= (h + 1) * hour_s)]
+        if len(sel) > 1:
+            per_hour.append(float(sel[-1, 1] - sel[0, 1]))
+    return {"rss_first_mb": float(warm[0, 1]), "rss_last_mb": float(warm[-1, 1]), "rss_max_mb": float(v[:, 1].max()),
+            "growth_mb": growth, "growth_mb_per_recording_hour": growth / span_h if span_h > 0 else 0.0,
+            "per_hour_mb": per_hour}
+
+
+def _last_json(out: str) -> dict:
+    for line in reversed(out.strip().splitlines()):
+        try:
+            return json.loads(line)
+        except json.JSONDecodeError:
+            continue
+    return {}
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 60.0) -> dict:
+    """SIGINT, then the peer's last JSON line (its summary)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+    return _last_json(out or "")
+
+
 def run(args: argparse.Namespace) -> dict:
+    from tests.secure_util import emg_only_model
     from tests.zenoh_util import free_port, wait_port
 
+    fusion_on = not getattr(args, "no_fusion", False)
+    bins = args.bins or max(1, int(np.ceil(args.hours)))
     work = Path(tempfile.mkdtemp(prefix="gazegrasp-soak-"))
     n_emg, n_gaze = write_recording(work / "rec", args.hours)
     keys = Keys(user="soak")
     port = free_port()
-    configs: dict[str, Path | None] = {d: None for d in ("router", "armband", "glasses", "fusion", "recorder")}
+    names = ("router", "armband", "glasses", "fusion", "recorder", "monitor", "observer")
+    configs: dict[str, Path | None] = {d: None for d in names}
     if args.plain:
         endpoint = f"tcp/127.0.0.1:{port}"
         session_config = zenoh.Config()
@@ -156,81 +216,127 @@ def run(args: argparse.Namespace) -> dict:
             session_config.insert_json5(k, json.dumps(v))
     else:
         endpoint = None
-        dep = write_deployment(work / "certs", "soak", parse_devices(list(configs)), router=f"127.0.0.1:{port}")
-        configs = {d: dep.config_path(d) for d in configs}
-        session_config = zenoh.Config.from_file(str(configs["fusion"]))
+        devices = parse_devices([*names[:-1], "observer:monitor"])
+        dep = write_deployment(work / "certs", "soak", devices, router=f"127.0.0.1:{port}")
+        configs = {d: dep.config_path(d) for d in names}
+        session_config = zenoh.Config.from_file(str(configs["observer"]))
     procs: dict[str, subprocess.Popen] = {}
     procs["router"] = spawn(configs["router"], endpoint, "router")
     procs["router"].stdout.readline()
     wait_port(port)
     memory: dict[str, list[tuple[float, float]]] = {}
+    counters: dict[str, dict] = {}
     with zenoh.open(session_config) as session:
         receiver = Receiver(session, keys)
+        fusion_health = threading.Event()
+        last_health: dict[str, dict] = {}
+
+        def on_health(sample: zenoh.Sample) -> None:
+            try:
+                h = wire.decode_health(sample.payload.to_bytes())
+            except wire.WireError:
+                return
+            last_health[h.device] = dict(h.counters)
+            if h.device == "fusion":
+                fusion_health.set()
+
+        health_sub = session.declare_subscriber(keys.health_all, on_health)
         if args.record:
             procs["recorder"] = spawn(configs["recorder"], endpoint, "record", "--out", str(work / "recorded"),
                                       "--json")
+        procs["monitor"] = spawn(configs["monitor"], endpoint, "monitor", "--json", "--duration", "1e9")
+        if fusion_on:
+            model = emg_only_model(work / "model.npz", n_channels=CHANNELS)
+            procs["fusion"] = spawn(configs["fusion"], endpoint, "fusion", "--model", str(model), "--no-vision",
+                                    "--no-clock-sync", "--quiet", "--json")
+            if not fusion_health.wait(120):
+                raise RuntimeError("the fusion peer did not start: " + procs["fusion"].stderr.read()[-2000:])
         time.sleep(1.0)
         replay = ["--replay", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json"]
         procs["armband"] = spawn(configs["armband"], endpoint, "armband", *replay, "--chunk-ms", str(args.chunk_ms))
         procs["glasses"] = spawn(configs["glasses"], endpoint, "glasses", *replay, "--frames", "off")
         t0 = time.monotonic()
         own = os.getpid()
+        progress = None
+        if not args.json and sys.stderr.isatty():
+            from tqdm import tqdm
+
+            progress = tqdm(total=round(args.hours * 3600 / args.speed), unit="s", desc="soak", leave=False)
         while procs["armband"].poll() is None or procs["glasses"].poll() is None:
             t = time.monotonic() - t0
-            for name, pid in [*((n, p.pid) for n, p in procs.items()), ("soak_subscriber", own)]:
+            for name, pid in [*((n, p.pid) for n, p in procs.items()), ("soak_observer", own)]:
                 mb = rss_mb(pid)
                 if mb is not None:
                     memory.setdefault(name, []).append((t, mb))
             time.sleep(args.memory_interval)
+            if progress is not None:
+                progress.n = min(progress.total, round(t))
+                progress.refresh()
             if t > args.hours * 3600 / args.speed * 3 + 60:
                 raise RuntimeError("replay did not finish in 3x its expected wall time")
+        if progress is not None:
+            progress.close()
         wall = time.monotonic() - t0
         sent = {}
         for name in ("armband", "glasses"):
             out, err = procs[name].communicate(timeout=30)
-            sent[name] = json.loads(out.strip().splitlines()[-1])
-        time.sleep(1.0)
+            sent[name] = counters[name] = _last_json(out)
+        # a back-pressured recorder (or this observer) may still be catching up: wait while it makes progress
+        n_sent = sent["armband"].get("sent.emg", 0)
+        for what, count in (("observer", lambda: len(receiver.arrays("emg"))),
+                            ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0))):
+            if what == "recorder" and "recorder" not in procs:
+                continue
+            last, t_last = -1, time.monotonic()
+            while count() < n_sent and time.monotonic() - t_last < 10.0:
+                if count() != last:
+                    last, t_last = count(), time.monotonic()
+                time.sleep(0.5)
+        time.sleep(2.0)  # the monitor sees everyone's final health
         receiver.close()
+        health_sub.undeclare()
+        counters["monitor"] = _stop(procs["monitor"])
+        if fusion_on:
+            counters["fusion"] = _stop(procs["fusion"])
         if "recorder" in procs:
-            procs["recorder"].send_signal(signal.SIGINT)
-            out, _ = procs["recorder"].communicate(timeout=60)
-            recorder_summary = json.loads(out.strip().splitlines()[-1]) if out.strip() else {}
-    procs["router"].send_signal(signal.SIGINT)
-    procs["router"].communicate(timeout=30)
+            counters["recorder"] = recorder_summary = _stop(procs["recorder"])
+    _stop(procs["router"], 30)
     emg, gaze = receiver.arrays("emg"), receiver.arrays("gaze")
     streams = {}
     for name, rows, total, dev in (("emg", emg, n_emg, "armband"), ("gaze", gaze, n_gaze, "glasses")):
         seq = rows[:, 3].astype(np.int64)
+        lat = lateness_bins(rows, args.speed, bins)
         streams[name] = {"sent_messages": sent[dev].get(f"sent.{name}", 0), "received_messages": len(rows),
                          "recording_samples": total, "received_samples": int(rows[:, 2].sum()),
                          "seq_gaps": int(np.count_nonzero(np.diff(seq) != 1)) if len(seq) > 1 else 0,
-                         "lateness": lateness_bins(rows, args.speed, args.bins),
-                         "lateness_all": (lateness_bins(rows, args.speed, 1) or [{}])[0]}
+                         "lateness": lat, "lateness_all": (lateness_bins(rows, args.speed, 1) or [{}])[0],
+                         "p50_trend_ms_per_hour": trend(lat, args.hours, "p50_ms"),
+                         "p99_trend_ms_per_hour": trend(lat, args.hours, "p99_ms")}
+    streams["emg"]["emg_lost_received"] = n_emg - streams["emg"]["received_samples"]
     if args.record:
         from sim_sources import load_recording
 
         rec = load_recording(work / "recorded")
         streams["emg"]["recorded_samples"] = len(rec.emg)
+        streams["emg"]["emg_lost_recorded"] = n_emg - len(rec.emg)
         streams["gaze"]["recorded_samples"] = len(rec.gaze_t)
         streams["recorder_counters"] = {k: v for k, v in recorder_summary.items() if isinstance(v, int)}
+    if fusion_on:
+        fc = counters.get("fusion", {}).get("counters", {})
+        streams["emg"]["fusion_accepted_samples"] = fc.get("accepted.emg")
+        streams["emg"]["fusion_dropped_unsynced"] = counters.get("fusion", {}).get("dropped_unsynced")
     hours_done = streams["emg"]["received_samples"] / FS / 3600
-    mem = {}
-    for name, series in memory.items():
-        v = np.array(series)
-        warm = v[v[:, 0] >= min(10.0, v[-1, 0] / 4)] if len(v) > 2 else v
-        growth = float(warm[-1, 1] - warm[0, 1]) if len(warm) else 0.0
-        span_h = (warm[-1, 0] - warm[0, 0]) * args.speed / 3600 if len(warm) > 1 else 0.0
-        mem[name] = {"rss_first_mb": float(warm[0, 1]), "rss_last_mb": float(warm[-1, 1]),
-                     "rss_max_mb": float(v[:, 1].max()), "growth_mb": growth,
-                     "growth_mb_per_recording_hour": growth / span_h if span_h > 0 else 0.0}
+    mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
     if not args.keep:
         import shutil
 
         shutil.rmtree(work, ignore_errors=True)
+    lost = [streams["emg"]["emg_lost_received"], streams["emg"].get("emg_lost_recorded", 0)]
     return {"profile": "plain" if args.plain else "secure", "hours": args.hours, "speed": args.speed,
             "chunk_ms": args.chunk_ms, "wall_s": wall, "recording_hours_replayed": hours_done,
-            "streams": streams, "memory": mem, "rejected_here": receiver.rejected,
-            "emg_equal": streams["emg"]["received_samples"] == n_emg
+            "fusion": fusion_on, "emg_lost": max(lost), "streams": streams, "memory": mem, "counters": counters,
+            "rejected_here": receiver.rejected,
+            "emg_equal": streams["emg"]["received_samples"] == n_emg and max(lost) == 0
             and streams["emg"]["received_messages"] == streams["emg"]["sent_messages"],
             **({"work_dir": str(work)} if args.keep else {})}
 
@@ -240,10 +346,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hours", type=float, default=1.0, help="recording hours to replay (default 1)")
     p.add_argument("--speed", type=float, default=20.0, help="replay speed (default 20: 3 min per hour)")
     p.add_argument("--chunk-ms", type=float, default=10.0, help="EMG chunk length in recording ms (default 10)")
-    p.add_argument("--bins", type=int, default=6, help="latency time bins (default 6)")
+    p.add_argument("--bins", type=int, default=None, help="latency time bins (default: one per recording hour)")
     p.add_argument("--memory-interval", type=float, default=1.0, help="seconds between RSS samples")
     p.add_argument("--record", action="store_true", help="also run the recorder and count what it wrote")
     p.add_argument("--plain", action="store_true", help="TCP without TLS or access rules (reference)")
+    p.add_argument("--no-fusion", action="store_true", help="without the fusion peer")
     p.add_argument("--keep", action="store_true", help="keep the temporary directory")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
@@ -251,8 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(result))
         return 0 if result["emg_equal"] else 1
-    print(f"soak ({result['profile']}): {result['recording_hours_replayed']:.2f} recording h in "
-          f"{result['wall_s']:.0f} s wall (x{args.speed:g}), EMG equal: {result['emg_equal']}")
+    print(f"soak ({result['profile']}{', fusion' if result['fusion'] else ''}): "
+          f"{result['recording_hours_replayed']:.2f} recording h in {result['wall_s']:.0f} s wall (x{args.speed:g}), "
+          f"EMG equal: {result['emg_equal']}, EMG samples lost: {result['emg_lost']}")
     for name, s in result["streams"].items():
         if name == "recorder_counters":
             print(f"  recorder counters: {s}")
@@ -264,12 +372,14 @@ def main(argv: list[str] | None = None) -> int:
         if a:
             print(f"        all       n={a['n']:6d}  lateness p50 {a['p50_ms']:6.2f} ms  p99 {a['p99_ms']:6.2f} ms  "
                   f"max {a['max_ms']:7.2f} ms")
+        print(f"        trend p50 {s['p50_trend_ms_per_hour']} p99 {s['p99_trend_ms_per_hour']} ms per recording h")
         for b in s["lateness"]:
             print(f"        t+{b['t_wall_s']:6.0f} s  n={b['n']:6d}  lateness p50 {b['p50_ms']:6.2f} ms  "
                   f"p99 {b['p99_ms']:6.2f} ms  max {b['max_ms']:7.2f} ms")
     for name, m in result["memory"].items():
         print(f"  rss {name:16s} {m['rss_first_mb']:7.1f} -> {m['rss_last_mb']:7.1f} MB "
-              f"({m['growth_mb']:+.1f} MB, {m['growth_mb_per_recording_hour']:+.1f} MB per recording hour)")
+              f"({m['growth_mb']:+.1f} MB, {m['growth_mb_per_recording_hour']:+.1f} MB per recording hour; per hour "
+              f"{' '.join(f'{x:+.1f}' for x in m['per_hour_mb'])})")
     return 0 if result["emg_equal"] else 1
 
 

@@ -19,7 +19,6 @@ a subscriber of the main stream before the replay starts; the replay clock start
 from __future__ import annotations
 
 import argparse
-import bisect
 import json
 import sys
 import time
@@ -31,6 +30,7 @@ import zenoh
 
 from peers.session import (
     HealthReporter,
+    LatencyHistogram,
     Shutdown,
     StreamStats,
     add_key_arguments,
@@ -154,43 +154,27 @@ def wait_for_subscribers(publisher: zenoh.Publisher, timeout_s: float, shutdown:
 
 
 class Lateness:
-    """Release lateness (publish time minus scheduled release time), seconds, in bounded memory.
-
-    Percentiles come from a fixed log-spaced histogram (1 us to 100 s, 1 % wide bins), the maximum is exact:
-    a day-long replay (millions of messages) keeps the same few kB. The per-message log of (scheduled release,
-    put done) is kept only when asked for (``keep_log``: ``--release-log``), 16 bytes a message.
-    """
-
-    _EDGES = np.geomspace(1e-6, 100.0, 1852).tolist()  # ratio 1.01 between edges
+    """Release lateness (publish time minus scheduled release time), seconds, in bounded memory
+    (:class:`peers.session.LatencyHistogram`). The per-message log of (scheduled release, put done) is kept
+    only when asked for (``keep_log``: ``--release-log``), 16 bytes a message."""
 
     def __init__(self, keep_log: bool = False) -> None:
-        self._counts = [0] * (len(self._EDGES) + 1)  # [0]: below 1 us (or negative), [-1]: above 100 s
-        self._max = -np.inf
-        self.n = 0
+        self.hist = LatencyHistogram()
         self.log: array | None = array("d") if keep_log else None  # flat (scheduled release, put done)
 
     def add(self, driver: Any) -> None:
         sched = getattr(driver, "last_release_wall", None)
         if sched is not None:
             t = time.monotonic()
-            late = t - sched
-            self._counts[bisect.bisect_right(self._EDGES, late)] += 1
-            self._max = max(self._max, late)
-            self.n += 1
+            self.hist.add(t - sched)
             if self.log is not None:
                 self.log.extend((sched, t))
 
-    def _percentile(self, q: float) -> float:
-        """Upper edge of the bin holding the q-th percentile (within 1 %), never above the maximum."""
-        i = int(np.searchsorted(np.cumsum(self._counts), q / 100.0 * self.n, side="left"))
-        edge = self._EDGES[i] if i < len(self._EDGES) else self._max  # bin i: [EDGES[i-1], EDGES[i])
-        return float(min(edge, self._max))
-
     def summary(self) -> dict[str, float | None]:
-        if not self.n:
+        if not self.hist.n:
             return {"late_p50_ms": None, "late_p99_ms": None, "late_max_ms": None}
-        return {"late_p50_ms": self._percentile(50) * 1e3, "late_p99_ms": self._percentile(99) * 1e3,
-                "late_max_ms": float(self._max) * 1e3}
+        return {"late_p50_ms": self.hist.percentile(50) * 1e3, "late_p99_ms": self.hist.percentile(99) * 1e3,
+                "late_max_ms": self.hist.max * 1e3}
 
 
 def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle) -> int:

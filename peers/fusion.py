@@ -36,6 +36,7 @@ import resource
 import sys
 import threading
 import time
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -47,6 +48,7 @@ from edge.pipeline import EMG, FRAMES, GAZE, FusionPipeline, PipelineEvents, Pip
 from edge.taxonomy import GRASPS
 from peers.session import (
     ClockClient,
+    LatencyHistogram,
     Shutdown,
     StreamStats,
     add_key_arguments,
@@ -171,7 +173,8 @@ class FusionPeer:
         self.started = now()
         self.held: list[tuple[str, Any, float]] = []  # messages waiting for their device's first clock burst
         self.dropped: dict[str, int] = {}  # held messages dropped as too old once the clock was known
-        self.t2c: list[float] = []  # EMG received → command published, seconds
+        self.t2c: deque[float] = deque(maxlen=2000)  # EMG received → command published, s (recent, health)
+        self.t2c_all = LatencyHistogram()  # the same over the whole run, bounded memory (summary)
         self.t2c_log: list[tuple[float, float, float]] = []
         self.commands = self.fixations = 0
         self.last_alert = ""
@@ -348,6 +351,7 @@ class FusionPeer:
             if not c.safe:
                 t_pub = now()
                 self.t2c.append(t_pub - c.arrival)
+                self.t2c_all.add(t_pub - c.arrival)
                 if self.args.latency_log:
                     self.t2c_log.append((t_pub, t_pub - c.arrival, float("cnn" in c.cues)))
             self.commands += 1
@@ -393,7 +397,7 @@ class FusionPeer:
             if off is not None:
                 rates[f"clock.{dev}.offset_ms"] = off
         if self.t2c:
-            lat = np.asarray(self.t2c[-2000:]) * 1e3
+            lat = np.asarray(self.t2c) * 1e3
             rates["tick_to_command_ms.p50"] = float(np.percentile(lat, 50))
             rates["tick_to_command_ms.p99"] = float(np.percentile(lat, 99))
         text = json.dumps({"mode": mode, "cues": cues, "last_alert": self.last_alert})
@@ -407,14 +411,14 @@ class FusionPeer:
             print(f"fusion: health publish failed: {exc!r}", file=sys.stderr)
 
     def summary(self, wall_s: float, cpu_s: float) -> dict[str, Any]:
-        lat = np.asarray(self.t2c) * 1e3
+        p50, p99 = self.t2c_all.percentile(50), self.t2c_all.percentile(99)
         vision_cpu = self.worker.cpu_s if self.worker is not None else 0.0
         health = self.pipeline.health(now()) if self.pipeline is not None else {}
         return {"device": "fusion", "wall_s": wall_s, "commands": self.commands, "fixations": self.fixations,
                 "rejected": (self.pipeline.rejected_total() if self.pipeline else 0)
                 + sum(s["rejected"] for s in self.stats.snapshot()["streams"].values()),
-                "tick_to_command_ms_p50": float(np.percentile(lat, 50)) if lat.size else None,
-                "tick_to_command_ms_p99": float(np.percentile(lat, 99)) if lat.size else None,
+                "tick_to_command_ms_p50": p50 * 1e3 if p50 is not None else None,
+                "tick_to_command_ms_p99": p99 * 1e3 if p99 is not None else None,
                 "cpu_pct": 100.0 * (cpu_s - vision_cpu) / wall_s if wall_s > 0 else None,
                 "vision_cpu_pct": 100.0 * vision_cpu / wall_s if wall_s > 0 else None,
                 "counters": health.get("counters", {}), "mode": health.get("mode"),

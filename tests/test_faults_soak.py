@@ -35,5 +35,5 @@ def test_accelerated_soak_secure_profile_loses_no_emg():
     # no process grows without bound: well under 100 MB per recording hour after warm-up (the subscriber here
     # keeps every arrival row and is excluded)
     for name, m in result["memory"].items():
-        if name != "soak_subscriber":
+        if name != "soak_observer":
             assert m["growth_mb_per_recording_hour"] < 100, (name, m)
