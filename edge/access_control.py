@@ -54,17 +54,28 @@ ROLE_NAMES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", 
 CN_PREFIX = "gazegrasp"
 
 
-def common_name(user: str, device: str) -> str:
-    """Certificate common name of ``device`` of ``user``: ``gazegrasp:<user>:<device>``."""
-    return f"{CN_PREFIX}:{check_chunk(user, 'user')}:{check_chunk(device, 'device')}"
+def common_name(user: str, device: str, generation: int = 0) -> str:
+    """Certificate common name of ``device`` of ``user``: ``gazegrasp:<user>:<device>``, and for a device
+    re-issued after a revocation ``gazegrasp:<user>:<device>:g<generation>`` (the rules name only the
+    current generation, so the lost certificate matches no subject)."""
+    base = f"{CN_PREFIX}:{check_chunk(user, 'user')}:{check_chunk(device, 'device')}"
+    return base if generation == 0 else f"{base}:g{int(generation)}"
 
 
 def parse_common_name(cn: str) -> tuple[str, str]:
-    """``(user, device)`` of a common name made by :func:`common_name`; ValueError otherwise."""
+    """``(user, device)`` of a common name made by :func:`common_name` (any generation); ValueError otherwise."""
     parts = str(cn).split(":")
-    if len(parts) != 3 or parts[0] != CN_PREFIX:
-        raise ValueError(f"{cn!r} is not a gazegrasp device name 'gazegrasp:<user>:<device>'")
+    if not (len(parts) == 3 or (len(parts) == 4 and re.fullmatch(r"g[1-9]\d*", parts[3]))) or parts[0] != CN_PREFIX:
+        raise ValueError(f"{cn!r} is not a gazegrasp device name 'gazegrasp:<user>:<device>[:g<n>]'")
     return check_chunk(parts[1], "user"), check_chunk(parts[2], "device")
+
+
+def same_device(cn: str, other: str) -> bool:
+    """True if both common names name the same user's same device (whatever their generations)."""
+    try:
+        return parse_common_name(cn) == parse_common_name(other)
+    except ValueError:
+        return False
 
 
 def role_of(device: str) -> str:
@@ -130,22 +141,43 @@ def _rules_for(device: str, caps: Capabilities, everything: str) -> list[dict]:
             for what, messages, flow, key_exprs in table if key_exprs]
 
 
-def acl_config(keys: Keys, devices: Mapping[str, str]) -> dict:
+def acl_config(keys: Keys, devices: Mapping[str, str], *, names: Mapping[str, str] | None = None,
+               id_prefix: str = "") -> dict:
     """The ``access_control`` config section for ``devices`` (device name -> role) of ``keys.user``.
 
-    Deny by default; each device's certificate common name (:func:`common_name`) is one subject with its
-    own rules. Raises ValueError on an unknown role or an invalid device name.
+    Deny by default; each device's certificate common name (:func:`common_name`, or ``names[device]``: a
+    router shared with other users carries its own user's name) is one subject with its own rules.
+    ``id_prefix`` is prepended to every rule, subject and policy id (sections of several users merged into
+    one router config, :func:`merge_acl`). Raises ValueError on an unknown role or an invalid device name.
     """
     rules: list[dict] = []
     subjects: list[dict] = []
     policies: list[dict] = []
+    names = names or {}
     for device, role in devices.items():
-        device_rules = _rules_for(device, capabilities(keys, device, role), keys.all)
+        device_rules = _rules_for(f"{id_prefix}{device}", capabilities(keys, device, role), keys.all)
         rules += device_rules
-        subjects.append({"id": device, "cert_common_names": [common_name(keys.user, device)]})
-        policies.append({"id": device, "rules": [r["id"] for r in device_rules], "subjects": [device]})
+        sid = f"{id_prefix}{device}"
+        subjects.append({"id": sid, "cert_common_names": [names.get(device) or common_name(keys.user, device)]})
+        policies.append({"id": sid, "rules": [r["id"] for r in device_rules], "subjects": [sid]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
+
+
+def merge_acl(sections: list[dict]) -> dict:
+    """One ``access_control`` section from several users' (ids made unique with ``acl_config(id_prefix=)``).
+
+    Each user's rules only name that user's key space, so merging keeps users apart: a certificate name is
+    allowed exactly what its own user's section allows it."""
+    merged: dict = {"enabled": True, "default_permission": "deny", "rules": [], "subjects": [], "policies": []}
+    for section in sections:
+        for part in ("rules", "subjects", "policies"):
+            merged[part] += section[part]
+    for part in ("rules", "subjects", "policies"):
+        ids = [x["id"] for x in merged[part]]
+        if len(ids) != len(set(ids)):
+            raise ValueError(f"merged access {part} have duplicate ids: give each user's section its own id_prefix")
+    return merged
 
 
 def parse_devices(specs: list[str] | tuple[str, ...]) -> dict[str, str]:

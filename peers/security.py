@@ -42,7 +42,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from edge.access_control import acl_config, common_name
+from edge.access_control import acl_config, common_name, same_device
 from edge.keys import Keys
 
 DEFAULT_ROUTER_PORT = 7447
@@ -84,14 +84,16 @@ def _san(host: str) -> x509.GeneralName:
 
 
 def make_device_cert(ca_key: ec.EllipticCurvePrivateKey, ca_cert: x509.Certificate, user: str, device: str,
-                     hosts: tuple[str, ...] = (), days: float = 825) -> tuple[ec.EllipticCurvePrivateKey,
-                                                                               x509.Certificate]:
-    """Key and certificate of ``device`` of ``user`` signed by the CA; SANs localhost, 127.0.0.1, ``hosts``."""
+                     hosts: tuple[str, ...] = (), days: float = 825, generation: int = 0,
+                     ) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
+    """Key and certificate of ``device`` of ``user`` signed by the CA; SANs localhost, 127.0.0.1, ``hosts``;
+    common name :func:`edge.access_control.common_name` (``generation``: re-issued after a revocation)."""
     key = ec.generate_private_key(ec.SECP256R1())
     names = list(dict.fromkeys(("localhost", "127.0.0.1", *hosts)))
     start, end = _validity(days)
     cert = (x509.CertificateBuilder()
-            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, common_name(user, device))]))
+            .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME,
+                                                        common_name(user, device, generation))]))
             .issuer_name(ca_cert.subject).public_key(key.public_key())
             .serial_number(x509.random_serial_number()).not_valid_before(start).not_valid_after(end)
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
@@ -196,12 +198,23 @@ class Deployment:
         return self.out / device / "zenoh.json5"
 
 
+RECORD = "deployment.json"  # what a deployment directory holds (devices, names, revocations): re-writes configs
+
+
+def load_record(out: str | Path) -> dict:
+    """The ``deployment.json`` of a deployment directory (ValueError if it has none)."""
+    path = Path(out) / RECORD
+    if not path.exists():
+        raise ValueError(f"{out}: no {RECORD} (not a deployment made by gazegrasp certs)")
+    return json.loads(path.read_text())
+
+
 def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, prefix: str = "gazegrasp",
                      router: str = f"127.0.0.1:{DEFAULT_ROUTER_PORT}", router_listen: str | None = None,
                      peer_listen: str = "127.0.0.1:0", hosts: dict[str, tuple[str, ...]] | None = None,
                      deploy_dir: str | None = None, verify_name: bool = True, peer_mode: str = "peer",
                      days: float = 825, ca: tuple[ec.EllipticCurvePrivateKey, x509.Certificate] | None = None,
-                     ) -> Deployment:
+                     router_cn: str | None = None, router_ca_pem: bytes | None = None) -> Deployment:
     """Create the CA (unless ``ca`` is given), device certificates and configs under ``out``.
 
     ``router``: address the devices connect to (``host:port``); ``router_listen``: where the router listens
@@ -210,12 +223,28 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
     extra SAN names/addresses per device; ``deploy_dir``: directory a device's files will live in on the
     device, ``{device}`` replaced by the device name (default: the absolute path of ``out/<device>``);
     ``peer_mode``: ``peer`` (direct links found by gossip, rules enforced in every node) or ``client``
-    (everything through the router).
+    (everything through the router). ``router_cn`` + ``router_ca_pem``: the devices join another
+    deployment's router (:mod:`peers.site`): no router device here; the router is trusted by its
+    certificate name in the rules and its CA certificate, appended to each device's ``ca.pem``.
+
+    With ``ca`` (``--reuse-ca``) an existing deployment grows: ``devices`` are (re-)issued, the others kept,
+    and every device's config is rewritten (the rules name them all). A revoked device name is re-issued
+    under a new generation of its common name, so the lost certificate stays locked out. The directory's
+    ``deployment.json`` records all of it (:func:`write_configs` rebuilds the configs from it).
     """
     out = Path(out).resolve()
-    keys = Keys(prefix=prefix, user=user)  # validates user and prefix
-    if "router" not in devices.values():
+    Keys(prefix=prefix, user=user)  # validates user and prefix
+    previous = load_record(out) if ca is not None and (out / RECORD).exists() else None
+    if previous is not None:  # growing a deployment: its devices keep connecting where they did
+        if previous["user"] != user:
+            raise ValueError(f"{out} is the deployment of user {previous['user']!r}, not {user!r}")
+        router, router_listen = previous["router"], previous["router_listen"]
+        router_cn = router_cn or previous.get("router_cn")
+    roles = {**(previous["devices"] if previous else {}), **devices}.values()
+    if router_cn is None and "router" not in roles:
         raise ValueError("a deployment needs a device with the router role")
+    if router_cn is not None and "router" in roles:
+        raise ValueError("devices joining another deployment's router cannot have a router of their own")
     hosts = hosts or {}
     unknown = set(hosts) - set(devices)
     if unknown:
@@ -225,33 +254,79 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
     write_cert(ca_cert, out / "ca.pem")
     if ca is None:
         write_key(ca_key, out / "ca.key")
-    acl = acl_config(keys, devices)
     router_host, _, router_port = router.rpartition(":")
     if router_listen is None:
         loop = router_host in ("127.0.0.1", "localhost", "[::1]")
         router_listen = f"{'127.0.0.1' if loop else '0.0.0.0'}:{router_port}"
+    record = {"user": user, "prefix": prefix, "devices": {}, "names": {}, "revoked": {}, "router": router,
+              "router_listen": router_listen, "peer_listen": peer_listen, "deploy_dir": deploy_dir,
+              "verify_name": verify_name, "peer_mode": peer_mode, "router_cn": router_cn}
+    if previous is not None:
+        for k in ("devices", "names", "revoked"):
+            record[k] = dict(previous[k])
+    trust = ca_cert.public_bytes(serialization.Encoding.PEM) + (router_ca_pem or b"")
     for device, role in devices.items():
         ddir = out / device
         ddir.mkdir(exist_ok=True)
-        key, cert = make_device_cert(ca_key, ca_cert, user, device, tuple(hosts.get(device, ())), days)
+        generation = record["revoked"].pop(device, -1) + 1 if device in record["revoked"] else 0
+        if previous is not None and device in previous["names"] and device not in previous["revoked"]:
+            generation = _generation(previous["names"][device])  # re-issued in place: same name, same rules
+        key, cert = make_device_cert(ca_key, ca_cert, user, device, tuple(hosts.get(device, ())), days, generation)
         write_key(key, ddir / "key.pem")
         write_cert(cert, ddir / "cert.pem")
-        write_cert(ca_cert, ddir / "ca.pem")
-        base = Path(deploy_dir.replace("{device}", device)) if deploy_dir else ddir
+        (ddir / "ca.pem").write_bytes(trust)
+        record["devices"][device] = role
+        record["names"][device] = common_name(user, device, generation)
+    (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
+    write_configs(out)
+    return Deployment(out, user, dict(record["devices"]), router)
+
+
+def _generation(cn: str) -> int:
+    last = cn.rsplit(":", 1)[-1]
+    return int(last[1:]) if cn.count(":") == 3 else 0
+
+
+def deployment_acl(record: dict, id_prefix: str = "") -> dict:
+    """The access rules of one deployment record: its active devices (and a joined router, by name)."""
+    keys = Keys(prefix=record["prefix"], user=record["user"])
+    devices = {d: r for d, r in record["devices"].items() if d not in record["revoked"]}
+    names = {d: record["names"][d] for d in devices}
+    if record.get("router_cn"):
+        devices["router"], names["router"] = "router", record["router_cn"]
+    return acl_config(keys, devices, names=names, id_prefix=id_prefix)
+
+
+def write_configs(out: str | Path, router_acl: dict | None = None) -> list[str]:
+    """(Re)write every active device's ``zenoh.json5`` from ``deployment.json``; returns the devices written.
+
+    ``router_acl``: the rules for this deployment's router (several users' merged, :mod:`peers.site`);
+    default: this deployment's own."""
+    out = Path(out).resolve()
+    record = load_record(out)
+    acl = deployment_acl(record)
+    written = []
+    for device, role in record["devices"].items():
+        if device in record["revoked"]:
+            continue
+        ddir = out / device
+        base = Path(record["deploy_dir"].replace("{device}", device)) if record["deploy_dir"] else ddir
         files = TlsFiles(ca=str(base / "ca.pem"), cert=str(base / "cert.pem"), key=str(base / "key.pem"))
         if role == "router":
-            config = secure_config(files, mode="router", listen=[f"tls/{router_listen}"], connect=[],
-                                   access_control=acl, verify_name=verify_name)
+            config = secure_config(files, mode="router", listen=[f"tls/{record['router_listen']}"], connect=[],
+                                   access_control=router_acl or acl, verify_name=record["verify_name"])
         else:
-            listen = [f"tls/{peer_listen}"] if peer_mode == "peer" else []
-            config = secure_config(files, mode=peer_mode, listen=listen, connect=[f"tls/{router}"],
-                                   access_control=acl, verify_name=verify_name)
+            listen = [f"tls/{record['peer_listen']}"] if record["peer_mode"] == "peer" else []
+            config = secure_config(files, mode=record["peer_mode"], listen=listen,
+                                   connect=[f"tls/{record['router']}"], access_control=acl,
+                                   verify_name=record["verify_name"])
         (ddir / "zenoh.json5").write_text(json.dumps(config, indent=2) + "\n")
-    fusions = [d for d, r in devices.items() if r == "fusion"]
-    for device in (d for d, r in devices.items() if r == "actuator" and len(fusions) == 1):
+        written.append(device)
+    fusions = [d for d in written if record["devices"][d] == "fusion"]
+    for device in (d for d in written if record["devices"][d] == "actuator" and len(fusions) == 1):
         # the actuator verifies command signatures against the fusion peer's (public) certificate
         (out / device / "fusion-cert.pem").write_bytes((out / fusions[0] / "cert.pem").read_bytes())
-    return Deployment(out, user, dict(devices), router)
+    return written
 
 
 # ------------------------------------------------------------------------------- command origin (actuator)
@@ -277,7 +352,7 @@ class CommandVerifier:
                  expected_model: str | None = None):
         cert = load_cert(cert_path)
         check_issued_by(cert, load_cert(ca_path))
-        if cert_common_name(cert) != expected_cn:
+        if not same_device(cert_common_name(cert), expected_cn):  # a re-issued fusion peer: a later generation
             raise ValueError(f"{cert_path}: common name {cert_common_name(cert)!r}, expected {expected_cn!r}")
         public = cert.public_key()
         if not isinstance(public, ec.EllipticCurvePublicKey):

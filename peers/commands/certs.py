@@ -6,6 +6,15 @@ Example (loopback)::
     gazegrasp router -c secure/alice/router/zenoh.json5
     gazegrasp armband -c secure/alice/armband/zenoh.json5 --user alice ...
 
+Several users on one router (:mod:`peers.site`)::
+
+    gazegrasp certs --user bob --out secure/bob --join secure/alice   # bob's CA and devices, alice's router
+    gazegrasp certs --revoke bob glasses --out secure/alice            # lock out a lost device
+    gazegrasp certs --remove-user bob --out secure/alice               # take a user off the router
+
+``--revoke`` and ``--remove-user`` take the site (the deployment holding the router) as ``--out`` and print
+which devices must be redeployed (their ``zenoh.json5``; certificates are unchanged).
+
 Layout written (see :mod:`peers.security`): ``ca.pem``, ``ca.key`` (keep it offline), and per device
 ``<device>/ca.pem``, ``<device>/cert.pem``, ``<device>/key.pem`` (0600), ``<device>/zenoh.json5`` (+
 ``actuator/fusion-cert.pem``). Copy each device's directory to that device (``--deploy-dir`` sets the
@@ -19,18 +28,26 @@ import json
 import sys
 from pathlib import Path
 
-from edge.access_control import ROLE_NAMES, common_name, parse_devices
-from peers.security import DEFAULT_ROUTER_PORT, load_cert, load_key, write_deployment
+from edge.access_control import ROLE_NAMES, parse_devices
+from peers import site
+from peers.security import DEFAULT_ROUTER_PORT, RECORD, load_cert, load_key, load_record, write_deployment
 
 DEFAULT_DEVICES = "router,armband,glasses,fusion,actuator,recorder,monitor"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--user", required=True, help="user (rig) the certificates are for (a key chunk)")
-    parser.add_argument("--out", required=True, type=Path, help="output directory")
-    parser.add_argument("--devices", default=DEFAULT_DEVICES,
+    parser.add_argument("--user", default=None, help="user (rig) the certificates are for (a key chunk)")
+    parser.add_argument("--out", required=True, type=Path,
+                        help="output directory (with --revoke / --remove-user: the site, which holds the router)")
+    parser.add_argument("--devices", default=None,
                         help=f"comma-separated device names, each optionally NAME:ROLE, roles {ROLE_NAMES} "
-                             f"(default {DEFAULT_DEVICES})")
+                             f"(default {DEFAULT_DEVICES}; with --join the same without the router)")
+    parser.add_argument("--join", type=Path, default=None, metavar="SITE",
+                        help="the new user's devices use the router of the deployment SITE (CA bundle and access "
+                             "rules of SITE's router updated)")
+    parser.add_argument("--revoke", nargs=2, metavar=("USER", "DEVICE"), default=None,
+                        help="lock out a lost device of USER in the site --out; prints the devices to redeploy")
+    parser.add_argument("--remove-user", metavar="USER", default=None, help="take USER off the site --out")
     parser.add_argument("--prefix", default="gazegrasp", help="key prefix (default gazegrasp)")
     parser.add_argument("--router", default=f"127.0.0.1:{DEFAULT_ROUTER_PORT}",
                         help="HOST:PORT the devices connect to (default 127.0.0.1:7447)")
@@ -65,9 +82,33 @@ def _hosts(specs: list[str]) -> dict[str, tuple[str, ...]]:
     return {k: tuple(v) for k, v in out.items()}
 
 
+def _site_change(args: argparse.Namespace) -> int:
+    """--revoke / --remove-user on the site --out: what changed and what to redeploy."""
+    if args.revoke:
+        result = site.revoke(args.out, *args.revoke)
+        what = f"revoked {result['revoked']['common_name']}"
+    else:
+        result = site.remove_user(args.out, args.remove_user)
+        what = f"removed user {args.remove_user!r} from the router"
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"{what}; redeploy these devices' zenoh.json5 (certificates unchanged), then restart them:")
+        for user, devices in result["redeploy"].items():
+            print(f"  {user}: {', '.join(devices)}")
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
     try:
-        devices = parse_devices([d.strip() for d in args.devices.split(",") if d.strip()])
+        if args.revoke or args.remove_user:
+            if args.revoke and args.remove_user:
+                raise ValueError("--revoke and --remove-user are separate changes: one at a time")
+            return _site_change(args)
+        if not args.user:
+            raise ValueError("--user is required (except with --revoke / --remove-user)")
+        default = ",".join(d for d in DEFAULT_DEVICES.split(",") if d != "router") if args.join else DEFAULT_DEVICES
+        devices = parse_devices([d.strip() for d in (args.devices or default).split(",") if d.strip()])
         hosts = _hosts(args.host)
         ca = None
         if (args.out / "ca.pem").exists():
@@ -75,15 +116,22 @@ def main(args: argparse.Namespace) -> int:
                 ca = (load_key(args.out / "ca.key"), load_cert(args.out / "ca.pem"))
             elif not args.force:
                 raise ValueError(f"{args.out / 'ca.pem'} exists: pass --reuse-ca to keep it or --force to replace")
-        dep = write_deployment(args.out, args.user, devices, prefix=args.prefix, router=args.router,
-                               router_listen=args.router_listen, peer_listen=args.peer_listen, hosts=hosts,
-                               deploy_dir=args.deploy_dir, verify_name=not args.no_verify_name,
-                               peer_mode=args.mode, days=args.days, ca=ca)
+        kw = dict(prefix=args.prefix, peer_listen=args.peer_listen, hosts=hosts, deploy_dir=args.deploy_dir,
+                  verify_name=not args.no_verify_name, peer_mode=args.mode, days=args.days, ca=ca)
+        if args.join:
+            dep = site.join(args.join, args.out, args.user, devices, **kw)
+        else:
+            if ca is not None and (args.out / RECORD).exists() and load_record(args.out).get("router_cn"):
+                raise ValueError(f"{args.out} uses another deployment's router: pass --join SITE")
+            dep = write_deployment(args.out, args.user, devices, router=args.router,
+                                   router_listen=args.router_listen, **kw)
+            if (args.out / site.SITE).exists():
+                site.write_router(args.out)  # other users' rules stay in the router's config
     except (ValueError, OSError) as exc:
         print(f"gazegrasp certs: {exc}", file=sys.stderr)
         return 2
     summary = {"user": dep.user, "out": str(dep.out), "ca": str(dep.out / "ca.pem"), "router": dep.router,
-               "devices": {d: {"role": r, "common_name": common_name(dep.user, d),
+               "devices": {d: {"role": r, "common_name": load_record(dep.out)["names"][d],
                                "config": str(dep.config_path(d))} for d, r in dep.devices.items()}}
     if args.json:
         print(json.dumps(summary))
