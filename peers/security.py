@@ -11,8 +11,10 @@ Certificates are made with the ``cryptography`` library (ECDSA P-256, SHA-256; n
 A deployment directory (``gazegrasp certs --user U --out DIR``) holds ``ca.pem`` (public), ``ca.key``
 (secret: keep it off the devices, needed only to add devices later) and one directory per device with
 ``ca.pem``, ``cert.pem``, ``key.pem`` (mode 0600), ``zenoh.json5`` (the device's Zenoh config for
-``-c FILE``) and, for the actuator, ``fusion-cert.pem`` (to verify command signatures). Copy a device's
-directory to the device (``deploy_dir``: the directory it will live in there). The configs give:
+``-c FILE``) and, for the actuator, ``fusion-cert.pem`` (to verify command signatures), and
+``deployment.json`` (devices, roles, certificate names, revoked devices, addresses: what the configs are
+rebuilt from, :func:`write_configs`). Copy a device's directory to the device (``deploy_dir``: the directory
+it will live in there). Several users on one router, revocation: :mod:`peers.site`. The configs give:
 
 - TLS on every link, mutual (``enable_mtls``), only the ``tls`` protocol accepted (a plain ``tcp`` client
   cannot even open a link), the user's CA as the only root: a certificate of another user's CA, or none,
