@@ -70,6 +70,13 @@ def parse_common_name(cn: str) -> tuple[str, str]:
     return check_chunk(parts[1], "user"), check_chunk(parts[2], "device")
 
 
+def name_generation(cn: str) -> int:
+    """The generation of a common name made by :func:`common_name` (0 for a first issue)."""
+    parse_common_name(cn)
+    parts = str(cn).split(":")
+    return int(parts[3][1:]) if len(parts) == 4 else 0
+
+
 def same_device(cn: str, other: str) -> bool:
     """True if both common names name the same user's same device (whatever their generations)."""
     try:

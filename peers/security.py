@@ -44,7 +44,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from edge.access_control import acl_config, common_name, same_device
+from edge.access_control import acl_config, common_name, name_generation, same_device
 from edge.keys import Keys
 
 DEFAULT_ROUTER_PORT = 7447
@@ -272,7 +272,7 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
         ddir.mkdir(exist_ok=True)
         generation = record["revoked"].pop(device, -1) + 1 if device in record["revoked"] else 0
         if previous is not None and device in previous["names"] and device not in previous["revoked"]:
-            generation = _generation(previous["names"][device])  # re-issued in place: same name, same rules
+            generation = name_generation(previous["names"][device])  # re-issued in place: same name, same rules
         key, cert = make_device_cert(ca_key, ca_cert, user, device, tuple(hosts.get(device, ())), days, generation)
         write_key(key, ddir / "key.pem")
         write_cert(cert, ddir / "cert.pem")
@@ -282,11 +282,6 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
     (out / RECORD).write_text(json.dumps(record, indent=1) + "\n")
     write_configs(out)
     return Deployment(out, user, dict(record["devices"]), router)
-
-
-def _generation(cn: str) -> int:
-    last = cn.rsplit(":", 1)[-1]
-    return int(last[1:]) if cn.count(":") == 3 else 0
 
 
 def deployment_acl(record: dict, id_prefix: str = "") -> dict:

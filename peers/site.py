@@ -30,7 +30,7 @@ from pathlib import Path
 
 from cryptography.hazmat.primitives import serialization
 
-from edge.access_control import merge_acl
+from edge.access_control import merge_acl, name_generation
 from peers.security import (
     Deployment,
     cert_common_name,
@@ -140,7 +140,7 @@ def revoke(site: str | Path, user: str, device: str) -> dict:
     if record["devices"][device] == "router":
         raise ValueError("the router cannot be revoked this way: make a new site")
     cn = record["names"][device]
-    record["revoked"][device] = cn.count(":") == 3 and int(cn.rsplit(":g", 1)[1]) or 0
+    record["revoked"][device] = name_generation(cn)  # a replacement gets the next one
     (directory / "deployment.json").write_text(json.dumps(record, indent=1) + "\n")
     written = write_configs(directory)
     write_router(site)

@@ -257,3 +257,24 @@ def test_revoked_device_is_locked_out_and_the_others_keep_working_after_a_router
         for s in sessions:
             s.close()
         router.stop()
+
+
+def test_certificate_name_generations_and_merged_rules():
+    from edge.access_control import acl_config, merge_acl, name_generation, parse_common_name, same_device
+
+    assert common_name("alice", "glasses", 2) == "gazegrasp:alice:glasses:g2"
+    assert parse_common_name("gazegrasp:alice:glasses:g2") == ("alice", "glasses")
+    assert name_generation("gazegrasp:alice:glasses:g2") == 2 and name_generation(common_name("a", "b")) == 0
+    assert same_device("gazegrasp:alice:fusion:g1", common_name("alice", "fusion"))
+    assert not same_device(common_name("bob", "fusion"), common_name("alice", "fusion"))
+    for bad in ("gazegrasp:alice:glasses:2", "gazegrasp:alice:glasses:g0", "x:alice:glasses"):
+        with pytest.raises(ValueError):
+            parse_common_name(bad)
+    a = acl_config(A, {"fusion": "fusion"}, id_prefix="alice:")
+    b = acl_config(B, {"fusion": "fusion"}, id_prefix="bob:", names={"fusion": "gazegrasp:bob:fusion:g3"})
+    merged = merge_acl([a, b])
+    assert len(merged["rules"]) == len(a["rules"]) + len(b["rules"])
+    assert {n for s in merged["subjects"] for n in s["cert_common_names"]} == {
+        "gazegrasp:alice:fusion", "gazegrasp:bob:fusion:g3"}
+    with pytest.raises(ValueError, match="duplicate"):
+        merge_acl([acl_config(A, {"fusion": "fusion"}), acl_config(B, {"fusion": "fusion"})])
