@@ -7,7 +7,7 @@ Builds a deterministic recording of ``--hours`` (12-channel EMG at 2 kHz, 100 Hz
 temporary directory, runs the router, the armband and the glasses (``--replay DIR --speed K``), the monitor,
 the fusion peer without a dashboard (``--no-vision``, a small EMG-only model, ``--no-clock-sync``: a replay's
 device clock runs ``--speed`` times faster than the fusion peer's, which no clock map follows, so device
-times are taken as they are and every chunk is processed; ``--no-fusion``: without it)
+times, started in the past, are taken as they are and every chunk is processed; ``--no-fusion``: without it)
 and, with ``--record``, the recorder as real processes in the secure profile (mTLS + access rules;
 ``--plain``: TCP, no rules, the reference), and subscribes to EMG and gaze here with an observer identity
 (monitor role). Reports:
@@ -252,7 +252,12 @@ def run(args: argparse.Namespace) -> dict:
             if not fusion_health.wait(120):
                 raise RuntimeError("the fusion peer did not start: " + procs["fusion"].stderr.read()[-2000:])
         time.sleep(1.0)
-        replay = ["--replay", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json"]
+        # device clocks start --hours + 1 h in the past, so the fusion peer (--no-clock-sync, its own monotonic
+        # clock as "now") never sees a sample from the future however fast the replay; --linger: the devices
+        # keep their sessions open until a back-pressured link has drained
+        offset = -(args.hours + 1.0) * 3600.0 - time.monotonic()
+        replay = ["--replay", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json",
+                  "--clock-offset", str(offset), "--linger", "5"]
         procs["armband"] = spawn(configs["armband"], endpoint, "armband", *replay, "--chunk-ms", str(args.chunk_ms))
         procs["glasses"] = spawn(configs["glasses"], endpoint, "glasses", *replay, "--frames", "off")
         t0 = time.monotonic()

@@ -12,7 +12,8 @@ Crash safety and fsync policy: every message is appended with one ``os.write`` p
 decoded (files opened ``O_APPEND``; frame bytes are written before their index row, EMG samples before
 their times), so a killed recorder (SIGKILL) loses only messages still in its in-memory queue (milliseconds);
 the reader drops any partial tail row. Files are ``fsync``-ed every ``--fsync-interval`` seconds (default
-1.0) and on exit, so a power loss or kernel crash loses at most the last second. ``meta.json`` is replaced
+1.0; on a background thread, so a slow disk does not hold up writing) and on exit, so a power loss or kernel
+crash loses at most the last second or so. ``meta.json`` is replaced
 atomically (write, fsync, rename) when the EMG format or the video becomes known.
 
 Times: ``--clock device`` (default) writes each stream's own device timestamps (replayed recordings come
@@ -80,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sync-hold", type=float, default=10.0, help="--clock local: max seconds held")
     parser.add_argument("--clock-interval", type=float, default=2.0, help="seconds between clock probe bursts")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    parser.add_argument("--queue", type=int, default=4000, help="messages queued for the writer (default 4000)")
+    parser.add_argument("--queue", type=int, default=10000, help="messages queued for the writer (default 10000)")
     parser.add_argument("--max-block", type=float, default=5.0,
                         help="seconds a full queue holds up the link before a message is dropped (default 5)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
@@ -108,6 +109,7 @@ class RecordingWriter:
         self.frame_offset = 0
         self.counts = {"emg_samples": 0, "gaze_samples": 0, "frames": 0, "events": 0}
         self._last_sync = time.monotonic()
+        self._syncer: threading.Thread | None = None
         for name in ("emg.f32", "emg_t.f64", "gaze.f64"):
             self._fd(name)
         self._write_meta()
@@ -192,10 +194,24 @@ class RecordingWriter:
         self._write(f"clock_{device}.f64", np.asarray(row, "<f8").tobytes())
 
     def maybe_fsync(self, force: bool = False) -> None:
-        if force or time.monotonic() - self._last_sync >= self.fsync_interval:
-            for fd in self._fds.values():
-                os.fsync(fd)
+        """fsync every file every ``fsync_interval`` s on a background thread (a slow disk then never holds up
+        the writer, whose queue would fill); ``force``: now, here, after any background one finished."""
+        if force:
+            if self._syncer is not None:
+                self._syncer.join()
+            self._fsync(list(self._fds.values()))
             self._last_sync = time.monotonic()
+        elif time.monotonic() - self._last_sync >= self.fsync_interval and not (
+                self._syncer is not None and self._syncer.is_alive()):
+            self._last_sync = time.monotonic()
+            self._syncer = threading.Thread(target=self._fsync, args=(list(self._fds.values()),),
+                                            name="recorder-fsync", daemon=True)
+            self._syncer.start()
+
+    @staticmethod
+    def _fsync(fds: list[int]) -> None:
+        for fd in fds:
+            os.fsync(fd)
 
     def close(self) -> None:
         if self.video is not None and self.counts["frames"] > 1:
@@ -225,7 +241,7 @@ class Recorder:
     """Subscribes to every key of the user, decodes in the Zenoh thread, writes on one writer thread."""
 
     def __init__(self, session, keys, writer: RecordingWriter, stats: StreamStats, clock: str = "device",
-                 sync_hold_s: float = 10.0, clock_interval_s: float = 2.0, queue_size: int = 4000,
+                 sync_hold_s: float = 10.0, clock_interval_s: float = 2.0, queue_size: int = 10000,
                  max_block_s: float = 5.0) -> None:
         self.session, self.keys, self.writer, self.stats = session, keys, writer, stats
         self.clock_interval_s = clock_interval_s
