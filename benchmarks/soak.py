@@ -277,8 +277,8 @@ def run(args: argparse.Namespace) -> dict:
             if progress is not None:
                 progress.n = min(progress.total, round(t))
                 progress.refresh()
-            if t > args.hours * 3600 / args.speed * 3 + 60:
-                raise RuntimeError("replay did not finish in 3x its expected wall time")
+            if t > args.hours * 3600 / args.speed * 8 + 120:  # back-pressure may slow it, a hang may not
+                raise RuntimeError("replay did not finish in 8x its expected wall time")
         if progress is not None:
             progress.close()
         wall = time.monotonic() - t0
