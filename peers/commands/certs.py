@@ -96,6 +96,9 @@ def _site_change(args: argparse.Namespace) -> int:
         print(f"{what}; redeploy these devices' zenoh.json5 (certificates unchanged), then restart them:")
         for user, devices in result["redeploy"].items():
             print(f"  {user}: {', '.join(devices)}")
+        if args.revoke:
+            print(f"a replacement: gazegrasp certs --user {args.revoke[0]} --out <its deployment> --reuse-ca "
+                  f"--devices {args.revoke[1]} (a new generation of its certificate name)")
     return 0
 
 
@@ -139,4 +142,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"CA for user {dep.user!r}: {summary['ca']} (keep {dep.out / 'ca.key'} off the devices)")
         for d, info in summary["devices"].items():
             print(f"  {d:10s} {info['role']:9s} {info['common_name']:32s} -c {info['config']}")
+        if args.join:
+            print(f"router of {args.join} updated (CA bundle, merged rules): redeploy its router directory and "
+                  "restart the router")
     return 0
