@@ -1,22 +1,27 @@
 """Soak: replay hours of recording at accelerated speed through a secure deployment and watch for decay.
 
-    python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--no-fusion] [--json]
+    python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--fusion] [--json]
     python3 benchmarks/soak.py --hours 8 --speed 30 --record --json     # the day-long session (~17 min)
+    python3 benchmarks/soak.py --hours 1 --speed 5 --record --fusion --json   # with the fusion peer (~12 min)
 
 Builds a deterministic recording of ``--hours`` (12-channel EMG at 2 kHz, 100 Hz gaze, no video) in a
 temporary directory, runs the router, the armband and the glasses (``--replay DIR --speed K``), the monitor,
-the fusion peer without a dashboard (``--no-vision``, a small EMG-only model, ``--no-clock-sync``: a replay's
-device clock runs ``--speed`` times faster than the fusion peer's, which no clock map follows, so device
-times, started in the past, are taken as they are and every chunk is processed; ``--no-fusion``: without it)
-and, with ``--record``, the recorder as real processes in the secure profile (mTLS + access rules;
-``--plain``: TCP, no rules, the reference), and subscribes to EMG and gaze here with an observer identity
-(monitor role). Reports:
+with ``--record`` the recorder, and with ``--fusion`` the fusion peer without a dashboard (``--no-vision``, a
+small EMG-only model, ``--no-clock-sync``: a replay's device clock runs ``--speed`` times faster than the
+fusion peer's, which no clock map follows, so device times, started in the past, are taken as they are) as
+real processes in the secure profile (mTLS + access rules; ``--plain``: TCP, no rules, the reference), and
+subscribes to EMG and gaze here with an observer identity (monitor role).
+
+Why the fusion peer is opt-in: it needs ~0.8 ms of CPU per 10 ms EMG chunk (pipeline ~0.4 ms, measured
+here), so at ``--speed 30`` it would need ~2.4 cores. Behind, it processes in its Zenoh callbacks and so holds
+up the armband's links (BLOCK congestion control: back-pressure, never a drop), and the whole session runs at
+the fusion peer's pace (~7x on 2 shared cores) instead of 30x. Run it at a speed it keeps up with. Reports:
 
 - per stream: messages sent (the device peers' own counts) vs received here (and samples: the recording's
   rows vs what arrived, and vs what the recorder wrote); sequence gaps; ``emg_lost`` (samples of the
   recording missing here / in the recording). EMG must be equal;
-- ``counters``: every peer's own final summary (armband, glasses, recorder, fusion, and the monitor's
-  last snapshot of everyone's health), captured when the replay has ended;
+- ``counters``: every peer's own final summary (armband, glasses, recorder, fusion, the monitor's last
+  snapshot) and ``health``: every peer's last health counters, captured when the replay has ended;
 - memory: anonymous resident memory (RssAnon: heap, buffers; not file pages) of every process, first
   sample after warm-up vs last, the growth rate in MB per recording hour, and the growth within each
   recording hour (``per_hour_mb``; the observer here keeps every arrival row and is not a peer);
@@ -200,7 +205,7 @@ def run(args: argparse.Namespace) -> dict:
     from tests.secure_util import emg_only_model
     from tests.zenoh_util import free_port, wait_port
 
-    fusion_on = not getattr(args, "no_fusion", False)
+    fusion_on = bool(getattr(args, "fusion", False))
     bins = args.bins or max(1, int(np.ceil(args.hours)))
     work = Path(tempfile.mkdtemp(prefix="gazegrasp-soak-"))
     n_emg, n_gaze = write_recording(work / "rec", args.hours)
@@ -300,6 +305,7 @@ def run(args: argparse.Namespace) -> dict:
         time.sleep(2.0)  # the monitor sees everyone's final health
         receiver.close()
         health_sub.undeclare()
+        counters["health"] = dict(last_health)  # every peer's last health counters
         counters["monitor"] = _stop(procs["monitor"])
         if fusion_on:
             counters["fusion"] = _stop(procs["fusion"])
@@ -355,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory-interval", type=float, default=1.0, help="seconds between RSS samples")
     p.add_argument("--record", action="store_true", help="also run the recorder and count what it wrote")
     p.add_argument("--plain", action="store_true", help="TCP without TLS or access rules (reference)")
-    p.add_argument("--no-fusion", action="store_true", help="without the fusion peer")
+    p.add_argument("--fusion", action="store_true", help="also run the fusion peer (keep --speed <= ~6)")
     p.add_argument("--keep", action="store_true", help="keep the temporary directory")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)

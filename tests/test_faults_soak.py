@@ -25,12 +25,11 @@ def _soak_module():
 def test_accelerated_soak_secure_profile_loses_no_emg():
     soak = _soak_module()
     args = soak.argparse.Namespace(hours=0.1, speed=30.0, chunk_ms=10.0, bins=4, memory_interval=1.0, record=True,
-                                   plain=False, keep=False, json=True, no_fusion=False)
+                                   plain=False, keep=False, json=True, fusion=False)
     result = soak.run(args)
     emg, gaze = result["streams"]["emg"], result["streams"]["gaze"]
     assert result["emg_equal"] and result["emg_lost"] == 0
     assert result["counters"]["recorder"].get("overflow", 0) == 0  # back-pressure, never a dropped message
-    assert result["counters"]["fusion"]["commands"] > 0
     assert emg["received_samples"] == emg["recording_samples"] == emg["recorded_samples"]
     assert emg["seq_gaps"] == 0 and result["rejected_here"] == 0
     assert gaze["received_samples"] == gaze["recording_samples"]
