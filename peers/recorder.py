@@ -25,7 +25,7 @@ correction, a fraction of a millisecond on a LAN). Either way the
 best-RTT probe of every burst is logged to ``clock_<device>.f64`` rows (local time, offset, rtt).
 
 Back-pressure, not overflow: the queue between the Zenoh callbacks and the writer thread holds
-``--queue`` messages; when it is full the callback waits for room (counted ``backpressure``), which slows the
+``--queue`` messages (default 2000: ~20 s of EMG at 100 chunks/s, ~2.5 MB: bounded memory); when it is full the callback waits for room (counted ``backpressure``), which slows the
 link to this recorder (publishers use BLOCK congestion control) instead of dropping accepted samples; only
 after ``--max-block`` seconds without room (a stuck disk) is a message dropped, counted ``overflow``.
 
@@ -81,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sync-hold", type=float, default=10.0, help="--clock local: max seconds held")
     parser.add_argument("--clock-interval", type=float, default=2.0, help="seconds between clock probe bursts")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
-    parser.add_argument("--queue", type=int, default=10000, help="messages queued for the writer (default 10000)")
+    parser.add_argument("--queue", type=int, default=2000, help="messages queued for the writer (default 2000)")
     parser.add_argument("--max-block", type=float, default=5.0,
                         help="seconds a full queue holds up the link before a message is dropped (default 5)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
@@ -241,7 +241,7 @@ class Recorder:
     """Subscribes to every key of the user, decodes in the Zenoh thread, writes on one writer thread."""
 
     def __init__(self, session, keys, writer: RecordingWriter, stats: StreamStats, clock: str = "device",
-                 sync_hold_s: float = 10.0, clock_interval_s: float = 2.0, queue_size: int = 10000,
+                 sync_hold_s: float = 10.0, clock_interval_s: float = 2.0, queue_size: int = 2000,
                  max_block_s: float = 5.0) -> None:
         self.session, self.keys, self.writer, self.stats = session, keys, writer, stats
         self.clock_interval_s = clock_interval_s
