@@ -25,9 +25,10 @@ correction, a fraction of a millisecond on a LAN). Either way the
 best-RTT probe of every burst is logged to ``clock_<device>.f64`` rows (local time, offset, rtt).
 
 Back-pressure, not overflow: the queue between the Zenoh callbacks and the writer thread holds
-``--queue`` messages (default 2000: ~20 s of EMG at 100 chunks/s, ~2.5 MB: bounded memory); when it is full the callback waits for room (counted ``backpressure``), which slows the
-link to this recorder (publishers use BLOCK congestion control) instead of dropping accepted samples; only
-after ``--max-block`` seconds without room (a stuck disk) is a message dropped, counted ``overflow``.
+``--queue`` messages (default 2000: ~20 s of EMG at 100 chunks/s, ~2.5 MB: bounded memory); when it is
+full the callback waits for room (counted ``backpressure``), which slows the link to this recorder
+(publishers use BLOCK congestion control) instead of dropping accepted samples; only after ``--max-block``
+seconds without room (a stuck disk) is a message dropped, counted ``overflow``.
 
 Gaps: a sequence number jump in EMG, gaze or frames (messages lost before they reached this recorder, e.g.
 a dropped connection) is counted in health (``gaps``, ``missing``) and written to ``events.log`` as a record

@@ -34,9 +34,13 @@ from tests.zenoh_util import wait_for
 KEYS = Keys(user="alice")
 STORM = 100
 PARALLEL = 3  # device restarts under way at once
-DEVICE = ("import sys, zenoh\n"
+DEVICE = ("import sys, time, zenoh\n"  # exits 1 unless it really linked to the router (a peer opens alone)
           "with zenoh.open(zenoh.Config.from_file(sys.argv[1])) as s:\n"
-          "    s.put(sys.argv[2], bytes.fromhex(sys.argv[3]))\n")
+          "    deadline = time.monotonic() + 5\n"
+          "    while not s.info.routers_zid() and time.monotonic() < deadline:\n"
+          "        time.sleep(0.01)\n"
+          "    s.put(sys.argv[2], bytes.fromhex(sys.argv[3]))\n"
+          "    sys.exit(0 if s.info.routers_zid() else 1)\n")
 
 
 def _fds(pid: int) -> int:
