@@ -22,6 +22,7 @@ import argparse
 import json
 import sys
 import time
+from array import array
 from typing import Any
 
 import numpy as np
@@ -30,6 +31,7 @@ import zenoh
 from peers.arguments import existing_path, positive_float
 from peers.session import (
     HealthReporter,
+    LatencyHistogram,
     Shutdown,
     StreamStats,
     add_key_arguments,
@@ -186,25 +188,27 @@ def wait_for_subscribers(publisher: zenoh.Publisher, timeout_s: float, shutdown:
 
 
 class Lateness:
-    """Release lateness (publish time minus scheduled release time), seconds."""
+    """Release lateness (publish time minus scheduled release time), seconds, in bounded memory
+    (:class:`peers.session.LatencyHistogram`). The per-message log of (scheduled release, put done) is kept
+    only when asked for (``keep_log``: ``--release-log``), 16 bytes a message."""
 
-    def __init__(self) -> None:
-        self.values: list[float] = []
-        self.log: list[tuple[float, float]] = []  # (scheduled release, put done), monotonic seconds
+    def __init__(self, keep_log: bool = False) -> None:
+        self.hist = LatencyHistogram()
+        self.log: array | None = array("d") if keep_log else None  # flat (scheduled release, put done)
 
     def add(self, driver: Any) -> None:
         sched = getattr(driver, "last_release_wall", None)
         if sched is not None:
             t = time.monotonic()
-            self.values.append(t - sched)
-            self.log.append((sched, t))
+            self.hist.add(t - sched)
+            if self.log is not None:
+                self.log.extend((sched, t))
 
     def summary(self) -> dict[str, float | None]:
-        if not self.values:
+        if not self.hist.n:
             return {"late_p50_ms": None, "late_p99_ms": None, "late_max_ms": None}
-        v = np.asarray(self.values) * 1e3
-        return {"late_p50_ms": float(np.percentile(v, 50)), "late_p99_ms": float(np.percentile(v, 99)),
-                "late_max_ms": float(v.max())}
+        return {"late_p50_ms": self.hist.percentile(50) * 1e3, "late_p99_ms": self.hist.percentile(99) * 1e3,
+                "late_max_ms": self.hist.max * 1e3}
 
 
 def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle) -> int:
@@ -213,7 +217,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     source ends or a signal arrives."""
     stats = StreamStats()
     keys = keys_from_args(args)
-    lateness = Lateness()
+    lateness = Lateness(keep_log=bool(getattr(args, "release_log", None)))
     started = time.monotonic()
     with Shutdown() as shutdown, open_session(args) as session:
         presence = DevicePresence(session, keys, device, driver)
@@ -248,7 +252,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
             presence.undeclare()
             driver.close()
     if getattr(args, "release_log", None):
-        np.save(args.release_log, np.asarray(lateness.log, np.float64).reshape(-1, 2))
+        np.save(args.release_log, np.frombuffer(lateness.log or array("d"), np.float64).reshape(-1, 2))
     counters, _ = stats.health_fields()
     summary = {"device": device, "stopped_by_signal": shutdown.signal is not None,
                "elapsed_s": time.monotonic() - started, "replay_start_monotonic": getattr(driver, "w_start", None),

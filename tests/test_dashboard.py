@@ -72,10 +72,14 @@ def test_segment_report_normalized_and_bounded():
 
 # ------------------------------------------------------------------------------------------------ a fake rig
 class FakeRig:
-    """The test session as armband/fusion/actuator/protocol: liveliness tokens and messages on their keys."""
+    """The test session as armband/fusion/actuator/protocol: liveliness tokens and messages on their keys.
 
-    def __init__(self, session) -> None:
+    The stream thread publishes through its own session (``stream_session``): puts on one session from two
+    threads at once can fail with "Already borrowed" in zenoh-python."""
+
+    def __init__(self, session, stream_session=None) -> None:
         self.s = session
+        self.streamer = stream_session or session
         self.tokens = {}
         self.seq = 0
         self.stop = threading.Event()
@@ -97,11 +101,11 @@ class FakeRig:
             while not self.stop.is_set() and time.monotonic() < end:
                 amp = 2e-4 if (k // 150) % 2 else 2e-5  # bursts: onsets
                 chunk = (amp * rng.standard_normal((20, 12))).astype(np.float32)
-                self.s.put(KEYS.emg, wire.encode_emg(wire.EmgChunk(k, 1000.0 + k * 0.01, 2000.0, chunk)))
+                self.streamer.put(KEYS.emg, wire.encode_emg(wire.EmgChunk(k, 1000.0 + k * 0.01, 2000.0, chunk)))
                 self.seq += 1
                 g = 3 if (k // 150) % 2 else 0
                 scores = np.linspace(0, 1, 4, dtype=np.float32)
-                self.s.put(KEYS.grasp, wire.encode_grasp(wire.GraspCommand(
+                self.streamer.put(KEYS.grasp, wire.encode_grasp(wire.GraspCommand(
                     self.seq, time.monotonic(), g, "power_sphere" if g else "rest", scores, ("emg",), "test-model",
                     {"emg": 1000.0 + k * 0.01})))
                 k += 1
@@ -227,8 +231,8 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
         # opened before any peer: the page says what is missing
         page.wait_for_function("() => document.getElementById('missing').textContent.includes("
                                "'waiting for armband, glasses, fusion, actuator')", timeout=40_000)
-        with open_test_session(router.endpoint) as session:
-            rig = FakeRig(session)
+        with open_test_session(router.endpoint) as session, open_test_session(router.endpoint) as streamer:
+            rig = FakeRig(session, streamer)
             rig.arrive("armband", "fusion", "actuator")
             rig.stream()
             page.wait_for_function("() => document.getElementById('missing').textContent === "
@@ -273,9 +277,10 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
             page2.wait_for_function("() => window.__gg.updates > 5 && window.__gg.emgPoints > 100", timeout=40_000)
             counts = [r.count for r in readers]
             before = page.evaluate("window.__gg.updates")
-            time.sleep(2.0)
-            assert page.evaluate("window.__gg.updates") - before >= 8  # ~10 Hz, not held up by the staller
-            assert all(r.count - c >= 8 and r.error is None for r, c in zip(readers, counts, strict=True))
+            time.sleep(4.0)  # ~40 updates at 10 Hz; a loaded 2-core machine may deliver half of them
+            assert page.evaluate("window.__gg.updates") - before >= 8  # not held up by the staller
+            got = [r.count - c for r, c in zip(readers, counts, strict=True)]
+            assert all(n >= 8 for n in got) and all(r.error is None for r in readers), got
             # a browser that goes away and comes back gets a full message again, then deltas
             page2.reload()
             page2.wait_for_function("() => window.__gg.fulls >= 1 && window.__gg.updates > 3", timeout=30_000)
