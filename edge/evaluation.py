@@ -287,7 +287,7 @@ def evaluate_samples(samples: SampleSet, params: TrainParams = TrainParams(), pr
 
     reps = check_repetitions(samples)
     splits = []
-    for test_rep in tqdm(reps, desc="splits", unit="split", disable=not progress, leave=False):
+    for test_rep in tqdm(reps, desc="splits", unit="split", disable=None if progress else True, leave=False):
         split = evaluate_split(samples, test_rep, params, progress)
         splits.append(split)
         if on_split is not None:

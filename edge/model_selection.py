@@ -166,7 +166,7 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
     configs = grid.configurations()
     scores = np.zeros((len(configs), len(grid.lams), len(folds)))
     n_fact = 0
-    bar = tqdm(total=len(configs) * len(folds), desc="grid search", unit="cfg", disable=not progress,
+    bar = tqdm(total=len(configs) * len(folds), desc="grid search", unit="cfg", disable=None if progress else True,
                leave=False)
     for f, (tr, va) in enumerate(folds):
         tr_t, va_t = torch.as_tensor(tr), torch.as_tensor(va)

@@ -117,7 +117,7 @@ def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], bac
 
     feats = np.empty((len(points), dim), np.float32)
     with tqdm(total=len(points), desc=f"{rec.subject} {name} features", unit="fix", file=sys.stderr,
-              disable=not progress) as bar:
+              disable=None if progress else True) as bar:
         for start in range(0, len(points), batch_size):
             chunk = points[start:start + batch_size]
             feats[start:start + len(chunk)] = backbone.features(fixation_patches(rec, chunk, seg_params,

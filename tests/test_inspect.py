@@ -25,7 +25,7 @@ def test_inspect_json_on_recording_dir(small_recording, small_recording_dir, cap
 
 
 def test_synth_then_inspect_mds1_and_text(tmp_path, capsys):
-    out = _cli("synth", "--out", str(tmp_path / "data"), "--subjects", "2", "--seed", "3", "--tasks", "4",
+    out = _cli("synth", "--out", str(tmp_path / "data"), "--n-subjects", "2", "--seed", "3", "--tasks", "4",
                "--repetitions", "1", "--emg-fs", "1926", "--json")
     assert out.returncode == 0, out.stderr
     made = json.loads(out.stdout)

@@ -73,7 +73,7 @@ def run_online(rec, cfg, progress: bool = True):
     chunk = max(int(round(cfg.mdwt.step_s * rec.emg_fs)), 1)
     parts, g = [], 0
     n = len(rec.emg)
-    with tqdm(total=n, unit="sample", unit_scale=True, disable=not progress, file=sys.stderr,
+    with tqdm(total=n, unit="sample", unit_scale=True, disable=None if progress else True, file=sys.stderr,
               desc="fixations") as bar:
         for i in range(0, n, chunk):
             j = min(i + chunk, n)

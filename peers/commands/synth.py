@@ -1,6 +1,6 @@
 """``gazegrasp synth``: write synthetic MeganePro-like subjects as recording directories (format v1).
 
-``gazegrasp synth --out DIR [--subjects N] [--seed S] [--emg-fs HZ] [--tasks I,J,...] [--repetitions R]``
+``gazegrasp synth --out DIR [--n-subjects N] [--seed S] [--emg-fs HZ] [--tasks I,J,...] [--repetitions R]``
 writes ``DIR/S001``, ``DIR/S002``, ... (see :mod:`sim_sources.storage` for the format and
 :mod:`sim_sources.synthetic` for the physiology). A tqdm bar on stderr follows the EMG generation.
 """
@@ -16,7 +16,7 @@ from pathlib import Path
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="output directory (subjects go in DIR/S001, ...)")
-    parser.add_argument("--subjects", type=int, default=1, help="number of subjects (default 1)")
+    parser.add_argument("--n-subjects", type=int, default=1, help="how many subjects to generate (default 1)")
     parser.add_argument("--first", type=int, default=1, help="number of the first subject (default 1 -> S001)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--emg-fs", type=float, default=2000.0, help="EMG sample rate, Hz (2000 paper, 1926 MDS1)")
@@ -46,18 +46,18 @@ def main(args: argparse.Namespace) -> int:
             print(f"gazegrasp synth: task indices must be in 0..{n_tasks - 1}, got {bad or args.tasks!r}",
                   file=sys.stderr)
             return 2
-    if args.subjects < 1 or args.repetitions < 1:
-        print("gazegrasp synth: --subjects and --repetitions must be >= 1", file=sys.stderr)
+    if args.n_subjects < 1 or args.repetitions < 1:
+        print("gazegrasp synth: --n-subjects and --repetitions must be >= 1", file=sys.stderr)
         return 2
     if not args.emg_fs > 945.0:
         print(f"gazegrasp synth: --emg-fs must exceed 945 Hz (450 Hz band edge), got {args.emg_fs}", file=sys.stderr)
         return 2
     written = []
-    expected = planned_duration(tasks, args.repetitions, Protocol()) * args.emg_fs * args.subjects
+    expected = planned_duration(tasks, args.repetitions, Protocol()) * args.emg_fs * args.n_subjects
     t0 = time.perf_counter()
     with tqdm(total=int(expected), unit="sample", unit_scale=True, desc="synth", file=sys.stderr,
               disable=None) as bar:
-        for k in range(args.first, args.first + args.subjects):
+        for k in range(args.first, args.first + args.n_subjects):
             subject = f"S{k:03d}"
             bar.set_postfix_str(subject)
             rec = generate_subject(subject, seed=args.seed, emg_fs=args.emg_fs, tasks=tasks,

@@ -145,5 +145,21 @@ def main(args: argparse.Namespace) -> int:
         print(f"wrote {path} (model_id {summary['model_id']}): {rec.subject}, {summary['n_train']} training samples, "
               f"{summary['n_fixations']} fixations, {summary['total_s']:.1f} s, peak {summary['peak_rss_mb']:.0f} MB")
         for name, c in (summary["chosen"] or {}).items():
-            print(f"  {name}: {c}")
+            print("  " + format_choice(name, c))
     return 0
+
+
+def format_choice(name: str, c: dict) -> str:
+    """One line per classifier: CV accuracy, weights, lambda and gammas as powers of two, grid edges."""
+    def power(v):
+        return "-" if v is None else f"2^{np.log2(v):.0f}"
+
+    parts = [f"{name:<8} cv accuracy {100 * c.get('cv_accuracy', float('nan')):5.1f} %",
+             f"w_emg {c.get('w_emg', 1.0):.2f}", f"lambda {power(c.get('lambda'))}"]
+    if c.get("gamma_emg") is not None:
+        parts.append(f"gamma_emg {power(c['gamma_emg'])}")
+    if c.get("gamma_cnn") is not None:
+        parts.append(f"gamma_cnn {power(c['gamma_cnn'])}")
+    edges = c.get("grid_edges") or []
+    line = ", ".join(parts)
+    return line + (f"  (at a grid edge: {', '.join(edges)}; widen the grid?)" if edges else "")

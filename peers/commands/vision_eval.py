@@ -136,7 +136,8 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
 
     ious, crops, seg_ms, patches = [], [], [], []
     noise_ious: dict[float, list[float]] = {k: [] for k in noise_factors}
-    for i in tqdm(range(len(points)), desc="segmenting", unit="fix", file=sys.stderr, disable=not progress):
+    for i in tqdm(range(len(points)), desc="segmenting", unit="fix", file=sys.stderr,
+                  disable=None if progress else True):
         frame = rec.video.frame(frames_idx[i])
         mask = rec.truth.masks(frames_idx[i], int(objects[i]), None)
         gaze = np.clip(points[i, 1:], 0.0, 1.0)
