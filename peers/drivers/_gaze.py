@@ -246,6 +246,36 @@ class ItemQueue:
             return None
 
 
+
+class ReaderDriver:
+    """What every glasses driver with a reader thread shares: the link state (``connected``, ``lost_reason``),
+    counters, the item queue read by the peer, and ``done``. Subclasses set ``link``, ``counts``, ``items``
+    and ``_stop`` and define ``clock()`` and ``close()``."""
+
+    link: Link
+    counts: Counts
+    items: ItemQueue
+    _stop: threading.Event
+
+    @property
+    def connected(self) -> bool:
+        return self.link.connected
+
+    @property
+    def lost_reason(self) -> str:
+        return self.link.lost_reason
+
+    def counters(self) -> dict[str, int]:
+        return {**self.counts.snapshot(), "device.reconnects": self.link.reconnects}
+
+    def read(self, timeout_s: float):
+        return self.items.get(timeout_s)
+
+    @property
+    def done(self) -> bool:
+        return self._stop.is_set()
+
+
 def report_error(counts: Counts, link: Link, exc: BaseException) -> None:
     """An unexpected error in a driver's reader thread: counted (``device.errors``), shown as the lost reason
     and printed once per kind to stderr; the thread goes on (a driver thread never dies)."""

@@ -29,7 +29,7 @@ import numpy as np
 
 from edge import gaze_layouts
 from peers.drivers import Option, require
-from peers.drivers._gaze import MAX_BATCH, Counts, GazeGate, ItemQueue, Link, parse_size, report_error
+from peers.drivers._gaze import MAX_BATCH, Counts, GazeGate, ItemQueue, Link, ReaderDriver, parse_size, report_error
 
 KIND = "glasses"
 NAME = "lsl"
@@ -68,7 +68,7 @@ def channel_labels(info) -> list[str]:
     return labels
 
 
-class LslGaze:
+class LslGaze(ReaderDriver):
     """GlassesDriver reading gaze from an LSL outlet (see the module docstring)."""
 
     frame_size = None
@@ -90,26 +90,8 @@ class LslGaze:
         self._thread = threading.Thread(target=self._run, name="lsl-gaze", daemon=True)
         self._thread.start()
 
-    @property
-    def connected(self) -> bool:
-        return self.link.connected
-
-    @property
-    def lost_reason(self) -> str:
-        return self.link.lost_reason
-
-    def counters(self) -> dict[str, int]:
-        return {**self.counts.snapshot(), "device.reconnects": self.link.reconnects}
-
     def clock(self) -> float:
         return self.lsl.local_clock()
-
-    def read(self, timeout_s: float):
-        return self.items.get(timeout_s)
-
-    @property
-    def done(self) -> bool:
-        return self._stop.is_set()
 
     def close(self) -> None:
         self._stop.set()

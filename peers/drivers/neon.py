@@ -34,6 +34,7 @@ from peers.drivers._gaze import (
     GazeGate,
     ItemQueue,
     Link,
+    ReaderDriver,
     bgr_frame_jpeg,
     parse_bool,
     parse_size,
@@ -68,7 +69,7 @@ def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-class Neon:
+class Neon(ReaderDriver):
     """GlassesDriver for Neon / Invisible (see the module docstring)."""
 
     def __init__(self, address: str = "", port: int = 8080, frames: bool = True, scene_size=(1600, 1200),
@@ -107,26 +108,8 @@ class Neon:
         return make
 
     # ------------------------------------------------------------------ GlassesDriver
-    @property
-    def connected(self) -> bool:
-        return self.link.connected
-
-    @property
-    def lost_reason(self) -> str:
-        return self.link.lost_reason
-
-    def counters(self) -> dict[str, int]:
-        return {**self.counts.snapshot(), "device.reconnects": self.link.reconnects}
-
     def clock(self) -> float:
         return time.time() + self.offset_s
-
-    def read(self, timeout_s: float):
-        return self.items.get(timeout_s)
-
-    @property
-    def done(self) -> bool:
-        return self._stop.is_set()
 
     def close(self) -> None:
         self._stop.set()

@@ -41,6 +41,7 @@ from peers.drivers._gaze import (
     GazeGate,
     ItemQueue,
     Link,
+    ReaderDriver,
     bgr_frame_jpeg,
     parse_bool,
     report_error,
@@ -74,7 +75,7 @@ def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-class PupilCore:
+class PupilCore(ReaderDriver):
     """GlassesDriver for Pupil Capture / Service (see the module docstring)."""
 
     def __init__(self, host: str = "127.0.0.1", port: int = 50020, min_confidence: float = 0.6,
@@ -102,28 +103,10 @@ class PupilCore:
         self._thread.start()
 
     # ------------------------------------------------------------------ GlassesDriver
-    @property
-    def connected(self) -> bool:
-        return self.link.connected
-
-    @property
-    def lost_reason(self) -> str:
-        return self.link.lost_reason
-
-    def counters(self) -> dict[str, int]:
-        return {**self.counts.snapshot(), "device.reconnects": self.link.reconnects}
-
     def clock(self) -> float:
         now = time.monotonic()
         with self._sync_lock:
             return float(self.sync.to_device(now)) if self.sync.ready else now
-
-    def read(self, timeout_s: float):
-        return self.items.get(timeout_s)
-
-    @property
-    def done(self) -> bool:
-        return self._stop.is_set()
 
     def close(self) -> None:
         self._stop.set()

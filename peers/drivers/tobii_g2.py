@@ -49,6 +49,7 @@ from peers.drivers._gaze import (
     GazeGate,
     ItemQueue,
     Link,
+    ReaderDriver,
     StepDetector,
     bgr_frame_jpeg,
     report_error,
@@ -79,7 +80,7 @@ def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool)
 
 
-class TobiiG2:
+class TobiiG2(ReaderDriver):
     """GlassesDriver for Tobii Pro Glasses 2 (see the module docstring)."""
 
     def __init__(self, host: str = "192.168.71.50", port: int = 49152, video: str = "rtsp", rtsp_port: int = 8554,
@@ -108,27 +109,9 @@ class TobiiG2:
             t.start()
 
     # ------------------------------------------------------------------ GlassesDriver
-    @property
-    def connected(self) -> bool:
-        return self.link.connected
-
-    @property
-    def lost_reason(self) -> str:
-        return self.link.lost_reason
-
-    def counters(self) -> dict[str, int]:
-        return {**self.counts.snapshot(), "device.reconnects": self.link.reconnects}
-
     def clock(self) -> float:
         off = self.arrival_clock.offset
         return time.monotonic() + (0.0 if math.isnan(off) else off)
-
-    def read(self, timeout_s: float):
-        return self.items.get(timeout_s)
-
-    @property
-    def done(self) -> bool:
-        return self._stop.is_set()
 
     def close(self) -> None:
         self._stop.set()
