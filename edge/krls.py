@@ -9,7 +9,7 @@ The ``lam * n`` scaling (Rifkin's) keeps one lambda meaningful across training-s
 lambda is chosen on the hyper-parameter subset (~3,000 samples) and used on the training set (~18,000).
 ``scale_lambda_by_n=False`` gives ``(K + lam I)`` instead.
 
-Dense solve by Cholesky in torch (scipy's OpenBLAS crashes at 18,000^2 here, DESIGN.md section 8): float32 by
+Dense solve by Cholesky in torch (scipy's bundled OpenBLAS has crashed in a threaded 18,000^2 Cholesky): float32 by
 default (the kernel's diagonal is sum(w) = 1 and lam * n >= 2^-14 * 3000 keeps the condition number < ~2e4);
 if the float32 factorization fails the fit is redone in float64.
 """
