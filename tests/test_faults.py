@@ -211,8 +211,16 @@ def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
         t_attack = time.monotonic()
         for payload, attachment in attacks.values():
             hostile.put(KEYS.grasp, payload, attachment=attachment)
+        expected = len(attacks) - ordering_rejects
+
+        def all_counted() -> bool:  # a loaded machine may deliver the large attack payloads a health period late
+            c = watch.actuator_counters()
+            return (c["actuator.malformed"] - c0["actuator.malformed"] >= expected
+                    and c["actuator.out_of_order"] - c0["actuator.out_of_order"] >= ordering_rejects)
+
+        wait_for(all_counted, timeout=10, interval=0.1, what="every hostile command counted")
         n_health = len(watch.actuator_health)
-        wait_for(lambda: len(watch.actuator_health) >= n_health + 2, timeout=5, what="fresh actuator health")
+        wait_for(lambda: len(watch.actuator_health) >= n_health + 1, timeout=5, what="fresh actuator health")
         c1 = watch.actuator_counters()
         figures["hostile_commands_sent"] = len(attacks)
         figures["hostile_rejected_malformed_or_origin"] = c1["actuator.malformed"] - c0["actuator.malformed"]
