@@ -114,3 +114,41 @@ def make_subject(options: dict, emg: bool) -> tuple[ClosedLoopSubject, CueFollow
                            options["clock_offset"])
     subject.rest(follower.device_time(), ("start",))
     return subject, follower
+
+
+class FollowerDriver:
+    """What the armband and glasses ``subject`` drivers share: the follower's device clock, pacing a release
+    to the time its samples are due, counters and closing. Subclasses set ``subject``/``follower`` with
+    :func:`make_subject` and call ``super().__init__()``."""
+
+    follower: CueFollower
+
+    def __init__(self) -> None:
+        self.last_release_wall: float | None = None
+        self._closed = False
+
+    def clock(self) -> float:
+        return self.follower.device_time()
+
+    @property
+    def done(self) -> bool:
+        return self._closed
+
+    def _wait_until(self, due: float, timeout_s: float) -> bool:
+        """Sleep until device time ``due`` if that is within ``timeout_s`` (True, release recorded), else
+        sleep ``timeout_s`` and return False."""
+        wait = due - self.clock()
+        if wait > timeout_s:
+            time.sleep(timeout_s)
+            return False
+        if wait > 0:
+            time.sleep(wait)
+        self.last_release_wall = due - self.follower.clock_offset
+        return True
+
+    def counters(self) -> dict[str, int]:
+        return self.follower.counters()
+
+    def close(self) -> None:
+        self._closed = True
+        self.follower.close()

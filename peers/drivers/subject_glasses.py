@@ -6,13 +6,12 @@ scene frames at 25 Hz rendered on demand (the glasses peer streams or serves the
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
 from edge import wire
 from peers.drivers import Option
-from peers.drivers._subject import OPTIONS, make_subject
+from peers.drivers._gaze import parse_size
+from peers.drivers._subject import OPTIONS, FollowerDriver, make_subject
 from sim_sources.replay import Frame, encode_jpeg
 
 KIND = "glasses"
@@ -22,43 +21,26 @@ EXTRA = None
 
 
 def _size(text: str) -> tuple[int, int] | None:
-    if not text:
-        return None
-    w, _, h = text.lower().partition("x")
-    return int(w), int(h)
+    return parse_size(text) if text else None
 
 
 OPTIONS = {**OPTIONS, "frame_size": Option("", "frame size WxH on the wire (default: native 1920x1080)", _size)}
 GAZE_FS, FRAME_FS = 100.0, 25.0
 
 
-class SubjectGlasses:
+class SubjectGlasses(FollowerDriver):
     def __init__(self, options: dict) -> None:
+        super().__init__()
         self.subject, self.follower = make_subject(options, emg=False)
         self.size = options["frame_size"]
         self.frame_size = self.size or (1920, 1080)
         t = self.follower.device_time()
         self.next_gaze, self.next_frame = t, t
         self.gaze_seq = self.frame_seq = 0
-        self.last_release_wall: float | None = None
-        self._closed = False
-
-    def clock(self) -> float:
-        return self.follower.device_time()
-
-    @property
-    def done(self) -> bool:
-        return self._closed
 
     def read(self, timeout_s: float):
-        due = min(self.next_gaze, self.next_frame)
-        wait = due - self.clock()
-        if wait > timeout_s:
-            time.sleep(timeout_s)
+        if not self._wait_until(min(self.next_gaze, self.next_frame), timeout_s):
             return None
-        if wait > 0:
-            time.sleep(wait)
-        self.last_release_wall = due - self.follower.clock_offset
         if self.next_gaze <= self.next_frame:
             t = np.array([self.next_gaze])
             xy, valid = self.subject.gaze(t)
@@ -77,13 +59,6 @@ class SubjectGlasses:
         self.frame_seq += 1
         self.next_frame += 1.0 / FRAME_FS
         return frame
-
-    def counters(self) -> dict[str, int]:
-        return self.follower.counters()
-
-    def close(self) -> None:
-        self._closed = True
-        self.follower.close()
 
 
 def create(**options) -> SubjectGlasses:
