@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -64,13 +63,9 @@ def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
 
 
 def _inspect_model(args: argparse.Namespace) -> int:
-    from edge.model_io import ModelError, load_model, model_card
+    from edge.model_io import load_model, model_card
 
-    try:
-        card = model_card(load_model(args.path))
-    except ModelError as exc:
-        print(f"gazegrasp inspect: {exc}", file=sys.stderr)
-        return 1
+    card = model_card(load_model(args.path))  # a ModelError: one line, exit 1 (peers.cli)
     if args.json:
         print(json.dumps(card))
         return 0
@@ -84,16 +79,11 @@ def _inspect_model(args: argparse.Namespace) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
-    from edge.recording import RecordingError
     from edge.taxonomy import GRASPS
 
     if args.path.is_file() and args.path.suffix == ".npz":
         return _inspect_model(args)
-    try:
-        info = summarize(args.path, args.subject)
-    except RecordingError as exc:
-        print(f"gazegrasp inspect: {exc}", file=sys.stderr)
-        return 1
+    info = summarize(args.path, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
     if args.json:
         print(json.dumps(info))
         return 0
