@@ -38,6 +38,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from tests.zenoh_util import wait_port  # noqa: E402  (the tests' loopback helper, as the other benchmarks use)
+
 HELD_OUT_REP = 4  # peers.demo.HELD_OUT
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"]
@@ -68,18 +70,6 @@ def _children(pid: int) -> list[int]:
         out += kids
         todo += kids
     return out
-
-
-def wait_port(port: int, timeout: float) -> None:
-    import socket
-
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"the dashboard did not listen on {port} within {timeout} s")
 
 
 def _pct(v, q):
