@@ -266,7 +266,9 @@ class FusionPeer:
             if query is None:
                 return
             if isinstance(query, _FileJob):
-                self.swap_model(query.data, query.source)
+                data = query.read()
+                if data:
+                    self.swap_model(data, query.path)
                 continue
             with query:  # released after replying, so the pusher's get() returns at once
                 try:
@@ -290,14 +292,7 @@ class FusionPeer:
         if state is None or state == self._watch_state:
             return
         self._watch_state = state
-        try:
-            with open(self.args.model, "rb") as fh:
-                data = fh.read()
-        except OSError as exc:
-            data = b""
-            print(f"fusion: cannot read {self.args.model}: {exc}", file=sys.stderr)
-        if data:
-            self._model_jobs.put(_FileJob(self, data, str(self.args.model)))
+        self._model_jobs.put(_FileJob(str(self.args.model)))  # read on the worker, not on this release loop
 
     def _presence_callback(self, device: str):
         def callback(sample: zenoh.Sample) -> None:
@@ -569,8 +564,16 @@ def _file_state(path) -> tuple[int, int, int] | None:
 class _FileJob:
     """A --model-watch reload, queued to the same worker as pushed models (same validation, no reply)."""
 
-    def __init__(self, peer: FusionPeer, data: bytes, source: str) -> None:
-        self.peer, self.data, self.source = peer, data, source
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def read(self) -> bytes:
+        try:
+            with open(self.path, "rb") as fh:
+                return fh.read()
+        except OSError as exc:
+            print(f"fusion: cannot read {self.path}: {exc}", file=sys.stderr)
+            return b""
 
 
 def _cpu_s() -> float:
