@@ -43,7 +43,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path[:0] = [str(ROOT), str(ROOT / "tests")]
+sys.path.insert(0, str(ROOT))
 
 from edge import wire  # noqa: E402
 from edge.keys import Keys  # noqa: E402
@@ -62,7 +62,7 @@ class PeerRun:
         self.measure_from = np.inf
 
     def __enter__(self) -> PeerRun:
-        from zenoh_util import open_test_session, spawn_peer
+        from tests.zenoh_util import open_test_session, spawn_peer
 
         self.session = open_test_session(self.endpoint)
         self.sub = self.session.declare_subscriber(KEYS.emg, self._on)
@@ -88,7 +88,7 @@ class PeerRun:
 
     def stop(self) -> np.ndarray:
         """Stop the peer; its (taken from device, put done) monotonic times per chunk, in seq order."""
-        from zenoh_util import stop_peer
+        from tests.zenoh_util import stop_peer
 
         stop_peer(self.proc)
         self.sub.undeclare()
@@ -120,8 +120,8 @@ def _put_and_sub(run: PeerRun, release: np.ndarray, emitted_of: Callable[[int, w
 
 # ------------------------------------------------------------------------------------------------- trigno
 def bench_trigno(seconds: float, endpoint: str) -> dict[str, list[float]]:
-    from trigno_sim import TrignoSimulator
-    from zenoh_util import free_port
+    from tests.trigno_sim import TrignoSimulator
+    from tests.zenoh_util import free_port
 
     cmd_port, emg_port = free_port(), free_port()
     with TrignoSimulator(cmd_port, emg_port, fs=1925.926, seed=1) as sim:
@@ -302,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown driver(s) {', '.join(unknown)}; choose from {', '.join(BENCHES)}")
     os.environ.setdefault("LSLAPICFG", str(ROOT / "tests" / "lsl_api.cfg"))  # LSL stays on this machine
-    from zenoh_util import Router
+    from tests.zenoh_util import Router
 
     results = {}
     with Router() as router:

@@ -16,12 +16,12 @@ import time
 
 import numpy as np
 import zenoh
-import zenoh_util
-from zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 
 from edge import wire
 from edge.keys import Keys
 from peers.session import ClockClient
+from tests import zenoh_util
+from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 
 KEYS = Keys()
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(

@@ -19,7 +19,8 @@ import sys
 import tempfile
 
 import pytest
-from zenoh_util import PEER_ENV, free_port, loopback_flags, stop_peer, wait_port
+
+from tests.zenoh_util import PEER_ENV, free_port, loopback_flags, stop_peer, wait_port
 
 CHROMIUM = os.environ.get("GAZEGRASP_CHROMIUM", shutil.which("chromium") or "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",

@@ -6,11 +6,11 @@ import json
 import threading
 
 import numpy as np
-from zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 
 from edge import wire
 from edge.keys import Keys
 from peers.session import ClockClient
+from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 
 KEYS = Keys()
 

@@ -4,11 +4,11 @@ import json
 import time
 
 import numpy as np
-from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 KEYS = Keys()
 

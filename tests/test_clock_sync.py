@@ -6,12 +6,12 @@ import time
 
 import numpy as np
 import pytest
-import zenoh_util
-from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 from edge.clock_sync import ClockSync, MonotonicMapper, ProbeResult
 from edge.keys import Keys
 from peers.session import ClockClient, now
+from tests import zenoh_util
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])

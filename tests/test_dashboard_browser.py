@@ -13,17 +13,17 @@ import sys
 import threading
 import time
 
-from dashboard_util import CHROMIUM_ARGS, contour_pixels, needs_chromium
-from zenoh_util import PEER_ENV, free_port, open_test_session, wait_for, wait_port
-
 from edge import wire
 from edge.keys import Keys
+from tests.dashboard_util import CHROMIUM_ARGS, contour_pixels, needs_chromium
+from tests.zenoh_util import PEER_ENV, free_port, open_test_session, wait_for, wait_port
 
 
 @needs_chromium
 def test_browser_shows_live_demo(tmp_path):
-    from dashboard_util import CHROMIUM
     from playwright.sync_api import sync_playwright
+
+    from tests.dashboard_util import CHROMIUM
 
     port, http = free_port(), free_port()
     demo = subprocess.Popen([sys.executable, "-m", "peers.cli", "demo", "--cache", str(tmp_path), "--tasks", "0",

@@ -5,8 +5,9 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from armband_watch import ArmbandWatch
-from zenoh_util import Router, wait_for
+
+from tests.armband_watch import ArmbandWatch
+from tests.zenoh_util import Router, wait_for
 
 pytest.importorskip("brainflow")
 

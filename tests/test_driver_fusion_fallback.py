@@ -9,11 +9,11 @@ import json
 import threading
 
 import pytest
-from device_sims import TobiiG2Sim
-from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 from edge import wire
 from edge.keys import Keys
+from tests.device_sims import TobiiG2Sim
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 KEYS = Keys()
 

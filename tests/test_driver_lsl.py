@@ -7,8 +7,9 @@ import uuid
 import numpy as np
 import pytest
 import zenoh
-from armband_watch import ArmbandWatch
-from zenoh_util import Router, wait_for
+
+from tests.armband_watch import ArmbandWatch
+from tests.zenoh_util import Router, wait_for
 
 pylsl = pytest.importorskip("pylsl")
 

@@ -9,8 +9,9 @@ import uuid
 
 import numpy as np
 import pytest
-from glasses_driver_util import GlassesPeer, check_sent
-from zenoh_util import Router, wait_for
+
+from tests.glasses_driver_util import GlassesPeer, check_sent
+from tests.zenoh_util import Router, wait_for
 
 pylsl = pytest.importorskip("pylsl")
 

@@ -9,11 +9,11 @@ import os
 
 import numpy as np
 import pytest
-import zenoh_util
-from glasses_driver_util import GlassesPeer, check_sent
-from zenoh_util import Router, wait_for
 
 from sim_sources.replay import decode_jpeg
+from tests import zenoh_util
+from tests.glasses_driver_util import GlassesPeer, check_sent
+from tests.zenoh_util import Router, wait_for
 
 
 @pytest.fixture(scope="module")

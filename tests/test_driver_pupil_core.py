@@ -12,9 +12,10 @@ import time
 import msgpack
 import numpy as np
 import pytest
-from device_sims import PupilCoreSim
-from glasses_driver_util import KEYS, GlassesPeer, check_sent
-from zenoh_util import Router, free_port, wait_for
+
+from tests.device_sims import PupilCoreSim
+from tests.glasses_driver_util import KEYS, GlassesPeer, check_sent
+from tests.zenoh_util import Router, free_port, wait_for
 
 pytest.importorskip("zmq")
 

@@ -14,13 +14,13 @@ import time
 import cv2
 import numpy as np
 import pytest
-from device_sims import TobiiG2Sim
-from glasses_driver_util import KEYS, GlassesPeer, check_sent
-from zenoh_util import Router, wait_for
 
 from edge import wire
 from peers.drivers import tobii_g2
 from sim_sources.replay import decode_jpeg
+from tests.device_sims import TobiiG2Sim
+from tests.glasses_driver_util import KEYS, GlassesPeer, check_sent
+from tests.zenoh_util import Router, wait_for
 
 
 @pytest.fixture(scope="module")

@@ -5,11 +5,11 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from armband_watch import ArmbandWatch
-from trigno_sim import TrignoSimulator, value
-from zenoh_util import Router, free_port, wait_for
 
 from peers.drivers.trigno import TrignoDriver
+from tests.armband_watch import ArmbandWatch
+from tests.trigno_sim import TrignoSimulator, value
+from tests.zenoh_util import Router, free_port, wait_for
 
 FS = 1925.926
 
@@ -112,11 +112,11 @@ def test_fusion_follows_a_lost_and_returning_trigno(tmp_path):
     no EMG rejected. (~15 s)"""
     import signal
 
-    from secure_util import emg_only_model
     from test_peer_restart import Watch, _spawn
-    from zenoh_util import open_test_session, stop_peer
 
     from edge.keys import Keys
+    from tests.secure_util import emg_only_model
+    from tests.zenoh_util import open_test_session, stop_peer
 
     keys = Keys()
     model = emg_only_model(tmp_path / "model.npz", classes=(1, 2))

@@ -6,7 +6,8 @@ import subprocess
 import sys
 
 import pytest
-from zenoh_util import PEER_ENV
+
+from tests.zenoh_util import PEER_ENV
 
 
 def _run(*args):

@@ -9,12 +9,12 @@ import time
 
 import numpy as np
 import pytest
-from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 from edge import wire
 from edge.keys import Keys
 from peers.lsl_bridge import _streams
 from peers.session import serve_clock
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 pylsl = pytest.importorskip("pylsl")
 KEYS = Keys(user="bridgetest")

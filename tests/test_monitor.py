@@ -5,12 +5,12 @@ import os
 import time
 
 import numpy as np
-import zenoh_util
-from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 from edge import wire
 from edge.keys import Keys
 from peers.monitor import render
+from tests import zenoh_util
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])

@@ -7,7 +7,6 @@ import time
 import msgpack
 import numpy as np
 import pytest
-from zenoh_util import Router, open_test_session, wait_for
 
 from edge import wire
 from peers.session import (
@@ -18,6 +17,7 @@ from peers.session import (
     subscribe_decoded,
     zenoh_config,
 )
+from tests.zenoh_util import Router, open_test_session, wait_for
 
 
 def _parse(*argv):

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from pipeline_stages import TinyFrontEnd, TinyPredictor
 
 from edge.majority_vote import PAPER_K, MajorityVote, MajorityVoteParams, majority_vote_batch
 from edge.pipeline import FusionPipeline, PipelineEvents, PipelineParams
 from edge.vision_jobs import VirtualLatencyWorker, decode_frame
+from tests.pipeline_stages import TinyFrontEnd, TinyPredictor
 
 FS = 1000.0
 C = 2

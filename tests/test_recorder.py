@@ -7,14 +7,14 @@ import time
 
 import numpy as np
 import pytest
-import zenoh_util
-from replay_fixtures import array_recording
-from zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 from edge import wire
 from edge.keys import Keys
 from peers.recorder import RecordingWriter, read_event_log
 from sim_sources import load_recording
+from tests import zenoh_util
+from tests.replay_fixtures import array_recording
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
