@@ -3,7 +3,7 @@
     python3 benchmarks/bench_dashboard.py [--tasks 0 3 6 9] [--repetitions 3 4] [--cache DIR] [--json]
 
 One live run on loopback (router, fusion ``--frames query``, actuator, armband and glasses replaying repetitions
-3 and 4 of a synthetic subject back to back in real time, ~76 s: :mod:`peers.demo`'s subject, model trained on
+3 and 4 of a synthetic subject back to back in real time, ~76 s: :mod:`peers.commands.demo`'s subject, model trained on
 1-3, and processes), in four phases of equal length:
 - A1: no dashboard;
 - D: ``gazegrasp dashboard`` (its own process), no browser;
@@ -40,7 +40,7 @@ sys.path.insert(0, str(ROOT))
 
 from tests.zenoh_util import wait_port  # noqa: E402  (the tests' loopback helper, as the other benchmarks use)
 
-HELD_OUT_REP = 4  # peers.demo.HELD_OUT
+HELD_OUT_REP = 4  # peers.commands.demo.HELD_OUT
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"]
 
@@ -90,8 +90,8 @@ def main() -> int:
 
     from edge import wire
     from edge.keys import Keys
-    from peers.demo import Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
-    from peers.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
+    from peers.commands.demo import Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
+    from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
     from peers.session import open_loopback_session
     from sim_sources import load_recording
 
@@ -137,9 +137,9 @@ def main() -> int:
         start = time.monotonic() + 1.5
         env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
         common = [*flags, "--speed", "1", "--linger", "1.0", "--json"]
-        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.demo_sources:armband", *common],
+        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.commands.demo_sources:armband", *common],
                                 run_dir, env)
-        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames",
+        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.commands.demo_sources:glasses", "--frames",
                                             "query", *common], run_dir, env)
         q = plan.duration_s / 4.0
         print(f"live replay {plan.duration_s:.0f} s: phases of ~{q:.1f} s (A1 / D dashboard / B dashboard + browser"

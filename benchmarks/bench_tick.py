@@ -73,8 +73,8 @@ def main() -> int:
     import torch
 
     from edge.model_io import load_model
-    from peers.bench import BENCH_TASKS
-    from peers.demo import cache_root, prepare_model, prepare_subject
+    from peers.commands.bench import BENCH_TASKS
+    from peers.commands.demo import cache_root, prepare_model, prepare_subject
     from sim_sources import load_recording
 
     torch.set_num_threads(1)

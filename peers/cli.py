@@ -16,7 +16,7 @@ from peers.errors import RuntimeFailure, UsageError
 
 #: command name -> (module, one-line help). Order is the order shown by ``gazegrasp --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
-    "demo": ("peers.demo", "run the whole system on loopback with a synthetic subject (the main job)"),
+    "demo": ("peers.commands.demo", "run the whole system on loopback with a synthetic subject (the main job)"),
     "synth": ("peers.commands.synth", "generate synthetic MeganePro-like recordings"),
     "inspect": ("peers.commands.inspect", "summarize a recording (synthetic directory or MDS1 .mat)"),
     "fixations": ("peers.commands.fixations", "run the online fixation detector over a recording"),
@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "record": ("peers.recorder", "record every stream of a user to disk, crash-safe"),
     "monitor": ("peers.monitor", "live terminal view of peers, rates, clocks and rejections"),
     "certs": ("peers.commands.certs", "create a CA and per-device certificates and access rules"),
-    "bench": ("peers.bench", "measure end-to-end performance figures"),
+    "bench": ("peers.commands.bench", "measure end-to-end performance figures"),
     "protocol": ("peers.protocol", "run an acquisition protocol: cue the subject, publish the cues"),
     "push-model": ("peers.commands.push_model", "send a model file to the running fusion peer (live swap)"),
     "lsl-bridge": ("peers.lsl_bridge", "republish a user's streams as LSL outlets (LabRecorder, XDF)"),

@@ -19,7 +19,7 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from peers.demo import free_port
+from peers.commands.demo import free_port
 from peers.session import open_loopback_session, serve_clock
 
 OFFSET = 100.0

@@ -45,8 +45,8 @@ def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, 
     from edge.majority_vote import MajorityVoteParams
     from edge.online_evaluation import RunParams, evaluate_online
     from edge.pipeline import PipelineParams
+    from peers.commands.demo_sources import repetition_segments
     from peers.commands.train import train_recording
-    from peers.demo_sources import repetition_segments
 
     all_reps = sorted(int(r) for r in np.unique(rec.labels.repetition) if r > 0)
     splits = []

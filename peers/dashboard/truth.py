@@ -23,8 +23,8 @@ class TruthLabels:
     @staticmethod
     def load(path: str, clock_offset_s: float = 0.0) -> TruthLabels:
         """``path``: a replay plan ``.json`` or a recording directory/file (UsageError if unreadable)."""
-        from peers.demo import truth_labels
-        from peers.demo_sources import ReplayPlan
+        from peers.commands.demo import truth_labels
+        from peers.commands.demo_sources import ReplayPlan
         from sim_sources import load_recording
 
         try:

@@ -3,7 +3,7 @@
 One run, all figures from it (ratios against references measured in the same run):
 - a router, the fusion peer (``--frames stream``) and the armband and glasses peers as separate processes on
   loopback; the device peers replay a synthetic subject at 1926 Hz x 12 channels (MeganePro's real rate),
-  100 Hz gaze, from one shared start instant (:mod:`peers.demo_sources`), and a frame-source process
+  100 Hz gaze, from one shared start instant (:mod:`peers.commands.demo_sources`), and a frame-source process
   publishes 25 Hz 1920x1080 JPEG scene frames on the glasses' frame key, stamped on the glasses' clock
   (25 frames of the recording rendered once and cycled: a real camera renders nothing, so the 2 cores are not
   spent on the synthetic renderer; the fusion peer's receive/buffer cost is the real one). This process is
@@ -223,8 +223,8 @@ def main(args: argparse.Namespace) -> int:
         return echo_main(args.connect)
     if args.frame_source:
         return frame_source_main(args.frame_source, args.connect)
-    from peers.demo import Observer, Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
-    from peers.demo_sources import PLAN_ENV, START_ENV, ReplayPlan
+    from peers.commands.demo import Observer, Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
+    from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan
     from sim_sources import load_recording
     from sim_sources.replay import encode_jpeg
 
@@ -255,16 +255,16 @@ def main(args: argparse.Namespace) -> int:
                 "--latency-log", str(run_dir / "tick_to_command.npy")]
         peers["fusion"] = Peer("fusion", argv + (["--no-vision"] if args.no_vision else []), run_dir)
         peers["echo"] = Peer("echo", ["bench", "--echo", "-e", f"tcp/127.0.0.1:{port}"], run_dir)
-        from peers.demo import _wait_alive
+        from peers.commands.demo import _wait_alive
 
         _wait_alive(observer, {"fusion"}, peers, 120.0)
         start = time.monotonic() + 1.5
         env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
         common = [*flags, "--linger", "0.5", "--json"]
-        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.demo_sources:armband", *common,
+        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.commands.demo_sources:armband", *common,
                                             "--release-log", str(run_dir / "armband_releases.npy")], run_dir, env)
-        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames", "off",
-                                            *common], run_dir, env)
+        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.commands.demo_sources:glasses", "--frames",
+                                            "off", *common], run_dir, env)
         size = 8 + 4 * 12 * 19 + 60  # an EMG chunk's wire size (19 samples x 12 channels float32 + header)
         pinger = Pinger(observer.session, size).start()
         frames_path = save_frames(run_dir / "frames.npz", jpegs, rec.video.size, start, plan.starts[0])

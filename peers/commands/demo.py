@@ -7,7 +7,7 @@
 3. Starts a router, the fusion peer, the actuator, then the armband and glasses peers as separate processes
    on loopback (explicit ``tcp/127.0.0.1`` endpoints, multicast scouting off). The two device peers replay the
    held-out repetition 4 (each task's 4th movement with the rest before it, back to back:
-   :mod:`peers.demo_sources`) in real time, from one shared start instant. ``--duration`` shortens the replay.
+   :mod:`peers.commands.demo_sources`) in real time, from one shared start instant. ``--duration`` shortens the replay.
 4. Watches the commands as the actuator receives them: live progress (true vs commanded grasp, cues,
    fixations, latency) on stderr, once per second.
 5. Summary: accuracy of the live commands against the synthetic ground truth (true EMG activity), the EMG-only
@@ -294,7 +294,7 @@ def main(args: argparse.Namespace) -> int:
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor
     from edge.pipeline import PipelineParams
-    from peers.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
+    from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
     from sim_sources import load_recording
 
     if args.dashboard:  # check its address before any work
@@ -358,9 +358,9 @@ def main(args: argparse.Namespace) -> int:
         start = time.monotonic() + 1.5
         env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
         common = [*flags, "--speed", str(args.speed), "--linger", "1.0", "--json"]
-        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.demo_sources:armband", *common], run_dir,
-                                env)
-        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames",
+        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.commands.demo_sources:armband", *common],
+                                run_dir, env)
+        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.commands.demo_sources:glasses", "--frames",
                                             "query", *common], run_dir, env)
         _log(f"replaying held-out repetition {HELD_OUT}: {len(plan.segments)} movements, "
              f"{plan.duration_s:.0f} s at {args.speed:g}x")
