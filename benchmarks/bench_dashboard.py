@@ -38,8 +38,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from tests.zenoh_util import wait_port  # noqa: E402  (the tests' loopback helper, as the other benchmarks use)
-
 HELD_OUT_REP = 4  # peers.commands.demo.HELD_OUT
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"]
@@ -90,9 +88,10 @@ def main() -> int:
 
     from edge import wire
     from edge.keys import Keys
-    from peers.commands.demo import Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
+    from peers.commands.demo import cache_root, prepare_model, prepare_subject
     from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
     from peers.session import open_loopback_session
+    from peers.supervision import Peer, free_port, loopback_flags, wait_port, wait_present
     from sim_sources import load_recording
 
     root = cache_root(args.cache)
@@ -107,7 +106,7 @@ def main() -> int:
     plan_path = plan.save(run_dir / "plan.json")
     lat_log = run_dir / "tick_to_command.npy"
     port, http = free_port(), free_port()
-    flags = zenoh_flags(port)
+    flags = loopback_flags(port)
     peers: dict[str, Peer] = {}
     drawn_cmds: dict[int, float] = {}  # seq -> decision time (monotonic)
     phases: dict[str, tuple[float, float]] = {}
@@ -127,13 +126,7 @@ def main() -> int:
                 drawn_cmds[c.seq] = c.t
 
         sub = session.declare_subscriber(Keys().grasp, on_grasp)
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            alive = {str(r.ok.key_expr).split("/")[2] for r in session.liveliness().get(Keys().alive_all, timeout=1.0)
-                     if r.ok is not None}
-            if {"fusion", "actuator"} <= alive:
-                break
-            time.sleep(0.2)
+        wait_present(session, {"fusion", "actuator"}, 120.0, peers=peers.values())
         start = time.monotonic() + 1.5
         env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
         common = [*flags, "--speed", "1", "--linger", "1.0", "--json"]

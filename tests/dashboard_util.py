@@ -14,12 +14,11 @@ import contextlib
 import json
 import os
 import shutil
-import subprocess
-import sys
 import tempfile
 
 import pytest
 
+from peers.supervision import spawn
 from tests.zenoh_util import PEER_ENV, free_port, loopback_flags, stop_peer, wait_port
 
 CHROMIUM = os.environ.get("GAZEGRASP_CHROMIUM", shutil.which("chromium") or "/usr/bin/chromium")
@@ -45,9 +44,8 @@ class Dashboard:
         self.url = f"http://127.0.0.1:{self.port}/"
         self.err = tempfile.NamedTemporaryFile("w+", suffix=".log", delete=False)  # noqa: SIM115
         zflags = loopback_flags(endpoint) if endpoint else ["-l", "tcp/127.0.0.1:0", "--no-multicast-scouting"]
-        cmd = [sys.executable, "-m", "peers.cli", "dashboard", *zflags, "--http", f"127.0.0.1:{self.port}",
-               "--json", *flags]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=self.err, text=True, env=PEER_ENV)
+        self.proc = spawn(["dashboard", *zflags, "--http", f"127.0.0.1:{self.port}", "--json", *flags],
+                          env=PEER_ENV, stderr=self.err)
         try:
             wait_port(self.port, 20.0)
         except TimeoutError:

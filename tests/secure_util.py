@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -15,6 +14,7 @@ import zenoh
 
 from edge.access_control import parse_devices
 from peers.security import Deployment, write_deployment
+from peers.supervision import spawn
 from tests.zenoh_util import PEER_ENV, free_port, stop_peer, wait_port
 
 ALL_DEVICES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", "monitor")
@@ -38,8 +38,7 @@ class SecureRouter:
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> SecureRouter:
-        cmd = [sys.executable, "-m", "peers.cli", "router", "-c", str(self.dep.config_path(self.device)), "--json"]
-        self.proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=PEER_ENV)
+        self.proc = spawn(["router", "-c", str(self.dep.config_path(self.device)), "--json"], env=PEER_ENV)
         line = self.proc.stdout.readline()
         if not line:
             raise RuntimeError(f"secure router failed: {self.proc.stderr.read()}")
@@ -106,8 +105,7 @@ def peer_env(**extra: str) -> dict[str, str]:
 
 def spawn_secure(dep: Deployment, command: str, device: str, *args: str, **env: str) -> subprocess.Popen:
     """``gazegrasp <command> -c <dep>/<device>/zenoh.json5 --user <user> ARGS`` as a subprocess."""
-    cmd = [sys.executable, "-m", "peers.cli", command, "-c", str(dep.config_path(device)), "--user", dep.user, *args]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=peer_env(**env))
+    return spawn([command, "-c", str(dep.config_path(device)), "--user", dep.user, *args], env=peer_env(**env))
 
 
 def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, classes: tuple[int, ...] = (0, 1, 2)) -> Path:

@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
 import time
 
 import numpy as np
@@ -19,8 +17,9 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from peers.commands.demo import free_port
 from peers.session import open_loopback_session, serve_clock
+from peers.supervision import loopback_flags, spawn
+from tests.zenoh_util import free_port
 
 OFFSET = 100.0
 
@@ -34,21 +33,15 @@ def emg_model(small_recording, tmp_path_factory):
     return save_model(model, tmp_path_factory.mktemp("model") / "emg.npz")
 
 
-def _peer(*argv: str) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "peers.cli", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-
-
 @pytest.mark.slow  # ~1 min on a loaded 2-core machine; the default run covers the peer through the e2e demo test
 def test_fusion_peer_maps_clocks_commands_every_step_and_counts_bad_input(small_recording, emg_model):
     rec = small_recording
     port = free_port()
-    router = _peer("router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting")
+    router = spawn(["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"])
     fusion = None
     try:
         time.sleep(0.5)
-        fusion = _peer("fusion", "-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0", "--no-multicast-scouting",
-                       "--model", str(emg_model), "--json", "--quiet")
+        fusion = spawn(["fusion", *loopback_flags(port), "--model", str(emg_model), "--json", "--quiet"])
         keys = Keys()
         got: list[tuple[float, wire.GraspCommand]] = []
         health: list[wire.Health] = []

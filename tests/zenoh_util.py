@@ -1,13 +1,16 @@
 """Helpers for tests that need real Zenoh: free loopback ports, a router subprocess, client/peer sessions.
 
-Everything uses explicit ``tcp/127.0.0.1:PORT`` endpoints and multicast scouting OFF.
+Everything uses explicit ``tcp/127.0.0.1:PORT`` endpoints and multicast scouting OFF. The process and port
+helpers are :mod:`peers.supervision`'s (the demo and the bench use the same ones), under the names the tests use:
 
-- ``free_port() -> int``
+- ``free_port() -> int``, ``wait_port(port, timeout)``, ``wait_for(predicate, timeout, what=...)``,
+  ``wait_present(session, names, timeout)`` (devices' liveliness tokens), ``loopback_flags(endpoint, mode)``.
 - ``Router(port=None)``: context manager running ``gazegrasp router`` as a subprocess; ``.endpoint``.
 - ``session_args(endpoint, mode="client", listen=True)``: an argparse-like namespace for ``peers.session``.
 - ``open_test_session(endpoint, mode="peer")``: a zenoh session connected to the router.
 - ``spawn_peer(command, *args, endpoint=...)``: ``gazegrasp <command> ...`` as a subprocess (Popen), with
-  the loopback flags added; ``stop_peer(proc, sig)`` sends a signal and waits.
+  the loopback flags added; ``stop_peer(proc, sig)`` sends a signal and waits (a peer that does not exit within
+  the timeout is killed and fails the test).
 """
 
 from __future__ import annotations
@@ -16,39 +19,26 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
-import sys
-import time
 
 import zenoh
 
 from peers.session import zenoh_config
+from peers.supervision import (
+    free_port,
+    loopback_flags,
+    peer_env,
+    spawn,
+    stop_process,
+    wait_for,
+    wait_port,
+    wait_present,
+)
 
-PEER_ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "RUST_LOG": os.environ.get("RUST_LOG", "error")}
+__all__ = ["PEER_ENV", "Router", "free_port", "loopback_flags", "open_test_session", "session_args", "spawn_peer",
+           "stop_peer", "wait_for", "wait_port", "wait_present"]
 
-
-def free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def wait_port(port: int, timeout: float = 10.0) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.02)
-    raise TimeoutError(f"nothing listening on 127.0.0.1:{port} after {timeout} s")
-
-
-def loopback_flags(endpoint: str, mode: str = "peer") -> list[str]:
-    flags = ["-m", mode, "-e", endpoint, "--no-multicast-scouting"]
-    if mode == "peer":
-        flags += ["-l", "tcp/127.0.0.1:0"]
-    return flags
+PEER_ENV = peer_env({"RUST_LOG": os.environ.get("RUST_LOG", "error")})
 
 
 class Router:
@@ -58,9 +48,7 @@ class Router:
         self.proc: subprocess.Popen | None = None
 
     def start(self) -> Router:
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "peers.cli", "router", "-l", self.endpoint, "--no-multicast-scouting", "--json"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=PEER_ENV)
+        self.proc = spawn(["router", "-l", self.endpoint, "--no-multicast-scouting", "--json"], env=PEER_ENV)
         line = self.proc.stdout.readline()
         if not line:
             raise RuntimeError(f"router failed: {self.proc.stderr.read()}")
@@ -90,27 +78,10 @@ def open_test_session(endpoint: str, mode: str = "peer") -> zenoh.Session:
 
 def spawn_peer(command: str, *args: str, endpoint: str, mode: str = "peer", stdout=subprocess.PIPE,
                stderr=subprocess.PIPE) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "peers.cli", command, *loopback_flags(endpoint, mode), *args]
-    return subprocess.Popen(cmd, stdout=stdout, stderr=stderr, text=True, env=PEER_ENV)
+    return spawn([command, *loopback_flags(endpoint, mode), *args], env=PEER_ENV, stdout=stdout, stderr=stderr)
 
 
 def stop_peer(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
-    if proc.poll() is None:
-        proc.send_signal(sig)
-        try:
-            proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
-            raise AssertionError(f"{proc.args[3:5]} did not exit within {timeout} s of signal {sig}") from None
+    if not stop_process(proc, sig, timeout, grace=0):
+        raise AssertionError(f"{proc.args[3:5]} did not exit within {timeout} s of signal {sig}")
     return proc.returncode
-
-
-def wait_for(predicate, timeout: float = 10.0, interval: float = 0.02, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(interval)
-    raise TimeoutError(f"timed out after {timeout} s waiting for {what}")

@@ -223,8 +223,9 @@ def main(args: argparse.Namespace) -> int:
         return echo_main(args.connect)
     if args.frame_source:
         return frame_source_main(args.frame_source, args.connect)
-    from peers.commands.demo import Observer, Peer, cache_root, free_port, prepare_model, prepare_subject, zenoh_flags
+    from peers.commands.demo import Observer, cache_root, prepare_model, prepare_subject
     from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan
+    from peers.supervision import Peer, free_port, loopback_flags
     from sim_sources import load_recording
     from sim_sources.replay import encode_jpeg
 
@@ -242,7 +243,7 @@ def main(args: argparse.Namespace) -> int:
     plan_path = plan.save(run_dir / "plan.json")
 
     port = free_port()
-    flags = zenoh_flags(port)
+    flags = loopback_flags(port)
     peers: dict[str, Peer] = {}
     out: dict[str, Any] = {}
     observer = pinger = None
@@ -255,9 +256,7 @@ def main(args: argparse.Namespace) -> int:
                 "--latency-log", str(run_dir / "tick_to_command.npy")]
         peers["fusion"] = Peer("fusion", argv + (["--no-vision"] if args.no_vision else []), run_dir)
         peers["echo"] = Peer("echo", ["bench", "--echo", "-e", f"tcp/127.0.0.1:{port}"], run_dir)
-        from peers.commands.demo import _wait_alive
-
-        _wait_alive(observer, {"fusion"}, peers, 120.0)
+        observer.wait_alive({"fusion"}, peers.values(), 120.0)
         start = time.monotonic() + 1.5
         env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
         common = [*flags, "--linger", "0.5", "--json"]

@@ -29,11 +29,8 @@ import argparse
 import hashlib
 import json
 import os
-import signal
-import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -41,7 +38,9 @@ from typing import Any
 import numpy as np
 
 from edge.taxonomy import GRASPS, protocol_tasks
+from peers import supervision
 from peers.arguments import add_backbone_argument, positive_float
+from peers.supervision import Peer, free_port, loopback_flags
 
 #: one static seated task per grasp (its first object): every grasp, with the many-to-many objects
 DEMO_TASKS = tuple(i for i, t in enumerate(protocol_tasks()) if t.dynamic == 0 and t.position == 0)[::3]
@@ -129,98 +128,18 @@ def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vi
 
 
 # ---------------------------------------------------------------------------------------------------- processes
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Peer:
-    """One ``gazegrasp`` sub-command as a subprocess, stdout captured (JSON summaries), stderr to a log file."""
-
-    def __init__(self, name: str, argv: list[str], log_dir: Path, env: dict[str, str] | None = None) -> None:
-        self.name = name
-        self.log = log_dir / f"{name}.log"
-        self.proc = subprocess.Popen([sys.executable, "-m", "peers.cli", *argv], stdout=subprocess.PIPE,
-                                     stderr=open(self.log, "w"), env={**os.environ, **(env or {})}, text=True)
-        self.killed = False
-        self.signaled = False
-        self.stdout = ""
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        self.stdout = self.proc.stdout.read() if self.proc.stdout else ""
-
-    def kill(self) -> None:
-        self.killed = True
-        self.proc.kill()
-
-    def interrupt(self) -> None:
-        if self.proc.poll() is None and not self.signaled:
-            self.signaled = True
-            self.proc.send_signal(signal.SIGINT)
-
-    def stop(self, timeout: float = 10.0) -> int:
-        """SIGINT once (a second one would hit the peer's cleanup), wait, kill after ``timeout``."""
-        if self.proc.poll() is None:
-            self.interrupt()
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:  # (seen rarely on a loaded machine) try SIGTERM, then kill
-                self.proc.send_signal(signal.SIGTERM)
-                try:
-                    self.proc.wait(5.0)
-                except subprocess.TimeoutExpired:
-                    if self.name == "fusion":  # dump its threads' stacks into the log before killing it
-                        self.proc.send_signal(signal.SIGUSR1)
-                        time.sleep(1.0)
-                    self.proc.kill()
-                    self.proc.wait()
-        self._reader.join(2.0)
-        return int(self.proc.returncode)
-
-    def json(self) -> dict:
-        for line in reversed(self.stdout.strip().splitlines()):
-            try:
-                return json.loads(line)
-            except json.JSONDecodeError:
-                continue
-        return {}
-
-    def tail(self, n: int = 15) -> str:
-        try:
-            return "\n".join(self.log.read_text().splitlines()[-n:])
-        except OSError:
-            return ""
-
-
-def zenoh_flags(port: int) -> list[str]:
-    return ["-e", f"tcp/127.0.0.1:{port}", "-l", "tcp/127.0.0.1:0", "--no-multicast-scouting"]
-
-
-class Observer:
+class Observer(supervision.Observer):
     """The demo's own Zenoh session: records grasp commands, fixations, health and postures as received."""
 
     def __init__(self, port: int) -> None:
-
-        from edge import wire
-        from edge.keys import Keys
-
-        self.wire, self.keys = wire, Keys()
-        from peers.session import open_loopback_session
-
-        self.session = open_loopback_session(port)
-        self.lock = threading.Lock()
+        super().__init__(port)
+        wire = self.wire
         self.commands: list[tuple[float, Any]] = []
         self.fixations: list[Any] = []
         self.postures: list[Any] = []
-        self.health: dict[str, Any] = {}
-        self.rejected = 0
-        self.subs = [self._sub(self.keys.grasp, wire.decode_grasp, self.commands, stamp=True),
-                     self._sub(self.keys.fixation, wire.decode_fixation, self.fixations),
-                     self._sub(self.keys.posture, wire.decode_posture, self.postures),
-                     self.session.declare_subscriber(self.keys.health_all, self._on_health)]
+        self.subs += [self._sub(self.keys.grasp, wire.decode_grasp, self.commands, stamp=True),
+                      self._sub(self.keys.fixation, wire.decode_fixation, self.fixations),
+                      self._sub(self.keys.posture, wire.decode_posture, self.postures)]
 
     def _sub(self, key: str, decode, into: list, stamp: bool = False):
         def cb(sample) -> None:
@@ -234,25 +153,6 @@ class Observer:
             with self.lock:
                 into.append((t, msg) if stamp else msg)
         return self.session.declare_subscriber(key, cb)
-
-    def _on_health(self, sample) -> None:
-        try:
-            h = self.wire.decode_health(sample.payload.to_bytes())
-        except self.wire.WireError:
-            with self.lock:
-                self.rejected += 1
-            return
-        with self.lock:
-            self.health[h.device] = h
-
-    def alive(self) -> set[str]:
-        replies = self.session.liveliness().get(self.keys.alive_all, timeout=1.0)
-        return {str(r.ok.key_expr).split("/")[-2] for r in replies if r.ok is not None}
-
-    def close(self) -> None:
-        for s in self.subs:
-            s.undeclare()
-        self.session.close()
 
 
 # ---------------------------------------------------------------------------------------------------- scoring
@@ -331,7 +231,7 @@ def main(args: argparse.Namespace) -> int:
     baseline = float(np.mean(true_ref == 0)) if len(true_ref) else None
 
     port = args.port or free_port()
-    flags = zenoh_flags(port)
+    flags = loopback_flags(port)
     peers: dict[str, Peer] = {}
     summary: dict[str, Any] = {}
     observer = None
@@ -354,7 +254,7 @@ def main(args: argparse.Namespace) -> int:
         if _has_module("peers.actuator"):
             peers["actuator"] = Peer("actuator", ["actuator", *flags, "--json"], run_dir)
         _log(f"waiting for the fusion peer (model {model_path.name})...")
-        _wait_alive(observer, {"fusion"} | ({"actuator"} if "actuator" in peers else set()), peers, 120.0)
+        observer.wait_alive({"fusion"} | ({"actuator"} if "actuator" in peers else set()), peers.values(), 120.0)
         start = time.monotonic() + 1.5
         env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
         common = [*flags, "--speed", str(args.speed), "--linger", "1.0", "--json"]
@@ -418,18 +318,6 @@ def _has_module(name: str) -> bool:
     import importlib.util
 
     return importlib.util.find_spec(name) is not None
-
-
-def _wait_alive(observer: Observer, names: set[str], peers: dict[str, Peer], timeout: float) -> None:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if names <= observer.alive():
-            return
-        for p in peers.values():
-            if p.proc.poll() is not None:
-                raise RuntimeError(f"{p.name} exited with {p.proc.returncode}:\n{p.tail()}")
-        time.sleep(0.2)
-    raise RuntimeError(f"peers {sorted(names - observer.alive())} did not come up in {timeout:.0f} s")
 
 
 def _labels_at(rec, labels, r: np.ndarray) -> np.ndarray:
