@@ -2,17 +2,23 @@
 
 Each sub-command lives in its own module exposing ``add_arguments(parser)`` and ``main(args) -> int``.
 Modules are imported only when their command runs, so a device peer never pays for torch or the
-vision stack at start-up.
+vision stack at start-up. ``--log-level LEVEL`` (before the command, or among its options) sets the level of
+the diagnostic messages on stderr (:mod:`peers.logs`).
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import logging
+import os
 import sys
 from collections.abc import Sequence
 
+from peers import logs
 from peers.errors import RuntimeFailure, UsageError
+
+LOG = logging.getLogger("peers.cli")  # not __name__: it is "__main__" under python -m peers.cli
 
 #: command name -> (module, one-line help). Order is the order shown by ``gazegrasp --help``.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -42,9 +48,11 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def _usage() -> str:
     width = max(len(name) for name in COMMANDS)
-    lines = ["usage: gazegrasp COMMAND [options]", "", "commands:"]
+    lines = ["usage: gazegrasp [--log-level LEVEL] COMMAND [options]", "", "commands:"]
     lines += [f"  {name.ljust(width)}  {help_}" for name, (_, help_) in COMMANDS.items()]
     lines += ["", "Run 'gazegrasp COMMAND --help' for a command's options; 'gazegrasp --version' for the version.",
+              f"--log-level {'|'.join(logs.LEVELS)}: diagnostic messages on stderr (default ${logs.ENV} or "
+              f"{logs.DEFAULT}).",
               "Exit codes: 0 success, 1 runtime failure, 2 usage error, 130 interrupted."]
     return "\n".join(lines)
 
@@ -73,8 +81,38 @@ def _is_data_error(exc: BaseException) -> bool:
     return any(k is not None and isinstance(exc, k) for k in kinds)
 
 
+def _log_level_type(text: str) -> str:
+    try:
+        return logs.parse_level(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def _global_log_level(argv: list[str]) -> tuple[str | None, list[str]]:
+    """``--log-level LEVEL`` / ``--log-level=LEVEL`` before the command name: (level, the rest)."""
+    if argv and argv[0] == "--log-level":
+        if len(argv) < 2:
+            raise ValueError("--log-level needs a level")
+        return logs.parse_level(argv[1]), argv[2:]
+    if argv and argv[0].startswith("--log-level="):
+        return logs.parse_level(argv[0].partition("=")[2]), argv[1:]
+    return None, argv
+
+
+def _set_log_level(level: str | None) -> None:
+    """Configure logging; an explicit level is exported so the peers this command starts use it too."""
+    if level is not None:
+        os.environ[logs.ENV] = level
+    logs.configure(level)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        level, argv = _global_log_level(argv)
+    except ValueError as exc:
+        print(f"gazegrasp: error: {exc} (see gazegrasp --help)", file=sys.stderr)
+        return 2
     if not argv or argv[0] in ("-h", "--help"):
         print(_usage())
         return 0 if argv else 2
@@ -86,6 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"gazegrasp: unknown command {name!r}\n\n{_usage()}", file=sys.stderr)
         return 2
     module_name, help_ = COMMANDS[name]
+    _set_log_level(level)
 
     try:
         module = importlib.import_module(module_name)
@@ -96,10 +135,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise
     parser = OneLineParser(prog=f"gazegrasp {name}", description=help_)
     module.add_arguments(parser)
+    parser.add_argument("--log-level", type=_log_level_type, default=None, metavar="LEVEL",
+                        help=f"diagnostic messages on stderr from LEVEL up: {', '.join(logs.LEVELS)} "
+                             f"(default ${logs.ENV} or {logs.DEFAULT})")
     try:
         args = parser.parse_args(rest)
     except SystemExit as exc:  # --help (0) or a usage error (2): already printed
         return int(exc.code or 0)
+    if args.log_level is not None:
+        _set_log_level(args.log_level)
+    LOG.debug("gazegrasp %s %s: pid %d, log level %s", version(), name, os.getpid(),
+              logging.getLevelName(logging.getLogger("peers").getEffectiveLevel()))
     try:
         return int(module.main(args) or 0)
     except UsageError as exc:
