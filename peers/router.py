@@ -11,9 +11,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import logging
 
 from peers.session import Shutdown, add_zenoh_arguments, open_session, zenoh_config
+
+LOG = logging.getLogger(__name__)
 
 ZENOH_ROUTER_DEFAULT_LISTEN = "tcp/[::]:7447"
 
@@ -39,6 +41,6 @@ def main(args: argparse.Namespace) -> int:
         info = {"zid": str(session.zid()), "listen": listen_endpoints(args)}
         if args.json:
             print(json.dumps(info), flush=True)
-        print(f"gazegrasp router {info['zid']} listening on {', '.join(info['listen'])}", file=sys.stderr, flush=True)
+        LOG.info(f"gazegrasp router {info['zid']} listening on {', '.join(info['listen'])}")
         shutdown.wait()
     return 0

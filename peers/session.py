@@ -39,6 +39,7 @@ import argparse
 import bisect
 import itertools
 import json
+import logging
 import math
 import re
 import signal
@@ -54,6 +55,8 @@ import zenoh
 from edge import wire
 from edge.clock_sync import ClockSync, ProbeResult
 from edge.keys import Keys
+
+LOG = logging.getLogger(__name__)
 
 now = time.monotonic
 
@@ -165,8 +168,8 @@ def _warn_if_unreached(session: zenoh.Session, config: zenoh.Config, args: argpa
                 return
         except Exception:  # session closing under us
             return
-        print(f"warning: this Zenoh session reached no router and no peer after {after_s:g} s (still trying): "
-              f"{unreached_hint(config, args)}", file=sys.stderr, flush=True)
+        LOG.warning(f"warning: this Zenoh session reached no router and no peer after {after_s:g} s (still trying): "
+                    f"{unreached_hint(config, args)}")
 
     timer = threading.Timer(after_s, check)
     timer.daemon = True
@@ -370,7 +373,7 @@ class HealthReporter:
         try:
             self.session.put(self.key, wire.encode_health(self.message()))
         except Exception as exc:  # session closing: not fatal
-            print(f"health publish failed: {exc!r}", file=sys.stderr)
+            LOG.warning(f"health publish failed: {exc!r}")
 
     def _run(self) -> None:
         while not self._stop.wait(self.interval_s):
@@ -444,7 +447,7 @@ class ClockClient:
                 self.stats.rejected(self.stream, str(exc))
         except Exception as exc:  # session closed while probing
             if not self._stop.is_set():
-                print(f"clock probe {self.key}: {exc!r}", file=sys.stderr)
+                LOG.warning(f"clock probe {self.key}: {exc!r}")
         return None
 
     def run_burst(self) -> bool:
