@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import queue
 import sys
@@ -50,6 +51,8 @@ from peers.session import (
     open_session,
     serve_clock,
 )
+
+LOG = logging.getLogger(__name__)
 
 KEY_EVENTS = {"p": "toggle", " ": "toggle", "pause": "pause", "r": "resume", "resume": "resume", "s": "skip",
               "skip": "skip", "a": "abort", "q": "abort", "abort": "abort"}
@@ -250,8 +253,8 @@ def main(args: argparse.Namespace) -> int:
         health = HealthReporter(session, keys, "protocol", peer.stats, status=peer.status,
                                 extra_counters=lambda: {f"{k}": v for k, v in peer.counts.items()}).start()
         token = declare_presence(session, keys, "protocol")
-        print(f"protocol: {len(spec.task_list)} tasks x {spec.repetitions} repetitions, "
-              f"{planned_duration(spec) / 60:.1f} min planned, cues on {keys.cue}", file=sys.stderr, flush=True)
+        LOG.info(f"protocol: {len(spec.task_list)} tasks x {spec.repetitions} repetitions, "
+                 f"{planned_duration(spec) / 60:.1f} min planned, cues on {keys.cue}")
         rc = 0
         try:
             deadline = now() + args.wait_timeout
@@ -260,8 +263,8 @@ def main(args: argparse.Namespace) -> int:
                 if all(up.values()):
                     break
                 if now() > deadline:
-                    print(f"gazegrasp protocol: peers not present after {args.wait_timeout:.0f} s: "
-                          f"{[d for d, ok in up.items() if not ok]}", file=sys.stderr)
+                    LOG.error(f"gazegrasp protocol: peers not present after {args.wait_timeout:.0f} s: "
+                              f"{[d for d, ok in up.items() if not ok]}")
                     rc = 1
                     break
                 shutdown.wait(0.2)
