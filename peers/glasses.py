@@ -21,8 +21,8 @@ from __future__ import annotations
 
 import argparse
 import bisect
+import logging
 import queue
-import sys
 import threading
 from collections import deque
 
@@ -38,6 +38,8 @@ from peers.devices import (
     run_device,
 )
 from sim_sources.replay import Frame, ReplayGlasses
+
+LOG = logging.getLogger(__name__)
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -177,7 +179,7 @@ class FrameStreamer:
                 self.stats.sent("frame", len(payload))
             except Exception as exc:
                 self.stats.count("failed.frame")
-                print(f"frame publish failed: {exc!r}", file=sys.stderr)
+                LOG.warning(f"frame publish failed: {exc!r}")
 
     def close(self) -> None:
         self._queue.put(None)
