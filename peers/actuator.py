@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import threading
 import time
@@ -41,6 +42,8 @@ from peers.session import (
     open_session,
 )
 
+LOG = logging.getLogger(__name__)
+
 
 class SimulatedHand:
     """Default hand: logs posture changes (JSON lines) to stderr and optionally a file."""
@@ -53,7 +56,7 @@ class SimulatedHand:
         t = time.monotonic()
         self.history.append((t, grasp, name))
         line = json.dumps({"t": t, "grasp": grasp, "name": name})
-        print(f"hand: {line}", file=sys.stderr, flush=True)
+        LOG.info(f"hand: {line}")
         if self._log:
             self._log.write(line + "\n")
             self._log.flush()
@@ -116,13 +119,13 @@ class Actuator:
             self.driver.set_posture(change.grasp, change.name)
         except Exception as exc:  # a driver fault must not kill the peer; it is reported in health
             self.stats.count("driver_errors")
-            print(f"hand driver error: {exc!r}", file=sys.stderr)
+            LOG.error(f"hand driver error: {exc!r}")
         self.stats.count(f"posture.{change.reason}")
         try:
             self.posture_pub.put(wire.encode_posture(wire.PostureEvent(change.t, change.grasp, change.name,
                                                                        change.reason, change.command_seq)))
         except Exception as exc:
-            print(f"posture publish failed: {exc!r}", file=sys.stderr)
+            LOG.warning(f"posture publish failed: {exc!r}")
 
     def _on_sample(self, sample) -> None:
         now = time.monotonic()
