@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import logging
 import time
 from array import array
 from typing import Any
@@ -42,6 +42,8 @@ from peers.session import (
     serve_clock,
 )
 from sim_sources.replay import ReplayParams
+
+LOG = logging.getLogger(__name__)
 
 
 def add_source_arguments(parser: argparse.ArgumentParser) -> None:
@@ -127,9 +129,9 @@ class AudienceWatch:
         self.ever_matched = _matching(self.publisher)
         if not self.ever_matched and not self.warned and t - self.started >= self.warn_after_s:
             self.warned = True
-            print(f"warning: {self.device}: no subscriber for {self.key} after {self.warn_after_s:g} s: "
-                  "is the fusion peer or recorder running with the same --user/--prefix, reachable through -e/-c?",
-                  file=sys.stderr, flush=True)
+            LOG.warning(f"warning: {self.device}: no subscriber for {self.key} after {self.warn_after_s:g} s: "
+                        "is the fusion peer or recorder running with the same --user/--prefix, reachable through "
+                        "-e/-c?")
 
 
 class DevicePresence:
@@ -263,9 +265,9 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     if args.json:
         print(json.dumps(summary), flush=True)
     else:
-        print(f"{device}: {json.dumps(summary)}", file=sys.stderr)
+        LOG.info(f"{device}: {json.dumps(summary)}")
     if source_end is not None and not shutdown.requested and not audience.ever_matched:
-        print(f"{device}: the source ended and no subscriber ever received {audience.key}: nothing was "
-              "delivered (check -e/-c, --user, --prefix)", file=sys.stderr)
+        LOG.warning(f"{device}: the source ended and no subscriber ever received {audience.key}: nothing was "
+                    "delivered (check -e/-c, --user, --prefix)")
         return 1
     return 0
