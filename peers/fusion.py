@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import math
 import os
 import queue
@@ -73,6 +74,8 @@ from peers.session import (
     open_session,
     serve_clock,
 )
+
+LOG = logging.getLogger(__name__)
 
 now = time.monotonic
 
@@ -247,7 +250,7 @@ class FusionPeer:
                 self.model_counts["refused"] += 1
                 self.model_reason = str(exc)[:300]
             if not self.args.quiet:
-                print(f"fusion: model refused: {exc}", file=sys.stderr, flush=True)
+                LOG.warning(f"fusion: model refused: {exc}")
             return {"accepted": False, "reason": str(exc), "model_id": self.model_id}
         with self.lock:  # between two ticks: the next command uses the new model
             self.predictor.swap(prepared)
@@ -256,7 +259,7 @@ class FusionPeer:
             self.model_counts["accepted"] += 1
             self.last_alert = f"model {self.model_id} loaded"
         if not self.args.quiet:
-            print(f"fusion: model {self.model_id} accepted from {source}", file=sys.stderr, flush=True)
+            LOG.info(f"fusion: model {self.model_id} accepted from {source}")
         return {"accepted": True, "model_id": self.model_id}
 
     def _model_worker(self) -> None:
@@ -281,7 +284,7 @@ class FusionPeer:
                             self.model_counts["refused"] += 1
                     query.reply(self.keys.model, json.dumps(answer).encode())
                 except Exception as exc:  # the querier gets an error, the peer goes on
-                    print(f"fusion: model query failed: {exc!r}", file=sys.stderr)
+                    LOG.warning(f"fusion: model query failed: {exc!r}")
 
     def _check_model_file(self) -> None:
         """--model-watch: swap in the --model file when its (mtime, size, inode) changed since the last try."""
@@ -308,7 +311,7 @@ class FusionPeer:
                     self.resyncs[device] += 1
                     self.last_alert = f"{device} returned: clock re-synced"
                 if not self.args.quiet:
-                    print(f"fusion: {device} {'present' if here else 'left'}", file=sys.stderr, flush=True)
+                    LOG.info(f"fusion: {device} {'present' if here else 'left'}")
 
         return callback
 
@@ -471,7 +474,7 @@ class FusionPeer:
         for a in ev.alerts:
             self.last_alert = f"{a.stream} {a.kind}"
             if not self.args.quiet:
-                print(f"fusion: {a.message}", file=sys.stderr, flush=True)
+                LOG.warning(f"fusion: {a.message}")
         if ev.alerts:
             self.publish_health()
 
@@ -519,7 +522,7 @@ class FusionPeer:
         try:
             self.pub_health.put(wire.encode_health(self.health_message()))
         except Exception as exc:  # a closing session must not kill the loop
-            print(f"fusion: health publish failed: {exc!r}", file=sys.stderr)
+            LOG.warning(f"fusion: health publish failed: {exc!r}")
 
     def summary(self, wall_s: float, cpu_s: float) -> dict[str, Any]:
         p50, p99 = self.t2c_all.percentile(50), self.t2c_all.percentile(99)
@@ -572,7 +575,7 @@ class _FileJob:
             with open(self.path, "rb") as fh:
                 return fh.read()
         except OSError as exc:
-            print(f"fusion: cannot read {self.path}: {exc}", file=sys.stderr)
+            LOG.warning(f"fusion: cannot read {self.path}: {exc}")
             return b""
 
 
@@ -618,5 +621,5 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary), flush=True)
     elif not args.quiet:
-        print(f"fusion: {json.dumps(summary)}", file=sys.stderr)
+        LOG.info(f"fusion: {json.dumps(summary)}")
     return 0
