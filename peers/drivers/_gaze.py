@@ -15,9 +15,9 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import queue
-import sys
 import threading
 import time
 from collections import Counter, deque
@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 
 from edge import wire
+
+LOG = logging.getLogger(__name__)
 
 MAX_BATCH = 64  # samples per GazeSamples message (a backlog is drained in batches, never one huge message)
 
@@ -282,7 +284,7 @@ def report_error(counts: Counts, link: Link, exc: BaseException) -> None:
     counts.add("device.errors")
     link.failed(f"{type(exc).__name__}: {exc}")
     if counts.get("device.errors." + type(exc).__name__) == 0:
-        print(f"{link.what}: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+        LOG.warning(f"{link.what}: {type(exc).__name__}: {exc}")
     counts.add("device.errors." + type(exc).__name__)
 
 
