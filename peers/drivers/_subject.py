@@ -12,8 +12,8 @@ processes play the same subject. The device clock is ``time.monotonic() + clock_
 from __future__ import annotations
 
 import argparse
+import logging
 import queue
-import sys
 import threading
 import time
 
@@ -21,6 +21,8 @@ from edge import wire
 from edge.keys import Keys
 from peers.drivers import Option
 from sim_sources.closed_loop import ClosedLoopSubject
+
+LOG = logging.getLogger(__name__)
 
 
 def _floats(text: str) -> float:
@@ -91,7 +93,7 @@ class CueFollower:
                 self.subject.on_cue(cue, local + self.clock_offset)
             except Exception as exc:  # a bad cue must not stop the subject
                 self.errors += 1
-                print(f"subject driver: cue {cue.seq} failed: {exc!r}", file=sys.stderr)
+                LOG.warning(f"subject driver: cue {cue.seq} failed: {exc!r}")
 
     def counters(self) -> dict[str, int]:
         return {**{f"subject.{k}": v for k, v in self.subject.counts.items()}, "subject.cue_errors": self.errors}
