@@ -27,12 +27,12 @@ import argparse
 import contextlib
 import ipaddress
 import json
+import logging
 import os
 import resource
 import secrets
 import signal
 import socket
-import sys
 import threading
 import time
 
@@ -46,6 +46,8 @@ from peers.session import (
     keys_from_args,
     open_session,
 )
+
+LOG = logging.getLogger(__name__)
 
 TOKEN_ENV = "GAZEGRASP_DASHBOARD_TOKEN"
 
@@ -180,8 +182,7 @@ def main(args: argparse.Namespace) -> int:
         server = _Server(uvicorn.Config(app, log_level="warning", access_log=False, ws="websockets-sansio",
                                                ws_max_size=64 * 1024, ws_ping_interval=20.0, ws_ping_timeout=20.0,
                                          timeout_graceful_shutdown=3.0))
-        print(f"dashboard: serving {keys.base} on {url}" + (f"#token={token}" if token else ""),
-              file=sys.stderr, flush=True)
+        LOG.info(f"dashboard: serving {keys.base} on {url}" + (f"#token={token}" if token else ""))
         if args.duration > 0:
             timer = threading.Timer(args.duration, lambda: setattr(server, "should_exit", True))
             timer.daemon = True
