@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
+import logging
 import threading
 import time
 from collections import deque
@@ -55,6 +55,8 @@ from peers.session import (
     open_session,
     subscribe_decoded,
 )
+
+LOG = logging.getLogger(__name__)
 
 STREAMS = ("emg", "gaze", "fixation", "grasp", "posture")
 CLOCK_OWNER = {"emg": "armband", "gaze": "glasses", "fixation": "fusion", "grasp": "fusion", "posture": None}
@@ -233,8 +235,8 @@ def main(args: argparse.Namespace) -> int:
         bridge = Bridge(args, session, lsl, streams)
         health = HealthReporter(session, bridge.keys, "lsl-bridge", bridge.stats,
                                 extra_counters=bridge.counters).start()
-        print(json.dumps({"lsl_bridge": "ready", "streams": streams}) if args.json
-              else f"lsl-bridge: outlets {', '.join(streams)} ready", file=sys.stderr, flush=True)
+        LOG.info(json.dumps({"lsl_bridge": "ready", "streams": streams}) if args.json
+                 else f"lsl-bridge: outlets {', '.join(streams)} ready")
         try:
             while not shutdown.requested:
                 if args.duration is not None and time.monotonic() - started >= args.duration:
