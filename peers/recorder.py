@@ -44,6 +44,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import queue
 import sys
@@ -67,6 +68,8 @@ from peers.session import (
     open_session,
 )
 from sim_sources.event_log import EVENT_HEAD, read_event_log  # noqa: F401 (the format lives there)
+
+LOG = logging.getLogger(__name__)
 
 _EVENT_HEAD = EVENT_HEAD
 
@@ -400,7 +403,7 @@ def main(args: argparse.Namespace) -> int:
         recorder = Recorder(session, keys, writer, stats, args.clock, args.sync_hold, args.clock_interval,
                             args.queue, args.max_block).start()
         token = declare_presence(session, keys, "recorder")  # present = subscribed and writing
-        print(f"recording {keys.all} to {args.out}", file=sys.stderr, flush=True)
+        LOG.info(f"recording {keys.all} to {args.out}")
         try:
             shutdown.wait(args.duration)
         finally:
