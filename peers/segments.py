@@ -7,7 +7,7 @@ control path waits for it. A report that cannot be built or sent is counted (``s
 
 from __future__ import annotations
 
-import sys
+import logging
 
 import zenoh
 
@@ -15,6 +15,8 @@ from edge import wire
 from edge.keys import Keys
 from edge.segment_report import segment_result
 from peers.session import StreamStats
+
+LOG = logging.getLogger(__name__)
 
 
 class SegmentPublisher:
@@ -30,4 +32,4 @@ class SegmentPublisher:
             self.stats.sent("segment", len(payload))
         except Exception as exc:  # a degenerate contour or a closing session: the report is lost, counted
             self.stats.count("segment.failed")
-            print(f"fusion: segment report not sent: {exc!r}", file=sys.stderr)
+            LOG.warning(f"fusion: segment report not sent: {exc!r}")
