@@ -28,9 +28,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import logging
 import os
 import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -41,6 +41,8 @@ from edge.taxonomy import GRASPS, protocol_tasks
 from peers import supervision
 from peers.arguments import add_backbone_argument, positive_float
 from peers.supervision import Peer, free_port, loopback_flags
+
+LOG = logging.getLogger(__name__)
 
 #: one static seated task per grasp (its first object): every grasp, with the many-to-many objects
 DEMO_TASKS = tuple(i for i, t in enumerate(protocol_tasks()) if t.dynamic == 0 and t.position == 0)[::3]
@@ -77,7 +79,7 @@ def cache_root(arg: str | None) -> Path:
 
 
 def _log(msg: str) -> None:
-    print(f"demo: {msg}", file=sys.stderr, flush=True)
+    LOG.info(f"demo: {msg}")
 
 
 def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...], emg_fs: float = 2000.0) -> Path:
@@ -291,7 +293,7 @@ def main(args: argparse.Namespace) -> int:
             observer.close()
     if "armband" not in peers:
         for p in peers.values():
-            print(f"--- {p.name} ---\n{p.tail()}", file=sys.stderr)
+            LOG.error(f"--- {p.name} ---\n{p.tail()}")
         return 1
 
     summary = _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at, args)
@@ -310,7 +312,7 @@ def main(args: argparse.Namespace) -> int:
     if not summary["clean"]:
         for p in peers.values():
             if p.proc.returncode not in (0, None) and not p.killed:
-                print(f"--- {p.name} (exit {p.proc.returncode}) ---\n{p.tail()}", file=sys.stderr)
+                LOG.error(f"--- {p.name} (exit {p.proc.returncode}) ---\n{p.tail()}")
     return 0 if summary["clean"] else 1
 
 
