@@ -32,15 +32,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import struct
-import sys
 import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+LOG = logging.getLogger(__name__)
 
 BENCH_TASKS = (0, 3, 6)
 PING, PONG = "gazegrasp/bench/ping", "gazegrasp/bench/pong"
@@ -234,7 +236,7 @@ def main(args: argparse.Namespace) -> int:
     rec_dir = prepare_subject(root, "B001", 0, BENCH_TASKS, emg_fs=1926.0)
     model_path = prepare_model(root, rec_dir, "small", None, not args.no_vision)
     rec = load_recording(rec_dir)
-    print("bench: rendering 25 full-HD frames...", file=sys.stderr, flush=True)
+    LOG.info("bench: rendering 25 full-HD frames...")
     jpegs = [encode_jpeg(rec.video.frame(int(i))) for i in np.linspace(0, len(rec.video.frame_times) - 1, 25)]
     r0 = float(rec.emg_t[0]) + 1.0
     plan = ReplayPlan(str(rec_dir), None, ((r0, min(r0 + args.duration, float(rec.emg_t[-1]))),))
@@ -269,7 +271,7 @@ def main(args: argparse.Namespace) -> int:
         frames_path = save_frames(run_dir / "frames.npz", jpegs, rec.video.size, start, plan.starts[0])
         peers["frames"] = Peer("frames", ["bench", "--frame-source", str(frames_path), "-e",
                                           f"tcp/127.0.0.1:{port}"], run_dir)
-        print(f"bench: live run of {plan.duration_s:.0f} s...", file=sys.stderr, flush=True)
+        LOG.info(f"bench: live run of {plan.duration_s:.0f} s...")
         peers["armband"].proc.wait(plan.duration_s + 60)
         time.sleep(0.3)
     finally:
@@ -325,7 +327,7 @@ def main(args: argparse.Namespace) -> int:
         out["e2e_over_rtt_p99"] = out["e2e_ms_p99"] / out["zenoh_rtt_ms_p99"]
     if out["fusion_cpu_pct"] is not None:
         out["fusion_cpu_over_budget"] = out["fusion_cpu_pct"] / 35.0
-    print("bench: offline replay through the pipeline object...", file=sys.stderr, flush=True)
+    LOG.info("bench: offline replay through the pipeline object...")
     out.update(offline_factor(rec, model_path, not args.no_vision))
     out["load_average"] = os.getloadavg()
     if args.json:
