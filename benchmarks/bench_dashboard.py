@@ -88,12 +88,14 @@ def main() -> int:
 
     from edge import wire
     from edge.keys import Keys
+    from peers import logs
     from peers.commands.demo import cache_root, prepare_model, prepare_subject
     from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
     from peers.session import open_loopback_session
     from peers.supervision import Peer, free_port, loopback_flags, wait_port, wait_present
     from sim_sources import load_recording
 
+    logs.configure()  # the demo's "generating/training..." lines, as under the gazegrasp script
     root = cache_root(args.cache)
     root.mkdir(parents=True, exist_ok=True)
     rec_dir = prepare_subject(root, "S001", 0, tuple(args.tasks))

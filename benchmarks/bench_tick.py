@@ -73,10 +73,12 @@ def main() -> int:
     import torch
 
     from edge.model_io import load_model
+    from peers import logs
     from peers.commands.bench import BENCH_TASKS
     from peers.commands.demo import cache_root, prepare_model, prepare_subject
     from sim_sources import load_recording
 
+    logs.configure()  # the demo's "generating/training..." lines, as under the gazegrasp script
     torch.set_num_threads(1)
     root = cache_root(None)
     root.mkdir(parents=True, exist_ok=True)
