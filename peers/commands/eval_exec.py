@@ -24,11 +24,13 @@ single-threaded worker slots (throughput: many subjects) or ``dask worker --nthr
 
 from __future__ import annotations
 
+import logging
 import multiprocessing
 import os
-import sys
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+
+LOG = logging.getLogger(__name__)
 
 
 def available_memory_bytes() -> int:
@@ -101,8 +103,8 @@ class DaskCluster:
         self._mem_max = self._worker_mem()
         self.workers = len(self.client.scheduler_info().get("workers", {}))
         if self._mem_max is None:
-            print("gazegrasp evaluate: the Dask workers declare no MEM resource, so jobs are not limited by memory"
-                  " (start workers with --resources MEM=<bytes>)", file=sys.stderr)
+            LOG.warning("gazegrasp evaluate: the Dask workers declare no MEM resource, so jobs are not limited by "
+                        "memory (start workers with --resources MEM=<bytes>)")
 
     def _worker_mem(self) -> float | None:
         mems = [w.get("resources", {}).get("MEM") for w in self.client.scheduler_info().get("workers", {}).values()]
