@@ -23,11 +23,14 @@ vision latency (p50/p99/max) and the replay speed. ``OUT/online_report.json`` ho
 from __future__ import annotations
 
 import json
+import logging
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+LOG = logging.getLogger(__name__)
 
 RUNS = ("online", "offline_zero_latency", "emg_only")
 
@@ -70,10 +73,9 @@ def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, 
                        "chosen": model.info.get("chosen"), "vote_k": pipeline.vote.k})
         splits.append(result)
         if progress:
-            print(f"{rec.subject} repetition {test_rep}: " + ", ".join(
+            LOG.info(f"{rec.subject} repetition {test_rep}: " + ", ".join(
                 f"{name} {100 * result[name]['accuracy']:.1f} %" for name in RUNS)
-                  + f" (vision latency p50 {result['vision_latency_ms']['p50'] or 0:.0f} ms)", file=sys.stderr,
-                  flush=True)
+                     + f" (vision latency p50 {result['vision_latency_ms']['p50'] or 0:.0f} ms)")
     summary = {name: {"accuracy": _mean([s[name]["accuracy"] for s in splits]),
                       "accuracy_voted": _mean([s[name]["accuracy_voted"] for s in splits]),
                       "baseline_accuracy": _mean([s[name]["baseline_accuracy"] for s in splits]),
