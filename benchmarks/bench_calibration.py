@@ -40,7 +40,7 @@ def bench_swap(n_swaps: int, tmp: Path) -> dict:
     from peers.commands.push_model import push
     from peers.commands.train import train_recording
     from sim_sources import generate_subject, save_recording
-    from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+    from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
     rec = generate_subject("S001", seed=1, emg_fs=2000.0, tasks=(0, 9), repetitions=3)
     save_recording(rec, tmp / "rec")
@@ -63,8 +63,7 @@ def bench_swap(n_swaps: int, tmp: Path) -> dict:
         session = open_test_session(ep)
         sub = session.declare_subscriber(keys.grasp, on_grasp)
         try:
-            wait_for(lambda: any(r.ok is not None for r in session.liveliness().get(keys.alive("fusion"),
-                                                                                     timeout=1.0)), 60, what="fusion")
+            wait_present(session, "fusion", 60, keys)
             arm = spawn_peer("armband", "--replay", str(tmp / "rec"), "--duration", str(6 + 1.5 * n_swaps),
                              endpoint=ep)
             wait_for(lambda: len(arrivals) > 200, 30, what="commands")

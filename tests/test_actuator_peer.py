@@ -8,7 +8,7 @@ import numpy as np
 from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
 
@@ -25,7 +25,7 @@ def test_actuator_follows_dwells_and_fails_safe():
             (time.monotonic(), wire.decode_posture(smp.payload.to_bytes()))))
         proc = spawn_peer("actuator", "--deadman", "0.4", "--dwell", "0.3", "--json", endpoint=router.endpoint)
         try:
-            wait_for(lambda: list(s.liveliness().get(KEYS.alive("actuator"), timeout=1.0)), 15, what="actuator")
+            wait_present(s, "actuator", 15, KEYS)
             time.sleep(0.3)
             pub = s.declare_publisher(KEYS.grasp)
             t = time.monotonic()

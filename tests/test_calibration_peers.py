@@ -17,7 +17,7 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from tests.zenoh_util import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer, wait_for
+from tests.zenoh_util import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
 
@@ -97,8 +97,7 @@ def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
         try:
             grasps = Collector(session, KEYS.grasp, wire.decode_grasp)
             health = Collector(session, KEYS.health("fusion"), wire.decode_health)
-            wait_for(lambda: any(r.ok is not None for r in session.liveliness().get(KEYS.alive("fusion"), timeout=1.0)),
-                     60, what="fusion")
+            wait_present(session, "fusion", 60, KEYS)
             arm = spawn_peer("armband", "--replay", str(d / "rec"), "--duration", "40", endpoint=ep)
             wait_for(lambda: len(grasps.snapshot()) > 100, 30, what="commands")
             assert {m.model_id for _, m in grasps.snapshot()} == {id_a}
@@ -264,8 +263,7 @@ def test_protocol_peer_keyboard_file_and_usage_errors(tmp_path):
             probe = wire.encode_clock_probe(wire.ClockProbe(1, time.monotonic()))
             replies = list(watch.get(KEYS.clock("protocol"), payload=probe, timeout=2.0))
             assert replies and replies[0].ok is not None
-            wait_for(lambda: any(r.ok is not None for r in watch.liveliness().get(KEYS.alive("protocol"), timeout=1.0)),
-                     10, what="protocol presence")
+            wait_present(watch, "protocol", 10, KEYS)
             for word in ("pause", "resume", "skip", "abort"):
                 proc.stdin.write(word + "\n")
                 proc.stdin.flush()

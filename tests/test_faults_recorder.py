@@ -19,7 +19,7 @@ from edge.keys import Keys
 from sim_sources import load_recording
 from tests.replay_fixtures import array_recording
 from tests.secure_util import SecureRouter, make_deployment, open_device, spawn_secure
-from tests.zenoh_util import wait_for
+from tests.zenoh_util import wait_for, wait_present
 
 KEYS = Keys(user="alice")
 
@@ -44,7 +44,7 @@ def test_recorder_killed_mid_write_reloads_with_bounded_loss(tmp_path):
             monitor.declare_subscriber(KEYS.frame, count("frame", lambda p: 1))]
     procs = [spawn_secure(dep, "record", "recorder", "--out", str(out), "--fsync-interval", "1.0")]
     try:
-        wait_for(lambda: list(monitor.liveliness().get(KEYS.alive("recorder"), timeout=1.0)), 20, what="recorder")
+        wait_present(monitor, "recorder", 20, KEYS)
         time.sleep(0.3)
         procs.append(spawn_secure(dep, "armband", "armband", "--driver", "replay_fixtures:armband",
                                   GG_TEST_DURATION="30"))

@@ -10,7 +10,7 @@ from edge import wire
 from edge.keys import Keys
 from peers.monitor import render
 from tests import zenoh_util
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_present
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
@@ -23,8 +23,7 @@ def test_monitor_snapshot_shows_everything():
         arm = spawn_peer("armband", *arm_args, endpoint=router.endpoint)
         monitor = spawn_peer("monitor", "--json", "--duration", "120", endpoint=router.endpoint)
         with open_test_session(router.endpoint) as s:
-            wait_for(lambda: list(s.liveliness().get(KEYS.alive("monitor"), timeout=1.0)), 15, what="monitor")
-            wait_for(lambda: list(s.liveliness().get(KEYS.alive("armband"), timeout=1.0)), 15, what="armband")
+            wait_present(s, {"monitor", "armband"}, 15, KEYS)
             time.sleep(1.5)
             arm.kill()  # leave ...
             arm.wait()
@@ -37,7 +36,7 @@ def test_monitor_snapshot_shows_everything():
                                                                   ("emg", "vision"), "m", {})))
             s.put(KEYS.health("fusion"), wire.encode_health(wire.Health("fusion", 1.0, 1.0, "degraded",
                                                                         {"rejected.gaze": 4}, {}, "no gaze")))
-            wait_for(lambda: list(s.liveliness().get(KEYS.alive("armband"), timeout=1.0)), 15, what="return")
+            wait_present(s, "armband", 15, KEYS)  # its return
             time.sleep(2.5)  # a clock burst of the new armband, its data, the health messages
             stop_peer(monitor)  # SIGINT: the monitor prints its snapshot and exits
             out, err = monitor.stdout.read(), monitor.stderr.read()

@@ -10,7 +10,7 @@ from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
 from tests import zenoh_util
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
@@ -58,7 +58,7 @@ def test_hostile_payloads_to_every_peer_input():
         try:
             with open_test_session(router.endpoint) as s:
                 for d in procs:
-                    wait_for(lambda d=d: list(s.liveliness().get(KEYS.alive(d), timeout=1.0)), 20, what=d)
+                    wait_present(s, d, 20, KEYS)
                 valid_probe = wire.encode_clock_probe(wire.ClockProbe(1, 1.0))
                 for d in ("armband", "glasses"):
                     wait_for(lambda d=d: [r for r in s.get(KEYS.clock(d), payload=valid_probe, timeout=1.0) if r.ok],

@@ -14,7 +14,7 @@ from peers.recorder import RecordingWriter, read_event_log
 from sim_sources import load_recording
 from tests import zenoh_util
 from tests.replay_fixtures import array_recording
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
@@ -29,7 +29,7 @@ def router():
 
 def _wait_recorder(router):
     with open_test_session(router.endpoint) as s:
-        wait_for(lambda: list(s.liveliness().get(KEYS.alive("recorder"), timeout=1.0)), 15, what="recorder up")
+        wait_present(s, "recorder", 15, KEYS)
     time.sleep(0.2)  # the token is declared once the recorder is subscribed; routes settle
 
 
