@@ -158,6 +158,8 @@ class Peer:
         finally:
             if self.log is not None:
                 err_file.close()  # the child holds its own descriptor
+        LOG.debug("started %s (pid %d): gazegrasp %s%s", name, self.proc.pid, " ".join(self.argv),
+                  f" (stderr in {self.log})" if self.log else "")
         self.killed = False
         self.signaled = False
         self._readers = [self._reader("stdout", self.proc.stdout)]
