@@ -17,6 +17,7 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
+from peers.supervision import spawn
 from tests.zenoh_util import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
@@ -255,9 +256,8 @@ def test_protocol_peer_keyboard_file_and_usage_errors(tmp_path):
         ep = router.endpoint
         watch = open_test_session(ep)
         cues = Collector(watch, KEYS.cue, wire.decode_cue)
-        proc = subprocess.Popen([sys.executable, "-m", "peers.cli", "protocol", *_flags(ep), "--protocol",
-                                 str(tmp_path / "p.json"), "--grasp-s", "2", "--json"], stdin=subprocess.PIPE,
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=PEER_ENV)
+        proc = spawn(["protocol", *_flags(ep), "--protocol", str(tmp_path / "p.json"), "--grasp-s", "2", "--json"],
+                     env=PEER_ENV, stdin=subprocess.PIPE)
         try:
             wait_for(lambda: len(cues.snapshot()) >= 1, 30, what="first cue")
             probe = wire.encode_clock_probe(wire.ClockProbe(1, time.monotonic()))

@@ -14,13 +14,13 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import zenoh
 
 from edge import wire
 from edge.keys import Keys
+from peers.supervision import spawn
 from tests.secure_util import emg_only_model
 from tests.zenoh_util import PEER_ENV, Router, loopback_flags, open_test_session, stop_peer, wait_for
 
@@ -31,8 +31,7 @@ ENV = {**PEER_ENV, "PYTHONPATH": os.pathsep.join([os.path.dirname(__file__), PEE
 
 def _spawn(log_dir, name: str, endpoint: str, *argv: str) -> subprocess.Popen:
     log = open(log_dir / f"{name}.log", "a")  # noqa: SIM115 - closed with the process by the OS
-    return subprocess.Popen([sys.executable, "-m", "peers.cli", *argv, *loopback_flags(endpoint)],
-                            stdout=log, stderr=subprocess.STDOUT, text=True, env=ENV)
+    return spawn([*argv, *loopback_flags(endpoint)], env=ENV, stdout=log, stderr=subprocess.STDOUT)
 
 
 def _device(log_dir, endpoint: str, device: str, offset_s: float) -> subprocess.Popen:
