@@ -34,6 +34,7 @@ from peers.session import (
     HealthReporter,
     Shutdown,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     declare_presence,
@@ -175,7 +176,7 @@ def main(args: argparse.Namespace) -> int:
         verifier = CommandVerifier(args.verify_cert, args.ca, common_name(keys.user, "fusion"), args.expected_model)
     driver = make_driver(args)
     stats = StreamStats()
-    with Shutdown() as shutdown, open_session(args) as session:
+    with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         clock = ClockClient(session, keys.clock("fusion"), stats=stats, stream="clock.fusion").start() \
             if args.fusion_clock else None
         actuator = Actuator(session, keys, logic, driver, stats, verifier, clock).start()

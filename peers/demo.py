@@ -300,7 +300,7 @@ def main(args: argparse.Namespace) -> int:
     if args.dashboard:  # check its address before any work
         from peers.dashboard import parse_http, resolve_token
 
-        resolve_token(argparse.Namespace(token=args.dashboard_token), parse_http(args.dashboard)[0])
+        resolve_token(args.dashboard_token, parse_http(args.dashboard)[0])
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     root = cache_root(args.cache)

@@ -34,6 +34,7 @@ from peers.session import (
     LatencyHistogram,
     Shutdown,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     declare_presence,
@@ -219,7 +220,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     keys = keys_from_args(args)
     lateness = Lateness(keep_log=bool(getattr(args, "release_log", None)))
     started = time.monotonic()
-    with Shutdown() as shutdown, open_session(args) as session:
+    with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         presence = DevicePresence(session, keys, device, driver)
         health = HealthReporter(session, keys, device, stats, status=presence.status,
                                 extra_counters=presence.counters).start()

@@ -66,6 +66,7 @@ from peers.session import (
     LatencyHistogram,
     Shutdown,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     declare_presence,
@@ -597,7 +598,7 @@ def main(args: argparse.Namespace) -> int:
     except (ModelError, OSError) as exc:
         print(f"gazegrasp fusion: {exc}", file=sys.stderr)
         return 2
-    with Shutdown() as shutdown, open_session(args) as session:
+    with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         peer = FusionPeer(args, session, model)
         clock_q = serve_clock(session, keys_from_args(args).clock("fusion"), now, peer.stats)  # for the actuator
         token = declare_presence(session, keys_from_args(args), "fusion")  # after loading: presence = ready

@@ -47,8 +47,11 @@ from peers.errors import UsageError
 from peers.session import (
     ClockClient,
     HealthReporter,
+    Received,
+    Rejected,
     Shutdown,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     keys_from_args,
@@ -158,8 +161,8 @@ class Bridge:
                          for owner, client in self.clients.items()]
         self.held: dict[str, deque] = {s: deque() for s in streams}
         self.lock = threading.Lock()
-        self.subs = [subscribe_decoded(session, self._key(s), DECODERS[s], self._on_message(s), self.stats, s)
-                     for s in streams]
+        self.subs = [subscribe_decoded(session, self._key(s), self.stats, self._on_message, stream=s,
+                                       decoder=DECODERS[s]) for s in streams]
 
     def _on_presence(self, client: ClockClient):
         def handle(sample) -> None:
@@ -175,19 +178,17 @@ class Bridge:
         owner = CLOCK_OWNER[stream]
         return self.clients.get(owner) if owner else None
 
-    def _on_message(self, stream: str):
-        def handle(msg, _sample) -> None:
-            if stream == "emg" and msg.n_channels != self.args.emg_channels:
-                self.stats.rejected("emg", f"{msg.n_channels} channels, the outlet has {self.args.emg_channels}")
-                return
-            with self.lock:
-                held = self.held[stream]
-                if len(held) >= self.args.hold:
-                    held.popleft()
-                    self.stats.count(f"dropped.{stream}")
-                held.append(msg)
-                self._flush(stream)
-        return handle
+    def _on_message(self, rx: Received) -> None:
+        stream, msg = rx.stream, rx.msg
+        if stream == "emg" and msg.n_channels != self.args.emg_channels:
+            raise Rejected("channels", f"{msg.n_channels} channels, the outlet has {self.args.emg_channels}")
+        with self.lock:
+            held = self.held[stream]
+            if len(held) >= self.args.hold:
+                held.popleft()
+                self.stats.count(f"dropped.{stream}")
+            held.append(msg)
+            self._flush(stream)
 
     def _flush(self, stream: str) -> None:
         client = self._client(stream)
@@ -229,7 +230,7 @@ def main(args: argparse.Namespace) -> int:
 
     lsl = require("pylsl", "lsl", "lsl-bridge")
     started = time.monotonic()
-    with Shutdown() as shutdown, open_session(args) as session:
+    with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         bridge = Bridge(args, session, lsl, streams)
         health = HealthReporter(session, bridge.keys, "lsl-bridge", bridge.stats,
                                 extra_counters=bridge.counters).start()

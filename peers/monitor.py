@@ -28,6 +28,7 @@ from peers.session import (
     ClockClient,
     Shutdown,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     declare_presence,
@@ -180,7 +181,7 @@ def render(snap: dict[str, Any], base: str) -> str:
 def main(args: argparse.Namespace) -> int:
     keys = keys_from_args(args)
     duration = args.duration if args.duration is not None else (3.0 if args.json else None)
-    with Shutdown() as shutdown, open_session(args) as session:
+    with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         monitor = Monitor(session, keys, args.clocks).start()
         token = declare_presence(session, keys, "monitor")  # present = subscribed
         deadline = None if duration is None else time.monotonic() + duration

@@ -43,6 +43,7 @@ from peers.session import (
     HealthReporter,
     Shutdown,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     declare_presence,
@@ -244,7 +245,7 @@ def main(args: argparse.Namespace) -> int:
         view = "screen" if sys.stdout.isatty() else "lines"
     keys = keys_from_args(args)
     keyboard = Keyboard(sys.stdin if sys.stdin is not None else None)
-    with Shutdown() as shutdown, open_session(args) as session:
+    with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         peer = ProtocolPeer(session, keys, spec, view, now)
         clock_q = serve_clock(session, keys.clock("protocol"), now, peer.stats)
         health = HealthReporter(session, keys, "protocol", peer.stats, status=peer.status,

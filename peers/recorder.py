@@ -60,6 +60,7 @@ from peers.session import (
     HealthReporter,
     Shutdown,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     declare_presence,
@@ -395,7 +396,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"gazegrasp record: {exc}", file=sys.stderr)
         return 2
     stats = StreamStats()
-    with Shutdown() as shutdown, open_session(args) as session:
+    with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         health = HealthReporter(session, keys, "recorder", stats).start()
         recorder = Recorder(session, keys, writer, stats, args.clock, args.sync_hold, args.clock_interval,
                             args.queue, args.max_block).start()

@@ -13,15 +13,15 @@ import argparse
 import json
 import sys
 
-from peers.session import Shutdown, add_zenoh_arguments, open_session, zenoh_config
+from peers.session import Shutdown, ZenohOptions, add_zenoh_arguments, open_session
 
 ZENOH_ROUTER_DEFAULT_LISTEN = "tcp/[::]:7447"
 
 
-def listen_endpoints(args: argparse.Namespace) -> list[str]:
+def listen_endpoints(options: ZenohOptions) -> list[str]:
     """The endpoints the router listens on: from -l, else from the -c file, else Zenoh's router default."""
     try:
-        configured = json.loads(zenoh_config(args).get_json("listen/endpoints"))
+        configured = json.loads(options.to_config().get_json("listen/endpoints"))
     except Exception:
         configured = None
     if isinstance(configured, dict):  # per-mode form {"router": [...], "peer": [...]}
@@ -35,8 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    with Shutdown() as shutdown, open_session(args) as session:
-        info = {"zid": str(session.zid()), "listen": listen_endpoints(args)}
+    options = ZenohOptions.from_args(args)
+    with Shutdown() as shutdown, open_session(options) as session:
+        info = {"zid": str(session.zid()), "listen": listen_endpoints(options)}
         if args.json:
             print(json.dumps(info), flush=True)
         print(f"gazegrasp router {info['zid']} listening on {', '.join(info['listen'])}", file=sys.stderr, flush=True)

@@ -5,18 +5,21 @@ Flags (zenoh-python example conventions) — ``add_zenoh_arguments(parser)``:
 (repeatable), ``-c/--config FILE`` (JSON5 Zenoh config), ``--no-multicast-scouting``, ``--cfg KEY:VALUE``
 (repeatable; VALUE is JSON5, e.g. ``--cfg 'transport/unicast/max_links:2'``). Precedence: config file, then
 mode/connect/listen/scouting flags, then ``--cfg``. ``add_key_arguments(parser)``: ``--prefix``, ``--user``.
+argparse stays at the boundary: a command's ``main(args)`` turns the flags into ``ZenohOptions.from_args(args)``
+(a frozen dataclass; ``ZenohOptions.loopback(endpoint)`` for the demo, bench and tests) and
+``keys_from_args(args)``; nothing below reads an ``argparse.Namespace``.
 
 Reusable pieces (all thread-safe where they are touched from Zenoh callback threads):
 
-- ``zenoh_config(args) -> zenoh.Config``, ``open_session(args) -> zenoh.Session`` (use ``with``: closing the
-  session undeclares every subscriber, so the interpreter never hangs at exit).
+- ``ZenohOptions.to_config() -> zenoh.Config``, ``open_session(options) -> zenoh.Session`` (use ``with``:
+  closing the session undeclares every subscriber, so the interpreter never hangs at exit).
 - ``Shutdown()``: context manager turning SIGINT/SIGTERM into an event (``wait(timeout)``, ``requested``).
-- ``StreamStats``: per-stream counters (received, rejected with the last reason, sequence gaps, bytes) and
-  rates over a sliding window; ``snapshot()`` is a plain dict.
-- ``subscribe_decoded(session, key, decoder, on_message, stats, stream)``: a callback subscriber that
-  decodes with an :mod:`edge.wire` decoder, counts ``WireError`` as a rejection (never raises in the
-  Zenoh thread), counts exceptions of ``on_message`` as ``handler_errors``, and calls
-  ``on_message(msg, sample)`` for valid messages.
+- ``StreamStats``: per-stream counters (received, rejected in total and by reason, handler errors, sequence
+  gaps, bytes) and rates over a sliding window; ``snapshot()`` is a plain dict.
+- ``Receiver`` / ``subscribe_decoded(session, key, stats, handler, stream=, decoder=)``: the one subscriber
+  path of the peers: timestamps each sample on receipt, decodes it with an :mod:`edge.wire` decoder, checks
+  its origin if asked (``verify``), counts rejections by reason (never raised in the Zenoh thread), and calls
+  ``handler(Received)``; an exception of the handler is a handler error (a bug), never a rejection.
 - ``declare_presence(session, keys, device)``: the peer's liveliness token (``P/U/<device>/alive``).
 - ``HealthReporter(session, keys, device, stats, status=None, extra_counters=None)``: publishes
   :class:`edge.wire.Health` at 1 Hz (``status() -> (status, message)``, ``extra_counters() -> dict``).
@@ -45,8 +48,10 @@ import signal
 import sys
 import threading
 import time
+import traceback
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import zenoh
@@ -61,7 +66,7 @@ now = time.monotonic
 # --------------------------------------------------------------------------------------------- flags
 def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "peer") -> None:
     g = parser.add_argument_group("zenoh")
-    g.add_argument("-m", "--mode", choices=["peer", "client", "router"], default=None,
+    g.add_argument("-m", "--mode", choices=list(ZENOH_MODES), default=None,
                    help=f"zenoh session mode (default: {default_mode})")
     g.add_argument("-e", "--connect", metavar="ENDPOINT", action="append", default=[],
                    help="endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable)")
@@ -71,7 +76,7 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser, default_mode: str = "pe
     g.add_argument("--no-multicast-scouting", action="store_true", help="disable multicast scouting")
     g.add_argument("--cfg", metavar="KEY:VALUE", action="append", default=[],
                    help="any zenoh config key, VALUE in JSON5, e.g. 'transport/unicast/max_links:2' (repeatable)")
-    parser.set_defaults(_default_mode=default_mode)
+    parser.set_defaults(zenoh_default_mode=default_mode)
 
 
 def add_key_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,38 +86,103 @@ def add_key_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def keys_from_args(args: argparse.Namespace) -> Keys:
-    return Keys(prefix=getattr(args, "prefix", "gazegrasp"), user=getattr(args, "user", "default"))
+    """The keys of ``--prefix``/``--user`` (a parser that had :func:`add_key_arguments`)."""
+    return Keys(prefix=args.prefix, user=args.user)
 
 
-def zenoh_config(args: argparse.Namespace) -> zenoh.Config:
-    """Build a zenoh.Config from the flags (see the module docstring for precedence)."""
-    config = zenoh.Config.from_file(args.config) if getattr(args, "config", None) else zenoh.Config()
-    mode = getattr(args, "mode", None) or (None if getattr(args, "config", None) else
-                                           getattr(args, "_default_mode", "peer"))
-    if mode:
-        config.insert_json5("mode", json.dumps(mode))
-    if getattr(args, "connect", None):
-        config.insert_json5("connect/endpoints", json.dumps(list(args.connect)))
-    if getattr(args, "listen", None):
-        config.insert_json5("listen/endpoints", json.dumps(list(args.listen)))
-    if getattr(args, "no_multicast_scouting", False):
-        config.insert_json5("scouting/multicast/enabled", "false")
-    for item in getattr(args, "cfg", None) or []:
-        key, sep, value = item.partition(":")
-        if not sep or not key:
-            raise SystemExit(f"--cfg expects KEY:VALUE, got {item!r}")
+ZENOH_MODES = ("peer", "client", "router")
+LOOPBACK_LISTEN = "tcp/127.0.0.1:0"  # a free loopback port, chosen by the OS
+
+
+def parse_cfg_item(item: str) -> tuple[str, str]:
+    """``"KEY:VALUE"`` (``--cfg``) -> ``(KEY, VALUE)``; a :class:`peers.errors.UsageError` without a colon or key."""
+    from peers.errors import UsageError
+
+    key, sep, value = item.partition(":")
+    if not sep or not key:
+        raise UsageError(f"--cfg expects KEY:VALUE, got {item!r}")
+    return key, value
+
+
+@dataclass(frozen=True)
+class ZenohOptions:
+    """The Zenoh flags of one peer, read once at the argparse boundary (:meth:`from_args`).
+
+    ``mode`` None means the ``-c`` file's mode if a file is given, else ``default_mode`` (``peer``, or ``router``
+    for ``gazegrasp router``). ``cfg``: ``(KEY, VALUE)`` pairs, VALUE in JSON5. :meth:`to_config` applies, in
+    this order, the config file, then mode/connect/listen/scouting, then ``cfg`` (a later source wins)."""
+
+    mode: str | None = None
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    config: str | None = None
+    multicast_scouting: bool = True
+    cfg: tuple[tuple[str, str], ...] = ()
+    default_mode: str = "peer"
+
+    def __post_init__(self) -> None:
+        for mode in (self.mode, self.default_mode):
+            if mode is not None and mode not in ZENOH_MODES:
+                raise ValueError(f"zenoh mode {mode!r} is not one of {ZENOH_MODES}")
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ZenohOptions:
+        """From a namespace parsed by a parser that had :func:`add_zenoh_arguments` (UsageError on a bad --cfg)."""
+        return cls(mode=args.mode, connect=tuple(args.connect), listen=tuple(args.listen), config=args.config,
+                   multicast_scouting=not args.no_multicast_scouting,
+                   cfg=tuple(parse_cfg_item(item) for item in args.cfg), default_mode=args.zenoh_default_mode)
+
+    @classmethod
+    def loopback(cls, connect: str | None, mode: str = "peer") -> ZenohOptions:
+        """Loopback only, multicast scouting off: connect to ``connect`` (e.g. ``tcp/127.0.0.1:PORT``; None:
+        nothing) and, in peer mode, listen on a free loopback port. How the demo, the bench and the tests attach."""
+        return cls(mode=mode, connect=(connect,) if connect else (), multicast_scouting=False,
+                   listen=(LOOPBACK_LISTEN,) if mode == "peer" else ())
+
+    @property
+    def effective_mode(self) -> str | None:
+        """The mode the flags set (None: the config file decides)."""
+        return self.mode or (None if self.config else self.default_mode)
+
+    def to_config(self) -> zenoh.Config:
+        """A ``zenoh.Config`` (UsageError naming the flag when a --cfg value is not accepted)."""
+        from peers.errors import UsageError
+
+        config = zenoh.Config.from_file(self.config) if self.config else zenoh.Config()
+        if self.effective_mode:
+            config.insert_json5("mode", json.dumps(self.effective_mode))
+        if self.connect:
+            config.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen:
+            config.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        if not self.multicast_scouting:
+            config.insert_json5("scouting/multicast/enabled", "false")
+        for key, value in self.cfg:
+            try:
+                config.insert_json5(key, value)
+            except Exception as exc:
+                raise UsageError(f"--cfg {key}:{value}: {exc}") from None
+        return config
+
+    def unreached_hint(self, config: zenoh.Config | None = None) -> str:
+        """What to check when a session reached nobody: the endpoints it tried, TLS, scouting."""
         try:
-            config.insert_json5(key, value)
-        except Exception as exc:
-            raise SystemExit(f"--cfg {item!r}: {exc}") from None
-    return config
+            endpoints = json.loads((config or self.to_config()).get_json("connect/endpoints")) or []
+        except Exception:
+            endpoints = []
+        hints = [f"is a router or peer running at {', '.join(endpoints)}?" if endpoints else
+                 "no -e/--connect endpoint given and multicast scouting found nobody: give -e tcp/HOST:7447"]
+        if any(str(e).startswith(("tls/", "quic/")) for e in endpoints) or self.config:
+            hints.append(f"are the certificates in {self.config or 'the config'} the ones of this "
+                         "deployment (same CA, this device's own)?")
+        return "; ".join(hints)
 
 
 UNREACHED_WARN_S = 5.0  # a session that reached no router or peer by then gets a warning naming the flags
 
 
-def open_session(args: argparse.Namespace, warn_unreached_s: float | None = UNREACHED_WARN_S) -> zenoh.Session:
-    """Open a Zenoh session from the flags. Use as ``with open_session(args) as session:``.
+def open_session(options: ZenohOptions, warn_unreached_s: float | None = UNREACHED_WARN_S) -> zenoh.Session:
+    """Open a Zenoh session. Use as ``with open_session(ZenohOptions.from_args(args)) as session:``.
 
     A session Zenoh cannot open (bad ``-c`` file, unreadable certificates, no router for a client) is a
     :class:`peers.errors.RuntimeFailure` (one line, exit 1) naming the flags to check. A session (not a
@@ -120,16 +190,16 @@ def open_session(args: argparse.Namespace, warn_unreached_s: float | None = UNRE
     naming the likely causes (Zenoh keeps trying; the warning is printed once)."""
     from peers.errors import RuntimeFailure
 
-    config = zenoh_config(args)
     try:
+        config = options.to_config()
         session = zenoh.open(config)
     except zenoh.ZError as exc:
         text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()  # drop the Rust source location
-        source = f"-c {args.config}" if getattr(args, "config", None) else "-e/-l/--cfg"
-        raise RuntimeFailure(f"cannot open a Zenoh session ({text}); {unreached_hint(config, args)} (check {source})"
-                         ) from None
+        source = f"-c {options.config}" if options.config else "-e/-l/--cfg"
+        raise RuntimeFailure(f"cannot open a Zenoh session ({text}); {options.unreached_hint()} (check {source})"
+                             ) from None
     if warn_unreached_s is not None and _mode_of(config) != "router":
-        _warn_if_unreached(session, config, args, warn_unreached_s)
+        _warn_if_unreached(session, options.unreached_hint(config), warn_unreached_s)
     return session
 
 
@@ -140,22 +210,7 @@ def _mode_of(config: zenoh.Config) -> str:
         return "peer"
 
 
-def unreached_hint(config: zenoh.Config, args: argparse.Namespace) -> str:
-    """What to check when a session reached nobody: the endpoints it tried, TLS, scouting."""
-    try:
-        endpoints = json.loads(config.get_json("connect/endpoints")) or []
-    except Exception:
-        endpoints = []
-    hints = [f"is a router or peer running at {', '.join(endpoints)}?" if endpoints else
-             "no -e/--connect endpoint given and multicast scouting found nobody: give -e tcp/HOST:7447"]
-    if any(str(e).startswith(("tls/", "quic/")) for e in endpoints) or getattr(args, "config", None):
-        hints.append(f"are the certificates in {getattr(args, 'config', None) or 'the config'} the ones of this "
-                     "deployment (same CA, this device's own)?")
-    return "; ".join(hints)
-
-
-def _warn_if_unreached(session: zenoh.Session, config: zenoh.Config, args: argparse.Namespace,
-                       after_s: float) -> None:
+def _warn_if_unreached(session: zenoh.Session, hint: str, after_s: float) -> None:
     def check() -> None:
         try:
             if session.is_closed():
@@ -166,7 +221,7 @@ def _warn_if_unreached(session: zenoh.Session, config: zenoh.Config, args: argpa
         except Exception:  # session closing under us
             return
         print(f"warning: this Zenoh session reached no router and no peer after {after_s:g} s (still trying): "
-              f"{unreached_hint(config, args)}", file=sys.stderr, flush=True)
+              f"{hint}", file=sys.stderr, flush=True)
 
     timer = threading.Timer(after_s, check)
     timer.daemon = True
@@ -176,9 +231,7 @@ def _warn_if_unreached(session: zenoh.Session, config: zenoh.Config, args: argpa
 def open_loopback_session(port: int) -> zenoh.Session:
     """A peer session connected to a router on ``127.0.0.1:port``, listening on a free loopback port, multicast
     scouting off: how the demo and the bench attach their own observers."""
-    args = argparse.Namespace(mode="peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"],
-                              config=None, no_multicast_scouting=True, cfg=[])
-    return open_session(args)
+    return open_session(ZenohOptions.loopback(f"tcp/127.0.0.1:{port}"))
 
 
 # --------------------------------------------------------------------------------------------- shutdown
@@ -225,9 +278,9 @@ class StreamStats:
     def _stream(self, stream: str) -> dict[str, Any]:
         s = self._s.get(stream)
         if s is None:
-            s = self._s[stream] = {"sent": 0, "received": 0, "rejected": 0, "handler_errors": 0, "gaps": 0,
-                                   "missing": 0, "bytes": 0, "samples": 0, "last_seq": None, "last_error": "",
-                                   "last_t": None}
+            s = self._s[stream] = {"sent": 0, "received": 0, "rejected": 0, "rejected_by": {},
+                                   "handler_errors": 0, "gaps": 0, "missing": 0, "bytes": 0, "samples": 0,
+                                   "last_seq": None, "last_error": "", "last_t": None}
             self._times[stream] = deque()
         return s
 
@@ -257,17 +310,23 @@ class StreamStats:
             while times and times[0][0] < tnow - self.window_s:
                 times.popleft()
 
-    def rejected(self, stream: str, reason: str) -> None:
+    def rejected(self, stream: str, detail: str, reason: str | None = None) -> None:
+        """A message of ``stream`` refused: counted in total and under ``reason`` (a short name, e.g.
+        ``malformed``; default: the one :func:`rejection_reason` reads from a wire error text), ``detail`` kept
+        as the stream's last error."""
+        reason = reason or rejection_reason(detail)
         with self._lock:
             s = self._stream(stream)
             s["rejected"] += 1
-            s["last_error"] = reason[:200]
+            s["rejected_by"][reason] = s["rejected_by"].get(reason, 0) + 1
+            s["last_error"] = detail[:200]
 
-    def handler_error(self, stream: str, reason: str) -> None:
+    def handler_error(self, stream: str, detail: str) -> None:
+        """This peer's own code failed on a valid message of ``stream`` (a bug, not bad input): counted apart."""
         with self._lock:
             s = self._stream(stream)
             s["handler_errors"] += 1
-            s["last_error"] = reason[:200]
+            s["last_error"] = detail[:200]
 
     def count(self, name: str, n: int = 1) -> None:
         with self._lock:
@@ -287,10 +346,19 @@ class StreamStats:
     def snapshot(self) -> dict[str, Any]:
         rates = self.rates()
         with self._lock:
-            return {"streams": {k: {**v, **rates.get(k, {})} for k, v in self._s.items()},
+            return {"streams": {k: {**v, "rejected_by": dict(v["rejected_by"]), **rates.get(k, {})}
+                                for k, v in self._s.items()},
                     "counters": dict(self.counters)}
 
+    def totals(self) -> dict[str, int]:
+        """Rejected and handler-error counts summed over the streams (for summaries)."""
+        with self._lock:
+            return {"rejected": sum(s["rejected"] for s in self._s.values()),
+                    "handler_errors": sum(s["handler_errors"] for s in self._s.values())}
+
     def health_fields(self) -> tuple[dict[str, int], dict[str, float]]:
+        """Health counters (``received.S``, ``rejected.S`` (total), ``rejected_by.S.REASON``,
+        ``handler_errors.S``, ``gaps.S``, ... where non-zero) and rates (``S``: messages/s)."""
         snap = self.snapshot()
         counters = dict(snap["counters"])
         rates = {}
@@ -298,35 +366,142 @@ class StreamStats:
             for name in ("sent", "received", "rejected", "handler_errors", "gaps", "missing"):
                 if s[name]:
                     counters[f"{name}.{stream}"] = int(s[name])
+            for reason, n in s["rejected_by"].items():
+                counters[f"rejected_by.{stream}.{reason}"] = int(n)
             rates[stream] = float(s["msg_hz"])
         return counters, rates
 
 
 # --------------------------------------------------------------------------------------------- subscribing
-def subscribe_decoded(session: zenoh.Session, key: str, decoder: Callable[[bytes], Any],
-                      on_message: Callable[[Any, zenoh.Sample], None] | None, stats: StreamStats,
-                      stream: str) -> zenoh.Subscriber:
-    """Callback subscriber that decodes and counts; invalid payloads are counted, never raised."""
+Decoder = Callable[[bytes], Any]
 
-    def callback(sample: zenoh.Sample) -> None:
+
+class Rejected(Exception):
+    """Raised by a message handler for a valid wire message it refuses (e.g. an EMG rate that changed): counted
+    as a rejection under ``reason`` (a short name), not as a handler error."""
+
+    def __init__(self, reason: str, detail: str = "") -> None:
+        super().__init__(detail or reason)
+        self.reason, self.detail = reason, detail or reason
+
+
+def rejection_reason(detail: str) -> str:
+    """The short reason of an :class:`edge.wire.WireError` text (``"emg: malformed msgpack (...)"`` ->
+    ``malformed``): ``oversize``, ``malformed``, ``version``, ``kind``, ``invalid`` (a field out of range, of
+    the wrong type or shape, or not finite)."""
+    head, _, rest = detail.partition(": ")
+    if "." not in head and rest:
+        if rest.startswith(("payload of", "payload must be bytes")):
+            return "oversize" if rest.startswith("payload of") else "malformed"
+        if rest.startswith(("malformed msgpack", "payload must be a msgpack map")):
+            return "malformed"
+        if rest.startswith("unsupported wire version"):
+            return "version"
+        if rest.startswith("message kind is"):
+            return "kind"
+    return "invalid"
+
+
+@dataclass(frozen=True)
+class Received:
+    """One decoded message as a handler sees it: ``t`` = this machine's monotonic time on receipt (s, taken
+    before decoding), ``stream`` the name it is counted under, ``payload`` the raw bytes, ``attachment`` the
+    sample's attachment bytes (None without one)."""
+
+    key: str
+    stream: str
+    msg: Any
+    t: float
+    payload: bytes
+    attachment: bytes | None = None
+
+
+class Receiver:
+    """Decode wire messages, count them in a :class:`StreamStats`, hand the valid ones to ``handler``.
+
+    The one subscriber path of every peer: use it as a Zenoh callback (``session.declare_subscriber(key,
+    receiver)``, or :func:`subscribe_decoded`), or call :meth:`receive` with bytes taken off a queue.
+
+    - ``stream`` + ``decoder`` for one key, or ``route(key) -> (stream, decoder) | None`` for a wildcard
+      subscription (a key routed to None is ignored, not counted).
+    - Rejections, counted by reason and never raised into Zenoh's thread: a :class:`edge.wire.WireError`
+      (reason from :func:`rejection_reason`), any other exception of the decoder (``undecodable``), a failed
+      ``verify(received) -> reason | None`` (e.g. the command signature: ``origin.<reason>``), and a
+      :class:`Rejected` raised by the handler. ``on_reject(stream, reason)`` is told of each.
+    - Any other exception of the handler is a bug of this peer, not bad input: counted as a handler error
+      (``handler_errors.<stream>`` in health), the first of each stream printed with its traceback.
+    """
+
+    def __init__(self, stats: StreamStats, handler: Callable[[Received], None] | None, *,
+                 stream: str | None = None, decoder: Decoder | None = None,
+                 route: Callable[[str], tuple[str, Decoder] | None] | None = None,
+                 verify: Callable[[Received], str | None] | None = None,
+                 on_reject: Callable[[str, str], None] | None = None, clock: Callable[[], float] = now) -> None:
+        if route is None:
+            if stream is None or decoder is None:
+                raise TypeError("Receiver needs stream and decoder, or route")
+            fixed = (stream, decoder)
+            route = lambda _key: fixed  # noqa: E731
+        self.stats, self.handler, self.route, self.verify = stats, handler, route, verify
+        self.on_reject, self.clock = on_reject, clock
+        self._reported: set[str] = set()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        t = self.clock()
         try:
             payload = sample.payload.to_bytes()
+            attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
+        except Exception as exc:  # a sample whose bytes cannot be read: never raised into Zenoh's thread
+            routed = self.route(str(sample.key_expr))
+            if routed is not None:
+                self._reject(routed[0], "undecodable", f"{type(exc).__name__}: {exc}")
+            return
+        self.receive(str(sample.key_expr), payload, t, attachment)
+
+    def receive(self, key: str, payload: bytes, t: float, attachment: bytes | None = None) -> Received | None:
+        """Decode, count and handle one message received at ``t`` (monotonic s); the message if it was
+        accepted (the handler may still have failed on it), None if rejected or not routed."""
+        routed = self.route(key)
+        if routed is None:
+            return None
+        stream, decoder = routed
+        try:
             msg = decoder(payload)
         except wire.WireError as exc:
-            stats.rejected(stream, str(exc))
-            return
-        except Exception as exc:  # a broken payload object: still a rejection, never a crash
-            stats.rejected(stream, f"{type(exc).__name__}: {exc}")
-            return
-        stats.received(stream, len(payload), _n_samples(msg), getattr(msg, "seq", None))
-        if on_message is not None:
+            self._reject(stream, rejection_reason(str(exc)), str(exc))
+            return None
+        except Exception as exc:  # the decoder choked on input it did not foresee: still bad input
+            self._reject(stream, "undecodable", f"{type(exc).__name__}: {exc}")
+            return None
+        rx = Received(key, stream, msg, t, payload, attachment)
+        if self.verify is not None:
+            why = self.verify(rx)
+            if why is not None:
+                self._reject(stream, f"origin.{why}", f"origin: {why}")
+                return None
+        self.stats.received(stream, len(payload), _n_samples(msg), getattr(msg, "seq", None))
+        if self.handler is not None:
             try:
-                on_message(msg, sample)
+                self.handler(rx)
+            except Rejected as exc:
+                self._reject(stream, exc.reason, exc.detail)
             except Exception as exc:
-                stats.handler_error(stream, f"{type(exc).__name__}: {exc}")
-                print(f"[{stream}] handler error: {exc!r}", file=sys.stderr)
+                self.stats.handler_error(stream, f"{type(exc).__name__}: {exc}")
+                if stream not in self._reported:  # one traceback per stream; the count says the rest
+                    self._reported.add(stream)
+                    traceback.print_exc(file=sys.stderr)
+        return rx
 
-    return session.declare_subscriber(key, callback)
+    def _reject(self, stream: str, reason: str, detail: str) -> None:
+        self.stats.rejected(stream, detail, reason)
+        if self.on_reject is not None:
+            self.on_reject(stream, reason)
+
+
+def subscribe_decoded(session: zenoh.Session, key: str, stats: StreamStats,
+                      handler: Callable[[Received], None] | None, **options: Any) -> zenoh.Subscriber:
+    """``session.declare_subscriber(key, Receiver(stats, handler, **options))`` (options: see :class:`Receiver`)."""
+    return session.declare_subscriber(key, Receiver(stats, handler, **options))
 
 
 def _n_samples(msg: Any) -> int:

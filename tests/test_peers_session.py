@@ -1,6 +1,7 @@
-"""Session flags -> zenoh config, stats, and the decoding subscriber over real Zenoh."""
+"""Session flags -> ZenohOptions -> zenoh config, stats, and the decoding subscriber over real Zenoh."""
 
 import argparse
+import dataclasses
 import json
 import time
 
@@ -9,46 +10,97 @@ import numpy as np
 import pytest
 
 from edge import wire
+from peers.errors import UsageError
 from peers.session import (
+    Receiver,
+    Rejected,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     keys_from_args,
+    rejection_reason,
     subscribe_decoded,
-    zenoh_config,
 )
 from tests.zenoh_util import Router, open_test_session, wait_for
 
 
-def _parse(*argv):
+def _parse(*argv, default_mode="peer"):
     parser = argparse.ArgumentParser()
-    add_zenoh_arguments(parser)
+    add_zenoh_arguments(parser, default_mode=default_mode)
     add_key_arguments(parser)
     return parser.parse_args(list(argv))
 
 
-def test_flags_build_the_config(tmp_path):
+def _get(config, key):
+    return json.loads(config.get_json(key))
+
+
+def test_options_round_trip_what_the_user_typed(tmp_path):
     args = _parse("-m", "client", "-e", "tcp/10.0.0.1:7447", "-e", "tcp/10.0.0.2:7447", "-l", "tcp/0.0.0.0:0",
                   "--no-multicast-scouting", "--cfg", "transport/unicast/max_links:2", "--user", "alice")
-    config = zenoh_config(args)
-    assert json.loads(config.get_json("mode")) == "client"
-    assert json.loads(config.get_json("connect/endpoints")) == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
-    assert json.loads(config.get_json("listen/endpoints")) == ["tcp/0.0.0.0:0"]
-    assert json.loads(config.get_json("scouting/multicast/enabled")) is False
-    assert json.loads(config.get_json("transport/unicast/max_links")) == 2
+    options = ZenohOptions.from_args(args)
+    assert options == ZenohOptions(mode="client", connect=("tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"),
+                                   listen=("tcp/0.0.0.0:0",), multicast_scouting=False,
+                                   cfg=(("transport/unicast/max_links", "2"),))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        options.mode = "peer"
+    config = options.to_config()
+    assert _get(config, "mode") == "client"
+    assert _get(config, "connect/endpoints") == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]
+    assert _get(config, "listen/endpoints") == ["tcp/0.0.0.0:0"]
+    assert _get(config, "scouting/multicast/enabled") is False
+    assert _get(config, "transport/unicast/max_links") == 2
     assert keys_from_args(args).emg == "gazegrasp/alice/armband/emg"
+
+    # -c: the file's settings are kept where no flag is typed; typed flags win over it
     path = tmp_path / "z.json5"
-    path.write_text('{mode: "client", connect: {endpoints: ["tcp/1.2.3.4:7447"]}}')
-    from_file = zenoh_config(_parse("-c", str(path)))
-    assert json.loads(from_file.get_json("connect/endpoints")) == ["tcp/1.2.3.4:7447"]
-    assert json.loads(from_file.get_json("mode")) == "client"  # the file's mode is kept
-    assert json.loads(zenoh_config(_parse()).get_json("mode")) == "peer"
+    path.write_text('{mode: "client", connect: {endpoints: ["tcp/1.2.3.4:7447"]}, '
+                    'listen: {endpoints: ["tcp/127.0.0.1:0"]}, scouting: {multicast: {enabled: false}}}')
+    from_file = ZenohOptions.from_args(_parse("-c", str(path)))
+    assert from_file.config == str(path) and from_file.mode is None and from_file.multicast_scouting
+    config = from_file.to_config()
+    assert _get(config, "connect/endpoints") == ["tcp/1.2.3.4:7447"]
+    assert _get(config, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _get(config, "mode") == "client"  # the file's mode is kept
+    assert _get(config, "scouting/multicast/enabled") is False  # no flag given: the file's value stays
+    config = ZenohOptions.from_args(_parse("-c", str(path), "-m", "peer", "-e", "tcp/5.6.7.8:7447",
+                                           "--cfg", "connect/timeout_ms:500")).to_config()
+    assert _get(config, "mode") == "peer" and _get(config, "connect/endpoints") == ["tcp/5.6.7.8:7447"]
+    assert _get(config, "listen/endpoints") == ["tcp/127.0.0.1:0"] and _get(config, "connect/timeout_ms") == 500
+
+    # no flags: the command's default mode, scouting left on
+    assert _get(ZenohOptions.from_args(_parse()).to_config(), "mode") == "peer"
+    router = ZenohOptions.from_args(_parse(default_mode="router"))
+    assert router.effective_mode == "router" and _get(router.to_config(), "mode") == "router"
+    assert _get(router.to_config(), "scouting/multicast/enabled") is not False  # zenoh default: unset
+
+    loop = ZenohOptions.loopback("tcp/127.0.0.1:7000")
+    config = loop.to_config()
+    assert _get(config, "connect/endpoints") == ["tcp/127.0.0.1:7000"]
+    assert _get(config, "listen/endpoints") == ["tcp/127.0.0.1:0"]
+    assert _get(config, "scouting/multicast/enabled") is False
+    assert ZenohOptions.loopback("tcp/127.0.0.1:7000", "client").listen == ()
 
 
 @pytest.mark.parametrize("bad", ["nocolon", "transport/unicast/max_links:[[", ":1"])
 def test_bad_cfg_is_a_clear_error(bad):
-    with pytest.raises(SystemExit, match="--cfg"):
-        zenoh_config(_parse("--cfg", bad))
+    with pytest.raises(UsageError, match="--cfg"):
+        ZenohOptions.from_args(_parse("--cfg", bad)).to_config()
+
+
+def test_rejection_reasons_are_read_from_wire_errors():
+    good = wire.encode_emg(wire.EmgChunk(0, 0.0, 2000.0, np.ones((4, 2), np.float32)))
+    cases = {b"\xc1": "malformed", msgpack.packb([1]): "malformed", msgpack.packb({"v": 99, "k": "emg"}): "version",
+             wire.encode_health(wire.Health("x", 0.0, 0.0, "ok", {}, {}, "")): "kind",
+             msgpack.packb({**msgpack.unpackb(good), "fs": -1.0}): "invalid"}
+    for payload, reason in cases.items():
+        with pytest.raises(wire.WireError) as err:
+            wire.decode_emg(payload)
+        assert rejection_reason(str(err.value)) == reason, err.value
+    with pytest.raises(wire.WireError) as err:
+        wire.decode_emg(b"x" * (64 << 20))
+    assert rejection_reason(str(err.value)) == "oversize"
 
 
 def test_stream_stats_counts_gaps_and_rates():
@@ -63,27 +115,53 @@ def test_stream_stats_counts_gaps_and_rates():
     assert counters["rejected.emg"] == 1 and rates["emg"] == pytest.approx(6.0)
 
 
-def test_decoding_subscriber_counts_rejections_and_never_raises():
+def test_handler_bug_is_a_handler_error_and_bad_input_a_rejection_by_reason():
+    """Real loopback Zenoh: malformed messages are rejections (by reason), a handler that raises is a handler
+    error (never a rejection), a handler's ``Rejected`` is a rejection, a failed origin check too."""
     stats = StreamStats()
-    got, boom = [], []
+    got, times = [], []
 
-    def on_message(msg, sample):
-        if msg.seq == 3:
-            boom.append(1)
+    def on_message(rx):
+        times.append(rx.t)
+        if rx.msg.seq == 3:
             raise RuntimeError("handler bug")
-        got.append(msg.seq)
+        if rx.msg.seq == 4:
+            raise Rejected("fs_changed")
+        got.append(rx.msg.seq)
+
+    def verify(rx):
+        return None if rx.attachment == b"ok" else "unsigned"
 
     with Router() as router, open_test_session(router.endpoint) as pub, open_test_session(router.endpoint) as sub_s:
-        sub = subscribe_decoded(sub_s, "t/emg", wire.decode_emg, on_message, stats, "emg")
+        sub = subscribe_decoded(sub_s, "t/emg", stats, on_message, stream="emg", decoder=wire.decode_emg)
+        signed = sub_s.declare_subscriber("t/signed", Receiver(stats, None, stream="grasp",
+                                                               decoder=wire.decode_emg, verify=verify))
         time.sleep(0.3)
-        good = [wire.encode_emg(wire.EmgChunk(i, i * 0.01, 2000.0, np.ones((20, 4), np.float32))) for i in range(5)]
-        bad = [b"", b"\xc1", msgpack.packb({"v": 99, "k": "emg"}), msgpack.packb([1, 2, 3]), good[0][:-3],
-               wire.encode_gaze(wire.GazeSamples(0, np.zeros(1), np.zeros((1, 2)), np.ones(1, bool)))]
-        for payload in good[:2] + bad + good[2:]:
+        good = [wire.encode_emg(wire.EmgChunk(i, i * 0.01, 2000.0, np.ones((20, 4), np.float32))) for i in range(6)]
+        bad = {"malformed": [b"", b"\xc1", msgpack.packb([1, 2, 3]), good[0][:-3]],
+               "version": [msgpack.packb({"v": 99, "k": "emg"})],
+               "kind": [wire.encode_gaze(wire.GazeSamples(0, np.zeros(1), np.zeros((1, 2)), np.ones(1, bool)))],
+               "invalid": [msgpack.packb({**msgpack.unpackb(good[0]), "fs": -1.0})]}
+        t0 = time.monotonic()
+        for payload in good[:2] + [p for ps in bad.values() for p in ps] + good[2:]:
             pub.put("t/emg", payload)
-        wait_for(lambda: stats.snapshot()["streams"].get("emg", {}).get("received", 0) == 5, 5, what="5 good")
-        wait_for(lambda: stats.snapshot()["streams"]["emg"]["rejected"] == len(bad), 5, what="rejections")
+        pub.put("t/signed", good[0], attachment=b"ok")
+        pub.put("t/signed", good[1])
+        n_bad = sum(len(v) for v in bad.values())
+        wait_for(lambda: stats.snapshot()["streams"].get("emg", {}).get("received", 0) == 6, 5, what="6 good")
+        wait_for(lambda: stats.snapshot()["streams"]["emg"]["rejected"] == n_bad + 1, 5, what="rejections")
+        wait_for(lambda: stats.snapshot()["streams"].get("grasp", {}).get("rejected", 0) == 1, 5, what="unsigned")
         sub.undeclare()
-    snap = stats.snapshot()["streams"]["emg"]
-    assert got == [0, 1, 2, 4] and boom == [1]
-    assert snap["handler_errors"] == 1 and "handler bug" in snap["last_error"]
+        signed.undeclare()
+    snap = stats.snapshot()["streams"]
+    emg = snap["emg"]
+    assert got == [0, 1, 2, 5]
+    assert emg["handler_errors"] == 1  # the bug, not counted as a rejected message
+    assert emg["rejected_by"] == {**{reason: len(v) for reason, v in bad.items()}, "fs_changed": 1}
+    assert emg["rejected"] == n_bad + 1
+    assert snap["grasp"]["received"] == 1 and snap["grasp"]["rejected_by"] == {"origin.unsigned": 1}
+    assert all(t0 <= t <= time.monotonic() for t in times) and times == sorted(times)  # stamped on receipt
+    counters, _ = stats.health_fields()
+    assert counters["handler_errors.emg"] == 1 and counters["rejected.emg"] == n_bad + 1
+    assert counters["rejected_by.emg.malformed"] == 4 and counters["rejected_by.grasp.origin.unsigned"] == 1
+    assert stats.totals() == {"rejected": n_bad + 2, "handler_errors": 1}

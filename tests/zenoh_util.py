@@ -4,7 +4,7 @@ Everything uses explicit ``tcp/127.0.0.1:PORT`` endpoints and multicast scouting
 
 - ``free_port() -> int``
 - ``Router(port=None)``: context manager running ``gazegrasp router`` as a subprocess; ``.endpoint``.
-- ``session_args(endpoint, mode="client", listen=True)``: an argparse-like namespace for ``peers.session``.
+- ``session_options(endpoint, mode="peer")``: the :class:`peers.session.ZenohOptions` of a loopback test session.
 - ``open_test_session(endpoint, mode="peer")``: a zenoh session connected to the router.
 - ``spawn_peer(command, *args, endpoint=...)``: ``gazegrasp <command> ...`` as a subprocess (Popen), with
   the loopback flags added; ``stop_peer(proc, sig)`` sends a signal and waits.
@@ -12,7 +12,6 @@ Everything uses explicit ``tcp/127.0.0.1:PORT`` endpoints and multicast scouting
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -23,7 +22,7 @@ import time
 
 import zenoh
 
-from peers.session import zenoh_config
+from peers.session import ZenohOptions
 
 PEER_ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "RUST_LOG": os.environ.get("RUST_LOG", "error")}
 
@@ -78,14 +77,13 @@ class Router:
         self.stop()
 
 
-def session_args(endpoint: str, mode: str = "peer", **extra) -> argparse.Namespace:
-    listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
-    return argparse.Namespace(mode=mode, connect=[endpoint], listen=listen, config=None,
-                              no_multicast_scouting=True, cfg=[], _default_mode=mode, **extra)
+def session_options(endpoint: str, mode: str = "peer") -> ZenohOptions:
+    """Connect to ``endpoint``; a peer also listens on a free loopback port; multicast scouting off."""
+    return ZenohOptions.loopback(endpoint, mode)
 
 
 def open_test_session(endpoint: str, mode: str = "peer") -> zenoh.Session:
-    return zenoh.open(zenoh_config(session_args(endpoint, mode)))
+    return zenoh.open(session_options(endpoint, mode).to_config())
 
 
 def spawn_peer(command: str, *args: str, endpoint: str, mode: str = "peer", stdout=subprocess.PIPE,

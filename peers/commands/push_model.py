@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from peers.errors import UsageError
-from peers.session import add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -76,7 +76,7 @@ def main(args: argparse.Namespace) -> int:
             raise UsageError(str(exc)) from None
     data = args.model.read_bytes()
     keys = keys_from_args(args)
-    with open_session(args) as session:
+    with open_session(ZenohOptions.from_args(args)) as session:
         answer = push(session, keys, data, args.timeout)
     if args.json:
         print(json.dumps(answer))

@@ -40,6 +40,7 @@ from peers.errors import UsageError
 from peers.session import (
     HealthReporter,
     StreamStats,
+    ZenohOptions,
     add_key_arguments,
     add_zenoh_arguments,
     declare_presence,
@@ -93,8 +94,9 @@ def is_loopback(host: str) -> bool:
         return False
 
 
-def resolve_token(args: argparse.Namespace, host: str) -> str | None:
-    token = args.token if args.token is not None else os.environ.get(TOKEN_ENV) or None
+def resolve_token(given: str | None, host: str) -> str | None:
+    """The access token: ``--token`` as ``given`` (None: from the environment), ``auto`` draws one."""
+    token = given if given is not None else os.environ.get(TOKEN_ENV) or None
     if token == "auto":
         token = secrets.token_urlsafe(18)
     if token is not None and (len(token) < 8 or not token.isprintable() or " " in token):
@@ -152,7 +154,7 @@ def main(args: argparse.Namespace) -> int:
     _Server = _server_class()
 
     host, port = parse_http(args.http)
-    token = resolve_token(args, host)
+    token = resolve_token(args.token, host)
     try:
         params = HubParams(update_hz=args.update_hz, trace_hz=args.trace_hz, window_s=args.window,
                            frame_hz=args.frame_hz, probe_clocks=args.clocks)
@@ -170,7 +172,7 @@ def main(args: argparse.Namespace) -> int:
     url_host = f"[{host}]" if ":" in host else host
     url = f"http://{url_host}:{sock.getsockname()[1]}/"
     started, cpu0 = time.monotonic(), time.process_time()
-    with open_session(args) as session:
+    with open_session(ZenohOptions.from_args(args)) as session:
         hub = Hub(session, keys, params, truth).start()
         presence = declare_presence(session, keys, "dashboard")
         app = build_app(hub, token, send_timeout_s=args.send_timeout, max_clients=args.max_clients, hosts=(host,))

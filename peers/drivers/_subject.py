@@ -11,7 +11,6 @@ processes play the same subject. The device clock is ``time.monotonic() + clock_
 
 from __future__ import annotations
 
-import argparse
 import queue
 import sys
 import threading
@@ -48,14 +47,14 @@ class CueFollower:
                  clock_offset: float) -> None:
         import zenoh
 
-        from peers.session import ClockClient, open_session
+        from peers.session import LOOPBACK_LISTEN, ClockClient, ZenohOptions, open_session
 
         self.subject, self.clock_offset = subject, clock_offset
         endpoints = [e.strip() for e in connect.split(",") if e.strip()]
-        args = argparse.Namespace(mode=mode, connect=endpoints, listen=["tcp/127.0.0.1:0"] if endpoints else [],
-                                  config=None, no_multicast_scouting=bool(endpoints), cfg=[])
+        options = ZenohOptions(mode=mode, connect=tuple(endpoints), listen=(LOOPBACK_LISTEN,) if endpoints else (),
+                               multicast_scouting=not endpoints)
         self.keys = Keys(prefix=prefix, user=user)
-        self.session = open_session(args)
+        self.session = open_session(options)
         self.jobs: queue.Queue = queue.Queue()
         self.errors = 0
         self.clock = ClockClient(self.session, self.keys.clock("protocol"), interval_s=2.0).start()
