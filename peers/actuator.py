@@ -7,7 +7,8 @@ minimum dwell, malformed commands rejected and counted) on a 10 ms tick, drives 
 ``P/U/actuator/posture``. Health (with all the logic's counters) at 1 Hz, presence token, clean shutdown
 (the hand is put in the safe posture before exit).
 
-Hand driver interface (for serial/CAN hands; load with ``--driver MODULE:FACTORY``, ``FACTORY(args)``):
+Hand driver interface (for serial/CAN hands; load with ``--driver MODULE:FACTORY``, called as
+``FACTORY(**options)`` with the repeatable ``--driver-opt KEY=VALUE`` strings, as the device drivers are):
 ``set_posture(grasp: int, name: str) -> None`` (command the hand; must return quickly: queue the motion,
 do not wait for it to finish) and ``close() -> None``. The default ``SimulatedHand`` logs each change
 (one JSON line per change on stderr, and appended to ``--log FILE`` if given).
@@ -32,6 +33,7 @@ from edge.actuator_logic import ActuatorLogic, ActuatorParams, Change
 from peers.session import (
     ClockClient,
     HealthReporter,
+    Received,
     Shutdown,
     StreamStats,
     ZenohOptions,
@@ -40,6 +42,7 @@ from peers.session import (
     declare_presence,
     keys_from_args,
     open_session,
+    subscribe_decoded,
 )
 
 
@@ -75,6 +78,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"max command time ahead of the clock map / command flow, s ({d.max_future_s})")
     parser.add_argument("--safe-grasp", type=int, default=d.safe_grasp, help="safe posture grasp id (0 rest)")
     parser.add_argument("--driver", metavar="MODULE:FACTORY", help="hand driver factory (default: simulated hand)")
+    parser.add_argument("--driver-opt", action="append", default=[], metavar="KEY=VALUE",
+                        help="hand driver option, passed to FACTORY as a keyword (repeatable)")
     parser.add_argument("--log", metavar="FILE", help="simulated hand: append posture changes as JSON lines")
     parser.add_argument("--no-fusion-clock", dest="fusion_clock", action="store_false",
                         help="do not probe the fusion clock (no command age check)")
@@ -85,12 +90,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
 
 
-def make_driver(args: argparse.Namespace):
-    if args.driver:
-        from peers.devices import load_driver
+def make_driver(spec: str | None, options: dict[str, str], log_path: str | None = None):
+    """The hand: ``spec`` ``MODULE:FACTORY`` called as ``FACTORY(**options)``, or the simulated hand (None)."""
+    if spec:
+        from peers import drivers
+        from peers.errors import UsageError
 
-        return load_driver(args.driver, args)
-    return SimulatedHand(args.log)
+        if ":" not in spec:
+            raise UsageError(f"--driver {spec!r}: a hand driver is given as MODULE:FACTORY")
+        return drivers.create_driver("hand", spec, options)
+    return SimulatedHand(log_path)
 
 
 class Actuator:
@@ -107,7 +116,9 @@ class Actuator:
     def start(self) -> Actuator:
         with self.lock:
             self._apply(self.logic.start(time.monotonic()))
-        self.sub = self.session.declare_subscriber(self.keys.grasp, self._on_sample)
+        self.sub = subscribe_decoded(self.session, self.keys.grasp, self.stats, self._on_command, stream="grasp",
+                                     decoder=wire.decode_grasp, verify=self._verify if self.verifier else None,
+                                     on_reject=self._on_reject)
         return self
 
     def _apply(self, change: Change | None) -> None:
@@ -125,27 +136,21 @@ class Actuator:
         except Exception as exc:
             print(f"posture publish failed: {exc!r}", file=sys.stderr)
 
-    def _on_sample(self, sample) -> None:
-        now = time.monotonic()
-        try:
-            payload = sample.payload.to_bytes()
-            cmd = wire.decode_grasp(payload)
-            if self.verifier is not None:
-                attachment = sample.attachment.to_bytes() if sample.attachment is not None else None
-                reason = self.verifier.check(payload, attachment, cmd.model_id)
-                if reason is not None:
-                    raise wire.WireError(f"command origin: {reason}")
-        except Exception as exc:  # WireError, or a broken sample: counted, never raised in the Zenoh thread
-            self.stats.rejected("grasp", str(exc))
-            with self.lock:
-                self.logic.reject_malformed()
-            return
-        self.stats.received("grasp", len(payload), 1, cmd.seq)
+    def _verify(self, rx: Received) -> str | None:
+        """The command's origin (signature of the fusion device, model id): a reason to refuse it, or None."""
+        return self.verifier.check(rx.payload, rx.attachment, rx.msg.model_id)
+
+    def _on_reject(self, _stream: str, _reason: str) -> None:
+        with self.lock:  # malformed or of unknown origin: the logic counts it (and never acts on it)
+            self.logic.reject_malformed()
+
+    def _on_command(self, rx: Received) -> None:
+        cmd = rx.msg
         t_local = None
         if self.clock is not None and self.clock.sync.ready:
             t_local = self.clock.to_local(cmd.t)
         with self.lock:
-            self._apply(self.logic.on_command(now, cmd.t, cmd.grasp, cmd.name, cmd.seq, t_local))
+            self._apply(self.logic.on_command(rx.t, cmd.t, cmd.grasp, cmd.name, cmd.seq, t_local))
 
     def tick(self) -> None:
         with self.lock:
@@ -174,7 +179,9 @@ def main(args: argparse.Namespace) -> int:
         if not args.ca:
             raise SystemExit("--verify-cert needs --ca")
         verifier = CommandVerifier(args.verify_cert, args.ca, common_name(keys.user, "fusion"), args.expected_model)
-    driver = make_driver(args)
+    from peers.drivers import parse_driver_opts
+
+    driver = make_driver(args.driver, parse_driver_opts(args.driver_opt), args.log)
     stats = StreamStats()
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         clock = ClockClient(session, keys.clock("fusion"), stats=stats, stream="clock.fusion").start() \

@@ -51,12 +51,14 @@ import sys
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import zenoh
 
 from edge import wire
+from edge.keys import Keys
 from edge.majority_vote import MajorityVoteParams
 from edge.pipeline import EMG, FRAMES, GAZE, FusionPipeline, PipelineEvents, PipelineParams
 from edge.taxonomy import GRASPS
@@ -64,6 +66,7 @@ from peers.segments import SegmentPublisher
 from peers.session import (
     ClockClient,
     LatencyHistogram,
+    Received,
     Shutdown,
     StreamStats,
     ZenohOptions,
@@ -73,6 +76,7 @@ from peers.session import (
     keys_from_args,
     open_session,
     serve_clock,
+    subscribe_decoded,
 )
 
 now = time.monotonic
@@ -104,7 +108,47 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sign every grasp command with this device key (attachment; actuator --verify-cert)")
 
 
-def _build_stages(args: argparse.Namespace, model: Any, on_segment=None):
+@dataclass(frozen=True)
+class FusionOptions:
+    """What the fusion peer runs with, built from its flags at the argparse boundary (:meth:`from_args`).
+
+    Times in seconds. ``model_path``: the ``--model`` file (``model_watch``: reloaded when it is replaced,
+    checked every ``model_watch_interval_s``); ``frames``: ``"stream"`` or ``"query"``; ``pipeline``: the
+    bounded wait, stale time and majority vote; ``vision`` False: never run the CNN; ``clock_sync`` False:
+    device times are taken as local ones; ``duration_s`` 0: until a signal; ``latency_log``: keep the
+    per-command latency rows (written by ``main``); ``sign_key``: PEM device key signing every command."""
+
+    keys: Keys = field(default_factory=Keys)
+    model_path: str | None = None
+    model_watch: bool = False
+    model_watch_interval_s: float = 1.0
+    frames: str = "query"
+    pipeline: PipelineParams = field(default_factory=PipelineParams)
+    vision: bool = True
+    clock_sync: bool = True
+    duration_s: float = 0.0
+    quiet: bool = False
+    latency_log: bool = False
+    sign_key: str | None = None
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> FusionOptions:
+        """From the flags of :func:`add_arguments` (UsageError on a --vote-k below 1)."""
+        from peers.errors import UsageError
+
+        try:
+            vote = MajorityVoteParams(args.vote_k)
+        except ValueError as exc:
+            raise UsageError(f"--vote-k: {exc}") from None
+        return cls(keys=keys_from_args(args), model_path=str(args.model), model_watch=args.model_watch,
+                   model_watch_interval_s=args.model_watch_interval, frames=args.frames,
+                   pipeline=PipelineParams(max_wait_s=args.max_wait_ms / 1e3, stale_after_s=args.stale_ms / 1e3,
+                                           vote=vote),
+                   vision=not args.no_vision, clock_sync=not args.no_clock_sync, duration_s=args.duration,
+                   quiet=args.quiet, latency_log=bool(args.latency_log), sign_key=args.sign_key)
+
+
+def _build_stages(model: Any, vision: bool, on_segment=None):
     """Predictor and the vision describe function (None when the model has no visual cue or --no-vision);
     ``on_segment(segmentation, frame_hw)`` sees every segmentation the CNN's patch was cut from."""
     import torch
@@ -116,7 +160,7 @@ def _build_stages(args: argparse.Namespace, model: Any, on_segment=None):
     torch.set_num_threads(1)
     predictor = SwappablePredictor(OnlinePredictor(model))
     describe = None
-    if model.visual_cues and not args.no_vision:
+    if model.visual_cues and vision:
         from edge import backbones
 
         backbone = backbones.load_backbone(model.backbone, num_threads=1)
@@ -170,14 +214,14 @@ class _Mapper:
 class FusionPeer:
     """The shell: Zenoh callbacks decode and process messages under one lock; the main loop polls."""
 
-    def __init__(self, args: argparse.Namespace, session: zenoh.Session, model: Any) -> None:
-        self.args, self.session, self.model = args, session, model
-        self.keys = keys_from_args(args)
+    def __init__(self, session: zenoh.Session, model: Any, options: FusionOptions) -> None:
+        self.options, self.session, self.model = options, session, model
+        self.keys = options.keys
         self.stats = StreamStats()
         self.lock = threading.Lock()  # the pipeline and its counters: Zenoh callbacks and the main loop
         self.model_id = str(model.info.get("model_id", "")) if isinstance(model.info, dict) else ""
         self.segments = None  # SegmentPublisher, once the session's publishers exist
-        self.predictor, self.describe = _build_stages(args, model, self._on_segment)
+        self.predictor, self.describe = _build_stages(model, options.vision, self._on_segment)
         self._warm_up()
         self.worker = None
         if self.describe is not None:
@@ -185,7 +229,7 @@ class FusionPeer:
 
             self.worker = ThreadVisionWorker(self.describe, clock=now)
         self.clients: dict[str, ClockClient | None] = {"armband": None, "glasses": None}
-        if not args.no_clock_sync:
+        if options.clock_sync:
             for dev in self.clients:
                 # probe every 0.25 s until the first burst succeeds, then at LSL's 2 s (see _flush_held)
                 self.clients[dev] = ClockClient(session, self.keys.clock(dev), stats=self.stats, interval_s=0.25,
@@ -207,10 +251,10 @@ class FusionPeer:
         self._fetched_t = math.nan
         self._closing = threading.Event()
         self.signer = None
-        if getattr(args, "sign_key", None):
+        if options.sign_key:
             from peers.security import CommandSigner
 
-            self.signer = CommandSigner(args.sign_key)
+            self.signer = CommandSigner(options.sign_key)
         self.pub_grasp = session.declare_publisher(self.keys.grasp, priority=zenoh.Priority.REAL_TIME,
                                                    congestion_control=zenoh.CongestionControl.BLOCK, express=True)
         self.pub_fix = session.declare_publisher(self.keys.fixation)
@@ -218,7 +262,7 @@ class FusionPeer:
         self.segments = SegmentPublisher(session, self.keys, self.stats)
         self.subs = [self._subscribe(self.keys.emg, wire.decode_emg, EMG),
                      self._subscribe(self.keys.gaze, wire.decode_gaze, GAZE)]
-        if args.frames == "stream" and self.worker is not None:
+        if options.frames == "stream" and self.worker is not None:
             self.subs.append(self._subscribe(self.keys.frame, wire.decode_frame, FRAMES))
         self.subs += [session.liveliness().declare_subscriber(self.keys.alive(dev), self._presence_callback(dev),
                                                               history=True) for dev in self.clients]
@@ -228,7 +272,7 @@ class FusionPeer:
         self._model_thread = threading.Thread(target=self._model_worker, name="model-swap", daemon=True)
         self._model_thread.start()
         self.subs.append(session.declare_queryable(self.keys.model, self._model_jobs.put))
-        self._watch_state = _file_state(args.model) if getattr(args, "model_watch", False) else None
+        self._watch_state = _file_state(options.model_path) if options.model_watch and options.model_path else None
         self._next_watch = now()
 
     # ------------------------------------------------------------------ live model swap
@@ -247,7 +291,7 @@ class FusionPeer:
             with self.lock:
                 self.model_counts["refused"] += 1
                 self.model_reason = str(exc)[:300]
-            if not self.args.quiet:
+            if not self.options.quiet:
                 print(f"fusion: model refused: {exc}", file=sys.stderr, flush=True)
             return {"accepted": False, "reason": str(exc), "model_id": self.model_id}
         with self.lock:  # between two ticks: the next command uses the new model
@@ -256,7 +300,7 @@ class FusionPeer:
             self.model_id = str(model.info.get("model_id", ""))
             self.model_counts["accepted"] += 1
             self.last_alert = f"model {self.model_id} loaded"
-        if not self.args.quiet:
+        if not self.options.quiet:
             print(f"fusion: model {self.model_id} accepted from {source}", file=sys.stderr, flush=True)
         return {"accepted": True, "model_id": self.model_id}
 
@@ -288,12 +332,12 @@ class FusionPeer:
         """--model-watch: swap in the --model file when its (mtime, size, inode) changed since the last try."""
         if self._watch_state is None or now() < self._next_watch:
             return
-        self._next_watch = now() + self.args.model_watch_interval
-        state = _file_state(self.args.model)
+        self._next_watch = now() + self.options.model_watch_interval_s
+        state = _file_state(self.options.model_path)
         if state is None or state == self._watch_state:
             return
         self._watch_state = state
-        self._model_jobs.put(_FileJob(str(self.args.model)))  # read on the worker, not on this release loop
+        self._model_jobs.put(_FileJob(str(self.options.model_path)))  # read on the worker, not on this release loop
 
     def _presence_callback(self, device: str):
         def callback(sample: zenoh.Sample) -> None:
@@ -308,7 +352,7 @@ class FusionPeer:
                     client.resync()
                     self.resyncs[device] += 1
                     self.last_alert = f"{device} returned: clock re-synced"
-                if not self.args.quiet:
+                if not self.options.quiet:
                     print(f"fusion: {device} {'present' if here else 'left'}", file=sys.stderr, flush=True)
 
         return callback
@@ -327,18 +371,8 @@ class FusionPeer:
         self.predictor.set_visual(None)
 
     def _subscribe(self, key: str, decoder, stream: str):
-        def callback(sample: zenoh.Sample) -> None:
-            t_rx = now()
-            try:
-                payload = sample.payload.to_bytes()
-                msg = decoder(payload)
-            except Exception as exc:  # WireError or a broken payload: counted, never raised in Zenoh's thread
-                self.stats.rejected(stream, f"{type(exc).__name__}: {exc}")
-                return
-            self.stats.received(stream, len(payload), getattr(msg, "n_samples", 1), getattr(msg, "seq", None))
-            self._on_message(stream, msg, t_rx)
-
-        return self.session.declare_subscriber(key, callback)
+        """Decoded, counted by :class:`peers.session.Receiver`; stamped on receipt (``rx.t``, local monotonic s)."""
+        return subscribe_decoded(self.session, key, self.stats, self._on_message, stream=stream, decoder=decoder)
 
     def _on_segment(self, seg: Any, frame_hw: tuple[int, int]) -> None:
         """Vision worker thread: the described fixation's segmentation, for observers (best effort)."""
@@ -362,12 +396,10 @@ class FusionPeer:
 
     # ------------------------------------------------------------------ the loop
     def _make_pipeline(self, fs: float, n_channels: int, t_start: float) -> FusionPipeline:
-        params = PipelineParams(max_wait_s=self.args.max_wait_ms / 1e3, stale_after_s=self.args.stale_ms / 1e3,
-                                vote=MajorityVoteParams(self.args.vote_k))
         clocks = {EMG: self.maps["armband"], GAZE: self.maps["glasses"], FRAMES: self.maps["glasses"]}
         return FusionPipeline(_front_end(self.model, fs, n_channels), self.predictor, self.worker, fs, n_channels,
-                              params, clocks=clocks,
-                              frame_fetch=self.fetch_frame if self.args.frames == "query" else None,
+                              self.options.pipeline, clocks=clocks,
+                              frame_fetch=self.fetch_frame if self.options.frames == "query" else None,
                               start=t_start)
 
     def _dispatch(self, stream: str, msg: Any, t_rx: float) -> PipelineEvents | None:
@@ -382,7 +414,7 @@ class FusionPeer:
             if self.pipeline is None:
                 self.pipeline = self._make_pipeline(msg.fs, msg.samples.shape[1], t_rx)
             elif abs(msg.fs - self.pipeline.emg_fs) > 1e-6 * msg.fs:
-                self.stats.rejected(EMG, "fs_changed")
+                self.stats.rejected(EMG, f"EMG rate changed to {msg.fs} Hz", "fs_changed")
                 return None
             return self.pipeline.push_emg(msg.t0, msg.samples, t_rx)
         if self.pipeline is None:
@@ -402,7 +434,7 @@ class FusionPeer:
         if not ready:
             return
         held, self.held = self.held, []
-        too_old = now() - self.args.stale_ms / 1e3
+        too_old = now() - self.options.pipeline.stale_after_s
         for h in held:
             if ("armband" if h[0] == EMG else "glasses") not in ready:
                 self.held.append(h)
@@ -411,29 +443,31 @@ class FusionPeer:
             else:
                 self._publish(self._dispatch(*h))
 
-    def _on_message(self, stream: str, msg: Any, t_rx: float) -> None:
+    def _on_message(self, rx: Received) -> None:
         """Process a decoded message in the Zenoh callback that delivered it, under the pipeline lock.
 
         No hand-off to another thread: waking a second thread and re-warming its caches cost more than the
         tick itself (measured: the same tick takes ~2x as long after a thread wake-up). A failure inside the
-        pipeline is counted and reported, never raised into Zenoh's thread."""
+        pipeline is a bug of this peer, not bad input: the Receiver counts it as a handler error
+        (``handler_errors.<stream>`` in health, ``handler_errors`` in the summary), never as a rejection."""
         with self.lock:
             if self._closing.is_set():
                 return
             try:
                 if self.held:
                     self._flush_held()
-                self._publish(self._dispatch(stream, msg, t_rx))
+                self._publish(self._dispatch(rx.stream, rx.msg, rx.t))
                 if self.pipeline is not None and self.pipeline.tracking_pending:
                     self._publish(self.pipeline.poll(now()))  # the chunk's onsets/fixations, after its command
-            except Exception as exc:  # a bug must not silently stop one stream's callback: count, report
-                self.stats.rejected(stream, f"internal: {type(exc).__name__}: {exc}")
-                self.last_alert = f"{stream} internal error"
+            except Exception as exc:
+                self.last_alert = f"{rx.stream} handler error: {type(exc).__name__}"
+                raise
 
     def run(self, shutdown: Shutdown) -> None:
         """The main thread: bounded-wait releases, safe commands, held-sample flushes and health every ~2 ms
         (messages themselves are processed in their callbacks, see :meth:`_on_message`)."""
-        deadline = self.started + self.args.duration if self.args.duration > 0 else float("inf")
+        duration = self.options.duration_s
+        deadline = self.started + duration if duration > 0 else float("inf")
         while not shutdown.requested and now() < deadline:
             shutdown.wait(0.002)
             self._check_model_file()
@@ -461,7 +495,7 @@ class FusionPeer:
                 t_pub = now()
                 self.t2c.append(t_pub - c.arrival)
                 self.t2c_all.add(t_pub - c.arrival)
-                if self.args.latency_log:
+                if self.options.latency_log:
                     self.t2c_log.append((t_pub, t_pub - c.arrival, float("cnn" in c.cues)))
             self.commands += 1
         for f in ev.fixations:
@@ -471,7 +505,7 @@ class FusionPeer:
             self.fixations += 1
         for a in ev.alerts:
             self.last_alert = f"{a.stream} {a.kind}"
-            if not self.args.quiet:
+            if not self.options.quiet:
                 print(f"fusion: {a.message}", file=sys.stderr, flush=True)
         if ev.alerts:
             self.publish_health()
@@ -528,7 +562,8 @@ class FusionPeer:
         health = self.pipeline.health(now()) if self.pipeline is not None else {}
         return {"device": "fusion", "wall_s": wall_s, "commands": self.commands, "fixations": self.fixations,
                 "rejected": (self.pipeline.rejected_total() if self.pipeline else 0)
-                + sum(s["rejected"] for s in self.stats.snapshot()["streams"].values()),
+                + self.stats.totals()["rejected"],
+                "handler_errors": self.stats.totals()["handler_errors"],
                 "tick_to_command_ms_p50": p50 * 1e3 if p50 is not None else None,
                 "tick_to_command_ms_p99": p99 * 1e3 if p99 is not None else None,
                 "cpu_pct": 100.0 * (cpu_s - vision_cpu) / wall_s if wall_s > 0 else None,
@@ -539,6 +574,8 @@ class FusionPeer:
                                    if v["rejected"]},
                                 **{f"{name}.{reason}": n for name, st in health.get("streams", {}).items()
                                    for reason, n in st["rejected"].items()}},
+                "wire_rejected_by": {f"{k}.{reason}": n for k, v in self.stats.snapshot()["streams"].items()
+                                     for reason, n in v["rejected_by"].items()},
                 "clock_offsets_ms": {d: m.offset_ms() for d, m in self.maps.items()},
                 "model_id": self.model_id, "models": dict(self.model_counts)}
 
@@ -593,15 +630,16 @@ def main(args: argparse.Namespace) -> int:
     # default 5 ms: the worker's segmentation is numpy-heavy and must not add milliseconds to a tick
     sys.setswitchinterval(0.001)
 
+    options = FusionOptions.from_args(args)
     try:
         model = load_model(args.model)
     except (ModelError, OSError) as exc:
         print(f"gazegrasp fusion: {exc}", file=sys.stderr)
         return 2
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
-        peer = FusionPeer(args, session, model)
-        clock_q = serve_clock(session, keys_from_args(args).clock("fusion"), now, peer.stats)  # for the actuator
-        token = declare_presence(session, keys_from_args(args), "fusion")  # after loading: presence = ready
+        peer = FusionPeer(session, model, options)
+        clock_q = serve_clock(session, peer.keys.clock("fusion"), now, peer.stats)  # for the actuator
+        token = declare_presence(session, peer.keys, "fusion")  # after loading: presence = ready
         w0, c0 = now(), _cpu_s()
         try:
             peer.run(shutdown)

@@ -26,6 +26,8 @@ from edge import wire
 from edge.keys import STREAMS
 from peers.session import (
     ClockClient,
+    Received,
+    Receiver,
     Shutdown,
     StreamStats,
     ZenohOptions,
@@ -62,6 +64,7 @@ class Monitor:
         self.started = time.monotonic()
         self.clocks = {d: ClockClient(session, keys.clock(d), stats=self.stats, stream=f"clock.{d}")
                        for d in ("armband", "glasses")} if probe_clocks else {}
+        self.receiver = Receiver(self.stats, self._on_message, route=self._route)
         self._subs = []
 
     def start(self) -> Monitor:
@@ -83,33 +86,34 @@ class Monitor:
             self.present[device] = {"present": joined, "since_s": t}
             self.events.append({"t_s": round(t, 4), "device": device, "event": "join" if joined else "leave"})
 
-    def _on_sample(self, sample: zenoh.Sample) -> tuple[str, str, Any] | None:
-        """Decode, count and keep the latest health/grasp/posture; ``(device, stream, message)`` or None."""
+    def _route(self, key: str) -> tuple[str, Any] | None:
+        """A key of this user with a known stream -> (``device/stream``, its decoder); others are ignored."""
         try:
-            device, stream = self.keys.parse(str(sample.key_expr))
+            device, stream = self.keys.parse(key)
         except ValueError:
             return None
         decoder = _DECODERS.get(stream)
-        if decoder is None:
-            return None
-        name = f"{device}/{stream}"
-        try:
-            payload = sample.payload.to_bytes()
-            msg = decoder(payload)
-        except Exception as exc:  # WireError or a broken sample: counted, shown
-            self.stats.rejected(name, str(exc))
-            return None
-        samples = msg.n_samples if isinstance(msg, wire.EmgChunk) else (
-            len(msg.t) if isinstance(msg, wire.GazeSamples) else 1)
-        self.stats.received(name, len(payload), samples, getattr(msg, "seq", None) if stream != "health" else None)
+        return None if decoder is None else (f"{device}/{stream}", decoder)
+
+    def _on_message(self, rx: Received) -> None:
+        """Keep the latest health per device, grasp command and posture."""
+        msg = rx.msg
         with self.lock:
             if isinstance(msg, wire.Health):
-                self.health[device] = msg
+                self.health[rx.stream.split("/", 1)[0]] = msg
             elif isinstance(msg, wire.GraspCommand):
                 self.grasp = msg
             elif isinstance(msg, wire.PostureEvent):
                 self.posture = msg
-        return device, stream, msg
+
+    def _on_sample(self, sample: zenoh.Sample) -> tuple[str, str, Any] | None:
+        """Decode, count (:class:`peers.session.Receiver`) and keep the latest health/grasp/posture;
+        ``(device, stream, message)`` of an accepted message, else None."""
+        rx = self.receiver(sample)
+        if rx is None:
+            return None
+        device, stream = rx.stream.split("/", 1)
+        return device, stream, rx.msg
 
     def snapshot(self) -> dict[str, Any]:
         streams = self.stats.snapshot()["streams"]
@@ -127,8 +131,8 @@ class Monitor:
                                                          "reason": self.posture.reason, "t": self.posture.t}
             events = list(self.events)
         clocks = {d: c.snapshot() for d, c in self.clocks.items()}
-        mine = {k: {"rejected": v["rejected"], "last_error": v["last_error"]} for k, v in streams.items()
-                if v["rejected"]}
+        mine = {k: {"rejected": v["rejected"], "by_reason": v["rejected_by"], "handler_errors": v["handler_errors"],
+                    "last_error": v["last_error"]} for k, v in streams.items() if v["rejected"] or v["handler_errors"]}
         return {"elapsed_s": time.monotonic() - self.started, "peers": peers, "presence_events": events,
                 "streams": {k: {f: v[f] for f in ("msg_hz", "sample_hz", "received", "rejected", "gaps", "missing",
                                                   "bytes")} for k, v in streams.items()},
@@ -170,7 +174,9 @@ def render(snap: dict[str, Any], base: str) -> str:
     lines += ["", f"GRASP    {g['name']} (id {g['grasp']}, seq {g['seq']}, cues {'+'.join(g['cues'])})" if g
               else "GRASP    -", f"POSTURE  {p['name']} ({p['reason']})" if p else "POSTURE  -", "", "REJECTED"]
     for k, v in snap["rejected"]["monitor"].items():
-        lines.append(f"  monitor {k}: {v['rejected']}  last: {v['last_error'][:70]}")
+        reasons = " ".join(f"{r}={n}" for r, n in sorted(v.get("by_reason", {}).items()))
+        errors = f"  handler errors {v['handler_errors']}" if v.get("handler_errors") else ""
+        lines.append(f"  monitor {k}: {v['rejected']} ({reasons}){errors}  last: {v['last_error'][:60]}")
     for d, counters in snap["rejected"]["peers"].items():
         for k, v in counters.items():
             lines.append(f"  {d} {k}: {v}")

@@ -446,7 +446,7 @@ class Receiver:
         self.on_reject, self.clock = on_reject, clock
         self._reported: set[str] = set()
 
-    def __call__(self, sample: zenoh.Sample) -> None:
+    def __call__(self, sample: zenoh.Sample) -> Received | None:
         t = self.clock()
         try:
             payload = sample.payload.to_bytes()
@@ -455,8 +455,8 @@ class Receiver:
             routed = self.route(str(sample.key_expr))
             if routed is not None:
                 self._reject(routed[0], "undecodable", f"{type(exc).__name__}: {exc}")
-            return
-        self.receive(str(sample.key_expr), payload, t, attachment)
+            return None
+        return self.receive(str(sample.key_expr), payload, t, attachment)
 
     def receive(self, key: str, payload: bytes, t: float, attachment: bytes | None = None) -> Received | None:
         """Decode, count and handle one message received at ``t`` (monotonic s); the message if it was
