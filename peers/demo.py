@@ -207,43 +207,38 @@ class Observer:
         from edge import wire
         from edge.keys import Keys
 
-        self.wire, self.keys = wire, Keys()
-        from peers.session import open_loopback_session
+        self.keys = Keys()
+        from peers.session import StreamStats, open_loopback_session, subscribe_decoded
 
         self.session = open_loopback_session(port)
         self.lock = threading.Lock()
-        self.commands: list[tuple[float, Any]] = []
+        self.stats = StreamStats()  # what this observer received, rejected (by reason) and failed on
+        self.commands: list[tuple[float, Any]] = []  # (receipt time, command)
         self.fixations: list[Any] = []
         self.postures: list[Any] = []
         self.health: dict[str, Any] = {}
-        self.rejected = 0
-        self.subs = [self._sub(self.keys.grasp, wire.decode_grasp, self.commands, stamp=True),
-                     self._sub(self.keys.fixation, wire.decode_fixation, self.fixations),
-                     self._sub(self.keys.posture, wire.decode_posture, self.postures),
-                     self.session.declare_subscriber(self.keys.health_all, self._on_health)]
 
-    def _sub(self, key: str, decode, into: list, stamp: bool = False):
-        def cb(sample) -> None:
-            t = time.monotonic()
-            try:
-                msg = decode(sample.payload.to_bytes())
-            except self.wire.WireError:
-                with self.lock:
-                    self.rejected += 1
-                return
+        def handler(rx) -> None:
             with self.lock:
-                into.append((t, msg) if stamp else msg)
-        return self.session.declare_subscriber(key, cb)
+                if rx.stream == "grasp":
+                    self.commands.append((rx.t, rx.msg))
+                elif rx.stream == "fixation":
+                    self.fixations.append(rx.msg)
+                elif rx.stream == "posture":
+                    self.postures.append(rx.msg)
+                else:
+                    self.health[rx.msg.device] = rx.msg
 
-    def _on_health(self, sample) -> None:
-        try:
-            h = self.wire.decode_health(sample.payload.to_bytes())
-        except self.wire.WireError:
-            with self.lock:
-                self.rejected += 1
-            return
-        with self.lock:
-            self.health[h.device] = h
+        self.subs = [subscribe_decoded(self.session, key, self.stats, handler, stream=stream, decoder=decoder)
+                     for key, stream, decoder in ((self.keys.grasp, "grasp", wire.decode_grasp),
+                                                  (self.keys.fixation, "fixation", wire.decode_fixation),
+                                                  (self.keys.posture, "posture", wire.decode_posture),
+                                                  (self.keys.health_all, "health", wire.decode_health))]
+
+    @property
+    def rejected(self) -> int:
+        """Messages this observer refused as malformed."""
+        return self.stats.totals()["rejected"]
 
     def alive(self) -> set[str]:
         replies = self.session.liveliness().get(self.keys.alive_all, timeout=1.0)
@@ -388,6 +383,7 @@ def main(args: argparse.Namespace) -> int:
                 fixations = list(observer.fixations)
                 postures = list(observer.postures)
                 wire_rejected = observer.rejected
+                observer_errors = observer.stats.totals()["handler_errors"]
             observer.close()
     if "armband" not in peers:
         for p in peers.values():
@@ -400,6 +396,7 @@ def main(args: argparse.Namespace) -> int:
                     "model": str(model_path), "recording": str(rec_dir)})
     summary["rejected"] += wire_rejected
     summary["malformed"] += wire_rejected
+    summary["handler_errors"] += observer_errors
     if "dashboard" in peers:
         summary["dashboard"] = peers["dashboard"].json()
     summary["clean"] = _clean(summary, codes, peers)
@@ -506,6 +503,7 @@ def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, c
         "commands_with_vision": int(sum("cnn" in c.cues for _, c in live)),
         "postures": len(postures), "replayed_s": plan.duration_s,
         "rejected": int(fusion.get("rejected") or 0), "rejected_by": fusion.get("rejected_by", {}),
+        "handler_errors": int(fusion.get("handler_errors") or 0),
         "dropped_before_clock_sync": fusion.get("dropped_unsynced", {}),
         "malformed": int(sum(n for k, n in fusion.get("rejected_by", {}).items()
                              if k.startswith("wire.") or k.endswith((".shape", ".non_finite", ".future")))),
@@ -529,10 +527,11 @@ def _max_gap_ms(times: list[float]) -> float | None:
 
 def _clean(summary: dict, codes: dict[str, int], peers: dict[str, Peer]) -> bool:
     """Every peer exited normally (bar one killed on purpose), commands came and none was lost, no malformed
-    message anywhere. Late samples (beyond the fusion's bounded wait) are reported, not counted against it."""
+    message anywhere, no handler error (a bug). Late samples (beyond the fusion's bounded wait) are reported,
+    not counted against it."""
     procs_ok = all(code == 0 for name, code in codes.items() if not peers[name].killed)
     return bool(procs_ok and summary["commands"] > 0 and summary["lost_commands"] == 0
-                and summary["malformed"] == 0)
+                and summary["malformed"] == 0 and summary["handler_errors"] == 0)
 
 
 def _print_summary(s: dict) -> None:
@@ -555,6 +554,7 @@ def _print_summary(s: dict) -> None:
         f"{s['commands_safe']} safe, {s['lost_commands']} lost)",
         f"  messages rejected             {s['rejected']} {json.dumps(s['rejected_by'])} "
         f"({s['malformed']} malformed); dropped before the first clock sync {s['dropped_before_clock_sync']}",
+        f"  handler errors (bugs)         {s['handler_errors']}",
         f"  replayed                      {s['replayed_s']:.1f} s; timings {json.dumps(s['timings_s'])}",
     ]
     if "glasses_killed_at_s" in s:

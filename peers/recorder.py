@@ -58,6 +58,8 @@ from edge import wire
 from peers.session import (
     ClockClient,
     HealthReporter,
+    Received,
+    Receiver,
     Shutdown,
     StreamStats,
     ZenohOptions,
@@ -226,7 +228,8 @@ class RecordingWriter:
 
 
 class Recorder:
-    """Subscribes to every key of the user, decodes in the Zenoh thread, writes on one writer thread."""
+    """Subscribes to every key of the user; the Zenoh callback stamps and queues the raw bytes, the writer
+    thread decodes and counts them (:class:`peers.session.Receiver`) and writes them."""
 
     def __init__(self, session, keys, writer: RecordingWriter, stats: StreamStats, clock: str = "device",
                  sync_hold_s: float = 10.0, clock_interval_s: float = 2.0, queue_size: int = 2000,
@@ -243,6 +246,9 @@ class Recorder:
         self._logged_bursts: dict[str, int] = {}
         self._thread = threading.Thread(target=self._run, name="recorder-writer", daemon=True)
         self._sub = None
+        self._streams = {keys.emg: ("emg", wire.decode_emg), keys.gaze: ("gaze", wire.decode_gaze),
+                         keys.frame: ("frame", wire.decode_frame)}
+        self.receiver = Receiver(stats, self._on_message, route=self._streams.get)
 
     def start(self) -> Recorder:
         for device in ("armband", "glasses"):
@@ -283,22 +289,20 @@ class Recorder:
             self.writer.maybe_fsync()
 
     def _handle(self, t_rx: float, key: str, payload: bytes) -> None:
+        if key in self._streams:
+            self.receiver.receive(key, payload, t_rx)
+            return
         try:
-            device, stream = self.keys.parse(key)
+            self.keys.parse(key)
         except ValueError:
             return
-        decoder = {("armband", "emg"): wire.decode_emg, ("glasses", "gaze"): wire.decode_gaze,
-                   ("glasses", "frame"): wire.decode_frame}.get((device, stream))
-        if decoder is None:
-            self.writer.append_event(t_rx, key, payload)
-            return
-        try:
-            msg = decoder(payload)
-        except wire.WireError as exc:
-            self.stats.rejected(stream, str(exc))
-            return
-        self.stats.received(stream, len(payload), getattr(msg, "n_samples", 1), msg.seq)
-        self._note_gap(stream, msg, t_rx)
+        self.writer.append_event(t_rx, key, payload)
+
+    def _on_message(self, rx: Received) -> None:
+        """A decoded EMG, gaze or frame message (writer thread): gap record, then written or held for its clock."""
+        msg, stream = rx.msg, rx.stream
+        device = "armband" if stream == "emg" else "glasses"
+        self._note_gap(stream, msg, rx.t)
         if self.clock == "local":
             self._held[device].append(msg)
             self._trim_held(device)
@@ -350,7 +354,7 @@ class Recorder:
             reason = w.append_frame(float(m(msg.t, w.last_frame_t)[0]), msg.jpeg, msg.width, msg.height)
             stream = "frame"
         if reason is not None:
-            self.stats.rejected(stream, reason)
+            self.stats.rejected(stream, reason, "stale" if "stale" in reason else "format_changed")
 
     def _log_clocks(self) -> None:
         for device, client in self.clients.items():
