@@ -95,7 +95,7 @@ def load_driver(kind: str, args: argparse.Namespace, replay: ReplayParams | None
 
 def print_driver_list_if_asked(kind: str, args: argparse.Namespace) -> bool:
     """``--driver list``: print the drivers of this kind and their options; True if it did."""
-    if getattr(args, "driver", None) != "list":
+    if args.driver != "list":
         return False
     from peers import drivers
 
@@ -218,7 +218,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     source ends or a signal arrives."""
     stats = StreamStats()
     keys = keys_from_args(args)
-    lateness = Lateness(keep_log=bool(getattr(args, "release_log", None)))
+    lateness = Lateness(keep_log=bool(args.release_log))
     started = time.monotonic()
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         presence = DevicePresence(session, keys, device, driver)
@@ -252,7 +252,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                 clock_q.undeclare()
             presence.undeclare()
             driver.close()
-    if getattr(args, "release_log", None):
+    if args.release_log:
         np.save(args.release_log, np.frombuffer(lateness.log or array("d"), np.float64).reshape(-1, 2))
     counters, _ = stats.health_fields()
     summary = {"device": device, "stopped_by_signal": shutdown.signal is not None,

@@ -42,6 +42,7 @@ from edge.powerline import PowerlineFilter, PowerlineParams
 from edge.taxonomy import GRASPS
 from edge.trace_decimation import MinMaxDecimator
 from peers.monitor import Monitor
+from peers.session import Received
 
 EXPECTED = ("armband", "glasses", "fusion", "actuator")  # what a working rig has; protocol/recorder optional
 now = time.monotonic
@@ -106,11 +107,14 @@ class DashboardMonitor(Monitor):
             self.on_presence(device, sample.kind == zenoh.SampleKind.PUT)
 
     def _on_sample(self, sample: zenoh.Sample) -> None:
-        if not self._known(sample):
-            return
-        got = super()._on_sample(sample)
-        if got is not None:
-            self.on_message(*got, now())
+        if self._known(sample):
+            super()._on_sample(sample)
+
+    def _on_message(self, rx: Received) -> None:
+        """Inside the Monitor's Receiver: a failure here is counted as a handler error, never raised to Zenoh."""
+        super()._on_message(rx)
+        device, stream = rx.stream.split("/", 1)
+        self.on_message(device, stream, rx.msg, rx.t)
 
 
 def _grasp_name(g: int) -> str:

@@ -47,7 +47,14 @@ class CueFollower:
                  clock_offset: float) -> None:
         import zenoh
 
-        from peers.session import LOOPBACK_LISTEN, ClockClient, ZenohOptions, open_session
+        from peers.session import (
+            LOOPBACK_LISTEN,
+            ClockClient,
+            StreamStats,
+            ZenohOptions,
+            open_session,
+            subscribe_decoded,
+        )
 
         self.subject, self.clock_offset = subject, clock_offset
         endpoints = [e.strip() for e in connect.split(",") if e.strip()]
@@ -56,24 +63,17 @@ class CueFollower:
         self.keys = Keys(prefix=prefix, user=user)
         self.session = open_session(options)
         self.jobs: queue.Queue = queue.Queue()
-        self.errors = 0
+        self.stats = StreamStats()  # cues received and rejected (malformed), by reason
+        self.errors = 0  # cues the subject failed to follow
         self.clock = ClockClient(self.session, self.keys.clock("protocol"), interval_s=2.0).start()
         self._thread = threading.Thread(target=self._run, name="cue-follower", daemon=True)
         self._thread.start()
-        self.sub = self.session.declare_subscriber(self.keys.cue, self._on_sample)
+        self.sub = subscribe_decoded(self.session, self.keys.cue, self.stats, lambda rx: self.jobs.put((rx.msg, rx.t)),
+                                     stream="cue", decoder=wire.decode_cue)
         self._zenoh = zenoh
 
     def device_time(self) -> float:
         return time.monotonic() + self.clock_offset
-
-    def _on_sample(self, sample) -> None:
-        t_rx = time.monotonic()
-        try:
-            cue = wire.decode_cue(sample.payload.to_bytes())
-        except wire.WireError:
-            self.errors += 1
-            return
-        self.jobs.put((cue, t_rx))
 
     def _run(self) -> None:
         while True:
@@ -93,7 +93,8 @@ class CueFollower:
                 print(f"subject driver: cue {cue.seq} failed: {exc!r}", file=sys.stderr)
 
     def counters(self) -> dict[str, int]:
-        return {**{f"subject.{k}": v for k, v in self.subject.counts.items()}, "subject.cue_errors": self.errors}
+        return {**{f"subject.{k}": v for k, v in self.subject.counts.items()}, "subject.cue_errors": self.errors,
+                "subject.cue_rejected": self.stats.totals()["rejected"]}
 
     def close(self) -> None:
         self.jobs.put(None)
