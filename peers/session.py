@@ -402,7 +402,7 @@ def rejection_reason(detail: str) -> str:
     return "invalid"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, slots=True)
 class Received:
     """One decoded message as a handler sees it: ``t`` = this machine's monotonic time on receipt (s, taken
     before decoding), ``stream`` the name it is counted under, ``payload`` the raw bytes, ``attachment`` the

@@ -18,12 +18,16 @@ def _command(seq, t, grasp):
                                                ("emg",), "test-model", {"emg": t}))
 
 
-def test_actuator_follows_dwells_and_fails_safe():
+def test_actuator_follows_dwells_and_fails_safe(tmp_path):
     postures = []
+    hand_log = tmp_path / "hand.jsonl"
+    # the hand through the driver factory path: FACTORY(**--driver-opt), as a serial/CAN hand would be loaded
     with Router() as router, open_test_session(router.endpoint) as s:
         sub = s.declare_subscriber(KEYS.posture, lambda smp: postures.append(
             (time.monotonic(), wire.decode_posture(smp.payload.to_bytes()))))
-        proc = spawn_peer("actuator", "--deadman", "0.4", "--dwell", "0.3", "--json", endpoint=router.endpoint)
+        proc = spawn_peer("actuator", "--deadman", "0.4", "--dwell", "0.3", "--json",
+                          "--driver", "peers.actuator:SimulatedHand", "--driver-opt", f"log_path={hand_log}",
+                          endpoint=router.endpoint)
         try:
             wait_for(lambda: list(s.liveliness().get(KEYS.alive("actuator"), timeout=1.0)), 15, what="actuator")
             time.sleep(0.3)
@@ -61,3 +65,5 @@ def test_actuator_follows_dwells_and_fails_safe():
     assert 0.35 < t_dead - t_last_sent < 0.8  # dead man 0.4 s (+ tick and transport)
     assert summary["malformed"] == 3 and summary["out_of_order"] == 1 and summary["deadman_trips"] == 1
     assert summary["final_grasp"] == 0
+    logged = [json.loads(line)["grasp"] for line in hand_log.read_text().splitlines()]
+    assert logged[-3:] == [3, 5, 0] and logged[-1] == summary["final_grasp"]

@@ -3,6 +3,8 @@
 import argparse
 import dataclasses
 import json
+import subprocess
+import sys
 import time
 
 import msgpack
@@ -165,3 +167,30 @@ def test_handler_bug_is_a_handler_error_and_bad_input_a_rejection_by_reason():
     assert counters["handler_errors.emg"] == 1 and counters["rejected.emg"] == n_bad + 1
     assert counters["rejected_by.emg.malformed"] == 4 and counters["rejected_by.grasp.origin.unsigned"] == 1
     assert stats.totals() == {"rejected": n_bad + 2, "handler_errors": 1}
+
+
+@pytest.mark.parametrize("argv, needle", [
+    (["monitor", "--cfg", "nocolon"], "--cfg expects KEY:VALUE"),
+    (["actuator", "--driver", "nocolon"], "MODULE:FACTORY"),
+])
+def test_options_are_checked_at_the_boundary(argv, needle):
+    r = subprocess.run([sys.executable, "-m", "peers.cli", *argv], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    assert needle in r.stderr.strip().splitlines()[-1]
+
+
+def test_fusion_options_from_its_flags():
+    from peers.fusion import FusionOptions
+    from peers.fusion import add_arguments as fusion_arguments
+
+    parser = argparse.ArgumentParser()
+    fusion_arguments(parser)
+    options = FusionOptions.from_args(parser.parse_args(
+        ["--model", "m.npz", "--user", "bob", "--max-wait-ms", "30", "--stale-ms", "400", "--vote-k", "5",
+         "--no-clock-sync", "--frames", "stream", "--model-watch", "--latency-log", "lat.npy"]))
+    assert options.keys.grasp == "gazegrasp/bob/fusion/grasp" and options.model_path == "m.npz"
+    assert options.pipeline.max_wait_s == pytest.approx(0.03) and options.pipeline.stale_after_s == pytest.approx(0.4)
+    assert options.pipeline.vote.k == 5 and options.frames == "stream" and options.model_watch
+    assert not options.clock_sync and options.vision and options.latency_log and options.sign_key is None
+    with pytest.raises(UsageError, match="--vote-k"):
+        FusionOptions.from_args(parser.parse_args(["--model", "m.npz", "--vote-k", "0"]))
