@@ -150,7 +150,7 @@ _REJECTION_COUNTERS = ("actuator.malformed", "actuator.out_of_order", "actuator.
 
 
 def _is_rejection(counter: str) -> bool:
-    return counter.startswith(("rejected.", "handler_errors.")) or counter in _REJECTION_COUNTERS
+    return counter.startswith(("rejected.", "rejected_by.", "handler_errors.")) or counter in _REJECTION_COUNTERS
 
 
 def render(snap: dict[str, Any], base: str) -> str:
