@@ -209,7 +209,8 @@ def main(args: argparse.Namespace) -> int:
                 clock.stop()
             token.undeclare()
             driver.close()
-    summary = {"device": "actuator", **actuator.counters(), "final_grasp": logic.grasp}
+    summary = {"device": "actuator", **actuator.counters(), "final_grasp": logic.grasp,
+               "handler_errors": stats.totals()["handler_errors"]}
     print(json.dumps(summary) if args.json else f"actuator: {json.dumps(summary)}",
           file=sys.stdout if args.json else sys.stderr, flush=True)
     return 0
