@@ -475,7 +475,11 @@ class Receiver:
             return None
         rx = Received(key, stream, msg, t, payload, attachment)
         if self.verify is not None:
-            why = self.verify(rx)
+            try:
+                why = self.verify(rx)
+            except Exception as exc:  # the check itself failed: this peer's bug, and the message is not trusted
+                self._handler_error(stream, exc)
+                return None
             if why is not None:
                 self._reject(stream, f"origin.{why}", f"origin: {why}")
                 return None
@@ -486,16 +490,22 @@ class Receiver:
             except Rejected as exc:
                 self._reject(stream, exc.reason, exc.detail)
             except Exception as exc:
-                self.stats.handler_error(stream, f"{type(exc).__name__}: {exc}")
-                if stream not in self._reported:  # one traceback per stream; the count says the rest
-                    self._reported.add(stream)
-                    traceback.print_exc(file=sys.stderr)
+                self._handler_error(stream, exc)
         return rx
 
     def _reject(self, stream: str, reason: str, detail: str) -> None:
         self.stats.rejected(stream, detail, reason)
         if self.on_reject is not None:
-            self.on_reject(stream, reason)
+            try:
+                self.on_reject(stream, reason)
+            except Exception as exc:
+                self._handler_error(stream, exc)
+
+    def _handler_error(self, stream: str, exc: Exception) -> None:
+        self.stats.handler_error(stream, f"{type(exc).__name__}: {exc}")
+        if stream not in self._reported:  # one traceback per stream; the count says the rest
+            self._reported.add(stream)
+            traceback.print_exception(exc, file=sys.stderr)
 
 
 def subscribe_decoded(session: zenoh.Session, key: str, stats: StreamStats,
