@@ -323,24 +323,29 @@ class Observer:
     def __init__(self, port: int, keys=None) -> None:
         from edge import wire
         from edge.keys import Keys
-        from peers.session import open_loopback_session
+        from peers.session import StreamStats, open_loopback_session
 
         self.wire, self.keys = wire, keys or Keys()
         self.session = open_loopback_session(port)
         self.lock = threading.Lock()
+        self.stats = StreamStats()  # what this observer received, rejected (by reason) and failed on
         self.health: dict[str, Any] = {}
-        self.rejected = 0
-        self.subs: list[Any] = [self.session.declare_subscriber(self.keys.health_all, self._on_health)]
+        self.subs: list[Any] = [self._sub(self.keys.health_all, "health", wire.decode_health, self._on_health)]
 
-    def _on_health(self, sample) -> None:
-        try:
-            h = self.wire.decode_health(sample.payload.to_bytes())
-        except self.wire.WireError:
-            with self.lock:
-                self.rejected += 1
-            return
+    def _sub(self, key: str, stream: str, decoder, handler):
+        """Subscribe ``handler(received)`` to ``key`` through the peers' one subscriber helper."""
+        from peers.session import subscribe_decoded
+
+        return subscribe_decoded(self.session, key, self.stats, handler, stream=stream, decoder=decoder)
+
+    def _on_health(self, rx) -> None:
         with self.lock:
-            self.health[h.device] = h
+            self.health[rx.msg.device] = rx.msg
+
+    @property
+    def rejected(self) -> int:
+        """Messages this observer refused as malformed."""
+        return self.stats.totals()["rejected"]
 
     def alive(self) -> set[str]:
         """The devices present now."""

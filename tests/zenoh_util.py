@@ -6,7 +6,7 @@ helpers are :mod:`peers.supervision`'s (the demo and the bench use the same ones
 - ``free_port() -> int``, ``wait_port(port, timeout)``, ``wait_for(predicate, timeout, what=...)``,
   ``wait_present(session, names, timeout)`` (devices' liveliness tokens), ``loopback_flags(endpoint, mode)``.
 - ``Router(port=None)``: context manager running ``gazegrasp router`` as a subprocess; ``.endpoint``.
-- ``session_args(endpoint, mode="client", listen=True)``: an argparse-like namespace for ``peers.session``.
+- ``session_options(endpoint, mode="peer")``: the :class:`peers.session.ZenohOptions` of a loopback test session.
 - ``open_test_session(endpoint, mode="peer")``: a zenoh session connected to the router.
 - ``spawn_peer(command, *args, endpoint=...)``: ``gazegrasp <command> ...`` as a subprocess (Popen), with
   the loopback flags added; ``stop_peer(proc, sig)`` sends a signal and waits (a peer that does not exit within
@@ -15,7 +15,6 @@ helpers are :mod:`peers.supervision`'s (the demo and the bench use the same ones
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import signal
@@ -23,7 +22,7 @@ import subprocess
 
 import zenoh
 
-from peers.session import zenoh_config
+from peers.session import ZenohOptions
 from peers.supervision import (
     free_port,
     loopback_flags,
@@ -35,7 +34,7 @@ from peers.supervision import (
     wait_present,
 )
 
-__all__ = ["PEER_ENV", "Router", "free_port", "loopback_flags", "open_test_session", "session_args", "spawn_peer",
+__all__ = ["PEER_ENV", "Router", "free_port", "loopback_flags", "open_test_session", "session_options", "spawn_peer",
            "stop_peer", "wait_for", "wait_port", "wait_present"]
 
 PEER_ENV = peer_env({"RUST_LOG": os.environ.get("RUST_LOG", "error")})
@@ -66,14 +65,13 @@ class Router:
         self.stop()
 
 
-def session_args(endpoint: str, mode: str = "peer", **extra) -> argparse.Namespace:
-    listen = ["tcp/127.0.0.1:0"] if mode == "peer" else []
-    return argparse.Namespace(mode=mode, connect=[endpoint], listen=listen, config=None,
-                              no_multicast_scouting=True, cfg=[], _default_mode=mode, **extra)
+def session_options(endpoint: str, mode: str = "peer") -> ZenohOptions:
+    """Connect to ``endpoint``; a peer also listens on a free loopback port; multicast scouting off."""
+    return ZenohOptions.loopback(endpoint, mode)
 
 
 def open_test_session(endpoint: str, mode: str = "peer") -> zenoh.Session:
-    return zenoh.open(zenoh_config(session_args(endpoint, mode)))
+    return zenoh.open(session_options(endpoint, mode).to_config())
 
 
 def spawn_peer(command: str, *args: str, endpoint: str, mode: str = "peer", stdout=subprocess.PIPE,
