@@ -11,12 +11,15 @@ lambda is chosen on the hyper-parameter subset (~3,000 samples) and used on the 
 
 Dense solve by Cholesky in torch (scipy's bundled OpenBLAS has crashed in a threaded 18,000^2 Cholesky): float32 by
 default (the kernel's diagonal is sum(w) = 1 and lam * n >= 2^-14 * 3000 keeps the condition number < ~2e4);
-if the float32 factorization fails the fit is redone in float64.
+if the float32 factorization fails the fit is redone in float64 and then *stays* float64 (kernel and dual
+coefficients: casting the solution back to float32 would throw away what the retry bought).
+:func:`solve_dual` is this one solve (ridge, Cholesky, float64 retry); :class:`KRLSClassifier` and the grid
+search (:func:`edge.model_selection.grid_search`) both call it.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 
 import numpy as np
 import torch
@@ -24,6 +27,11 @@ import torch
 from edge.kernels import CueKernel, MultiCueKernel, n_samples
 
 _PREDICT_BLOCK = 4096
+
+
+class NotFittedError(ValueError, AttributeError):
+    """An estimator was used before ``fit`` (scikit-learn's ``NotFittedError`` contract: both a ValueError and
+    an AttributeError)."""
 
 
 def one_vs_all_targets(y: np.ndarray, classes: np.ndarray) -> np.ndarray:
@@ -45,8 +53,13 @@ class KRLSClassifier:
     dtype : "float32" or "float64" for kernel and solve.
 
     ``fit(X, y)``: X maps cue name -> (n, d_c) features, y (n,) integer class ids.
-    Learned: ``classes_`` (n_classes,), ``X_fit_`` (cue name -> (n, d_c) in ``dtype``), ``dual_coef_`` (n, n_classes).
+    Learned: ``classes_`` (n_classes,), ``X_fit_`` (cue name -> (n, d_c) in ``dtype``), ``dual_coef_`` (n, n_classes)
+    and ``dtype_``: the precision the solve succeeded in, in which ``dual_coef_`` is stored and the kernel is
+    evaluated at prediction: ``dtype``, or "float64" after the float64 retry of :func:`solve_dual`.
+    ``predict``/``decision_function`` before ``fit`` raise :class:`NotFittedError`.
     """
+
+    _PARAMS = ("cues", "lam", "scale_lambda_by_n", "dtype")
 
     def __init__(self, cues: Sequence[CueKernel] = (), lam: float = 2.0**-10, scale_lambda_by_n: bool = True,
                  dtype: str = "float32"):
@@ -54,6 +67,14 @@ class KRLSClassifier:
         self.lam = lam
         self.scale_lambda_by_n = scale_lambda_by_n
         self.dtype = dtype
+
+    def get_params(self, deep: bool = False) -> dict:
+        """The constructor parameters (scikit-learn's ``get_params``; there are no nested estimators)."""
+        return {name: getattr(self, name) for name in self._PARAMS}
+
+    def __repr__(self) -> str:
+        args = ", ".join(f"{k}={v!r}" for k, v in self.get_params().items())
+        return f"{type(self).__name__}({args})"
 
     @property
     def kernel(self) -> MultiCueKernel:
@@ -65,8 +86,15 @@ class KRLSClassifier:
             raise ValueError(f"dtype must be 'float32' or 'float64', got {self.dtype!r}")
         return getattr(torch, self.dtype)
 
+    @property
+    def _fit_torch_dtype(self) -> torch.dtype:
+        """The precision of the fitted solution (``dtype_``; a model without it, e.g. from an older file, was
+        solved in ``dtype``)."""
+        check_is_fitted(self, "dual_coef_")
+        return getattr(torch, getattr(self, "dtype_", None) or self.dtype)
+
     def ridge(self, n: int) -> float:
-        return float(self.lam) * (n if self.scale_lambda_by_n else 1)
+        return ridge(self.lam, n, self.scale_lambda_by_n)
 
     def fit(self, X: Mapping[str, np.ndarray], y: np.ndarray,
             distances: Mapping[str, torch.Tensor] | None = None) -> KRLSClassifier:
@@ -83,37 +111,70 @@ class KRLSClassifier:
         self.classes_ = np.unique(y)
         self.X_fit_ = {c.name: np.ascontiguousarray(X[c.name], dtype=self.dtype) for c in kernel.active}
         targets = torch.as_tensor(one_vs_all_targets(y, self.classes_))
-        try:
-            alpha = fit_dual(kernel(self.X_fit_, self.X_fit_, self._torch_dtype, distances), targets,
-                             self.ridge(n))
-        except NotPositiveDefinite:
-            if self._torch_dtype == torch.float64:
-                raise
-            alpha = fit_dual(kernel(self.X_fit_, self.X_fit_, torch.float64), targets, self.ridge(n))
-        self.dual_coef_ = alpha.to(self._torch_dtype).numpy()
+        dtype = self._torch_dtype
+
+        def kernel_in(dt: torch.dtype) -> torch.Tensor:  # precomputed distances are in ``dtype`` only
+            return kernel(self.X_fit_, self.X_fit_, dt, distances if dt == dtype else None)
+
+        alpha = solve_dual(kernel_in, targets, self.ridge(n), dtype)
+        self.dual_coef_ = alpha.numpy()
+        self.dtype_ = str(alpha.dtype).removeprefix("torch.")
         return self
 
     def decision_function(self, X: Mapping[str, np.ndarray],
                           distances: Mapping[str, torch.Tensor] | None = None) -> np.ndarray:
         """(m, n_classes) one-vs-all scores ``K(X, X_fit) @ dual_coef``, in row blocks of :data:`_PREDICT_BLOCK`.
 
-        ``distances`` may give precomputed (m, n_fit) distances per cue (in ``dtype``; consumed)."""
+        ``distances`` may give precomputed (m, n_fit) distances per cue (consumed; in ``dtype``, or converted to
+        ``dtype_`` after a float64 retry)."""
+        dtype = self._fit_torch_dtype  # checks fitted
         kernel = self.kernel
         m = n_samples({c.name: X[c.name] for c in kernel.active})
-        alpha = torch.as_tensor(self.dual_coef_, dtype=self._torch_dtype)
+        alpha = torch.as_tensor(self.dual_coef_, dtype=dtype)
         out = np.empty((m, alpha.shape[1]), np.float64)
         for r0 in range(0, m, _PREDICT_BLOCK):
             block = {c.name: np.asarray(X[c.name][r0:r0 + _PREDICT_BLOCK]) for c in kernel.active}
-            dist = None if distances is None else {k: d[r0:r0 + _PREDICT_BLOCK] for k, d in distances.items()}
-            out[r0:r0 + _PREDICT_BLOCK] = (kernel(block, self.X_fit_, self._torch_dtype, dist) @ alpha).numpy()
+            dist = (None if distances is None
+                    else {k: d[r0:r0 + _PREDICT_BLOCK].to(dtype) for k, d in distances.items()})
+            out[r0:r0 + _PREDICT_BLOCK] = (kernel(block, self.X_fit_, dtype, dist) @ alpha).numpy()
         return out
 
     def predict(self, X: Mapping[str, np.ndarray]) -> np.ndarray:
-        return self.classes_[np.argmax(self.decision_function(X), axis=1)]
+        scores = self.decision_function(X)  # first: it checks that the classifier is fitted
+        return self.classes_[np.argmax(scores, axis=1)]
 
 
 class NotPositiveDefinite(np.linalg.LinAlgError):
     """The regularized kernel matrix could not be factorized (in the given precision)."""
+
+
+def check_is_fitted(estimator: object, attribute: str = "dual_coef_") -> None:
+    """Raise :class:`NotFittedError` unless ``estimator`` has the learned ``attribute`` (set by ``fit``)."""
+    if not hasattr(estimator, attribute):
+        raise NotFittedError(f"this {type(estimator).__name__} instance is not fitted yet; call 'fit' with "
+                             "appropriate arguments before using this estimator")
+
+
+def ridge(lam: float, n: int, scale_lambda_by_n: bool = True) -> float:
+    """The ridge added to the kernel's diagonal: Rifkin's ``lam * n`` (default) or plain ``lam``."""
+    return float(lam) * (n if scale_lambda_by_n else 1)
+
+
+def solve_dual(kernel: Callable[[torch.dtype], torch.Tensor], targets: torch.Tensor, ridge: float,
+               dtype: torch.dtype = torch.float32) -> torch.Tensor:
+    """The KRLS solve: dual coefficients of ``(K + ridge I) alpha = targets`` (targets (n, n_classes)).
+
+    ``kernel(dt)`` returns a fresh (n, n) kernel matrix in precision ``dt`` (overwritten by its factor). The
+    Cholesky factorization runs in ``dtype``; if it fails in float32 the kernel is asked for again in float64
+    and solved there. The result is in the precision that succeeded (float64 after a retry: callers keep it and
+    evaluate the kernel in float64 at prediction). Raises :class:`NotPositiveDefinite` if float64 fails too.
+    """
+    try:
+        return fit_dual(kernel(dtype), targets, ridge)
+    except NotPositiveDefinite:
+        if dtype == torch.float64:
+            raise
+    return fit_dual(kernel(torch.float64), targets, ridge)
 
 
 def fit_dual(k: torch.Tensor, targets: torch.Tensor, ridge: float) -> torch.Tensor:

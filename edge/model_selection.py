@@ -21,6 +21,8 @@ Cost model (N hyper-opt samples, F folds of n_t training / n_v validation sample
   n_t = 3,000: Cholesky 0.07-0.12 s, eigh 1.6-2.1 s, so 6 lambdas < 1 eigh (benchmarks/bench_learning.py
   measures both). Paper grid: F * C * |Lambda| = 3 * 152 * 6 = 2,736 Choleskys of ~3,300^2 (~12 GFLOP each,
   ~33 TFLOP for one search) or 456 eigendecompositions.
+Each Cholesky is :func:`edge.krls.solve_dual`, the classifier's own solve (ridge, float64 retry); after a retry
+the coefficients and the validation product stay float64.
 Memory: the per-cue N^2 distances plus, per fold, sum_c |G_c| (n_t^2 + n_v n_t) cached kernels (float32).
 
 Choices at the edge of a grid (lambda or a used gamma at its smallest or largest value) are reported in
@@ -29,6 +31,7 @@ Choices at the edge of a grid (lambda or a used gamma at its smallest or largest
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
@@ -37,7 +40,7 @@ import numpy as np
 import torch
 
 from edge.kernels import CueKernel, distance, n_samples
-from edge.krls import NotPositiveDefinite, cholesky_solve, one_vs_all_targets
+from edge.krls import NotPositiveDefinite, one_vs_all_targets, ridge, solve_dual
 
 
 def _pow2(lo: int, hi: int, step: int = 2) -> tuple[float, ...]:
@@ -179,7 +182,6 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
                 cache[(c, g)] = (torch.exp(d_tt * -g), torch.exp(d_vt * -g))
         targets = torch.as_tensor(one_vs_all_targets(y[tr], classes), dtype=dtype)
         y_va = y[va]
-        eye_idx = torch.arange(len(tr))
         for i, (w, gammas) in enumerate(configs):
             cue_w = (w, 1.0 - w)[: len(gammas)]
             parts = [(wc, cache[(c, g)]) for c, (wc, g) in enumerate(zip(cue_w, gammas, strict=True)) if g is not None]
@@ -191,25 +193,19 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
                 qty = q.T @ targets.to(torch.float64)
                 kvq = k_vt.to(torch.float64) @ q
                 for j, lam in enumerate(grid.lams):
-                    ridge = lam * (len(tr) if grid.scale_lambda_by_n else 1)
-                    pred = classes[torch.argmax(kvq @ (qty / (evals + ridge)[:, None]), dim=1).numpy()]
+                    r = ridge(lam, len(tr), grid.scale_lambda_by_n)
+                    pred = classes[torch.argmax(kvq @ (qty / (evals + r)[:, None]), dim=1).numpy()]
                     scores[i, j, f] = float(np.mean(pred == y_va))
                 bar.update(1)
                 continue
+            fresh_k_tt = functools.partial(k_tt.to, copy=True)  # dtype -> a copy the solve may overwrite
             for j, lam in enumerate(grid.lams):
-                ridge = lam * (len(tr) if grid.scale_lambda_by_n else 1)
-                k = k_tt.clone()
-                k[eye_idx, eye_idx] += ridge
-                factor, info = torch.linalg.cholesky_ex(k)
                 n_fact += 1
-                if int(info) != 0:
-                    k = k_tt.to(torch.float64)
-                    k[eye_idx, eye_idx] += ridge
-                    factor, info = torch.linalg.cholesky_ex(k)
-                    if int(info) != 0:
-                        raise NotPositiveDefinite(f"fold {f}, config {w, gammas}, lambda {lam}: not PD")
-                alpha = cholesky_solve(factor, targets.to(factor.dtype)).to(dtype)
-                pred = classes[torch.argmax(k_vt @ alpha, dim=1).numpy()]
+                try:  # after a float64 retry alpha stays float64, and so does the validation product
+                    alpha = solve_dual(fresh_k_tt, targets, ridge(lam, len(tr), grid.scale_lambda_by_n), dtype)
+                except NotPositiveDefinite as e:
+                    raise NotPositiveDefinite(f"fold {f}, config {w, gammas}, lambda {lam}: {e}") from e
+                pred = classes[torch.argmax(k_vt.to(alpha.dtype) @ alpha, dim=1).numpy()]
                 scores[i, j, f] = float(np.mean(pred == y_va))
             bar.update(1)
     bar.close()
