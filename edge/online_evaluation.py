@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from edge.cue_names import CNN
 from edge.metrics import MAJORITY_VOTE_KS, accuracy, majority_vote, movement_error_rate, prediction_delay
 from edge.pipeline import FusionPipeline, PipelineEvents, PipelineParams
 from edge.recording import Labels, Recording
@@ -160,7 +161,7 @@ def _run(rec, predictor, front_end, describe, params, segments, feature_cache, p
     t = _unshift(segments, np.array([c.t for c in cmds], np.float64))
     duration = float(sum(min(r1, emg_t[-1]) - r0 for r0, r1 in segments))
     return RunResult(t, np.array([c.grasp for c in cmds], np.int64),
-                     np.array([c.raw_grasp for c in cmds], np.int64), np.array(["cnn" in c.cues for c in cmds]),
+                     np.array([c.raw_grasp for c in cmds], np.int64), np.array([CNN in c.cues for c in cmds]),
                      ev.fixations, ev.features + end.features, lat, duration, wall, pipe.rejected_total(),
                      pipe.health(t_last))
 

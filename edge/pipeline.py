@@ -1,8 +1,12 @@
-"""The online fusion pipeline as one pure object: device samples in, grasp commands and fixation events out.
+"""The online fusion pipeline as one pure object: device samples in, grasp decisions and fixation events out.
 
 Push EMG chunks, gaze samples and scene frames with their DEVICE timestamps and the compute unit's current time
 ``now`` (seconds, the shell's monotonic clock); call :meth:`FusionPipeline.poll` periodically (every few ms).
-Every call returns a :class:`PipelineEvents` (commands, fixations, visual features, alerts). The object never
+Every call returns a :class:`PipelineEvents` (commands, fixations, visual features, alerts).
+Event vocabulary: this layer's events (:class:`GraspDecision`, :class:`DetectedFixation`, :class:`FeatureEvent`,
+:class:`Alert`) carry what the pipeline knows (raw and voted grasp, status, arrival times, the fixation's frame);
+the wire's messages (:class:`edge.wire.GraspCommand`, :class:`edge.wire.FixationEvent`) are made from them by
+one conversion, :mod:`edge.event_messages`. Cue names are :mod:`edge.cue_names`. The object never
 reads a clock, opens a socket or starts a thread itself: the shell injects times, the per-stream clock maps
 (device → compute-unit seconds, e.g. :meth:`edge.clock_sync.ClockSync` estimates) and the stage objects.
 
@@ -57,6 +61,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from edge.cue_names import CNN
+from edge.cue_names import EMG as EMG_CUE
 from edge.majority_vote import MajorityVote, MajorityVoteParams
 from edge.vision_jobs import FrameFetch, VisionJob, VisionResult
 
@@ -111,10 +117,11 @@ class PipelineParams:
 
 
 @dataclass(frozen=True)
-class GraspCommand:
-    """One grasp command. ``t``: compute-unit time (s) of the EMG window end it decides (``now`` for safe
-    commands); ``grasp``: voted grasp id (:data:`edge.taxonomy.GRASPS`); ``raw_grasp``: the un-voted prediction;
-    ``cues``: the cues used (``("emg", "cnn")``, ``("emg",)``, or ``()`` for safe commands); ``arrival``: local
+class GraspDecision:
+    """One grasp decision (sent as an :class:`edge.wire.GraspCommand`: :func:`edge.event_messages.grasp_message`).
+    ``t``: compute-unit time (s) of the EMG window end it decides (``now`` for safe commands); ``grasp``: voted
+    grasp id (:data:`edge.taxonomy.GRASPS`); ``raw_grasp``: the un-voted prediction; ``cues``: the cues used
+    (``("emg", "cnn")``, ``("emg",)``, or ``()`` for safe commands; :mod:`edge.cue_names`); ``arrival``: local
     time the last EMG sample of the window arrived; ``emitted``: local time the command left the pipeline."""
 
     seq: int
@@ -137,8 +144,9 @@ class GraspCommand:
 
 
 @dataclass(frozen=True)
-class FixationEvent:
-    """A fixation detected during a grasp onset: ``t``/``duration`` s (compute-unit clock), gaze ``x, y``
+class DetectedFixation:
+    """A fixation detected during a grasp onset (sent as an :class:`edge.wire.FixationEvent`:
+    :func:`edge.event_messages.fixation_message`): ``t``/``duration`` s (compute-unit clock), gaze ``x, y``
     normalized, ``frame_t`` the chosen frame's time (None: fetched by the worker), ``emitted`` local time."""
 
     id: int
@@ -177,8 +185,8 @@ class Alert:
 
 @dataclass
 class PipelineEvents:
-    commands: list[GraspCommand] = field(default_factory=list)
-    fixations: list[FixationEvent] = field(default_factory=list)
+    commands: list[GraspDecision] = field(default_factory=list)
+    fixations: list[DetectedFixation] = field(default_factory=list)
     features: list[FeatureEvent] = field(default_factory=list)
     alerts: list[Alert] = field(default_factory=list)
 
@@ -564,12 +572,12 @@ class FusionPipeline:
             grasp = self.vote.update(raw)
             scores = np.asarray(scores)
             score = float(scores.max()) if scores.size else math.nan
-            cues = ("emg", "cnn") if self._visual_fixation is not None else ("emg",)
+            cues = (EMG_CUE, CNN) if self._visual_fixation is not None else (EMG_CUE,)
             status = "ok" if self.streams[GAZE].live else "glasses_stale"
-            self._emit(ev, GraspCommand(self._seq, t, grasp, raw, cues, status, False, self._visual_fixation,
-                                        score, self._arrival_of_last, now, scores, t + self._device_shift))
+            self._emit(ev, GraspDecision(self._seq, t, grasp, raw, cues, status, False, self._visual_fixation,
+                                         score, self._arrival_of_last, now, scores, t + self._device_shift))
 
-    def _emit(self, ev: PipelineEvents, cmd: GraspCommand) -> None:
+    def _emit(self, ev: PipelineEvents, cmd: GraspDecision) -> None:
         self._seq += 1
         self._last_grasp = cmd.grasp
         self.counters["commands"] += 1
@@ -603,9 +611,9 @@ class FusionPipeline:
                 frame_t, frame = self._frames[i]
             fid = int(fix.id)
             xy = np.array([float(fix.x), float(fix.y)])
-            ev.fixations.append(FixationEvent(fid, t, float(getattr(fix, "duration", 0.0)), xy[0], xy[1],
-                                              float(getattr(fix, "dispersion", math.nan)), frame_t, now,
-                                              int(getattr(fix, "onset_id", -1))))
+            ev.fixations.append(DetectedFixation(fid, t, float(getattr(fix, "duration", 0.0)), xy[0], xy[1],
+                                                 float(getattr(fix, "dispersion", math.nan)), frame_t, now,
+                                                 int(getattr(fix, "onset_id", -1))))
             if epoch != self._epoch or not self.streams[GAZE].live or self.worker is None:
                 continue  # glasses stale meanwhile, or no visual cue in the model: reported, not described
             self.counters["vision_submitted"] += 1
@@ -644,8 +652,8 @@ class FusionPipeline:
     def _safe_commands(self, now: float, ev: PipelineEvents) -> None:
         if not self.streams[EMG].declared_stale or self._next_safe > now:
             return  # start-up grace (the armband may not have connected yet) or not due
-        self._emit(ev, GraspCommand(self._seq, now, self._last_grasp, self._last_grasp, (), "armband_stale",
-                                    True, None, math.nan, math.nan, now))
+        self._emit(ev, GraspDecision(self._seq, now, self._last_grasp, self._last_grasp, (), "armband_stale",
+                                     True, None, math.nan, math.nan, now))
         self._next_safe += self.params.tick_s
         if self._next_safe <= now:  # the caller paused: skip the missed ticks rather than burst
             self._next_safe = now + self.params.tick_s
@@ -672,7 +680,7 @@ class FusionPipeline:
         emg_live, gaze_live = self.streams[EMG].live, self.streams[GAZE].live
         return {
             "mode": "fusion" if emg_live and gaze_live else ("emg_only" if emg_live else "safe"),
-            "cues": (["emg", "cnn"] if self._visual_fixation is not None else ["emg"]) if emg_live else [],
+            "cues": ([EMG_CUE, CNN] if self._visual_fixation is not None else [EMG_CUE]) if emg_live else [],
             "streams": {name: st.health(now) for name, st in self.streams.items()},
             "queues": {"emg_chunks": len(self._chunks), "gaze": len(self._gaze), "frames": len(self._frames),
                        "fixations": len(self._deferred),

@@ -4,7 +4,10 @@ Every payload is a msgpack map ``{"v": WIRE_VERSION, "k": <kind>, ...fields}``. 
 sender: they check the payload size, the version and kind, every field's type (``bool`` is not an int),
 array lengths against the declared shape, size limits, and finiteness, and raise :class:`WireError` (a
 ``ValueError``) with a message naming the field. Nothing else escapes a decoder, so a subscriber callback
-can ``except WireError`` and count the rejection (see ``peers.session.subscribe_decoded``).
+can ``except WireError`` and count the rejection (see ``peers.session.subscribe_decoded``). Encoders enforce the
+same ranges and limits (an encoder raises :class:`WireError` exactly for the values its decoder would reject:
+NaN or infinite floats, negative durations, ids or grasp ids out of range, oversized payloads), so a peer finds
+out when it builds a bad message rather than its subscribers dropping it.
 
 Conventions: times are float64 seconds on the *sender's* clock (capture time of the sample, never the
 Zenoh send timestamp); EMG is float32 volts, row-major (n, C), little-endian on the wire; gaze is
@@ -24,8 +27,8 @@ Messages (kind tag -> dataclass: fields, units):
 - ``fixation`` -> :class:`FixationEvent`: id int >= 0; t s (start, receiver clock); duration s >= 0; x, y
   normalized; dispersion (normalized units) >= 0; onset_id int (-1 none).
 - ``grasp`` -> :class:`GraspCommand`: seq; t s (decision time, fusion clock); grasp id 0..255 and name;
-  scores float32 (K,), K <= 64; cues tuple of names (e.g. "emg", "vision"); model_id str; source_t
-  {stream name: time s} of the samples it answers.
+  scores float32 (K,), K <= 64; cues tuple of cue names (:mod:`edge.cue_names`: "emg", "cnn"; the old spelling
+  "vision" is read as "cnn"), <= 256; model_id str; source_t {stream name: time s} of the samples it answers.
 - ``clock_probe`` -> :class:`ClockProbe`: id int; t0 s (requester clock at send).
 - ``clock_reply`` -> :class:`ClockReply`: id; t0 (echoed); t1 s (device clock at receive); t2 s (at reply).
 - ``posture`` -> :class:`PostureEvent`: t s (actuator clock); grasp id and name; reason ("command",
@@ -42,16 +45,20 @@ Messages (kind tag -> dataclass: fields, units):
   fed to the CNN, normalized, end-exclusive, may reach past [0, 1] (padded); cost float (contour cost).
 
 ``encode(msg)`` / ``decode(payload)`` dispatch on the dataclass / the kind tag (for recorders and monitors).
+The pipeline's own events (:mod:`edge.pipeline`) become these messages in one place: :mod:`edge.event_messages`.
 """
 
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass, field
 from typing import Any
 
 import msgpack
 import numpy as np
+
+from edge.cue_names import canonical_cue
 
 WIRE_VERSION = 1
 
@@ -66,6 +73,10 @@ MAX_ENTRIES = 256  # dict entries / cue names
 MAX_CONTOUR = 512  # points of a segment's contour polygon
 MAX_SMALL_PAYLOAD = 64 * 1024  # every kind except emg, gaze, frame
 JPEG_SOI = b"\xff\xd8"
+MAX_ID = 2**63 - 1  # seq numbers and ids
+MAX_UINT64 = 2**64 - 1  # health counters (msgpack's largest integer)
+MAX_INDEX = 2**31 - 1  # protocol task and repetition numbers
+MAX_GRASP = 255
 
 
 class WireError(ValueError):
@@ -213,10 +224,15 @@ CUE_EVENTS = ("cue", "pause", "resume", "skip", "abort", "end")
 _packer_opts: dict[str, Any] = {"use_bin_type": True}
 
 
-def _pack(kind: str, fields: dict[str, Any]) -> bytes:
+def _pack(kind: str, fields: dict[str, Any], max_bytes: int = 0) -> bytes:
+    """The payload; ``max_bytes`` (default :data:`MAX_SMALL_PAYLOAD`) is the limit the decoder enforces."""
     fields["v"] = WIRE_VERSION
     fields["k"] = kind
-    return msgpack.packb(fields, **_packer_opts)
+    payload = msgpack.packb(fields, **_packer_opts)
+    limit = max_bytes or MAX_SMALL_PAYLOAD
+    if len(payload) > limit:
+        raise WireError(f"{kind}: payload of {len(payload)} bytes exceeds the limit of {limit}")
+    return payload
 
 
 def _unpack(payload: Any, kind: str, max_bytes: int) -> dict[str, Any]:
@@ -286,17 +302,50 @@ def _bytes(obj: dict, kind: str, name: str, length: int | None = None, max_len: 
     return value
 
 
-def _finite_float(value: float, kind: str, name: str) -> float:
-    value = float(value)
-    if not math.isfinite(value):
-        raise WireError(f"{kind}.{name}: not finite ({value})")
-    return value
+# encoder side: the same ranges as the decoders' _int/_float/_str, on Python or numpy values
+def _enc_int(value: Any, kind: str, name: str, lo: int, hi: int) -> int:
+    try:
+        out = operator.index(value)  # int, numpy integer, bool
+    except TypeError:
+        if not (isinstance(value, (float, np.floating)) and math.isfinite(value) and float(value).is_integer()):
+            raise WireError(f"{kind}.{name}: expected an int, got {value!r}") from None
+        out = int(value)
+    if not lo <= out <= hi:
+        raise WireError(f"{kind}.{name}: {out} outside [{lo}, {hi}]")
+    return out
 
 
-def _check_name(value: str, kind: str, name: str) -> str:
-    if not isinstance(value, str) or len(value) > MAX_NAME:
-        raise WireError(f"{kind}.{name}: expected a str of at most {MAX_NAME} characters")
-    return value
+def _enc_float(value: Any, kind: str, name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise WireError(f"{kind}.{name}: expected a float, got {type(value).__name__}") from None
+    if not math.isfinite(out):
+        raise WireError(f"{kind}.{name}: not finite ({out})")
+    if not lo <= out <= hi:
+        raise WireError(f"{kind}.{name}: {out} outside [{lo}, {hi}]")
+    return out
+
+
+def _check_name(value: str, kind: str, name: str, max_len: int = MAX_NAME,
+                choices: tuple[str, ...] | None = None) -> str:
+    if not isinstance(value, str) or len(value) > max_len:
+        raise WireError(f"{kind}.{name}: expected a str of at most {max_len} characters")
+    if choices is not None and value not in choices:
+        raise WireError(f"{kind}.{name}: {value!r} is not one of {choices}")
+    return str(value)
+
+
+def _enc_entries(mapping: Any, kind: str, name: str) -> dict:
+    if not isinstance(mapping, dict) or len(mapping) > MAX_ENTRIES:
+        raise WireError(f"{kind}.{name}: expected a map of at most {MAX_ENTRIES} entries")
+    return mapping
+
+
+def _finite_array(a: np.ndarray, kind: str, name: str) -> np.ndarray:
+    if not np.isfinite(a).all():
+        raise WireError(f"{kind}.{name}: NaN or inf")
+    return a
 
 
 # --------------------------------------------------------------------------------------------- emg
@@ -304,16 +353,17 @@ _EMG_MAX_BYTES = MAX_EMG_SAMPLES * MAX_EMG_CHANNELS * 4 + 1024
 
 
 def encode_emg(msg: EmgChunk) -> bytes:
-    """Encode an EMG chunk (samples are converted to little-endian float32)."""
+    """Encode an EMG chunk (samples are converted to little-endian float32; they must be finite)."""
+    k = "emg"
     samples = np.ascontiguousarray(msg.samples, dtype="<f4")
     n, c = samples.shape if samples.ndim == 2 else (0, 0)
     if not (1 <= n <= MAX_EMG_SAMPLES and 1 <= c <= MAX_EMG_CHANNELS):
         raise WireError(f"emg.samples: shape {samples.shape} must be (n, C), n <= {MAX_EMG_SAMPLES}, "
                         f"C <= {MAX_EMG_CHANNELS}")
-    if not (msg.fs > 0 and math.isfinite(msg.fs)):
-        raise WireError(f"emg.fs: must be positive and finite, got {msg.fs}")
-    return _pack("emg", {"seq": int(msg.seq), "t0": _finite_float(msg.t0, "emg", "t0"), "fs": float(msg.fs),
-                         "ch": int(samples.shape[1]), "n": int(samples.shape[0]), "x": samples.tobytes()})
+    _finite_array(samples, k, "samples")
+    return _pack(k, {"seq": _enc_int(msg.seq, k, "seq", 0, MAX_ID), "t0": _enc_float(msg.t0, k, "t0"),
+                     "fs": _enc_float(msg.fs, k, "fs", 1e-9, 1e7), "ch": int(c), "n": int(n), "x": samples.tobytes()},
+                 _EMG_MAX_BYTES)
 
 
 def decode_emg(payload: bytes) -> EmgChunk:
@@ -323,7 +373,7 @@ def decode_emg(payload: bytes) -> EmgChunk:
     if not (type(seq) is int and type(t0) is float and type(fs) is float and type(ch) is int and type(n) is int
             and type(data) is bytes and 0 <= seq < 2**63 and 1 <= ch <= MAX_EMG_CHANNELS
             and 1 <= n <= MAX_EMG_SAMPLES and math.isfinite(t0) and 1e-9 <= fs <= 1e7 and len(data) == n * ch * 4):
-        seq = _int(obj, "emg", "seq", 0, 2**63 - 1)
+        seq = _int(obj, "emg", "seq", 0, MAX_ID)
         t0 = _float(obj, "emg", "t0")
         fs = _float(obj, "emg", "fs", 1e-9, 1e7)
         ch = _int(obj, "emg", "ch", 1, MAX_EMG_CHANNELS)
@@ -340,19 +390,25 @@ _GAZE_MAX_BYTES = MAX_GAZE_SAMPLES * (8 + 8 + 1) + 1024
 
 
 def encode_gaze(msg: GazeSamples) -> bytes:
+    """Encode gaze samples: times finite and non-decreasing; valid samples' coordinates finite."""
+    k = "gaze"
     t = np.ascontiguousarray(msg.t, dtype="<f8")
     xy = np.ascontiguousarray(msg.xy, dtype="<f4")
     valid = np.ascontiguousarray(msg.valid, dtype=bool)
-    m = len(t)
+    m = len(t) if t.ndim == 1 else 0
     if not 1 <= m <= MAX_GAZE_SAMPLES or xy.shape != (m, 2) or valid.shape != (m,):
         raise WireError(f"gaze: shapes t {t.shape}, xy {xy.shape}, valid {valid.shape} disagree or too long")
-    return _pack("gaze", {"seq": int(msg.seq), "n": m, "t": t.tobytes(), "xy": xy.tobytes(),
-                          "ok": valid.view(np.uint8).tobytes()})
+    _finite_array(t, k, "t")
+    if m > 1 and (np.diff(t) < 0).any():
+        raise WireError("gaze.t: times go backwards within the message")
+    _finite_array(xy[valid], k, "xy (a valid sample)")
+    return _pack(k, {"seq": _enc_int(msg.seq, k, "seq", 0, MAX_ID), "n": m, "t": t.tobytes(), "xy": xy.tobytes(),
+                     "ok": valid.view(np.uint8).tobytes()}, _GAZE_MAX_BYTES)
 
 
 def decode_gaze(payload: bytes) -> GazeSamples:
     obj = _unpack(payload, "gaze", _GAZE_MAX_BYTES)
-    seq = _int(obj, "gaze", "seq", 0, 2**63 - 1)
+    seq = _int(obj, "gaze", "seq", 0, MAX_ID)
     m = _int(obj, "gaze", "n", 1, MAX_GAZE_SAMPLES)
     t = np.frombuffer(_bytes(obj, "gaze", "t", length=8 * m), dtype="<f8")
     xy = np.frombuffer(_bytes(obj, "gaze", "xy", length=8 * m), dtype="<f4").reshape(m, 2)
@@ -371,15 +427,20 @@ def decode_gaze(payload: bytes) -> GazeSamples:
 
 # --------------------------------------------------------------------------------------------- frame
 def encode_frame(msg: SceneFrame) -> bytes:
-    if not bytes(msg.jpeg[:2]) == JPEG_SOI:
+    k = "frame"
+    jpeg = bytes(msg.jpeg)
+    if jpeg[:2] != JPEG_SOI:
         raise WireError("frame.jpeg: not a JPEG (missing SOI marker)")
-    return _pack("frame", {"seq": int(msg.seq), "t": _finite_float(msg.t, "frame", "t"), "w": int(msg.width),
-                           "h": int(msg.height), "jpeg": bytes(msg.jpeg)})
+    if len(jpeg) > MAX_JPEG_BYTES:
+        raise WireError(f"frame.jpeg: {len(jpeg)} bytes exceeds the limit of {MAX_JPEG_BYTES}")
+    return _pack(k, {"seq": _enc_int(msg.seq, k, "seq", 0, MAX_ID), "t": _enc_float(msg.t, k, "t"),
+                     "w": _enc_int(msg.width, k, "width", 1, MAX_FRAME_SIDE),
+                     "h": _enc_int(msg.height, k, "height", 1, MAX_FRAME_SIDE), "jpeg": jpeg}, MAX_JPEG_BYTES + 1024)
 
 
 def decode_frame(payload: bytes) -> SceneFrame:
     obj = _unpack(payload, "frame", MAX_JPEG_BYTES + 1024)
-    seq = _int(obj, "frame", "seq", 0, 2**63 - 1)
+    seq = _int(obj, "frame", "seq", 0, MAX_ID)
     t = _float(obj, "frame", "t")
     w = _int(obj, "frame", "w", 1, MAX_FRAME_SIDE)
     h = _int(obj, "frame", "h", 1, MAX_FRAME_SIDE)
@@ -390,9 +451,9 @@ def decode_frame(payload: bytes) -> SceneFrame:
 
 
 def encode_frame_query(msg: FrameQuery) -> bytes:
-    if msg.mode not in FRAME_QUERY_MODES:
-        raise WireError(f"frame_query.mode: {msg.mode!r} is not one of {FRAME_QUERY_MODES}")
-    return _pack("frame_query", {"t": _finite_float(msg.t, "frame_query", "t"), "mode": msg.mode})
+    k = "frame_query"
+    return _pack(k, {"t": _enc_float(msg.t, k, "t"),
+                     "mode": _check_name(msg.mode, k, "mode", choices=FRAME_QUERY_MODES)})
 
 
 def decode_frame_query(payload: bytes) -> FrameQuery:
@@ -403,42 +464,44 @@ def decode_frame_query(payload: bytes) -> FrameQuery:
 # --------------------------------------------------------------------------------------------- fixation
 def encode_fixation(msg: FixationEvent) -> bytes:
     k = "fixation"
-    return _pack(k, {"id": int(msg.id), "t": _finite_float(msg.t, k, "t"),
-                     "dur": _finite_float(msg.duration, k, "duration"), "x": _finite_float(msg.x, k, "x"),
-                     "y": _finite_float(msg.y, k, "y"), "disp": _finite_float(msg.dispersion, k, "dispersion"),
-                     "onset": int(msg.onset_id)})
+    return _pack(k, {"id": _enc_int(msg.id, k, "id", 0, MAX_ID), "t": _enc_float(msg.t, k, "t"),
+                     "dur": _enc_float(msg.duration, k, "duration", 0.0), "x": _enc_float(msg.x, k, "x"),
+                     "y": _enc_float(msg.y, k, "y"), "disp": _enc_float(msg.dispersion, k, "dispersion", 0.0),
+                     "onset": _enc_int(msg.onset_id, k, "onset_id", -1, MAX_ID)})
 
 
 def decode_fixation(payload: bytes) -> FixationEvent:
     k = "fixation"
     obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
-    return FixationEvent(_int(obj, k, "id", 0, 2**63 - 1), _float(obj, k, "t"), _float(obj, k, "dur", 0.0),
+    return FixationEvent(_int(obj, k, "id", 0, MAX_ID), _float(obj, k, "t"), _float(obj, k, "dur", 0.0),
                          _float(obj, k, "x"), _float(obj, k, "y"), _float(obj, k, "disp", 0.0),
-                         _int(obj, k, "onset", -1, 2**63 - 1))
+                         _int(obj, k, "onset", -1, MAX_ID))
 
 
 # --------------------------------------------------------------------------------------------- grasp
 def encode_grasp(msg: GraspCommand) -> bytes:
+    """Encode a grasp command; cue names are written canonically (:func:`edge.cue_names.canonical_cue`)."""
     k = "grasp"
     scores = np.ascontiguousarray(msg.scores, dtype="<f4").reshape(-1)
     if len(scores) > MAX_SCORES:
         raise WireError(f"grasp.scores: {len(scores)} scores exceeds {MAX_SCORES}")
-    if len(msg.cues) > MAX_ENTRIES or len(msg.source_t) > MAX_ENTRIES:
-        raise WireError("grasp: too many cues or source times")
-    return _pack(k, {"seq": int(msg.seq), "t": _finite_float(msg.t, k, "t"), "g": int(msg.grasp),
-                     "name": _check_name(msg.name, k, "name"), "sc": scores.tobytes(),
-                     "cues": [_check_name(c, k, "cues") for c in msg.cues],
+    _finite_array(scores, k, "scores")
+    if len(msg.cues) > MAX_ENTRIES:
+        raise WireError(f"grasp.cues: more than {MAX_ENTRIES} cues")
+    return _pack(k, {"seq": _enc_int(msg.seq, k, "seq", 0, MAX_ID), "t": _enc_float(msg.t, k, "t"),
+                     "g": _enc_int(msg.grasp, k, "grasp", 0, MAX_GRASP), "name": _check_name(msg.name, k, "name"),
+                     "sc": scores.tobytes(), "cues": [canonical_cue(_check_name(c, k, "cues")) for c in msg.cues],
                      "model": _check_name(msg.model_id, k, "model_id"),
-                     "src": {_check_name(s, k, "source_t"): _finite_float(v, k, "source_t")
-                             for s, v in msg.source_t.items()}})
+                     "src": {_check_name(s, k, "source_t"): _enc_float(v, k, "source_t")
+                             for s, v in _enc_entries(msg.source_t, k, "source_t").items()}})
 
 
 def decode_grasp(payload: bytes) -> GraspCommand:
     k = "grasp"
     obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
-    seq = _int(obj, k, "seq", 0, 2**63 - 1)
+    seq = _int(obj, k, "seq", 0, MAX_ID)
     t = _float(obj, k, "t")
-    grasp = _int(obj, k, "g", 0, 255)
+    grasp = _int(obj, k, "g", 0, MAX_GRASP)
     name = _str(obj, k, "name")
     raw = _bytes(obj, k, "sc", max_len=4 * MAX_SCORES)
     if len(raw) % 4:
@@ -447,12 +510,13 @@ def decode_grasp(payload: bytes) -> GraspCommand:
     if not np.isfinite(scores).all():
         raise WireError("grasp.sc: scores contain NaN or inf")
     cues = obj.get("cues")
-    if type(cues) is not list or not all(type(c) is str and len(c) <= MAX_NAME for c in cues):
-        raise WireError("grasp.cues: expected a list of short strings")
+    if (type(cues) is not list or len(cues) > MAX_ENTRIES
+            or not all(type(c) is str and len(c) <= MAX_NAME for c in cues)):
+        raise WireError(f"grasp.cues: expected a list of at most {MAX_ENTRIES} short strings")
     model = _str(obj, k, "model")
     src = obj.get("src")
-    if type(src) is not dict:
-        raise WireError(f"grasp.src: expected a map, got {type(src).__name__}")
+    if type(src) is not dict or len(src) > MAX_ENTRIES:
+        raise WireError(f"grasp.src: expected a map of at most {MAX_ENTRIES} entries, got {type(src).__name__}")
     source_t = {}
     for s, v in src.items():
         if type(s) is not str or len(s) > MAX_NAME:
@@ -460,85 +524,83 @@ def decode_grasp(payload: bytes) -> GraspCommand:
         if type(v) not in (int, float):
             raise WireError(f"grasp.src[{s!r}]: expected a number, got {type(v).__name__}")
         source_t[s] = _float(src, k, s)
-    return GraspCommand(seq, t, grasp, name, scores, tuple(cues), model, source_t)
+    return GraspCommand(seq, t, grasp, name, scores, tuple(canonical_cue(c) for c in cues), model, source_t)
 
 
 # --------------------------------------------------------------------------------------------- clock
 def encode_clock_probe(msg: ClockProbe) -> bytes:
-    return _pack("clock_probe", {"id": int(msg.id), "t0": _finite_float(msg.t0, "clock_probe", "t0")})
+    k = "clock_probe"
+    return _pack(k, {"id": _enc_int(msg.id, k, "id", 0, MAX_ID), "t0": _enc_float(msg.t0, k, "t0")})
 
 
 def decode_clock_probe(payload: bytes) -> ClockProbe:
     obj = _unpack(payload, "clock_probe", MAX_SMALL_PAYLOAD)
-    return ClockProbe(_int(obj, "clock_probe", "id", 0, 2**63 - 1), _float(obj, "clock_probe", "t0"))
+    return ClockProbe(_int(obj, "clock_probe", "id", 0, MAX_ID), _float(obj, "clock_probe", "t0"))
 
 
 def encode_clock_reply(msg: ClockReply) -> bytes:
     k = "clock_reply"
-    return _pack(k, {"id": int(msg.id), "t0": _finite_float(msg.t0, k, "t0"), "t1": _finite_float(msg.t1, k, "t1"),
-                     "t2": _finite_float(msg.t2, k, "t2")})
+    return _pack(k, {"id": _enc_int(msg.id, k, "id", 0, MAX_ID), "t0": _enc_float(msg.t0, k, "t0"),
+                     "t1": _enc_float(msg.t1, k, "t1"), "t2": _enc_float(msg.t2, k, "t2")})
 
 
 def decode_clock_reply(payload: bytes) -> ClockReply:
     k = "clock_reply"
     obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
-    return ClockReply(_int(obj, k, "id", 0, 2**63 - 1), _float(obj, k, "t0"), _float(obj, k, "t1"),
+    return ClockReply(_int(obj, k, "id", 0, MAX_ID), _float(obj, k, "t0"), _float(obj, k, "t1"),
                       _float(obj, k, "t2"))
 
 
 # --------------------------------------------------------------------------------------------- posture
 def encode_posture(msg: PostureEvent) -> bytes:
     k = "posture"
-    return _pack(k, {"t": _finite_float(msg.t, k, "t"), "g": int(msg.grasp), "name": _check_name(msg.name, k, "name"),
-                     "why": _check_name(msg.reason, k, "reason"), "cseq": int(msg.command_seq)})
+    return _pack(k, {"t": _enc_float(msg.t, k, "t"), "g": _enc_int(msg.grasp, k, "grasp", 0, MAX_GRASP),
+                     "name": _check_name(msg.name, k, "name"), "why": _check_name(msg.reason, k, "reason"),
+                     "cseq": _enc_int(msg.command_seq, k, "command_seq", -1, MAX_ID)})
 
 
 def decode_posture(payload: bytes) -> PostureEvent:
     k = "posture"
     obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
-    return PostureEvent(_float(obj, k, "t"), _int(obj, k, "g", 0, 255), _str(obj, k, "name"), _str(obj, k, "why"),
-                        _int(obj, k, "cseq", -1, 2**63 - 1))
+    return PostureEvent(_float(obj, k, "t"), _int(obj, k, "g", 0, MAX_GRASP), _str(obj, k, "name"), _str(obj, k, "why"),
+                        _int(obj, k, "cseq", -1, MAX_ID))
 
 
 # --------------------------------------------------------------------------------------------- cue
 def encode_cue(msg: ProtocolCue) -> bytes:
     k = "cue"
-    if msg.phase not in CUE_PHASES:
-        raise WireError(f"cue.phase: {msg.phase!r} is not one of {CUE_PHASES}")
-    if msg.event not in CUE_EVENTS:
-        raise WireError(f"cue.event: {msg.event!r} is not one of {CUE_EVENTS}")
-    if not (0 <= int(msg.grasp) <= 255) or int(msg.repetition) < 0 or int(msg.task) < -1 or int(msg.seq) < 0:
-        raise WireError("cue: grasp outside [0, 255], or negative seq/repetition, or task < -1")
-    duration = _finite_float(msg.duration, k, "duration")
-    if duration < 0:
-        raise WireError(f"cue.duration: {duration} < 0")
-    return _pack(k, {"seq": int(msg.seq), "t": _finite_float(msg.t, k, "t"), "dur": duration, "ph": msg.phase,
-                     "task": int(msg.task), "g": int(msg.grasp), "gname": _check_name(msg.grasp_name, k, "grasp_name"),
-                     "obj": _check_name(msg.object, k, "object"), "rep": int(msg.repetition), "ev": msg.event,
+    return _pack(k, {"seq": _enc_int(msg.seq, k, "seq", 0, MAX_ID), "t": _enc_float(msg.t, k, "t"),
+                     "dur": _enc_float(msg.duration, k, "duration", 0.0),
+                     "ph": _check_name(msg.phase, k, "phase", choices=CUE_PHASES),
+                     "task": _enc_int(msg.task, k, "task", -1, MAX_INDEX),
+                     "g": _enc_int(msg.grasp, k, "grasp", 0, MAX_GRASP),
+                     "gname": _check_name(msg.grasp_name, k, "grasp_name"), "obj": _check_name(msg.object, k, "object"),
+                     "rep": _enc_int(msg.repetition, k, "repetition", 0, MAX_INDEX),
+                     "ev": _check_name(msg.event, k, "event", choices=CUE_EVENTS),
                      "run": _check_name(msg.run_id, k, "run_id")})
 
 
 def decode_cue(payload: bytes) -> ProtocolCue:
     k = "cue"
     obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
-    return ProtocolCue(_int(obj, k, "seq", 0, 2**63 - 1), _float(obj, k, "t"), _float(obj, k, "dur", 0.0),
-                       _str(obj, k, "ph", choices=CUE_PHASES), _int(obj, k, "task", -1, 2**31 - 1),
-                       _int(obj, k, "g", 0, 255), _str(obj, k, "gname"), _str(obj, k, "obj"),
-                       _int(obj, k, "rep", 0, 2**31 - 1), _str(obj, k, "ev", choices=CUE_EVENTS),
+    return ProtocolCue(_int(obj, k, "seq", 0, MAX_ID), _float(obj, k, "t"), _float(obj, k, "dur", 0.0),
+                       _str(obj, k, "ph", choices=CUE_PHASES), _int(obj, k, "task", -1, MAX_INDEX),
+                       _int(obj, k, "g", 0, MAX_GRASP), _str(obj, k, "gname"), _str(obj, k, "obj"),
+                       _int(obj, k, "rep", 0, MAX_INDEX), _str(obj, k, "ev", choices=CUE_EVENTS),
                        _str(obj, k, "run"))
 
 
 # --------------------------------------------------------------------------------------------- health
 def encode_health(msg: Health) -> bytes:
+    """Encode a health message (the free-text ``message`` is cut to 1,024 characters)."""
     k = "health"
-    if msg.status not in HEALTH_STATUS:
-        raise WireError(f"health.status: {msg.status!r} is not one of {HEALTH_STATUS}")
-    if len(msg.counters) > MAX_ENTRIES or len(msg.rates) > MAX_ENTRIES:
-        raise WireError("health: too many counters or rates")
-    return _pack(k, {"dev": _check_name(msg.device, k, "device"), "t": _finite_float(msg.t, k, "t"),
-                     "up": _finite_float(msg.uptime, k, "uptime"), "st": msg.status,
-                     "cnt": {_check_name(n, k, "counters"): int(v) for n, v in msg.counters.items()},
-                     "rate": {_check_name(n, k, "rates"): _finite_float(v, k, "rates") for n, v in msg.rates.items()},
+    return _pack(k, {"dev": _check_name(msg.device, k, "device"), "t": _enc_float(msg.t, k, "t"),
+                     "up": _enc_float(msg.uptime, k, "uptime", 0.0),
+                     "st": _check_name(msg.status, k, "status", choices=HEALTH_STATUS),
+                     "cnt": {_check_name(n, k, "counters"): _enc_int(v, k, f"counters[{n!r}]", 0, MAX_UINT64)
+                             for n, v in _enc_entries(msg.counters, k, "counters").items()},
+                     "rate": {_check_name(n, k, "rates"): _enc_float(v, k, f"rates[{n!r}]")
+                              for n, v in _enc_entries(msg.rates, k, "rates").items()},
                      "msg": str(msg.message)[:1024]})
 
 
@@ -550,8 +612,8 @@ def decode_health(payload: bytes) -> Health:
     uptime = _float(obj, k, "up", 0.0)
     status = _str(obj, k, "st", choices=HEALTH_STATUS)
     counters, rates = obj.get("cnt"), obj.get("rate")
-    if type(counters) is not dict or type(rates) is not dict:
-        raise WireError("health.cnt/rate: expected maps")
+    if type(counters) is not dict or type(rates) is not dict or max(len(counters), len(rates)) > MAX_ENTRIES:
+        raise WireError(f"health.cnt/rate: expected maps of at most {MAX_ENTRIES} entries")
     for n, v in counters.items():
         if type(n) is not str or len(n) > MAX_NAME or type(v) is not int or v < 0:
             raise WireError(f"health.cnt[{n!r}]: expected str -> int >= 0")
@@ -571,20 +633,20 @@ def encode_segment(msg: SegmentResult) -> bytes:
         raise WireError(f"segment.contour: expected (n, 2) with 3 <= n <= {MAX_CONTOUR}, got {contour.shape}")
     if not np.isfinite(contour).all():
         raise WireError("segment.contour: NaN or inf")
-    if not (1 <= int(msg.width) <= MAX_FRAME_SIDE and 1 <= int(msg.height) <= MAX_FRAME_SIDE):
-        raise WireError(f"segment: frame size {msg.width}x{msg.height} outside 1..{MAX_FRAME_SIDE}")
-    if len(msg.box) != 4 or int(msg.fixation_id) < 0:
-        raise WireError("segment: box needs 4 values and fixation_id must be >= 0")
-    return _pack(k, {"id": int(msg.fixation_id), "t": _finite_float(msg.t, k, "t"),
-                     "ft": _finite_float(msg.frame_t, k, "frame_t"), "w": int(msg.width), "h": int(msg.height),
-                     "n": len(contour), "ct": contour.tobytes(),
-                     "box": [_finite_float(v, k, "box") for v in msg.box], "cost": _finite_float(msg.cost, k, "cost")})
+    if len(msg.box) != 4:
+        raise WireError("segment.box: needs 4 values")
+    return _pack(k, {"id": _enc_int(msg.fixation_id, k, "fixation_id", 0, MAX_ID), "t": _enc_float(msg.t, k, "t"),
+                     "ft": _enc_float(msg.frame_t, k, "frame_t"),
+                     "w": _enc_int(msg.width, k, "width", 1, MAX_FRAME_SIDE),
+                     "h": _enc_int(msg.height, k, "height", 1, MAX_FRAME_SIDE), "n": len(contour),
+                     "ct": contour.tobytes(), "box": [_enc_float(v, k, "box") for v in msg.box],
+                     "cost": _enc_float(msg.cost, k, "cost")})
 
 
 def decode_segment(payload: bytes) -> SegmentResult:
     k = "segment"
     obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
-    fid = _int(obj, k, "id", 0, 2**63 - 1)
+    fid = _int(obj, k, "id", 0, MAX_ID)
     t, frame_t = _float(obj, k, "t"), _float(obj, k, "ft")
     width, height = _int(obj, k, "w", 1, MAX_FRAME_SIDE), _int(obj, k, "h", 1, MAX_FRAME_SIDE)
     n = _int(obj, k, "n", 3, MAX_CONTOUR)

@@ -57,9 +57,10 @@ import numpy as np
 import zenoh
 
 from edge import wire
+from edge.cue_names import CNN
+from edge.event_messages import fixation_message, grasp_message
 from edge.majority_vote import MajorityVoteParams
 from edge.pipeline import EMG, FRAMES, GAZE, FusionPipeline, PipelineEvents, PipelineParams
-from edge.taxonomy import GRASPS
 from peers.segments import SegmentPublisher
 from peers.session import (
     ClockClient,
@@ -448,25 +449,17 @@ class FusionPeer:
         if ev is None:
             return
         for c in ev.commands:
-            scores = np.zeros(0, np.float32) if c.scores is None else np.asarray(c.scores, np.float32)
-            src = {}
-            if not c.safe:
-                src = {"local": float(c.t), "emg": float(c.device_t)}
-            msg = wire.GraspCommand(c.seq, float(c.emitted), int(c.grasp), GRASPS[c.grasp] if c.grasp < len(GRASPS)
-                                    else str(c.grasp), scores, tuple(c.cues), self.model_id, src)
-            payload = wire.encode_grasp(msg)
+            payload = wire.encode_grasp(grasp_message(c, self.model_id))
             self.pub_grasp.put(payload, attachment=self.signer.sign(payload) if self.signer else None)
             if not c.safe:
                 t_pub = now()
                 self.t2c.append(t_pub - c.arrival)
                 self.t2c_all.add(t_pub - c.arrival)
                 if self.args.latency_log:
-                    self.t2c_log.append((t_pub, t_pub - c.arrival, float("cnn" in c.cues)))
+                    self.t2c_log.append((t_pub, t_pub - c.arrival, float(CNN in c.cues)))
             self.commands += 1
         for f in ev.fixations:
-            self.pub_fix.put(wire.encode_fixation(wire.FixationEvent(f.id, f.t, max(f.duration, 0.0), f.x, f.y,
-                                                                     max(np.nan_to_num(f.dispersion), 0.0),
-                                                                     max(f.onset_id, -1))))
+            self.pub_fix.put(wire.encode_fixation(fixation_message(f)))
             self.fixations += 1
         for a in ev.alerts:
             self.last_alert = f"{a.stream} {a.kind}"

@@ -34,7 +34,7 @@ def test_monitor_snapshot_shows_everything():
                                                                    np.ones(1, bool)))):
                 s.put(KEYS.emg, bad)
             s.put(KEYS.grasp, wire.encode_grasp(wire.GraspCommand(1, 5.0, 2, "medium_wrap", np.zeros(11),
-                                                                  ("emg", "vision"), "m", {})))
+                                                                  ("emg", "cnn"), "m", {})))
             s.put(KEYS.health("fusion"), wire.encode_health(wire.Health("fusion", 1.0, 1.0, "degraded",
                                                                         {"rejected.gaze": 4}, {}, "no gaze")))
             wait_for(lambda: list(s.liveliness().get(KEYS.alive("armband"), timeout=1.0)), 15, what="return")
@@ -52,7 +52,7 @@ def test_monitor_snapshot_shows_everything():
     assert snap["rejected"]["monitor"]["armband/emg"]["rejected"] == 2
     assert snap["rejected"]["peers"]["fusion"] == {"rejected.gaze": 4}
     assert snap["peers"]["fusion"]["health"]["status"] == "degraded"
-    assert snap["grasp"]["name"] == "medium_wrap" and snap["grasp"]["cues"] == ["emg", "vision"]
+    assert snap["grasp"]["name"] == "medium_wrap" and snap["grasp"]["cues"] == ["emg", "cnn"]
     clock = snap["clocks"]["armband"]
     assert clock["ready"] and clock["bursts"] >= 1
     text = render(snap, KEYS.base)

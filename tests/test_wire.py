@@ -35,7 +35,7 @@ def examples():
         SceneFrame(5, 2.04, 1920, 1080, JPEG),
         FrameQuery(2.0, "before"),
         FixationEvent(4, 10.0, 0.35, 0.4, 0.6, 0.01, 2),
-        GraspCommand(9, 11.0, 3, "power_sphere", np.linspace(-1, 1, 11).astype(np.float32), ("emg", "vision"),
+        GraspCommand(9, 11.0, 3, "power_sphere", np.linspace(-1, 1, 11).astype(np.float32), ("emg", "cnn"),
                      "S001-krls", {"emg": 10.99, "fixation": 10.2}),
         ClockProbe(1, 5.0),
         ClockReply(1, 5.0, 1005.0, 1005.0001),
@@ -134,9 +134,10 @@ def test_non_finite_rejected():
     chunk = examples()[0]
     bad = chunk.samples.copy()
     bad[3, 4] = np.inf
-    payload = wire.encode_emg(EmgChunk(0, 1.0, 2000.0, bad))
     with pytest.raises(WireError, match="NaN or inf"):
-        wire.decode_emg(payload)
+        wire.encode_emg(EmgChunk(0, 1.0, 2000.0, bad))
+    with pytest.raises(WireError, match="NaN or inf"):
+        wire.decode_emg(_tamper(chunk, x=bad.astype("<f4").tobytes()))
     with pytest.raises(WireError, match="finite"):
         wire.decode_emg(_tamper(chunk, t0=float("nan")))
     with pytest.raises(WireError, match="finite"):
@@ -144,10 +145,12 @@ def test_non_finite_rejected():
     gaze = examples()[1]
     xy = gaze.xy.copy()
     xy[0, 0] = np.nan  # sample 0 is valid
-    with pytest.raises(WireError, match="valid sample"):
-        wire.decode_gaze(wire.encode_gaze(GazeSamples(0, gaze.t, xy, gaze.valid)))
-    with pytest.raises(WireError, match="backwards"):
-        wire.decode_gaze(wire.encode_gaze(GazeSamples(0, gaze.t[::-1].copy(), gaze.xy, gaze.valid)))
+    for encoded_or_not in (lambda m: wire.encode_gaze(m), lambda m: _tamper(gaze, t=np.asarray(m.t, "<f8").tobytes(),
+                                                                            xy=np.asarray(m.xy, "<f4").tobytes())):
+        with pytest.raises(WireError, match="valid sample"):
+            wire.decode_gaze(encoded_or_not(GazeSamples(0, gaze.t, xy, gaze.valid)))
+        with pytest.raises(WireError, match="backwards"):
+            wire.decode_gaze(encoded_or_not(GazeSamples(0, gaze.t[::-1].copy(), gaze.xy, gaze.valid)))
     g = examples()[5]
     with pytest.raises(WireError):
         wire.decode_grasp(_tamper(g, src={"emg": float("inf")}))
