@@ -13,7 +13,8 @@ Replay flags: ``--speed K``, ``--clock-offset S``, ``--drift-ppm P``, ``--jitter
 ``--seed``, ``--start S``, ``--duration S``. Start flags: ``--wait-subscribers S`` (wait up to S seconds for
 a subscriber of the main stream before the replay starts; the replay clock starts then), ``--linger S``
 (keep serving clock and frame queries S seconds after the source ends). ``--json`` prints a summary
-(messages sent, release lateness percentiles) on exit.
+(messages sent, release lateness percentiles) on exit. An item the wire encoder refuses (it would be rejected by
+every subscriber) is dropped and counted as ``refused.encode``.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
+from edge.wire import WireError
 from peers.arguments import existing_path, positive_float
 from peers.session import (
     HealthReporter,
@@ -238,7 +240,11 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                 presence.update()
                 audience.update()
                 if item is not None:
-                    handle(item)
+                    try:
+                        handle(item)
+                    except WireError:  # a message its subscribers would reject (e.g. gaze times stepping
+                        stats.count("refused.encode")  # back within one batch): counted in health, not fatal
+                        continue
                     lateness.add(driver)
             source_end = time.monotonic()
             if args.linger > 0 and not shutdown.requested:

@@ -57,3 +57,10 @@ def armband(replay: ReplayParams) -> ReplayArmband:
 
 def glasses(replay: ReplayParams) -> ReplayGlasses:
     return ReplayGlasses(array_recording(_duration()), replay)
+
+
+def armband_with_a_nan(replay: ReplayParams) -> ReplayArmband:
+    """The test recording with one NaN sample at 1.0 s: its 10 ms chunk cannot be encoded (refused, counted)."""
+    rec = array_recording(_duration())
+    rec.emg[int(1.0 * rec.emg_fs), 3] = np.nan
+    return ReplayArmband(rec, replay)

@@ -60,6 +60,22 @@ def test_armband_replay_delivers_every_sample_in_order(router, tmp_path):
     np.testing.assert_allclose(np.diff(releases[:, 0]), 0.01 / 5, atol=1e-9)  # 10 ms chunks at --speed 5
 
 
+def test_a_chunk_the_encoder_refuses_is_counted_and_the_peer_carries_on(router):
+    chunks = []
+    with open_test_session(router.endpoint) as s:
+        sub = s.declare_subscriber(KEYS.emg, lambda smp: chunks.append(wire.decode_emg(smp.payload.to_bytes())))
+        try:
+            proc = spawn_peer("armband", "--driver", "replay_fixtures:armband_with_a_nan", "--speed", "5",
+                              "--wait-subscribers", "10", "--json", endpoint=router.endpoint)
+            summary = _summary(proc)
+            wait_for(lambda: len(chunks) >= summary["sent.emg"], 5, what="all chunks")
+        finally:
+            sub.undeclare()
+    n_chunks = len(array_recording().emg) // 20
+    assert summary["refused.encode"] == 1 and summary["sent.emg"] == n_chunks - 1
+    assert [c.seq for c in chunks] == [k for k in range(n_chunks) if k != 100]  # the 10 ms chunk at 1.0 s
+
+
 def test_glasses_gaze_stream_and_frame_queries(router):
     gaze, frames = [], []
     rec = array_recording()
