@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 
+import msgpack
 import numpy as np
 import pytest
 
@@ -84,8 +85,9 @@ def test_fusion_peer_maps_clocks_commands_every_step_and_counts_bad_input(small_
                 if k == 150:  # hostile/broken input mid-stream
                     emg_pub.put(b"\x93not msgpack")
                     bad = np.array(rec.emg[i:i + 20], np.float32)
-                    bad[3, 2] = np.nan
-                    emg_pub.put(wire.encode_emg(wire.EmgChunk(k, t_dev0 + 0.01, rec.emg_fs, bad)))
+                    bad[3, 2] = np.nan  # the encoder refuses NaN samples: put them into a valid payload
+                    fields = msgpack.unpackb(wire.encode_emg(wire.EmgChunk(k, t_dev0 + 0.01, rec.emg_fs, chunk)))
+                    emg_pub.put(msgpack.packb({**fields, "x": bad.astype("<f4").tobytes()}, use_bin_type=True))
                     emg_pub.put(wire.encode_emg(wire.EmgChunk(k, t_dev0 - 1.0, rec.emg_fs,
                                                               np.ascontiguousarray(rec.emg[i:i + 20]))))
             time.sleep(1.0)
