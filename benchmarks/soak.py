@@ -93,6 +93,15 @@ def rss_mb(pid: int) -> float | None:
     return None
 
 
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU time of a process so far, s (``/proc/PID/stat`` fields 14 and 15)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 class Receiver:
     """EMG and gaze subscriber: arrival time, last-sample capture time, samples, seq per message."""
 
@@ -155,6 +164,21 @@ def lateness_bins(rows: np.ndarray, speed: float, bins: int) -> list[dict[str, f
     return out
 
 
+def health_latency_bins(rows: np.ndarray, t0: float, wall: float, bins: int, hours: float) -> dict[str, object]:
+    """The fusion peer's tick-to-command latency (EMG received -> command published, over its last 2000
+    commands, from its 1 Hz health) per replay bin: median of the p50s, max of the p99s, ms; and their trends."""
+    rows = rows[(rows[:, 0] >= t0) & (rows[:, 0] <= t0 + wall)]
+    out = []
+    edges = np.linspace(t0, t0 + wall, bins + 1)
+    for i in range(bins):
+        sel = rows[(rows[:, 0] >= edges[i]) & (rows[:, 0] <= edges[i + 1])]
+        if len(sel):
+            out.append({"bin": i, "n": len(sel), "p50_ms": float(np.median(sel[:, 1])),
+                        "p99_ms": float(sel[:, 2].max())})
+    return {"bins": out, "p50_trend_ms_per_hour": trend(out, hours, "p50_ms"),
+            "p99_trend_ms_per_hour": trend(out, hours, "p99_ms")}
+
+
 def trend(bins: list[dict[str, float]], hours: float, key: str) -> float | None:
     """Least-squares slope of ``key`` over the bins, ms per recording hour (None with fewer than 3 bins)."""
     if len(bins) < 3:
@@ -175,9 +199,13 @@ def memory_summary(series: list[tuple[float, float]], speed: float, hours: float
         sel = warm[(warm[:, 0] >= h * hour_s) & (warm[:, 0] <= (h + 1) * hour_s)]
         if len(sel) > 1:
             per_hour.append(float(sel[-1, 1] - sel[0, 1]))
+    # warm-up (caches filling, bounded buffers reaching their bound) vs growth: the rate after recording hour 1
+    late = v[v[:, 0] >= hour_s]
+    late_h = (late[-1, 0] - late[0, 0]) * speed / 3600 if len(late) > 1 else 0.0
     return {"rss_first_mb": float(warm[0, 1]), "rss_last_mb": float(warm[-1, 1]), "rss_max_mb": float(v[:, 1].max()),
             "growth_mb": growth, "growth_mb_per_recording_hour": growth / span_h if span_h > 0 else 0.0,
-            "per_hour_mb": per_hour}
+            "per_hour_mb": per_hour,
+            "after_first_hour_mb_per_recording_hour": float(late[-1, 1] - late[0, 1]) / late_h if late_h >= 1 else None}
 
 
 def _last_json(out: str) -> dict:
@@ -230,10 +258,12 @@ def run(args: argparse.Namespace) -> dict:
     procs["router"].stdout.readline()
     wait_port(port)
     memory: dict[str, list[tuple[float, float]]] = {}
+    cpu: dict[str, list[float]] = {}  # process -> [CPU s at the replay's start, CPU s at its end]
     counters: dict[str, dict] = {}
     with zenoh.open(session_config) as session:
         receiver = Receiver(session, keys)
         fusion_health = threading.Event()
+        fusion_t2c = array("d")  # (arrival, tick-to-command p50 ms, p99 ms) of each fusion health message
         last_health: dict[str, dict] = {}
 
         def on_health(sample: zenoh.Sample) -> None:
@@ -244,6 +274,9 @@ def run(args: argparse.Namespace) -> dict:
             last_health[h.device] = dict(h.counters)
             if h.device == "fusion":
                 fusion_health.set()
+                p50, p99 = h.rates.get("tick_to_command_ms.p50"), h.rates.get("tick_to_command_ms.p99")
+                if p50 is not None and p99 is not None:
+                    fusion_t2c.extend((time.monotonic(), p50, p99))
 
         health_sub = session.declare_subscriber(keys.health_all, on_health)
         if args.record:
@@ -278,6 +311,9 @@ def run(args: argparse.Namespace) -> dict:
                 mb = rss_mb(pid)
                 if mb is not None:
                     memory.setdefault(name, []).append((t, mb))
+                c = cpu_s(pid)
+                if c is not None:
+                    cpu.setdefault(name, [c, c])[1] = c
             time.sleep(args.memory_interval)
             if progress is not None:
                 progress.n = min(progress.total, round(t))
@@ -336,6 +372,8 @@ def run(args: argparse.Namespace) -> dict:
         fc = counters.get("fusion", {}).get("counters", {})
         streams["emg"]["fusion_accepted_samples"] = fc.get("accepted.emg")
         streams["emg"]["fusion_dropped_unsynced"] = counters.get("fusion", {}).get("dropped_unsynced")
+        streams["fusion_tick_to_command"] = health_latency_bins(np.frombuffer(fusion_t2c, np.float64).reshape(-1, 3),
+                                                                t0, wall, bins, args.hours)
     hours_done = streams["emg"]["received_samples"] / FS / 3600
     mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
     if not args.keep:
@@ -346,6 +384,8 @@ def run(args: argparse.Namespace) -> dict:
     return {"profile": "plain" if args.plain else "secure", "hours": args.hours, "speed": args.speed,
             "chunk_ms": args.chunk_ms, "wall_s": wall, "recording_hours_replayed": hours_done,
             "fusion": fusion_on, "emg_lost": max(lost), "streams": streams, "memory": mem, "counters": counters,
+            "cpu": {name: {"cpu_s": c1 - c0, "cores": (c1 - c0) / wall if wall > 0 else None}
+                    for name, (c0, c1) in cpu.items()},
             "rejected_here": receiver.rejected,
             "emg_equal": streams["emg"]["received_samples"] == n_emg and max(lost) == 0
             and streams["emg"]["received_messages"] == streams["emg"]["sent_messages"],
@@ -361,7 +401,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory-interval", type=float, default=1.0, help="seconds between RSS samples")
     p.add_argument("--record", action="store_true", help="also run the recorder and count what it wrote")
     p.add_argument("--plain", action="store_true", help="TCP without TLS or access rules (reference)")
-    p.add_argument("--fusion", action="store_true", help="also run the fusion peer (keep --speed <= ~6)")
+    p.add_argument("--fusion", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the fusion peer, dashboard-less (default; --no-fusion: without it). It needs ~0.8 ms "
+                        "of CPU per 10 ms EMG chunk: keep --speed <= ~8 on 2 cores")
     p.add_argument("--keep", action="store_true", help="keep the temporary directory")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
@@ -376,6 +418,12 @@ def main(argv: list[str] | None = None) -> int:
         if name == "recorder_counters":
             print(f"  recorder counters: {s}")
             continue
+        if name == "fusion_tick_to_command":
+            print(f"  fusion tick-to-command trend p50 {s['p50_trend_ms_per_hour']} p99 {s['p99_trend_ms_per_hour']} "
+                  "ms per recording h")
+            for b in s["bins"]:
+                print(f"        bin {b['bin']}  p50 {b['p50_ms']:6.2f} ms  p99 {b['p99_ms']:6.2f} ms")
+            continue
         rec = f", recorded {s['recorded_samples']}" if "recorded_samples" in s else ""
         print(f"  {name:5s} messages sent {s['sent_messages']} received {s['received_messages']}; samples "
               f"{s['recording_samples']} received {s['received_samples']}{rec}; seq gaps {s['seq_gaps']}")
@@ -387,6 +435,8 @@ def main(argv: list[str] | None = None) -> int:
         for b in s["lateness"]:
             print(f"        t+{b['t_wall_s']:6.0f} s  n={b['n']:6d}  lateness p50 {b['p50_ms']:6.2f} ms  "
                   f"p99 {b['p99_ms']:6.2f} ms  max {b['max_ms']:7.2f} ms")
+    for name, c in result["cpu"].items():
+        print(f"  cpu {name:16s} {c['cpu_s']:7.1f} s during the replay ({c['cores']:.2f} cores)")
     for name, m in result["memory"].items():
         print(f"  rss {name:16s} {m['rss_first_mb']:7.1f} -> {m['rss_last_mb']:7.1f} MB "
               f"({m['growth_mb']:+.1f} MB, {m['growth_mb_per_recording_hour']:+.1f} MB per recording hour; per hour "
