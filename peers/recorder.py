@@ -8,13 +8,16 @@ glasses with ``--frames stream``), ``meta.json`` (subject, emg_fs, emg_channels,
 commands, postures, health — as records ``<f8 receive time, <u2 key length, <u4 payload length, key,
 payload>`` with the raw msgpack payload; read with :func:`read_event_log`).
 
-Crash safety and fsync policy: every message is appended with one ``os.write`` per file as soon as it is
-decoded (files opened ``O_APPEND``; frame bytes are written before their index row, EMG samples before
-their times), so a killed recorder (SIGKILL) loses only messages still in its in-memory queue (milliseconds);
-the reader drops any partial tail row. Files are ``fsync``-ed every ``--fsync-interval`` seconds (default
-1.0; on a background thread, so a slow disk does not hold up writing) and on exit, so a power loss or kernel
-crash loses at most the last second or so. ``meta.json`` is replaced
-atomically (write, fsync, rename) when the EMG format or the video becomes known.
+Crash safety and fsync policy: the writer thread takes what its queue holds (up to 64 messages) as one
+batch and appends the batch with one ``os.write`` per file as soon as it is decoded, then pauses 2 ms after a
+short batch so the next one gathers (files opened ``O_APPEND``; frame bytes are written before their index
+row, EMG samples before their times; one call per file instead of one per message: in a fast soak, 3000 EMG +
+3000 gaze + 3000 command messages a second, the per-message writes were a sixth of the recorder's CPU,
+``benchmarks/bench_recorder.py``), so a killed recorder (SIGKILL) loses only messages still in its in-memory
+queue or batch (milliseconds); the reader drops any partial tail row. Files are ``fsync``-ed
+every ``--fsync-interval`` seconds (default 1.0; on a background thread, so a slow disk does not hold up
+writing) and on exit, so a power loss or kernel crash loses at most the last second or so. ``meta.json`` is
+replaced atomically (write, fsync, rename) when the EMG format or the video becomes known.
 
 Times: ``--clock device`` (default) writes each stream's own device timestamps (replayed recordings come
 back exactly); ``--clock local`` maps EMG and gaze/frame times to the recorder's monotonic clock through
@@ -100,6 +103,7 @@ class RecordingWriter:
         self.fsync_interval = fsync_interval
         self.meta_extra = dict(meta_extra or {})
         self._fds: dict[str, int] = {}
+        self._batch: dict[str, list[bytes]] | None = None  # file -> data of the open batch, in write order
         self.emg_fs: float | None = None
         self.emg_channels: int | None = None
         self.video: dict | None = None
@@ -121,10 +125,28 @@ class RecordingWriter:
         return fd
 
     def _write(self, name: str, data: bytes) -> None:
+        if self._batch is not None:
+            self._batch.setdefault(name, []).append(data)
+            return
+        self._write_now(name, data)
+
+    def _write_now(self, name: str, data: bytes) -> None:
         view = memoryview(data)
         fd = self._fd(name)
         while view:  # os.write may write less than asked
             view = view[os.write(fd, view):]
+
+    def begin_batch(self) -> None:
+        """Collect the following appends in memory until :meth:`flush` (one ``os.write`` per file then)."""
+        self.flush()
+        self._batch = {}
+
+    def flush(self) -> None:
+        """Write the open batch, files in the order they were first written to in it (frame bytes before their
+        index row, EMG samples before their times), and end it."""
+        batch, self._batch = self._batch, None
+        for name, parts in (batch or {}).items():
+            self._write_now(name, parts[0] if len(parts) == 1 else b"".join(parts))
 
     def _write_meta(self) -> None:
         meta = {**self.meta_extra, "format": "gazegrasp-recording", "version": 1, "subject": self.subject,
@@ -196,6 +218,7 @@ class RecordingWriter:
     def maybe_fsync(self, force: bool = False) -> None:
         """fsync every file every ``fsync_interval`` s on a background thread (a slow disk then never holds up
         the writer, whose queue would fill); ``force``: now, here, after any background one finished."""
+        self.flush()
         if force:
             if self._syncer is not None:
                 self._syncer.join()
@@ -214,6 +237,7 @@ class RecordingWriter:
             os.fsync(fd)
 
     def close(self) -> None:
+        self.flush()
         if self.video is not None and self.counts["frames"] > 1:
             idx = np.fromfile(self.dir / "frames.idx", "<f8").reshape(-1, 3)
             self.video["fps"] = float(1.0 / np.median(np.diff(idx[:, 0])))
@@ -229,8 +253,10 @@ class Recorder:
 
     def __init__(self, session, keys, writer: RecordingWriter, stats: StreamStats, clock: str = "device",
                  sync_hold_s: float = 10.0, clock_interval_s: float = 2.0, queue_size: int = 2000,
-                 max_block_s: float = 5.0) -> None:
+                 max_block_s: float = 5.0, batch: int = 64, batch_wait_s: float = 0.002) -> None:
         self.session, self.keys, self.writer, self.stats = session, keys, writer, stats
+        self.batch = max(1, int(batch))  # messages written per batch at most (1: one write per message)
+        self.batch_wait_s = batch_wait_s  # pause after a short batch (s)
         self.clock_interval_s = clock_interval_s
         self.clock, self.sync_hold_s = clock, sync_hold_s
         self.max_block_s = max_block_s
@@ -275,8 +301,25 @@ class Recorder:
                 item = self._queue.get(timeout=0.1)
             except queue.Empty:
                 item = None
-            if item is not None:
-                self._handle(*item)
+            if item is not None:  # this message and what else is queued (bounded): one write per file
+                self.writer.begin_batch()
+                n = 1
+                try:
+                    self._handle(*item)
+                    for n in range(1, self.batch):  # noqa: B007 - n: the batch size after the loop
+                        try:
+                            item = self._queue.get_nowait()
+                        except queue.Empty:
+                            break
+                        self._handle(*item)
+                    else:
+                        n = self.batch
+                finally:
+                    self.writer.flush()
+                if n < self.batch and self.batch_wait_s > 0 and not self._stop.is_set():
+                    # let the next messages gather: the callbacks then put into a queue nobody waits on (no
+                    # thread wake-up per message) and the next batch is written with one call per file
+                    time.sleep(self.batch_wait_s)
             self._log_clocks()
             self._flush_held()
             self.writer.maybe_fsync()
