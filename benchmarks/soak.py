@@ -369,8 +369,9 @@ def run(args: argparse.Namespace) -> dict:
         streams["gaze"]["recorded_samples"] = len(rec.gaze_t)
         streams["recorder_counters"] = {k: v for k, v in recorder_summary.items() if isinstance(v, int)}
     if fusion_on:
-        fc = counters.get("fusion", {}).get("counters", {})
-        streams["emg"]["fusion_accepted_samples"] = fc.get("accepted.emg")
+        fh = counters["health"].get("fusion", {})  # its last health after the replay: per-stream accepted/rejected
+        streams["emg"]["fusion_accepted_samples"] = fh.get("accepted.emg")
+        streams["emg"]["fusion_rejected"] = {k: v for k, v in fh.items() if k.startswith("rejected.emg.") and v}
         streams["emg"]["fusion_dropped_unsynced"] = counters.get("fusion", {}).get("dropped_unsynced")
         streams["fusion_tick_to_command"] = health_latency_bins(np.frombuffer(fusion_t2c, np.float64).reshape(-1, 3),
                                                                 t0, wall, bins, args.hours)

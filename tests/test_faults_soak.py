@@ -1,7 +1,7 @@
 """Soak (marker ``soak``): an accelerated replay through the secure profile loses no EMG and does not grow.
 
-    python3 -m pytest -m soak tests/test_faults_soak.py -s          # 0.1 recording hour at 30x (~30-90 s)
-    python3 benchmarks/soak.py --hours 1 --speed 30 --record        # the hour-equivalent, with figures
+    python3 -m pytest -m soak tests/test_faults_soak.py -s          # 0.1 h at 30x, 0.05 h at 6x with fusion (~2-3 min)
+    python3 benchmarks/soak.py --hours 1 --speed 8 --record         # the hour-equivalent with fusion, with figures
 """
 
 from __future__ import annotations
@@ -26,7 +26,28 @@ def test_accelerated_soak_secure_profile_loses_no_emg():
     soak = _soak_module()
     args = soak.argparse.Namespace(hours=0.1, speed=30.0, chunk_ms=10.0, bins=4, memory_interval=1.0, record=True,
                                    plain=False, keep=False, json=True, fusion=False)
-    result = soak.run(args)
+    _check(soak.run(args))
+
+
+@pytest.mark.soak
+def test_accelerated_soak_with_fusion_loses_no_emg_and_fusion_takes_every_sample():
+    """With the dashboard-less fusion peer (at a speed it keeps up with on 2 cores): nothing lost anywhere,
+    the fusion peer accepted every EMG sample and published a command per 10 ms tick."""
+    soak = _soak_module()
+    args = soak.argparse.Namespace(hours=0.05, speed=6.0, chunk_ms=10.0, bins=3, memory_interval=1.0, record=True,
+                                   plain=False, keep=False, json=True, fusion=True)
+    result = _check(soak.run(args))
+    emg, fusion = result["streams"]["emg"], result["counters"]["fusion"]
+    assert emg["fusion_accepted_samples"] == emg["recording_samples"], fusion
+    assert emg["fusion_dropped_unsynced"] == {} and emg["fusion_rejected"] == {}, fusion
+    # one command per 10 ms tick once the first mDWT window is full (safe commands come on top of them)
+    assert fusion["commands"] - fusion["counters"]["safe_commands"] >= emg["recording_samples"] // 20 - 50, fusion
+    assert set(result["cpu"]) >= {"fusion", "armband", "glasses", "recorder", "monitor"}
+    bins = result["streams"]["fusion_tick_to_command"]["bins"]
+    assert bins and all(b["p99_ms"] >= b["p50_ms"] > 0 for b in bins)
+
+
+def _check(result: dict) -> dict:
     emg, gaze = result["streams"]["emg"], result["streams"]["gaze"]
     assert result["emg_equal"] and result["emg_lost"] == 0
     assert result["counters"]["recorder"].get("overflow", 0) == 0  # back-pressure, never a dropped message
@@ -38,3 +59,4 @@ def test_accelerated_soak_secure_profile_loses_no_emg():
     for name, m in result["memory"].items():
         if name != "soak_observer":
             assert m["growth_mb_per_recording_hour"] < 100, (name, m)
+    return result
