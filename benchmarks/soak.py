@@ -1,21 +1,24 @@
 """Soak: replay hours of recording at accelerated speed through a secure deployment and watch for decay.
 
-    python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--fusion] [--json]
-    python3 benchmarks/soak.py --hours 8 --speed 30 --record --json     # the day-long session (~17 min)
-    python3 benchmarks/soak.py --hours 1 --speed 5 --record --fusion --json   # with the fusion peer (~12 min)
+    python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--no-fusion] [--json]
+    python3 benchmarks/soak.py --hours 8 --speed 30 --record --json     # the day-long session, with fusion
+    python3 benchmarks/soak.py --hours 8 --speed 8 --record --json      # the same at a speed 2 cores sustain (~62 min)
+    python3 benchmarks/soak.py --hours 8 --speed 30 --record --no-fusion --json   # without fusion (~17 min)
 
 Builds a deterministic recording of ``--hours`` (12-channel EMG at 2 kHz, 100 Hz gaze, no video) in a
 temporary directory, runs the router, the armband and the glasses (``--replay DIR --speed K``), the monitor,
-with ``--record`` the recorder, and with ``--fusion`` the fusion peer without a dashboard (``--no-vision``, a
-small EMG-only model, ``--no-clock-sync``: a replay's device clock runs ``--speed`` times faster than the
-fusion peer's, which no clock map follows, so device times, started in the past, are taken as they are) as
-real processes in the secure profile (mTLS + access rules; ``--plain``: TCP, no rules, the reference), and
-subscribes to EMG and gaze here with an observer identity (monitor role).
+with ``--record`` the recorder, and (default; ``--no-fusion``: without it) the fusion peer without a dashboard
+(``--no-vision``, a small EMG-only model, ``--no-clock-sync``: a replay's device clock runs ``--speed`` times
+faster than the fusion peer's, which no clock map follows, so device times, started in the past, are taken as
+they are) as real processes in the secure profile (mTLS + access rules; ``--plain``: TCP, no rules, the
+reference), and subscribes to EMG and gaze here with an observer identity (monitor role).
 
-Why the fusion peer is opt-in: it needs ~0.8 ms of CPU per 10 ms EMG chunk (pipeline ~0.4 ms, measured
-here), so at ``--speed 30`` it would need ~2.4 cores. Behind, it processes in its Zenoh callbacks and so holds
-up the armband's links (BLOCK congestion control: back-pressure, never a drop), and the whole session runs at
-the fusion peer's pace (~7x on 2 shared cores) instead of 30x. Run it at a speed it keeps up with. Reports:
+The fusion peer's pace: it needs ~0.8 ms of CPU per 10 ms EMG chunk (measured here: 0.82 ms at ``--speed 6``;
+the pipeline itself ~0.7 ms: mDWT ~21 %, onsets ~14 %, fixations ~12 %, KRLS ~8 %, wire codecs ~10 %), so at
+``--speed 30`` it alone would need ~2.4 cores, more than this 2-core machine has. Behind, it processes in its
+Zenoh callbacks and so holds up the armband's links (BLOCK congestion control: back-pressure, never a drop),
+and the whole session runs at the fusion peer's pace instead of the asked speed (a warning says so). Run it at
+a speed it keeps up with (``--speed 8`` here). Reports:
 
 - per stream: messages sent (the device peers' own counts) vs received here (and samples: the recording's
   rows vs what arrived, and vs what the recorder wrote); sequence gaps; ``emg_lost`` (samples of the
@@ -25,6 +28,11 @@ the fusion peer's pace (~7x on 2 shared cores) instead of 30x. Run it at a speed
 - memory: anonymous resident memory (RssAnon: heap, buffers; not file pages) of every process, first
   sample after warm-up vs last, the growth rate in MB per recording hour, and the growth within each
   recording hour (``per_hour_mb``; the observer here keeps every arrival row and is not a peer);
+- ``cpu``: every process's CPU time during the replay (s, and cores = CPU s / wall s);
+- ``after_first_hour_mb_per_recording_hour``: the growth rate from recording hour 1 to the end (warm-up, such
+  as caches filling and bounded buffers reaching their bound, is over by then);
+- ``fusion_tick_to_command``: the fusion peer's EMG-received-to-command-published latency (its health's p50 /
+  p99 over its last 2000 commands, 1 Hz) per bin: median p50, max p99, and their trends;
 - latency over time: each EMG/gaze message's lateness (arrival minus capture of its last sample, scaled
   to wall time, relative to the least-late message: clock offsets cancel) per recording hour (``--bins``
   to choose), p50/p99, and the p50/p99 trend (least-squares slope, ms per recording hour).
@@ -59,6 +67,7 @@ from edge.keys import Keys  # noqa: E402
 from peers.security import write_deployment  # noqa: E402
 
 FS, CHANNELS, GAZE_HZ = 2000.0, 12, 100.0
+FUSION_CPU_S_PER_CHUNK = 0.8e-3  # the fusion peer's CPU per 10 ms EMG chunk, measured here (--speed 6: 0.82 ms)
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "RUST_LOG": os.environ.get("RUST_LOG", "error")}
 
 
@@ -408,6 +417,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep", action="store_true", help="keep the temporary directory")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
+    if args.fusion and args.speed * FUSION_CPU_S_PER_CHUNK * 1e3 / args.chunk_ms > 1.0:
+        print(f"soak.py: the fusion peer needs ~{FUSION_CPU_S_PER_CHUNK * 1e3:.1f} ms of CPU per "
+              f"{args.chunk_ms:g} ms EMG chunk: ~{args.speed * FUSION_CPU_S_PER_CHUNK * 1e3 / args.chunk_ms:.1f} "
+              f"cores at --speed {args.speed:g}; where it falls behind it back-pressures the armband and the whole "
+              "session runs at its pace (longer wall time, lateness in seconds)", file=sys.stderr)
     result = run(args)
     if args.json:
         print(json.dumps(result))
