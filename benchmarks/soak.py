@@ -336,17 +336,23 @@ def run(args: argparse.Namespace) -> dict:
         for name in ("armband", "glasses"):
             out, err = procs[name].communicate(timeout=30)
             sent[name] = counters[name] = _last_json(out)
-        # a back-pressured recorder (or this observer) may still be catching up: wait while it makes progress
+        # a back-pressured recorder, the fusion peer (buffers on its path hold thousands of messages) or this
+        # observer may still be catching up: wait while it makes progress (its counts from its 1 Hz health)
         n_sent = sent["armband"].get("sent.emg", 0)
-        for what, count in (("observer", lambda: len(receiver.arrays("emg"))),
-                            ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0))):
-            if what == "recorder" and "recorder" not in procs:
+        t_drain = time.monotonic()
+        for what, count, target in (
+                ("observer", lambda: len(receiver.arrays("emg")), n_sent),
+                ("observer", lambda: len(receiver.arrays("gaze")), sent["glasses"].get("sent.gaze", 0)),
+                ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0), n_sent),
+                ("fusion", lambda: last_health.get("fusion", {}).get("accepted.emg", 0), n_emg)):
+            if what not in procs and what != "observer":
                 continue
             last, t_last = -1, time.monotonic()
-            while count() < n_sent and time.monotonic() - t_last < 10.0:
+            while count() < target and time.monotonic() - t_last < 10.0:
                 if count() != last:
                     last, t_last = count(), time.monotonic()
                 time.sleep(0.5)
+        drain_s = time.monotonic() - t_drain  # catching up after the devices ended (0 when all kept up)
         time.sleep(2.0)  # the monitor sees everyone's final health
         receiver.close()
         health_sub.undeclare()
@@ -392,7 +398,7 @@ def run(args: argparse.Namespace) -> dict:
         shutil.rmtree(work, ignore_errors=True)
     lost = [streams["emg"]["emg_lost_received"], streams["emg"].get("emg_lost_recorded", 0)]
     return {"profile": "plain" if args.plain else "secure", "hours": args.hours, "speed": args.speed,
-            "chunk_ms": args.chunk_ms, "wall_s": wall, "recording_hours_replayed": hours_done,
+            "chunk_ms": args.chunk_ms, "wall_s": wall, "drain_s": drain_s, "recording_hours_replayed": hours_done,
             "fusion": fusion_on, "emg_lost": max(lost), "streams": streams, "memory": mem, "counters": counters,
             "cpu": {name: {"cpu_s": c1 - c0, "cores": (c1 - c0) / wall if wall > 0 else None}
                     for name, (c0, c1) in cpu.items()},
@@ -427,7 +433,8 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(result))
         return 0 if result["emg_equal"] else 1
     print(f"soak ({result['profile']}{', fusion' if result['fusion'] else ''}): "
-          f"{result['recording_hours_replayed']:.2f} recording h in {result['wall_s']:.0f} s wall (x{args.speed:g}), "
+          f"{result['recording_hours_replayed']:.2f} recording h in {result['wall_s']:.0f} s wall (x{args.speed:g}; "
+          f"then {result['drain_s']:.0f} s catching up), "
           f"EMG equal: {result['emg_equal']}, EMG samples lost: {result['emg_lost']}")
     for name, s in result["streams"].items():
         if name == "recorder_counters":

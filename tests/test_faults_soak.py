@@ -55,8 +55,9 @@ def _check(result: dict) -> dict:
     assert emg["seq_gaps"] == 0 and result["rejected_here"] == 0
     assert gaze["received_samples"] == gaze["recording_samples"]
     # no process grows without bound: well under 100 MB per recording hour after warm-up (the subscriber here
-    # keeps every arrival row and is excluded)
+    # keeps every arrival row and is excluded), or, in a run of minutes, less than the recorder's bounded queue
+    # filling up under back-pressure (2000 messages, ~10 MB with their Python objects)
     for name, m in result["memory"].items():
         if name != "soak_observer":
-            assert m["growth_mb_per_recording_hour"] < 100, (name, m)
+            assert m["growth_mb_per_recording_hour"] < 100 or m["growth_mb"] < 16, (name, m)
     return result
