@@ -340,15 +340,16 @@ def run(args: argparse.Namespace) -> dict:
         # observer may still be catching up: wait while it makes progress (its counts from its 1 Hz health)
         n_sent = sent["armband"].get("sent.emg", 0)
         t_drain = time.monotonic()
-        for what, count, target in (
-                ("observer", lambda: len(receiver.arrays("emg")), n_sent),
-                ("observer", lambda: len(receiver.arrays("gaze")), sent["glasses"].get("sent.gaze", 0)),
-                ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0), n_sent),
-                ("fusion", lambda: last_health.get("fusion", {}).get("accepted.emg", 0), n_emg)):
+        # (the fusion peer's health, published from its main loop, may pause while its callbacks are busy)
+        for what, count, target, patience_s in (
+                ("observer", lambda: len(receiver.arrays("emg")), n_sent, 10.0),
+                ("observer", lambda: len(receiver.arrays("gaze")), sent["glasses"].get("sent.gaze", 0), 10.0),
+                ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0), n_sent, 10.0),
+                ("fusion", lambda: last_health.get("fusion", {}).get("accepted.emg", 0), n_emg, 30.0)):
             if what not in procs and what != "observer":
                 continue
             last, t_last = -1, time.monotonic()
-            while count() < target and time.monotonic() - t_last < 10.0:
+            while count() < target and time.monotonic() - t_last < patience_s:
                 if count() != last:
                     last, t_last = count(), time.monotonic()
                 time.sleep(0.5)
