@@ -1,21 +1,24 @@
 """Soak: replay hours of recording at accelerated speed through a secure deployment and watch for decay.
 
-    python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--fusion] [--json]
-    python3 benchmarks/soak.py --hours 8 --speed 30 --record --json     # the day-long session (~17 min)
-    python3 benchmarks/soak.py --hours 1 --speed 5 --record --fusion --json   # with the fusion peer (~12 min)
+    python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--no-fusion] [--json]
+    python3 benchmarks/soak.py --hours 8 --speed 30 --record --json     # the day-long session, with fusion
+    python3 benchmarks/soak.py --hours 8 --speed 8 --record --json      # the same at a speed 2 cores sustain (~62 min)
+    python3 benchmarks/soak.py --hours 8 --speed 30 --record --no-fusion --json   # without fusion (~17 min)
 
 Builds a deterministic recording of ``--hours`` (12-channel EMG at 2 kHz, 100 Hz gaze, no video) in a
 temporary directory, runs the router, the armband and the glasses (``--replay DIR --speed K``), the monitor,
-with ``--record`` the recorder, and with ``--fusion`` the fusion peer without a dashboard (``--no-vision``, a
-small EMG-only model, ``--no-clock-sync``: a replay's device clock runs ``--speed`` times faster than the
-fusion peer's, which no clock map follows, so device times, started in the past, are taken as they are) as
-real processes in the secure profile (mTLS + access rules; ``--plain``: TCP, no rules, the reference), and
-subscribes to EMG and gaze here with an observer identity (monitor role).
+with ``--record`` the recorder, and (default; ``--no-fusion``: without it) the fusion peer without a dashboard
+(``--no-vision``, a small EMG-only model, ``--no-clock-sync``: a replay's device clock runs ``--speed`` times
+faster than the fusion peer's, which no clock map follows, so device times, started in the past, are taken as
+they are) as real processes in the secure profile (mTLS + access rules; ``--plain``: TCP, no rules, the
+reference), and subscribes to EMG and gaze here with an observer identity (monitor role).
 
-Why the fusion peer is opt-in: it needs ~0.8 ms of CPU per 10 ms EMG chunk (pipeline ~0.4 ms, measured
-here), so at ``--speed 30`` it would need ~2.4 cores. Behind, it processes in its Zenoh callbacks and so holds
-up the armband's links (BLOCK congestion control: back-pressure, never a drop), and the whole session runs at
-the fusion peer's pace (~7x on 2 shared cores) instead of 30x. Run it at a speed it keeps up with. Reports:
+The fusion peer's pace: it needs ~0.8 ms of CPU per 10 ms EMG chunk (measured here: 0.82 ms at ``--speed 6``;
+the pipeline itself ~0.7 ms: mDWT ~21 %, onsets ~14 %, fixations ~12 %, KRLS ~8 %, wire codecs ~10 %), so at
+``--speed 30`` it alone would need ~2.4 cores, more than this 2-core machine has. Behind, it processes in its
+Zenoh callbacks and so holds up the armband's links (BLOCK congestion control: back-pressure, never a drop),
+and the whole session runs at the fusion peer's pace instead of the asked speed (a warning says so). Run it at
+a speed it keeps up with (``--speed 8`` here). Reports:
 
 - per stream: messages sent (the device peers' own counts) vs received here (and samples: the recording's
   rows vs what arrived, and vs what the recorder wrote); sequence gaps; ``emg_lost`` (samples of the
@@ -25,6 +28,11 @@ the fusion peer's pace (~7x on 2 shared cores) instead of 30x. Run it at a speed
 - memory: anonymous resident memory (RssAnon: heap, buffers; not file pages) of every process, first
   sample after warm-up vs last, the growth rate in MB per recording hour, and the growth within each
   recording hour (``per_hour_mb``; the observer here keeps every arrival row and is not a peer);
+- ``cpu``: every process's CPU time during the replay (s, and cores = CPU s / wall s);
+- ``after_first_hour_mb_per_recording_hour``: the growth rate from recording hour 1 to the end (warm-up, such
+  as caches filling and bounded buffers reaching their bound, is over by then);
+- ``fusion_tick_to_command``: the fusion peer's EMG-received-to-command-published latency (its health's p50 /
+  p99 over its last 2000 commands, 1 Hz) per bin: median p50, max p99, and their trends;
 - latency over time: each EMG/gaze message's lateness (arrival minus capture of its last sample, scaled
   to wall time, relative to the least-late message: clock offsets cancel) per recording hour (``--bins``
   to choose), p50/p99, and the p50/p99 trend (least-squares slope, ms per recording hour).
@@ -59,6 +67,7 @@ from edge.keys import Keys  # noqa: E402
 from peers.security import write_deployment  # noqa: E402
 
 FS, CHANNELS, GAZE_HZ = 2000.0, 12, 100.0
+FUSION_CPU_S_PER_CHUNK = 0.8e-3  # the fusion peer's CPU per 10 ms EMG chunk, measured here (--speed 6: 0.82 ms)
 ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "RUST_LOG": os.environ.get("RUST_LOG", "error")}
 
 
@@ -91,6 +100,15 @@ def rss_mb(pid: int) -> float | None:
     except OSError:
         return None
     return None
+
+
+def cpu_s(pid: int) -> float | None:
+    """User + system CPU time of a process so far, s (``/proc/PID/stat`` fields 14 and 15)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class Receiver:
@@ -155,6 +173,21 @@ def lateness_bins(rows: np.ndarray, speed: float, bins: int) -> list[dict[str, f
     return out
 
 
+def health_latency_bins(rows: np.ndarray, t0: float, wall: float, bins: int, hours: float) -> dict[str, object]:
+    """The fusion peer's tick-to-command latency (EMG received -> command published, over its last 2000
+    commands, from its 1 Hz health) per replay bin: median of the p50s, max of the p99s, ms; and their trends."""
+    rows = rows[(rows[:, 0] >= t0) & (rows[:, 0] <= t0 + wall)]
+    out = []
+    edges = np.linspace(t0, t0 + wall, bins + 1)
+    for i in range(bins):
+        sel = rows[(rows[:, 0] >= edges[i]) & (rows[:, 0] <= edges[i + 1])]
+        if len(sel):
+            out.append({"bin": i, "n": len(sel), "p50_ms": float(np.median(sel[:, 1])),
+                        "p99_ms": float(sel[:, 2].max())})
+    return {"bins": out, "p50_trend_ms_per_hour": trend(out, hours, "p50_ms"),
+            "p99_trend_ms_per_hour": trend(out, hours, "p99_ms")}
+
+
 def trend(bins: list[dict[str, float]], hours: float, key: str) -> float | None:
     """Least-squares slope of ``key`` over the bins, ms per recording hour (None with fewer than 3 bins)."""
     if len(bins) < 3:
@@ -175,9 +208,13 @@ def memory_summary(series: list[tuple[float, float]], speed: float, hours: float
         sel = warm[(warm[:, 0] >= h * hour_s) & (warm[:, 0] <= (h + 1) * hour_s)]
         if len(sel) > 1:
             per_hour.append(float(sel[-1, 1] - sel[0, 1]))
+    # warm-up (caches filling, bounded buffers reaching their bound) vs growth: the rate after recording hour 1
+    late = v[v[:, 0] >= hour_s]
+    late_h = (late[-1, 0] - late[0, 0]) * speed / 3600 if len(late) > 1 else 0.0
     return {"rss_first_mb": float(warm[0, 1]), "rss_last_mb": float(warm[-1, 1]), "rss_max_mb": float(v[:, 1].max()),
             "growth_mb": growth, "growth_mb_per_recording_hour": growth / span_h if span_h > 0 else 0.0,
-            "per_hour_mb": per_hour}
+            "per_hour_mb": per_hour,
+            "after_first_hour_mb_per_recording_hour": float(late[-1, 1] - late[0, 1]) / late_h if late_h >= 1 else None}
 
 
 def _last_json(out: str) -> dict:
@@ -230,10 +267,12 @@ def run(args: argparse.Namespace) -> dict:
     procs["router"].stdout.readline()
     wait_port(port)
     memory: dict[str, list[tuple[float, float]]] = {}
+    cpu: dict[str, list[float]] = {}  # process -> [CPU s at the replay's start, CPU s at its end]
     counters: dict[str, dict] = {}
     with zenoh.open(session_config) as session:
         receiver = Receiver(session, keys)
         fusion_health = threading.Event()
+        fusion_t2c = array("d")  # (arrival, tick-to-command p50 ms, p99 ms) of each fusion health message
         last_health: dict[str, dict] = {}
 
         def on_health(sample: zenoh.Sample) -> None:
@@ -244,6 +283,9 @@ def run(args: argparse.Namespace) -> dict:
             last_health[h.device] = dict(h.counters)
             if h.device == "fusion":
                 fusion_health.set()
+                p50, p99 = h.rates.get("tick_to_command_ms.p50"), h.rates.get("tick_to_command_ms.p99")
+                if p50 is not None and p99 is not None:
+                    fusion_t2c.extend((time.monotonic(), p50, p99))
 
         health_sub = session.declare_subscriber(keys.health_all, on_health)
         if args.record:
@@ -278,6 +320,9 @@ def run(args: argparse.Namespace) -> dict:
                 mb = rss_mb(pid)
                 if mb is not None:
                     memory.setdefault(name, []).append((t, mb))
+                c = cpu_s(pid)
+                if c is not None:
+                    cpu.setdefault(name, [c, c])[1] = c
             time.sleep(args.memory_interval)
             if progress is not None:
                 progress.n = min(progress.total, round(t))
@@ -291,17 +336,24 @@ def run(args: argparse.Namespace) -> dict:
         for name in ("armband", "glasses"):
             out, err = procs[name].communicate(timeout=30)
             sent[name] = counters[name] = _last_json(out)
-        # a back-pressured recorder (or this observer) may still be catching up: wait while it makes progress
+        # a back-pressured recorder, the fusion peer (buffers on its path hold thousands of messages) or this
+        # observer may still be catching up: wait while it makes progress (its counts from its 1 Hz health)
         n_sent = sent["armband"].get("sent.emg", 0)
-        for what, count in (("observer", lambda: len(receiver.arrays("emg"))),
-                            ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0))):
-            if what == "recorder" and "recorder" not in procs:
+        t_drain = time.monotonic()
+        # (the fusion peer's health, published from its main loop, may pause while its callbacks are busy)
+        for what, count, target, patience_s in (
+                ("observer", lambda: len(receiver.arrays("emg")), n_sent, 10.0),
+                ("observer", lambda: len(receiver.arrays("gaze")), sent["glasses"].get("sent.gaze", 0), 10.0),
+                ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0), n_sent, 10.0),
+                ("fusion", lambda: last_health.get("fusion", {}).get("accepted.emg", 0), n_emg, 30.0)):
+            if what not in procs and what != "observer":
                 continue
             last, t_last = -1, time.monotonic()
-            while count() < n_sent and time.monotonic() - t_last < 10.0:
+            while count() < target and time.monotonic() - t_last < patience_s:
                 if count() != last:
                     last, t_last = count(), time.monotonic()
                 time.sleep(0.5)
+        drain_s = time.monotonic() - t_drain  # catching up after the devices ended (0 when all kept up)
         time.sleep(2.0)  # the monitor sees everyone's final health
         receiver.close()
         health_sub.undeclare()
@@ -333,9 +385,12 @@ def run(args: argparse.Namespace) -> dict:
         streams["gaze"]["recorded_samples"] = len(rec.gaze_t)
         streams["recorder_counters"] = {k: v for k, v in recorder_summary.items() if isinstance(v, int)}
     if fusion_on:
-        fc = counters.get("fusion", {}).get("counters", {})
-        streams["emg"]["fusion_accepted_samples"] = fc.get("accepted.emg")
+        fh = counters["health"].get("fusion", {})  # its last health after the replay: per-stream accepted/rejected
+        streams["emg"]["fusion_accepted_samples"] = fh.get("accepted.emg")
+        streams["emg"]["fusion_rejected"] = {k: v for k, v in fh.items() if k.startswith("rejected.emg.") and v}
         streams["emg"]["fusion_dropped_unsynced"] = counters.get("fusion", {}).get("dropped_unsynced")
+        streams["fusion_tick_to_command"] = health_latency_bins(np.frombuffer(fusion_t2c, np.float64).reshape(-1, 3),
+                                                                t0, wall, bins, args.hours)
     hours_done = streams["emg"]["received_samples"] / FS / 3600
     mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
     if not args.keep:
@@ -344,8 +399,10 @@ def run(args: argparse.Namespace) -> dict:
         shutil.rmtree(work, ignore_errors=True)
     lost = [streams["emg"]["emg_lost_received"], streams["emg"].get("emg_lost_recorded", 0)]
     return {"profile": "plain" if args.plain else "secure", "hours": args.hours, "speed": args.speed,
-            "chunk_ms": args.chunk_ms, "wall_s": wall, "recording_hours_replayed": hours_done,
+            "chunk_ms": args.chunk_ms, "wall_s": wall, "drain_s": drain_s, "recording_hours_replayed": hours_done,
             "fusion": fusion_on, "emg_lost": max(lost), "streams": streams, "memory": mem, "counters": counters,
+            "cpu": {name: {"cpu_s": c1 - c0, "cores": (c1 - c0) / wall if wall > 0 else None}
+                    for name, (c0, c1) in cpu.items()},
             "rejected_here": receiver.rejected,
             "emg_equal": streams["emg"]["received_samples"] == n_emg and max(lost) == 0
             and streams["emg"]["received_messages"] == streams["emg"]["sent_messages"],
@@ -361,20 +418,34 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory-interval", type=float, default=1.0, help="seconds between RSS samples")
     p.add_argument("--record", action="store_true", help="also run the recorder and count what it wrote")
     p.add_argument("--plain", action="store_true", help="TCP without TLS or access rules (reference)")
-    p.add_argument("--fusion", action="store_true", help="also run the fusion peer (keep --speed <= ~6)")
+    p.add_argument("--fusion", action=argparse.BooleanOptionalAction, default=True,
+                   help="run the fusion peer, dashboard-less (default; --no-fusion: without it). It needs ~0.8 ms "
+                        "of CPU per 10 ms EMG chunk: keep --speed <= ~8 on 2 cores")
     p.add_argument("--keep", action="store_true", help="keep the temporary directory")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
+    if args.fusion and args.speed * FUSION_CPU_S_PER_CHUNK * 1e3 / args.chunk_ms > 1.0:
+        print(f"soak.py: the fusion peer needs ~{FUSION_CPU_S_PER_CHUNK * 1e3:.1f} ms of CPU per "
+              f"{args.chunk_ms:g} ms EMG chunk: ~{args.speed * FUSION_CPU_S_PER_CHUNK * 1e3 / args.chunk_ms:.1f} "
+              f"cores at --speed {args.speed:g}; where it falls behind it back-pressures the armband and the whole "
+              "session runs at its pace (longer wall time, lateness in seconds)", file=sys.stderr)
     result = run(args)
     if args.json:
         print(json.dumps(result))
         return 0 if result["emg_equal"] else 1
     print(f"soak ({result['profile']}{', fusion' if result['fusion'] else ''}): "
-          f"{result['recording_hours_replayed']:.2f} recording h in {result['wall_s']:.0f} s wall (x{args.speed:g}), "
+          f"{result['recording_hours_replayed']:.2f} recording h in {result['wall_s']:.0f} s wall (x{args.speed:g}; "
+          f"then {result['drain_s']:.0f} s catching up), "
           f"EMG equal: {result['emg_equal']}, EMG samples lost: {result['emg_lost']}")
     for name, s in result["streams"].items():
         if name == "recorder_counters":
             print(f"  recorder counters: {s}")
+            continue
+        if name == "fusion_tick_to_command":
+            print(f"  fusion tick-to-command trend p50 {s['p50_trend_ms_per_hour']} p99 {s['p99_trend_ms_per_hour']} "
+                  "ms per recording h")
+            for b in s["bins"]:
+                print(f"        bin {b['bin']}  p50 {b['p50_ms']:6.2f} ms  p99 {b['p99_ms']:6.2f} ms")
             continue
         rec = f", recorded {s['recorded_samples']}" if "recorded_samples" in s else ""
         print(f"  {name:5s} messages sent {s['sent_messages']} received {s['received_messages']}; samples "
@@ -387,6 +458,8 @@ def main(argv: list[str] | None = None) -> int:
         for b in s["lateness"]:
             print(f"        t+{b['t_wall_s']:6.0f} s  n={b['n']:6d}  lateness p50 {b['p50_ms']:6.2f} ms  "
                   f"p99 {b['p99_ms']:6.2f} ms  max {b['max_ms']:7.2f} ms")
+    for name, c in result["cpu"].items():
+        print(f"  cpu {name:16s} {c['cpu_s']:7.1f} s during the replay ({c['cores']:.2f} cores)")
     for name, m in result["memory"].items():
         print(f"  rss {name:16s} {m['rss_first_mb']:7.1f} -> {m['rss_last_mb']:7.1f} MB "
               f"({m['growth_mb']:+.1f} MB, {m['growth_mb_per_recording_hour']:+.1f} MB per recording hour; per hour "
