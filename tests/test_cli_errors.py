@@ -54,6 +54,17 @@ def test_unknown_subject_and_broken_recording(small_recording_dir, tmp_path):
     assert r.returncode == 1 and "version" in one_line(r.stderr)
 
 
+@pytest.mark.parametrize("argv", [["fixations"], ["show-fixation", "--time", "1", "--out", "x.png"],
+                                  ["vision-eval", "--no-features"]])
+def test_recording_commands_report_a_broken_recording_as_one_line_exit_1(argv, tmp_path):
+    bad = tmp_path / "S001"
+    bad.mkdir()
+    (bad / "meta.json").write_text(json.dumps({"format": "gazegrasp-recording", "version": 7}))
+    r = run(argv[0], str(bad), *argv[1:])
+    assert r.returncode == 1, (r.returncode, r.stderr)
+    assert one_line(r.stderr).startswith(f"gazegrasp {argv[0]}: ") and "version" in r.stderr
+
+
 def test_version_and_exit_code_convention():
     r = run("--version")
     assert r.returncode == 0 and r.stdout.startswith("gazegrasp ")
@@ -67,3 +78,12 @@ def test_backbone_names_match_the_registry():
     from peers.arguments import DEFAULT_BACKBONE as ARG_DEFAULT
 
     assert set(BACKBONE_NAMES) == set(BACKBONES) and ARG_DEFAULT == DEFAULT_BACKBONE
+
+
+def test_vision_eval_refuses_a_backbone_that_is_not_installed_before_any_work(small_recording_dir):
+    from edge.backbones import available_backbones
+
+    if "vgg16-fc7" in available_backbones():
+        pytest.skip("vgg16-fc7 weights are installed here")
+    r = run("vision-eval", str(small_recording_dir), "--backbone", "vgg16-fc7")
+    assert r.returncode == 2 and "vgg16-fc7 is not installed" in one_line(r.stderr)

@@ -104,18 +104,13 @@ def main(args: argparse.Namespace) -> int:
     from edge.ticks import SignalError
     from sim_sources import load_recording
 
-    try:
-        rec = load_recording(args.recording, args.subject)
-    except (RecordingError, OSError, ValueError) as exc:
-        print(f"gazegrasp fixations: {exc}", file=sys.stderr)
-        return 2
+    rec = load_recording(args.recording, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
     cfg = frontend_config(args)
     t0 = time.perf_counter()
     try:
         out = process_recording(rec, cfg) if args.offline else run_online(rec, cfg, progress=not args.json)
-    except SignalError as exc:
-        print(f"gazegrasp fixations: {rec.subject}: {exc}", file=sys.stderr)
-        return 2
+    except SignalError as exc:  # the recording's signals cannot be processed: a data error like a bad file
+        raise RecordingError(f"{rec.subject}: {exc}") from exc
     elapsed = time.perf_counter() - t0
     result = {
         "subject": rec.subject,

@@ -9,7 +9,6 @@ ground truth, the fixated object's true mask is outlined too and the IoU is prin
 from __future__ import annotations
 
 import argparse
-import sys
 
 import numpy as np
 
@@ -17,6 +16,7 @@ from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, iou, segment
 from peers.arguments import existing_path
+from peers.errors import UsageError
 
 
 def gaze_near(rec: Recording, t: float, window_s: float) -> np.ndarray:
@@ -98,20 +98,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from sim_sources import load_recording
 
-    try:
-        rec = load_recording(args.recording, args.subject)
-        t = args.time
-        if t is None:
-            if rec.truth is None:
-                raise RecordingError(f"{rec.subject}: no ground truth: pass --time")
-            fx = [row for row in np.asarray(rec.truth.fixations) if row[2] > 0]
-            if not fx:
-                raise RecordingError(f"{rec.subject}: no true object fixation: pass --time")
-            t = float(0.5 * (fx[0][0] + fx[0][1]))
-        info = render(rec, t, args.out, args.gaze, args.window, patch_params=PatchParams(background=args.background))
-    except (RecordingError, ValueError) as exc:
-        print(f"gazegrasp show-fixation: {exc}", file=sys.stderr)
-        return 1
+    # a RecordingError (unreadable recording, no video, no gaze at T): one line, exit 1 (peers.cli)
+    rec = load_recording(args.recording, args.subject)
+    t = args.time
+    if t is None:
+        if rec.truth is None:
+            raise UsageError(f"{rec.subject}: no ground truth to pick a fixation from: pass --time")
+        fx = [row for row in np.asarray(rec.truth.fixations) if row[2] > 0]
+        if not fx:
+            raise UsageError(f"{rec.subject}: no true object fixation to show: pass --time")
+        t = float(0.5 * (fx[0][0] + fx[0][1]))
+    info = render(rec, t, args.out, args.gaze, args.window, patch_params=PatchParams(background=args.background))
     msg = f"wrote {args.out}: t = {info['t']:.3f} s, frame {info['frame']}, bbox {info['bbox']}"
     if info["iou"] is not None:
         msg += f", IoU {info['iou']:.3f}"

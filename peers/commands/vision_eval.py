@@ -30,6 +30,7 @@ from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, fixed_crop, iou, segment
 from peers.arguments import add_backbone_argument, existing_path
+from peers.errors import RuntimeFailure, UsageError
 
 
 def truth_fixations(rec: Recording, min_samples: int = 3) -> dict[str, np.ndarray]:
@@ -202,18 +203,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from edge.backbones import BackboneUnavailable
+    from edge.backbones import DEFAULT_BACKBONE, BackboneUnavailable, available_backbones
     from sim_sources import load_recording
 
+    if not args.no_features:  # refuse a backbone whose weights are not installed before segmenting anything
+        name = args.backbone or DEFAULT_BACKBONE
+        if name not in available_backbones():
+            raise UsageError(f"backbone {name} is not installed here (installed: "
+                             f"{', '.join(available_backbones()) or 'none'}); pass --no-features for the "
+                             "segmentation figures only")
+    # a RecordingError (unreadable or non-synthetic recording): one line, exit 1 (peers.cli)
+    rec = load_recording(args.recording, args.subject)
     try:
-        rec = load_recording(args.recording, args.subject)
         res = evaluate(rec, args.backbone, patch_params=PatchParams(background=args.background),
                        crop_frac=args.crop_frac, max_fixations=args.max_fixations,
                        noise_factors=() if args.no_noise else (2.0, 4.0), features=not args.no_features,
                        progress=not args.json or sys.stderr.isatty())
-    except (RecordingError, BackboneUnavailable, ValueError) as exc:
-        print(f"gazegrasp vision-eval: {exc}", file=sys.stderr)
-        return 1
+    except BackboneUnavailable as exc:  # installed but failing verification (a changed weights file)
+        raise RuntimeFailure(str(exc)) from exc
     if args.json:
         print(json.dumps(res))
         return 0
