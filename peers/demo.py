@@ -535,13 +535,22 @@ def _clean(summary: dict, codes: dict[str, int], peers: dict[str, Peer]) -> bool
                 and summary["malformed"] == 0)
 
 
+def _counts(counts: dict[str, Any]) -> str:
+    """``{"late": 3, "wire.bad": 1}`` -> ``"late 3, wire.bad 1"`` (``"none"`` when empty or all zero)."""
+    items = [f"{k} {v}" for k, v in sorted(counts.items()) if v]
+    return ", ".join(items) or "none"
+
+
 def _print_summary(s: dict) -> None:
+    """The summary as aligned lines for a person (``--json`` prints the same figures as one object)."""
     def pct(x):
         return "n/a" if x is None else f"{100 * x:.1f} %"
 
     def ms(x):
         return "n/a" if x is None else f"{x:.2f} ms"
 
+    timings = ", ".join(f"{k.removesuffix('_s').replace('_', ' ')} {v:.1f} s" for k, v in s["timings_s"].items())
+    exits = ", ".join(f"{name} {code}" for name, code in s["exit_codes"].items())
     lines = [
         "", "gazegrasp demo — summary (held-out repetition, live over Zenoh on loopback)",
         f"  accuracy (EMG+vision, live)   {pct(s['accuracy'])}",
@@ -553,12 +562,14 @@ def _print_summary(s: dict) -> None:
         f"  fixations detected            {s['fixations']} ({s['fixations_on_target']} on the grasped object)",
         f"  commands                      {s['commands']} ({s['commands_with_vision']} with vision, "
         f"{s['commands_safe']} safe, {s['lost_commands']} lost)",
-        f"  messages rejected             {s['rejected']} {json.dumps(s['rejected_by'])} "
-        f"({s['malformed']} malformed); dropped before the first clock sync {s['dropped_before_clock_sync']}",
-        f"  replayed                      {s['replayed_s']:.1f} s; timings {json.dumps(s['timings_s'])}",
+        f"  messages rejected             {s['rejected']} ({s['malformed']} malformed): {_counts(s['rejected_by'])}",
+        f"  dropped before clock sync     {_counts(s['dropped_before_clock_sync'])}",
+        f"  replayed                      {s['replayed_s']:.1f} s",
+        f"  timings                       {timings}",
     ]
     if "glasses_killed_at_s" in s:
         lines.append(f"  glasses killed at {s['glasses_killed_at_s']:.1f} s: {s['commands_after_kill']} commands "
-                     f"after, cues {s['cues_after_kill']}, longest gap {ms(s['command_gap_ms_at_kill'])}")
-    lines.append(f"  clean run                     {'yes' if s['clean'] else 'NO'} (exit codes {s['exit_codes']})")
+                     f"after, cues {', '.join(s['cues_after_kill']) or 'none'}, longest gap "
+                     f"{ms(s['command_gap_ms_at_kill'])}")
+    lines.append(f"  clean run                     {'yes' if s['clean'] else 'NO'} (exit codes: {exits})")
     print("\n".join(lines), flush=True)

@@ -6,7 +6,18 @@
 - :class:`SyntheticScene`: the on-demand scene renderer with exact object masks (:mod:`sim_sources.scene`).
 """
 
+from collections.abc import Mapping
 from importlib import import_module
+from typing import Any
+
+#: ``meta["generator"]`` of the recordings :func:`generate_subject` makes (saved with them in meta.json)
+SYNTHETIC_GENERATOR = "sim_sources.synthetic"
+
+
+def is_synthetic(meta: Mapping[str, Any]) -> bool:
+    """Whether a recording's ``meta`` says the synthetic generator made it (real recordings never do)."""
+    return str(meta.get("generator", "")) == SYNTHETIC_GENERATOR
+
 
 # Exports are imported lazily (PEP 562): device peers import sim_sources.replay without paying for scipy.
 _EXPORTS = {"SceneDescription": "sim_sources.scene", "SyntheticScene": "sim_sources.scene",
@@ -15,8 +26,8 @@ _EXPORTS = {"SceneDescription": "sim_sources.scene", "SyntheticScene": "sim_sour
             "Physiology": "sim_sources.synthetic", "Protocol": "sim_sources.synthetic",
             "generate_subject": "sim_sources.synthetic", "true_labels": "sim_sources.synthetic"}
 
-__all__ = ["JpegLogVideo", "Physiology", "Protocol", "SceneDescription", "SyntheticScene", "generate_subject",
-           "list_subjects", "load_recording", "save_recording", "true_labels"]
+__all__ = ["SYNTHETIC_GENERATOR", "JpegLogVideo", "Physiology", "Protocol", "SceneDescription", "SyntheticScene",
+           "generate_subject", "is_synthetic", "list_subjects", "load_recording", "save_recording", "true_labels"]
 
 
 def __getattr__(name: str):

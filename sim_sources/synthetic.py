@@ -82,6 +82,7 @@ import numpy as np
 
 from edge.recording import GroundTruth, Labels, Movement, Recording
 from edge.taxonomy import OBJECTS, STANDING, Task, protocol_tasks
+from sim_sources import SYNTHETIC_GENERATOR
 from sim_sources.scene import SceneDescription, SyntheticScene, place_objects
 from sim_sources.synthetic_emg import (
     FUNCTIONAL_MOTIONS,
@@ -333,7 +334,7 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
     emg = synthesize_emg(len(plan.emg_t), emg_fs, env, lambda a, b: standing[a:b], subj, phys, events,
                _rng(seed, subject, 5), progress)
     truth = GroundTruth(plan.movements, plan.fixations, plan.scene.object_mask)
-    meta = {"generator": "sim_sources.synthetic", "generator_version": GENERATOR_VERSION, "seed": int(seed),
+    meta = {"generator": SYNTHETIC_GENERATOR, "generator_version": GENERATOR_VERSION, "seed": int(seed),
             "subject": subject,
             "tasks": [[t.grasp, t.object, t.dynamic, t.position] for t in plan.tasks], "repetitions": repetitions,
             "gaze_fs": gaze_fs, "physiology": asdict(phys), "protocol": asdict(proto)}

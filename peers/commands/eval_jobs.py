@@ -224,7 +224,7 @@ def run_prepare(job: PrepareJob) -> dict:
         from edge.datasets import recording_samples
         from edge.frontend import process_recording
         from peers.commands.train import visual_cue
-        from sim_sources import load_recording
+        from sim_sources import is_synthetic, load_recording
 
         rec = load_recording(job.data, job.subject)
         t_load = time.perf_counter() - t0
@@ -244,7 +244,7 @@ def run_prepare(job: PrepareJob) -> dict:
             sizes[str(r)] = {"n_train": len(train_all.every(sampling.stride(sampling.train_step_s))),
                              "n_hyper": len(train_all.every(sampling.stride(sampling.hyper_step_s)))}
         meta = {"subject": rec.subject, "requested_subject": job.subject,
-                "synthetic": str(rec.meta.get("generator", "")).startswith("sim_sources"),
+                "synthetic": is_synthetic(rec.meta),
                 "backbone": name, "n_fixations": 0 if times is None else len(times), "n_samples": len(samples),
                 "has_visual_fraction": float(np.mean(samples.has_visual)) if len(samples) else 0.0,
                 "classes": [int(c) for c in np.unique(samples.grasp)], "repetitions": reps, "split_sizes": sizes,

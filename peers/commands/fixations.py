@@ -157,11 +157,10 @@ def _print_text(result: dict) -> None:
 
 
 def _plot(rec, out, path: str, span, cfg) -> None:
-    import matplotlib
+    from peers.commands.figures import mark_synthetic, pyplot
+    from sim_sources import is_synthetic
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     t0, t1 = span if span else (float(out.tick_t[0]) if len(out.tick_t) else 0.0, 0.0)
     if not span:
         t1 = t0 + 30.0
@@ -182,7 +181,8 @@ def _plot(rec, out, path: str, span, cfg) -> None:
     ax1.set_ylabel("uV")
     ax1.legend(loc="upper right", fontsize=8)
     ax2.plot(t, out.gaze.volatility[sel], color="m", lw=1, label="gaze volatility")
-    ax2.plot(t, out.gaze.threshold[sel], color="gold", lw=1.2, label="threshold (40th pct)")
+    ax2.plot(t, out.gaze.threshold[sel], color="gold", lw=1.2,
+             label=f"threshold ({cfg.fixations.percentile:g}th percentile)")
     fx = [f for f in out.fixations if t0 <= f.t <= t1]
     ax2.plot([f.t for f in fx], [f.dispersion for f in fx], "ko", mfc="none", label="fixations")
     if rec.truth is not None:
@@ -195,5 +195,6 @@ def _plot(rec, out, path: str, span, cfg) -> None:
     ax2.legend(loc="upper right", fontsize=8)
     fig.suptitle(f"{rec.subject}: fixation detection (dotted: true EMG onsets)")
     fig.tight_layout()
+    mark_synthetic(fig, is_synthetic(rec.meta))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -22,21 +22,18 @@ from pathlib import Path
 
 import numpy as np
 
+from peers.commands.figures import mark_synthetic, pyplot
+
 COLORS = {"Baseline": "#999999", "CNN": "#2ca02c", "EMG": "#1f77b4", "EMG+CNN": "#d62728"}
 
 
-def _plt():
-    import matplotlib
+def write_figures(report: dict, out_dir: str | Path, synthetic: bool | None = None) -> list[Path]:
+    """Write the figures of ``report`` (the report.json object) into ``out_dir``; returns the files written.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def write_figures(report: dict, out_dir: str | Path) -> list[Path]:
-    """Write the figures of ``report`` (the report.json object) into ``out_dir``; returns the files written."""
-    plt = _plt()
+    Every figure says "synthetic data" when ``synthetic`` (default: the report's ``synthetic`` flag) is true.
+    """
+    plt = pyplot()
+    synthetic = bool(report.get("synthetic")) if synthetic is None else synthetic
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     subjects = report.get("subjects", {})
@@ -48,33 +45,35 @@ def write_figures(report: dict, out_dir: str | Path) -> list[Path]:
     def save(fig, name):
         path = out_dir / name
         fig.tight_layout()
+        mark_synthetic(fig, synthetic)
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
 
     clfs = [c for c in ("Baseline", "CNN", "EMG", "EMG+CNN") if all(c in subjects[s]["classifiers"] for s in names)]
-    fig, ax = plt.subplots(figsize=(max(4, 1.4 * len(names) + 2), 3.2))
+    fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(names) + 3), 3.2))
     width = 0.8 / len(clfs)
     for i, c in enumerate(clfs):
         acc = [100 * subjects[s]["classifiers"][c]["accuracy"] for s in names]
         ax.bar(np.arange(len(names)) + (i - (len(clfs) - 1) / 2) * width, acc, width, label=c, color=COLORS[c])
     ax.set_xticks(np.arange(len(names)), names)
     ax.set_ylabel("accuracy (%)")
-    ax.set_ylim(0, 112)  # headroom for the legend above the bars
-    ax.legend(fontsize=8, ncol=len(clfs), loc="upper center")
-    ax.set_title("Per-subject accuracy (mean over splits)")
+    ax.set_ylim(0, 100)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: bars reach 100 %
+    ax.set_title("Per-subject accuracy (mean over splits)", fontsize=10)
     save(fig, "accuracy.png")
 
     have_mc = all("EMG+CNN" in subjects[s].get("chosen", {}) for s in names)
     if have_mc:
         w_emg = np.array([subjects[s]["chosen"]["EMG+CNN"]["w_emg"] for s in names])
-        fig, ax = plt.subplots(figsize=(max(3.5, 1.0 * len(names) + 2), 3.0))
+        # wide enough for the title and the legend beside the bars even for one subject
+        fig, ax = plt.subplots(figsize=(max(5, 1.0 * len(names) + 3), 3.0))
         ax.bar(names, w_emg, color=COLORS["EMG"], label="w_emg")
         ax.bar(names, 1 - w_emg, bottom=w_emg, color=COLORS["CNN"], label="w_cnn")
         ax.set_ylim(0, 1)
         ax.set_ylabel("kernel weight")
-        ax.legend(fontsize=8)
-        ax.set_title("Chosen kernel weights (mean over splits)")
+        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # stacked bars fill 0..1
+        ax.set_title("Chosen kernel weights (mean over splits)", fontsize=10)
         save(fig, "weights.png")
 
     pair = [c for c in ("EMG", "EMG+CNN") if c in clfs]
@@ -158,12 +157,12 @@ def write_variant_figures(report: dict, out_dir: str | Path) -> list[Path]:
     variants = report.get("variants", {})
     written: list[Path] = []
     for name, v in variants.items():
-        written += write_figures(v, out_dir / "variants" / name)
+        written += write_figures(v, out_dir / "variants" / name, synthetic=bool(report.get("synthetic")))
     names = list(variants)
     cmp = report.get("comparison", {})
     if len(names) < 2 or not cmp:
         return written
-    plt = _plt()
+    plt = pyplot()
     clfs = [c for c in ("Baseline", "CNN", "EMG", "EMG+CNN")
             if any(c in s["classifiers"] for v in variants.values() for s in v["subjects"].values())]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
@@ -201,6 +200,7 @@ def write_variant_figures(report: dict, out_dir: str | Path) -> list[Path]:
     axes[1].legend(fontsize=7)
     axes[1].set_title(f"Per-subject paired difference vs {ref}", fontsize=9)
     fig.tight_layout()
+    mark_synthetic(fig, bool(report.get("synthetic")))
     path = out_dir / "variants.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -41,11 +41,10 @@ def fixated_object(rec: Recording, t: float) -> int:
 def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, window_s: float = 0.2,
            seg_params: SegmentationParams | None = None, patch_params: PatchParams | None = None) -> dict:
     """Draw the figure to ``out`` (PNG); returns what was drawn (gaze, bbox, IoU or None)."""
-    import matplotlib
+    from peers.commands.figures import mark_synthetic, pyplot
+    from sim_sources import is_synthetic
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     if rec.video is None:
         raise RecordingError(f"{rec.subject}: recording has no scene video")
     fi = frame_index_at(rec.video.frame_times, t)
@@ -66,12 +65,13 @@ def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, w
     ax0.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "--", color="yellow", lw=1, label="bbox")
     if true_mask is not None:
         ax0.contour(true_mask.astype(float), levels=[0.5], colors=["cyan"], linewidths=1)
+        ax0.plot([], [], "-", color="cyan", lw=1, label="true object mask")  # contour() makes no legend entry
     ax0.plot([g[0] * W], [g[1] * H], "o", ms=8, mfc="lime", mec="black", label="gaze")
     from edge.taxonomy import OBJECTS
 
     title = f"{rec.subject}  t = {t:.3f} s  frame {fi}"
     if score is not None:
-        title += f"  object {OBJECTS[obj]} (true mask cyan)  IoU {score:.2f}"
+        title += f"  object {OBJECTS[obj]}  IoU {score:.2f}"
     ax0.set_title(title, fontsize=10)
     ax0.legend(loc="lower left", fontsize=8)
     ax0.axis("off")
@@ -79,6 +79,7 @@ def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, w
     ax1.set_title(f"object patch {patch.shape[1]}x{patch.shape[0]}", fontsize=10)
     ax1.axis("off")
     fig.tight_layout()
+    mark_synthetic(fig, is_synthetic(rec.meta))
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return {"t": t, "frame": fi, "gaze": g.tolist(), "bbox": list(seg.bbox), "iou": score, "object": obj}

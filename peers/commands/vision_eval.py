@@ -67,10 +67,11 @@ def regenerate_with_gaze_error(rec: Recording, factor: float) -> Recording:
     saved recording's meta holds the measured rate (e.g. 99.98 Hz).
     """
     from edge.taxonomy import protocol_tasks
+    from sim_sources import is_synthetic
     from sim_sources.synthetic import Physiology, Protocol, generate_subject
 
     meta = rec.meta
-    if meta.get("generator") != "sim_sources.synthetic":
+    if not is_synthetic(meta):
         raise RecordingError(f"{rec.subject}: gaze-noise scaling needs a synthetic recording (meta.generator)")
     phys = Physiology(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["physiology"].items()})
     phys = replace(phys, accuracy_deg=phys.accuracy_deg * factor, drift_deg=phys.drift_deg * factor,
