@@ -91,11 +91,6 @@ def bollinger_stats(windows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
     return np.where(np.isfinite(windows).all(axis=1), b, np.nan), mean, std
 
 
-def bollinger_score(windows: np.ndarray) -> np.ndarray:
-    """Bollinger score of the last value of each window (K, n); see :func:`bollinger_stats`."""
-    return bollinger_stats(windows)[0]
-
-
 def onset_active(b: np.ndarray, mean: np.ndarray, std: np.ndarray, p: OnsetParams) -> np.ndarray:
     """b >= eta, and (extension, when ``min_relative_std`` > 0) a band at least that wide relative to the mean."""
     active = b >= p.eta
