@@ -3,13 +3,20 @@
 Each ``type=`` function raises ``argparse.ArgumentTypeError`` (argparse prints one usage line, exit 2);
 :func:`check_subject` raises :class:`peers.errors.UsageError` (the console script prints one line, exit 2).
 Nothing here imports torch: the device peers use it too.
+
+One vocabulary for every command: a recording (directory, directory of subjects, MDS1 ``.mat``, XDF) is
+``--data PATH`` (:func:`add_data_argument`; older spellings stay as hidden aliases that warn), and a list is
+comma-separated, ``--tasks 0,9,48`` (:func:`add_list_argument`; the older space-separated form
+``--tasks 0 9 48`` is still accepted).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from peers.errors import UsageError
 
@@ -77,3 +84,83 @@ def check_subject(data: str, subject: str | None) -> None:
     subjects = list_subjects(data)
     if subjects and subject not in subjects:
         raise UsageError(f"no subject {subject!r} in {data} (it holds {', '.join(subjects)})")
+
+
+# ------------------------------------------------------------------------------------------ shared vocabulary
+#: the help text's note on every list option
+LIST_NOTE = "comma-separated, e.g. {example}"
+
+
+def _comma_list(item: Callable[[str], Any], what: str) -> Callable[[str], list]:
+    def parse(text: str) -> list:
+        parts = [p.strip() for p in text.split(",")]
+        if not any(parts):
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list of {what}, got {text!r}")
+        try:
+            return [item(p) for p in parts if p]
+        except (ValueError, argparse.ArgumentTypeError):
+            raise argparse.ArgumentTypeError(f"expected a comma-separated list of {what}, got {text!r}") from None
+
+    parse.__name__ = f"list of {what}"
+    return parse
+
+
+class _FlattenList(argparse.Action):
+    """``--x 1,2 3`` -> ``[1, 2, 3]``: comma-separated, the older space-separated form still accepted."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, [v for part in values for v in part])
+
+
+def add_list_argument(parser: argparse.ArgumentParser | Any, *flags: str, item: Callable[[str], Any] = str,
+                      what: str = "names", example: str = "a,b", help: str, optional_values: bool = False,
+                      **kwargs: Any) -> argparse.Action:
+    """A list option in the commands' one list syntax: comma-separated (``--tasks 0,9,48``); the older
+    space-separated form (``--tasks 0 9 48``) is still accepted. ``optional_values``: the flag alone gives []."""
+    kwargs.setdefault("metavar", "LIST")
+    return parser.add_argument(*flags, type=_comma_list(item, what), nargs="*" if optional_values else "+",
+                               action=_FlattenList, help=f"{help}; {LIST_NOTE.format(example=example)}", **kwargs)
+
+
+class _DeprecatedAlias(argparse.Action):
+    """An old spelling of an option or a positional: stores into the new one's ``dest`` and warns once."""
+
+    def __init__(self, option_strings, dest, new: str = "--data", **kwargs):
+        self.new = new
+        super().__init__(option_strings, dest, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import sys
+
+        if values is None:  # the positional alias absent: argparse still calls its action (nargs="?")
+            return
+        old = option_string or f"the positional {self.metavar or 'PATH'}"
+        print(f"{parser.prog}: {old} is deprecated, use {self.new} {values}", file=sys.stderr)
+        setattr(namespace, self.dest, values)
+
+
+def add_data_argument(parser: argparse.ArgumentParser | Any, help: str, *, required: bool = True,
+                      positional_alias: bool = False, old_flags: Sequence[str] = (),
+                      type: Callable[[str], Any] = existing_path) -> None:
+    """``--data PATH``: the recording a command reads (every command names it so).
+
+    ``positional_alias``: ``gazegrasp CMD PATH`` (the older form) still works, hidden from ``--help``; then
+    ``--data`` is checked by :func:`data_path` instead of argparse. ``old_flags`` (e.g. ``--replay``): hidden
+    deprecated spellings. Both warn on stderr and store into ``args.data``.
+    """
+    parser.add_argument("--data", metavar="PATH", type=type, default=None, required=required and not positional_alias,
+                        help=help)
+    for flag in old_flags:
+        parser.add_argument(flag, dest="data", metavar="PATH", type=type, action=_DeprecatedAlias,
+                            default=argparse.SUPPRESS, help=argparse.SUPPRESS)
+    if positional_alias:
+        parser.add_argument("data", metavar="PATH", nargs="?", type=type, action=_DeprecatedAlias, default=None,
+                            help=argparse.SUPPRESS)
+
+
+def data_path(args: argparse.Namespace) -> Any:
+    """``args.data`` (from ``--data`` or an alias); UsageError when none was given."""
+    value = getattr(args, "data", None)
+    if value is None:
+        raise UsageError("--data PATH is required (the recording: directory, directory of subjects, .mat, .xdf)")
+    return value

@@ -3,10 +3,10 @@
 Publishes :class:`edge.wire.EmgChunk` (~10 ms chunks, ``--chunk-ms``) on ``P/U/armband/emg`` (BLOCK
 congestion control, DATA_HIGH priority, express: no batching delay), answers clock probes on
 ``P/U/armband/clock`` with its device clock, holds the liveliness token ``P/U/armband/alive`` and publishes
-health at 1 Hz. Source: ``--replay PATH --subject ID`` or ``--driver MODULE:FACTORY`` (see
+health at 1 Hz. Source: ``--data PATH --subject ID`` or ``--driver MODULE:FACTORY`` (see
 :mod:`peers.devices`, :mod:`sim_sources.replay`).
 
-Example: ``gazegrasp armband -e tcp/192.168.1.10:7447 --replay data/synth --subject S001``
+Example: ``gazegrasp armband -e tcp/192.168.1.10:7447 --data data/synth --subject S001``
 """
 
 from __future__ import annotations

@@ -1,10 +1,10 @@
 """Shared shell of the device peers (armband, glasses): source flags, driver loading, the publish loop.
 
-Source flags: ``--replay PATH [--subject ID]`` (a recording directory, a directory of subjects, or an
-MDS1 ``.mat``; loaded with ``sim_sources.load_recording``) or ``--driver NAME`` (a real device, built-in
-drivers of :mod:`peers.drivers`, options as repeatable ``--driver-opt KEY=VALUE``; ``--driver list`` prints
-them) or ``--driver MODULE:FACTORY`` (a third-party driver, ``FACTORY(**options)`` returns an
-``EmgDriver`` / ``GlassesDriver`` of :mod:`sim_sources.replay`).
+Source flags: ``--data PATH [--subject ID]`` (a recording directory, a directory of subjects, an MDS1 ``.mat``
+or an XDF file; loaded with ``sim_sources.load_recording``; ``--replay PATH`` is its older, hidden spelling)
+or ``--driver NAME`` (a real device, built-in drivers of :mod:`peers.drivers`, options as repeatable
+``--driver-opt KEY=VALUE``; ``--driver list`` prints them) or ``--driver MODULE:FACTORY`` (a third-party
+driver, ``FACTORY(**options)`` returns an ``EmgDriver`` / ``GlassesDriver`` of :mod:`sim_sources.replay`).
 
 A driver that exposes ``connected`` (False while its device link is down) gets the device reported lost:
 health turns "degraded" with the reason and the presence token is withdrawn until the link is back (so
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from peers.arguments import existing_path, positive_float
+from peers.arguments import add_data_argument, positive_float
 from peers.session import (
     HealthReporter,
     LatencyHistogram,
@@ -49,8 +49,8 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
     add_key_arguments(parser)
     g = parser.add_argument_group("source")
     src = g.add_mutually_exclusive_group(required=True)
-    src.add_argument("--replay", metavar="PATH", type=existing_path,
-                     help="replay a recording (directory, directory of subjects, MDS1 .mat)")
+    add_data_argument(src, "replay this recording (directory, directory of subjects, MDS1 .mat, .xdf)",
+                      required=False, old_flags=("--replay",))
     src.add_argument("--driver", metavar="NAME",
                      help="device driver: a built-in NAME, 'list' to show them, or MODULE:FACTORY")
     g.add_argument("--driver-opt", action="append", default=[], metavar="KEY=VALUE",
@@ -81,7 +81,7 @@ def replay_params(args: argparse.Namespace, **extra: Any) -> ReplayParams:
 def load_replay_recording(args: argparse.Namespace):
     from sim_sources import load_recording
 
-    return load_recording(args.replay, subject=args.subject)
+    return load_recording(args.data, subject=args.subject)
 
 
 def load_driver(kind: str, args: argparse.Namespace, replay: ReplayParams | None = None):

@@ -14,7 +14,7 @@
 
 Client helper: :func:`fetch_frame` (session, ``Keys.frame_query``, t, mode) -> SceneFrame.
 
-Example: ``gazegrasp glasses -e tcp/192.168.1.10:7447 --replay data/synth --subject S001 --frames query``
+Example: ``gazegrasp glasses -e tcp/192.168.1.10:7447 --data data/synth --subject S001 --frames query``
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="stream every frame, serve frames on query only (default), or no frames")
     parser.add_argument("--ring", type=int, default=64, help="frames kept for queries (default 64)")
     parser.add_argument("--frame-size", type=_size, default=None, metavar="WxH", help="frame size on the wire")
-    parser.add_argument("--jpeg-quality", type=int, default=85)
+    parser.add_argument("--jpeg-quality", type=int, default=85, help="JPEG quality of the frames, 1-100 (default 85)")
     parser.add_argument("--frame-backlog", type=int, default=25,
                         help="max frames queued for streaming (default 25: 1 s at 25 Hz)")
     parser.add_argument("--frame-workers", type=int, default=2, help="threads encoding streamed frames")

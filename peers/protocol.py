@@ -38,6 +38,7 @@ import zenoh
 from edge import wire
 from edge.protocol import ProtocolError, ProtocolRunner, ProtocolSpec, planned_duration
 from edge.taxonomy import GRASPS, protocol_tasks
+from peers.arguments import add_list_argument
 from peers.errors import UsageError
 from peers.session import (
     HealthReporter,
@@ -59,15 +60,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
     add_key_arguments(parser)
     parser.add_argument("--protocol", metavar="FILE", default=None, help="protocol JSON (ProtocolSpec fields)")
-    parser.add_argument("--tasks", type=int, nargs="+", default=None,
-                        help="task indices of the paper's protocol (default: all 75; see --list-tasks)")
+    add_list_argument(parser, "--tasks", item=int, what="task indices", example="0,9,48", default=None,
+                      help="task indices of the paper's protocol (default: all 75; see --list-tasks)")
     parser.add_argument("--repetitions", type=int, default=None, help="repetitions per task (default 4)")
     parser.add_argument("--grasp-s", type=float, default=None, help="grasp phase, seconds (default 4.5)")
     parser.add_argument("--rest-s", type=float, default=None, help="rest phase, seconds (default 3.5)")
     parser.add_argument("--pause-s", type=float, default=None, help="extra rest between tasks, s (default 3)")
     parser.add_argument("--lead-in-s", type=float, default=None, help="rest before the first task, s (default 2)")
-    parser.add_argument("--wait-for", nargs="*", default=[], metavar="DEVICE",
-                        help="start once these peers are present (e.g. recorder armband glasses)")
+    add_list_argument(parser, "--wait-for", what="peer names", example="recorder,armband,glasses", default=[],
+                      optional_values=True, help="start once these peers are present")
     parser.add_argument("--wait-timeout", type=float, default=60.0, help="give up waiting after S seconds")
     parser.add_argument("--view", choices=["auto", "screen", "lines", "none"], default="auto",
                         help="subject's view: full-screen panel on a terminal (auto), one line per cue, or none")

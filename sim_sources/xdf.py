@@ -16,7 +16,7 @@
   numbered 1, 2, ... in order. Markers that do not parse are skipped and counted (``meta["markers_skipped"]``).
 - All times are on the recording's clock (LabRecorder's: the recording host's LSL clock), seconds.
 
-No video (LSL carries none): replay with ``gazegrasp glasses --replay FILE.xdf --frames off``.
+No video (LSL carries none): replay with ``gazegrasp glasses --data FILE.xdf --frames off``.
 Errors (no EMG or gaze stream, empty streams, broken file) raise :class:`edge.recording.RecordingError`.
 """
 

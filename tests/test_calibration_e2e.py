@@ -69,7 +69,7 @@ def test_calibration_day_end_to_end(tmp_path):
             assert trained.returncode == 0, trained.stderr
             summary = json.loads(trained.stdout)
             new_id = summary["model_id"]
-            inspect = json.loads(_cli("inspect", str(tmp_path / "S001.npz"), "--json").stdout)
+            inspect = json.loads(_cli("inspect", "--model", str(tmp_path / "S001.npz"), "--json").stdout)
             assert inspect["model_id"] == new_id and inspect["subject"] == "S001" and inspect["grid"] == "small"
             assert inspect["cv_accuracy"] > 0.5 and inspect["cues"] == ["emg"]
             pushed = _cli("push-model", str(tmp_path / "S001.npz"), *_flags(ep))

@@ -99,7 +99,7 @@ def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
             health = Collector(session, KEYS.health("fusion"), wire.decode_health)
             wait_for(lambda: any(r.ok is not None for r in session.liveliness().get(KEYS.alive("fusion"), timeout=1.0)),
                      60, what="fusion")
-            arm = spawn_peer("armband", "--replay", str(d / "rec"), "--duration", "40", endpoint=ep)
+            arm = spawn_peer("armband", "--data", str(d / "rec"), "--duration", "40", endpoint=ep)
             wait_for(lambda: len(grasps.snapshot()) > 100, 30, what="commands")
             assert {m.model_id for _, m in grasps.snapshot()} == {id_a}
             pushed = _cli("push-model", str(b), *_flags(ep))
@@ -201,7 +201,7 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
     labelled = session.labels.grasp > 0
     assert labelled.any() and not (labelled & ~keep).any()  # never a grasp label inside an excluded span
     # the inspect command reports it
-    info = json.loads(_cli("inspect", str(out), "--json").stdout)
+    info = json.loads(_cli("inspect", "--data", str(out), "--json").stdout)
     assert info["cue_labels"]["runs"] == cl["runs"] and info["movements"] == len(session.movements)
 
 

@@ -27,7 +27,7 @@ def one_line(text: str) -> str:
     (["armband", "--replay", "/no/such/dir"], "no such file or directory"),
     (["glasses", "--driver", "replay_fixtures:glasses", "--speed", "nan"], "--speed"),
     (["train", "--data", "/no/such/dir", "--out", "m.npz"], "--data"),
-    (["vision-eval", ".", "--backbone", "resnet"], "invalid choice: 'resnet'"),
+    (["vision-eval", "--data", ".", "--backbone", "resnet"], "invalid choice: 'resnet'"),
     (["evaluate", "--data", ".", "--out", "o", "--grid", "huge"], "unknown grid 'huge'"),
     (["evaluate", "--data", ".", "--out", "o", "--grid", "missing.json"], "cannot read grid file"),
     (["armband", "--driver", "no-such-driver"], "unknown armband driver 'no-such-driver'"),
@@ -50,7 +50,7 @@ def test_unknown_subject_and_broken_recording(small_recording_dir, tmp_path):
     bad = tmp_path / "S001"
     bad.mkdir()
     (bad / "meta.json").write_text(json.dumps({"format": "gazegrasp-recording", "version": 7}))
-    r = run("inspect", str(bad))
+    r = run("inspect", "--data", str(bad))
     assert r.returncode == 1 and "version" in one_line(r.stderr)
 
 
@@ -60,7 +60,7 @@ def test_recording_commands_report_a_broken_recording_as_one_line_exit_1(argv, t
     bad = tmp_path / "S001"
     bad.mkdir()
     (bad / "meta.json").write_text(json.dumps({"format": "gazegrasp-recording", "version": 7}))
-    r = run(argv[0], str(bad), *argv[1:])
+    r = run(argv[0], "--data", str(bad), *argv[1:])
     assert r.returncode == 1, (r.returncode, r.stderr)
     assert one_line(r.stderr).startswith(f"gazegrasp {argv[0]}: ") and "version" in r.stderr
 
@@ -81,9 +81,9 @@ def test_backbone_names_match_the_registry():
 
 
 def test_vision_eval_refuses_a_backbone_that_is_not_installed_before_any_work(small_recording_dir):
-    from edge.backbones import available_backbones
+    from sim_sources.backbone_weights import available_backbones
 
     if "vgg16-fc7" in available_backbones():
         pytest.skip("vgg16-fc7 weights are installed here")
-    r = run("vision-eval", str(small_recording_dir), "--backbone", "vgg16-fc7")
+    r = run("vision-eval", "--data", str(small_recording_dir), "--backbone", "vgg16-fc7")
     assert r.returncode == 2 and "vgg16-fc7 is not installed" in one_line(r.stderr)

@@ -40,7 +40,7 @@ def test_score_with_masks_and_true_fixations(small_recording):
 
 def test_fixations_command_json_and_plot(small_recording_dir, tmp_path, capsys):
     png = tmp_path / "fix.png"
-    assert cli_main(["fixations", str(small_recording_dir), "--json", "--offline", "--plot", str(png)]) == 0
+    assert cli_main(["fixations", "--data", str(small_recording_dir), "--json", "--offline", "--plot", str(png)]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["subject"] == "S001" and out["fixations"]
     f = out["fixations"][0]
@@ -55,5 +55,5 @@ def test_fixations_command_json_and_plot(small_recording_dir, tmp_path, capsys):
 
 
 def test_fixations_command_errors(tmp_path, capsys):
-    assert cli_main(["fixations", str(tmp_path / "missing")]) == 2
+    assert cli_main(["fixations", "--data", str(tmp_path / "missing")]) == 2
     assert "fixations" in capsys.readouterr().err

@@ -12,7 +12,7 @@ def _cli(*args):
 
 
 def test_inspect_json_on_recording_dir(small_recording, small_recording_dir, capsys):
-    assert main(["inspect", str(small_recording_dir), "--json"]) == 0
+    assert main(["inspect", "--data", str(small_recording_dir), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["subject"] == "S001" and info["emg_fs"] == 2000.0 and info["emg_channels"] == 12
     assert abs(info["duration_s"] - small_recording.duration_s) < 1e-6
@@ -30,7 +30,7 @@ def test_synth_then_inspect_mds1_and_text(tmp_path, capsys):
     assert out.returncode == 0, out.stderr
     made = json.loads(out.stdout)
     assert [s["subject"] for s in made["subjects"]] == ["S001", "S002"]
-    assert main(["inspect", str(tmp_path / "data"), "--subject", "S002"]) == 0
+    assert main(["inspect", "--data", str(tmp_path / "data"), "--subject", "S002"]) == 0
     text = capsys.readouterr().out
     assert "S002" in text and "1926.000 Hz" in text and "lateral" in text and "medium_wrap" not in text
 
@@ -38,14 +38,14 @@ def test_synth_then_inspect_mds1_and_text(tmp_path, capsys):
     from sim_sources.mds1 import export_mds1
 
     export_mds1(load_recording(tmp_path / "data", "S001"), tmp_path / "S024_ex1.mat", columns=list(range(11)))
-    assert main(["inspect", str(tmp_path / "S024_ex1.mat"), "--json"]) == 0
+    assert main(["inspect", "--data", str(tmp_path / "S024_ex1.mat"), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["subject"] == "S024" and info["emg_channels"] == 11 and info["format"] == "mds1"
     assert info["video_size"] is None and info["movements"] == 1 and abs(info["emg_fs"] - 1926.0) < 1e-6
 
 
 def test_errors_are_reported_not_raised(tmp_path, capsys):
-    assert main(["inspect", str(tmp_path / "missing")]) == 1
+    assert main(["inspect", "--data", str(tmp_path / "missing")]) == 1
     assert "no such file" in capsys.readouterr().err
     assert main(["synth", "--out", str(tmp_path), "--tasks", "99"]) == 2
     assert "0..74" in capsys.readouterr().err

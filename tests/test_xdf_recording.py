@@ -1,7 +1,7 @@
 """XDF in: a file written per the XDF specification (tests/xdf_writer.py) with an EMG stream in microvolts, a gaze
 stream in Pupil Capture's LSL layout (with a clock offset) and a marker stream of labels loads as a Recording
 (units, y flip, confidence, pyxdf's clock offset, labels and movements) and replays through the real
-``gazegrasp armband --replay FILE.xdf`` and ``gazegrasp glasses --replay FILE.xdf --frames off`` peers."""
+``gazegrasp armband --data FILE.xdf`` and ``gazegrasp glasses --data FILE.xdf --frames off`` peers."""
 
 import json
 
@@ -87,9 +87,9 @@ def test_xdf_replays_through_the_device_peers(xdf_file):
     with Router() as router, open_test_session(router.endpoint) as s:
         subs = [s.declare_subscriber(KEYS.emg, lambda m: emg.append(wire.decode_emg(m.payload.to_bytes()))),
                 s.declare_subscriber(KEYS.gaze, lambda m: gaze.append(wire.decode_gaze(m.payload.to_bytes())))]
-        procs = [spawn_peer("armband", "--replay", str(xdf_file), "--speed", "4", "--wait-subscribers", "10",
+        procs = [spawn_peer("armband", "--data", str(xdf_file), "--speed", "4", "--wait-subscribers", "10",
                             "--json", endpoint=router.endpoint),
-                 spawn_peer("glasses", "--replay", str(xdf_file), "--frames", "off", "--speed", "4",
+                 spawn_peer("glasses", "--data", str(xdf_file), "--frames", "off", "--speed", "4",
                             "--wait-subscribers", "10", "--json", endpoint=router.endpoint)]
         outs = [p.communicate(timeout=30) for p in procs]
         for p, (_, err) in zip(procs, outs, strict=True):

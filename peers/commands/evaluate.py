@@ -45,7 +45,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from peers.arguments import BACKBONE_NAMES, DEFAULT_BACKBONE, existing_path, grid_name
+from peers.arguments import BACKBONE_NAMES, DEFAULT_BACKBONE, add_data_argument, add_list_argument, grid_name
 from peers.commands.eval_jobs import clean as _clean
 from peers.commands.eval_jobs import write_json
 from peers.commands.eval_report import compare_variants, subject_entry, summarize, tables
@@ -89,10 +89,10 @@ def _add_pipeline_arguments(parser: argparse.ArgumentParser, default) -> None:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, type=existing_path,
-                        help="directory of subject recordings (or one recording / .mat); on a cluster, the path"
-                             " every worker sees")
-    parser.add_argument("--subjects", nargs="+", default=None, help="subject ids (default: all in --data)")
+    add_data_argument(parser, "directory of subject recordings (or one recording / .mat); on a cluster, the path"
+                              " every worker sees")
+    add_list_argument(parser, "--subjects", what="subject ids", example="S001,S002", default=None,
+                      help="subject ids (default: all in --data)")
     parser.add_argument("--out", required=True,
                         help="output directory: report.json, figures, the job store OUT/jobs (on a cluster: a"
                              " filesystem shared by the workers and this client)")

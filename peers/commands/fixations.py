@@ -1,4 +1,4 @@
-"""``gazegrasp fixations RECORDING [--json]``: run the online fixation detector over a recording.
+"""``gazegrasp fixations --data RECORDING [--json]``: run the online fixation detector over a recording.
 
 The recording is replayed through :class:`edge.frontend.FrontEnd` in 10 ms EMG chunks, gaze pushed up to each
 chunk's last sample (``--offline`` runs the vectorized twin instead: same results, faster). Prints the
@@ -17,12 +17,12 @@ import time
 
 import numpy as np
 
-from peers.arguments import existing_path
+from peers.arguments import add_data_argument, data_path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", type=existing_path,
-                        help="recording directory, directory of subjects, or MDS1 .mat file")
+    add_data_argument(parser, "recording directory, directory of subjects, or MDS1 .mat file",
+                      positional_alias=True)
     parser.add_argument("--subject", default=None, help="subject to pick from a multi-subject directory")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--offline", action="store_true", help="use the vectorized offline twin (same results)")
@@ -104,7 +104,7 @@ def main(args: argparse.Namespace) -> int:
     from edge.ticks import SignalError
     from sim_sources import load_recording
 
-    rec = load_recording(args.recording, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
+    rec = load_recording(data_path(args), args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
     cfg = frontend_config(args)
     t0 = time.perf_counter()
     try:

@@ -1,5 +1,6 @@
-"""``gazegrasp inspect PATH [--subject ID] [--json]``: summarize a recording (directory or MDS1 .mat file)
-or a model file (``.npz`` of ``gazegrasp train``).
+"""``gazegrasp inspect --data PATH [--subject ID] [--json]``: summarize a recording (directory or MDS1 .mat
+file); ``gazegrasp inspect --model FILE [--json]``: a model file (``.npz`` of ``gazegrasp train``). The older
+``gazegrasp inspect PATH`` (either kind) still works.
 
 A model: ``--json`` prints ``model_id``, ``subject``, ``created``, ``grid``, ``cv_accuracy``, ``cues`` (and
 ``classes``, ``backbone``, ``n_train``, ``excluded_samples``); a file that fails validation exits 1 with the reason.
@@ -22,9 +23,15 @@ from typing import Any
 
 import numpy as np
 
+from peers.arguments import add_data_argument, data_path
+from peers.errors import UsageError
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("path", type=Path, help="recording directory, directory of subjects, or S<NNN>_ex1.mat")
+    add_data_argument(parser, "recording directory, directory of subjects, S<NNN>_ex1.mat or .xdf", type=Path,
+                      positional_alias=True)
+    parser.add_argument("--model", type=Path, default=None, metavar="FILE",
+                        help="a model file (.npz of gazegrasp train) to summarize instead of a recording")
     parser.add_argument("--subject", default=None, help="subject to inspect in a directory of subjects")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
@@ -62,10 +69,10 @@ def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
     }
 
 
-def _inspect_model(args: argparse.Namespace) -> int:
+def _inspect_model(path: Path, args: argparse.Namespace) -> int:
     from edge.model_io import load_model, model_card
 
-    card = model_card(load_model(args.path))  # a ModelError: one line, exit 1 (peers.cli)
+    card = model_card(load_model(path))  # a ModelError: one line, exit 1 (peers.cli)
     if args.json:
         print(json.dumps(card))
         return 0
@@ -81,9 +88,14 @@ def _inspect_model(args: argparse.Namespace) -> int:
 def main(args: argparse.Namespace) -> int:
     from edge.taxonomy import GRASPS
 
-    if args.path.is_file() and args.path.suffix == ".npz":
-        return _inspect_model(args)
-    info = summarize(args.path, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
+    if args.model is not None:
+        if args.data is not None:
+            raise UsageError("give --data (a recording) or --model (a model file), not both")
+        return _inspect_model(args.model, args)
+    path = data_path(args)
+    if path.is_file() and path.suffix == ".npz":  # the older `inspect MODEL.npz`
+        return _inspect_model(path, args)
+    info = summarize(path, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
     if args.json:
         print(json.dumps(info))
         return 0

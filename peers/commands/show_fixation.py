@@ -1,4 +1,4 @@
-"""``gazegrasp show-fixation RECORDING --time T --out PNG``: frame, gaze, segmentation contour and patch.
+"""``gazegrasp show-fixation --data RECORDING --time T --out PNG``: frame, gaze, segmentation contour and patch.
 
 For a person to check the segmentation by eye. The gaze is the mean of the valid samples within
 ``--window`` seconds around ``T`` (or ``--gaze X Y``, normalized); the frame is the latest one at or before
@@ -15,7 +15,7 @@ import numpy as np
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, iou, segment
-from peers.arguments import existing_path
+from peers.arguments import add_data_argument, data_path
 from peers.errors import UsageError
 
 
@@ -86,7 +86,7 @@ def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, w
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", type=existing_path, help="recording directory (or a directory of subjects)")
+    add_data_argument(parser, "recording directory (or a directory of subjects)", positional_alias=True)
     parser.add_argument("--subject", help="subject to pick from a directory of subjects")
     parser.add_argument("--time", type=float, help="time in seconds (default: first true object fixation)")
     parser.add_argument("--gaze", type=float, nargs=2, metavar=("X", "Y"), help="normalized gaze point")
@@ -100,7 +100,7 @@ def main(args: argparse.Namespace) -> int:
     from sim_sources import load_recording
 
     # a RecordingError (unreadable recording, no video, no gaze at T): one line, exit 1 (peers.cli)
-    rec = load_recording(args.recording, args.subject)
+    rec = load_recording(data_path(args), args.subject)
     t = args.time
     if t is None:
         if rec.truth is None:

@@ -13,6 +13,8 @@ import sys
 import time
 from pathlib import Path
 
+from peers.arguments import add_list_argument
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, type=Path, help="output directory (subjects go in DIR/S001, ...)")
@@ -20,8 +22,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--first", type=int, default=1, help="number of the first subject (default 1 -> S001)")
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     parser.add_argument("--emg-fs", type=float, default=2000.0, help="EMG sample rate, Hz (2000 paper, 1926 MDS1)")
-    parser.add_argument("--tasks", default=None,
-                        help="comma-separated task indices into the protocol (0..74; default: all 75)")
+    add_list_argument(parser, "--tasks", item=int, what="task indices", example="0,9,48", default=None,
+                      help="task indices into the protocol (0..74; default: all 75)")
     parser.add_argument("--repetitions", type=int, default=4, help="repetitions per task (default 4)")
     parser.add_argument("--json", action="store_true", help="print one JSON object describing what was written")
 
@@ -34,13 +36,8 @@ def main(args: argparse.Namespace) -> int:
     from sim_sources.synthetic import Protocol, planned_duration
 
     n_tasks = len(protocol_tasks())
-    tasks = None
-    if args.tasks:
-        try:
-            tasks = [int(v) for v in args.tasks.split(",") if v.strip()]
-        except ValueError:
-            print(f"gazegrasp synth: --tasks must be comma-separated integers, got {args.tasks!r}", file=sys.stderr)
-            return 2
+    tasks = args.tasks
+    if tasks is not None:
         bad = [t for t in tasks if not 0 <= t < n_tasks]
         if bad or not tasks:
             print(f"gazegrasp synth: task indices must be in 0..{n_tasks - 1}, got {bad or args.tasks!r}",

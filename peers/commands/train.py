@@ -27,7 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-from peers.arguments import add_backbone_argument, add_grid_argument, check_subject, existing_path
+from peers.arguments import (
+    add_backbone_argument,
+    add_data_argument,
+    add_grid_argument,
+    add_list_argument,
+    check_subject,
+)
 
 GRIDS = ("paper", "small")
 
@@ -99,14 +105,14 @@ def train_recording(rec, grid: str = "paper", backbone: str | None = None, visio
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--data", required=True, type=existing_path,
-                        help="recording directory, directory of subjects, or MDS1 .mat")
+    add_data_argument(parser, "recording directory, directory of subjects, or MDS1 .mat")
     parser.add_argument("--subject", default=None, help="subject id inside --data (e.g. S001)")
     parser.add_argument("--out", required=True, help="model file to write (npz)")
     add_grid_argument(parser, "paper")
     add_backbone_argument(parser)
     parser.add_argument("--no-vision", action="store_true", help="EMG only (no fixations / CNN features)")
-    parser.add_argument("--repetitions", type=int, nargs="+", default=None, help="train on these repetitions")
+    add_list_argument(parser, "--repetitions", item=int, what="repetition numbers", example="1,2,3", default=None,
+                      help="train on these repetitions (default: all)")
     parser.add_argument("--cache", default=None, help="feature cache directory")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 

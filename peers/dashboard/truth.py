@@ -3,7 +3,7 @@
 Read from the replayed recording's own files by the dashboard, never sent to the control path. A command's
 ``source_t["emg"]`` is the armband device time of the EMG it answers; the replay maps device time to
 recording time either through a replay plan (``gazegrasp demo``'s ``plan.json``: segments back to back) or as
-``device = recording + clock_offset`` (``gazegrasp armband --replay DIR --clock-offset S``). The label is the
+``device = recording + clock_offset`` (``gazegrasp armband --data DIR --clock-offset S``). The label is the
 recording's ground truth (synthetic recordings: true EMG activity) at that recording time; -1 outside it.
 """
 
