@@ -1,4 +1,5 @@
-"""Shared fixtures: a small synthetic recording (4 tasks x 4 repetitions, ~2.3 min) in memory and on disk.
+"""Shared fixtures: a small synthetic recording (4 tasks x 4 repetitions, ~2.3 min) in memory and on disk, an
+EMG-only model trained on it, and a loopback Zenoh router per test module.
 
 Tasks: medium wrap / bottle (seated), tripod / bottle (seated), prismatic pinch / clothespin (standing),
 power sphere / ball functional "move the ball" (standing): both positions, a functional task, and the
@@ -30,3 +31,22 @@ def small_recording_dir(small_recording, tmp_path_factory):
     from sim_sources import save_recording
 
     return save_recording(small_recording, tmp_path_factory.mktemp("recording") / "S001")
+
+
+@pytest.fixture(scope="module")
+def emg_model(small_recording, tmp_path_factory):
+    """An EMG-only model file (small grid) trained on repetitions 1-3 of :func:`small_recording`."""
+    from edge.model_io import save_model
+    from peers.commands.train import train_recording
+
+    model = train_recording(small_recording, "small", vision=False, repetitions=[1, 2, 3])
+    return save_model(model, tmp_path_factory.mktemp("model") / "emg.npz")
+
+
+@pytest.fixture(scope="module")
+def router():
+    """A Zenoh router on a free loopback port (``tests.zenoh_util.Router``), one per test module."""
+    from tests.zenoh_util import Router
+
+    with Router() as r:
+        yield r

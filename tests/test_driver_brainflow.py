@@ -7,19 +7,13 @@ import pytest
 import zenoh
 
 from tests.armband_watch import ArmbandWatch
-from tests.zenoh_util import Router, wait_for
+from tests.zenoh_util import wait_for
 
 pytest.importorskip("brainflow")
 
 FS = 250.0  # the synthetic board's rate (the playback board takes its master board's layout)
 ROWS, PKG_ROW, TS_ROW = 32, 0, 30  # SYNTHETIC_BOARD: 32 rows, package counter row 0, timestamp row 30
 EMG_ROWS = np.arange(1, 17)
-
-
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
 
 
 def wall_minus_monotonic() -> float:

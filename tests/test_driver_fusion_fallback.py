@@ -18,15 +18,6 @@ from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, w
 KEYS = Keys()
 
 
-@pytest.fixture(scope="module")
-def emg_model(small_recording, tmp_path_factory):
-    from edge.model_io import save_model
-    from peers.commands.train import train_recording
-
-    model = train_recording(small_recording, "small", vision=False, repetitions=[1, 2, 3])
-    return save_model(model, tmp_path_factory.mktemp("model") / "emg.npz")
-
-
 class GazeStream:
     """The simulator's gaze at 100 Hz on a thread, as the glasses stream it."""
 
@@ -60,7 +51,7 @@ def test_fusion_falls_back_to_emg_only_when_the_tobii_glasses_are_lost_and_retur
                  spawn_peer("glasses", "--driver", "tobii-g2", "--driver-opt", "host=127.0.0.1",
                             "--driver-opt", f"port={port}", "--driver-opt", "video=off", "--frames", "off",
                             endpoint=router.endpoint),
-                 spawn_peer("armband", "--replay", str(small_recording_dir), "--duration", "120",
+                 spawn_peer("armband", "--data", str(small_recording_dir), "--duration", "120",
                             endpoint=router.endpoint)]
         try:
             wait_for(lambda: modes and modes[-1] == "fusion", 90, what="fusion mode")

@@ -9,18 +9,12 @@ import pytest
 import zenoh
 
 from tests.armband_watch import ArmbandWatch
-from tests.zenoh_util import Router, wait_for
+from tests.zenoh_util import wait_for
 
 pylsl = pytest.importorskip("pylsl")
 
 FS = 2000.0
 N_CH = 12
-
-
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
 
 
 def make_outlet(name: str, source_id: str, n_channels: int = N_CH, unit: str = "microvolts"):

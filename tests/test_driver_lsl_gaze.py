@@ -11,15 +11,9 @@ import numpy as np
 import pytest
 
 from tests.glasses_driver_util import GlassesPeer, check_sent
-from tests.zenoh_util import Router, wait_for
+from tests.zenoh_util import wait_for
 
 pylsl = pytest.importorskip("pylsl")
-
-
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
 
 
 def _outlet(name, labels):

@@ -13,13 +13,7 @@ import pytest
 from sim_sources.replay import decode_jpeg
 from tests import zenoh_util
 from tests.glasses_driver_util import GlassesPeer, check_sent
-from tests.zenoh_util import Router, wait_for
-
-
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
+from tests.zenoh_util import wait_for
 
 
 def _records(path, kind):

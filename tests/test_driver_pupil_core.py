@@ -15,18 +15,12 @@ import pytest
 
 from tests.device_sims import PupilCoreSim
 from tests.glasses_driver_util import KEYS, GlassesPeer, check_sent
-from tests.zenoh_util import Router, free_port, wait_for
+from tests.zenoh_util import free_port, wait_for
 
 pytest.importorskip("zmq")
 
 from peers.glasses import fetch_frame
 from sim_sources.replay import decode_jpeg
-
-
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
 
 
 def _gaze(sim, n, phase=0.0):

@@ -13,20 +13,13 @@ import time
 
 import cv2
 import numpy as np
-import pytest
 
 from edge import wire
 from peers.drivers import tobii_g2
 from sim_sources.replay import decode_jpeg
 from tests.device_sims import TobiiG2Sim
 from tests.glasses_driver_util import KEYS, GlassesPeer, check_sent
-from tests.zenoh_util import Router, wait_for
-
-
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
+from tests.zenoh_util import wait_for
 
 
 def _send_stream(sim, n, phase=0.0, period=0.01):

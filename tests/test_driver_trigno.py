@@ -14,12 +14,6 @@ from tests.zenoh_util import Router, free_port, wait_for
 FS = 1925.926
 
 
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
-
-
 def _driver_args(cmd_port, emg_port, *extra):
     return ("--driver", "trigno", "--driver-opt", "host=127.0.0.1", "--driver-opt", f"cmd_port={cmd_port}",
             "--driver-opt", f"emg_port={emg_port}", "--driver-opt", "timeout=0.5", *extra)

@@ -25,15 +25,6 @@ from peers.session import open_loopback_session, serve_clock
 OFFSET = 100.0
 
 
-@pytest.fixture(scope="module")
-def emg_model(small_recording, tmp_path_factory):
-    from edge.model_io import save_model
-    from peers.commands.train import train_recording
-
-    model = train_recording(small_recording, "small", vision=False, repetitions=[1, 2, 3])
-    return save_model(model, tmp_path_factory.mktemp("model") / "emg.npz")
-
-
 def _peer(*argv: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "peers.cli", *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)

@@ -15,17 +15,11 @@ from peers.glasses import fetch_frame
 from sim_sources.replay import decode_jpeg
 from tests import zenoh_util
 from tests.replay_fixtures import array_recording, expected_emg_value
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
 KEYS = Keys()
-
-
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
 
 
 def _summary(proc, timeout=30):

@@ -14,17 +14,11 @@ from peers.recorder import RecordingWriter, read_event_log
 from sim_sources import load_recording
 from tests import zenoh_util
 from tests.replay_fixtures import array_recording
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
 KEYS = Keys()
-
-
-@pytest.fixture(scope="module")
-def router():
-    with Router() as r:
-        yield r
 
 
 def _wait_recorder(router):
@@ -70,7 +64,7 @@ def test_record_synthetic_subject_round_trip(router, tmp_path, small_recording_d
     out = tmp_path / "synth"
     recorder = spawn_peer("record", "--out", str(out), endpoint=router.endpoint)
     _wait_recorder(router)
-    common = ("--replay", str(small_recording_dir), "--start", "20", "--duration", "3", "--speed", "3",
+    common = ("--data", str(small_recording_dir), "--start", "20", "--duration", "3", "--speed", "3",
               "--wait-subscribers", "10")
     peers = [spawn_peer("armband", *common, endpoint=router.endpoint),
              spawn_peer("glasses", *common, "--frames", "stream", "--frame-size", "320x180", "--json",
