@@ -39,12 +39,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
-    from edge.backbones import DEFAULT_BACKBONE, available_backbones, load_backbone
+    from edge.backbones import DEFAULT_BACKBONE
     from edge.patches import object_patch
     from edge.recording import frame_index_at
     from edge.segmentation import segment
     from peers.commands.vision_eval import truth_fixations
     from sim_sources import generate_subject
+    from sim_sources.backbone_weights import available_backbones, load_backbone
     from sim_sources.feature_cache import fixation_features
     from sim_sources.synthetic import planned_duration
 

@@ -191,11 +191,11 @@ def offline_factor(rec, model_path: Path, vision: bool) -> dict[str, Any]:
     """Replay the recording through the pipeline offline: a first pass fills the feature cache (and measures
     the real CNN latency), the timed second pass reuses it."""
     from edge.backbones import describe as describe_fn
-    from edge.backbones import load_backbone
     from edge.frontend import FrontEnd, FrontEndConfig
     from edge.model_io import load_model
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor
+    from sim_sources.backbone_weights import load_backbone
 
     model = load_model(model_path)
     cache: dict = {}

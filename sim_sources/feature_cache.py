@@ -1,10 +1,10 @@
 """Offline visual features of a recording's fixations: frame -> segment -> patch -> CNN, cached on disk.
 
 Training and evaluation need one CNN feature per fixation (paper III-B); computing them is the slow part
-(0.02-0.3 s per patch on CPU), so :func:`fixation_features` caches the (K, dim) result under a key made of
-the recording's identity (subject, meta, video size and frame times), the fixation points, the backbone,
-the segmentation and patch parameters and a format version. A changed input gives a new key, never a stale
-hit; a broken cache file is recomputed.
+(tens to hundreds of ms per patch on CPU, by backbone: ``benchmarks/bench_vision.py``), so
+:func:`fixation_features` caches the (K, dim) result under a key made of the recording's identity (subject,
+meta, video size and frame times), the fixation points, the backbone, the segmentation and patch parameters
+and a format version. A changed input gives a new key, never a stale hit; a broken cache file is recomputed.
 
 Fixations are given as an array (K, 3) of (t seconds, x, y normalized) or as objects with ``t``, ``x``, ``y``
 attributes (e.g. :class:`edge.fixations.Fixation`). The frame used is the latest one captured at or before
@@ -67,7 +67,7 @@ def cache_key(rec: Recording, points: np.ndarray, backbone_name: str, seg_params
 
 
 def default_cache_dir() -> Path:
-    from edge.backbones import cache_dir
+    from sim_sources.backbone_weights import cache_dir
 
     return cache_dir() / "features"
 
@@ -96,7 +96,8 @@ def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], bac
     ``backbone_name`` None -> :data:`edge.backbones.DEFAULT_BACKBONE`; ``cache_dir`` None -> the gazegrasp
     cache dir's ``features/``. A tqdm progress bar goes to stderr when ``progress``.
     """
-    from edge.backbones import DEFAULT_BACKBONE, backbone_dim, load_backbone
+    from edge.backbones import DEFAULT_BACKBONE, backbone_dim
+    from sim_sources.backbone_weights import load_backbone
 
     name = backbone_name or DEFAULT_BACKBONE
     dim = backbone_dim(name)

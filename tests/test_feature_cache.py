@@ -5,11 +5,12 @@ import sys
 import numpy as np
 import pytest
 
-from edge import backbones as B
+from edge.backbones import DEFAULT_BACKBONE
 from edge.segmentation import SegmentationParams
+from sim_sources import backbone_weights as W
 from sim_sources import feature_cache as fc
 
-pytestmark = pytest.mark.skipif("efficientnet-lite0" not in B.available_backbones(),
+pytestmark = pytest.mark.skipif("efficientnet-lite0" not in W.available_backbones(),
                                 reason="efficientnet-lite0 weights not installed")
 
 
@@ -30,7 +31,7 @@ def test_features_are_cached_and_keyed_by_parameters(small_recording, tmp_path, 
     def no_compute(name=None, **kw):
         raise AssertionError("cache miss")
 
-    monkeypatch.setattr(B, "load_backbone", no_compute)
+    monkeypatch.setattr(W, "load_backbone", no_compute)
     np.testing.assert_array_equal(fc.fixation_features(small_recording, pts, "efficientnet-lite0", None, tmp_path,
                                                        progress=False), feats)
     monkeypatch.undo()
@@ -67,7 +68,7 @@ def test_features_identify_objects_across_repetitions(small_recording):
     # 16 fixations spread over the recording (all 4 blocks, 4 repetitions), features straight from the backbone
     pick = np.linspace(0, len(tf["objects"]) - 1, 16).round().astype(int)
     patches = fc.fixation_patches(small_recording, tf["points"][pick])
-    feats = B.load_backbone("efficientnet-lite0").features(patches)
+    feats = W.load_backbone("efficientnet-lite0").features(patches)
     acc, chance = nn_identification(feats, tf["objects"][pick], tf["repetitions"][pick])
     assert acc > chance + 0.3
 
@@ -91,18 +92,18 @@ def _cli(*args, cwd=None):
 
 
 def test_vision_eval_json_and_show_fixation(small_recording_dir, tmp_path):
-    r = _cli("vision-eval", str(small_recording_dir), "--max-fixations", "4", "--no-noise", "--json")
+    r = _cli("vision-eval", "--data", str(small_recording_dir), "--max-fixations", "4", "--no-noise", "--json")
     assert r.returncode == 0, r.stderr
     res = json.loads(r.stdout)
     for key in ("backbone", "iou_mean", "iou_crop_mean", "nn_object_accuracy", "segment_ms_median",
                 "feature_ms_median"):
         assert key in res
-    assert res["backbone"] == B.DEFAULT_BACKBONE and res["n_fixations"] == 4
+    assert res["backbone"] == DEFAULT_BACKBONE and res["n_fixations"] == 4
     assert 0.0 <= res["iou_crop_mean"] < res["iou_mean"] <= 1.0
     png = tmp_path / "fix.png"
-    r = _cli("show-fixation", str(small_recording_dir), "--out", str(png))
+    r = _cli("show-fixation", "--data", str(small_recording_dir), "--out", str(png))
     assert r.returncode == 0, r.stderr
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "IoU" in r.stdout
-    r = _cli("show-fixation", str(tmp_path / "missing"), "--out", str(png))
+    r = _cli("show-fixation", "--data", str(tmp_path / "missing"), "--out", str(png))
     assert r.returncode != 0 and "missing" in r.stderr

@@ -40,13 +40,13 @@ def _mean(values):
 def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, cache, reps, vote_k: int | None,
                             progress: bool = True) -> dict:
     from edge.backbones import describe as describe_fn
-    from edge.backbones import load_backbone
     from edge.frontend import FrontEnd, FrontEndConfig
     from edge.majority_vote import MajorityVoteParams
     from edge.online_evaluation import RunParams, evaluate_online
     from edge.pipeline import PipelineParams
     from peers.commands.train import train_recording
     from peers.demo_sources import repetition_segments
+    from sim_sources.backbone_weights import load_backbone
 
     all_reps = sorted(int(r) for r in np.unique(rec.labels.repetition) if r > 0)
     splits = []

@@ -1,4 +1,4 @@
-"""``gazegrasp vision-eval RECORDING``: segmentation IoU and CNN feature quality on a synthetic recording.
+"""``gazegrasp vision-eval --data RECORDING``: segmentation IoU and CNN feature quality on a synthetic recording.
 
 For every ground-truth fixation on an object (the generator's truth), the gaze is the mean of the valid
 tracker samples during the fixation (so it carries the generator's tracker error: 0.5 deg accuracy offset,
@@ -29,7 +29,7 @@ import numpy as np
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, fixed_crop, iou, segment
-from peers.arguments import add_backbone_argument, existing_path
+from peers.arguments import add_backbone_argument, add_data_argument, data_path
 from peers.errors import RuntimeFailure, UsageError
 
 
@@ -166,7 +166,8 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
     for k in noise_factors:
         result[f"iou_noise_{k:g}x"] = float(np.mean(noise_ious[k]))
     if features:
-        from edge.backbones import DEFAULT_BACKBONE, load_backbone
+        from edge.backbones import DEFAULT_BACKBONE
+        from sim_sources.backbone_weights import load_backbone
 
         t0 = time.perf_counter()
         bb = load_backbone(backbone_name or DEFAULT_BACKBONE)
@@ -190,8 +191,7 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", type=existing_path,
-                        help="synthetic recording directory (or a directory of subjects)")
+    add_data_argument(parser, "synthetic recording directory (or a directory of subjects)", positional_alias=True)
     parser.add_argument("--subject", help="subject to pick from a directory of subjects")
     add_backbone_argument(parser)
     parser.add_argument("--background", choices=BACKGROUNDS, default=PatchParams().background,
@@ -204,9 +204,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from edge.backbones import DEFAULT_BACKBONE, BackboneUnavailable, available_backbones
+    from edge.backbones import DEFAULT_BACKBONE, BackboneUnavailable
     from sim_sources import load_recording
+    from sim_sources.backbone_weights import available_backbones
 
+    path = data_path(args)
     if not args.no_features:  # refuse a backbone whose weights are not installed before segmenting anything
         name = args.backbone or DEFAULT_BACKBONE
         if name not in available_backbones():
@@ -214,7 +216,7 @@ def main(args: argparse.Namespace) -> int:
                              f"{', '.join(available_backbones()) or 'none'}); pass --no-features for the "
                              "segmentation figures only")
     # a RecordingError (unreadable or non-synthetic recording): one line, exit 1 (peers.cli)
-    rec = load_recording(args.recording, args.subject)
+    rec = load_recording(path, args.subject)
     try:
         res = evaluate(rec, args.backbone, patch_params=PatchParams(background=args.background),
                        crop_frac=args.crop_frac, max_fixations=args.max_fixations,
