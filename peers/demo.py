@@ -41,19 +41,59 @@ from typing import Any
 import numpy as np
 
 from edge.taxonomy import GRASPS, protocol_tasks
-from peers.arguments import add_backbone_argument, positive_float
+from peers.arguments import add_backbone_argument, add_list_argument, positive_float
 
 #: one static seated task per grasp (its first object): every grasp, with the many-to-many objects
 DEMO_TASKS = tuple(i for i, t in enumerate(protocol_tasks()) if t.dynamic == 0 and t.position == 0)[::3]
-HELD_OUT = 4
+#: repetitions per task of the demo subject (the paper's protocol); training uses all but :data:`HELD_OUT`
+REPETITIONS = 4
+HELD_OUT = 4  # the repetition replayed live: never seen in training
+#: EMG rate of the demo subject, Hz (the paper's armband)
+EMG_FS = 2000.0
+#: a fresh router accepts connections within this, s (peers retry anyway; this avoids their first warning)
+ROUTER_SETTLE_S = 0.3
+#: fusion (model and backbone load, warm-up) and actuator must be present within this, s (a loaded 2-core
+#: machine needs tens of seconds for torch and the backbone)
+PEER_START_TIMEOUT_S = 120.0
+#: the replay starts this long after the device peers are spawned, s: their interpreters start meanwhile, so
+#: both begin from the same instant without losing the first samples
+REPLAY_START_DELAY_S = 1.5
+#: the device peers keep serving (clock probes, frame queries) this long after their replay ends, s
+DEVICE_LINGER_S = 1.0
+#: wait for the last commands in flight after the replay, s (many ticks at 10 ms)
+IN_FLIGHT_S = 0.5
+#: how long the replay may overrun its planned duration before the watch gives up, s
+REPLAY_OVERRUN_S = 30.0
+#: the watch loop's poll period and its progress line's period, s
+WATCH_POLL_S, PROGRESS_PERIOD_S = 0.05, 1.0
+#: device peers end by themselves after replay + linger: wait this long before signalling them, s
+DEVICE_EXIT_WAIT_S = 5.0
+#: a peer that does not stop within this after SIGINT is terminated, s (fusion joins its vision worker)
+PEER_STOP_TIMEOUT_S = 20.0
+#: a fixation counts as on a movement's object when the object was looked at within this of it, s (half a
+#: 100 Hz gaze sample either side: the fixation time and the truth table are on different grids)
+FIXATION_MATCH_S = 0.05
+#: a fixation belongs to a movement from this long before its cue until this long after it ends, s (the eye
+#: leads the hand by 0.5-1.8 s in the generator; it may stay on the object shortly after release)
+FIXATION_LEAD_S, FIXATION_TRAIL_S = 1.5, 1.0
+#: commands after killing the glasses count as degraded-mode commands from this long after the kill, s: well
+#: after the fusion's stale-stream timeout (250 ms)
+STALE_AFTER_KILL_S = 0.5
+#: the command gap at the kill is measured over [kill - before, kill + after], s
+KILL_GAP_WINDOW_S = (1.0, 2.0)
+#: the progress line's latency is the median over the last this many commands (1 s of 10 ms commands)
+PROGRESS_COMMANDS = 100
+#: a command's EMG time is matched to the sample at or just before it: a quarter sample of slack absorbs the
+#: float rounding of device times (a whole sample would pick the next one)
+SAMPLE_SLACK = 0.25
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", default=None, help="cache directory for the subject and the model")
     parser.add_argument("--subject", default="S001", help="id of the synthetic subject to generate (default S001)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the synthetic subject (default 0)")
-    parser.add_argument("--tasks", type=int, nargs="+", default=None,
-                        help="task indices into edge.taxonomy.protocol_tasks() (default: one per grasp)")
+    add_list_argument(parser, "--tasks", item=int, what="task indices", example="0,9,48", default=None,
+                      help="task indices into edge.taxonomy.protocol_tasks() (default: one per grasp)")
     parser.add_argument("--grid", choices=["small", "paper"], default="small", help="training grid (default small)")
     add_backbone_argument(parser)
     parser.add_argument("--no-vision", action="store_true", help="EMG-only model and fusion")
@@ -81,20 +121,20 @@ def _log(msg: str) -> None:
     print(f"demo: {msg}", file=sys.stderr, flush=True)
 
 
-def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...], emg_fs: float = 2000.0) -> Path:
+def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...], emg_fs: float = EMG_FS) -> Path:
     """The subject's recording directory (generated once, then reused)."""
     from sim_sources import generate_subject, save_recording
     from sim_sources.synthetic import GENERATOR_VERSION
 
     # the generator's version is part of the key: a newer generator never reuses an older one's subject
-    spec = [subject, seed, list(tasks)] + ([] if emg_fs == 2000.0 else [emg_fs]) + [f"gen{GENERATOR_VERSION}"]
+    spec = [subject, seed, list(tasks)] + ([] if emg_fs == EMG_FS else [emg_fs]) + [f"gen{GENERATOR_VERSION}"]
     key = hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:10]
     path = root / f"{subject}-{key}"
     if (path / "meta.json").exists():
         return path
     t0 = time.perf_counter()
-    _log(f"generating synthetic subject {subject} ({len(tasks)} tasks x 4 repetitions)...")
-    rec = generate_subject(subject, seed=seed, tasks=tasks, repetitions=4, emg_fs=emg_fs)
+    _log(f"generating synthetic subject {subject} ({len(tasks)} tasks x {REPETITIONS} repetitions)...")
+    rec = generate_subject(subject, seed=seed, tasks=tasks, repetitions=REPETITIONS, emg_fs=emg_fs)
     tmp = path.with_name(path.name + ".tmp")
     save_recording(rec, tmp)
     tmp.rename(path)
@@ -121,7 +161,8 @@ def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vi
     t0 = time.perf_counter()
     _log(f"training on repetitions 1-3 ({grid} grid{', with vision' if vision else ''})...")
     rec = load_recording(rec_dir)
-    model = train_recording(rec, grid, backbone, vision, root / "features", repetitions=[1, 2, 3], progress=True)
+    training = [r for r in range(1, REPETITIONS + 1) if r != HELD_OUT]
+    model = train_recording(rec, grid, backbone, vision, root / "features", repetitions=training, progress=True)
     save_model(model, path.with_suffix(".tmp.npz"))
     path.with_suffix(".tmp.npz").rename(path)
     _log(f"model saved to {path} ({time.perf_counter() - t0:.1f} s): {model.info.get('chosen')}")
@@ -272,12 +313,12 @@ def fixation_targets(rec, r_times: np.ndarray) -> int:
     tf = np.asarray(rec.truth.fixations)
     hits = 0
     for r in r_times:
-        k = np.flatnonzero((tf[:, 0] <= r + 0.05) & (tf[:, 1] >= r - 0.05))
+        k = np.flatnonzero((tf[:, 0] <= r + FIXATION_MATCH_S) & (tf[:, 1] >= r - FIXATION_MATCH_S))
         if not len(k):
             continue
         looked = {int(tf[i, 2]) for i in k}
         for m in rec.movements:
-            if m.stimulus_start - 1.5 <= r <= m.stimulus_end + 1.0 and m.object in looked:
+            if m.stimulus_start - FIXATION_LEAD_S <= r <= m.stimulus_end + FIXATION_TRAIL_S and m.object in looked:
                 hits += 1
                 break
     return hits
@@ -338,7 +379,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         peers["router"] = Peer("router", ["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
                                run_dir)
-        time.sleep(0.3)
+        time.sleep(ROUTER_SETTLE_S)
         observer = Observer(port)
         if args.dashboard:
             dash_argv = ["dashboard", *flags, "--http", args.dashboard, "--truth", str(plan_path), "--json"]
@@ -354,10 +395,11 @@ def main(args: argparse.Namespace) -> int:
         if _has_module("peers.actuator"):
             peers["actuator"] = Peer("actuator", ["actuator", *flags, "--json"], run_dir)
         _log(f"waiting for the fusion peer (model {model_path.name})...")
-        _wait_alive(observer, {"fusion"} | ({"actuator"} if "actuator" in peers else set()), peers, 120.0)
-        start = time.monotonic() + 1.5
+        _wait_alive(observer, {"fusion"} | ({"actuator"} if "actuator" in peers else set()), peers,
+                    PEER_START_TIMEOUT_S)
+        start = time.monotonic() + REPLAY_START_DELAY_S
         env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
-        common = [*flags, "--speed", str(args.speed), "--linger", "1.0", "--json"]
+        common = [*flags, "--speed", str(args.speed), "--linger", str(DEVICE_LINGER_S), "--json"]
         peers["armband"] = Peer("armband", ["armband", "--driver", "peers.demo_sources:armband", *common], run_dir,
                                 env)
         peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.demo_sources:glasses", "--frames",
@@ -366,14 +408,14 @@ def main(args: argparse.Namespace) -> int:
              f"{plan.duration_s:.0f} s at {args.speed:g}x")
         t3 = time.perf_counter()
         killed_at = _watch(observer, peers, plan, rec, labels, start, args)
-        time.sleep(0.5)  # the last commands in flight
+        time.sleep(IN_FLIGHT_S)
         timings["live_s"] = time.perf_counter() - t3
     finally:
         codes = {}
         for name in ("armband", "glasses"):  # they end by themselves after the replay (+ linger)
             if name in peers and not peers[name].killed:
                 try:
-                    peers[name].proc.wait(5.0)
+                    peers[name].proc.wait(DEVICE_EXIT_WAIT_S)
                 except subprocess.TimeoutExpired:
                     pass
         for name in ("armband", "glasses", "actuator", "fusion", "dashboard"):  # signal the rest, then collect
@@ -381,7 +423,7 @@ def main(args: argparse.Namespace) -> int:
                 peers[name].interrupt()
         for name in ("armband", "glasses", "actuator", "fusion", "dashboard", "router"):
             if name in peers:
-                codes[name] = peers[name].stop(timeout=20.0)
+                codes[name] = peers[name].stop(timeout=PEER_STOP_TIMEOUT_S)
         if observer is not None:
             with observer.lock:
                 commands = list(observer.commands)
@@ -435,7 +477,7 @@ def _wait_alive(observer: Observer, names: set[str], peers: dict[str, Peer], tim
 def _labels_at(rec, labels, r: np.ndarray) -> np.ndarray:
     r = np.asarray(r, np.float64)
     ok = np.isfinite(r)
-    idx = np.clip(np.searchsorted(rec.emg_t, np.where(ok, r, 0.0) - 0.25 / rec.emg_fs), 0, len(rec.emg_t) - 1)
+    idx = np.clip(np.searchsorted(rec.emg_t, np.where(ok, r, 0.0) - SAMPLE_SLACK / rec.emg_fs), 0, len(rec.emg_t) - 1)
     out = np.asarray(labels.best_grasp)[idx].astype(np.int64)
     return np.where(ok, out, -1)
 
@@ -453,19 +495,19 @@ def _rec_times(plan, start: float, local: np.ndarray, speed: float) -> np.ndarra
 def _watch(observer: Observer, peers: dict[str, Peer], plan, rec, labels, start: float, args) -> float | None:
     """Live progress until the armband's replay ends; kill the glasses on request."""
     killed_at = None
-    end_by = start + plan.duration_s / args.speed + 30.0
-    next_print = time.monotonic() + 1.0
+    end_by = start + plan.duration_s / args.speed + REPLAY_OVERRUN_S
+    next_print = time.monotonic() + PROGRESS_PERIOD_S
     while peers["armband"].proc.poll() is None and time.monotonic() < end_by:
-        time.sleep(0.05)
+        time.sleep(WATCH_POLL_S)
         now = time.monotonic()
         if args.kill_glasses_at is not None and killed_at is None and now - start >= args.kill_glasses_at:
             peers["glasses"].kill()
             killed_at = now
             _log(f"killed the glasses peer at {now - start:.1f} s")
         if now >= next_print:
-            next_print += 1.0
+            next_print += PROGRESS_PERIOD_S
             with observer.lock:
-                recent = [(t, c) for t, c in observer.commands[-100:] if c.source_t]
+                recent = [(t, c) for t, c in observer.commands[-PROGRESS_COMMANDS:] if c.source_t]
                 n_fix, n_cmd = len(observer.fixations), len(observer.commands)
             if not recent:
                 _log(f"t={now - start:5.1f} s  waiting for commands")
@@ -512,13 +554,14 @@ def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, c
         "fusion": fusion, "exit_codes": codes,
     }
     if killed_at is not None:
-        stale_s = 0.5  # well after the fusion's stale-stream timeout (250 ms)
-        after = [c for t, c in live if t > killed_at + stale_s]
+        after = [c for t, c in live if t > killed_at + STALE_AFTER_KILL_S]
         before = [c for t, c in commands if t <= killed_at]
         out["glasses_killed_at_s"] = killed_at - start
         out["commands_after_kill"] = len(after)
         out["cues_after_kill"] = sorted({"+".join(c.cues) for c in after})
-        out["command_gap_ms_at_kill"] = _max_gap_ms([t for t, _ in commands if killed_at - 1 <= t <= killed_at + 2])
+        before_s, after_s = KILL_GAP_WINDOW_S
+        out["command_gap_ms_at_kill"] = _max_gap_ms([t for t, _ in commands
+                                                     if killed_at - before_s <= t <= killed_at + after_s])
         out["commands_before_kill"] = len(before)
     return out
 

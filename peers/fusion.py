@@ -76,6 +76,30 @@ from peers.session import (
 
 now = time.monotonic
 
+#: the main loop's period, s: bounded-wait releases and safe commands are due at 10 ms ticks, so a 2 ms poll
+#: keeps them within a fifth of a tick without spinning
+RELEASE_LOOP_S = 0.002
+#: health period, s (the monitor and the dashboard show 1 Hz rates)
+HEALTH_PERIOD_S = 1.0
+#: clock probe period once a device's first burst has answered, s (LSL's 2 s: the offset drifts slowly)
+CLOCK_PROBE_SYNCED_S = 2.0
+#: messages held while a device's clock is unknown; beyond that (a device that never answers probes) the
+#: oldest are dropped and counted: 5000 is ~50 s of 10 ms EMG chunks, far past the stale-stream time
+HELD_MAX = 5000
+#: a frame query waits this long, s: longer than a JPEG round trip on a LAN, shorter than a fixation's use
+FRAME_QUERY_TIMEOUT_S = 1.0
+#: warm-up input: a frame this size (pixels) and this much dummy EMG (s) at the model's rate, or at the
+#: armband's 2 kHz x 12 channels when the model does not say; 30 gaze samples at 100 Hz (the glasses' rate)
+WARM_UP_FRAME_PX = 64
+WARM_UP_EMG_S = 0.3
+WARM_UP_EMG_FS = 2000.0
+WARM_UP_CHANNELS = 12
+WARM_UP_GAZE_SAMPLES, WARM_UP_GAZE_FS = 30, 100.0
+#: how long close() waits for the model-swap worker to finish a model it is reading, s
+MODEL_WORKER_JOIN_S = 5.0
+#: Python's GIL switch interval in the peer, s (default 5 ms): see main()
+SWITCH_INTERVAL_S = 0.001
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_zenoh_arguments(parser)
@@ -117,8 +141,9 @@ def _build_stages(args: argparse.Namespace, model: Any, on_segment=None):
     describe = None
     if model.visual_cues and not args.no_vision:
         from edge import backbones
+        from sim_sources.backbone_weights import load_backbone
 
-        backbone = backbones.load_backbone(model.backbone, num_threads=1)
+        backbone = load_backbone(model.backbone, num_threads=1)
 
         def describe(frame: np.ndarray, gaze_xy: np.ndarray) -> np.ndarray:
             feature, seg = backbones.describe_segmented(frame, gaze_xy, backbone)
@@ -126,7 +151,8 @@ def _build_stages(args: argparse.Namespace, model: Any, on_segment=None):
                 on_segment(seg, frame.shape[:2])
             return feature
 
-        describe(np.zeros((64, 64, 3), np.uint8), np.array([0.5, 0.5]))  # warm-up: first call is slow
+        blank = np.zeros((WARM_UP_FRAME_PX, WARM_UP_FRAME_PX, 3), np.uint8)
+        describe(blank, np.array([0.5, 0.5]))  # warm-up: first call is slow
     return predictor, describe
 
 
@@ -316,11 +342,14 @@ class FusionPeer:
         """Import and run the front end and predictor once on dummy data before the peer announces itself, so
         the first real chunks do not pay for imports and first-call allocations (hundreds of ms)."""
         settings = self.model.feature_settings or {}
-        fs, n_ch = float(settings.get("emg_fs", 2000.0)), int(settings.get("n_channels", 12))
+        fs = float(settings.get("emg_fs", WARM_UP_EMG_FS))
+        n_ch = int(settings.get("n_channels", WARM_UP_CHANNELS))
         fe = _front_end(self.model, fs, n_ch)
         rng = np.random.default_rng(0)
-        fe.push_gaze(np.arange(30) / 100.0, np.full((30, 2), 0.5), np.ones(30, bool))
-        out = fe.push_emg(0.0, (1e-5 * rng.standard_normal((int(0.3 * fs), n_ch))).astype(np.float32))
+        n_gaze = WARM_UP_GAZE_SAMPLES
+        fe.push_gaze(np.arange(n_gaze) / WARM_UP_GAZE_FS, np.full((n_gaze, 2), 0.5), np.ones(n_gaze, bool))
+        noise = 1e-5 * rng.standard_normal((int(WARM_UP_EMG_S * fs), n_ch))  # 10 uV: a resting muscle
+        out = fe.push_emg(0.0, noise.astype(np.float32))
         for f in np.asarray(out.features)[:3]:
             self.predictor.predict(f)
         self.predictor.set_visual(None)
@@ -351,7 +380,8 @@ class FusionPeer:
     def fetch_frame(self, t_local: float) -> bytes | None:
         t_dev = self.maps["glasses"].to_device(t_local)
         replies = self.session.get(self.keys.frame_query,
-                                   payload=wire.encode_frame_query(wire.FrameQuery(t_dev, "before")), timeout=1.0)
+                                   payload=wire.encode_frame_query(wire.FrameQuery(t_dev, "before")),
+                                   timeout=FRAME_QUERY_TIMEOUT_S)
         for reply in replies:
             if reply.ok is not None:
                 frame = wire.decode_frame(reply.ok.payload.to_bytes())
@@ -373,7 +403,7 @@ class FusionPeer:
         device = "armband" if stream == EMG else "glasses"
         if not self.maps[device].ready:
             self.held.append((stream, msg, t_rx))
-            if len(self.held) > 5000:  # a device that never answers probes: drop the oldest, counted
+            if len(self.held) > HELD_MAX:  # a device that never answers probes: drop the oldest, counted
                 old = self.held.pop(0)
                 self.dropped[old[0]] = self.dropped.get(old[0], 0) + 1
             return None
@@ -397,7 +427,7 @@ class FusionPeer:
         for dev in ready:
             client = self.clients.get(dev)
             if client is not None:
-                client.interval_s = 2.0
+                client.interval_s = CLOCK_PROBE_SYNCED_S
         if not ready:
             return
         held, self.held = self.held, []
@@ -434,14 +464,14 @@ class FusionPeer:
         (messages themselves are processed in their callbacks, see :meth:`_on_message`)."""
         deadline = self.started + self.args.duration if self.args.duration > 0 else float("inf")
         while not shutdown.requested and now() < deadline:
-            shutdown.wait(0.002)
+            shutdown.wait(RELEASE_LOOP_S)
             self._check_model_file()
             with self.lock:
                 if self.held:
                     self._flush_held()
                 if self.pipeline is not None:
                     self._publish(self.pipeline.poll(now()))
-                if now() - self.last_health >= 1.0:
+                if now() - self.last_health >= HEALTH_PERIOD_S:
                     self.publish_health()
 
     def _publish(self, ev: PipelineEvents | None) -> None:
@@ -545,7 +575,7 @@ class FusionPeer:
         for s in self.subs:
             s.undeclare()
         self._model_jobs.put(None)
-        self._model_thread.join(timeout=5.0)
+        self._model_thread.join(timeout=MODEL_WORKER_JOIN_S)
         for c in self.clients.values():
             if c is not None:
                 c.stop()
@@ -590,7 +620,7 @@ def main(args: argparse.Namespace) -> int:
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` dumps every thread's stack to stderr (hangs)
     # a Zenoh callback waiting for the GIL while the vision worker holds it gets it within 1 ms, not Python's
     # default 5 ms: the worker's segmentation is numpy-heavy and must not add milliseconds to a tick
-    sys.setswitchinterval(0.001)
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
 
     try:
         model = load_model(args.model)
