@@ -11,7 +11,8 @@
   Without ``--model`` a model is trained here on a small synthetic subject (``--tasks``, small grid, EMG-only
   unless the vision stack's feature cache is available) — then n is small and the figure is only indicative.
 - Solver reference for one grid-search fold of n_t x n_t (default 3,000): 6 float32 Choleskys (one per lambda)
-  vs one eigendecomposition (float32 and float64), and the paper-grid totals they imply.
+  vs one eigendecomposition (float32 and float64), and the paper-grid totals they imply; the solve with a
+  factor by two triangular solves (``edge.krls.cholesky_solve``) vs ``torch.cholesky_solve``.
 - exp-chi2 distance throughput (pairs per second) at 48 dimensions.
 """
 
@@ -84,6 +85,9 @@ def bench_solvers(n: int, n_lams: int = 6, classes: int = 11) -> dict:
         f, _ = torch.linalg.cholesky_ex(kk)
         cholesky_solve(f, y)
     t_chol = (time.perf_counter() - t0) / n_lams
+    # edge.krls.cholesky_solve (two triangular solves) against torch.cholesky_solve on the same factor
+    t_tri = float(np.median(_time_each(lambda _: cholesky_solve(f, y), range(5))))
+    t_torch = float(np.median(_time_each(lambda _: torch.cholesky_solve(y, f), range(5))))
     t0 = time.perf_counter()
     torch.linalg.eigh(k)
     t_eigh32 = time.perf_counter() - t0
@@ -93,6 +97,8 @@ def bench_solvers(n: int, n_lams: int = 6, classes: int = 11) -> dict:
     configs, folds = 152, 3  # paper grid after collapsing w = 0 and w = 1
     return {"n": n, "chol32_solve_s": t_chol, "eigh32_s": t_eigh32, "eigh64_s": t_eigh64,
             "ratio_eigh64_to_6_chol": t_eigh64 / (n_lams * t_chol),
+            "triangular_solves_s": t_tri, "torch_cholesky_solve_s": t_torch,
+            "ratio_torch_cholesky_solve_to_triangular": t_torch / t_tri,
             "paper_grid_cholesky_s": configs * folds * n_lams * t_chol,
             "paper_grid_eigh64_s": configs * folds * t_eigh64,
             "chi2_pairs_per_s": n * n / t_chi2}
@@ -157,6 +163,9 @@ def main(argv=None) -> int:
               f"eigh64 / 6 Choleskys = {s['ratio_eigh64_to_6_chol']:.1f}x")
         print(f"  paper grid (152 configs x 3 folds): Cholesky {s['paper_grid_cholesky_s'] / 60:.1f} min vs "
               f"eigh {s['paper_grid_eigh64_s'] / 60:.1f} min; chi2 {s['chi2_pairs_per_s'] / 1e6:.0f} M pairs/s")
+        print(f"  solve with the factor: two triangular solves {1e3 * s['triangular_solves_s']:.1f} ms, "
+              f"torch.cholesky_solve {1e3 * s['torch_cholesky_solve_s']:.1f} ms "
+              f"(= {s['ratio_torch_cholesky_solve_to_triangular']:.1f}x)")
     return 0
 
 

@@ -6,6 +6,8 @@ Figures (targets from the issue):
 - online tick: 12 channels, 20 new EMG samples + 1 gaze sample at 2 kHz, everything (filter, RMS/Bollinger,
   volatility, fixation logic, mDWT): median/p90 ms (target <= 0.3 ms median). Reference in the same run: one
   bare ``pywt.wavedec`` of the 200 ms window (the irreducible part of a tick).
+- powerline chunk: the online notch filter on one 10 ms chunk (scipy's C kernel called directly) vs the
+  public ``scipy.signal.sosfilt`` on the same chunk and state (its per-call argument checks).
 - offline: ``process_recording`` of a ``--minutes`` subject (target 40 min <= 15 s). Reference: a per-window
   pywt mDWT loop over 1 % of the windows, extrapolated.
 - relabel: ``relabel`` of the same subject (target <= 30 s). Reference: the exhaustive 10 ms search on 3
@@ -86,6 +88,31 @@ def bench_tick(rec: Recording, n_ticks: int) -> dict:
             "tick_target_ms": 0.3, "ref_wavedec_ms_median": ref_med, "tick_over_wavedec": med / ref_med}
 
 
+def bench_powerline_chunk(rec: Recording, n_ticks: int) -> dict:
+    """The online notch filter on one 10 ms chunk (20 samples x 12 channels): :class:`PowerlineFilter`
+    (scipy's C kernel called directly) vs the public ``scipy.signal.sosfilt`` on the same chunk and state."""
+    from scipy import signal
+
+    from edge.powerline import PowerlineFilter
+
+    filt = PowerlineFilter(FS, rec.n_channels)
+    chunks = [np.asarray(rec.emg[20 * k:20 * k + 20], np.float64) for k in range(n_ticks)]
+    ours = []
+    for c in chunks:
+        t0 = time.perf_counter()
+        filt.process_checked(c)
+        ours.append(time.perf_counter() - t0)
+    zi = signal.sosfilt_zi(filt.sos)[:, None, :] * chunks[0][0][None, :, None]
+    ref = []
+    for c in chunks:
+        t0 = time.perf_counter()
+        _, zi = signal.sosfilt(filt.sos, c.T, axis=-1, zi=zi)
+        ref.append(time.perf_counter() - t0)
+    med, ref_med = float(np.median(ours)) * 1e3, float(np.median(ref)) * 1e3
+    return {"powerline_chunk_ms_median": med, "ref_sosfilt_chunk_ms_median": ref_med,
+            "sosfilt_over_powerline_chunk": ref_med / med}
+
+
 def bench_offline(rec: Recording) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     out = process_recording(rec)
@@ -133,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     res = {"channels": rec.n_channels, "emg_fs": FS, "load_average_1min": os.getloadavg()[0],
            "cpus": os.cpu_count()}
     res.update(bench_tick(rec, args.ticks))
+    res.update(bench_powerline_chunk(rec, args.ticks))
     res.update(bench_offline(rec))
     res.update(bench_relabel(rec))
     if args.json:

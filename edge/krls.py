@@ -131,7 +131,8 @@ def fit_dual(k: torch.Tensor, targets: torch.Tensor, ridge: float) -> torch.Tens
 
 
 def cholesky_solve(factor: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Solve ``L L^T x = b`` for lower-triangular ``factor`` L by two triangular solves (4x faster here than
-    ``torch.cholesky_solve`` for n ~ 3,000 and 11 right-hand sides)."""
+    """Solve ``L L^T x = b`` for lower-triangular ``factor`` L by two triangular solves (faster than
+    ``torch.cholesky_solve`` for n ~ 3,000 and 11 right-hand sides: ``benchmarks/bench_learning.py`` measures
+    both)."""
     z = torch.linalg.solve_triangular(factor, b, upper=False)
     return torch.linalg.solve_triangular(factor.T, z, upper=True)

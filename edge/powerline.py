@@ -25,7 +25,8 @@ from scipy import signal
 
 from edge.ticks import SignalError
 
-try:  # sosfilt's C kernel: ~60 % of a 10 ms chunk's filter time is the wrapper's argument handling
+try:  # sosfilt's C kernel: on a 10 ms chunk the public wrapper's argument checks cost more than the filtering
+    # (benchmarks/bench_signal.py: powerline chunk vs sosfilt)
     from scipy.signal._sosfilt import _sosfilt
 except ImportError:  # pragma: no cover - other SciPy layouts
     _sosfilt = None

@@ -23,9 +23,9 @@ it will live in there). Several users on one router, revocation: :mod:`peers.sit
 - multicast scouting off (peers find each other through the router's gossip), ``close_link_on_expiration``.
 
 Also here: :class:`CommandSigner` / :class:`CommandVerifier`, the actuator's defence in depth. The fusion
-peer signs every grasp-command payload with its device key (ECDSA, ~30 us) and sends the signature as the
+peer signs every grasp-command payload with its device key (ECDSA) and sends the signature as the
 Zenoh attachment; the actuator verifies it against the fusion certificate (checked against the CA and the
-expected common name at start-up, ~75 us per command) and rejects unsigned or wrongly signed commands, and
+expected common name at start-up) and rejects unsigned or wrongly signed commands, and
 commands naming another model. This holds even if access control is misconfigured or bypassed.
 """
 

@@ -262,8 +262,9 @@ class ReplayGlasses(_Replay):
 
     def prefetch_first_frame(self) -> None:
         """Start building, in the background, what this replay's first frame needs (scene canvas, sensor-noise
-        pattern: ~0.4 s at 1080p), so the live frame stream does not pay for it. Its owner calls it ahead of
-        :meth:`start` (the glasses peer at once, a chain of segments one segment ahead)."""
+        pattern: a large part of a second at 1080p, ``benchmarks/bench_synth.py``), so the live frame stream
+        does not pay for it. Its owner calls it ahead of :meth:`start` (the glasses peer at once, a chain of
+        segments one segment ahead)."""
         video = self.video
         if video is None or not hasattr(video, "prefetch") or not len(video.frame_times):
             return
