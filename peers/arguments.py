@@ -148,6 +148,8 @@ def add_data_argument(parser: argparse.ArgumentParser | Any, help: str, *, requi
     ``--data`` is checked by :func:`data_path` instead of argparse. ``old_flags`` (e.g. ``--replay``): hidden
     deprecated spellings. Both warn on stderr and store into ``args.data``.
     """
+    if required and positional_alias:  # argparse cannot require it (the alias may give it): say so
+        help += " (required)"
     parser.add_argument("--data", metavar="PATH", type=type, default=None, required=required and not positional_alias,
                         help=help)
     for flag in old_flags:
