@@ -596,7 +596,7 @@ def _print_summary(s: dict) -> None:
     exits = ", ".join(f"{name} {code}" for name, code in s["exit_codes"].items())
     lines = [
         "", "gazegrasp demo — summary (held-out repetition, live over Zenoh on loopback)",
-        f"  accuracy (EMG+vision, live)   {pct(s['accuracy'])}",
+        f"  accuracy (live commands)      {pct(s['accuracy'])}",
         f"  accuracy EMG-only             {pct(s['accuracy_emg_only'])}",
         f"  baseline (always rest)        {pct(s['baseline_accuracy'])}",
         f"  command latency p50 / p99     {ms(s['latency_ms_p50'])} / {ms(s['latency_ms_p99'])}"
