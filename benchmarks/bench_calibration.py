@@ -64,7 +64,7 @@ def bench_swap(n_swaps: int, tmp: Path) -> dict:
         sub = session.declare_subscriber(keys.grasp, on_grasp)
         try:
             wait_present(session, "fusion", 60, keys)
-            arm = spawn_peer("armband", "--replay", str(tmp / "rec"), "--duration", str(6 + 1.5 * n_swaps),
+            arm = spawn_peer("armband", "--data", str(tmp / "rec"), "--duration", str(6 + 1.5 * n_swaps),
                              endpoint=ep)
             wait_for(lambda: len(arrivals) > 200, 30, what="commands")
             for k in range(n_swaps):

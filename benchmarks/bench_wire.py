@@ -129,7 +129,7 @@ def bench_armband_latency(endpoint: str, rec_dir: str, seconds: float) -> dict:
     with open_test_session(endpoint) as s:
         sub = s.declare_subscriber(keys.emg, lambda smp: rx.append((time.monotonic(),
                                                                    wire.decode_emg(smp.payload.to_bytes()))))
-        proc = _spawn("armband", "--replay", rec_dir, "--start", "5", "--duration", str(seconds),
+        proc = _spawn("armband", "--data", rec_dir, "--start", "5", "--duration", str(seconds),
                       "--wait-subscribers", "10", "--json", endpoint=endpoint)
         summary = _summary(proc, seconds + 60)
         sub.undeclare()
@@ -156,7 +156,7 @@ def bench_pacing(endpoint: str, rec_dir: str, seconds: float, frames: str = "str
             frame_gaps.append(t - last[0])
         last[0] = t
 
-    common = ("--replay", rec_dir, "--start", "5", "--duration", str(seconds), "--json")
+    common = ("--data", rec_dir, "--start", "5", "--duration", str(seconds), "--json")
     with open_test_session(endpoint) as s:
         subs = [s.declare_subscriber(keys.emg, lambda _: got.__setitem__("emg", got["emg"] + 1)),
                 s.declare_subscriber(keys.gaze, lambda _: got.__setitem__("gaze", got["gaze"] + 1)),
@@ -187,7 +187,7 @@ def bench_frame_query(endpoint: str, rec_dir: str, n: int = 40) -> dict:
     from tests.zenoh_util import open_test_session
 
     keys = Keys()
-    proc = _spawn("glasses", "--replay", rec_dir, "--start", "5", "--duration", "30", "--frames", "query",
+    proc = _spawn("glasses", "--data", rec_dir, "--start", "5", "--duration", "30", "--frames", "query",
                   "--json", endpoint=endpoint)
     first, again, sizes = [], [], []
     try:
@@ -217,7 +217,7 @@ def bench_frame_query(endpoint: str, rec_dir: str, n: int = 40) -> dict:
 
 
 def bench_speed(endpoint: str, rec_dir: str, seconds: float, speed: float, frames: str) -> dict:
-    common = ("--replay", rec_dir, "--start", "5", "--duration", str(seconds), "--speed", str(speed), "--json")
+    common = ("--data", rec_dir, "--start", "5", "--duration", str(seconds), "--speed", str(speed), "--json")
     t = time.monotonic()
     arm = _spawn("armband", *common, endpoint=endpoint)
     gl = _spawn("glasses", *common, "--frames", frames, endpoint=endpoint)

@@ -303,7 +303,7 @@ def run(args: argparse.Namespace) -> dict:
         # clock as "now") never sees a sample from the future however fast the replay; --linger: the devices
         # keep their sessions open until a back-pressured link has drained
         offset = -(args.hours + 1.0) * 3600.0 - time.monotonic()
-        replay = ["--replay", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json",
+        replay = ["--data", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json",
                   "--clock-offset", str(offset), "--linger", "5"]
         procs["armband"] = spawn(configs["armband"], endpoint, "armband", *replay, "--chunk-ms", str(args.chunk_ms))
         procs["glasses"] = spawn(configs["glasses"], endpoint, "glasses", *replay, "--frames", "off")

@@ -25,13 +25,6 @@ from tests.zenoh_util import free_port
 OFFSET = 100.0
 
 
-@pytest.fixture(scope="module")
-def emg_model(small_recording, tmp_path_factory):
-    from edge.model_io import save_model
-    from peers.commands.train import train_recording
-
-    model = train_recording(small_recording, "small", vision=False, repetitions=[1, 2, 3])
-    return save_model(model, tmp_path_factory.mktemp("model") / "emg.npz")
 
 
 @pytest.mark.slow  # ~1 min on a loaded 2-core machine; the default run covers the peer through the e2e demo test

@@ -1,4 +1,4 @@
-"""``gazegrasp fixations RECORDING [--json]``: run the online fixation detector over a recording.
+"""``gazegrasp fixations --data RECORDING [--json]``: run the online fixation detector over a recording.
 
 The recording is replayed through :class:`edge.frontend.FrontEnd` in 10 ms EMG chunks, gaze pushed up to each
 chunk's last sample (``--offline`` runs the vectorized twin instead: same results, faster). Prints the
@@ -17,12 +17,12 @@ import time
 
 import numpy as np
 
-from peers.arguments import existing_path
+from peers.arguments import add_data_argument, data_path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", type=existing_path,
-                        help="recording directory, directory of subjects, or MDS1 .mat file")
+    add_data_argument(parser, "recording directory, directory of subjects, or MDS1 .mat file",
+                      positional_alias=True)
     parser.add_argument("--subject", default=None, help="subject to pick from a multi-subject directory")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     parser.add_argument("--offline", action="store_true", help="use the vectorized offline twin (same results)")
@@ -104,18 +104,13 @@ def main(args: argparse.Namespace) -> int:
     from edge.ticks import SignalError
     from sim_sources import load_recording
 
-    try:
-        rec = load_recording(args.recording, args.subject)
-    except (RecordingError, OSError, ValueError) as exc:
-        print(f"gazegrasp fixations: {exc}", file=sys.stderr)
-        return 2
+    rec = load_recording(data_path(args), args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
     cfg = frontend_config(args)
     t0 = time.perf_counter()
     try:
         out = process_recording(rec, cfg) if args.offline else run_online(rec, cfg, progress=not args.json)
-    except SignalError as exc:
-        print(f"gazegrasp fixations: {rec.subject}: {exc}", file=sys.stderr)
-        return 2
+    except SignalError as exc:  # the recording's signals cannot be processed: a data error like a bad file
+        raise RecordingError(f"{rec.subject}: {exc}") from exc
     elapsed = time.perf_counter() - t0
     result = {
         "subject": rec.subject,
@@ -162,11 +157,10 @@ def _print_text(result: dict) -> None:
 
 
 def _plot(rec, out, path: str, span, cfg) -> None:
-    import matplotlib
+    from peers.commands.figures import mark_synthetic, pyplot
+    from sim_sources import is_synthetic
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     t0, t1 = span if span else (float(out.tick_t[0]) if len(out.tick_t) else 0.0, 0.0)
     if not span:
         t1 = t0 + 30.0
@@ -187,7 +181,8 @@ def _plot(rec, out, path: str, span, cfg) -> None:
     ax1.set_ylabel("uV")
     ax1.legend(loc="upper right", fontsize=8)
     ax2.plot(t, out.gaze.volatility[sel], color="m", lw=1, label="gaze volatility")
-    ax2.plot(t, out.gaze.threshold[sel], color="gold", lw=1.2, label="threshold (40th pct)")
+    ax2.plot(t, out.gaze.threshold[sel], color="gold", lw=1.2,
+             label=f"threshold ({cfg.fixations.percentile:g}th percentile)")
     fx = [f for f in out.fixations if t0 <= f.t <= t1]
     ax2.plot([f.t for f in fx], [f.dispersion for f in fx], "ko", mfc="none", label="fixations")
     if rec.truth is not None:
@@ -200,5 +195,6 @@ def _plot(rec, out, path: str, span, cfg) -> None:
     ax2.legend(loc="upper right", fontsize=8)
     fig.suptitle(f"{rec.subject}: fixation detection (dotted: true EMG onsets)")
     fig.tight_layout()
+    mark_synthetic(fig, is_synthetic(rec.meta))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -1,4 +1,4 @@
-"""``gazegrasp show-fixation RECORDING --time T --out PNG``: frame, gaze, segmentation contour and patch.
+"""``gazegrasp show-fixation --data RECORDING --time T --out PNG``: frame, gaze, segmentation contour and patch.
 
 For a person to check the segmentation by eye. The gaze is the mean of the valid samples within
 ``--window`` seconds around ``T`` (or ``--gaze X Y``, normalized); the frame is the latest one at or before
@@ -9,14 +9,14 @@ ground truth, the fixated object's true mask is outlined too and the IoU is prin
 from __future__ import annotations
 
 import argparse
-import sys
 
 import numpy as np
 
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, iou, segment
-from peers.arguments import existing_path
+from peers.arguments import add_data_argument, data_path
+from peers.errors import UsageError
 
 
 def gaze_near(rec: Recording, t: float, window_s: float) -> np.ndarray:
@@ -41,11 +41,10 @@ def fixated_object(rec: Recording, t: float) -> int:
 def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, window_s: float = 0.2,
            seg_params: SegmentationParams | None = None, patch_params: PatchParams | None = None) -> dict:
     """Draw the figure to ``out`` (PNG); returns what was drawn (gaze, bbox, IoU or None)."""
-    import matplotlib
+    from peers.commands.figures import mark_synthetic, pyplot
+    from sim_sources import is_synthetic
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     if rec.video is None:
         raise RecordingError(f"{rec.subject}: recording has no scene video")
     fi = frame_index_at(rec.video.frame_times, t)
@@ -66,12 +65,13 @@ def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, w
     ax0.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "--", color="yellow", lw=1, label="bbox")
     if true_mask is not None:
         ax0.contour(true_mask.astype(float), levels=[0.5], colors=["cyan"], linewidths=1)
+        ax0.plot([], [], "-", color="cyan", lw=1, label="true object mask")  # contour() makes no legend entry
     ax0.plot([g[0] * W], [g[1] * H], "o", ms=8, mfc="lime", mec="black", label="gaze")
     from edge.taxonomy import OBJECTS
 
     title = f"{rec.subject}  t = {t:.3f} s  frame {fi}"
     if score is not None:
-        title += f"  object {OBJECTS[obj]} (true mask cyan)  IoU {score:.2f}"
+        title += f"  object {OBJECTS[obj]}  IoU {score:.2f}"
     ax0.set_title(title, fontsize=10)
     ax0.legend(loc="lower left", fontsize=8)
     ax0.axis("off")
@@ -79,13 +79,14 @@ def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, w
     ax1.set_title(f"object patch {patch.shape[1]}x{patch.shape[0]}", fontsize=10)
     ax1.axis("off")
     fig.tight_layout()
+    mark_synthetic(fig, is_synthetic(rec.meta))
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return {"t": t, "frame": fi, "gaze": g.tolist(), "bbox": list(seg.bbox), "iou": score, "object": obj}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", type=existing_path, help="recording directory (or a directory of subjects)")
+    add_data_argument(parser, "recording directory (or a directory of subjects)", positional_alias=True)
     parser.add_argument("--subject", help="subject to pick from a directory of subjects")
     parser.add_argument("--time", type=float, help="time in seconds (default: first true object fixation)")
     parser.add_argument("--gaze", type=float, nargs=2, metavar=("X", "Y"), help="normalized gaze point")
@@ -98,20 +99,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from sim_sources import load_recording
 
-    try:
-        rec = load_recording(args.recording, args.subject)
-        t = args.time
-        if t is None:
-            if rec.truth is None:
-                raise RecordingError(f"{rec.subject}: no ground truth: pass --time")
-            fx = [row for row in np.asarray(rec.truth.fixations) if row[2] > 0]
-            if not fx:
-                raise RecordingError(f"{rec.subject}: no true object fixation: pass --time")
-            t = float(0.5 * (fx[0][0] + fx[0][1]))
-        info = render(rec, t, args.out, args.gaze, args.window, patch_params=PatchParams(background=args.background))
-    except (RecordingError, ValueError) as exc:
-        print(f"gazegrasp show-fixation: {exc}", file=sys.stderr)
-        return 1
+    # a RecordingError (unreadable recording, no video, no gaze at T): one line, exit 1 (peers.cli)
+    rec = load_recording(data_path(args), args.subject)
+    t = args.time
+    if t is None:
+        if rec.truth is None:
+            raise UsageError(f"{rec.subject}: no ground truth to pick a fixation from: pass --time")
+        fx = [row for row in np.asarray(rec.truth.fixations) if row[2] > 0]
+        if not fx:
+            raise UsageError(f"{rec.subject}: no true object fixation to show: pass --time")
+        t = float(0.5 * (fx[0][0] + fx[0][1]))
+    info = render(rec, t, args.out, args.gaze, args.window, patch_params=PatchParams(background=args.background))
     msg = f"wrote {args.out}: t = {info['t']:.3f} s, frame {info['frame']}, bbox {info['bbox']}"
     if info["iou"] is not None:
         msg += f", IoU {info['iou']:.3f}"

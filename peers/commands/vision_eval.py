@@ -1,4 +1,4 @@
-"""``gazegrasp vision-eval RECORDING``: segmentation IoU and CNN feature quality on a synthetic recording.
+"""``gazegrasp vision-eval --data RECORDING``: segmentation IoU and CNN feature quality on a synthetic recording.
 
 For every ground-truth fixation on an object (the generator's truth), the gaze is the mean of the valid
 tracker samples during the fixation (so it carries the generator's tracker error: 0.5 deg accuracy offset,
@@ -29,7 +29,8 @@ import numpy as np
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, fixed_crop, iou, segment
-from peers.arguments import add_backbone_argument, existing_path
+from peers.arguments import add_backbone_argument, add_data_argument, data_path
+from peers.errors import RuntimeFailure, UsageError
 
 
 def truth_fixations(rec: Recording, min_samples: int = 3) -> dict[str, np.ndarray]:
@@ -66,10 +67,11 @@ def regenerate_with_gaze_error(rec: Recording, factor: float) -> Recording:
     saved recording's meta holds the measured rate (e.g. 99.98 Hz).
     """
     from edge.taxonomy import protocol_tasks
+    from sim_sources import is_synthetic
     from sim_sources.synthetic import Physiology, Protocol, generate_subject
 
     meta = rec.meta
-    if meta.get("generator") != "sim_sources.synthetic":
+    if not is_synthetic(meta):
         raise RecordingError(f"{rec.subject}: gaze-noise scaling needs a synthetic recording (meta.generator)")
     phys = Physiology(**{k: tuple(v) if isinstance(v, list) else v for k, v in meta["physiology"].items()})
     phys = replace(phys, accuracy_deg=phys.accuracy_deg * factor, drift_deg=phys.drift_deg * factor,
@@ -164,7 +166,8 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
     for k in noise_factors:
         result[f"iou_noise_{k:g}x"] = float(np.mean(noise_ious[k]))
     if features:
-        from edge.backbones import DEFAULT_BACKBONE, load_backbone
+        from edge.backbones import DEFAULT_BACKBONE
+        from sim_sources.backbone_weights import load_backbone
 
         t0 = time.perf_counter()
         bb = load_backbone(backbone_name or DEFAULT_BACKBONE)
@@ -188,8 +191,7 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("recording", type=existing_path,
-                        help="synthetic recording directory (or a directory of subjects)")
+    add_data_argument(parser, "synthetic recording directory (or a directory of subjects)", positional_alias=True)
     parser.add_argument("--subject", help="subject to pick from a directory of subjects")
     add_backbone_argument(parser)
     parser.add_argument("--background", choices=BACKGROUNDS, default=PatchParams().background,
@@ -202,18 +204,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from edge.backbones import BackboneUnavailable
+    from edge.backbones import DEFAULT_BACKBONE, BackboneUnavailable
     from sim_sources import load_recording
+    from sim_sources.backbone_weights import available_backbones
 
+    path = data_path(args)
+    if not args.no_features:  # refuse a backbone whose weights are not installed before segmenting anything
+        name = args.backbone or DEFAULT_BACKBONE
+        if name not in available_backbones():
+            raise UsageError(f"backbone {name} is not installed here (installed: "
+                             f"{', '.join(available_backbones()) or 'none'}); pass --no-features for the "
+                             "segmentation figures only")
+    # a RecordingError (unreadable or non-synthetic recording): one line, exit 1 (peers.cli)
+    rec = load_recording(path, args.subject)
     try:
-        rec = load_recording(args.recording, args.subject)
         res = evaluate(rec, args.backbone, patch_params=PatchParams(background=args.background),
                        crop_frac=args.crop_frac, max_fixations=args.max_fixations,
                        noise_factors=() if args.no_noise else (2.0, 4.0), features=not args.no_features,
                        progress=not args.json or sys.stderr.isatty())
-    except (RecordingError, BackboneUnavailable, ValueError) as exc:
-        print(f"gazegrasp vision-eval: {exc}", file=sys.stderr)
-        return 1
+    except BackboneUnavailable as exc:  # installed but failing verification (a changed weights file)
+        raise RuntimeFailure(str(exc)) from exc
     if args.json:
         print(json.dumps(res))
         return 0
