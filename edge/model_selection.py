@@ -38,6 +38,10 @@ import torch
 
 from edge.kernels import CueKernel, distance, n_samples
 from edge.krls import NotPositiveDefinite, cholesky_solve, one_vs_all_targets
+from edge.ridge_spectral import distinct_rows, fold_scores, spectral_applies
+
+
+SOLVERS = ("auto", "cholesky", "eigh", "spectral")
 
 
 def _pow2(lo: int, hi: int, step: int = 2) -> tuple[float, ...]:
@@ -54,11 +58,15 @@ class GridSpec:
     cues: tuple[tuple[str, str], ...] = (("emg", "chi2"), ("cnn", "rbf"))
     scale_lambda_by_n: bool = True
     dtype: str = "float32"
-    solver: str = "cholesky"  # "cholesky": one per lambda; "eigh": one eigendecomposition (float64) for all
+    # "auto" (default): "spectral" where it applies (edge.ridge_spectral.spectral_applies), else "cholesky";
+    # "cholesky": one per lambda; "eigh": one eigendecomposition (float64) per configuration for all lambdas;
+    # "spectral": one eigendecomposition per (fold, first-cue gamma) for every weight and lambda, the second cue
+    # (held CNN features) through its low rank (edge.ridge_spectral)
+    solver: str = "auto"
 
     def __post_init__(self) -> None:
-        if self.solver not in ("cholesky", "eigh"):
-            raise ValueError(f"solver must be 'cholesky' or 'eigh', got {self.solver!r}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         if len(self.cues) not in (1, 2) or len(self.gammas) != len(self.cues):
             raise ValueError("a grid needs one or two cues and one gamma list per cue")
         for values, what in [(self.lams, "lams"), *((g, "gammas") for g in self.gammas)]:
@@ -81,7 +89,7 @@ class GridSpec:
         return cls(lams=tuple(d["lams"]), gammas=tuple(tuple(g) for g in d["gammas"]),
                    weights=tuple(d["weights"]), cues=tuple(tuple(c) for c in d["cues"]),
                    scale_lambda_by_n=bool(d.get("scale_lambda_by_n", True)), dtype=str(d.get("dtype", "float32")),
-                   solver=str(d.get("solver", "cholesky")))
+                   solver=str(d.get("solver", "auto")))
 
     def configurations(self) -> list[tuple[float, tuple[float | None, ...]]]:
         """Kernel configurations (w_first, (gamma per cue or None if its weight is 0)), collapsed at w = 0, 1."""
@@ -148,6 +156,20 @@ def _edges(choice_lam: float, gammas: Sequence[float | None], grid: GridSpec) ->
     return tuple(out)
 
 
+def _spectral_setup(X: Mapping[str, np.ndarray], grid: GridSpec, folds) -> tuple[np.ndarray, torch.Tensor] | None:
+    """(row -> distinct second-cue vector index (n,), (U, U) distances between them) when the spectral solver
+    is used (``solver="spectral"``, or ``"auto"`` and every fold's training rows hold few distinct vectors)."""
+    if grid.solver not in ("auto", "spectral") or len(grid.cues) != 2:
+        if grid.solver == "spectral":
+            raise ValueError("solver 'spectral' needs two cues")
+        return None
+    name, kind = grid.cues[1]
+    u, inv = distinct_rows(X[name])
+    if grid.solver == "auto" and not all(spectral_applies(len(tr), len(np.unique(inv[tr]))) for tr, _ in folds):
+        return None
+    return inv, distance(kind, u, u, torch.float64)
+
+
 def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarray, grid: GridSpec = GridSpec(),
                 progress: bool = False) -> SearchResult:
     """Search ``grid`` by cross-validation with one fold per value of ``repetition`` (n,).
@@ -168,8 +190,17 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
     n_fact = 0
     bar = tqdm(total=len(configs) * len(folds), desc="grid search", unit="cfg", disable=None if progress else True,
                leave=False)
+    spectral = _spectral_setup(X, grid, folds)
     for f, (tr, va) in enumerate(folds):
         tr_t, va_t = torch.as_tensor(tr), torch.as_tensor(va)
+        if spectral is not None:  # every configuration and lambda of the fold from few eigendecompositions
+            inv, d2_u = spectral
+            scores[:, :, f], n = fold_scores(
+                dists[0][tr_t][:, tr_t], dists[0][va_t][:, tr_t], inv[tr], inv[va], d2_u, y[tr], y[va], classes,
+                configs, [lam * (len(tr) if grid.scale_lambda_by_n else 1) for lam in grid.lams])
+            n_fact += n
+            bar.update(len(configs))
+            continue
         # exp(-gamma D) per (cue, gamma), restricted to this fold: reused by every weight and lambda
         cache: dict[tuple[int, float], tuple[torch.Tensor, torch.Tensor]] = {}
         for c, gammas in enumerate(grid.gammas):

@@ -1,0 +1,146 @@
+"""Many ridge values and kernel weights from one eigendecomposition: the grid search's spectral solver.
+
+The grid search (:mod:`edge.model_selection`) solves, per fold, ``(w K_1 + (1 - w) K_2 + r I) alpha = Y`` for
+every configuration (w, gamma_1, gamma_2) and every ridge ``r = lam * n`` of the grid: 2,736 Choleskys of
+~3,300^2 per split with the paper grid. Two facts make almost all of them unnecessary, exactly (up to float
+rounding, tested against the direct Cholesky solve):
+
+1. **One eigendecomposition per (fold, gamma_1) serves every ridge and every weight of the first cue.** With
+   ``K_1 = Q diag(e) Q^T``, ``w K_1 + r I = Q diag(w e + r) Q^T``: its solve is a diagonal scaling in the
+   eigenbasis, ``alpha = Q (Q^T Y / (w e + r))`` (:func:`ridge_path_solve`).
+2. **The second cue's kernel has low rank.** The CNN feature is held from one fixation to the next, so the
+   n_t training rows carry only U_t distinct vectors (U_t ~ the fixations of the fold, a few hundred) and
+   ``K_2 = P K_U P^T`` with P the (n_t, U_t) 0/1 row-to-vector matrix and K_U the (U_t, U_t) kernel of the
+   distinct vectors. With ``K_U = G G^T`` (its own small eigendecomposition) and ``H = Q^T P G`` (n_t, U_t),
+   the mixed system in the eigenbasis is ``diag(d) + s H H^T`` (``d = w e + r``, ``s = 1 - w``), which
+   Woodbury's identity solves through a (U_t, U_t) SPD system:
+
+       z = b / d - (H / d) C^{-1} H^T (b / d),   C = I / s + H^T diag(1 / d) H,   b = Q^T Y,   alpha = Q z.
+
+   The CNN-only configurations (w = 0) need no n_t-sized work at all:
+   ``(r I + P G G^T P^T)^{-1} Y = (Y - P G (r I + G^T P^T P G)^{-1} G^T P^T Y) / r``.
+
+Validation scores ``K_vt alpha`` use the same factors: ``K_1,vt Q`` (one product per fold and gamma_1) times z,
+plus the second cue's ``K_U,vu (P^T alpha)`` with ``P^T alpha = (Q^T P)^T z``.
+
+Cost per fold (n_t training rows, U_t distinct second-cue vectors, c classes): |G_1| eigendecompositions of
+n_t^2 (float64, ~9 n_t^3 flops each) and |G_1| products (n_v, n_t) @ (n_t, n_t), then per mixed configuration
+and ridge one ``H^T diag(1/d) H`` (n_t U_t^2) and a U_t^2 Cholesky, instead of one n_t^3 / 3 Cholesky each.
+It pays while U_t is well below n_t; :func:`spectral_applies` decides (U_t <= n_t / 4). Everything here is
+float64 (the eigendecomposition's rounding is then far below the float32 Cholesky path's).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+_F64 = torch.float64
+
+
+def ridge_path_solve(k: torch.Tensor, targets: torch.Tensor, ridges: Sequence[float],
+                     weight: float = 1.0) -> list[torch.Tensor]:
+    """Solutions of ``(weight K + r I) alpha = targets`` for every ``r`` in ``ridges`` from one eigendecomposition.
+
+    ``k`` (n, n) symmetric PSD, ``targets`` (n, c); returns float64 (n, c) tensors, one per ridge. Equal to the
+    direct solves up to rounding (tested): ``K = Q diag(e) Q^T`` gives ``(weight K + r I)^{-1} = Q diag(1 / (weight
+    e + r)) Q^T``.
+    """
+    e, q = torch.linalg.eigh(k.to(_F64))
+    b = q.T @ targets.to(_F64)
+    return [q @ (b / (weight * e + float(r))[:, None]) for r in ridges]
+
+
+def distinct_rows(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(U, d) distinct rows of ``x`` (n, d) and the (n,) index of each row's distinct row."""
+    u, inv = np.unique(np.asarray(x), axis=0, return_inverse=True)
+    return u, inv.reshape(-1)
+
+
+def spectral_applies(n_train: int, n_distinct: int) -> bool:
+    """Whether the low-rank second cue makes the spectral solver cheaper than a Cholesky per grid point."""
+    return 0 < n_distinct <= n_train // 4
+
+
+def _sqrt_factor(k_u: torch.Tensor) -> torch.Tensor:
+    """G with ``G G^T = k_u`` (PSD, float64), from its eigendecomposition; tiny negative eigenvalues clipped."""
+    s, v = torch.linalg.eigh(k_u)
+    return v * torch.sqrt(torch.clamp(s, min=0.0))[None, :]
+
+
+def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv_v: np.ndarray,
+                d2_u: torch.Tensor, y_t: np.ndarray, y_v: np.ndarray, classes: np.ndarray,
+                configs: Sequence[tuple[float, tuple[float | None, ...]]], ridges: Sequence[float]
+                ) -> tuple[np.ndarray, int]:
+    """Validation accuracy of every (configuration, ridge) of one fold, and the number of n_t eigendecompositions.
+
+    ``d1_tt`` (n_t, n_t), ``d1_vt`` (n_v, n_t): the first cue's distances (kernel ``exp(-gamma_1 D)``);
+    ``inv_t`` (n_t,), ``inv_v`` (n_v,): index of each row's second-cue vector into ``d2_u`` (U, U), the
+    distances between the distinct vectors (kernel ``exp(-gamma_2 D)``); ``y_t`` (n_t,), ``y_v`` (n_v,) class ids
+    among ``classes``. ``configs``: (w_first, (gamma_1 | None, gamma_2 | None)) as
+    :meth:`edge.model_selection.GridSpec.configurations`; ``ridges``: the ridge (lam * n_t or lam) per lambda.
+    Returns scores (n_configs, n_ridges).
+    """
+    from edge.krls import one_vs_all_targets
+
+    n_t = d1_tt.shape[0]
+    targets = torch.as_tensor(one_vs_all_targets(y_t, classes), dtype=_F64)
+    ut, lt = np.unique(inv_t, return_inverse=True)  # the fold's distinct training vectors; row -> local id
+    lt_t = torch.as_tensor(lt.reshape(-1))
+    iv_t = torch.as_tensor(np.asarray(inv_v))
+    ut_t = torch.as_tensor(ut)
+    cnt = torch.bincount(lt_t, minlength=len(ut)).to(_F64)
+    p_y = torch.zeros((len(ut), targets.shape[1]), dtype=_F64).index_add_(0, lt_t, targets)  # P^T Y
+    scores = np.zeros((len(configs), len(ridges)))
+    index = {cfg: i for i, cfg in enumerate((w, tuple(g)) for w, g in configs)}
+    g1s = sorted({g[0] for _, g in configs if g[0] is not None})
+    g2s = sorted({g[1] for _, g in configs if len(g) > 1 and g[1] is not None})
+    inner = sorted({w for w, g in configs if len(g) > 1 and g[0] is not None and g[1] is not None})
+
+    def accuracy(s: torch.Tensor) -> float:
+        return float(np.mean(classes[torch.argmax(s, dim=1).numpy()] == y_v))
+
+    second = {}  # gamma_2 -> (G (U_t, U_t), K_U validation rows x training vectors (n_v, U_t))
+    for g2 in g2s:
+        k_u = torch.exp(d2_u.to(_F64) * -g2)
+        second[g2] = (_sqrt_factor(k_u[ut_t][:, ut_t]), k_u[iv_t][:, ut_t])
+        i = index.get((0.0, (None, g2)))
+        if i is None:
+            continue
+        g, k_vu = second[g2]
+        f = g.T @ (cnt[:, None] * g)
+        rhs = g.T @ p_y
+        eye = torch.eye(len(ut), dtype=_F64)
+        for j, r in enumerate(ridges):
+            x = torch.linalg.solve(f + r * eye, rhs)  # SPD, eigenvalues >= r
+            scores[i, j] = accuracy(k_vu @ ((p_y - cnt[:, None] * (g @ x)) / r))
+    n_eig = 0
+    for g1 in g1s:
+        e, q = torch.linalg.eigh(torch.exp(d1_tt.to(_F64) * -g1))
+        n_eig += 1
+        b = q.T @ targets
+        bv = torch.exp(d1_vt.to(_F64) * -g1) @ q  # K_1,vt Q
+        i = index.get((1.0, (g1, None)) if len(configs[0][1]) > 1 else (1.0, (g1,)))
+        if i is not None:
+            for j, r in enumerate(ridges):
+                scores[i, j] = accuracy(bv @ (b / (e + r)[:, None]))
+        if not inner:
+            continue
+        qp = torch.zeros((len(ut), n_t), dtype=_F64).index_add_(0, lt_t, q).T  # Q^T P (n_t, U_t)
+        for g2 in g2s:
+            g, k_vu = second[g2]
+            h = qp @ g
+            eye = torch.eye(h.shape[1], dtype=_F64)
+            for w in inner:
+                i = index[(w, (g1, g2))]
+                s = 1.0 - w
+                for j, r in enumerate(ridges):
+                    dinv = 1.0 / (w * e + r)
+                    hd = h * dinv[:, None]
+                    bd = b * dinv[:, None]
+                    c = eye / s + h.T @ hd
+                    z = bd - hd @ torch.linalg.solve(c, h.T @ bd)
+                    scores[i, j] = accuracy(w * (bv @ z) + s * (k_vu @ (qp.T @ z)))
+    return scores, n_eig

@@ -1,0 +1,74 @@
+"""The grid search's spectral solver (edge.ridge_spectral) against the direct Cholesky solves."""
+
+import numpy as np
+import pytest
+import torch
+
+from edge.kernels import exp_chi2_kernel
+from edge.model_selection import GridSpec, grid_search
+from edge.ridge_spectral import distinct_rows, ridge_path_solve, spectral_applies
+from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
+
+
+def _held_problem(seed=0, n_rep=3, per=24, hold=6):
+    """Four classes; 'emg' separates {0,1} from {2,3}, 'cnn' {0,2} from {1,3}; the cnn vector is held for
+    ``hold`` consecutive samples (as a fixation's CNN feature is), so it has few distinct rows."""
+    rng = np.random.default_rng(seed)
+    y = np.tile(np.repeat(np.arange(4), per), n_rep)
+    rep = np.repeat(np.arange(1, n_rep + 1), 4 * per)
+    emg = np.where(y < 2, 1.0, 3.0)[:, None] + 0.6 * rng.random((len(y), 5))
+    held = np.where(y % 2 == 0, 0.0, 3.0)[:, None] + rng.normal(size=(len(y), 6))
+    cnn = held[(np.arange(len(y)) // hold) * hold]
+    return {"emg": emg, "cnn": cnn}, y, rep
+
+
+def test_ridge_path_equals_direct_solves():
+    rng = np.random.default_rng(1)
+    x = rng.random((60, 4))
+    k = exp_chi2_kernel(x, x, 2.0, torch.float64)
+    y = torch.as_tensor(rng.normal(size=(60, 3)))
+    ridges = (1e-3, 0.1, 3.0)
+    for w in (1.0, 0.3):
+        for r, a in zip(ridges, ridge_path_solve(k, y, ridges, weight=w), strict=True):
+            direct = torch.linalg.solve(w * k + r * torch.eye(60, dtype=torch.float64), y)
+            torch.testing.assert_close(a, direct, rtol=1e-8, atol=1e-10)
+
+
+def test_spectral_grid_search_gives_the_cholesky_scores():
+    X, y, rep = _held_problem()
+    kw = dict(lams=(2.0**-12, 2.0**-8, 2.0**-4, 2.0**0), gammas=((0.25, 1.0, 4.0), (0.01, 0.1)),
+              weights=(0.0, 0.3, 0.7, 1.0), dtype="float64")
+    chol = grid_search(X, y, rep, GridSpec(solver="cholesky", **kw))
+    spec = grid_search(X, y, rep, GridSpec(solver="spectral", **kw))
+    auto = grid_search(X, y, rep, GridSpec(**kw))  # 16 distinct cnn vectors per fold of 192 rows: spectral
+    np.testing.assert_array_equal(spec.scores, chol.scores)
+    np.testing.assert_array_equal(auto.scores, chol.scores)
+    assert spec.n_factorizations == 3 * 3  # one eigendecomposition per fold and emg gamma
+    assert auto.n_factorizations == spec.n_factorizations
+    assert spec.best == chol.best and spec.best_single == chol.best_single
+    assert spec.best.weights[0] not in (0.0, 1.0)  # the combination wins, as the problem is built
+    # the float32 Cholesky path (the protocol's dtype) agrees with the float64 spectral one here too
+    chol32 = grid_search(X, y, rep, GridSpec(solver="cholesky", **{**kw, "dtype": "float32"}))
+    assert np.abs(chol32.scores - spec.scores).max() <= 1.0 / (4 * 24) + 1e-12  # at most one sample apart
+
+
+def test_spectral_unscaled_lambda_and_single_cue_fallback():
+    X, y, rep = _held_problem(1)
+    kw = dict(lams=(2.0**-6, 2.0**-2), gammas=((0.5, 2.0), (0.05,)), weights=(0.5,), dtype="float64",
+              scale_lambda_by_n=False)
+    np.testing.assert_array_equal(grid_search(X, y, rep, GridSpec(solver="spectral", **kw)).scores,
+                                  grid_search(X, y, rep, GridSpec(solver="cholesky", **kw)).scores)
+    one = GridSpec(lams=(2.0**-6,), gammas=((0.5,),), weights=(1.0,), cues=(("emg", "chi2"),), dtype="float64")
+    assert grid_search(X, y, rep, one).n_factorizations == 3  # auto: Cholesky per lambda without a second cue
+    with pytest.raises(ValueError, match="two cues"):
+        grid_search(X, y, rep, GridSpec(**{**one.to_json(), "solver": "spectral"}))
+
+
+def test_auto_keeps_cholesky_when_the_second_cue_is_not_low_rank():
+    X, y, rep = _held_problem(2, hold=1)  # every cnn row distinct
+    kw = dict(lams=(2.0**-8,), gammas=((1.0,), (0.1,)), weights=(0.5,), dtype="float64")
+    res = grid_search(X, y, rep, GridSpec(**kw))
+    assert res.n_factorizations == len(res.configurations) * 3
+    u, inv = distinct_rows(X["cnn"])
+    np.testing.assert_array_equal(u[inv], X["cnn"])
+    assert spectral_applies(100, 25) and not spectral_applies(100, 26) and not spectral_applies(100, 0)
