@@ -8,14 +8,17 @@ Run: the subject's prepare job (front end, fixations, CNN features, samples) and
 subject's alone), with the phases timed (prepare; per split: grid search, fits, prediction).
 
 Floor, measured in the same run by this process on the split's own sizes: the dense linear algebra the protocol
-cannot avoid as it is defined — every Cholesky factorization (grid search: one per fold x kernel configuration x
-lambda of the fold's n_t; fits: EMG on n_train, CNN and EMG+CNN on the n_train_v samples with a visual feature)
+cannot avoid as it is defined — the grid search's factorizations (the spectral solver of
+:mod:`edge.ridge_spectral`: one float64 eigendecomposition of the fold's n_t^2 kernel and one (n_v, n_t) @ (n_t,
+n_t) product per fold and EMG gamma; the Cholesky solver: one Cholesky per fold x kernel configuration x lambda);
+fits: EMG on n_train, CNN and EMG+CNN on the n_train_v samples with a visual feature)
 with its two triangular solves, and every kernel-coefficient product (validation K_vt @ alpha per
 factorization, test K_test,train @ alpha per classifier). Each distinct size is timed once (float32, the
 protocol's dtype, ``--threads`` torch threads) and multiplied by its count. The kernel evaluations themselves
 (chi2 / RBF distances and exponentials) are not in the floor: how fast they can be made is part of what the
-ratio total / floor shows. On a full-protocol subject with ``--grid paper`` this takes about as long as the
-run itself (the grid search Choleskys dominate both); a quiet machine is needed for figures worth comparing.
+ratio total / floor shows. With the Cholesky solver on a full-protocol subject with ``--grid paper`` this
+takes about as long as the run itself (2,736 grid-search Choleskys per split); a quiet machine is needed for figures
+worth comparing.
 """
 
 from __future__ import annotations
@@ -72,7 +75,10 @@ def _child(data: str, subject: str, grid: str, vision: bool, threads: int, store
         folds = [(len(tr), len(va)) for tr, va in repetition_folds(h.repetition)]
         g: GridSpec = params.grid
         n_configs = len(g.configurations()) if visual else len(g.gammas[0])
-        sizes.append({"folds": folds, "per_fold_factorizations": n_configs * len(g.lams),
+        # the spectral solver (edge.ridge_spectral): one float64 eigendecomposition per fold and EMG gamma
+        spectral = visual and split["n_factorizations"] == len(folds) * len(g.gammas[0])
+        sizes.append({"folds": folds, "solver": "spectral" if spectral else "cholesky",
+                      "per_fold_factorizations": len(g.gammas[0]) if spectral else n_configs * len(g.lams),
                       "n_train": len(train), "n_train_v": int(train.has_visual.sum()) if visual else 0,
                       "n_test": len(test), "n_test_v": int(test.has_visual.sum()) if visual else 0,
                       "classes": len(np.unique(samples.grasp))})
@@ -110,13 +116,24 @@ def _time_cholesky_solve(n: int, c: int, rng, cache: dict) -> float:
     return cache[n]
 
 
-def _time_product(m: int, n: int, c: int, rng) -> float:
+def _time_eigh(n: int, rng, cache: dict) -> float:
+    import torch
+
+    if n not in cache:
+        k = _spd(n, rng).double()
+        t0 = time.perf_counter()
+        torch.linalg.eigh(k)
+        cache[n] = time.perf_counter() - t0
+    return cache[n]
+
+
+def _time_product(m: int, n: int, c: int, rng, dtype=np.float32) -> float:
     import torch
 
     if m == 0 or n == 0:
         return 0.0
-    a = torch.as_tensor(rng.random((m, n), dtype=np.float32))
-    b = torch.as_tensor(rng.random((n, c), dtype=np.float32))
+    a = torch.as_tensor(rng.random((m, n)).astype(dtype))
+    b = torch.as_tensor(rng.random((n, c)).astype(dtype))
     t0 = time.perf_counter()
     a @ b
     return time.perf_counter() - t0
@@ -129,11 +146,17 @@ def floor(sizes: list[dict], threads: int) -> dict:
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
     chol: dict[int, float] = {}
-    out = {"grid_search_cholesky": 0.0, "grid_search_products": 0.0, "fit_cholesky": 0.0, "predict_products": 0.0}
+    eig: dict[int, float] = {}
+    out = {"grid_search_eigh": 0.0, "grid_search_cholesky": 0.0, "grid_search_products": 0.0, "fit_cholesky": 0.0,
+           "predict_products": 0.0}
     for s in sizes:
         c = s["classes"]
         for n_t, n_v in s["folds"]:
             k = s["per_fold_factorizations"]
+            if s.get("solver") == "spectral":  # per EMG gamma: eigh(K_tt) and K_vt @ Q, float64
+                out["grid_search_eigh"] += k * _time_eigh(n_t, rng, eig)
+                out["grid_search_products"] += k * _time_product(n_v, n_t, n_t, rng, np.float64)
+                continue
             out["grid_search_cholesky"] += k * _time_cholesky_solve(n_t, c, rng, chol)
             out["grid_search_products"] += k * _time_product(n_v, n_t, c, rng)
         out["fit_cholesky"] += _time_cholesky_solve(s["n_train"], c, rng, chol)

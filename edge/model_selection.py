@@ -40,7 +40,6 @@ from edge.kernels import CueKernel, distance, n_samples
 from edge.krls import NotPositiveDefinite, cholesky_solve, one_vs_all_targets
 from edge.ridge_spectral import distinct_rows, fold_scores, spectral_applies
 
-
 SOLVERS = ("auto", "cholesky", "eigh", "spectral")
 
 
