@@ -26,8 +26,10 @@ plus the second cue's ``K_U,vu (P^T alpha)`` with ``P^T alpha = (Q^T P)^T z``.
 Cost per fold (n_t training rows, U_t distinct second-cue vectors, c classes): |G_1| eigendecompositions of
 n_t^2 (float64, ~9 n_t^3 flops each) and |G_1| products (n_v, n_t) @ (n_t, n_t), then per mixed configuration
 and ridge one ``H^T diag(1/d) H`` (n_t U_t^2) and a U_t^2 Cholesky, instead of one n_t^3 / 3 Cholesky each.
-It pays while U_t is well below n_t; :func:`spectral_applies` decides (U_t <= n_t / 4). Everything here is
-float64 (the eigendecomposition's rounding is then far below the float32 Cholesky path's).
+It pays while U_t is well below n_t; :func:`spectral_applies` decides (U_t <= n_t / 4). K_U's negligible
+eigenvalues are dropped (:func:`_sqrt_factor`: a 1e-9 relative change of the system), which shrinks U_t to the
+kernel's numerical rank for smooth (small gamma) kernels. Everything here is float64 (the eigendecomposition's
+rounding is then far below the float32 Cholesky path's).
 """
 
 from __future__ import annotations
@@ -64,10 +66,20 @@ def spectral_applies(n_train: int, n_distinct: int) -> bool:
     return 0 < n_distinct <= n_train // 4
 
 
-def _sqrt_factor(k_u: torch.Tensor) -> torch.Tensor:
-    """G with ``G G^T = k_u`` (PSD, float64), from its eigendecomposition; tiny negative eigenvalues clipped."""
-    s, v = torch.linalg.eigh(k_u)
-    return v * torch.sqrt(torch.clamp(s, min=0.0))[None, :]
+DROP_RELATIVE = 1e-9
+
+
+def _sqrt_factor(k_u: torch.Tensor, negligible: float = 0.0) -> torch.Tensor:
+    """G (U, m) with ``G G^T = k_u`` (PSD, float64) up to the smallest eigenvalues summing to <= ``negligible``.
+
+    Smooth RBF kernels (small gamma) are numerically low-rank; dropping eigenvalues changes ``P K_U P^T`` by at
+    most ``max count x their sum`` in norm, so with ``negligible = DROP_RELATIVE x min ridge / max count`` the
+    solved system changes by <= 1e-9 relative (far below the float32 path's rounding) and the U_t^2 work per
+    grid point shrinks to U_t m."""
+    s, v = torch.linalg.eigh(k_u)  # ascending
+    s = torch.clamp(s, min=0.0)
+    keep = int((torch.cumsum(s, 0) > negligible).nonzero()[0]) if float(s.sum()) > negligible else len(s) - 1
+    return v[:, keep:] * torch.sqrt(s[keep:])[None, :]
 
 
 def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv_v: np.ndarray,
@@ -105,14 +117,15 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
     second = {}  # gamma_2 -> (G (U_t, U_t), K_U validation rows x training vectors (n_v, U_t))
     for g2 in g2s:
         k_u = torch.exp(d2_u.to(_F64) * -g2)
-        second[g2] = (_sqrt_factor(k_u[ut_t][:, ut_t]), k_u[iv_t][:, ut_t])
+        negligible = DROP_RELATIVE * min(ridges) / float(cnt.max())
+        second[g2] = (_sqrt_factor(k_u[ut_t][:, ut_t], negligible), k_u[iv_t][:, ut_t])
         i = index.get((0.0, (None, g2)))
         if i is None:
             continue
         g, k_vu = second[g2]
         f = g.T @ (cnt[:, None] * g)
         rhs = g.T @ p_y
-        eye = torch.eye(len(ut), dtype=_F64)
+        eye = torch.eye(g.shape[1], dtype=_F64)
         for j, r in enumerate(ridges):
             x = torch.linalg.solve(f + r * eye, rhs)  # SPD, eigenvalues >= r
             scores[i, j] = accuracy(k_vu @ ((p_y - cnt[:, None] * (g @ x)) / r))

@@ -72,3 +72,16 @@ def test_auto_keeps_cholesky_when_the_second_cue_is_not_low_rank():
     u, inv = distinct_rows(X["cnn"])
     np.testing.assert_array_equal(u[inv], X["cnn"])
     assert spectral_applies(100, 25) and not spectral_applies(100, 26) and not spectral_applies(100, 0)
+
+
+def test_sqrt_factor_drops_only_negligible_eigenvalues():
+    from edge.kernels import rbf_kernel
+    from edge.ridge_spectral import _sqrt_factor
+
+    x = np.random.default_rng(3).normal(size=(80, 4))
+    k = rbf_kernel(x, x, 1e-3, torch.float64)  # smooth: numerically low-rank
+    full = _sqrt_factor(k)
+    low = _sqrt_factor(k, negligible=1e-9)
+    assert low.shape[1] < 0.75 * full.shape[1]
+    assert float((low @ low.T - k).abs().max()) <= 1e-9
+    torch.testing.assert_close(full @ full.T, k, rtol=0, atol=1e-12)
