@@ -130,6 +130,7 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
             x = torch.linalg.solve(f + r * eye, rhs)  # SPD, eigenvalues >= r
             scores[i, j] = accuracy(k_vu @ ((p_y - cnt[:, None] * (g @ x)) / r))
     n_eig = 0
+    r_all = torch.tensor([float(r) for r in ridges], dtype=_F64)
     for g1 in g1s:
         e, q = torch.linalg.eigh(torch.exp(d1_tt.to(_F64) * -g1))
         n_eig += 1
@@ -146,14 +147,15 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
             g, k_vu = second[g2]
             h = qp @ g
             eye = torch.eye(h.shape[1], dtype=_F64)
-            for w in inner:
+            for w in inner:  # all ridges at once: batched (n_ridges, ...) products
                 i = index[(w, (g1, g2))]
                 s = 1.0 - w
-                for j, r in enumerate(ridges):
-                    dinv = 1.0 / (w * e + r)
-                    hd = h * dinv[:, None]
-                    bd = b * dinv[:, None]
-                    c = eye / s + h.T @ hd
-                    z = bd - hd @ torch.linalg.solve(c, h.T @ bd)
-                    scores[i, j] = accuracy(w * (bv @ z) + s * (k_vu @ (qp.T @ z)))
+                dinv = 1.0 / (w * e[None, :] + r_all[:, None])  # (n_ridges, n_t)
+                hd = h[None] * dinv[:, :, None]
+                bd = b[None] * dinv[:, :, None]
+                c = eye / s + h.T @ hd
+                z = bd - hd @ torch.linalg.solve(c, h.T @ bd)  # (n_ridges, n_t, c)
+                val = w * (bv @ z) + s * (k_vu @ (qp.T @ z))
+                for j in range(len(ridges)):
+                    scores[i, j] = accuracy(val[j])
     return scores, n_eig
