@@ -153,8 +153,10 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
                 dinv = 1.0 / (w * e[None, :] + r_all[:, None])  # (n_ridges, n_t)
                 hd = h[None] * dinv[:, :, None]
                 bd = b[None] * dinv[:, :, None]
-                c = eye / s + h.T @ hd
-                z = bd - hd @ torch.linalg.solve(c, h.T @ bd)  # (n_ridges, n_t, c)
+                c = eye / s + h.T @ hd  # (n_ridges, m, m), SPD with eigenvalues >= 1 / s
+                rhs = h.T @ bd
+                x = torch.stack([torch.linalg.solve(c[j], rhs[j]) for j in range(len(ridges))])  # (MKL's batched
+                z = bd - hd @ x  # (n_ridges, n_t, c)                                           LU failed here)
                 val = w * (bv @ z) + s * (k_vu @ (qp.T @ z))
                 for j in range(len(ridges)):
                     scores[i, j] = accuracy(val[j])
