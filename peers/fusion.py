@@ -53,6 +53,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -64,6 +65,7 @@ from edge.event_messages import fixation_message, grasp_message
 from edge.keys import Keys
 from edge.majority_vote import MajorityVoteParams
 from edge.pipeline import EMG, FRAMES, GAZE, FusionPipeline, PipelineEvents, PipelineParams
+from peers.errors import UsageError
 from peers.segments import SegmentPublisher
 from peers.session import (
     ClockClient,
@@ -649,7 +651,7 @@ def main(args: argparse.Namespace) -> int:
     import faulthandler
     import signal
 
-    from edge.model_io import ModelError, load_model
+    from edge.model_io import load_model
 
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` dumps every thread's stack to stderr (hangs)
     # a Zenoh callback waiting for the GIL while the vision worker holds it gets it within 1 ms, not Python's
@@ -657,11 +659,9 @@ def main(args: argparse.Namespace) -> int:
     sys.setswitchinterval(SWITCH_INTERVAL_S)
 
     options = FusionOptions.from_args(args)
-    try:
-        model = load_model(args.model)
-    except (ModelError, OSError) as exc:
-        print(f"gazegrasp fusion: {exc}", file=sys.stderr)
-        return 2
+    if not Path(args.model).is_file():
+        raise UsageError(f"{args.model}: no such model file")
+    model = load_model(args.model)  # an unusable file: ModelError, one line and exit 1 (the script's data-error rule)
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         peer = FusionPeer(session, model, options)
         clock_q = serve_clock(session, peer.keys.clock("fusion"), now, peer.stats)  # for the actuator

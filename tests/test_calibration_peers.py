@@ -111,8 +111,8 @@ def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
                 answer = json.loads(out.stdout)
                 assert out.returncode == 1 and not answer["accepted"] and why in answer["reason"], out.stdout
                 assert answer["model_id"] == id_b  # the old model stays
-            # a bad file is refused by push-model itself before sending (usage error)
-            assert _cli("push-model", str(tmp_path / "corrupt.npz"), *_flags(ep)).returncode == 2
+            # a bad file is refused by push-model itself before sending (an unusable file: exit 1)
+            assert _cli("push-model", str(tmp_path / "corrupt.npz"), *_flags(ep)).returncode == 1
             wait_for(lambda: len(grasps.snapshot()) > n_swap + 100, 20, what="commands after the swap")
             # --model-watch: the file replaced atomically -> back to model A, no restart
             tmp = tmp_path / "live.tmp"

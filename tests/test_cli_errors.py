@@ -65,6 +65,20 @@ def test_recording_commands_report_a_broken_recording_as_one_line_exit_1(argv, t
     assert one_line(r.stderr).startswith(f"gazegrasp {argv[0]}: ") and "version" in r.stderr
 
 
+@pytest.mark.parametrize("command", ["fusion", "push-model"])
+def test_model_commands_missing_file_exit_2_unusable_file_exit_1(command, tmp_path):
+    def model_arg(path):
+        return ["--model", str(path)] if command == "fusion" else [str(path)]
+
+    missing = run(command, *model_arg(tmp_path / "none.npz"))
+    assert missing.returncode == 2 and "none.npz" in one_line(missing.stderr), missing.stderr
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(b"PK\x03\x04 not a model")
+    r = run(command, *model_arg(corrupt), "-l", "tcp/127.0.0.1:0", "--no-multicast-scouting")
+    assert r.returncode == 1 and one_line(r.stderr).startswith(f"gazegrasp {command}: "), r.stderr
+    assert "allow_pickle" not in r.stderr
+
+
 def test_version_and_exit_code_convention():
     r = run("--version")
     assert r.returncode == 0 and r.stdout.startswith("gazegrasp ")

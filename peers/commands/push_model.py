@@ -63,17 +63,14 @@ def push(session, keys, data: bytes, timeout: float = 10.0) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from edge.model_io import ModelError, load_model
+    from edge.model_io import load_model
 
     if not args.model.is_file():
         raise UsageError(f"{args.model}: no such model file")
     if args.timeout <= 0:
         raise UsageError("--timeout must be > 0")
     if not args.no_check:
-        try:
-            load_model(args.model)
-        except ModelError as exc:
-            raise UsageError(str(exc)) from None
+        load_model(args.model)  # an unusable file: ModelError, one line and exit 1 (the script's data-error rule)
     data = args.model.read_bytes()
     keys = keys_from_args(args)
     with open_session(ZenohOptions.from_args(args)) as session:
