@@ -36,9 +36,9 @@ TASKS10 = (0, 3, 6, 9, 12, 15, 18, 21, 24, 27)  # one static seated task per gra
 def bench_swap(n_swaps: int, tmp: Path) -> dict:
     from edge import wire
     from edge.keys import Keys
-    from edge.model_io import save_model
     from peers.commands.push_model import push
     from peers.commands.train import train_recording
+    from peers.model_files import save_model
     from sim_sources import generate_subject, save_recording
     from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 

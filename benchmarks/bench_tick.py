@@ -72,10 +72,10 @@ def main() -> int:
     args = ap.parse_args()
     import torch
 
-    from edge.model_io import load_model
     from peers import logs
     from peers.commands.bench import BENCH_TASKS
     from peers.commands.demo import cache_root, prepare_model, prepare_subject
+    from peers.model_files import load_model
     from sim_sources import load_recording
 
     logs.configure()  # the demo's "generating/training..." lines, as under the gazegrasp script

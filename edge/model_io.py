@@ -21,10 +21,10 @@ Loading checks format, version, presence, shapes, index ranges and finiteness; p
 
 Identity: ``meta.model_id`` is a content hash (first 16 hex digits of SHA-256 over every array's name, dtype,
 shape and bytes, in name order, and the canonical JSON of ``meta`` without ``model_id``), written by
-:func:`save_model` and re-checked by :func:`load_model` (a mismatch is a corrupt or edited file). ``meta`` also
+:func:`model_bytes` and re-checked by :func:`load_model_bytes` (a mismatch is a corrupt or edited file). ``meta`` also
 carries ``subject``, ``created`` (UTC, ISO 8601), ``grid``, ``cv_accuracy`` and ``cues`` (:func:`model_card`);
-``model.info["model_id"]`` holds the id once saved or loaded. :func:`load_model_bytes` reads a model sent over
-the network (same checks).
+``model.info["model_id"]`` holds the id once saved or loaded. This module only turns models into bytes and
+back (a model sent over the network is read the same way); :mod:`peers.model_files` reads and writes files.
 """
 
 from __future__ import annotations
@@ -33,10 +33,8 @@ import datetime
 import hashlib
 import io
 import json
-import os
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -116,8 +114,9 @@ def _classifier_meta(clf: KRLSClassifier) -> dict:
                      for c in clf.cues if c.weight > 0]}
 
 
-def save_model(model: GraspModel, path: str | os.PathLike) -> Path:
-    """Write ``model`` to ``path`` (npz; the ``.npz`` suffix is not added). Atomic: temp file + rename."""
+def model_bytes(model: GraspModel) -> bytes:
+    """The file bytes of ``model`` (npz, no pickle); sets ``model.info["model_id"]`` to their content hash.
+    Writing them to disk is the shell's part (:func:`peers.model_files.save_model`)."""
     validate(model)
     arrays: dict[str, np.ndarray] = {}
     classifiers = {}
@@ -141,13 +140,9 @@ def save_model(model: GraspModel, path: str | os.PathLike) -> Path:
     meta["model_id"] = content_hash(arrays, meta)
     model.info = {**info, "model_id": meta["model_id"]}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), np.uint8)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "wb") as fh:
-        np.savez(fh, **arrays)
-    os.replace(tmp, path)
-    return path
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays)
+    return buffer.getvalue()
 
 
 def content_hash(arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> str:
@@ -175,18 +170,6 @@ def model_card(model: GraspModel) -> dict[str, Any]:
     return {"model_id": model.info.get("model_id"), **_card_fields(model, model.info),
             "classes": list(model.class_names), "backbone": model.backbone,
             "excluded_samples": model.info.get("excluded_samples"), "n_train": model.info.get("n_train")}
-
-
-def load_model(path: str | os.PathLike) -> GraspModel:
-    """Read and validate a model written by :func:`save_model`."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise ModelError(f"{path}: no such model file") from None
-    except OSError as exc:
-        raise ModelError(f"{path}: cannot read ({exc.strerror})") from None
-    return load_model_bytes(data, str(path))
 
 
 def load_model_bytes(data: bytes, where: str = "model") -> GraspModel:

@@ -651,7 +651,7 @@ def main(args: argparse.Namespace) -> int:
     import faulthandler
     import signal
 
-    from edge.model_io import load_model
+    from peers.model_files import load_model
 
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` dumps every thread's stack to stderr (hangs)
     # a Zenoh callback waiting for the GIL while the vision worker holds it gets it within 1 ms, not Python's

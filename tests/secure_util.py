@@ -118,7 +118,8 @@ def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, classes: tup
 
     from edge.kernels import CueKernel
     from edge.krls import KRLSClassifier
-    from edge.model_io import GraspModel, save_model
+    from edge.model_io import GraspModel
+    from peers.model_files import save_model
 
     rng = np.random.default_rng(seed)
     dim = 4 * n_channels
@@ -134,6 +135,6 @@ def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, classes: tup
 
 
 def model_id_of(path: Path) -> str:
-    from edge.model_io import load_model
+    from peers.model_files import load_model
 
     return load_model(path).info["model_id"]

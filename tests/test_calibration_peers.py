@@ -57,8 +57,8 @@ class Collector:
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     """A short synthetic recording and two EMG-only models of it (different repetitions: different ids)."""
-    from edge.model_io import save_model
     from peers.commands.train import train_recording
+    from peers.model_files import save_model
     from sim_sources import generate_subject, save_recording
 
     d = tmp_path_factory.mktemp("calib")
@@ -70,7 +70,7 @@ def models(tmp_path_factory):
 
 
 def _model_id(path) -> str:
-    from edge.model_io import load_model
+    from peers.model_files import load_model
 
     return load_model(path).info["model_id"]
 
@@ -84,7 +84,7 @@ def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
     live = tmp_path / "live.npz"
     shutil.copy(a, live)
     wrong = tmp_path / "wrong_shape.npz"
-    from edge.model_io import save_model
+    from peers.model_files import save_model
 
     save_model(_model()[0], wrong)  # a valid model file of 8-d EMG features: the running front end makes 48
     (tmp_path / "corrupt.npz").write_bytes(os.urandom(5000))

@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from edge.model_io import load_model
 from peers.cli import main
+from peers.model_files import load_model
 from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 

@@ -9,8 +9,9 @@ import pytest
 
 from edge.kernels import CueKernel
 from edge.krls import KRLSClassifier
-from edge.model_io import GraspModel, ModelError, load_model, save_model
+from edge.model_io import GraspModel, ModelError
 from edge.online_predictor import OnlinePredictor
+from peers.model_files import load_model, save_model
 from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 
@@ -130,3 +131,18 @@ def test_online_predictor_matches_batch_and_caches_visual():
         pred.predict(-emg[0])
     with pytest.raises(ValueError, match="finite"):
         pred.set_visual(np.full(16, np.nan))
+
+
+def test_edge_model_io_does_no_file_io_and_its_bytes_round_trip(tmp_path):
+    """edge.model_io turns models into bytes and back; files are the shell's (peers.model_files)."""
+    import inspect
+
+    import edge.model_io as core
+    from edge.model_io import load_model_bytes, model_bytes
+
+    source = inspect.getsource(core)
+    for needle in ("open(", "read_bytes", "write_bytes", "os.replace", "mkdir"):
+        assert needle not in source, needle
+    model = load_model(save_model(_model()[0], tmp_path / "m.npz"))
+    again = load_model_bytes(model_bytes(model), "bytes")
+    assert again.info["model_id"] == model.info["model_id"]

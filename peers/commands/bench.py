@@ -194,9 +194,9 @@ def offline_factor(rec, model_path: Path, vision: bool) -> dict[str, Any]:
     the real CNN latency), the timed second pass reuses it."""
     from edge.backbones import describe as describe_fn
     from edge.frontend import FrontEnd, FrontEndConfig
-    from edge.model_io import load_model
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor
+    from peers.model_files import load_model
     from sim_sources.backbone_weights import load_backbone
 
     model = load_model(model_path)

@@ -147,10 +147,10 @@ def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vi
     """Model trained on repetitions 1-3 (trained once, then reused)."""
     from dataclasses import asdict
 
-    from edge.model_io import save_model
     from edge.patches import PatchParams
     from edge.segmentation import SegmentationParams
     from peers.commands.train import train_recording
+    from peers.model_files import save_model
     from sim_sources import load_recording
 
     # the visual features' parameters are part of the key: a changed segmentation never reuses an old model
@@ -231,11 +231,11 @@ def _pct(values: list[float], q: float) -> float | None:
 # ---------------------------------------------------------------------------------------------------- main
 def main(args: argparse.Namespace) -> int:
     from edge.frontend import FrontEnd, FrontEndConfig
-    from edge.model_io import load_model
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor
     from edge.pipeline import PipelineParams
     from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
+    from peers.model_files import load_model
     from sim_sources import load_recording
 
     if args.dashboard:  # check its address before any work

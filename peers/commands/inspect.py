@@ -70,7 +70,8 @@ def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
 
 
 def _inspect_model(path: Path, args: argparse.Namespace) -> int:
-    from edge.model_io import load_model, model_card
+    from edge.model_io import model_card
+    from peers.model_files import load_model
 
     card = model_card(load_model(path))  # a ModelError: one line, exit 1 (peers.cli)
     if args.json:

@@ -4,7 +4,7 @@
 
 The file's bytes go to the fusion peer's queryable ``P/U/fusion/model``; the peer validates the model and swaps
 it in between two ticks (see :mod:`peers.fusion`). Prints ``accepted <model_id>`` or ``refused: <reason>``
-(``--json``: the peer's answer as one object). The file is checked here first (:func:`edge.model_io.load_model`),
+(``--json``: the peer's answer as one object). The file is checked here first (:func:`peers.model_files.load_model`),
 so an unreadable file is a usage error (exit 2) before anything is sent (``--no-check`` sends it anyway, e.g. to
 test the peer's refusal). Exit 0 accepted, 1 refused or no answer (no fusion peer, or access denied: in the
 secure profile only the ``admin`` certificate may push models).
@@ -63,7 +63,7 @@ def push(session, keys, data: bytes, timeout: float = 10.0) -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from edge.model_io import load_model
+    from peers.model_files import load_model
 
     if not args.model.is_file():
         raise UsageError(f"{args.model}: no such model file")

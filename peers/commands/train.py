@@ -120,9 +120,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import resource
 
-    from edge.model_io import model_card, save_model
+    from edge.model_io import model_card
     from edge.recording import RecordingError
     from peers.errors import UsageError
+    from peers.model_files import save_model
     from sim_sources import load_recording
 
     t0 = time.perf_counter()
