@@ -72,7 +72,7 @@ def demo_summary() -> dict:
     return {"accuracy": 0.91234567891234, "accuracy_emg_only": 0.8812345678, "baseline_accuracy": 0.45123456,
             "latency_ms_p50": 12.3456789123, "latency_ms_p99": 40.987654321, "tick_to_command_ms_p50": 0.3333333,
             "tick_to_command_ms_p99": 1.2345678, "fixations": 12, "fixations_on_target": 9, "commands": 3000,
-            "commands_with_vision": 1200, "commands_safe": 3, "lost_commands": 0, "rejected": 2,
+            "commands_with_cnn": 1200, "commands_safe": 3, "lost_commands": 0, "rejected": 2,
             "rejected_by": {"emg.late": 2, "gaze.stale": 0}, "malformed": 0, "handler_errors": 0,
             "dropped_before_clock_sync": {"emg": 4}, "replayed_s": 31.200000001,
             "timings_s": {"subject_s": 0.01234567, "train_s": 65.4321987654, "live_s": 33.3333333333},

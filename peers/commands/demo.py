@@ -435,7 +435,7 @@ def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, c
         "tick_to_command_ms_p99": fusion.get("tick_to_command_ms_p99"),
         "fixations": len(fixations), "fixations_on_target": fixation_targets(rec, fix_r[np.isfinite(fix_r)]),
         "commands": len(commands), "commands_safe": len(commands) - len(live), "lost_commands": int(lost),
-        "commands_with_vision": int(sum("cnn" in c.cues for _, c in live)),
+        "commands_with_cnn": int(sum("cnn" in c.cues for _, c in live)),
         "postures": len(postures), "replayed_s": plan.duration_s,
         "rejected": int(fusion.get("rejected") or 0), "rejected_by": fusion.get("rejected_by", {}),
         "handler_errors": int(fusion.get("handler_errors") or 0),
@@ -495,7 +495,7 @@ def _print_summary(s: dict) -> None:
         "  (EMG window captured -> command received)",
         f"  fusion chunk -> command       {ms(s['tick_to_command_ms_p50'])} / {ms(s['tick_to_command_ms_p99'])}",
         f"  fixations detected            {s['fixations']} ({s['fixations_on_target']} on the grasped object)",
-        f"  commands                      {s['commands']} ({s['commands_with_vision']} with vision, "
+        f"  commands                      {s['commands']} ({s['commands_with_cnn']} with the CNN cue, "
         f"{s['commands_safe']} safe, {s['lost_commands']} lost)",
         f"  messages rejected             {s['rejected']} ({s['malformed']} malformed): {_counts(s['rejected_by'])}",
         f"  dropped before clock sync     {_counts(s['dropped_before_clock_sync'])}",
