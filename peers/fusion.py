@@ -23,7 +23,7 @@ Samples from a device whose clock has not been probed yet are held back until it
 older than the stale-stream time by then are dropped and counted (``clock_unsynced``).
 A device that leaves and comes back (its presence token deleted, then declared again: a restart or reboot,
 which may bring another clock) has its clock re-measured before any of its new samples is mapped; they are held
-meanwhile (one probe, ~1 ms once its clock answers), and ``clock_resync.<device>`` counts it in the health.
+meanwhile (one probe round trip), and ``clock_resync.<device>`` counts it in the health.
 ``--no-clock-sync`` trusts device times as local ones.
 
 Live model swap (no restart, no gap in commands): ``P/U/fusion/model`` is a queryable taking a model file's bytes
@@ -483,8 +483,8 @@ class FusionPeer:
         """Process a decoded message in the Zenoh callback that delivered it, under the pipeline lock.
 
         No hand-off to another thread: waking a second thread and re-warming its caches cost more than the
-        tick itself (measured: the same tick takes ~2x as long after a thread wake-up). A failure inside the
-        pipeline is a bug of this peer, not bad input: the Receiver counts it as a handler error
+        tick itself (a tick run right after a thread wake-up is measurably slower; ``benchmarks/bench_tick.py``).
+        A failure inside the pipeline is a bug of this peer, not bad input: the Receiver counts it as a handler error
         (``handler_errors.<stream>`` in health, ``handler_errors`` in the summary), never as a rejection."""
         with self.lock:
             if self._closing.is_set():

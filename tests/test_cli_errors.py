@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -31,17 +30,17 @@ def one_line(text: str) -> str:
     (["evaluate", "--data", ".", "--out", "o", "--grid", "huge"], "unknown grid 'huge'"),
     (["evaluate", "--data", ".", "--out", "o", "--grid", "missing.json"], "cannot read grid file"),
     (["armband", "--driver", "no-such-driver"], "unknown armband driver 'no-such-driver'"),
+    (["synth", "--out", "o", "--tasks", "999"], "task indices must be in 0.."),
+    (["synth", "--out", "o", "--emg-fs", "500"], "--emg-fs must exceed 945 Hz"),
     (["armband", "--driver", "list", "--driver-opt", "novalue"], None),  # list wins: nothing to check
 ])
-def test_usage_errors_are_one_line_exit_2_and_fast(argv, needle):
-    t0 = time.monotonic()
+def test_usage_errors_are_one_line_exit_2_before_any_work(argv, needle):
     r = run(*argv)
     if needle is None:
         assert r.returncode == 0 and "drivers" in r.stdout
         return
     assert r.returncode == 2, (r.returncode, r.stderr)
-    assert needle in one_line(r.stderr)
-    assert time.monotonic() - t0 < 30  # refused before any work (demo would first start every peer)
+    assert needle in one_line(r.stderr)  # the only line: no work was started first (demo logs each peer it starts)
 
 
 def test_unknown_subject_and_broken_recording(small_recording_dir, tmp_path):

@@ -32,6 +32,7 @@ def main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from edge.taxonomy import protocol_tasks
+    from peers.errors import UsageError
     from sim_sources import generate_subject, save_recording
     from sim_sources.synthetic import Protocol, planned_duration
 
@@ -40,15 +41,11 @@ def main(args: argparse.Namespace) -> int:
     if tasks is not None:
         bad = [t for t in tasks if not 0 <= t < n_tasks]
         if bad or not tasks:
-            print(f"gazegrasp synth: task indices must be in 0..{n_tasks - 1}, got {bad or args.tasks!r}",
-                  file=sys.stderr)
-            return 2
+            raise UsageError(f"task indices must be in 0..{n_tasks - 1}, got {bad or args.tasks!r}")
     if args.n_subjects < 1 or args.repetitions < 1:
-        print("gazegrasp synth: --n-subjects and --repetitions must be >= 1", file=sys.stderr)
-        return 2
+        raise UsageError("--n-subjects and --repetitions must be >= 1")
     if not args.emg_fs > 945.0:
-        print(f"gazegrasp synth: --emg-fs must exceed 945 Hz (450 Hz band edge), got {args.emg_fs}", file=sys.stderr)
-        return 2
+        raise UsageError(f"--emg-fs must exceed 945 Hz (450 Hz band edge), got {args.emg_fs}")
     written = []
     expected = planned_duration(tasks, args.repetitions, Protocol()) * args.emg_fs * args.n_subjects
     t0 = time.perf_counter()
