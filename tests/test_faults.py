@@ -208,6 +208,9 @@ def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
             real = watch.raw[-30]  # ~0.3 s old: surely processed by the actuator already (no race with it)
         attacks, ordering_rejects = hostile_commands(real, CommandSigner(fusion_dir / "key.pem"),
                                                      CommandSigner(dep.out / "armband" / "key.pem"))
+        # the hostile session is linked to the router again after its restart (a put made while it was still
+        # reconnecting would be lost, and the counters would wait for it in vain)
+        wait_for(lambda: hostile.info.routers_zid(), timeout=10, what="the hostile session re-linked to the router")
         t_attack = time.monotonic()
         for payload, attachment in attacks.values():
             hostile.put(KEYS.grasp, payload, attachment=attachment)
