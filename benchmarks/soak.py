@@ -64,11 +64,12 @@ import zenoh  # noqa: E402
 from edge import wire  # noqa: E402
 from edge.access_control import parse_devices  # noqa: E402
 from edge.keys import Keys  # noqa: E402
+from peers import supervision  # noqa: E402
 from peers.security import write_deployment  # noqa: E402
 
 FS, CHANNELS, GAZE_HZ = 2000.0, 12, 100.0
 FUSION_CPU_S_PER_CHUNK = 0.8e-3  # the fusion peer's CPU per 10 ms EMG chunk, measured here (--speed 6: 0.82 ms)
-ENV = {**os.environ, "PYTHONUNBUFFERED": "1", "RUST_LOG": os.environ.get("RUST_LOG", "error")}
+ENV = supervision.peer_env({"RUST_LOG": os.environ.get("RUST_LOG", "error")})
 
 
 def write_recording(directory: Path, hours: float, block_s: float = 60.0) -> tuple[int, int]:
@@ -149,11 +150,10 @@ class Receiver:
 
 def spawn(config: Path | None, endpoint: str | None, command: str, *args: str) -> subprocess.Popen:
     flags = ["-c", str(config)] if config else ["-e", endpoint, "--no-multicast-scouting", "-l", "tcp/127.0.0.1:0"]
-    if command == "router" and not config:
-        flags = ["-l", endpoint, "--no-multicast-scouting"]
-    return subprocess.Popen([sys.executable, "-m", "peers.cli", command, *flags, "--user", "soak", *args]
-                            if command != "router" else [sys.executable, "-m", "peers.cli", command, *flags, "--json"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=ENV)
+    if command == "router":
+        return supervision.spawn([command, *(flags if config else ["-l", endpoint, "--no-multicast-scouting"]),
+                                  "--json"], env=ENV)
+    return supervision.spawn([command, *flags, "--user", "soak", *args], env=ENV)
 
 
 def lateness_bins(rows: np.ndarray, speed: float, bins: int) -> list[dict[str, float]]:
@@ -217,15 +217,6 @@ def memory_summary(series: list[tuple[float, float]], speed: float, hours: float
             "after_first_hour_mb_per_recording_hour": float(late[-1, 1] - late[0, 1]) / late_h if late_h >= 1 else None}
 
 
-def _last_json(out: str) -> dict:
-    for line in reversed(out.strip().splitlines()):
-        try:
-            return json.loads(line)
-        except json.JSONDecodeError:
-            continue
-    return {}
-
-
 def _stop(proc: subprocess.Popen, timeout: float = 60.0) -> dict:
     """SIGINT, then the peer's last JSON line (its summary)."""
     if proc.poll() is None:
@@ -235,7 +226,7 @@ def _stop(proc: subprocess.Popen, timeout: float = 60.0) -> dict:
     except subprocess.TimeoutExpired:
         proc.kill()
         out, _ = proc.communicate()
-    return _last_json(out or "")
+    return supervision.last_json(out or "")
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -335,7 +326,7 @@ def run(args: argparse.Namespace) -> dict:
         sent = {}
         for name in ("armband", "glasses"):
             out, err = procs[name].communicate(timeout=30)
-            sent[name] = counters[name] = _last_json(out)
+            sent[name] = counters[name] = supervision.last_json(out)
         # a back-pressured recorder, the fusion peer (buffers on its path hold thousands of messages) or this
         # observer may still be catching up: wait while it makes progress (its counts from its 1 Hz health)
         n_sent = sent["armband"].get("sent.emg", 0)

@@ -92,6 +92,18 @@ def peer_env(extra: dict[str, str] | None = None, base: dict[str, str] | None = 
     return {**(os.environ if base is None else base), "PYTHONUNBUFFERED": "1", **(extra or {})}
 
 
+def last_json(lines: str | Iterable[str]) -> dict:
+    """The last line (of ``lines``, or of a text) that parses as a JSON object (a ``--json`` summary), else ``{}``."""
+    for line in reversed(list(lines.splitlines() if isinstance(lines, str) else lines)):
+        try:
+            value = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(value, dict):
+            return value
+    return {}
+
+
 def spawn(argv: Iterable[str], *, env: dict[str, str] | None = None, stdout: int | IO | None = subprocess.PIPE,
           stderr: int | IO | None = subprocess.PIPE, stdin: int | IO | None = None) -> subprocess.Popen:
     """Start ``gazegrasp ARGV...`` as a subprocess (text mode); ``env`` is the whole environment
@@ -217,15 +229,8 @@ class Peer:
                 self._cond.wait(min(remaining, 0.2))
 
     def json(self) -> dict:
-        """The last stdout line that parses as JSON (a peer's ``--json`` summary), else ``{}``."""
-        for line in reversed(self.lines()):
-            try:
-                value = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            if isinstance(value, dict):
-                return value
-        return {}
+        """The last stdout line that parses as a JSON object (a peer's ``--json`` summary), else ``{}``."""
+        return last_json(self.lines())
 
     def tail(self, n: int = 15) -> str:
         """The last ``n`` lines of its stderr (log file or collected)."""
