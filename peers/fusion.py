@@ -164,8 +164,6 @@ class FusionOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> FusionOptions:
         """From the flags of :func:`add_arguments` (UsageError on a --vote-k below 1)."""
-        from peers.errors import UsageError
-
         try:
             vote = MajorityVoteParams(args.vote_k)
         except ValueError as exc:
