@@ -2,7 +2,7 @@
 
     python3 benchmarks/soak.py [--hours 1] [--speed 20] [--record] [--plain] [--no-fusion] [--json]
     python3 benchmarks/soak.py --hours 8 --speed 30 --record --json     # the day-long session, with fusion
-    python3 benchmarks/soak.py --hours 8 --speed 8 --record --json      # the same at a speed 2 cores sustain (~62 min)
+    python3 benchmarks/soak.py --hours 8 --speed 8 --record --no-device-rate --json   # 1x message sizes (~62 min)
     python3 benchmarks/soak.py --hours 8 --speed 30 --record --no-fusion --json   # without fusion (~17 min)
 
 Builds a deterministic recording of ``--hours`` (12-channel EMG at 2 kHz, 100 Hz gaze, no video) in a
@@ -13,12 +13,16 @@ faster than the fusion peer's, which no clock map follows, so device times, star
 they are) as real processes in the secure profile (mTLS + access rules; ``--plain``: TCP, no rules, the
 reference), and subscribes to EMG and gaze here with an observer identity (monitor role).
 
-The fusion peer's pace: it needs ~0.8 ms of CPU per 10 ms EMG chunk (measured here: 0.82 ms at ``--speed 6``;
-the pipeline itself ~0.7 ms: mDWT ~21 %, onsets ~14 %, fixations ~12 %, KRLS ~8 %, wire codecs ~10 %), so at
-``--speed 30`` it alone would need ~2.4 cores, more than this 2-core machine has. Behind, it processes in its
-Zenoh callbacks and so holds up the armband's links (BLOCK congestion control: back-pressure, never a drop),
-and the whole session runs at the fusion peer's pace instead of the asked speed (a warning says so). Run it at
-a speed it keeps up with (``--speed 8`` here). Reports:
+Message sizes (``--device-rate``, default): each device sends as many messages per wall second as it does at
+1x (100 EMG chunks, 100 gaze messages), each carrying ``--speed`` times the recording time (``--speed 30``:
+300 ms EMG chunks, 30 gaze samples per message). So every process sees the data volume of a ``--speed`` times
+faster session at a real device's message rate, and 8 recording hours fit in 16 minutes on 2 cores (1x message
+sizes, ``--no-device-rate``, would need ~0.8 ms of fusion CPU per 10 ms chunk: ~2.4 cores at ``--speed 30``;
+the fusion peer, behind, holds up the armband's links by back-pressure and the session runs at its pace). The
+price: per recording hour there are ``--speed`` times fewer messages than in a real session, so a leak per
+message shows ``--speed`` times smaller; the per-message path is soaked with ``--no-device-rate`` at a speed
+the machine sustains (``--speed 8``). Reports:
+Reports:
 
 - per stream: messages sent (the device peers' own counts) vs received here (and samples: the recording's
   rows vs what arrived, and vs what the recorder wrote); sequence gaps; ``emg_lost`` (samples of the
@@ -296,8 +300,10 @@ def run(args: argparse.Namespace) -> dict:
         offset = -(args.hours + 1.0) * 3600.0 - time.monotonic()
         replay = ["--data", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json",
                   "--clock-offset", str(offset), "--linger", "5"]
-        procs["armband"] = spawn(configs["armband"], endpoint, "armband", *replay, "--chunk-ms", str(args.chunk_ms))
-        procs["glasses"] = spawn(configs["glasses"], endpoint, "glasses", *replay, "--frames", "off")
+        chunk_ms, gaze_per_message = message_sizes(args)
+        procs["armband"] = spawn(configs["armband"], endpoint, "armband", *replay, "--chunk-ms", str(chunk_ms))
+        procs["glasses"] = spawn(configs["glasses"], endpoint, "glasses", *replay, "--frames", "off",
+                                 "--gaze-per-message", str(gaze_per_message))
         t0 = time.monotonic()
         own = os.getpid()
         progress = None
@@ -389,8 +395,10 @@ def run(args: argparse.Namespace) -> dict:
 
         shutil.rmtree(work, ignore_errors=True)
     lost = [streams["emg"]["emg_lost_received"], streams["emg"].get("emg_lost_recorded", 0)]
+    chunk_ms, gaze_per_message = message_sizes(args)
     return {"profile": "plain" if args.plain else "secure", "hours": args.hours, "speed": args.speed,
-            "chunk_ms": args.chunk_ms, "wall_s": wall, "drain_s": drain_s, "recording_hours_replayed": hours_done,
+            "device_rate": args.device_rate, "chunk_ms": chunk_ms, "gaze_per_message": gaze_per_message,
+            "wall_s": wall, "drain_s": drain_s, "recording_hours_replayed": hours_done,
             "fusion": fusion_on, "emg_lost": max(lost), "streams": streams, "memory": mem, "counters": counters,
             "cpu": {name: {"cpu_s": c1 - c0, "cores": (c1 - c0) / wall if wall > 0 else None}
                     for name, (c0, c1) in cpu.items()},
@@ -400,11 +408,25 @@ def run(args: argparse.Namespace) -> dict:
             **({"work_dir": str(work)} if args.keep else {})}
 
 
+def message_sizes(args: argparse.Namespace) -> tuple[float, int]:
+    """(EMG chunk length in recording ms, gaze samples per message) the device peers are started with.
+
+    ``--device-rate`` (default): each device sends as many messages per wall second as at 1x (100 EMG chunks
+    and 100 gaze messages), each carrying ``--speed`` times the recording time; ``--no-device-rate``: the 1x
+    message sizes, so ``--speed`` times the devices' message rates."""
+    if not args.device_rate:
+        return args.chunk_ms, 1
+    return args.chunk_ms * args.speed, max(1, round(args.speed))
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--hours", type=float, default=1.0, help="recording hours to replay (default 1)")
     p.add_argument("--speed", type=float, default=20.0, help="replay speed (default 20: 3 min per hour)")
-    p.add_argument("--chunk-ms", type=float, default=10.0, help="EMG chunk length in recording ms (default 10)")
+    p.add_argument("--chunk-ms", type=float, default=10.0, help="EMG chunk length at 1x, recording ms (default 10)")
+    p.add_argument("--device-rate", action=argparse.BooleanOptionalAction, default=True,
+                   help="keep the devices' 1x message rates: at --speed K each message carries K times the "
+                        "recording time (default; --no-device-rate: 1x message sizes, K times as many messages)")
     p.add_argument("--bins", type=int, default=None, help="latency time bins (default: one per recording hour)")
     p.add_argument("--memory-interval", type=float, default=1.0, help="seconds between RSS samples")
     p.add_argument("--record", action="store_true", help="also run the recorder and count what it wrote")
@@ -415,7 +437,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep", action="store_true", help="keep the temporary directory")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     args = p.parse_args(argv)
-    if args.fusion and args.speed * FUSION_CPU_S_PER_CHUNK * 1e3 / args.chunk_ms > 1.0:
+    if args.fusion and not args.device_rate and args.speed * FUSION_CPU_S_PER_CHUNK * 1e3 / args.chunk_ms > 1.0:
         print(f"soak.py: the fusion peer needs ~{FUSION_CPU_S_PER_CHUNK * 1e3:.1f} ms of CPU per "
               f"{args.chunk_ms:g} ms EMG chunk: ~{args.speed * FUSION_CPU_S_PER_CHUNK * 1e3 / args.chunk_ms:.1f} "
               f"cores at --speed {args.speed:g}; where it falls behind it back-pressures the armband and the whole "

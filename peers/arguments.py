@@ -38,6 +38,17 @@ def positive_float(text: str) -> float:
     return value
 
 
+def positive_int(text: str) -> int:
+    """An integer >= 1 (e.g. ``--gaze-per-message``)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 1, got {text}")
+    return value
+
+
 def grid_name(text: str) -> str:
     """``paper``, ``small`` or a readable JSON file of grid fields."""
     if text in GRID_NAMES:

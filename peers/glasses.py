@@ -29,6 +29,7 @@ from collections import deque
 import zenoh
 
 from edge import wire
+from peers.arguments import positive_int
 from peers.devices import (
     add_source_arguments,
     load_driver,
@@ -51,6 +52,8 @@ def _size(text: str) -> tuple[int, int]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_source_arguments(parser)
+    parser.add_argument("--gaze-per-message", type=positive_int, default=1, metavar="N",
+                        help="replay: gaze samples per message (default 1: 100 messages/s at 100 Hz)")
     parser.add_argument("--frames", choices=["stream", "query", "off"], default="query",
                         help="stream every frame, serve frames on query only (default), or no frames")
     parser.add_argument("--ring", type=int, default=64, help="frames kept for queries (default 64)")
@@ -205,7 +208,7 @@ def fetch_frame(session: zenoh.Session, key: str, t: float, mode: str = "nearest
 
 def make_driver(args: argparse.Namespace):
     params = replay_params(args, frames=args.frames != "off", frame_size=args.frame_size,
-                           jpeg_quality=args.jpeg_quality)
+                           jpeg_quality=args.jpeg_quality, gaze_per_message=args.gaze_per_message)
     if args.driver:
         return load_driver("glasses", args, replay=params)
     driver = ReplayGlasses(load_replay_recording(args), params)

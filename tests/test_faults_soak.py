@@ -1,7 +1,7 @@
 """Soak (marker ``soak``): an accelerated replay through the secure profile loses no EMG and does not grow.
 
-    python3 -m pytest -m soak tests/test_faults_soak.py -s          # 0.1 h at 30x, 0.05 h at 6x with fusion (~2-3 min)
-    python3 benchmarks/soak.py --hours 1 --speed 8 --record         # the hour-equivalent with fusion, with figures
+    python3 -m pytest -m soak tests/test_faults_soak.py -s     # 0.1 h at 30x twice: 1x messages; with fusion (~1-2 min)
+    python3 benchmarks/soak.py --hours 8 --speed 30 --record --json   # the day-long session, with figures
 """
 
 from __future__ import annotations
@@ -25,17 +25,18 @@ def _soak_module():
 def test_accelerated_soak_secure_profile_loses_no_emg():
     soak = _soak_module()
     args = soak.argparse.Namespace(hours=0.1, speed=30.0, chunk_ms=10.0, bins=4, memory_interval=1.0, record=True,
-                                   plain=False, keep=False, json=True, fusion=False)
+                                   plain=False, keep=False, json=True, fusion=False, device_rate=False)
     _check(soak.run(args))
 
 
 @pytest.mark.soak
 def test_accelerated_soak_with_fusion_loses_no_emg_and_fusion_takes_every_sample():
-    """With the dashboard-less fusion peer (at a speed it keeps up with on 2 cores): nothing lost anywhere,
-    the fusion peer accepted every EMG sample and published a command per 10 ms tick."""
+    """With the dashboard-less fusion peer at 30x (device message rates: 300 ms EMG chunks, 30 gaze samples per
+    message): nothing lost anywhere, the fusion peer accepted every EMG sample and published a command per 10 ms
+    tick."""
     soak = _soak_module()
-    args = soak.argparse.Namespace(hours=0.05, speed=6.0, chunk_ms=10.0, bins=3, memory_interval=1.0, record=True,
-                                   plain=False, keep=False, json=True, fusion=True)
+    args = soak.argparse.Namespace(hours=0.1, speed=30.0, chunk_ms=10.0, bins=3, memory_interval=1.0, record=True,
+                                   plain=False, keep=False, json=True, fusion=True, device_rate=True)
     result = _check(soak.run(args))
     emg, fusion = result["streams"]["emg"], result["counters"]["fusion"]
     assert emg["fusion_accepted_samples"] == emg["recording_samples"], fusion

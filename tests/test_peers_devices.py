@@ -115,6 +115,27 @@ def test_glasses_gaze_stream_and_frame_queries(router):
     assert summary["rejected.frame_query"] == 1 and summary["sent.frame"] == 75
 
 
+def test_glasses_batch_gaze_samples_per_message(router):
+    """``--gaze-per-message N``: N samples per gaze message (the last may hold fewer), every sample once, in order."""
+    gaze = []
+    rec = array_recording()
+    with open_test_session(router.endpoint) as s:
+        sub = s.declare_subscriber(KEYS.gaze, lambda smp: gaze.append(wire.decode_gaze(smp.payload.to_bytes())))
+        try:
+            proc = spawn_peer("glasses", "--driver", "replay_fixtures:glasses", "--speed", "5", "--frames", "off",
+                              "--gaze-per-message", "7", "--wait-subscribers", "10", "--json",
+                              endpoint=router.endpoint)
+            summary = _summary(proc)
+            wait_for(lambda: len(gaze) >= summary["sent.gaze"], 5, what="all gaze messages")
+        finally:
+            sub.undeclare()
+    n = len(rec.gaze_t)
+    assert summary["sent.gaze"] == len(gaze) == -(-n // 7)
+    assert [len(g.t) for g in gaze] == [7] * (n // 7) + ([n % 7] if n % 7 else [])
+    np.testing.assert_allclose(np.concatenate([g.t for g in gaze]), rec.gaze_t)
+    np.testing.assert_array_equal(np.concatenate([g.xy for g in gaze]), rec.gaze_xy)
+
+
 def test_replay_drops_leave_sequence_gaps_and_users_are_isolated(router):
     chunks, other_user = [], []
     alice = Keys(user="alice")
