@@ -1,7 +1,8 @@
 """One subject through ``gazegrasp evaluate``'s protocol: wall time, peak memory, and the floor beside it.
 
     python3 benchmarks/bench_evaluate.py [--data DIR --subject S001 | --tasks 0,9,48,67 --repetitions 4]
-                                         [--grid paper|small|FILE.json] [--no-vision] [--threads N] [--json]
+                                         [--grid paper|small|FILE.json] [--no-vision] [--threads N]
+                                         [--min-relative-std X] [--json]
 
 Run: the subject's prepare job (front end, fixations, CNN features, samples) and its 4 split jobs
 (:mod:`peers.commands.eval_jobs`) one after another in one spawned child process (so its peak RSS is the
@@ -37,17 +38,25 @@ from pathlib import Path
 import numpy as np
 
 
-def _child(data: str, subject: str, grid: str, vision: bool, threads: int, store: str) -> dict:
+def _child(data: str, subject: str, grid: str, vision: bool, threads: int, store: str,
+           min_relative_std: float | None = None) -> dict:
     """The subject's jobs in this (child) process; returns times, sizes and peak RSS."""
     import torch
 
     torch.set_num_threads(threads)
+    from dataclasses import replace
+
+    from edge.datasets import DatasetParams
     from edge.evaluation import TrainParams
+    from edge.frontend import FrontEndConfig
     from edge.model_selection import GridSpec, repetition_folds
     from peers.commands.eval_jobs import PrepareJob, SplitJob, load_samples, run_prepare, run_split
     from peers.commands.train import grid_by_name
 
-    params = TrainParams(grid=grid_by_name(grid))
+    frontend = FrontEndConfig()
+    if min_relative_std is not None:
+        frontend = replace(frontend, onsets=replace(frontend.onsets, min_relative_std=min_relative_std))
+    params = TrainParams(grid=grid_by_name(grid), dataset=DatasetParams(frontend=frontend))
     t0 = time.perf_counter()
     prep = PrepareJob(os.path.abspath(data), subject, params, vision, True, None, str(Path(store) / "cache"), store,
                       threads)
@@ -83,6 +92,7 @@ def _child(data: str, subject: str, grid: str, vision: bool, threads: int, store
                       "n_test": len(test), "n_test_v": int(test.has_visual.sum()) if visual else 0,
                       "classes": len(np.unique(samples.grasp))})
     return {"prepare_s": t_prepare, "total_s": time.perf_counter() - t0, "splits": splits, "sizes": sizes,
+            "min_relative_std": params.dataset.frontend.onsets.min_relative_std,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "n_samples": len(samples), "n_fixations": meta["n_fixations"]}
 
@@ -177,6 +187,8 @@ def main(argv=None) -> int:
     ap.add_argument("--grid", default="small")
     ap.add_argument("--no-vision", action="store_true")
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 1, help="torch threads (default: all CPUs)")
+    ap.add_argument("--min-relative-std", type=float, default=None,
+                    help="onset gate (default: the pipeline's; 0: the paper's rule, as measured before it changed)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="bench-evaluate-") as tmp:
@@ -191,7 +203,7 @@ def main(argv=None) -> int:
         ctx = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(1, mp_context=ctx) as pool:
             run = pool.submit(_child, data, args.subject, args.grid, not args.no_vision, args.threads,
-                              str(Path(tmp) / "store")).result()
+                              str(Path(tmp) / "store"), args.min_relative_std).result()
         t0 = time.perf_counter()
         fl = floor(run["sizes"], args.threads)
         floor_wall = time.perf_counter() - t0
@@ -199,7 +211,8 @@ def main(argv=None) -> int:
     phases = {k: sum(s["times_s"].get(k, 0.0) for s in run["splits"])
               for k in ("grid_search", "fit_emg", "fit_cnn", "fit_emg_cnn", "predict")}
     out = {"subject": args.subject, "data": args.data or f"synthetic tasks {args.tasks} x {args.repetitions}",
-           "grid": args.grid, "vision": not args.no_vision, "threads": args.threads, "n_samples": run["n_samples"],
+           "grid": args.grid, "vision": not args.no_vision, "threads": args.threads,
+           "min_relative_std": run["min_relative_std"], "n_samples": run["n_samples"],
            "n_fixations": run["n_fixations"], "total_s": run["total_s"], "prepare_s": run["prepare_s"],
            "protocol_s": protocol, "phases_s": phases, "peak_rss_mb": run["peak_rss_mb"], "floor_s": fl,
            "floor_measure_wall_s": floor_wall, "ratio_total_to_floor": run["total_s"] / max(fl["total"], 1e-12),

@@ -13,9 +13,12 @@ Choices where the paper is silent (documented, tested):
 - Warm-up: no value until tau_rms of samples has been seen (AvgRmsEmg NaN), and no Bollinger score (NaN,
   inactive) until the Bollinger window holds only defined values.
 - std == 0 (a constant window, e.g. a disconnected armband streaming zeros): b = 0, no onset.
-- Extension (not in the paper, off by default): ``min_relative_std`` > 0 also requires the Bollinger window's
-  std to be at least that fraction of its mean. At rest AvgRmsEmg is flat, so b >= 2 is reached by noise
-  (several times a second); a relative-width gate keeps only real rises. Paper behaviour: 0.
+- Relative-width gate (an extension, not in the paper; on by default): ``min_relative_std`` > 0 also requires
+  the Bollinger window's std to be at least that fraction of its mean. At rest AvgRmsEmg is flat, so b >= 2 is
+  reached by noise (several times a second); the gate keeps only real rises. Default 0.05, chosen by the
+  ablation ``gazegrasp evaluate --variant paper="--min-relative-std 0" --variant gated=`` on 5 synthetic
+  subjects (README, "Onset rule"): higher EMG+CNN accuracy and lower MER at every vote length than the paper's
+  rule. ``min_relative_std=0`` is the paper's rule exactly.
 - Onset ids count rising edges of the active state from 1; the id stays on the ticks after the onset ends
   (the "latest onset"), 0 before the first.
 
@@ -36,14 +39,14 @@ from edge.ticks import SignalError, TickCounter, tick_ends
 
 @dataclass(frozen=True)
 class OnsetParams:
-    """Onset detection settings (paper defaults): windows in seconds, ``eta`` in standard deviations,
+    """Onset detection settings (the paper's, plus the relative-width gate): windows in seconds, ``eta`` in standard deviations,
     ``step_s`` the tick at which AvgRmsEmg and the Bollinger score are evaluated."""
 
     rms_s: float = 0.3
     boll_s: float = 0.3
     eta: float = 2.0
     step_s: float = 0.01
-    min_relative_std: float = 0.0  # extension, off by default (paper: 0): see the module docstring
+    min_relative_std: float = 0.05  # relative-width gate (0 = the paper's rule): see the module docstring
 
     def rms_len(self, fs: float) -> int:
         return max(int(round(self.rms_s * fs)), 1)

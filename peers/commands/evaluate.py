@@ -17,7 +17,7 @@ the stored jobs (rewritten whenever a subject completes); the numbers are those 
 Variants: ``--variant NAME=OPTIONS`` (repeatable) evaluates the same subjects under several pipeline settings;
 OPTIONS are this command's pipeline flags (``--grid``, ``--backbone``, ``--no-vision``/``--vision``,
 ``--no-relabel``/``--relabel`` and the front-end flags), applied over the command line's, e.g.
-``--variant paper= --variant gated="--min-relative-std 0.05"``. The first variant is the reference: its subjects
+``--variant paper="--min-relative-std 0" --variant gated=``. The first variant is the reference: its subjects
 are the report's top-level ``subjects``/``summary`` and its figures are in OUT; every variant's are under
 ``variants`` (figures in OUT/variants/NAME/), with per-subject paired differences in ``comparison``.
 
@@ -106,7 +106,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="torch/BLAS threads per job (default: CPUs / workers locally, 1 on Dask)")
     parser.add_argument("--variant", action="append", default=None, metavar="NAME=OPTIONS",
                         help="evaluate a named pipeline setting (repeatable; OPTIONS: pipeline flags, e.g."
-                             " 'gated=--min-relative-std 0.05'); the first is the reference")
+                             " 'paper=--min-relative-std 0'); the first is the reference")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar (shown on a terminal only)")
     parser.add_argument("--json", action="store_true", help="print the report object on stdout")
     # causal evaluation through the online fusion pipeline (peers.commands.evaluate_online, issue 7)

@@ -39,7 +39,7 @@ def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> Non
     parser.add_argument("--percentile", type=float, default=default, help="volatility percentile (default 40)")
     parser.add_argument("--history-s", type=float, default=default, help="threshold history, s (default 30)")
     parser.add_argument("--min-relative-std", type=float, default=default,
-                        help="extension, off by default: onset also needs Bollinger std >= this x mean")
+                        help="onset also needs Bollinger std >= this x mean (default 0.05; 0: the paper's rule)")
     parser.add_argument("--mains-hz", type=float, default=default, help="powerline frequency (default 50)")
 
 
