@@ -39,8 +39,8 @@ from edge.ticks import SignalError, TickCounter, tick_ends
 
 @dataclass(frozen=True)
 class OnsetParams:
-    """Onset detection settings (the paper's, plus the relative-width gate): windows in seconds, ``eta`` in standard deviations,
-    ``step_s`` the tick at which AvgRmsEmg and the Bollinger score are evaluated."""
+    """Onset detection settings (the paper's, plus the relative-width gate): windows in seconds, ``eta`` in
+    standard deviations, ``step_s`` the tick at which AvgRmsEmg and the Bollinger score are evaluated."""
 
     rms_s: float = 0.3
     boll_s: float = 0.3

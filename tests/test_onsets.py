@@ -106,7 +106,7 @@ def test_bad_input():
 
 def test_relative_std_gate_removes_rest_onsets_keeps_bursts():
     x = _emg()
-    e, plain = onsets_offline(x, FS)
+    e, plain = onsets_offline(x, FS, OnsetParams(min_relative_std=0.0))  # the paper's rule
     p = OnsetParams(min_relative_std=0.2)
     e2, gated = onsets_offline(x, FS, p)
     t = (e - 1) / FS
@@ -118,3 +118,14 @@ def test_relative_std_gate_removes_rest_onsets_keeps_bursts():
     assert not (gated.active & ~plain.active).any()  # the gate only removes
     ends, on = _online(x, FS, [37] * 1000, p)
     np.testing.assert_array_equal(on.active, gated.active)
+
+
+def test_the_default_onset_rule_is_the_paper_rule_plus_the_relative_width_gate():
+    """Default 0.05 (chosen by the ablation in the README); 0 gives the paper's rule exactly."""
+    assert OnsetParams().min_relative_std == 0.05
+    x = _emg()
+    _, default = onsets_offline(x, FS)
+    _, paper = onsets_offline(x, FS, OnsetParams(min_relative_std=0.0))
+    _, gated = onsets_offline(x, FS, OnsetParams(min_relative_std=0.05))
+    np.testing.assert_array_equal(default.active, gated.active)
+    assert not (default.active & ~paper.active).any() and paper.active.sum() > default.active.sum()
