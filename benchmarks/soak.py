@@ -72,6 +72,7 @@ from peers import supervision  # noqa: E402
 from peers.security import write_deployment  # noqa: E402
 
 FS, CHANNELS, GAZE_HZ = 2000.0, 12, 100.0
+DEVICE_START_S = 8.0  # from spawning the device peers to their common replay start (they connect meanwhile)
 FUSION_CPU_S_PER_CHUNK = 0.8e-3  # the fusion peer's CPU per 10 ms EMG chunk, measured here (--speed 6: 0.82 ms)
 ENV = supervision.peer_env({"RUST_LOG": os.environ.get("RUST_LOG", "error")})
 
@@ -298,13 +299,17 @@ def run(args: argparse.Namespace) -> dict:
         # clock as "now") never sees a sample from the future however fast the replay; --linger: the devices
         # keep their sessions open until a back-pressured link has drained
         offset = -(args.hours + 1.0) * 3600.0 - time.monotonic()
+        # both replays start at one instant (the same recording time is due at the same wall time in both):
+        # at --speed 30 a 0.4 s skew between their starts would put the gaze 12 recording seconds behind the EMG
+        start_at = time.monotonic() + DEVICE_START_S
         replay = ["--data", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json",
-                  "--clock-offset", str(offset), "--linger", "5"]
+                  "--clock-offset", str(offset), "--linger", "5", "--start-at", str(start_at)]
         chunk_ms, gaze_per_message = message_sizes(args)
         procs["armband"] = spawn(configs["armband"], endpoint, "armband", *replay, "--chunk-ms", str(chunk_ms))
         procs["glasses"] = spawn(configs["glasses"], endpoint, "glasses", *replay, "--frames", "off",
                                  "--gaze-per-message", str(gaze_per_message))
-        t0 = time.monotonic()
+        time.sleep(max(0.0, start_at - time.monotonic()))
+        t0 = time.monotonic()  # the replays' start
         own = os.getpid()
         progress = None
         if not args.json and sys.stderr.isatty():

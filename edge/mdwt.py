@@ -329,22 +329,23 @@ class MdwtStream:
         return self.push_checked(x)
 
     def push_checked(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`push` of an already validated float64 (n, C) chunk."""
+        """:meth:`push` of an already validated float64 (n, C) chunk. All of the chunk's windows go through one
+        transform call (a 300 ms chunk has 30 ticks): each row is transformed on its own, so the vectors are
+        those of one call per window, bit for bit (tested)."""
         before = self._ticks.count
-        offsets = self._ticks.advance(len(x))
+        offsets = np.asarray(self._ticks.advance(len(x)), dtype=np.int64)
         w = self.window_len
-        vecs, offs = [], []
-        done = 0
-        for off in offsets:
-            self._write(x[done:off])
-            done = int(off)
-            if before + off >= w:
-                vecs.append(_mdwt_rows(self._buf[:, self._pos:self._pos + w], self.params).reshape(-1))
-                offs.append(done)
-        self._write(x[done:])
-        if not vecs:
+        offs = offsets[before + offsets >= w]
+        if len(offs):
+            # the last w samples before the chunk, then the chunk: the window ending at chunk offset o is
+            # history[:, o:o + w]
+            history = np.concatenate([self._buf[:, self._pos:self._pos + w], x.T], axis=1)
+            windows = np.lib.stride_tricks.sliding_window_view(history, w, axis=1)[:, offs]  # (C, m, w)
+            vecs = _mdwt_rows(np.ascontiguousarray(windows.transpose(1, 0, 2)), self.params).reshape(len(offs), -1)
+        self._write(x)
+        if not len(offs):
             return np.zeros((0, self.params.n_bands() * self.n_channels)), np.zeros(0, dtype=np.int64)
-        return np.stack(vecs), np.asarray(offs, dtype=np.int64)
+        return vecs, offs
 
     def _write(self, chunk: np.ndarray) -> None:
         # Each sample is written twice (pos and pos + w) so buf[:, pos:pos + w] is always the last w samples.

@@ -102,7 +102,7 @@ class PipelineParams:
     emg_snap_s: float = 0.003  # a chunk starting within this of the expected time is made contiguous
     future_tolerance_s: float = 5.0  # samples this far ahead of ``now`` are rejected (bad clock map)
     future_hold_s: float = 0.05  # EMG ending further ahead of ``now`` is held until the clock reaches it
-    max_pending_s: float = 2.0  # gaze/frames kept unaligned at most this long
+    max_pending_s: float = 2.0  # gaze kept unaligned at most this long after its arrival
     frame_buffer_s: float = 1.0  # scene frames kept for fixation look-up
     frame_wait_s: float = 0.1  # a fixation waits at most this for its frame to arrive (off the tick path)
     # None (live): vision jobs are submitted and results picked up at ``now``. A number d (offline replays):
@@ -304,6 +304,7 @@ class FusionPipeline:
         self._device_shift = math.nan  # armband clock − compute-unit clock of the chunk being processed
         self._gaze: list[tuple[float, float, float, bool]] = []  # pending (t, x, y, valid), sorted by t
         self._gaze_done = -math.inf  # gaze up to here was handed to the front end
+        self._gaze_arrivals: deque[tuple[float, float]] = deque()  # (arrival, latest t) per accepted gaze push
         self._tracking_t_end: float | None = None  # last sample time of the chunk whose tracking is pending
         self._frames: deque[tuple[float, object]] = deque()  # (t, frame), increasing t
         self._visual_fixation: int | None = None
@@ -402,6 +403,7 @@ class FusionPipeline:
                 n += 1
         if n:
             st.accept(now, accepted_t, n)
+            self._gaze_arrivals.append((now, accepted_t))
         return self.poll(now)
 
     def push_frame(self, t: float, frame: object, now: float) -> PipelineEvents:
@@ -519,9 +521,20 @@ class FusionPipeline:
             if not self._commands_first:
                 self._finish_tracking(now, ev)
             self._predict(features, now, ev)
-        # gaze that can never be aligned (no EMG for a long time) is dropped, counted
-        cutoff = now - self.params.max_pending_s
-        k = bisect.bisect_left(self._gaze, (cutoff,))
+        self._drop_unaligned_gaze(now)
+
+    def _drop_unaligned_gaze(self, now: float) -> None:
+        """Gaze pending for ``max_pending_s`` after its arrival (no EMG came to align it with) is dropped, counted.
+
+        By arrival, not by sample time: a clock map that is off (or device times taken as they are, e.g. an
+        accelerated replay) must not make pending gaze look old the moment it arrives."""
+        arrivals = self._gaze_arrivals
+        while arrivals and arrivals[0][1] <= self._gaze_done:  # already handed to the front end
+            arrivals.popleft()
+        expired_t = -math.inf
+        while arrivals and arrivals[0][0] < now - self.params.max_pending_s:
+            expired_t = max(expired_t, arrivals.popleft()[1])
+        k = bisect.bisect_right(self._gaze, (expired_t, math.inf)) if expired_t > -math.inf else 0
         if k:
             self.streams[GAZE].reject("unaligned", k)
             self._gaze_done = max(self._gaze_done, self._gaze[k - 1][0])

@@ -31,6 +31,7 @@ import zenoh
 
 from edge.wire import WireError
 from peers.arguments import add_data_argument, positive_float
+from peers.errors import UsageError
 from peers.session import (
     HealthReporter,
     LatencyHistogram,
@@ -44,7 +45,7 @@ from peers.session import (
     open_session,
     serve_clock,
 )
-from sim_sources.replay import ReplayParams
+from sim_sources.replay import ReplayArmband, ReplayGlasses, ReplayParams
 
 LOG = logging.getLogger(__name__)
 
@@ -72,6 +73,9 @@ def add_source_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--wait-subscribers", type=float, default=0.0, metavar="S",
                    help="wait up to S s for a subscriber before starting")
     g.add_argument("--linger", type=float, default=0.0, metavar="S", help="keep serving S s after the source ends")
+    g.add_argument("--start-at", type=float, default=None, metavar="T",
+                   help="replay: start at this local CLOCK_MONOTONIC time, s, so replays on one host start in step "
+                        "(default: once a subscriber is there)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
     parser.add_argument("--release-log", metavar="FILE", default=None,
                         help="write (scheduled release, put done) monotonic s per message as .npy on exit")
@@ -220,6 +224,9 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     """Open the session, declare presence/clock/health, call ``setup(session, keys, stats, shutdown)``
     (returns the main publisher and a closer), then loop ``handle(item)`` over ``driver.read`` until the
     source ends or a signal arrives."""
+    start_at = getattr(args, "start_at", None)
+    if start_at is not None and not isinstance(driver, (ReplayArmband, ReplayGlasses)):
+        raise UsageError("--start-at applies to replays only")
     stats = StreamStats()
     keys = keys_from_args(args)
     lateness = Lateness(keep_log=bool(args.release_log))
@@ -235,7 +242,12 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
         try:
             if args.wait_subscribers > 0:
                 wait_for_subscribers(main_pub, args.wait_subscribers, shutdown)
-            if hasattr(driver, "start"):
+            if start_at is not None:
+                if start_at < time.monotonic():
+                    LOG.warning(f"{device}: --start-at is {time.monotonic() - start_at:.2f} s in the past: "
+                                "the items due since then are released at once")
+                driver.start(start_at)
+            elif hasattr(driver, "start"):
                 driver.start()  # the replay's device clock starts here, so serve it only from now on
             clock_q = serve_clock(session, keys.clock(device), driver.clock, stats)
             while not shutdown.requested and not driver.done:

@@ -101,6 +101,22 @@ def test_stream_equals_batch_random_chunks(signal):
         np.testing.assert_allclose(v, mdwt_batch(signal, expect_ends, stream.window_len), rtol=1e-9, atol=0)
 
 
+def test_stream_vectors_are_those_of_one_transform_per_window_bit_for_bit(signal):
+    """A chunk's windows go through one transform call: each vector equals mdwt() of its window exactly,
+    whatever the chunk size (1 sample, one tick, 30 ticks, longer than the window)."""
+    rng = np.random.default_rng(5)
+    stream = MdwtStream(2000.0, 12)
+    n_win = stream.window_len
+    i = 0
+    for n in [1, 19, 20, 600, 7, 1000, *rng.integers(1, 700, 20)]:
+        v, off = stream.push(signal[i:i + n])
+        for vec, o in zip(v, off, strict=True):
+            np.testing.assert_array_equal(vec, mdwt(signal[i + o - n_win:i + o]))
+        i += int(n)
+        if i + 1000 > len(signal):
+            break
+
+
 def test_stream_reset_restarts_window(signal):
     s = MdwtStream(2000.0, 12)
     s.push(signal[:1000])

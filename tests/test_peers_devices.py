@@ -54,6 +54,27 @@ def test_armband_replay_delivers_every_sample_in_order(router, tmp_path):
     np.testing.assert_allclose(np.diff(releases[:, 0]), 0.01 / 5, atol=1e-9)  # 10 ms chunks at --speed 5
 
 
+def test_replay_start_at_a_given_monotonic_time(router, tmp_path):
+    """``--start-at T``: the replay's recording start is due at local monotonic time T (peers on one host start
+    in step), not when the peer happens to be ready."""
+    log = tmp_path / "releases.npy"
+    chunks = []
+    start_at = time.monotonic() + 4.0
+    with open_test_session(router.endpoint) as s:
+        sub = s.declare_subscriber(KEYS.emg, lambda smp: chunks.append(smp))
+        try:
+            proc = spawn_peer("armband", "--driver", "replay_fixtures:armband", "--speed", "5", "--start-at",
+                              str(start_at), "--wait-subscribers", "10", "--json", "--release-log", str(log),
+                              endpoint=router.endpoint)
+            summary = _summary(proc)
+        finally:
+            sub.undeclare()
+    assert summary["replay_start_monotonic"] == pytest.approx(start_at)
+    releases = np.load(log)
+    assert releases[0, 0] == pytest.approx(start_at + 0.0095 / 5, abs=1e-6)  # the first 10 ms chunk's last sample
+    assert np.all(releases[:, 1] >= start_at)
+
+
 def test_a_chunk_the_encoder_refuses_is_counted_and_the_peer_carries_on(router):
     chunks = []
     with open_test_session(router.endpoint) as s:

@@ -107,6 +107,30 @@ def test_watermark_gaze_is_handed_over_before_the_emg_it_belongs_to():
     assert p.rejected_total() == 0
 
 
+def test_device_times_far_in_the_past_keep_every_gaze_sample():
+    """Device times taken as they are (no clock map) an hour behind ``now``: pending gaze is aged by its
+    arrival, so none is dropped as unaligned while its EMG comes; the fixation is found as on time."""
+    t, emg, gt, gxy = make_session()
+    p, fe, _ = pipeline()
+    ev = replay(p, t, emg, gt, gxy, emg_clock=-3600.0, gaze_clock=-3600.0)
+    assert p.rejected_total() == 0, p.health(t[-1])
+    pushed = sum(int(round((b - a) * 100)) + 1 for k, a, b in fe.log if k == "gaze")
+    assert pushed == len(gt)
+    assert len(ev.fixations) == 1 and 1.0 <= ev.fixations[0].t + 3600.0 < 1.2
+
+
+def test_gaze_without_emg_is_dropped_as_unaligned_max_pending_s_after_its_arrival():
+    t, emg, gt, gxy = make_session(4.0)
+    p, fe, _ = pipeline(max_pending_s=0.5, stale_after_s=10.0)
+    replay(p, t, emg, gt, gxy, emg_until=1.0, t_end=4.0)  # the armband stops at 1 s, the glasses go on
+    rejected = p.streams["gaze"].rejected
+    assert set(rejected) == {"unaligned"}
+    # gaze up to ~1.0 s went to the front end with its EMG; what arrived after it until 0.5 s before the end
+    # (4.0 s) was dropped, the last ~0.5 s is still pending
+    assert abs(rejected["unaligned"] - (3.5 - 1.0) * 100) <= 3
+    assert abs(p.health(4.0)["queues"]["gaze"] - 0.5 * 100) <= 3
+
+
 def test_bounded_wait_then_glasses_stale_then_back():
     t, emg, gt, gxy = make_session(4.0)
     p, fe, pred = pipeline(max_wait_s=0.05, stale_after_s=0.25)
