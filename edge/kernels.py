@@ -8,10 +8,10 @@
 Distances are separated from the ``exp`` so that a grid search computes each distance matrix once and reuses
 it for every gamma (:func:`cue_distances`, :func:`kernel_from_distance`).
 
-Implementation: torch on CPU, float32 by default, in row blocks (memory-bound work; 512 rows fit cache best).
-The chi2 distance uses ``(x-y)^2/(x+y) = x + y - 4 / (1/x + 1/y)`` so one block costs an add, a reciprocal and
-an accumulate per dimension (x = 0 gives 1/x = inf and a 0 term, as it should). Tested equal to the direct
-formula. Shapes: features (n, d), distance/kernel matrices (n, m).
+Implementation: float32 by default. The chi2 distance runs compiled on the CPU (:mod:`edge.chi2_jit`, numba:
+the sum over dimensions inside cache-sized tiles, compute-bound) and with torch ops on other devices
+(:func:`chi2_distance_torch`, the reference, row blocks). Tested equal to the direct formula and to each other.
+Shapes: features (n, d), distance/kernel matrices (n, m).
 """
 
 from __future__ import annotations
@@ -53,20 +53,66 @@ def check_nonnegative(x: torch.Tensor | np.ndarray, name: str = "x") -> None:
             "(mDWT features are sums of absolute values; check the feature extraction)")
 
 
-def chi2_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
-                  dtype: torch.dtype = torch.float32) -> torch.Tensor:
-    """Chi-square distance matrix ``D[i, j] = sum_k (x_ik - y_jk)^2 / (x_ik + y_jk)``, shape (n, m), >= 0."""
+def _check_chi2_inputs(x, y, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
     xt, yt = _as_tensor(x, "x", dtype), _as_tensor(y, "y", dtype)
     if xt.shape[1] != yt.shape[1]:
         raise KernelInputError(f"feature dimensions differ: x has {xt.shape[1]}, y has {yt.shape[1]}")
     check_nonnegative(xt, "x")
     check_nonnegative(yt, "y")
+    return xt, yt
+
+
+def _jit_available() -> bool:
+    global _JIT
+    if _JIT is None:
+        try:
+            from edge import chi2_jit  # noqa: F401  (numba: the ``compute`` extra)
+            _JIT = True
+        except ImportError:
+            _JIT = False
+    return _JIT
+
+
+_JIT: bool | None = None
+
+
+def chi2_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
+                  dtype: torch.dtype = torch.float32, device: torch.device | str | None = None) -> torch.Tensor:
+    """Chi-square distance matrix ``D[i, j] = sum_k (x_ik - y_jk)^2 / (x_ik + y_jk)``, shape (n, m), >= 0.
+
+    On the CPU (``device`` None or "cpu") by the compiled kernel :mod:`edge.chi2_jit` (numba, compute-bound);
+    on another torch device, or without numba, by the torch formulation :func:`chi2_distance_torch` (the
+    reference; tested equal within float32 rounding). Returns a tensor on ``device`` (CPU by default).
+    """
+    xt, yt = _check_chi2_inputs(x, y, dtype)
+    if (device is None or torch.device(device).type == "cpu") and _jit_available():
+        from edge.chi2_jit import chi2_distance_jit
+
+        return torch.from_numpy(chi2_distance_jit(xt.numpy(), yt.numpy()))
+    return _chi2_torch(xt, yt, dtype, device)
+
+
+def chi2_distance_torch(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
+                        dtype: torch.dtype = torch.float32, device: torch.device | str | None = None) -> torch.Tensor:
+    """:func:`chi2_distance` with torch ops on ``device`` (default CPU): the reference, and the GPU path.
+
+    Row blocks of :data:`_BLOCK_ROWS` using ``(x-y)^2/(x+y) = x + y - 4 / (1/x + 1/y)``: per dimension an add, a
+    reciprocal and an accumulate over the (rows, m) block (x = 0 gives 1/x = inf and a 0 term, as it should).
+    Memory-bound on a CPU (three passes over the block per dimension)."""
+    xt, yt = _check_chi2_inputs(x, y, dtype)
+    return _chi2_torch(xt, yt, dtype, device)
+
+
+def _chi2_torch(xt: torch.Tensor, yt: torch.Tensor, dtype: torch.dtype,
+                device: torch.device | str | None) -> torch.Tensor:
+    dev = torch.device(device) if device is not None else torch.device("cpu")
+    xt, yt = xt.to(dev), yt.to(dev)
     rx = 1.0 / xt  # inf where x == 0: then 1/(1/x + 1/y) = 0, the correct limit
     ry_t = (1.0 / yt).T.contiguous()
     sx, sy = xt.sum(1), yt.sum(1)
     n, m = xt.shape[0], yt.shape[0]
-    out = torch.empty((n, m), dtype=dtype)
-    tmp = torch.empty((min(_BLOCK_ROWS, max(n, 1)), m), dtype=dtype)
+    out = torch.empty((n, m), dtype=dtype, device=dev)
+    tmp = torch.empty((min(_BLOCK_ROWS, max(n, 1)), m), dtype=dtype, device=dev)
     for r0 in range(0, n, _BLOCK_ROWS):
         r1 = min(r0 + _BLOCK_ROWS, n)
         acc = out[r0:r1]
@@ -90,12 +136,22 @@ def sq_euclidean_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Te
     xt, yt = _as_tensor(x, "x", dtype, check=False), _as_tensor(y, "y", dtype, check=False)
     if xt.shape[1] != yt.shape[1]:
         raise KernelInputError(f"feature dimensions differ: x has {xt.shape[1]}, y has {yt.shape[1]}")
-    ux, ix = torch.unique(xt, dim=0, return_inverse=True)
-    uy, iy = torch.unique(yt, dim=0, return_inverse=True)
-    _check_finite(ux, "x")  # on the unique rows only: held features repeat
+    du, ix, iy = _distinct_sq_distances(xt, yt, dtype)
+    return du[ix][:, iy]
+
+
+def _distinct_sq_distances(xt: torch.Tensor, yt: torch.Tensor, dtype: torch.dtype
+                           ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Squared distances (U_x, U_y) in ``dtype`` between the distinct rows, and each row's distinct-row index."""
+    from edge.low_rank import row_groups
+
+    fx, ix = row_groups(xt.numpy())
+    fy, iy = row_groups(yt.numpy())
+    ux, uy = xt[torch.as_tensor(fx)], yt[torch.as_tensor(fy)]
+    _check_finite(ux, "x")  # on the distinct rows only: held features repeat
     _check_finite(uy, "y")
     du = _sq_dist_dense(ux.to(torch.float64), uy.to(torch.float64)).to(dtype)
-    return du[ix][:, iy]
+    return du, torch.as_tensor(ix), torch.as_tensor(iy)
 
 
 def _sq_dist_dense(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -183,6 +239,9 @@ class MultiCueKernel:
                 if d.dtype != dtype or tuple(d.shape) != (len(x[cue.name]), len(y[cue.name])):
                     raise KernelInputError(f"cue {cue.name!r}: precomputed distances {tuple(d.shape)} {d.dtype}, "
                                            f"need {(len(x[cue.name]), len(y[cue.name]))} {dtype}")
+            elif cue.kind == "rbf":  # held features: the kernel of the distinct rows, gathered (one n x m pass)
+                out = _add_gathered_rbf(out, cue, x[cue.name], y[cue.name], dtype)
+                continue
             else:
                 d = distance(cue.kind, x[cue.name], y[cue.name], dtype)
             k = d.mul_(-cue.gamma).exp_()  # in place: memory
@@ -190,6 +249,22 @@ class MultiCueKernel:
             del k
         assert out is not None
         return out
+
+
+def _add_gathered_rbf(out: torch.Tensor | None, cue: CueKernel, x, y, dtype: torch.dtype) -> torch.Tensor:
+    """``out + w exp(-gamma D)`` (or a new matrix if ``out`` is None) with D of the distinct rows, gathered in row
+    blocks (no n x m temporary)."""
+    xt, yt = _as_tensor(x, "x", dtype, check=False), _as_tensor(y, "y", dtype, check=False)
+    if xt.shape[1] != yt.shape[1]:
+        raise KernelInputError(f"feature dimensions differ: x has {xt.shape[1]}, y has {yt.shape[1]}")
+    du, ix, iy = _distinct_sq_distances(xt, yt, dtype)
+    ku = du.mul_(-cue.gamma).exp_().mul_(cue.weight)
+    kx = ku[ix]  # (n, U_y)
+    if out is None:
+        return kx[:, iy]
+    for r0 in range(0, len(kx), _BLOCK_ROWS):
+        out[r0:r0 + _BLOCK_ROWS].add_(kx[r0:r0 + _BLOCK_ROWS][:, iy])
+    return out
 
 
 def n_samples(x: Cues) -> int:

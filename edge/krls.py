@@ -24,9 +24,21 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 import torch
 
-from edge.kernels import CueKernel, MultiCueKernel, n_samples
+from edge.kernels import CueKernel, MultiCueKernel, distance, n_samples
+from edge.low_rank import project_dual, row_groups, solve_low_rank
 
 _PREDICT_BLOCK = 4096
+SOLVERS = ("auto", "cholesky", "low_rank")
+
+
+def _joint_groups(groups: Sequence[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """(first, inverse) of the rows distinct in all cues at once, from each cue's own :func:`row_groups`."""
+    first, inverse = groups[0]
+    for _, inv in groups[1:]:
+        key = inverse * (int(inv.max(initial=0)) + 1) + inv
+        _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+        inverse = inverse.reshape(-1)
+    return first, inverse
 
 
 class NotFittedError(ValueError, AttributeError):
@@ -51,6 +63,15 @@ class KRLSClassifier:
     lam : regularization lambda (paper grid 2^-14 ... 2^-4).
     scale_lambda_by_n : Rifkin's ``lam * n`` ridge (default) or plain ``lam``.
     dtype : "float32" or "float64" for kernel and solve.
+    solver : "auto" (default), "cholesky" or "low_rank". "cholesky": the dense (n, n) Cholesky of :func:`solve_dual`.
+        "low_rank": the exact solve through the distinct training rows (:func:`edge.low_rank.solve_low_rank`:
+        a (U, U) float64 system when the n rows carry U distinct vectors of all active cues, e.g. held CNN
+        features; the coefficients are stored in ``dtype``). "auto": "low_rank" when U <= n / 4, else "cholesky".
+        Both give the same coefficients up to rounding (tested).
+
+    Prediction evaluates each cue whose training rows repeat (U_c <= n / 4 distinct vectors) through its
+    distinct vectors (``K(X, X_fit) alpha = P_x K(U_x, U_fit) (P_fit^T alpha)``, :mod:`edge.low_rank`): the
+    (m, n) kernel of that cue is never formed.
 
     ``fit(X, y)``: X maps cue name -> (n, d_c) features, y (n,) integer class ids.
     Learned: ``classes_`` (n_classes,), ``X_fit_`` (cue name -> (n, d_c) in ``dtype``), ``dual_coef_`` (n, n_classes)
@@ -59,14 +80,15 @@ class KRLSClassifier:
     ``predict``/``decision_function`` before ``fit`` raise :class:`NotFittedError`.
     """
 
-    _PARAMS = ("cues", "lam", "scale_lambda_by_n", "dtype")
+    _PARAMS = ("cues", "lam", "scale_lambda_by_n", "dtype", "solver")
 
     def __init__(self, cues: Sequence[CueKernel] = (), lam: float = 2.0**-10, scale_lambda_by_n: bool = True,
-                 dtype: str = "float32"):
+                 dtype: str = "float32", solver: str = "auto"):
         self.cues = tuple(cues)
         self.lam = lam
         self.scale_lambda_by_n = scale_lambda_by_n
         self.dtype = dtype
+        self.solver = solver
 
     def get_params(self, deep: bool = False) -> dict:
         """The constructor parameters (scikit-learn's ``get_params``; there are no nested estimators)."""
@@ -103,6 +125,8 @@ class KRLSClassifier:
         samples computes each distance matrix once."""
         if not self.lam > 0:
             raise ValueError(f"lam must be > 0, got {self.lam}")
+        if self.solver not in SOLVERS:
+            raise ValueError(f"solver must be one of {SOLVERS}, got {self.solver!r}")
         kernel = self.kernel
         n = n_samples({c.name: X[c.name] for c in kernel.active})
         y = np.asarray(y)
@@ -110,8 +134,17 @@ class KRLSClassifier:
             raise ValueError(f"y must have shape ({n},), got {y.shape}")
         self.classes_ = np.unique(y)
         self.X_fit_ = {c.name: np.ascontiguousarray(X[c.name], dtype=self.dtype) for c in kernel.active}
+        self._groups = None
         targets = torch.as_tensor(one_vs_all_targets(y, self.classes_))
         dtype = self._torch_dtype
+        if self.solver != "cholesky":
+            first, inverse = _joint_groups([row_groups(self.X_fit_[c.name]) for c in kernel.active])
+            if self.solver == "low_rank" or len(first) <= n // 4:
+                rows = {name: x[first] for name, x in self.X_fit_.items()}
+                alpha = solve_low_rank(kernel(rows, rows, torch.float64), inverse, targets, self.ridge(n))
+                self.dual_coef_ = alpha.to(dtype).numpy()
+                self.dtype_ = self.dtype
+                return self
 
         def kernel_in(dt: torch.dtype) -> torch.Tensor:  # precomputed distances are in ``dtype`` only
             return kernel(self.X_fit_, self.X_fit_, dt, distances if dt == dtype else None)
@@ -121,23 +154,53 @@ class KRLSClassifier:
         self.dtype_ = str(alpha.dtype).removeprefix("torch.")
         return self
 
+    def _cue_groups(self) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        """Per active cue with repeated training rows (U_c <= n / 4): (first, inverse) of its distinct rows."""
+        if getattr(self, "_groups", None) is None:
+            n = self.dual_coef_.shape[0]
+            groups = {}
+            for cue in self.kernel.active:
+                first, inverse = row_groups(self.X_fit_[cue.name])
+                if len(first) <= n // 4:
+                    groups[cue.name] = (first, inverse)
+            self._groups = groups
+        return self._groups
+
     def decision_function(self, X: Mapping[str, np.ndarray],
                           distances: Mapping[str, torch.Tensor] | None = None) -> np.ndarray:
-        """(m, n_classes) one-vs-all scores ``K(X, X_fit) @ dual_coef``, in row blocks of :data:`_PREDICT_BLOCK`.
+        """(m, n_classes) one-vs-all scores ``K(X, X_fit) @ dual_coef``: the sum over cues of ``w_c K_c @ alpha``,
+        dense cues in row blocks of :data:`_PREDICT_BLOCK`, cues with repeated training rows through their
+        distinct vectors (class doc).
 
-        ``distances`` may give precomputed (m, n_fit) distances per cue (consumed; in ``dtype``, or converted to
-        ``dtype_`` after a float64 retry)."""
+        ``distances`` may give precomputed (m, n_fit) distances per dense cue (consumed; in ``dtype``, or
+        converted to ``dtype_`` after a float64 retry)."""
         dtype = self._fit_torch_dtype  # checks fitted
         kernel = self.kernel
         m = n_samples({c.name: X[c.name] for c in kernel.active})
         alpha = torch.as_tensor(self.dual_coef_, dtype=dtype)
-        out = np.empty((m, alpha.shape[1]), np.float64)
+        groups = self._cue_groups()
+        out = np.zeros((m, alpha.shape[1]), np.float64)
+        for cue in kernel.active:
+            if cue.name in groups:
+                out += self._low_rank_scores(cue, np.asarray(X[cue.name]), *groups[cue.name])
+        dense = [c for c in kernel.active if c.name not in groups]
+        if not dense:
+            return out
+        dense_kernel = MultiCueKernel(dense)
         for r0 in range(0, m, _PREDICT_BLOCK):
-            block = {c.name: np.asarray(X[c.name][r0:r0 + _PREDICT_BLOCK]) for c in kernel.active}
+            block = {c.name: np.asarray(X[c.name][r0:r0 + _PREDICT_BLOCK]) for c in dense}
             dist = (None if distances is None
-                    else {k: d[r0:r0 + _PREDICT_BLOCK].to(dtype) for k, d in distances.items()})
-            out[r0:r0 + _PREDICT_BLOCK] = (kernel(block, self.X_fit_, dtype, dist) @ alpha).numpy()
+                    else {k: d[r0:r0 + _PREDICT_BLOCK].to(dtype) for k, d in distances.items() if k not in groups})
+            out[r0:r0 + _PREDICT_BLOCK] += (dense_kernel(block, self.X_fit_, dtype, dist) @ alpha).numpy()
         return out
+
+    def _low_rank_scores(self, cue: CueKernel, x: np.ndarray, first: np.ndarray, inverse: np.ndarray) -> np.ndarray:
+        """``w K_c(x, X_fit) @ alpha`` (m, n_classes) as ``P_x (w K_c(U_x, U_fit)) (P_fit^T alpha)``."""
+        dtype = self._fit_torch_dtype
+        beta = project_dual(inverse, len(first), torch.as_tensor(self.dual_coef_, dtype=torch.float64)).to(dtype)
+        fx, ix = row_groups(x)
+        k = distance(cue.kind, x[fx], self.X_fit_[cue.name][first], dtype).mul_(-cue.gamma).exp_()
+        return (cue.weight * (k @ beta)).numpy().astype(np.float64)[ix]
 
     def predict(self, X: Mapping[str, np.ndarray]) -> np.ndarray:
         scores = self.decision_function(X)  # first: it checks that the classifier is fitted
