@@ -7,7 +7,7 @@ lives in main memory (memory-bound: ~1 useful flop per 12 bytes moved). Here the
 innermost per output tile, so each output tile (``_TILE`` columns of one row, in L1) and the matching tile of
 ``y^T`` (d x ``_TILE``, in L2) are reused across the whole sum: the work is bound by the one division per term
 (vectorized over the columns, AVX2 on this machine). Rows are split across threads (``numba.prange`` over row
-blocks; numba's thread count, default the number of cores).
+blocks; :func:`edge.kernels.chi2_distance` uses torch's thread count).
 
 Accumulation is in the inputs' precision, term by term in dimension order (float32 in float32 as the torch path;
 the two differ by float32 rounding only: the torch path uses the algebraically equal ``x + y - 4 / (1/x + 1/y)``).
@@ -49,8 +49,13 @@ def _chi2_rows(x: np.ndarray, y_t: np.ndarray, out: np.ndarray) -> None:  # prag
                         row[j] += t * t / s if s > zero else zero
 
 
-def chi2_distance_jit(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """(n, m) chi2 distances of checked, same-dtype (float32 or float64), non-negative, finite x (n, d), y (m, d)."""
+def chi2_distance_jit(x: np.ndarray, y: np.ndarray, threads: int | None = None) -> np.ndarray:
+    """(n, m) chi2 distances of checked, same-dtype (float32 or float64), non-negative, finite x (n, d), y (m, d).
+
+    ``threads``: numba threads for this call (capped at numba's pool size; default: the pool size). Callers
+    pass torch's thread count so one setting (e.g. one thread per evaluation worker) governs both."""
+    if threads is not None:
+        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
     x = np.ascontiguousarray(x)
     y_t = np.ascontiguousarray(y.T)
     out = np.empty((x.shape[0], y.shape[0]), dtype=x.dtype)

@@ -88,7 +88,7 @@ def chi2_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
     if (device is None or torch.device(device).type == "cpu") and _jit_available():
         from edge.chi2_jit import chi2_distance_jit
 
-        return torch.from_numpy(chi2_distance_jit(xt.numpy(), yt.numpy()))
+        return torch.from_numpy(chi2_distance_jit(xt.numpy(), yt.numpy(), torch.get_num_threads()))
     return _chi2_torch(xt, yt, dtype, device)
 
 

@@ -119,11 +119,11 @@ def test_repr_shows_the_parameters_and_round_trips():
                          lam=2.0**-8, scale_lambda_by_n=False, dtype="float64")
     text = repr(clf)
     assert text.startswith("KRLSClassifier(cues=(CueKernel(name='emg', kind='chi2', gamma=0.0009765625")
-    assert "lam=0.00390625, scale_lambda_by_n=False, dtype='float64')" in text
+    assert "lam=0.00390625, scale_lambda_by_n=False, dtype='float64', solver='auto')" in text
     again = eval(text, {"KRLSClassifier": KRLSClassifier, "CueKernel": CueKernel})
     assert again.get_params() == clf.get_params()
     assert repr(KRLSClassifier()) == "KRLSClassifier(cues=(), lam=0.0009765625, scale_lambda_by_n=True, " \
-                                     "dtype='float32')"
+                                     "dtype='float32', solver='auto')"
     x, y, _ = _duplicated_problem()
     fitted = KRLSClassifier(CUES).fit({"emg": x}, y)
     assert repr(fitted) == repr(KRLSClassifier(CUES))  # learned attributes are not parameters
