@@ -105,8 +105,8 @@ def fit_cue_scales(samples: SampleSet, params: ScalingParams = ScalingParams()) 
 
 def _scaled_cues(samples: SampleSet, scales: dict[str, float], visual: bool) -> dict[str, np.ndarray]:
     out = {"emg": samples.emg * np.float32(scales["emg"])}
-    if visual:
-        out["cnn"] = samples.visual_table[samples.visual_index] * np.float32(scales["cnn"])
+    if visual:  # scale the table, then gather (the same values; one pass over the (n, d) rows instead of two)
+        out["cnn"] = (samples.visual_table * np.float32(scales["cnn"]))[samples.visual_index]
     return out
 
 
@@ -202,13 +202,20 @@ def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray
     if share:
         dtype = fit.emg._torch_dtype
         cols = torch.as_tensor(fit.visual_rows)
+        all_cols = len(fit.visual_rows) == len(fit.emg.X_fit_["emg"])
         emg_scores = np.empty((len(test), len(fit.emg.classes_)))
         mc_scores = np.empty((len(vis), len(fit.emg_cnn.classes_)))
         for r0 in range(0, len(test), _PREDICT_BLOCK):
             r1 = min(r0 + _PREDICT_BLOCK, len(test))
             d = chi2_distance(xe["emg"][r0:r1], fit.emg.X_fit_["emg"], dtype)
             lo, hi = np.searchsorted(vis, [r0, r1])
-            dv = d[torch.as_tensor(vis[lo:hi] - r0)][:, cols] if hi > lo else None
+            dv = None
+            if hi > lo:  # one gather pass: the columns, and the rows only when some lack a visual feature
+                dv = d if all_cols else d.index_select(1, cols)
+                if hi - lo < r1 - r0:
+                    dv = dv[torch.as_tensor(vis[lo:hi] - r0)]
+                elif dv is d:
+                    dv = d.clone()
             emg_scores[r0:r1] = fit.emg.decision_function({"emg": xe["emg"][r0:r1]}, {"emg": d})
             if dv is not None:
                 mc_scores[lo:hi] = fit.emg_cnn.decision_function({k: v[lo:hi] for k, v in xv.items()}, {"emg": dv})

@@ -245,7 +245,10 @@ class MultiCueKernel:
             else:
                 d = distance(cue.kind, x[cue.name], y[cue.name], dtype)
             k = d.mul_(-cue.gamma).exp_()  # in place: memory
-            out = k.mul_(cue.weight) if out is None else out.add_(k, alpha=cue.weight)
+            if out is None:
+                out = k if cue.weight == 1.0 else k.mul_(cue.weight)
+            else:
+                out.add_(k, alpha=cue.weight)
             del k
         assert out is not None
         return out

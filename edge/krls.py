@@ -24,7 +24,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 import torch
 
-from edge.kernels import CueKernel, MultiCueKernel, distance, n_samples
+from edge.kernels import CueKernel, KernelInputError, MultiCueKernel, distance, n_samples
 from edge.low_rank import project_dual, row_groups, solve_low_rank
 
 _PREDICT_BLOCK = 4096
@@ -186,12 +186,22 @@ class KRLSClassifier:
         dense = [c for c in kernel.active if c.name not in groups]
         if not dense:
             return out
-        dense_kernel = MultiCueKernel(dense)
+        # per dense cue exp(-gamma D) @ (w alpha): the weight goes on the (n, c) coefficients, not the kernel
         for r0 in range(0, m, _PREDICT_BLOCK):
-            block = {c.name: np.asarray(X[c.name][r0:r0 + _PREDICT_BLOCK]) for c in dense}
-            dist = (None if distances is None
-                    else {k: d[r0:r0 + _PREDICT_BLOCK].to(dtype) for k, d in distances.items() if k not in groups})
-            out[r0:r0 + _PREDICT_BLOCK] += (dense_kernel(block, self.X_fit_, dtype, dist) @ alpha).numpy()
+            scores = None
+            for cue in dense:
+                if distances is not None and cue.name in distances:
+                    d = distances[cue.name][r0:r0 + _PREDICT_BLOCK].to(dtype)
+                    if tuple(d.shape) != (min(m - r0, _PREDICT_BLOCK), len(alpha)):
+                        raise KernelInputError(f"cue {cue.name!r}: precomputed distances have shape "
+                                               f"{tuple(distances[cue.name].shape)}, need {(m, len(alpha))}")
+                else:
+                    d = distance(cue.kind, np.asarray(X[cue.name][r0:r0 + _PREDICT_BLOCK]), self.X_fit_[cue.name],
+                                 dtype)
+                part = d.mul_(-cue.gamma).exp_() @ (alpha * cue.weight if cue.weight != 1.0 else alpha)
+                scores = part if scores is None else scores.add_(part)
+                del d
+            out[r0:r0 + _PREDICT_BLOCK] += scores.numpy()
         return out
 
     def _low_rank_scores(self, cue: CueKernel, x: np.ndarray, first: np.ndarray, inverse: np.ndarray) -> np.ndarray:

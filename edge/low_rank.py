@@ -28,22 +28,29 @@ _HASH_SEED = 20180101
 def row_groups(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(first (U,), inverse (n,)): ``x[first]`` are the distinct rows of ``x`` (n, d), ``x[first[inverse]] == x``.
 
-    Distinct rows are found by a random projection of each row (one (n, d) @ (d,) product), grouping equal
-    projections, and a check that every row equals its group's first row; if two different rows share a
-    projection (never seen: the check makes it safe), an exact byte-wise sort decides instead."""
+    Runs of equal consecutive rows are found first (one comparison pass); the runs' first rows are grouped by a
+    random projection (one product), with a check that every run equals its group's first row; if two
+    different rows share a projection (never seen: the check makes it safe), an exact byte-wise sort decides.
+    Equality is bit-wise (0.0 and -0.0 differ)."""
     a = np.ascontiguousarray(x)
     if a.ndim != 2:
         raise ValueError(f"rows must be 2-D (n, d), got shape {a.shape}")
     if len(a) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    # held features come in runs of equal consecutive rows: group the runs' first rows, not every row
+    bits = a.view(np.dtype(f"u{a.dtype.itemsize}")) if a.dtype.itemsize in (1, 2, 4, 8) else a.view(np.uint8)
+    same = np.all(bits[1:] == bits[:-1], axis=1)
+    starts = np.concatenate(([0], 1 + np.flatnonzero(~same)))
+    run = np.cumsum(np.concatenate(([True], ~same))) - 1  # (n,) run id of each row
+    reps = a[starts]
     proj = np.random.default_rng(_HASH_SEED).standard_normal(a.shape[1]).astype(a.dtype)
-    _, first, inverse = np.unique(a @ proj, return_index=True, return_inverse=True)
+    _, first, inverse = np.unique(reps @ proj, return_index=True, return_inverse=True)
     inverse = inverse.reshape(-1)
-    if not np.array_equal(a.view(np.uint8), a[first[inverse]].view(np.uint8)):
-        rows = a.view(np.dtype((np.void, a.dtype.itemsize * a.shape[1]))).reshape(-1)
+    if not np.array_equal(reps.view(np.uint8), reps[first[inverse]].view(np.uint8)):
+        rows = reps.view(np.dtype((np.void, reps.dtype.itemsize * reps.shape[1]))).reshape(-1)
         _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
         inverse = inverse.reshape(-1)
-    return first.astype(np.int64), inverse.astype(np.int64)
+    return starts[first].astype(np.int64), inverse[run].astype(np.int64)
 
 
 def solve_low_rank(k_u: torch.Tensor, inverse: np.ndarray, targets: torch.Tensor, ridge: float) -> torch.Tensor:
