@@ -17,8 +17,14 @@ cache directory), so only the very first call in an installation pays the ~1-2 s
 
 from __future__ import annotations
 
+import threading
+
 import numba
 import numpy as np
+
+# numba's default "workqueue" threading layer must not launch parallel kernels from two threads at once (e.g.
+# two evaluation jobs in one multi-threaded worker process): calls are serialized per process.
+_LAUNCH = threading.Lock()
 
 _TILE = 256  # output columns per tile: 1 KB (float32) of accumulators, y^T tile d x 256 (48 KB at d = 48)
 _ROWS = 16  # rows per parallel task (amortizes the y^T tile loads from L2)
@@ -54,11 +60,12 @@ def chi2_distance_jit(x: np.ndarray, y: np.ndarray, threads: int | None = None) 
 
     ``threads``: numba threads for this call (capped at numba's pool size; default: the pool size). Callers
     pass torch's thread count so one setting (e.g. one thread per evaluation worker) governs both."""
-    if threads is not None:
-        numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
     x = np.ascontiguousarray(x)
     y_t = np.ascontiguousarray(y.T)
     out = np.empty((x.shape[0], y.shape[0]), dtype=x.dtype)
     if out.size:
-        _chi2_rows(x, y_t, out)
+        with _LAUNCH:
+            if threads is not None:
+                numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
+            _chi2_rows(x, y_t, out)
     return out

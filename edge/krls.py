@@ -15,6 +15,11 @@ if the float32 factorization fails the fit is redone in float64 and then *stays*
 coefficients: casting the solution back to float32 would throw away what the retry bought).
 :func:`solve_dual` is this one solve (ridge, Cholesky, float64 retry); :class:`KRLSClassifier` and the grid
 search (:func:`edge.model_selection.grid_search`) both call it.
+
+Repeated rows (held CNN features): when the training rows carry U <= n / 4 distinct vectors (of all active
+cues), ``KRLSClassifier(solver="auto")`` solves the same system exactly through a (U, U) float64 system
+(:func:`edge.low_rank.solve_low_rank`), and prediction evaluates such a cue through its distinct vectors
+(:mod:`edge.low_rank`); the CNN classifier of the protocol then needs no n^2 kernel or Cholesky at all.
 """
 
 from __future__ import annotations

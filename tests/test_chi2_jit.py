@@ -99,3 +99,14 @@ def test_both_paths_check_their_inputs(fn):
         fn(np.ones((2, 3)), np.ones((2, 4)))
     with pytest.raises(KernelInputError, match="2-D"):
         fn(np.ones(3), np.ones((2, 3)))
+
+
+def test_concurrent_calls_from_threads_are_safe():
+    from concurrent.futures import ThreadPoolExecutor
+
+    rng = np.random.default_rng(4)
+    pairs = [(rng.random((40, 12)), rng.random((300, 12))) for _ in range(6)]
+    with ThreadPoolExecutor(3) as pool:
+        results = list(pool.map(lambda p: chi2_distance(*p, torch.float64).numpy(), pairs))
+    for (x, y), d in zip(pairs, results, strict=True):
+        np.testing.assert_allclose(d, _direct(x, y), rtol=1e-12)
