@@ -12,7 +12,8 @@ Floor, measured in the same run by this process on the split's own sizes: the de
 cannot avoid as it is defined — the grid search's factorizations (the spectral solver of
 :mod:`edge.ridge_spectral`: one float64 eigendecomposition of the fold's n_t^2 kernel and one (n_v, n_t) @ (n_t,
 n_t) product per fold and EMG gamma; the Cholesky solver: one Cholesky per fold x kernel configuration x lambda);
-fits: EMG on n_train, CNN and EMG+CNN on the n_train_v samples with a visual feature)
+fits: EMG on n_train, EMG+CNN on the n_train_v samples with a visual feature; the CNN classifier's held
+features make its solve a U x U one, :mod:`edge.low_rank`, not counted)
 with its two triangular solves, and every kernel-coefficient product (validation K_vt @ alpha per
 factorization, test K_test,train @ alpha per classifier). Each distinct size is timed once (float32, the
 protocol's dtype, ``--threads`` torch threads) and multiplied by its count. The kernel evaluations themselves
@@ -171,9 +172,9 @@ def floor(sizes: list[dict], threads: int) -> dict:
             out["grid_search_products"] += k * _time_product(n_v, n_t, c, rng)
         out["fit_cholesky"] += _time_cholesky_solve(s["n_train"], c, rng, chol)
         out["predict_products"] += _time_product(s["n_test"], s["n_train"], c, rng)
-        if s["n_train_v"]:
-            out["fit_cholesky"] += 2 * _time_cholesky_solve(s["n_train_v"], c, rng, chol)
-            out["predict_products"] += 2 * _time_product(s["n_test_v"], s["n_train_v"], c, rng)
+        if s["n_train_v"]:  # EMG+CNN; the CNN classifier is solved and predicted through its distinct vectors
+            out["fit_cholesky"] += _time_cholesky_solve(s["n_train_v"], c, rng, chol)
+            out["predict_products"] += _time_product(s["n_test_v"], s["n_train_v"], c, rng)
     out["total"] = float(sum(out.values()))
     return out
 
