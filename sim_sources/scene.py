@@ -26,6 +26,7 @@ sigma ~2 grey levels.
 
 from __future__ import annotations
 
+import functools
 import math
 import threading
 from collections import OrderedDict
@@ -434,10 +435,10 @@ def _draw_object(img: np.ndarray, lab: np.ndarray, p: Placement, to_canvas: np.n
     for part in st.parts:
         d.draw(mask, part, 255, False)
         d.draw(img, part, tuple(int(c) for c in part[-1]), True)
-    ys, xs = np.nonzero(mask)
-    if len(ys) == 0:
+    x0, y0, bw, bh = cv2.boundingRect(mask)  # the drawn pixels' box (what np.nonzero's extremes give)
+    if bw == 0 or bh == 0:
         return
-    y0, y1, x0, x1 = ys.min(), ys.max() + 1, xs.min(), xs.max() + 1
+    y1, x1 = y0 + bh, x0 + bw
     # texture depends only on the object id: the same object looks the same in every scene
     tex = _texture(st.texture[0], y1 - y0, x1 - x0, k, np.random.default_rng([p.object, 3])) * st.texture[1]
     roi = img[y0:y1, x0:x1]
@@ -447,16 +448,55 @@ def _draw_object(img: np.ndarray, lab: np.ndarray, p: Placement, to_canvas: np.n
     # dark outline: objects have clear boundaries against the table
     edge = cv2.morphologyEx(mask[y0:y1, x0:x1], cv2.MORPH_GRADIENT, np.ones((3, 3), np.uint8)) > 0
     roi[edge & inside] = (roi[edge & inside] * 0.6).astype(np.uint8)
-    lab[mask > 0] = p.object
+    lab[y0:y1, x0:x1][inside] = p.object
 
 
 def render_canvas(desc: SceneDescription, layout_index: int, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
     """Static RGB canvas and uint8 label map of one layout at output ``size`` = (width, height)."""
     w, h = size
     kx, ky = w / REF_SIZE[0], h / REF_SIZE[1]
-    cw, ch = int(round((REF_SIZE[0] + 2 * MARGIN) * kx)), int(round((REF_SIZE[1] + 2 * MARGIN) * ky))
     to_canvas = np.array([[kx, 0, MARGIN * kx], [0, ky, MARGIN * ky]])
-    rng = np.random.default_rng([desc.seed, 7])  # table and clutter: same for every layout of the scene
+    k = math.sqrt(kx * ky)
+    img = _background(int(desc.seed), (int(w), int(h))).copy()
+    ch, cw = img.shape[:2]
+    lab = np.zeros((ch, cw), np.uint8)
+    shadow = np.zeros((ch, cw), np.uint8)
+    layout = desc.layouts[layout_index]
+    for p in layout.placements:
+        _draw_shadow(shadow, p, to_canvas)
+    _apply_shadow(img, shadow, max(6.0 * k, 0.8))
+    for p in layout.placements:
+        _draw_object(img, lab, p, to_canvas, k)
+    return img, lab
+
+
+def _apply_shadow(img: np.ndarray, shadow: np.ndarray, sigma: float) -> None:
+    """Darken ``img`` in place by up to 35 % under the blurred ``shadow`` mask (uint8 0/255).
+
+    Only the shadows' bounding box grown by twice the blur radius is blurred and multiplied: outside it the
+    blurred mask is exactly 0 and the multiplication by 1.0 leaves the pixels as they are, so the result is the
+    one of blurring the whole canvas (8-bit Gaussian blur is fixed-point, the same at every position).
+    """
+    x, y, bw, bh = cv2.boundingRect(shadow)
+    if bw == 0 or bh == 0:
+        return
+    ksize = int(round(sigma * 3 * 2 + 1)) | 1  # OpenCV's kernel size for 8-bit images and ksize (0, 0)
+    pad = ksize + 2
+    ch, cw = shadow.shape
+    y0, y1, x0, x1 = max(y - pad, 0), min(y + bh + pad, ch), max(x - pad, 0), min(x + bw + pad, cw)
+    shadow_f = cv2.GaussianBlur(shadow[y0:y1, x0:x1], (0, 0), sigma).astype(np.float32) * (0.35 / 255.0)
+    roi = img[y0:y1, x0:x1]
+    roi[:] = (roi * (1.0 - shadow_f[..., None])).astype(np.uint8)
+
+
+@functools.lru_cache(maxsize=2)
+def _background(seed: int, size: tuple[int, int]) -> np.ndarray:
+    """The canvas without objects and shadows at output ``size``: wall, table, clutter and laptop depend only on
+    the scene seed, so they are drawn once per (seed, size) and copied for every layout (read-only)."""
+    w, h = size
+    kx, ky = w / REF_SIZE[0], h / REF_SIZE[1]
+    cw, ch = int(round((REF_SIZE[0] + 2 * MARGIN) * kx)), int(round((REF_SIZE[1] + 2 * MARGIN) * ky))
+    rng = np.random.default_rng([seed, 7])  # table and clutter: same for every layout of the scene
     k = math.sqrt(kx * ky)
     img = np.empty((ch, cw, 3), np.uint8)
     top = int(round((TABLE_TOP_Y + MARGIN) * ky))
@@ -514,16 +554,8 @@ def render_canvas(desc: SceneDescription, layout_index: int, size: tuple[int, in
     cv2.circle(img, cpt((x0 + x1) / 2, (y0 + y1) / 2 - 35), int(40 * k), (90, 90, 100), max(int(4 * k), 1),
                cv2.LINE_AA)
 
-    lab = np.zeros((ch, cw), np.uint8)
-    shadow = np.zeros((ch, cw), np.uint8)
-    layout = desc.layouts[layout_index]
-    for p in layout.placements:
-        _draw_shadow(shadow, p, to_canvas)
-    shadow_f = cv2.GaussianBlur(shadow, (0, 0), max(6.0 * k, 0.8)).astype(np.float32) * (0.35 / 255.0)
-    img[:] = (img * (1.0 - shadow_f[..., None])).astype(np.uint8)
-    for p in layout.placements:
-        _draw_object(img, lab, p, to_canvas, k)
-    return img, lab
+    img.setflags(write=False)
+    return img
 
 
 # --------------------------------------------------------------------------------------------------------------
