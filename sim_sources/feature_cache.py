@@ -20,6 +20,7 @@ import os
 import sys
 import tempfile
 from collections.abc import Iterable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -117,13 +118,23 @@ def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], bac
     from tqdm import tqdm
 
     feats = np.empty((len(points), dim), np.float32)
+    starts = range(0, len(points), batch_size)
+    # Two stages overlap: one thread renders, segments and cuts the patches of the next batch (OpenCV and
+    # numpy, mostly outside the GIL) while this one runs the CNN on the current batch (torch, outside the GIL).
+    # The batches are the same as one after the other, so the features are the same.
     with tqdm(total=len(points), desc=f"{rec.subject} {name} features", unit="fix", file=sys.stderr,
-              disable=None if progress else True) as bar:
-        for start in range(0, len(points), batch_size):
-            chunk = points[start:start + batch_size]
-            feats[start:start + len(chunk)] = backbone.features(fixation_patches(rec, chunk, seg_params,
-                                                                                 patch_params))
-            bar.update(len(chunk))
+              disable=None if progress else True) as bar, \
+            ThreadPoolExecutor(max_workers=1, thread_name_prefix="fixation-patches") as pool:
+        def patches(start: int) -> Future:
+            return pool.submit(fixation_patches, rec, points[start:start + batch_size], seg_params, patch_params)
+
+        pending = patches(starts[0])
+        for i, start in enumerate(starts):
+            batch = pending.result()
+            if i + 1 < len(starts):
+                pending = patches(starts[i + 1])
+            feats[start:start + len(batch)] = backbone.features(batch)
+            bar.update(len(batch))
     _write_cache(path, key, feats, points)
     return feats
 
