@@ -47,6 +47,18 @@ def test_features_are_cached_and_keyed_by_parameters(small_recording, tmp_path, 
                                                     progress=False), feats, rtol=1e-4, atol=1e-5)
 
 
+def test_pipelined_batches_equal_the_backbone_on_each_batch(small_recording, tmp_path):
+    """Patches are cut on a worker thread one batch ahead: every row still gets its own fixation's feature,
+    bit for bit what the backbone gives on the same batches one after the other."""
+    tf_points, _ = _points(small_recording, 7)
+    feats = fc.fixation_features(small_recording, tf_points, "efficientnet-lite0", None, tmp_path, progress=False,
+                                 batch_size=3)
+    backbone = W.load_backbone("efficientnet-lite0")
+    expected = np.concatenate([backbone.features(fc.fixation_patches(small_recording, tf_points[i:i + 3]))
+                               for i in range(0, 7, 3)])
+    np.testing.assert_array_equal(feats, expected)
+
+
 def test_fixation_objects_and_bad_input(small_recording, tmp_path):
     from types import SimpleNamespace
 

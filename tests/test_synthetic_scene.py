@@ -149,3 +149,37 @@ def test_prefetch_builds_a_layout_once_in_the_background_with_identical_frames(s
     fresh = SyntheticScene(desc)
     assert np.array_equal(fresh.frame(index, size), out[0])
     assert len(builds) == 2 and not fresh.prefetch(t_next, size)  # cached: nothing to build
+
+
+def test_shadows_blurred_in_their_box_equal_the_whole_canvas_blur():
+    """_apply_shadow blurs only around the shadows: the same pixels as blurring and applying the whole canvas,
+    for shadows inside, at a border and at a corner of the canvas, and none."""
+    from sim_sources.scene import _apply_shadow
+
+    rng = np.random.default_rng(0)
+    for sigma in (0.8, 3.0, 9.0):
+        for box in ((70, 50, 40, 30), (0, 20, 30, 25), (170, 105, 30, 15), None):
+            img = rng.integers(0, 256, (120, 200, 3), dtype=np.uint8)
+            shadow = np.zeros((120, 200), np.uint8)
+            if box is not None:
+                x, y, w, h = box
+                cv2.ellipse(shadow, (x + w // 2, y + h // 2), (w // 2, h // 2), 20, 0, 360, 255, -1)
+            whole = cv2.GaussianBlur(shadow, (0, 0), sigma).astype(np.float32) * (0.35 / 255.0)
+            expected = (img * (1.0 - whole[..., None])).astype(np.uint8)
+            _apply_shadow(img, shadow, sigma)
+            np.testing.assert_array_equal(img, expected)
+
+
+def test_canvas_background_is_shared_read_only_and_unchanged_by_layouts(small_recording):
+    from sim_sources.scene import _background, render_canvas
+
+    desc = small_recording.video.desc
+    bg = _background(int(desc.seed), (320, 180)).copy()
+    a, lab_a = render_canvas(desc, 0, (320, 180))
+    b, lab_b = render_canvas(desc, 1, (320, 180))
+    shared = _background(int(desc.seed), (320, 180))
+    assert not shared.flags.writeable
+    np.testing.assert_array_equal(shared, bg)
+    assert a.flags.writeable and not np.array_equal(a, b)  # objects and shadows differ by layout
+    free = (lab_a == 0) & (lab_b == 0) & (a == bg).all(axis=2)
+    assert free.mean() > 0.5  # away from objects and shadows the canvas is the background
