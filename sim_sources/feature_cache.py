@@ -95,7 +95,8 @@ def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], bac
     """(K, dim) float32 CNN features of the fixations' object patches, from the disk cache when possible.
 
     ``backbone_name`` None -> :data:`edge.backbones.DEFAULT_BACKBONE`; ``cache_dir`` None -> the gazegrasp
-    cache dir's ``features/``. A tqdm progress bar goes to stderr when ``progress``.
+    cache dir's ``features/``. A tqdm progress bar goes to stderr when ``progress``. The CNN runs on batches
+    of ``batch_size`` patches, in order; the next batch's patches are cut on a worker thread meanwhile.
     """
     from edge.backbones import DEFAULT_BACKBONE, backbone_dim
     from sim_sources.backbone_weights import load_backbone

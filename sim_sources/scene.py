@@ -592,7 +592,7 @@ class SyntheticScene:
         return w, h
 
     def canvas(self, layout_index: int, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
-        """The (image, label) canvas of a layout at ``size``, built once (a few hundred ms) and cached. The
+        """The (image, label) canvas of a layout at ``size``, built once and cached. The
         build runs outside the cache lock, so threads rendering frames of other layouts never wait for it;
         threads wanting the same canvas wait for the one building it."""
         key = (int(layout_index), int(size[0]), int(size[1]))
