@@ -82,6 +82,61 @@ def _sqrt_factor(k_u: torch.Tensor, negligible: float = 0.0) -> torch.Tensor:
     return v[:, keep:] * torch.sqrt(s[keep:])[None, :]
 
 
+REFINE_TOL = 1e-11
+REFINE_MAX_ITER = 30
+
+
+def _apply(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """``a @ x[j]`` for every j of ``x`` (R, k, c), as one (n, k) @ (k, R c) product: (R, n, c)."""
+    r, k, c = x.shape
+    return (a @ x.permute(1, 0, 2).reshape(k, r * c)).reshape(-1, r, c).permute(1, 0, 2)
+
+
+def woodbury_solve(h: torch.Tensor, h32: torch.Tensor, dinv: torch.Tensor, b: torch.Tensor, s: float,
+                   tol: float = REFINE_TOL, max_iter: int = REFINE_MAX_ITER) -> tuple[torch.Tensor, torch.Tensor]:
+    """x_j = C_j^{-1} H^T diag(dinv_j) b with ``C_j = I / s + H^T diag(dinv_j) H``, for every ridge j; and H x_j.
+
+    ``h`` (n, m) float64 and its float32 copy ``h32``, ``dinv`` (R, n) > 0, ``b`` (n, c), ``s`` > 0. Returns
+    float64 x (R, m, c) and H x (R, n, c).
+
+    Mixed precision with iterative refinement (as LAPACK's dsposv): C_j is formed and Cholesky-factored in
+    float32 (the n m^2 product is the grid search's largest cost; float32 halves it), then every correction
+    ``dx = C32^{-1} (rhs - C x)`` uses the float64 residual, applied through H (2 n m c flops, C itself is
+    never formed in float64), until ``max|dx| <= tol max|x|`` for every ridge. The iteration contracts by
+    ``rho = ||C32^{-1} (C - C32)|| <= ||C - C32|| s`` (C >= I / s): float32 rounding of the product, ~1e-6
+    ||C||, so a few iterations reach ``tol`` (1e-11: the float64 direct solve's own forward error is of order
+    kappa(C) * 1e-16, kappa up to ~1e5 here). Where the float32 factor is not positive definite or the
+    iteration does not reach ``tol`` in ``max_iter`` steps, the float64 direct solve (:func:`woodbury_direct`)
+    is used instead. Tested against it and against the n-sized Cholesky solve.
+    """
+    rhs = h.T @ (dinv[:, :, None] * b[None])  # (R, m, c)
+    hs = h32[None] * torch.sqrt(dinv).to(torch.float32)[:, :, None]  # H diag(dinv)^(1/2), (R, n, m)
+    c32 = hs.transpose(1, 2) @ hs
+    del hs
+    c32.diagonal(dim1=1, dim2=2).add_(1.0 / s)
+    l32, info = torch.linalg.cholesky_ex(c32)
+    if bool((info == 0).all()):
+        x = torch.cholesky_solve(rhs.to(torch.float32), l32).to(_F64)
+        for _ in range(max_iter):
+            hx = _apply(h, x)
+            res = rhs - x / s - _apply(h.T, dinv[:, :, None] * hx)
+            dx = torch.cholesky_solve(res.to(torch.float32), l32).to(_F64)
+            x = x + dx
+            if bool((dx.abs().amax(dim=(1, 2)) <= tol * x.abs().amax(dim=(1, 2))).all()):
+                return x, _apply(h, x)
+    return woodbury_direct(h, dinv, b, s)
+
+
+def woodbury_direct(h: torch.Tensor, dinv: torch.Tensor, b: torch.Tensor, s: float
+                    ) -> tuple[torch.Tensor, torch.Tensor]:
+    """:func:`woodbury_solve` by float64 Cholesky factorizations of the formed C_j (the reference)."""
+    hd = h[None] * dinv[:, :, None]
+    c = hd.transpose(1, 2) @ h[None]
+    c.diagonal(dim1=1, dim2=2).add_(1.0 / s)
+    x = torch.cholesky_solve(h.T @ (dinv[:, :, None] * b[None]), torch.linalg.cholesky(c))  # C >= I / s: SPD
+    return x, _apply(h, x)
+
+
 def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv_v: np.ndarray,
                 d2_u: torch.Tensor, y_t: np.ndarray, y_v: np.ndarray, classes: np.ndarray,
                 configs: Sequence[tuple[float, tuple[float | None, ...]]], ridges: Sequence[float]
@@ -113,6 +168,9 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
 
     def accuracy(s: torch.Tensor) -> float:
         return float(np.mean(classes[torch.argmax(s, dim=1).numpy()] == y_v))
+
+    def accuracies(s: torch.Tensor) -> np.ndarray:  # (n_ridges, n_v, c) -> (n_ridges,)
+        return np.mean(classes[torch.argmax(s, dim=2).numpy()] == y_v[None, :], axis=1)
 
     second = {}  # gamma_2 -> (G (U_t, U_t), K_U validation rows x training vectors (n_v, U_t))
     for g2 in g2s:
@@ -146,18 +204,12 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
         for g2 in g2s:
             g, k_vu = second[g2]
             h = qp @ g
-            eye = torch.eye(h.shape[1], dtype=_F64)
+            h32 = h.to(torch.float32)
             for w in inner:  # all ridges at once: batched (n_ridges, ...) products
                 i = index[(w, (g1, g2))]
                 s = 1.0 - w
                 dinv = 1.0 / (w * e[None, :] + r_all[:, None])  # (n_ridges, n_t)
-                hd = h[None] * dinv[:, :, None]
-                bd = b[None] * dinv[:, :, None]
-                c = eye / s + h.T @ hd  # (n_ridges, m, m), SPD with eigenvalues >= 1 / s
-                rhs = h.T @ bd
-                x = torch.stack([torch.linalg.solve(c[j], rhs[j]) for j in range(len(ridges))])  # (MKL's batched
-                z = bd - hd @ x  # (n_ridges, n_t, c)                                           LU failed here)
-                val = w * (bv @ z) + s * (k_vu @ (qp.T @ z))
-                for j in range(len(ridges)):
-                    scores[i, j] = accuracy(val[j])
+                _, hx = woodbury_solve(h, h32, dinv, b, s)
+                z = dinv[:, :, None] * (b[None] - hx)  # (n_ridges, n_t, c)
+                scores[i] = accuracies(w * _apply(bv, z) + s * _apply(k_vu, _apply(qp.T, z)))
     return scores, n_eig

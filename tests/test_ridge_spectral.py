@@ -85,3 +85,44 @@ def test_sqrt_factor_drops_only_negligible_eigenvalues():
     assert low.shape[1] < 0.75 * full.shape[1]
     assert float((low @ low.T - k).abs().max()) <= 1e-9
     torch.testing.assert_close(full @ full.T, k, rtol=0, atol=1e-12)
+
+
+def _woodbury_problem(seed=4, n=300, m=60, c=5):
+    """H (n, m) with a decaying column scale (as Q^T P G of a smooth kernel), eigenvalue-like e spanning 1e-6..1e3,
+    and ridges from 0.1 to 100 (the paper grid's ridge / largest eigenvalue ratios): C = I / s + H^T diag(1 / (w e +
+    r)) H has a condition number up to ~1e5."""
+    rng = np.random.default_rng(seed)
+    h = torch.as_tensor(rng.normal(size=(n, m)) * np.logspace(1, -3, m)[None, :])
+    e = torch.as_tensor(np.sort(10.0 ** rng.uniform(-6, 3, n)))
+    b = torch.as_tensor(rng.normal(size=(n, c)))
+    ridges = torch.tensor([0.1, 1.0, 10.0, 100.0], dtype=torch.float64)
+    return h, e, b, ridges
+
+
+def test_mixed_precision_woodbury_equals_the_float64_and_the_n_sized_solves():
+    from edge.ridge_spectral import woodbury_direct, woodbury_solve
+
+    h, e, b, ridges = _woodbury_problem()
+    for w in (0.1, 0.5, 0.9):
+        s = 1.0 - w
+        dinv = 1.0 / (w * e[None, :] + ridges[:, None])
+        x, hx = woodbury_solve(h, h.to(torch.float32), dinv, b, s)
+        x64, hx64 = woodbury_direct(h, dinv, b, s)
+        assert x.dtype == torch.float64 and x.shape == (len(ridges), h.shape[1], b.shape[1])
+        torch.testing.assert_close(x, x64, rtol=1e-9, atol=1e-12 * float(x64.abs().max()))
+        torch.testing.assert_close(hx, h @ x, rtol=1e-12, atol=1e-12)
+        for j, r in enumerate(ridges):  # z = D^-1 (b - H x) solves (diag(w e + r) + s H H^T) z = b
+            z = dinv[j, :, None] * (b - hx[j])
+            direct = torch.linalg.solve(torch.diag(w * e + r) + s * h @ h.T, b)
+            torch.testing.assert_close(z, direct, rtol=1e-8, atol=1e-9 * float(direct.abs().max()))
+
+
+def test_mixed_precision_woodbury_falls_back_to_float64_when_refinement_does_not_converge():
+    from edge.ridge_spectral import woodbury_direct, woodbury_solve
+
+    h, e, b, ridges = _woodbury_problem(5)
+    dinv = 1.0 / (0.5 * e[None, :] + ridges[:, None])
+    x64, _ = woodbury_direct(h, dinv, b, 0.5)
+    for kw in ({"max_iter": 0}, {"tol": 0.0}):  # no step allowed / a tolerance never reached
+        x, _ = woodbury_solve(h, h.to(torch.float32), dinv, b, 0.5, **kw)
+        torch.testing.assert_close(x, x64, rtol=0, atol=0)
