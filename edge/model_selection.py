@@ -172,6 +172,15 @@ def _spectral_setup(X: Mapping[str, np.ndarray], grid: GridSpec, folds) -> tuple
     return inv, distance(kind, u, u, torch.float64)
 
 
+def spectral_fold_inputs(dist_first: torch.Tensor, spectral: tuple[np.ndarray, torch.Tensor], tr: np.ndarray,
+                         va: np.ndarray, y: np.ndarray, classes: np.ndarray, grid: GridSpec) -> tuple:
+    """The arguments of :func:`edge.ridge_spectral.fold_scores` for the fold (train ``tr``, validation ``va``)."""
+    tr_t, va_t = torch.as_tensor(tr), torch.as_tensor(va)
+    inv, d2_u = spectral
+    return (dist_first[tr_t][:, tr_t], dist_first[va_t][:, tr_t], inv[tr], inv[va], d2_u, y[tr], y[va], classes,
+            grid.configurations(), [ridge(lam, len(tr), grid.scale_lambda_by_n) for lam in grid.lams])
+
+
 def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarray, grid: GridSpec = GridSpec(),
                 progress: bool = False) -> SearchResult:
     """Search ``grid`` by cross-validation with one fold per value of ``repetition`` (n,).
@@ -186,20 +195,18 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
     y = np.asarray(y)
     classes = np.unique(y)
     folds = repetition_folds(repetition)
-    dists = [distance(kind, X[name], X[name], dtype) for name, kind in grid.cues]
+    spectral = _spectral_setup(X, grid, folds)
+    # the spectral solver needs the second cue's distances between distinct vectors only (in ``spectral``)
+    dists = [distance(kind, X[name], X[name], dtype) for name, kind in grid.cues[: 1 if spectral is not None else None]]
     configs = grid.configurations()
     scores = np.zeros((len(configs), len(grid.lams), len(folds)))
     n_fact = 0
     bar = tqdm(total=len(configs) * len(folds), desc="grid search", unit="cfg", disable=None if progress else True,
                leave=False)
-    spectral = _spectral_setup(X, grid, folds)
     for f, (tr, va) in enumerate(folds):
         tr_t, va_t = torch.as_tensor(tr), torch.as_tensor(va)
         if spectral is not None:  # every configuration and lambda of the fold from few eigendecompositions
-            inv, d2_u = spectral
-            scores[:, :, f], n = fold_scores(
-                dists[0][tr_t][:, tr_t], dists[0][va_t][:, tr_t], inv[tr], inv[va], d2_u, y[tr], y[va], classes,
-                configs, [ridge(lam, len(tr), grid.scale_lambda_by_n) for lam in grid.lams])
+            scores[:, :, f], n = fold_scores(*spectral_fold_inputs(dists[0], spectral, tr, va, y, classes, grid))
             n_fact += n
             bar.update(len(configs))
             continue
@@ -239,7 +246,15 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
                 scores[i, j, f] = float(np.mean(pred == y_va))
             bar.update(1)
     bar.close()
+    best, single = choose(grid, configs, scores)
+    return SearchResult(grid, configs, scores, best, single, n_factorizations=n_fact)
+
+
+def choose(grid: GridSpec, configs: Sequence[tuple[float, tuple[float | None, ...]]], scores: np.ndarray
+           ) -> tuple[Choice, dict[str, Choice]]:
+    """The best choice overall and per single cue from ``scores`` (n_configs, n_lams, n_folds) (module doc)."""
     mean = scores.mean(axis=2)
+    names = [name for name, _ in grid.cues]
 
     def pick(mask: np.ndarray) -> Choice:
         masked = np.where(mask[:, None], mean, -np.inf)
@@ -249,8 +264,7 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
         return Choice(grid.lams[j], gammas, weights, float(mean[i, j]), _edges(grid.lams[j], gammas, grid))
 
     ws = np.array([w for w, _ in configs])
-    result = SearchResult(grid, configs, scores, pick(np.ones(len(configs), bool)), n_factorizations=n_fact)
-    result.best_single[names[0]] = pick(ws == 1.0)
+    single = {names[0]: pick(ws == 1.0)}
     if len(names) == 2:
-        result.best_single[names[1]] = pick(ws == 0.0)
-    return result
+        single[names[1]] = pick(ws == 0.0)
+    return pick(np.ones(len(configs), bool)), single
