@@ -81,6 +81,9 @@ def prepared_split(args) -> int:
             scores[name].append(solvers[name].fold_scores(*inputs)[0])
             times[name]["wall_s"] += time.perf_counter() - t0
             times[name]["cpu_s"] += time.process_time() - c0
+        d = np.abs(scores["after"][-1] - scores["before"][-1])
+        print(f"fold {f}: before {times['before']['cpu_s']:.1f} / after {times['after']['cpu_s']:.1f} cpu s so far;"
+              f" {int((d > 0).sum())} of {d.size} scores differ", file=sys.stderr, flush=True)
     diff = np.abs(np.stack(scores["after"]) - np.stack(scores["before"]))
     n_val = np.array([len(va) for _, va in folds])[:, None, None]
     out = {"prepared": str(args.prepared), "split": args.split, "folds": len(folds), "reference": args.reference,

@@ -23,13 +23,18 @@ rounding, tested against the direct Cholesky solve):
 Validation scores ``K_vt alpha`` use the same factors: ``K_1,vt Q`` (one product per fold and gamma_1) times z,
 plus the second cue's ``K_U,vu (P^T alpha)`` with ``P^T alpha = (Q^T P)^T z``.
 
-Cost per fold (n_t training rows, U_t distinct second-cue vectors, c classes): |G_1| eigendecompositions of
-n_t^2 (float64, ~9 n_t^3 flops each) and |G_1| products (n_v, n_t) @ (n_t, n_t), then per mixed configuration
-and ridge one ``H^T diag(1/d) H`` (n_t U_t^2) and a U_t^2 Cholesky, instead of one n_t^3 / 3 Cholesky each.
-It pays while U_t is well below n_t; :func:`spectral_applies` decides (U_t <= n_t / 4). K_U's negligible
-eigenvalues are dropped (:func:`_sqrt_factor`: a 1e-9 relative change of the system), which shrinks U_t to the
-kernel's numerical rank for smooth (small gamma) kernels. Everything here is float64 (the eigendecomposition's
-rounding is then far below the float32 Cholesky path's).
+Cost per fold (n_t training rows, U_t distinct second-cue vectors, m <= U_t retained, c classes, R ridges):
+|G_1| eigendecompositions of n_t^2 (float64, ~9 n_t^3 flops each) and |G_1| products (n_v, n_t) @ (n_t, n_t),
+then per (gamma_1, w) one ``B^T diag(1/d) B`` (B = Q^T P, n_t U_t^2 per ridge, float32) shared by every gamma_2
+(or, where cheaper, ``H^T diag(1/d) H`` per gamma_2, n_t m^2), whose ``C = I / s + G^T (B^T diag(1/d) B) G``
+(2 U_t^2 m) is Cholesky-factored in float32; the float64 solution comes from iterative refinement through H
+(:func:`woodbury_solve`: tested equal to the float64 direct solve to ~1e-9 relative, and the grid search's
+scores to the Cholesky solver's). Instead of one n_t^3 / 3 Cholesky per
+configuration and ridge. It pays while U_t is well below n_t; :func:`spectral_applies` decides (U_t <= n_t / 4).
+K_U's negligible eigenvalues are dropped (:func:`_sqrt_factor`: a 1e-9 relative change of the system), which
+shrinks m to the kernel's numerical rank for smooth (small gamma) kernels. The eigendecompositions, the
+right-hand sides, residuals and validation products are float64 (the eigendecomposition's rounding is then far
+below the float32 Cholesky path's).
 """
 
 from __future__ import annotations
@@ -92,28 +97,30 @@ def _apply(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
     return (a @ x.permute(1, 0, 2).reshape(k, r * c)).reshape(-1, r, c).permute(1, 0, 2)
 
 
-def woodbury_solve(h: torch.Tensor, h32: torch.Tensor, dinv: torch.Tensor, b: torch.Tensor, s: float,
+def gram32(a32: torch.Tensor, dinv: torch.Tensor) -> torch.Tensor:
+    """``A^T diag(dinv_j) A`` for every row j of ``dinv`` (R, n), float32 (R, k, k) from ``a32`` (n, k)."""
+    a = a32[None] * torch.sqrt(dinv).to(torch.float32)[:, :, None]  # A diag(dinv)^(1/2), (R, n, k)
+    return a.transpose(1, 2) @ a
+
+
+def woodbury_solve(h: torch.Tensor, dinv: torch.Tensor, b: torch.Tensor, s: float, c32: torch.Tensor,
                    tol: float = REFINE_TOL, max_iter: int = REFINE_MAX_ITER) -> tuple[torch.Tensor, torch.Tensor]:
     """x_j = C_j^{-1} H^T diag(dinv_j) b with ``C_j = I / s + H^T diag(dinv_j) H``, for every ridge j; and H x_j.
 
-    ``h`` (n, m) float64 and its float32 copy ``h32``, ``dinv`` (R, n) > 0, ``b`` (n, c), ``s`` > 0. Returns
-    float64 x (R, m, c) and H x (R, n, c).
+    ``h`` (n, m) float64, ``dinv`` (R, n) > 0, ``b`` (n, c), ``s`` > 0, ``c32`` (R, m, m): C_j rounded to float32
+    (any float32 computation of it: ``gram32(h32, dinv) + I / s``, or through a shared factor). Returns float64 x
+    (R, m, c) and H x (R, n, c).
 
-    Mixed precision with iterative refinement (as LAPACK's dsposv): C_j is formed and Cholesky-factored in
-    float32 (the n m^2 product is the grid search's largest cost; float32 halves it), then every correction
-    ``dx = C32^{-1} (rhs - C x)`` uses the float64 residual, applied through H (2 n m c flops, C itself is
-    never formed in float64), until ``max|dx| <= tol max|x|`` for every ridge. The iteration contracts by
-    ``rho = ||C32^{-1} (C - C32)|| <= ||C - C32|| s`` (C >= I / s): float32 rounding of the product, ~1e-6
-    ||C||, so a few iterations reach ``tol`` (1e-11: the float64 direct solve's own forward error is of order
-    kappa(C) * 1e-16, kappa up to ~1e5 here). Where the float32 factor is not positive definite or the
-    iteration does not reach ``tol`` in ``max_iter`` steps, the float64 direct solve (:func:`woodbury_direct`)
-    is used instead. Tested against it and against the n-sized Cholesky solve.
+    Mixed precision with iterative refinement (as LAPACK's dsposv): C_j is Cholesky-factored in float32 (forming
+    C, n m^2, is the grid search's largest cost; float32 halves it), then every correction ``dx = C32^{-1} (rhs -
+    C x)`` uses the float64 residual, applied through H (2 n m c flops: C itself is never formed in float64),
+    until ``max|dx| <= tol max|x|`` for every ridge. The iteration contracts by ``rho = ||C32^{-1} (C - C32)||
+    <= s ||C - C32||`` (C >= I / s), float32 rounding, so a few steps reach ``tol`` (1e-11; the float64 direct
+    solve's own forward error is of order kappa(C) 1e-16, kappa up to ~1e5 on the paper grid). Where the float32
+    factor is not positive definite or the iteration does not reach ``tol`` in ``max_iter`` steps, the float64
+    direct solve (:func:`woodbury_direct`) is used instead. Tested against it and against the n-sized solve.
     """
     rhs = h.T @ (dinv[:, :, None] * b[None])  # (R, m, c)
-    hs = h32[None] * torch.sqrt(dinv).to(torch.float32)[:, :, None]  # H diag(dinv)^(1/2), (R, n, m)
-    c32 = hs.transpose(1, 2) @ hs
-    del hs
-    c32.diagonal(dim1=1, dim2=2).add_(1.0 / s)
     l32, info = torch.linalg.cholesky_ex(c32)
     if bool((info == 0).all()):
         x = torch.cholesky_solve(rhs.to(torch.float32), l32).to(_F64)
@@ -139,8 +146,8 @@ def woodbury_direct(h: torch.Tensor, dinv: torch.Tensor, b: torch.Tensor, s: flo
 
 def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv_v: np.ndarray,
                 d2_u: torch.Tensor, y_t: np.ndarray, y_v: np.ndarray, classes: np.ndarray,
-                configs: Sequence[tuple[float, tuple[float | None, ...]]], ridges: Sequence[float]
-                ) -> tuple[np.ndarray, int]:
+                configs: Sequence[tuple[float, tuple[float | None, ...]]], ridges: Sequence[float],
+                shared_gram: bool | None = None) -> tuple[np.ndarray, int]:
     """Validation accuracy of every (configuration, ridge) of one fold, and the number of n_t eigendecompositions.
 
     ``d1_tt`` (n_t, n_t), ``d1_vt`` (n_v, n_t): the first cue's distances (kernel ``exp(-gamma_1 D)``);
@@ -148,7 +155,8 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
     distances between the distinct vectors (kernel ``exp(-gamma_2 D)``); ``y_t`` (n_t,), ``y_v`` (n_v,) class ids
     among ``classes``. ``configs``: (w_first, (gamma_1 | None, gamma_2 | None)) as
     :meth:`edge.model_selection.GridSpec.configurations`; ``ridges``: the ridge (lam * n_t or lam) per lambda.
-    Returns scores (n_configs, n_ridges).
+    ``shared_gram``: form C through the one B^T diag(1/d) B per (gamma_1, w) (True) or per gamma_2 (False);
+    None: whichever costs fewer flops. Returns scores (n_configs, n_ridges).
     """
     from edge.krls import one_vs_all_targets
 
@@ -201,15 +209,27 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
         if not inner:
             continue
         qp = torch.zeros((len(ut), n_t), dtype=_F64).index_add_(0, lt_t, q).T  # Q^T P (n_t, U_t)
-        for g2 in g2s:
-            g, k_vu = second[g2]
-            h = qp @ g
-            h32 = h.to(torch.float32)
-            for w in inner:  # all ridges at once: batched (n_ridges, ...) products
-                i = index[(w, (g1, g2))]
-                s = 1.0 - w
-                dinv = 1.0 / (w * e[None, :] + r_all[:, None])  # (n_ridges, n_t)
-                _, hx = woodbury_solve(h, h32, dinv, b, s)
+        qp32 = qp.to(torch.float32)
+        hs = {g2: qp @ second[g2][0] for g2 in g2s}  # H = Q^T P G (n_t, m) per gamma_2
+        ms = [second[g2][0].shape[1] for g2 in g2s]
+        # C = I / s + G^T (B^T D^-1 B) G with B = Q^T P: one n_t U_t^2 product for every gamma_2, unless the
+        # per-gamma_2 H^T D^-1 H (n_t m^2 each) is cheaper (smooth kernels of small rank m)
+        shared = shared_gram if shared_gram is not None else (
+            n_t * len(ut) ** 2 + sum(2 * len(ut) ** 2 * m for m in ms) < sum(n_t * m * m for m in ms))
+        h32s = {} if shared else {g2: hs[g2].to(torch.float32) for g2 in g2s}
+        for w in inner:  # all ridges at once: batched (n_ridges, ...) products
+            s = 1.0 - w
+            dinv = 1.0 / (w * e[None, :] + r_all[:, None])  # (n_ridges, n_t)
+            m32 = gram32(qp32, dinv) if shared else None  # (n_ridges, U_t, U_t)
+            for g2 in g2s:
+                g, k_vu = second[g2]
+                if shared:
+                    g32 = g.to(torch.float32)
+                    c32 = g32.T @ (m32 @ g32)
+                else:
+                    c32 = gram32(h32s[g2], dinv)
+                c32.diagonal(dim1=1, dim2=2).add_(1.0 / s)
+                _, hx = woodbury_solve(hs[g2], dinv, b, s, c32)
                 z = dinv[:, :, None] * (b[None] - hx)  # (n_ridges, n_t, c)
-                scores[i] = accuracies(w * _apply(bv, z) + s * _apply(k_vu, _apply(qp.T, z)))
+                scores[index[(w, (g1, g2))]] = accuracies(w * _apply(bv, z) + s * _apply(k_vu, _apply(qp.T, z)))
     return scores, n_eig

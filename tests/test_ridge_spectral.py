@@ -100,13 +100,15 @@ def _woodbury_problem(seed=4, n=300, m=60, c=5):
 
 
 def test_mixed_precision_woodbury_equals_the_float64_and_the_n_sized_solves():
-    from edge.ridge_spectral import woodbury_direct, woodbury_solve
+    from edge.ridge_spectral import gram32, woodbury_direct, woodbury_solve
 
     h, e, b, ridges = _woodbury_problem()
     for w in (0.1, 0.5, 0.9):
         s = 1.0 - w
         dinv = 1.0 / (w * e[None, :] + ridges[:, None])
-        x, hx = woodbury_solve(h, h.to(torch.float32), dinv, b, s)
+        c32 = gram32(h.to(torch.float32), dinv)
+        c32.diagonal(dim1=1, dim2=2).add_(1.0 / s)
+        x, hx = woodbury_solve(h, dinv, b, s, c32)
         x64, hx64 = woodbury_direct(h, dinv, b, s)
         assert x.dtype == torch.float64 and x.shape == (len(ridges), h.shape[1], b.shape[1])
         torch.testing.assert_close(x, x64, rtol=1e-9, atol=1e-12 * float(x64.abs().max()))
@@ -118,11 +120,30 @@ def test_mixed_precision_woodbury_equals_the_float64_and_the_n_sized_solves():
 
 
 def test_mixed_precision_woodbury_falls_back_to_float64_when_refinement_does_not_converge():
-    from edge.ridge_spectral import woodbury_direct, woodbury_solve
+    from edge.ridge_spectral import gram32, woodbury_direct, woodbury_solve
 
     h, e, b, ridges = _woodbury_problem(5)
     dinv = 1.0 / (0.5 * e[None, :] + ridges[:, None])
     x64, _ = woodbury_direct(h, dinv, b, 0.5)
     for kw in ({"max_iter": 0}, {"tol": 0.0}):  # no step allowed / a tolerance never reached
-        x, _ = woodbury_solve(h, h.to(torch.float32), dinv, b, 0.5, **kw)
+        c32 = gram32(h.to(torch.float32), dinv) + 2.0 * torch.eye(h.shape[1])
+        x, _ = woodbury_solve(h, dinv, b, 0.5, c32, **kw)
         torch.testing.assert_close(x, x64, rtol=0, atol=0)
+
+
+def test_fold_scores_equal_with_the_shared_and_the_per_gamma_gram():
+    from edge.kernels import distance
+    from edge.model_selection import _spectral_setup, repetition_folds, spectral_fold_inputs
+    from edge.ridge_spectral import fold_scores
+
+    X, y, rep = _held_problem(6, hold=3)
+    grid = GridSpec(lams=(2.0**-12, 2.0**-6, 2.0**0), gammas=((0.25, 4.0), (0.01, 0.1)), weights=(0.3, 0.7),
+                    dtype="float64", solver="spectral")
+    folds = repetition_folds(rep)
+    spectral = _spectral_setup(X, grid, folds)
+    inputs = spectral_fold_inputs(distance("chi2", X["emg"], X["emg"], torch.float64), spectral, *folds[0], y,
+                                  np.unique(y), grid)
+    shared, n = fold_scores(*inputs, shared_gram=True)
+    assert n == 2
+    np.testing.assert_array_equal(shared, fold_scores(*inputs, shared_gram=False)[0])
+    np.testing.assert_array_equal(shared, fold_scores(*inputs)[0])
