@@ -45,19 +45,16 @@ def test_chi2_distance_matches_direct_formula_including_zeros():
     np.testing.assert_allclose(k, np.exp(-0.5 * _chi2_direct(x, x)), rtol=1e-9)
 
 
-def test_chi2_rejects_negative_and_nonfinite_inputs():
+def test_exp_chi2_kernel_rejects_negative_nan_inputs_and_bad_gamma():
+    """(The distance's own checks, on both its paths: tests/test_chi2_jit.py.)"""
     x = np.ones((3, 4))
     bad = x.copy()
     bad[1, 2] = -1e-6
     with pytest.raises(KernelInputError, match="non-negative"):
-        chi2_distance(bad, x)
-    with pytest.raises(KernelInputError, match="non-negative"):
         exp_chi2_kernel(x, bad, 1.0)
     bad[1, 2] = np.nan
     with pytest.raises(KernelInputError, match="NaN"):
-        chi2_distance(bad, x)
-    with pytest.raises(KernelInputError, match="dimensions"):
-        chi2_distance(np.ones((2, 3)), np.ones((2, 4)))
+        exp_chi2_kernel(bad, x, 1.0)
     with pytest.raises(KernelInputError, match="gamma"):
         exp_chi2_kernel(x, x, 0.0)
 
