@@ -63,9 +63,11 @@ def test_trigno_peer_every_sample_in_order_with_clock_faults_and_reconnect(route
     for start, (seg, k) in enumerate(zip(segs, expected_k, strict=True)):
         np.testing.assert_array_equal(x[seg], value(k)[:, :12])  # exact volts, sensors 1-12
         err = local[seg] - sim.expected_times(start, k)
-        # within 5 ms of the simulator's capture times: the driver's clock map follows arrivals, and a loaded
-        # 2-core CI machine delays some by a few ms (2.4 ms seen); a wrong sample period or lost offset is far more
-        assert np.abs(err).max() <= 5e-3, (start, np.abs(err).max())
+        # the driver's clock map follows arrivals: on a loaded 2-core CI machine the first blocks of a connection
+        # can arrive a few ms late (2.4 and 5.4 ms seen), then the map converges. Transient within 10 ms, settled
+        # (the connection's last 100 samples) within 1 ms; a wrong sample period or lost offset fails both
+        assert np.abs(err).max() <= 10e-3, (start, np.abs(err).max())
+        assert np.abs(err[-100:]).max() <= 1e-3, (start, np.abs(err[-100:]).max())
     c = back.counters
     assert c["emg.rejected_nan"] == c["emg.rejected_range"] == 3  # samples 300 and 700 of each connection
     assert c["emg.rejected_truncated"] == 1
