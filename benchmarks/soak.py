@@ -37,6 +37,9 @@ Reports:
   as caches filling and bounded buffers reaching their bound, is over by then);
 - ``fusion_tick_to_command``: the fusion peer's EMG-received-to-command-published latency (its health's p50 /
   p99 over its last 2000 commands, 1 Hz) per bin: median p50, max p99, and their trends;
+- ``fusion_gaze_alignment``: per bin, the gaze samples the fusion peer rejected (late or unaligned: the EMG it
+  belongs with came too early or not at all) and the most gaze pending in its health (a fusion peer behind the
+  EMG shows here first, before any device's link is held up);
 - latency over time: each EMG/gaze message's lateness (arrival minus capture of its last sample, scaled
   to wall time, relative to the least-late message: clock offsets cancel) per recording hour (``--bins``
   to choose), p50/p99, and the p50/p99 trend (least-squares slope, ms per recording hour).
@@ -193,6 +196,24 @@ def health_latency_bins(rows: np.ndarray, t0: float, wall: float, bins: int, hou
             "p99_trend_ms_per_hour": trend(out, hours, "p99_ms")}
 
 
+def gaze_alignment_bins(rows: np.ndarray, t0: float, wall: float, bins: int) -> list[dict[str, float]]:
+    """Per replay bin, from the fusion peer's 1 Hz health: gaze samples it rejected in the bin (late: their EMG was
+    already processed; unaligned: no EMG came to align them within ``max_pending_s``) and the most gaze pending
+    (waiting for its EMG). Both stay small while the fusion peer keeps up with the EMG."""
+    rows = rows[(rows[:, 0] >= t0) & (rows[:, 0] <= t0 + wall + 5.0)]
+    out = []
+    edges = np.linspace(t0, t0 + wall, bins + 1)
+    edges[-1] += 5.0  # the last health messages after the replay's end
+    before = 0.0
+    for i in range(bins):
+        sel = rows[(rows[:, 0] >= edges[i]) & (rows[:, 0] < edges[i + 1])]
+        if len(sel):
+            out.append({"bin": i, "gaze_rejected": int(sel[:, 1].max() - before),
+                        "max_gaze_pending": int(sel[:, 2].max())})
+            before = float(sel[:, 1].max())
+    return out
+
+
 def trend(bins: list[dict[str, float]], hours: float, key: str) -> float | None:
     """Least-squares slope of ``key`` over the bins, ms per recording hour (None with fewer than 3 bins)."""
     if len(bins) < 3:
@@ -269,6 +290,7 @@ def run(args: argparse.Namespace) -> dict:
         receiver = Receiver(session, keys)
         fusion_health = threading.Event()
         fusion_t2c = array("d")  # (arrival, tick-to-command p50 ms, p99 ms) of each fusion health message
+        fusion_gaze = array("d")  # (arrival, gaze rejected so far, gaze pending) of each fusion health message
         last_health: dict[str, dict] = {}
 
         def on_health(sample: zenoh.Sample) -> None:
@@ -282,6 +304,8 @@ def run(args: argparse.Namespace) -> dict:
                 p50, p99 = h.rates.get("tick_to_command_ms.p50"), h.rates.get("tick_to_command_ms.p99")
                 if p50 is not None and p99 is not None:
                     fusion_t2c.extend((time.monotonic(), p50, p99))
+                rejected = sum(v for k, v in h.counters.items() if k.startswith("rejected.gaze."))
+                fusion_gaze.extend((time.monotonic(), rejected, h.counters.get("queue.gaze", 0)))
 
         health_sub = session.declare_subscriber(keys.health_all, on_health)
         if args.record:
@@ -393,6 +417,8 @@ def run(args: argparse.Namespace) -> dict:
         streams["emg"]["fusion_dropped_unsynced"] = counters.get("fusion", {}).get("dropped_unsynced")
         streams["fusion_tick_to_command"] = health_latency_bins(np.frombuffer(fusion_t2c, np.float64).reshape(-1, 3),
                                                                 t0, wall, bins, args.hours)
+        streams["fusion_gaze_alignment"] = gaze_alignment_bins(np.frombuffer(fusion_gaze, np.float64).reshape(-1, 3),
+                                                               t0, wall, bins)
     hours_done = streams["emg"]["received_samples"] / FS / 3600
     mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
     if not args.keep:
@@ -458,6 +484,10 @@ def main(argv: list[str] | None = None) -> int:
     for name, s in result["streams"].items():
         if name == "recorder_counters":
             print(f"  recorder counters: {s}")
+            continue
+        if name == "fusion_gaze_alignment":
+            print("  fusion gaze rejected / most pending per bin: "
+                  + ", ".join(f"{b['gaze_rejected']}/{b['max_gaze_pending']}" for b in s))
             continue
         if name == "fusion_tick_to_command":
             print(f"  fusion tick-to-command trend p50 {s['p50_trend_ms_per_hour']} p99 {s['p99_trend_ms_per_hour']} "

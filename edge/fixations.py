@@ -127,15 +127,6 @@ def window_volatility(vxy: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[
     return v, cx, cy
 
 
-def _single_volatility(pts: np.ndarray) -> tuple[float, float, float]:
-    """:func:`window_volatility` of one window (W, 2), W >= 1, with the same operations (same rounding)."""
-    n = float(len(pts))
-    csum = np.cumsum(pts, axis=0)[-1]
-    cx, cy = csum[0] / n, csum[1] / n
-    dist = np.sqrt((pts[:, 0] - cx) ** 2 + (pts[:, 1] - cy) ** 2)
-    return float(np.cumsum(dist)[-1] / n), float(cx), float(cy)
-
-
 def _window_ok(n_all: np.ndarray, n_valid: np.ndarray, newest_valid: np.ndarray, p: FixationParams) -> np.ndarray:
     return (n_all > 0) & newest_valid & (n_valid >= p.min_samples) & (n_valid >= p.min_valid_fraction * n_all)
 
@@ -304,6 +295,25 @@ class FixationDetector:
             j = int(np.searchsorted(self._vt, keep_after))
             self._vt, self._vxy = self._vt[j:], self._vxy[j:]
 
+    def _window_track(self, tick_t: np.ndarray, track: GazeTrack) -> np.ndarray:
+        """Fill ``track``'s volatility, centroid and confidence of the ticks whose window is usable; -> that
+        mask (k,). :func:`window_volatility` sums in window order, so one tick per call or many give the same
+        numbers, and equal :func:`fixations_offline` (tested)."""
+        p = self.params
+        lo_all = np.searchsorted(self._t, tick_t - p.gaze_s, side="right")
+        hi_all = np.searchsorted(self._t, tick_t, side="right")
+        vlo = np.searchsorted(self._vt, tick_t - p.gaze_s, side="right")
+        vhi = np.searchsorted(self._vt, tick_t, side="right")
+        n_all, n_valid = hi_all - lo_all, vhi - vlo
+        newest = (self._valid[np.maximum(hi_all - 1, 0)] & (hi_all > 0) if len(self._valid)
+                  else np.zeros(len(tick_t), bool))
+        ok = (n_all > 0) & newest & (n_valid >= p.min_samples) & (n_valid >= p.min_valid_fraction * n_all)
+        if ok.any():
+            v, cx, cy = window_volatility(self._vxy, vlo[ok], vhi[ok])
+            track.volatility[ok], track.x[ok], track.y[ok] = v, cx, cy
+            track.confidence[ok] = n_valid[ok] / np.maximum(n_all[ok], 1)
+        return ok
+
     def tick(self, tick_t: np.ndarray, active: np.ndarray, onset_id: np.ndarray,
              ) -> tuple[GazeTrack, list[Fixation], list[Fixation]]:
         """Evaluate ticks (k,) in order. Returns their track values, start events and end events."""
@@ -312,18 +322,10 @@ class FixationDetector:
         k = len(tick_t)
         track = GazeTrack(*(np.full(k, np.nan) for _ in range(4)), np.zeros(k))
         starts, ends = [], []
+        # the windows of all k ticks at once (the gaze they read is already here), with the operations of
+        # the per-window formulas (same rounding); the threshold and the fixation state then advance tick by tick
+        ok = self._window_track(tick_t, track)
         for i, t in enumerate(tick_t):
-            lo_all = int(np.searchsorted(self._t, t - p.gaze_s, side="right"))
-            hi_all = int(np.searchsorted(self._t, t, side="right"))
-            vlo = int(np.searchsorted(self._vt, t - p.gaze_s, side="right"))
-            vhi = int(np.searchsorted(self._vt, t, side="right"))
-            n_all, n_valid = hi_all - lo_all, vhi - vlo
-            newest = bool(self._valid[hi_all - 1]) if hi_all > 0 else False
-            ok = (n_all > 0 and newest and n_valid >= p.min_samples and n_valid >= p.min_valid_fraction * n_all)
-            if ok:
-                v, cx, cy = _single_volatility(self._vxy[vlo:vhi])
-                track.volatility[i], track.x[i], track.y[i] = v, cx, cy
-                track.confidence[i] = (vhi - vlo) / max(hi_all - lo_all, 1)
             v = track.volatility[i]
             self._g += 1
             self._hist[(self._g - 1) % len(self._hist)] = v
@@ -331,7 +333,7 @@ class FixationDetector:
                 n = min(self._g, len(self._hist))
                 self._thr = _percentile_threshold(self._hist[:n] if self._g < len(self._hist) else self._hist, p)
             track.threshold[i] = self._thr
-            cond = ok and v < self._thr
+            cond = bool(ok[i]) and v < self._thr
             if cond:
                 if self._run_t0 is None:
                     self._run_t0 = float(t)

@@ -36,6 +36,9 @@ from edge.ticks import SignalError, TickCounter, tick_ends
 
 #: NinaPro's level of each band, in output order (cA3, cD3, cD2, cD1).
 _BAND_LEVELS = (0, 3, 2, 1)
+#: a chunk with at least this many windows is computed from its wavelet pyramid (:meth:`MdwtStream.push_checked`):
+#: measured cheaper from ~7 windows of 200 ms at 2 kHz x 12 channels on, 2.5-3.8x at 30 windows
+BATCH_MIN_WINDOWS = 8
 
 
 class MdwtError(SignalError):
@@ -329,14 +332,26 @@ class MdwtStream:
         return self.push_checked(x)
 
     def push_checked(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`push` of an already validated float64 (n, C) chunk. All of the chunk's windows go through one
-        transform call (a 300 ms chunk has 30 ticks): each row is transformed on its own, so the vectors are
-        those of one call per window, bit for bit (tested)."""
+        """:meth:`push` of an already validated float64 (n, C) chunk.
+
+        A chunk with fewer than :data:`BATCH_MIN_WINDOWS` windows (a live 10 ms chunk has one) goes through one
+        transform call with each window as a row: the vectors are those of one call per window, bit for bit
+        (tested). A chunk with more (a delayed burst, an accelerated replay: a 300 ms chunk has 30) is computed
+        as :func:`mdwt_batch` computes a recording, from the wavelet pyramid of the chunk and the window before
+        it: equal to float64 rounding (~1e-15 relative, tested) and several times cheaper per window."""
         before = self._ticks.count
         offsets = np.asarray(self._ticks.advance(len(x)), dtype=np.int64)
         w = self.window_len
         offs = offsets[before + offsets >= w]
-        if len(offs):
+        plan = None
+        if len(offs) >= BATCH_MIN_WINDOWS:
+            p = self.params
+            plan = _plan(w, p.wavelet, p.level, p.mode)
+        if plan is not None:
+            # the last w samples before the chunk, then the chunk, as (w + n, C): window o starts at row o
+            seg = np.concatenate([self._buf[:, self._pos:self._pos + w].T, x], axis=0)
+            vecs = _batch_chunk(seg, offs, w, plan, self.params).reshape(len(offs), -1)
+        elif len(offs):
             # the last w samples before the chunk, then the chunk: the window ending at chunk offset o is
             # history[:, o:o + w]
             history = np.concatenate([self._buf[:, self._pos:self._pos + w], x.T], axis=1)

@@ -19,6 +19,9 @@ import numpy as np
 from edge.krls import KRLSClassifier
 from edge.model_io import GraspModel
 
+#: elements of the (rows, d, n) float32 temporary of one block of :meth:`_EmgRow.scores_many` (1 MB)
+_BLOCK_ELEMENTS = 1 << 18
+
 
 class _EmgRow:
     """exp-chi2 scores part of one classifier: ``weight * k_chi2(x, X) @ alpha``, in numpy.
@@ -47,11 +50,32 @@ class _EmgRow:
             np.add(self.inv_t, (1.0 / x)[:, None], out=self.tmp)
             np.reciprocal(self.tmp, out=self.tmp)
         d = self.sum + np.float32(x.sum()) - np.float32(4.0) * self.tmp.sum(0)
+        return self._row_scores(d)
+
+    def _row_scores(self, d: np.ndarray) -> np.ndarray:
         np.maximum(d, 0.0, out=d)
         d *= -self.gamma
         np.exp(d, out=d)
         d *= self.weight
         return np.einsum("n,nc->c", d, self.alpha)
+
+    def scores_many(self, x: np.ndarray) -> np.ndarray:
+        """:meth:`scores` of each row of ``x`` (m, d) -> (m, n_classes), bit for bit (tested): the elementwise
+        passes run on blocks of rows (at most ~1 MB of temporaries), the per-row reductions in the same order."""
+        m = len(x)
+        if not self.active:
+            return np.zeros((m, self.alpha.shape[1]), np.float32)
+        out = np.empty((m, self.alpha.shape[1]), np.float32)
+        block = max(1, _BLOCK_ELEMENTS // self.inv_t.size)
+        for r0 in range(0, m, block):
+            xb = x[r0:r0 + block]
+            with np.errstate(divide="ignore"):
+                tmp = np.add(self.inv_t[None], (1.0 / xb)[:, :, None])  # (b, d, n)
+                np.reciprocal(tmp, out=tmp)
+            dist = self.sum[None] + xb.sum(axis=1)[:, None] - np.float32(4.0) * tmp.sum(axis=1)
+            for i, d in enumerate(dist):
+                out[r0 + i] = self._row_scores(d)
+        return out
 
 
 class OnlinePredictor:
@@ -124,6 +148,22 @@ class OnlinePredictor:
             s = self._main.scores(x) + self._visual_scores
         return int(self.class_ids[int(np.argmax(s))]), s
 
+    def predict_many(self, emg_features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`predict` of each row of ``emg_features`` (m, 4C): (class ids (m,), scores (m, n_classes)), equal
+        to m calls bit for bit and cheaper from a few rows on (a chunk of many ticks: a delayed burst, an
+        accelerated replay). ValueError if any row is bad (the caller then predicts row by row to count them)."""
+        x = np.asarray(emg_features, np.float32)
+        if x.ndim != 2 or x.shape[1] != self._emg_dim:
+            raise ValueError(f"emg features must have shape (m, {self._emg_dim}), got {np.shape(emg_features)}")
+        if not np.all(np.isfinite(x)) or (x.size and x.min() < 0):
+            raise ValueError("emg features must be finite and non-negative (mDWT)")
+        x = x * self._emg_scale
+        if self._visual_scores is None:
+            s = self._fallback.scores_many(x)
+        else:
+            s = self._main.scores_many(x) + self._visual_scores
+        return self.class_ids[np.argmax(s, axis=1)].astype(np.int64), s
+
 
 def swap_compatible(running: GraspModel, new: GraspModel) -> str | None:
     """Why ``new`` cannot replace ``running`` in a live pipeline (None if it can).
@@ -177,6 +217,9 @@ class SwappablePredictor:
 
     def predict(self, emg_feature: np.ndarray) -> tuple[int, np.ndarray]:
         return self.current.predict(emg_feature)
+
+    def predict_many(self, emg_features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return self.current.predict_many(emg_features)
 
     def prepare(self, model: GraspModel) -> tuple[OnlinePredictor, object]:
         """A ready predictor for ``model`` holding the current visual feature (the slow part: call it off the

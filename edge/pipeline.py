@@ -15,7 +15,8 @@ Stages (injected, so tests can use small real objects):
   filtering, onsets, gaze volatility, fixations, mDWT every 10 ms on time-aligned data;
 - ``worker``: a vision worker (:mod:`edge.vision_jobs`): fixation frame + gaze → CNN feature, off the tick path;
 - ``predictor``: :class:`edge.online_predictor.OnlinePredictor`-like (``set_visual(f | None)``,
-  ``predict(emg_feature) -> (class_id, scores)``);
+  ``predict(emg_feature) -> (class_id, scores)``; if it has ``predict_many``, a chunk of several ticks is
+  predicted in one call in live mode);
 - a :class:`edge.majority_vote.MajorityVote` over the last k predictions.
 
 Alignment and scheduling (choices where the paper, an offline study, says nothing):
@@ -81,6 +82,7 @@ class FrontEndLike(Protocol):
 class PredictorLike(Protocol):
     def set_visual(self, feature: np.ndarray | None) -> None: ...
     def predict(self, emg_feature: np.ndarray) -> tuple[int, np.ndarray]: ...
+    # optional: predict_many(emg_features (m, d)) -> (class ids (m,), scores (m, n_classes)), equal to m predict()s
 
 
 class WorkerLike(Protocol):
@@ -381,30 +383,44 @@ class FusionPipeline:
         st.seen(now)
         # late = at or before the last EMG sample already handed to the front end
         done = self._gaze_done if self._emg_next is None else max(self._gaze_done, self._emg_next - 1.0 / self.emg_fs)
-        accepted_t = -math.inf
-        n = 0
-        for ti, (x, y), vi in zip(t, xy, valid, strict=True):
-            tl = self._map(GAZE, float(ti))
-            if not (math.isfinite(x) and math.isfinite(y)):
-                vi = False  # the tracker lost the eye (NaN position): an invalid sample, kept as such
-            if not math.isfinite(tl):
-                st.reject("non_finite")
-            elif tl > now + self.params.future_tolerance_s:
-                st.reject("future")
-            elif tl <= done:
-                st.reject("late")  # the EMG it belongs with was already processed
-            else:
-                i = bisect.bisect_left(self._gaze, (tl,))
-                if i < len(self._gaze) and self._gaze[i][0] == tl:
-                    st.reject("duplicate")
-                    continue
-                self._gaze.insert(i, (tl, float(x), float(y), bool(vi)))
-                accepted_t = max(accepted_t, tl)
-                n += 1
+        tl = np.fromiter((self._map(GAZE, float(ti)) for ti in t), np.float64, len(t))
+        # the tracker lost the eye (NaN position): an invalid sample, kept as such
+        valid = valid & np.isfinite(xy).all(axis=1)
+        finite = np.isfinite(tl)
+        future = finite & (tl > now + self.params.future_tolerance_s)
+        late = finite & ~future & (tl <= done)  # the EMG it belongs with was already processed
+        for reason, mask in (("non_finite", ~finite), ("future", future), ("late", late)):
+            if mask.any():
+                st.reject(reason, int(mask.sum()))
+        keep = np.flatnonzero(finite & ~future & ~late)
+        rows = list(zip(tl[keep].tolist(), xy[keep, 0].tolist(), xy[keep, 1].tolist(), valid[keep].tolist(),
+                        strict=True))
+        n = self._insert_gaze(rows)
         if n:
+            accepted_t = float(tl[keep].max())
             st.accept(now, accepted_t, n)
             self._gaze_arrivals.append((now, accepted_t))
         return self.poll(now)
+
+    def _insert_gaze(self, rows: list[tuple[float, float, float, bool]]) -> int:
+        """Put (t, x, y, valid) rows into the pending gaze (sorted by t); a time already pending is rejected as a
+        duplicate. -> rows inserted. In-order rows after the last pending one (the usual case) are appended."""
+        if not rows:
+            return 0
+        times = [r[0] for r in rows]
+        in_order = all(a < b for a, b in zip(times, times[1:], strict=False))
+        if in_order and (not self._gaze or times[0] > self._gaze[-1][0]):
+            self._gaze.extend(rows)
+            return len(rows)
+        n = 0
+        for row in rows:
+            i = bisect.bisect_left(self._gaze, (row[0],))
+            if i < len(self._gaze) and self._gaze[i][0] == row[0]:
+                self.streams[GAZE].reject("duplicate")
+                continue
+            self._gaze.insert(i, row)
+            n += 1
+        return n
 
     def push_frame(self, t: float, frame: object, now: float) -> PipelineEvents:
         """A scene frame captured at device time ``t`` (s): RGB uint8 (H, W, 3) or encoded bytes (decoded in the
@@ -569,18 +585,40 @@ class FusionPipeline:
         for fix in _fixations(self.front_end.finish_emg()):
             self._on_fixation(fix, self._decide(float(fix.t), now), ev)
 
+    def _predict_chunk(self, items: list[tuple[float, np.ndarray]]) -> list[tuple[int, np.ndarray]] | None:
+        """All of a chunk's predictions in one call (``predictor.predict_many``, equal to one call per tick),
+        when nothing can change the predictor between its ticks: live mode (vision results are picked up
+        between calls, not at data times). None: predict tick by tick (also when some vector is bad, so each
+        bad one is counted)."""
+        many = getattr(self.predictor, "predict_many", None)
+        if many is None or len(items) < 2 or self.params.data_clock_delay_s is not None:
+            return None
+        feats = [f for _, f in items]
+        if any(f.ndim != 1 or f.shape != feats[0].shape for f in feats):
+            return None
+        try:
+            raw, scores = many(np.stack(feats))
+        except ValueError:
+            return None
+        return list(zip(np.asarray(raw).tolist(), scores, strict=True))
+
     def _predict(self, features: Any, now: float, ev: PipelineEvents) -> None:
-        for t, feature in _features(features):
+        items = _features(features)
+        batch = self._predict_chunk(items)
+        for j, (t, feature) in enumerate(items):
             if self.worker is not None and self.params.data_clock_delay_s is not None:
                 self._apply_vision(self.worker.poll(self._decide(t, now)), now, ev)
-            if feature.ndim != 1 or not np.all(np.isfinite(feature)):
-                self.counters["bad_features"] += 1
-                continue
-            try:
-                raw, scores = self.predictor.predict(feature)
-            except ValueError:  # e.g. a feature of the wrong size for the model: counted, never fatal
-                self.counters["bad_features"] += 1
-                continue
+            if batch is not None:
+                raw, scores = batch[j]
+            else:
+                if feature.ndim != 1 or not np.all(np.isfinite(feature)):
+                    self.counters["bad_features"] += 1
+                    continue
+                try:
+                    raw, scores = self.predictor.predict(feature)
+                except ValueError:  # e.g. a feature of the wrong size for the model: counted, never fatal
+                    self.counters["bad_features"] += 1
+                    continue
             raw = int(raw)
             grasp = self.vote.update(raw)
             scores = np.asarray(scores)

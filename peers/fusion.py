@@ -285,8 +285,11 @@ class FusionPeer:
             from peers.security import CommandSigner
 
             self.signer = CommandSigner(options.sign_key)
+        # not express: Zenoh then batches only while the link is busy, so a lone 10 ms command goes out at once,
+        # and a chunk's burst of commands (30 per 300 ms chunk) costs the tick thread ~5x less per put
+        # (benchmarks/bench_publish.py)
         self.pub_grasp = session.declare_publisher(self.keys.grasp, priority=zenoh.Priority.REAL_TIME,
-                                                   congestion_control=zenoh.CongestionControl.BLOCK, express=True)
+                                                   congestion_control=zenoh.CongestionControl.BLOCK)
         self.pub_fix = session.declare_publisher(self.keys.fixation)
         self.pub_health = session.declare_publisher(self.keys.health("fusion"))
         self.segments = SegmentPublisher(session, self.keys, self.stats)

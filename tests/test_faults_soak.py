@@ -46,6 +46,11 @@ def test_accelerated_soak_with_fusion_loses_no_emg_and_fusion_takes_every_sample
     assert set(result["cpu"]) >= {"fusion", "armband", "glasses", "recorder", "monitor"}
     bins = result["streams"]["fusion_tick_to_command"]["bins"]
     assert bins and all(b["p99_ms"] >= b["p50_ms"] > 0 for b in bins)
+    # the fusion peer keeps up with the EMG, so gaze finds its EMG: the peer that fell behind rejected 98 % of it
+    # as unaligned (the bound leaves room for a loaded machine's late gaze messages)
+    alignment = result["streams"]["fusion_gaze_alignment"]
+    gaze_total = result["streams"]["gaze"]["recording_samples"]
+    assert alignment and sum(b["gaze_rejected"] for b in alignment) < 0.2 * gaze_total, alignment
 
 
 def _check(result: dict) -> dict:

@@ -40,13 +40,13 @@ def _onsets(tick_t: np.ndarray, seed: int = 1):
     return active, ids
 
 
-def _run_online(t, xy, valid, tick_t, active, ids, seed=2, resets=()):
+def _run_online(t, xy, valid, tick_t, active, ids, seed=2, resets=(), max_ticks=8):
     det = FixationDetector()
     rng = np.random.default_rng(seed)
     parts, starts, ends, g = [], [], [], 0
     i = 0
     while i < len(tick_t):
-        n = int(rng.integers(1, 8))
+        n = int(rng.integers(1, max_ticks))
         idx = np.arange(i, min(i + n, len(tick_t)))
         if i in resets:
             ends += det.reset()
@@ -87,6 +87,11 @@ def test_online_equals_offline_and_thresholds():
         np.testing.assert_array_equal(getattr(on_track, f), getattr(track, f), err_msg=f)
     assert on_starts == starts and on_ends == ends
     assert len(starts) >= 8
+    # the windows of many ticks per call (a 300 ms chunk has 30) are evaluated together: the same numbers
+    on30 = _run_online(t, xy, valid, tick_t, active, ids, seed=3, max_ticks=40)
+    for f in ("volatility", "threshold", "x", "y", "confidence"):
+        np.testing.assert_array_equal(getattr(on30[0], f), getattr(track, f), err_msg=f)
+    assert on30[1] == starts and on30[2] == ends
     # threshold: 40th percentile of the finite volatility of the last 30 s, updated every 50 ticks
     p = FixationParams()
     for g in (100, 150, 1000, 3500):

@@ -101,20 +101,30 @@ def test_stream_equals_batch_random_chunks(signal):
         np.testing.assert_allclose(v, mdwt_batch(signal, expect_ends, stream.window_len), rtol=1e-9, atol=0)
 
 
-def test_stream_vectors_are_those_of_one_transform_per_window_bit_for_bit(signal):
-    """A chunk's windows go through one transform call: each vector equals mdwt() of its window exactly,
-    whatever the chunk size (1 sample, one tick, 30 ticks, longer than the window)."""
+def test_stream_vectors_equal_one_transform_per_window(signal):
+    """Chunks of fewer than BATCH_MIN_WINDOWS windows (1 sample, one tick, 7 ticks) give mdwt() of each window bit
+    for bit; longer chunks (30 ticks, longer than the window) are computed from their wavelet pyramid and agree
+    to float64 rounding. Both paths run, and alternate, on one stream."""
+    from edge.mdwt import BATCH_MIN_WINDOWS
+
     rng = np.random.default_rng(5)
     stream = MdwtStream(2000.0, 12)
     n_win = stream.window_len
-    i = 0
-    for n in [1, 19, 20, 600, 7, 1000, *rng.integers(1, 700, 20)]:
+    i, batched, exact = 0, 0, 0
+    for n in [1, 19, 20, 600, 7, 140, 1000, 60, *rng.integers(1, 700, 20)]:
         v, off = stream.push(signal[i:i + n])
         for vec, o in zip(v, off, strict=True):
-            np.testing.assert_array_equal(vec, mdwt(signal[i + o - n_win:i + o]))
+            want = mdwt(signal[i + o - n_win:i + o])
+            if len(v) < BATCH_MIN_WINDOWS:
+                np.testing.assert_array_equal(vec, want)
+            else:
+                np.testing.assert_allclose(vec, want, rtol=1e-12, atol=0)
+        batched += len(v) >= BATCH_MIN_WINDOWS
+        exact += 0 < len(v) < BATCH_MIN_WINDOWS
         i += int(n)
         if i + 1000 > len(signal):
             break
+    assert batched >= 3 and exact >= 3
 
 
 def test_stream_reset_restarts_window(signal):

@@ -146,3 +146,32 @@ def test_edge_model_io_does_no_file_io_and_its_bytes_round_trip(tmp_path):
     model = load_model(save_model(_model()[0], tmp_path / "m.npz"))
     again = load_model_bytes(model_bytes(model), "bytes")
     assert again.info["model_id"] == model.info["model_id"]
+
+
+def test_online_predictor_predict_many_equals_predict_bit_for_bit():
+    """A chunk's ticks predicted in one call (a 300 ms chunk has 30) give the scores of one call per tick exactly,
+    EMG-only and with a held visual feature, in blocks of rows when the block bound is small; a bad row is a
+    ValueError (the pipeline then predicts tick by tick and counts it)."""
+    import edge.online_predictor as op
+
+    model, emg, cnn = _model(2, n=90)
+    pred = OnlinePredictor(model)
+    rows = np.abs(emg[:37] * 1.3).astype(np.float32)
+    for visual in (None, cnn[0]):
+        pred.set_visual(visual)
+        one = [pred.predict(r) for r in rows]
+        ids, scores = pred.predict_many(rows)
+        np.testing.assert_array_equal(scores, np.stack([s for _, s in one]))
+        np.testing.assert_array_equal(ids, [c for c, _ in one])
+        small = op._BLOCK_ELEMENTS
+        try:
+            op._BLOCK_ELEMENTS = 3 * rows.shape[1] * len(emg)  # blocks of 3 rows
+            np.testing.assert_array_equal(pred.predict_many(rows)[1], scores)
+        finally:
+            op._BLOCK_ELEMENTS = small
+    bad = rows.copy()
+    bad[5, 2] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        pred.predict_many(bad)
+    with pytest.raises(ValueError, match="shape"):
+        pred.predict_many(rows[:, :3])

@@ -219,6 +219,25 @@ def test_out_of_order_chunks_are_reordered_and_bad_input_is_counted_not_raised()
     assert p.health(now)["rejected"] == 8
 
 
+def test_gaze_messages_out_of_order_or_repeated_are_merged_in_time_order_and_duplicates_counted():
+    """A message of 30 samples (an accelerated replay's size) in order is appended; one that overlaps what is
+    pending, or is out of order inside, is merged sample by sample: every time once, in order."""
+    t, emg, gt, gxy = make_session(1.0)
+    p, fe, _ = pipeline()
+    ok = np.ones(30, bool)
+    p.push_gaze(gt[30:60], gxy[30:60], ok, now=0.0)
+    p.push_gaze(gt[:30], gxy[:30], ok, now=0.0)  # earlier than what is pending
+    p.push_gaze(gt[50:80], gxy[50:80], ok, now=0.0)  # 10 repeated
+    shuffled = np.r_[85, 81, 84, 82, 83]
+    p.push_gaze(gt[shuffled], gxy[shuffled], ok[:5], now=0.0)
+    p.push_gaze(gt[:0], gxy[:0], ok[:0], now=0.0)  # empty: a shape rejection
+    assert p.streams["gaze"].rejected == {"duplicate": 10, "shape": 1}
+    assert p.streams["gaze"].accepted == 85
+    pending = [row[0] for row in p._gaze]
+    assert pending == sorted(set(pending)) and len(pending) == 85
+    np.testing.assert_array_equal(pending, np.r_[gt[:80], gt[81:86]])
+
+
 def test_missing_chunk_is_waited_for_then_skipped():
     """A lost chunk holds the chunks after it for max_wait_s (it may still arrive), then they all go through."""
     t, emg, gt, gxy = make_session(1.0)
