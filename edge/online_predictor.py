@@ -19,8 +19,8 @@ import numpy as np
 from edge.krls import KRLSClassifier
 from edge.model_io import GraspModel
 
-#: elements of the (rows, d, n) float32 temporary of one block of :meth:`_EmgRow.scores_many` (1 MB)
-_BLOCK_ELEMENTS = 1 << 18
+#: elements of the (rows, d, n) float32 temporary of one block of :meth:`_EmgRow.scores_many` (256 kB: stays in L2)
+_BLOCK_ELEMENTS = 1 << 16
 
 
 class _EmgRow:
@@ -61,12 +61,16 @@ class _EmgRow:
 
     def scores_many(self, x: np.ndarray) -> np.ndarray:
         """:meth:`scores` of each row of ``x`` (m, d) -> (m, n_classes), bit for bit (tested): the elementwise
-        passes run on blocks of rows (at most ~1 MB of temporaries), the per-row reductions in the same order."""
+        passes run on blocks of rows (at most 256 kB of temporaries), the per-row reductions in the same order."""
         m = len(x)
         if not self.active:
             return np.zeros((m, self.alpha.shape[1]), np.float32)
         out = np.empty((m, self.alpha.shape[1]), np.float32)
-        block = max(1, _BLOCK_ELEMENTS // self.inv_t.size)
+        block = _BLOCK_ELEMENTS // self.inv_t.size
+        if block < 2:  # a large training set: a row's passes fill the cache alone, batching gains nothing
+            for i, row in enumerate(x):
+                out[i] = self.scores(row)
+            return out
         for r0 in range(0, m, block):
             xb = x[r0:r0 + block]
             with np.errstate(divide="ignore"):

@@ -163,12 +163,13 @@ def test_online_predictor_predict_many_equals_predict_bit_for_bit():
         ids, scores = pred.predict_many(rows)
         np.testing.assert_array_equal(scores, np.stack([s for _, s in one]))
         np.testing.assert_array_equal(ids, [c for c, _ in one])
-        small = op._BLOCK_ELEMENTS
+        default = op._BLOCK_ELEMENTS
         try:
-            op._BLOCK_ELEMENTS = 3 * rows.shape[1] * len(emg)  # blocks of 3 rows
-            np.testing.assert_array_equal(pred.predict_many(rows)[1], scores)
+            for bound in (3 * rows.shape[1] * len(emg), 1):  # blocks of 3 rows; row by row (a large model)
+                op._BLOCK_ELEMENTS = bound
+                np.testing.assert_array_equal(pred.predict_many(rows)[1], scores)
         finally:
-            op._BLOCK_ELEMENTS = small
+            op._BLOCK_ELEMENTS = default
     bad = rows.copy()
     bad[5, 2] = np.nan
     with pytest.raises(ValueError, match="finite"):
