@@ -45,7 +45,7 @@ from peers.session import (
     open_session,
     serve_clock,
 )
-from sim_sources.replay import ReplayArmband, ReplayGlasses, ReplayParams
+from sim_sources.replay import Replay, ReplayParams
 
 LOG = logging.getLogger(__name__)
 
@@ -225,7 +225,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
     (returns the main publisher and a closer), then loop ``handle(item)`` over ``driver.read`` until the
     source ends or a signal arrives."""
     start_at = getattr(args, "start_at", None)
-    if start_at is not None and not isinstance(driver, (ReplayArmband, ReplayGlasses)):
+    if start_at is not None and not isinstance(driver, Replay):
         raise UsageError("--start-at applies to replays only")
     stats = StreamStats()
     keys = keys_from_args(args)

@@ -138,8 +138,9 @@ class ReplayParams:
             raise ValueError("jitter_s must be >= 0")
 
 
-class _Replay:
-    """Shared pacing: items are (release recording time, order, factory) in a heap, released on schedule."""
+class Replay:
+    """A recording released on schedule (the base of :class:`ReplayArmband` and :class:`ReplayGlasses`): items are
+    (release recording time, order, factory) in a heap; :meth:`start` may be given the monotonic start time."""
 
     def __init__(self, rec: Recording, params: ReplayParams) -> None:
         self.rec, self.params = rec, params
@@ -224,7 +225,7 @@ class _Replay:
         return i0, i1
 
 
-class ReplayArmband(_Replay):
+class ReplayArmband(Replay):
     """EmgDriver replaying ``rec.emg`` in chunks of ``emg_chunk_s``."""
 
     def __init__(self, rec: Recording, params: ReplayParams | None = None) -> None:
@@ -250,7 +251,7 @@ class ReplayArmband(_Replay):
         return make
 
 
-class ReplayGlasses(_Replay):
+class ReplayGlasses(Replay):
     """GlassesDriver replaying gaze (``gaze_per_message`` samples per message) and scene frames."""
 
     def __init__(self, rec: Recording, params: ReplayParams | None = None) -> None:
