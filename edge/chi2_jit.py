@@ -55,17 +55,74 @@ def _chi2_rows(x: np.ndarray, y_t: np.ndarray, out: np.ndarray) -> None:  # prag
                         row[j] += t * t / s if s > zero else zero
 
 
-def chi2_distance_jit(x: np.ndarray, y: np.ndarray, threads: int | None = None) -> np.ndarray:
+@numba.njit(parallel=True, cache=True, nogil=True, error_model="numpy")
+def _chi2_upper(x: np.ndarray, x_t: np.ndarray, out: np.ndarray) -> None:  # pragma: no cover - compiled
+    # D(x, x): row block [r0, r1) from column r0 on (the upper triangle and the block's diagonal), the terms and
+    # their order as in _chi2_rows, so every entry is bit-identical to it; blocks in the order 0, nb-1, 1, nb-2,
+    # ... so that numba's contiguous chunks of the range give each thread about the same number of terms
+    n, d = x.shape
+    zero = out.dtype.type(0.0)
+    nb = (n + _ROWS - 1) // _ROWS
+    for t in numba.prange(nb):
+        b = t // 2 if t % 2 == 0 else nb - 1 - t // 2
+        r0 = b * _ROWS
+        r1 = min(r0 + _ROWS, n)
+        for c0 in range(r0, n, _TILE):
+            c1 = min(c0 + _TILE, n)
+            w = c1 - c0
+            for i in range(r0, r1):
+                row = out[i, c0:c1]
+                row[:] = zero
+                for k in range(d):
+                    xv = x[i, k]
+                    yk = x_t[k, c0:c1]
+                    for j in range(w):
+                        s = xv + yk[j]
+                        t2 = xv - yk[j]
+                        row[j] += t2 * t2 / s if s > zero else zero
+
+
+@numba.njit(parallel=True, cache=True, nogil=True)
+def _mirror_lower(out: np.ndarray) -> None:  # pragma: no cover - compiled
+    # out[i, j] = out[j, i] left of each row block's first column (what _chi2_upper did not compute), in
+    # 64 x 64 blocks (cache-friendly transposes), block rows in the balanced order of _chi2_upper
+    n = out.shape[0]
+    nb = (n + _ROWS - 1) // _ROWS
+    for t in numba.prange(nb):
+        b = t // 2 if t % 2 == 0 else nb - 1 - t // 2
+        r0 = b * _ROWS
+        r1 = min(r0 + _ROWS, n)
+        for c0 in range(0, r0, 64):
+            c1 = min(c0 + 64, r0)
+            for i in range(r0, r1):
+                for j in range(c0, c1):
+                    out[i, j] = out[j, i]
+
+
+def chi2_distance_jit(x: np.ndarray, y: np.ndarray | None, threads: int | None = None,
+                      out: np.ndarray | None = None) -> np.ndarray:
     """(n, m) chi2 distances of checked, same-dtype (float32 or float64), non-negative, finite x (n, d), y (m, d).
 
+    ``y`` None: the symmetric D(x, x), half of the terms computed and the other half mirrored (bit-identical to
+    ``chi2_distance_jit(x, x)``: each term is symmetric in its two operands, and the sum runs in the same order).
+    ``out``: an (n, m) C-contiguous array of x's dtype to write into (reused buffers: a fresh large array costs
+    its page faults, up to the time of the computation itself on a virtual machine); returned.
     ``threads``: numba threads for this call (capped at numba's pool size; default: the pool size). Callers
     pass torch's thread count so one setting (e.g. one thread per evaluation worker) governs both."""
     x = np.ascontiguousarray(x)
-    y_t = np.ascontiguousarray(y.T)
-    out = np.empty((x.shape[0], y.shape[0]), dtype=x.dtype)
+    m = x.shape[0] if y is None else y.shape[0]
+    if out is None:
+        out = np.empty((x.shape[0], m), dtype=x.dtype)
+    elif out.shape != (x.shape[0], m) or out.dtype != x.dtype or not out.flags.c_contiguous:
+        raise ValueError(f"out must be a C-contiguous {x.dtype} array of shape {(x.shape[0], m)}, got "
+                         f"{out.dtype} {out.shape}")
     if out.size:
         with _LAUNCH:
             if threads is not None:
                 numba.set_num_threads(max(1, min(int(threads), numba.config.NUMBA_NUM_THREADS)))
-            _chi2_rows(x, y_t, out)
+            if y is None:
+                _chi2_upper(x, np.ascontiguousarray(x.T), out)
+                _mirror_lower(out)
+            else:
+                _chi2_rows(x, np.ascontiguousarray(y.T), out)
     return out

@@ -205,17 +205,24 @@ def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray
         all_cols = len(fit.visual_rows) == len(fit.emg.X_fit_["emg"])
         emg_scores = np.empty((len(test), len(fit.emg.classes_)))
         mc_scores = np.empty((len(vis), len(fit.emg_cnn.classes_)))
+        # two block buffers reused by every block (each block's distances are consumed in place): fresh large
+        # arrays per block cost their page faults, on a virtual machine up to the chi2 time itself
+        block = min(_PREDICT_BLOCK, len(test))
+        d_buf = torch.empty((block, len(fit.emg.X_fit_["emg"])), dtype=dtype)
+        dv_buf = torch.empty((block, len(cols)), dtype=dtype) if len(vis) else None
         for r0 in range(0, len(test), _PREDICT_BLOCK):
             r1 = min(r0 + _PREDICT_BLOCK, len(test))
-            d = chi2_distance(xe["emg"][r0:r1], fit.emg.X_fit_["emg"], dtype)
+            d = chi2_distance(xe["emg"][r0:r1], fit.emg.X_fit_["emg"], dtype, out=d_buf[: r1 - r0])
             lo, hi = np.searchsorted(vis, [r0, r1])
             dv = None
             if hi > lo:  # one gather pass: the columns, and the rows only when some lack a visual feature
-                dv = d if all_cols else d.index_select(1, cols)
+                dv = dv_buf[: r1 - r0]
+                if all_cols:
+                    dv.copy_(d)
+                else:
+                    torch.index_select(d, 1, cols, out=dv)
                 if hi - lo < r1 - r0:
                     dv = dv[torch.as_tensor(vis[lo:hi] - r0)]
-                elif dv is d:
-                    dv = d.clone()
             emg_scores[r0:r1] = fit.emg.decision_function({"emg": xe["emg"][r0:r1]}, {"emg": d})
             if dv is not None:
                 mc_scores[lo:hi] = fit.emg_cnn.decision_function({k: v[lo:hi] for k, v in xv.items()}, {"emg": dv})

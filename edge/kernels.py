@@ -77,19 +77,26 @@ _JIT: bool | None = None
 
 
 def chi2_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
-                  dtype: torch.dtype = torch.float32, device: torch.device | str | None = None) -> torch.Tensor:
+                  dtype: torch.dtype = torch.float32, device: torch.device | str | None = None,
+                  out: torch.Tensor | None = None) -> torch.Tensor:
     """Chi-square distance matrix ``D[i, j] = sum_k (x_ik - y_jk)^2 / (x_ik + y_jk)``, shape (n, m), >= 0.
 
-    On the CPU (``device`` None or "cpu") by the compiled kernel :mod:`edge.chi2_jit` (numba, compute-bound);
-    on another torch device, or without numba, by the torch formulation :func:`chi2_distance_torch` (the
-    reference; tested equal within float32 rounding). Returns a tensor on ``device`` (CPU by default).
+    On the CPU (``device`` None or "cpu") by the compiled kernel :mod:`edge.chi2_jit` (numba, compute-bound;
+    ``y is x``: the symmetric matrix from half of the terms, bit-identical); on another torch device, or without
+    numba, by the torch formulation :func:`chi2_distance_torch` (the reference; tested equal within float32
+    rounding). Returns a tensor on ``device`` (CPU by default); ``out``: a C-contiguous CPU (n, m) tensor of
+    ``dtype`` to write into on the compiled path (a buffer reused across calls; other paths copy into it).
     """
+    symmetric = y is x
     xt, yt = _check_chi2_inputs(x, y, dtype)
     if (device is None or torch.device(device).type == "cpu") and _jit_available():
         from edge.chi2_jit import chi2_distance_jit
 
-        return torch.from_numpy(chi2_distance_jit(xt.numpy(), yt.numpy(), torch.get_num_threads()))
-    return _chi2_torch(xt, yt, dtype, device)
+        res = chi2_distance_jit(xt.numpy(), None if symmetric else yt.numpy(), torch.get_num_threads(),
+                                None if out is None else out.numpy())
+        return out if out is not None else torch.from_numpy(res)
+    d = _chi2_torch(xt, yt, dtype, device)
+    return d if out is None else out.copy_(d)
 
 
 def chi2_distance_torch(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,

@@ -39,6 +39,7 @@ below the float32 Cholesky path's).
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Sequence
 
 import numpy as np
@@ -98,9 +99,16 @@ def _apply(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
 
 
 def gram32(a32: torch.Tensor, dinv: torch.Tensor) -> torch.Tensor:
-    """``A^T diag(dinv_j) A`` for every row j of ``dinv`` (R, n), float32 (R, k, k) from ``a32`` (n, k)."""
-    a = a32[None] * torch.sqrt(dinv).to(torch.float32)[:, :, None]  # A diag(dinv)^(1/2), (R, n, k)
-    return a.transpose(1, 2) @ a
+    """``A^T diag(dinv_j) A`` for every row j of ``dinv`` (R, n), float32 (R, k, k) from ``a32`` (n, k).
+
+    One (k, n) @ (n, k) product per j of the scaled transpose (A^T diag(dinv_j)) and A: faster here than a
+    batched product of the (R, n, k) scaled copies (``benchmarks/bench_grid_solvers.py``)."""
+    at = a32.T.contiguous()
+    d32 = dinv.to(torch.float32)
+    out = torch.empty((len(d32), a32.shape[1], a32.shape[1]), dtype=torch.float32)
+    for j in range(len(d32)):
+        torch.mm(at * d32[j][None, :], a32, out=out[j])
+    return out
 
 
 def woodbury_solve(h: torch.Tensor, dinv: torch.Tensor, b: torch.Tensor, s: float, c32: torch.Tensor,
@@ -113,24 +121,34 @@ def woodbury_solve(h: torch.Tensor, dinv: torch.Tensor, b: torch.Tensor, s: floa
 
     Mixed precision with iterative refinement (as LAPACK's dsposv): C_j is Cholesky-factored in float32 (forming
     C, n m^2, is the grid search's largest cost; float32 halves it), then every correction ``dx = C32^{-1} (rhs -
-    C x)`` uses the float64 residual, applied through H (2 n m c flops: C itself is never formed in float64),
-    until ``max|dx| <= tol max|x|`` for every ridge. The iteration contracts by ``rho = ||C32^{-1} (C - C32)||
-    <= s ||C - C32||`` (C >= I / s), float32 rounding, so a few steps reach ``tol`` (1e-11; the float64 direct
-    solve's own forward error is of order kappa(C) 1e-16, kappa up to ~1e5 on the paper grid). Where the float32
-    factor is not positive definite or the iteration does not reach ``tol`` in ``max_iter`` steps, the float64
-    direct solve (:func:`woodbury_direct`) is used instead. Tested against it and against the n-sized solve.
+    C x)`` uses the float64 residual, applied through H (2 n m c flops: C itself is never formed in float64).
+    The iteration contracts by ``rho = ||C32^{-1} (C - C32)|| <= s ||C - C32||`` (C >= I / s), float32 rounding
+    (~1e-5 per step on the paper grid). It stops, for every ridge, once the error left in x is <= ``tol`` max|x|
+    (1e-11; the float64 direct solve's own forward error is of order kappa(C) 1e-16, kappa up to ~1e5 on the
+    paper grid): either the last correction is that small (``max|dx| <= tol max|x|``, the error before it), or
+    the error after it, estimated from the observed contraction ``max|dx_k|^2 / max|dx_{k-1}|`` (a linear
+    iteration's error after step k is ~ rho |dx_k|, rho ~ |dx_k| / |dx_{k-1}|), is, with a contraction below 1/2
+    (so typically two corrections instead of three). Where the float32 factor is not positive definite or the
+    iteration does not reach ``tol`` in ``max_iter`` steps, the float64 direct solve (:func:`woodbury_direct`)
+    is used instead. Tested against it and against the n-sized solve.
     """
     rhs = h.T @ (dinv[:, :, None] * b[None])  # (R, m, c)
     l32, info = torch.linalg.cholesky_ex(c32)
     if bool((info == 0).all()):
         x = torch.cholesky_solve(rhs.to(torch.float32), l32).to(_F64)
+        last = None
         for _ in range(max_iter):
             hx = _apply(h, x)
             res = rhs - x / s - _apply(h.T, dinv[:, :, None] * hx)
             dx = torch.cholesky_solve(res.to(torch.float32), l32).to(_F64)
             x = x + dx
-            if bool((dx.abs().amax(dim=(1, 2)) <= tol * x.abs().amax(dim=(1, 2))).all()):
+            step, scale = dx.abs().amax(dim=(1, 2)), tol * x.abs().amax(dim=(1, 2))
+            done = step <= scale
+            if last is not None:  # the error left after this step, from the observed contraction
+                done |= (step <= 0.5 * last) & (step * step <= scale * last)
+            if bool(done.all()):
                 return x, _apply(h, x)
+            last = step
     return woodbury_direct(h, dinv, b, s)
 
 
@@ -217,19 +235,38 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
         shared = shared_gram if shared_gram is not None else (
             n_t * len(ut) ** 2 + sum(2 * len(ut) ** 2 * m for m in ms) < sum(n_t * m * m for m in ms))
         h32s = {} if shared else {g2: hs[g2].to(torch.float32) for g2 in g2s}
+        g32s = {g2: second[g2][0].to(torch.float32) for g2 in g2s} if shared else {}
+        # The float32 C depends on (w, r) only through t = r / w: (w e + r)^-1 = (e + t)^-1 / w, so C32 =
+        # N(t) / w + I / s with N(t) = G^T B^T (E + t I)^-1 B G. The grid repeats t (w = 0.1 and 0.4, or 0.2 and
+        # 0.8, with ridges 4x apart): each distinct t's N is formed once (the float64 refinement uses the exact
+        # dinv of (w, r), so the solution is the same to ``REFINE_TOL``)
+        uses = Counter(float(r) / w for w in inner for r in ridges)
+        parts: dict[float, dict[float, torch.Tensor]] = {}  # t -> gamma_2 -> N(t) (m, m) float32
         for w in inner:  # all ridges at once: batched (n_ridges, ...) products
             s = 1.0 - w
             dinv = 1.0 / (w * e[None, :] + r_all[:, None])  # (n_ridges, n_t)
-            m32 = gram32(qp32, dinv) if shared else None  # (n_ridges, U_t, U_t)
-            for g2 in g2s:
-                g, k_vu = second[g2]
+            t_w = [float(r) / w for r in ridges]
+            new = [t for t in dict.fromkeys(t_w) if t not in parts]
+            if new:
+                dinv_t = 1.0 / (e[None, :] + torch.tensor(new, dtype=_F64)[:, None])  # (n_new, n_t)
                 if shared:
-                    g32 = g.to(torch.float32)
-                    c32 = g32.T @ (m32 @ g32)
+                    m32 = gram32(qp32, dinv_t)  # (n_new, U_t, U_t)
+                    per = {g2: g32s[g2].T @ (m32 @ g32s[g2]) for g2 in g2s}
+                    del m32
                 else:
-                    c32 = gram32(h32s[g2], dinv)
+                    per = {g2: gram32(h32s[g2], dinv_t) for g2 in g2s}
+                for k, t in enumerate(new):  # kept beyond this weight: an own copy, not a view of the batch
+                    parts[t] = {g2: per[g2][k].clone() if uses[t] > 1 else per[g2][k] for g2 in g2s}
+                del per
+            for g2 in g2s:
+                _, k_vu = second[g2]
+                c32 = torch.stack([parts[t][g2] for t in t_w]).div_(w)
                 c32.diagonal(dim1=1, dim2=2).add_(1.0 / s)
                 _, hx = woodbury_solve(hs[g2], dinv, b, s, c32)
                 z = dinv[:, :, None] * (b[None] - hx)  # (n_ridges, n_t, c)
                 scores[index[(w, (g1, g2))]] = accuracies(w * _apply(bv, z) + s * _apply(k_vu, _apply(qp.T, z)))
+            for t in t_w:
+                uses[t] -= 1
+                if uses[t] == 0:
+                    del parts[t]
     return scores, n_eig

@@ -110,3 +110,34 @@ def test_concurrent_calls_from_threads_are_safe():
         results = list(pool.map(lambda p: chi2_distance(*p, torch.float64).numpy(), pairs))
     for (x, y), d in zip(pairs, results, strict=True):
         np.testing.assert_allclose(d, _direct(x, y), rtol=1e-12)
+
+
+@pytest.mark.parametrize("n", [1, 15, 16, 17, 63, 65, 300, 531])
+def test_symmetric_path_is_bit_identical_to_the_general_one(n):
+    """chi2_distance(x, x) (the same object) computes the upper half and mirrors it: the same bits as the general
+    kernel on a copy of x, for sizes around the row-block (16) and mirror-block (64) boundaries, zero entries
+    and rows included, float32 and float64."""
+    from edge.chi2_jit import chi2_distance_jit
+
+    rng = np.random.default_rng(n)
+    x, _ = _edge_case_inputs(rng, n, 2, 7)
+    for dtype in (torch.float32, torch.float64):
+        xd = x.astype(np.float32 if dtype == torch.float32 else np.float64)
+        general = chi2_distance_jit(xd, xd.copy(), 2)
+        np.testing.assert_array_equal(chi2_distance(xd, xd, dtype).numpy(), general)
+        np.testing.assert_array_equal(chi2_distance_jit(xd, None, 1), general)
+        np.testing.assert_array_equal(general, general.T)
+
+
+def test_out_buffer_is_written_and_checked():
+    from edge.chi2_jit import chi2_distance_jit
+
+    rng = np.random.default_rng(9)
+    x, y = _edge_case_inputs(rng, 40, 300, 6)
+    x, y = x.astype(np.float32), y.astype(np.float32)
+    buf = torch.full((40, 300), np.nan)
+    assert chi2_distance(x, y, out=buf) is buf
+    np.testing.assert_array_equal(buf.numpy(), chi2_distance(x, y).numpy())
+    for bad in (np.empty((40, 299), np.float32), np.empty((40, 300), np.float64), np.empty((300, 40), np.float32).T):
+        with pytest.raises(ValueError, match="out must be"):
+            chi2_distance_jit(x, y, out=bad)

@@ -147,3 +147,34 @@ def test_fold_scores_equal_with_the_shared_and_the_per_gamma_gram():
     assert n == 2
     np.testing.assert_array_equal(shared, fold_scores(*inputs, shared_gram=False)[0])
     np.testing.assert_array_equal(shared, fold_scores(*inputs)[0])
+
+
+def test_fold_scores_share_the_float32_gram_of_equal_ridge_to_weight_ratios():
+    """Weights 0.1 / 0.4 and 0.2 / 0.8 with ridges 4x apart repeat r / w: the float32 C of those pairs comes from
+    one Gram (N(t) / w), the float64 refinement keeps each pair's own system; scores equal the float64 Cholesky
+    solver's, with the shared and the per-gamma Gram."""
+    X, y, rep = _held_problem(7, hold=3)
+    kw = dict(lams=(2.0**-10, 2.0**-8, 2.0**-6, 2.0**-4), gammas=((0.25, 2.0), (0.01, 0.1)),
+              weights=(0.0, 0.1, 0.2, 0.4, 0.8, 1.0), dtype="float64")
+    chol = grid_search(X, y, rep, GridSpec(solver="cholesky", **kw))
+    spec = grid_search(X, y, rep, GridSpec(solver="spectral", **kw))
+    np.testing.assert_array_equal(spec.scores, chol.scores)
+    assert spec.best == chol.best
+
+
+def test_mixed_precision_woodbury_stops_on_the_observed_contraction(monkeypatch):
+    """Refinement contracting by ~1e-5 per step stops after two corrections at tol 1e-13 (the error left after
+    the second is ~|dx_2|^2 / |dx_1| ~ 1e-15), where the rule 'last correction <= tol' alone needs a third; the
+    result still equals the float64 direct solve."""
+    import edge.ridge_spectral as rs
+
+    h, e, b, ridges = _woodbury_problem(8)
+    dinv = 1.0 / (0.5 * e[None, :] + ridges[:, None])
+    c32 = rs.gram32(h.to(torch.float32), dinv) + 2.0 * torch.eye(h.shape[1])
+    calls = []
+    real = torch.cholesky_solve
+    monkeypatch.setattr(torch, "cholesky_solve", lambda *a: calls.append(1) or real(*a))
+    x, _ = rs.woodbury_solve(h, dinv, b, 0.5, c32, tol=1e-13)
+    assert len(calls) == 1 + 2  # the first solve and two corrections
+    x64, _ = rs.woodbury_direct(h, dinv, b, 0.5)
+    torch.testing.assert_close(x, x64, rtol=1e-9, atol=1e-12 * float(x64.abs().max()))
