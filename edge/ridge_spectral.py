@@ -27,7 +27,10 @@ Cost per fold (n_t training rows, U_t distinct second-cue vectors, m <= U_t reta
 |G_1| eigendecompositions of n_t^2 (float64, ~9 n_t^3 flops each) and |G_1| products (n_v, n_t) @ (n_t, n_t),
 then per (gamma_1, w) one ``B^T diag(1/d) B`` (B = Q^T P, n_t U_t^2 per ridge, float32) shared by every gamma_2
 (or, where cheaper, ``H^T diag(1/d) H`` per gamma_2, n_t m^2), whose ``C = I / s + G^T (B^T diag(1/d) B) G``
-(2 U_t^2 m) is Cholesky-factored in float32; the float64 solution comes from iterative refinement through H
+(2 U_t^2 m) is Cholesky-factored in float32. These float32 products depend on (w, r) only through t = r / w
+(``1 / d = (1 / (e + t)) / w``) and are formed once per distinct t: the paper grid repeats t for w = 0.1 / 0.4
+and 0.2 / 0.8 (ridges 4x apart), 44 distinct of 54 per gamma_1. The float64 solution comes from iterative
+refinement through H
 (:func:`woodbury_solve`: tested equal to the float64 direct solve to ~1e-9 relative, and the grid search's
 scores to the Cholesky solver's). Instead of one n_t^3 / 3 Cholesky per
 configuration and ridge. It pays while U_t is well below n_t; :func:`spectral_applies` decides (U_t <= n_t / 4).
