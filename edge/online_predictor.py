@@ -143,13 +143,7 @@ class OnlinePredictor:
         x = np.asarray(emg_feature, np.float32).reshape(-1)
         if x.shape != (self._emg_dim,):
             raise ValueError(f"emg feature must have shape ({self._emg_dim},), got {np.shape(emg_feature)}")
-        if not np.all(np.isfinite(x)) or x.min() < 0:
-            raise ValueError("emg feature must be finite and non-negative (mDWT)")
-        x = x * self._emg_scale
-        if self._visual_scores is None:
-            s = self._fallback.scores(x)
-        else:
-            s = self._main.scores(x) + self._visual_scores
+        s = self._scores(x, many=False)
         return int(self.class_ids[int(np.argmax(s))]), s
 
     def predict_many(self, emg_features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -159,14 +153,17 @@ class OnlinePredictor:
         x = np.asarray(emg_features, np.float32)
         if x.ndim != 2 or x.shape[1] != self._emg_dim:
             raise ValueError(f"emg features must have shape (m, {self._emg_dim}), got {np.shape(emg_features)}")
+        s = self._scores(x, many=True)
+        return self.class_ids[np.argmax(s, axis=1)].astype(np.int64), s
+
+    def _scores(self, x: np.ndarray, many: bool) -> np.ndarray:
+        """Scores of a checked-shape vector (4C,) or rows (m, 4C), float32: EMG-only, or with the held visual part."""
         if not np.all(np.isfinite(x)) or (x.size and x.min() < 0):
-            raise ValueError("emg features must be finite and non-negative (mDWT)")
+            raise ValueError("emg feature must be finite and non-negative (mDWT)")
         x = x * self._emg_scale
         if self._visual_scores is None:
-            s = self._fallback.scores_many(x)
-        else:
-            s = self._main.scores_many(x) + self._visual_scores
-        return self.class_ids[np.argmax(s, axis=1)].astype(np.int64), s
+            return self._fallback.scores_many(x) if many else self._fallback.scores(x)
+        return (self._main.scores_many(x) if many else self._main.scores(x)) + self._visual_scores
 
 
 def swap_compatible(running: GraspModel, new: GraspModel) -> str | None:
