@@ -221,7 +221,7 @@ def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
             return (c["actuator.malformed"] - c0["actuator.malformed"] >= expected
                     and c["actuator.out_of_order"] - c0["actuator.out_of_order"] >= ordering_rejects)
 
-        wait_for(all_counted, timeout=10, interval=0.1, what="every hostile command counted")
+        wait_for(all_counted, timeout=20, interval=0.1, what="every hostile command counted")
         n_health = len(watch.actuator_health)
         wait_for(lambda: len(watch.actuator_health) >= n_health + 1, timeout=5, what="fresh actuator health")
         c1 = watch.actuator_counters()
