@@ -307,7 +307,7 @@ class FixationDetector:
         n_all, n_valid = hi_all - lo_all, vhi - vlo
         newest = (self._valid[np.maximum(hi_all - 1, 0)] & (hi_all > 0) if len(self._valid)
                   else np.zeros(len(tick_t), bool))
-        ok = (n_all > 0) & newest & (n_valid >= p.min_samples) & (n_valid >= p.min_valid_fraction * n_all)
+        ok = _window_ok(n_all, n_valid, newest, p)
         if ok.any():
             v, cx, cy = window_volatility(self._vxy, vlo[ok], vhi[ok])
             track.volatility[ok], track.x[ok], track.y[ok] = v, cx, cy

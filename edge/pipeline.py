@@ -395,32 +395,32 @@ class FusionPipeline:
         keep = np.flatnonzero(finite & ~future & ~late)
         rows = list(zip(tl[keep].tolist(), xy[keep, 0].tolist(), xy[keep, 1].tolist(), valid[keep].tolist(),
                         strict=True))
-        n = self._insert_gaze(rows)
+        n, accepted_t = self._insert_gaze(rows)
         if n:
-            accepted_t = float(tl[keep].max())
             st.accept(now, accepted_t, n)
             self._gaze_arrivals.append((now, accepted_t))
         return self.poll(now)
 
-    def _insert_gaze(self, rows: list[tuple[float, float, float, bool]]) -> int:
+    def _insert_gaze(self, rows: list[tuple[float, float, float, bool]]) -> tuple[int, float]:
         """Put (t, x, y, valid) rows into the pending gaze (sorted by t); a time already pending is rejected as a
-        duplicate. -> rows inserted. In-order rows after the last pending one (the usual case) are appended."""
+        duplicate. -> (rows inserted, the latest inserted time). In-order rows after the last pending one (the
+        usual case) are appended."""
         if not rows:
-            return 0
+            return 0, -math.inf
         times = [r[0] for r in rows]
         in_order = all(a < b for a, b in zip(times, times[1:], strict=False))
         if in_order and (not self._gaze or times[0] > self._gaze[-1][0]):
             self._gaze.extend(rows)
-            return len(rows)
-        n = 0
+            return len(rows), times[-1]
+        n, latest = 0, -math.inf
         for row in rows:
             i = bisect.bisect_left(self._gaze, (row[0],))
             if i < len(self._gaze) and self._gaze[i][0] == row[0]:
                 self.streams[GAZE].reject("duplicate")
                 continue
             self._gaze.insert(i, row)
-            n += 1
-        return n
+            n, latest = n + 1, max(latest, row[0])
+        return n, latest
 
     def push_frame(self, t: float, frame: object, now: float) -> PipelineEvents:
         """A scene frame captured at device time ``t`` (s): RGB uint8 (H, W, 3) or encoded bytes (decoded in the
