@@ -9,8 +9,11 @@ one (``rtt_outlier_factor`` x the median of the last bursts) are discarded as co
 
 The kept points ``(local time at the probe's midpoint, offset)`` are fitted by least squares with a line
 over the last ``window`` bursts: ``offset(L) = a + b (L - L_ref)``, ``b`` the drift (device seconds gained
-per local second; ppm = 1e6 b). With a single point the drift is 0. The fit is refreshed once per burst
-(small, bounded window), never per sample.
+per local second; ppm = 1e6 b). The drift is fitted only once the kept points span ``min_drift_span_s``
+(10 s: 4 bursts at LSL's interval); before that the offset is the newest point's and the drift 0. A slope
+from points a few hundred ms apart is mostly delay noise (0.1 ms over 0.6 s reads as 170 ppm, and it is
+extrapolated), while ignoring a real 100 ppm drift costs at most 0.1 ms per second since the last burst.
+The fit is refreshed once per burst (small, bounded window), never per sample.
 
 Mapping: a device time ``D`` corresponds to the local time ``L`` solving ``D = L + offset(L)``, i.e.
 ``L = (D - a + b L_ref) / (1 + b)``. All times are float64 seconds. The estimate can jump a little when a
@@ -34,6 +37,7 @@ import numpy as np
 class ClockSyncParams:
     window: int = 30  # bursts kept for the offset/drift fit (60 s at LSL's 2 s interval)
     min_points_for_drift: int = 3  # fewer bursts: offset only, drift 0
+    min_drift_span_s: float = 10.0  # kept points spanning less local time: offset only, drift 0
     rtt_outlier_factor: float = 4.0  # drop bursts whose best RTT exceeds this x the median best RTT
     max_rtt_s: float = 0.5  # probes slower than this are useless for sub-ms sync
     max_step_s: float = 0.005  # a burst this far (beyond its rtt/2 error bound) off the fit is a clock step
@@ -126,7 +130,8 @@ class ClockSync:
         pts = np.asarray(self._points)
         local, off = pts[:, 0], pts[:, 1]
         self.ref_ = float(local[-1])
-        if len(pts) < self.params.min_points_for_drift or np.ptp(local) <= 0:
+        span = float(np.ptp(local))
+        if len(pts) < self.params.min_points_for_drift or span <= 0 or span < self.params.min_drift_span_s:
             self.a_, self.b_ = float(off[-1]), 0.0  # offset only (newest point) until drift is observable
             return
         x = local - self.ref_

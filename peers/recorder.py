@@ -22,7 +22,8 @@ replaced atomically (write, fsync, rename) when the EMG format or the video beco
 Times: ``--clock device`` (default) writes each stream's own device timestamps (replayed recordings come
 back exactly); ``--clock local`` maps EMG and gaze/frame times to the recorder's monotonic clock through
 :class:`peers.session.ClockClient` probes of the armband and glasses (samples are held, up to
-``--sync-hold`` seconds' worth, until the first clock burst of their device succeeded; mapped times are
+``--sync-hold`` seconds' worth, until a whole clock burst of their device succeeded: the quick first probe
+that lets the fusion peer start is too rough to be written for good; mapped times are
 kept strictly increasing: a backwards correction of the estimate shifts the next chunk by at most that
 correction, a fraction of a millisecond on a LAN). Either way the
 best-RTT probe of every burst is logged to ``clock_<device>.f64`` rows (local time, offset, rtt).
@@ -374,7 +375,7 @@ class Recorder:
     def _flush_held(self) -> None:
         for device, held in self._held.items():
             client = self.clients.get(device)
-            if held and client is not None and client.sync.ready:
+            if held and client is not None and client.settled:
                 for msg in held:
                     self._write(msg, client)
                 held.clear()

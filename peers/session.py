@@ -593,7 +593,12 @@ def serve_clock(session: zenoh.Session, key: str, clock: Callable[[], float],
 
 
 class ClockClient:
-    """Probes ``key`` (a device's clock queryable) in bursts and feeds a ClockSync, on a daemon thread."""
+    """Probes ``key`` (a device's clock queryable) in bursts and feeds a ClockSync, on a daemon thread.
+
+    ``sync.ready`` turns True on the first good probe (a provisional estimate, see ``run_burst``); ``settled``
+    once a whole burst's best probe was used. A session's first query is often slow and lopsided (we measured
+    first-probe errors of 1-6 ms on a loaded host, then 0.1 ms), so consumers that write mapped times for good
+    (the recorder) wait for ``settled``."""
 
     def __init__(self, session: zenoh.Session, key: str, sync: ClockSync | None = None, interval_s: float = 2.0,
                  burst: int = 8, spacing_s: float = 0.064, timeout_s: float = 0.5,
@@ -603,6 +608,7 @@ class ClockClient:
         self.interval_s, self.burst, self.spacing_s, self.timeout_s = interval_s, burst, spacing_s, timeout_s
         self.stats, self.stream = stats, stream
         self.unsynced_interval_s = 0.05  # until the first burst: samples wait for it (a probe to nobody is cheap)
+        self.settled = False
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()  # set by stop() and resync(): probe now
@@ -654,13 +660,16 @@ class ClockClient:
                 self._stop.wait(self.spacing_s)
         rest = probes[1:] if used_first else probes
         with self.lock:
-            return (self.sync.add_burst(rest) if rest else False) or used_first
+            used_rest = self.sync.add_burst(rest) if rest else False
+            self.settled = self.settled or used_rest
+        return used_rest or used_first
 
     def resync(self) -> None:
         """Forget the estimate (the device restarted: its clock may have stepped) and probe at once; until the
         next burst ``sync.ready`` is False, so consumers hold the device's samples instead of mis-mapping them."""
         with self.lock:
             self.sync = ClockSync(self.sync.params)
+            self.settled = False
         self._wake.set()
 
     def _run(self) -> None:

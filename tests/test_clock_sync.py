@@ -120,3 +120,24 @@ def test_clock_sync_over_zenoh_within_1ms():
         err = np.abs(sync.to_device(L) - truth)
         print(d, f"max error {err.max() * 1e3:.3f} ms", sync.snapshot())
         assert err.max() < 1e-3, (d, err.max(), sync.snapshot())
+
+
+def test_drift_waits_for_a_long_enough_span():
+    """Bursts 0.3 s apart with 0.2 ms of delay noise: no slope is fitted from them (it would be noise, and
+    extrapolated); once the points span min_drift_span_s the 100 ppm drift is fitted."""
+    sync = ClockSync()
+    drift, offset = 100e-6, 2.0
+
+    def burst(L, e):
+        d = L + offset + drift * L + e
+        return [ProbeResult(L - 1e-4, d, d, L + 1e-4)]
+
+    noise = [0.0, 2e-4, -2e-4, 2e-4, -2e-4, 0.0, 2e-4]
+    for b, e in enumerate(noise):
+        sync.add_burst(burst(10.0 + 0.3 * b, e))
+    assert sync.drift == 0.0 and sync.n_bursts_ == len(noise)
+    assert sync.offset == pytest.approx(offset + drift * 11.8 + noise[-1], abs=1e-12)  # the newest point
+    for b in range(1, 11):  # then 2 s apart, with smaller noise: spans 10 s from the 5th
+        sync.add_burst(burst(11.8 + 2.0 * b, 2e-5 * (-1) ** b))
+        assert (sync.drift == 0.0) == (b < 5)
+    assert sync.n_steps_ == 0 and sync.drift == pytest.approx(drift, abs=10e-6)

@@ -141,5 +141,10 @@ def test_record_local_clock_maps_device_times(router, tmp_path):
     np.testing.assert_array_equal(got.emg, array_recording().emg[:4000])
     w0, r0 = summary["replay_start_monotonic"], summary["replay_start_recording"]
     truth = w0 + (np.arange(4000) / 2000.0 - r0)  # local time at which each sample's recording time came
-    assert np.abs(got.emg_t - truth).max() < 1e-3
+    bursts = np.fromfile(out / "clock_armband.f64", "<f8").reshape(-1, 3)  # (local time, offset, rtt) per burst
+    # a probe's offset error is at most half its round trip, and a loaded host can stretch that past 1 ms; row 0
+    # is the quick first probe, which the recorder does not write with (it waits for a whole burst)
+    assert len(bursts) >= 3
+    bound = max(1e-3, bursts[1:, 2].max() / 2 + 2e-4)
+    assert np.abs(got.emg_t - truth).max() < bound, (np.abs(got.emg_t - truth).max(), bursts[:, 2])
     assert (np.diff(got.emg_t) > 0).all()
