@@ -19,6 +19,7 @@ import json
 import os
 import sys
 import tempfile
+from collections import deque
 from collections.abc import Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict
@@ -31,7 +32,7 @@ from edge.patches import PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, segment
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: CNN features computed with 1 torch thread (cnn_threads)
 
 
 def fixation_points(fixations: np.ndarray | Iterable[Any]) -> np.ndarray:
@@ -91,16 +92,26 @@ def fixation_patches(rec: Recording, points: np.ndarray, seg_params: Segmentatio
 def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], backbone_name: str | None = None,
                       seg_params: SegmentationParams | None = None, cache_dir: str | os.PathLike | None = None,
                       *, patch_params: PatchParams | None = None, progress: bool = True,
-                      batch_size: int = 8) -> np.ndarray:
+                      batch_size: int = 8, patch_workers: int = 2, cnn_threads: int | None = 1) -> np.ndarray:
     """(K, dim) float32 CNN features of the fixations' object patches, from the disk cache when possible.
 
     ``backbone_name`` None -> :data:`edge.backbones.DEFAULT_BACKBONE`; ``cache_dir`` None -> the gazegrasp
     cache dir's ``features/``. A tqdm progress bar goes to stderr when ``progress``. The CNN runs on batches
-    of ``batch_size`` patches, in order; the next batch's patches are cut on a worker thread meanwhile.
+    of ``batch_size`` patches, in order, while ``patch_workers`` threads render, segment and cut the patches
+    of the next batches (OpenCV and numpy, mostly outside the GIL). ``cnn_threads``: torch's intra-op threads
+    for the CNN during this call (restored after; None leaves torch's setting). Cutting a patch costs more
+    than its CNN forward (full-HD frames: ~47 ms against ~16 ms on 2 cores), so the cores are better spent on
+    patches: on 2 cores, 2 patch workers beside a 1-thread CNN take 46-48 ms per fixation where 1 worker
+    beside a 2-thread CNN took 70 (its spinning threads fight the patch thread). The default of 1 thread
+    also makes the features independent of the machine's core count (torch splits its reductions by thread
+    count: 1 and 2 threads differ by ~5e-6).
     """
     from edge.backbones import DEFAULT_BACKBONE, backbone_dim
     from sim_sources.backbone_weights import load_backbone
 
+    if batch_size < 1 or patch_workers < 1 or (cnn_threads is not None and cnn_threads < 1):
+        raise ValueError(f"batch_size, patch_workers and cnn_threads must be >= 1, got {batch_size}, "
+                         f"{patch_workers}, {cnn_threads}")
     name = backbone_name or DEFAULT_BACKBONE
     dim = backbone_dim(name)
     seg_params = seg_params or SegmentationParams()
@@ -115,27 +126,35 @@ def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], bac
     if cached is not None:
         return cached
 
+    import torch
+
     backbone = load_backbone(name)
     from tqdm import tqdm
 
     feats = np.empty((len(points), dim), np.float32)
-    starts = range(0, len(points), batch_size)
-    # Two stages overlap: one thread renders, segments and cuts the patches of the next batch (OpenCV and
-    # numpy, mostly outside the GIL) while this one runs the CNN on the current batch (torch, outside the GIL).
-    # The batches are the same as one after the other, so the features are the same.
+    starts = list(range(0, len(points), batch_size))
+    threads_before = torch.get_num_threads()
+    # The batches are the same as one after the other, so the features are those of the backbone on each batch.
     with tqdm(total=len(points), desc=f"{rec.subject} {name} features", unit="fix", file=sys.stderr,
               disable=None if progress else True) as bar, \
-            ThreadPoolExecutor(max_workers=1, thread_name_prefix="fixation-patches") as pool:
+            ThreadPoolExecutor(max_workers=patch_workers, thread_name_prefix="fixation-patches") as pool:
         def patches(start: int) -> Future:
             return pool.submit(fixation_patches, rec, points[start:start + batch_size], seg_params, patch_params)
 
-        pending = patches(starts[0])
-        for i, start in enumerate(starts):
-            batch = pending.result()
-            if i + 1 < len(starts):
-                pending = patches(starts[i + 1])
-            feats[start:start + len(batch)] = backbone.features(batch)
-            bar.update(len(batch))
+        pending = deque(patches(s) for s in starts[:patch_workers])  # in flight, in order
+        try:
+            if cnn_threads is not None:
+                torch.set_num_threads(cnn_threads)
+            for i, start in enumerate(starts):
+                batch = pending.popleft().result()
+                if i + patch_workers < len(starts):
+                    pending.append(patches(starts[i + patch_workers]))
+                feats[start:start + len(batch)] = backbone.features(batch)
+                bar.update(len(batch))
+        finally:
+            for f in pending:
+                f.cancel()
+            torch.set_num_threads(threads_before)
     _write_cache(path, key, feats, points)
     return feats
 

@@ -277,3 +277,21 @@ def test_killed_local_pool_worker_job_is_rerun(data_dir, local_run, tmp_path):
     report = json.loads(stdout)
     assert report["jobs"]["retried"] >= 1
     assert numbers(report) == numbers(local_run[0])
+
+
+def test_local_pool_default_is_two_threads_per_job(monkeypatch):
+    """Default pool: half as many workers as CPUs, each job with CPUs / workers threads (module doc of
+    peers.commands.eval_exec: the jobs are memory-bound, one 2-thread job beat two 1-thread jobs 1.5x)."""
+    from peers.commands.eval_exec import LocalPool
+
+    for cpus, workers, threads in [(1, 1, 1), (2, 1, 2), (3, 1, 3), (8, 4, 2)]:
+        monkeypatch.setattr(os, "cpu_count", lambda c=cpus: c)
+        pool = LocalPool()
+        try:
+            assert (pool.workers, pool.default_threads) == (workers, threads)
+        finally:
+            pool.close()
+    monkeypatch.setattr(os, "cpu_count", lambda: 8)
+    pool = LocalPool(3)
+    assert (pool.workers, pool.default_threads) == (3, 2)
+    pool.close()

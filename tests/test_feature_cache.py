@@ -48,15 +48,27 @@ def test_features_are_cached_and_keyed_by_parameters(small_recording, tmp_path, 
 
 
 def test_pipelined_batches_equal_the_backbone_on_each_batch(small_recording, tmp_path):
-    """Patches are cut on a worker thread one batch ahead: every row still gets its own fixation's feature,
-    bit for bit what the backbone gives on the same batches one after the other."""
+    """Patches are cut on worker threads batches ahead: every row still gets its own fixation's feature,
+    bit for bit what the backbone gives on the same batches one after the other with ``cnn_threads``
+    torch threads; torch's own setting is restored afterwards."""
+    import torch
+
     tf_points, _ = _points(small_recording, 7)
-    feats = fc.fixation_features(small_recording, tf_points, "efficientnet-lite0", None, tmp_path, progress=False,
-                                 batch_size=3)
+    before = torch.get_num_threads()
     backbone = W.load_backbone("efficientnet-lite0")
-    expected = np.concatenate([backbone.features(fc.fixation_patches(small_recording, tf_points[i:i + 3]))
-                               for i in range(0, 7, 3)])
-    np.testing.assert_array_equal(feats, expected)
+    for workers in (1, 3):
+        feats = fc.fixation_features(small_recording, tf_points, "efficientnet-lite0", None, tmp_path / str(workers),
+                                     progress=False, batch_size=3, patch_workers=workers)
+        assert torch.get_num_threads() == before
+        torch.set_num_threads(1)
+        try:
+            expected = np.concatenate([backbone.features(fc.fixation_patches(small_recording, tf_points[i:i + 3]))
+                                       for i in range(0, 7, 3)])
+        finally:
+            torch.set_num_threads(before)
+        np.testing.assert_array_equal(feats, expected)
+    with pytest.raises(ValueError, match="patch_workers"):
+        fc.fixation_features(small_recording, tf_points, "efficientnet-lite0", None, tmp_path, patch_workers=0)
 
 
 def test_fixation_objects_and_bad_input(small_recording, tmp_path):

@@ -4,7 +4,8 @@ Both hand out ``concurrent.futures.Future`` s (Dask's through ``client.get_execu
 (:mod:`peers.commands.eval_run`) serves both. What differs is how a job's memory need is honoured:
 
 - :class:`LocalPool`: ``ProcessPoolExecutor`` with the **spawn** start method (never fork: torch's thread pool
-  and any live session do not survive a fork), ``workers`` processes (default: the machine's CPU count). The
+  and any live session do not survive a fork), ``workers`` processes (default: half the machine's CPU count,
+  so 2 threads per job, see Threads below). The
   driver admits a job only while the sum of the running jobs' estimates stays within :attr:`memory_budget`
   (80 % of the memory available at start), so a big machine runs as many splits as fit and a laptop runs them
   one at a time. A pool broken by a killed worker process is restarted and its jobs resubmitted.
@@ -16,7 +17,11 @@ Both hand out ``concurrent.futures.Future`` s (Dask's through ``client.get_execu
   (pause at 80 %, restart at 95 % of ``--memory-limit``; a restarted worker's job is rerun by the scheduler).
 
 Threads (BLAS/torch intra-op): a job sets ``torch.set_num_threads(threads)``. Local default: CPU count /
-workers (all cores busy, no oversubscription). Dask default: 1, matching Dask, which sets OMP/MKL/OpenBLAS
+workers (all cores busy, no oversubscription), with half as many workers as CPUs: the jobs are dense linear
+algebra on matrices far beyond the caches (a full-protocol split: 3,000^2 float64 grid-search kernels, a
+20,000^2 fit), bound by memory bandwidth as much as by flops. On the 2-CPU development VM two 1-thread split
+jobs at once took 410 s each where one 2-thread job took 138 s (full-protocol subject, paper grid): 1.5x the
+throughput, 3x the latency, for 2 threads per job. Dask default: 1, matching Dask, which sets OMP/MKL/OpenBLAS
 threads to 1 in its workers and runs ``--nthreads`` jobs per worker at once; on big nodes either run several
 single-threaded worker slots (throughput: many subjects) or ``dask worker --nthreads 1`` with
 ``evaluate --threads N`` (one job with N BLAS threads per worker: latency of few subjects).
@@ -51,7 +56,7 @@ class LocalPool:
     kind = "local"
 
     def __init__(self, workers: int | None = None, memory_fraction: float = 0.8):
-        self.workers = max(1, workers or os.cpu_count() or 1)
+        self.workers = max(1, workers or (os.cpu_count() or 1) // 2)
         self.default_threads = max(1, (os.cpu_count() or 1) // self.workers)
         self.memory_budget = int(memory_fraction * available_memory_bytes())
         self._pool = self._new_pool()

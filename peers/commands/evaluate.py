@@ -8,11 +8,11 @@
 Jobs (:mod:`peers.commands.eval_jobs`): per subject one *prepare* job (relabeled labels, front-end fixations and
 their CNN features, all 10 ms samples: stored), then one job per split (grid search + EMG, CNN, EMG+CNN fits +
 metrics: :func:`edge.evaluation.evaluate_split`). They run on a local spawn process pool (``--workers N``,
-default the CPU count, limited by memory) or a Dask cluster (``--scheduler`` or ``DASK_SCHEDULER_ADDRESS``:
-:mod:`peers.commands.eval_exec`). Every finished job is a file in ``OUT/jobs``; rerunning the same command
-resumes (stored jobs are reused), and a lost worker's job is run again. ``OUT/report.json`` is assembled from
-the stored jobs (rewritten whenever a subject completes); the numbers are those of the one-process protocol
-(:func:`edge.evaluation.evaluate_samples`).
+default half the CPU count, 2 threads each, limited by memory) or a Dask cluster (``--scheduler`` or
+``DASK_SCHEDULER_ADDRESS``: :mod:`peers.commands.eval_exec`). Every finished job is a file in ``OUT/jobs``;
+rerunning the same command resumes (stored jobs are reused), and a lost worker's job is run again.
+``OUT/report.json`` is assembled from the stored jobs (rewritten whenever a subject completes); the numbers are
+those of the one-process protocol (:func:`edge.evaluation.evaluate_samples`).
 
 Variants: ``--variant NAME=OPTIONS`` (repeatable) evaluates the same subjects under several pipeline settings;
 OPTIONS are this command's pipeline flags (``--grid``, ``--backbone``, ``--no-vision``/``--vision``,
@@ -99,7 +99,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _add_pipeline_arguments(parser, None)
     parser.add_argument("--cache", default=None, help="feature cache directory (default: OUT/feature_cache)")
     parser.add_argument("--workers", type=int, default=None,
-                        help="local worker processes (default: the CPU count; memory limits how many run at once)")
+                        help="local worker processes (default: half the CPU count, 2 threads each; memory limits how "
+                             "many run at once)")
     parser.add_argument("--scheduler", default=None, metavar="ADDRESS",
                         help="Dask scheduler, e.g. tcp://HOST:8786 (default: $DASK_SCHEDULER_ADDRESS, else local)")
     parser.add_argument("--threads", type=int, default=None,
