@@ -208,12 +208,17 @@ def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
             real = watch.raw[-30]  # ~0.3 s old: surely processed by the actuator already (no race with it)
         attacks, ordering_rejects = hostile_commands(real, CommandSigner(fusion_dir / "key.pem"),
                                                      CommandSigner(dep.out / "armband" / "key.pem"))
-        # the hostile session is linked to the router again after its restart (a put made while it was still
-        # reconnecting would be lost, and the counters would wait for it in vain)
-        wait_for(lambda: hostile.info.routers_zid(), timeout=10, what="the hostile session re-linked to the router")
+        # the hostile session is linked to the router again after its restart and knows the commands'
+        # subscribers: a peer sends a put only to the subscribers it has been told of, and the router's
+        # declarations arrive just after the link, so a put made in between is dropped at the source and the
+        # counters would wait for it in vain
+        publisher = hostile.declare_publisher(KEYS.grasp)
+        wait_for(lambda: hostile.info.routers_zid() and publisher.matching_status.matching, timeout=10,
+                 what="the hostile session re-linked to the router and matching the commands' subscribers")
+        time.sleep(0.3)  # the rest of the router's declarations (the actuator's and the observer's)
         t_attack = time.monotonic()
         for payload, attachment in attacks.values():
-            hostile.put(KEYS.grasp, payload, attachment=attachment)
+            publisher.put(payload, attachment=attachment)
         expected = len(attacks) - ordering_rejects
 
         def all_counted() -> bool:  # a loaded machine may deliver the large attack payloads a health period late
@@ -221,7 +226,11 @@ def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
             return (c["actuator.malformed"] - c0["actuator.malformed"] >= expected
                     and c["actuator.out_of_order"] - c0["actuator.out_of_order"] >= ordering_rejects)
 
-        wait_for(all_counted, timeout=20, interval=0.1, what="every hostile command counted")
+        try:
+            wait_for(all_counted, timeout=20, interval=0.1, what="every hostile command counted")
+        except TimeoutError as exc:  # which counter fell short, for the next reader of a CI log
+            raise TimeoutError(f"{exc}: expected {expected} malformed and {ordering_rejects} out of order beyond "
+                               f"{c0}, have {watch.actuator_counters()}") from None
         n_health = len(watch.actuator_health)
         wait_for(lambda: len(watch.actuator_health) >= n_health + 1, timeout=5, what="fresh actuator health")
         c1 = watch.actuator_counters()
