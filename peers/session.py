@@ -597,7 +597,7 @@ class ClockClient:
 
     ``sync.ready`` turns True on the first good probe (a provisional estimate, see ``run_burst``); ``settled``
     once a whole burst's best probe was used. A session's first query is often slow and lopsided (we measured
-    first-probe errors of 1-6 ms on a loaded host, then 0.1 ms), so consumers that write mapped times for good
+    first-probe errors of 1-60 ms on a loaded host, then 0.1 ms), so consumers that write mapped times for good
     (the recorder) wait for ``settled``."""
 
     def __init__(self, session: zenoh.Session, key: str, sync: ClockSync | None = None, interval_s: float = 2.0,
