@@ -10,7 +10,7 @@ one (``rtt_outlier_factor`` x the median of the last bursts) are discarded as co
 The kept points ``(local time at the probe's midpoint, offset)`` are fitted by least squares with a line
 over the last ``window`` bursts: ``offset(L) = a + b (L - L_ref)``, ``b`` the drift (device seconds gained
 per local second; ppm = 1e6 b). The drift is fitted only once the kept points span ``min_drift_span_s``
-(10 s: 4 bursts at LSL's interval); before that the offset is the newest point's and the drift 0. A slope
+(10 s: from the 6th burst at LSL's 2 s interval); before that the offset is the newest point's and the drift 0. A slope
 from points a few hundred ms apart is mostly delay noise (0.1 ms over 0.6 s reads as 170 ppm, and it is
 extrapolated), while ignoring a real 100 ppm drift costs at most 0.1 ms per second since the last burst.
 The fit is refreshed once per burst (small, bounded window), never per sample.

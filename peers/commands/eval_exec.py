@@ -56,8 +56,9 @@ class LocalPool:
     kind = "local"
 
     def __init__(self, workers: int | None = None, memory_fraction: float = 0.8):
-        self.workers = max(1, workers or (os.cpu_count() or 1) // 2)
-        self.default_threads = max(1, (os.cpu_count() or 1) // self.workers)
+        cpus = os.cpu_count() or 1
+        self.workers = max(1, workers or cpus // 2)
+        self.default_threads = max(1, cpus // self.workers)
         self.memory_budget = int(memory_fraction * available_memory_bytes())
         self._pool = self._new_pool()
 
