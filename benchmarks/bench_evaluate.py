@@ -103,7 +103,7 @@ def _spd(n: int, rng):
 
     x = torch.as_tensor(np.abs(rng.normal(size=(n, 48))).astype(np.float32))
     d = torch.cdist(x, x).square_()
-    k = torch.exp(d * (-1.0 / float(d.median() + 1e-12)))
+    k = torch.exp(d * (-1.0 / float(d.mean() + 1e-12)))  # the values do not change a Cholesky's time
     k.diagonal().add_(2.0**-10 * n)
     return k
 
@@ -138,21 +138,28 @@ def _time_eigh(n: int, rng, cache: dict) -> float:
     return cache[n]
 
 
-def _time_product(m: int, n: int, c: int, rng, dtype=np.float32) -> float:
+def _time_product(m: int, n: int, c: int, rng, dtype=np.float32, block: int | None = None) -> float:
+    """Seconds of one (m, n) @ (n, c) product; with ``block``, as ``m / block`` products of ``block`` rows (the
+    way test prediction runs them, :data:`edge.krls._PREDICT_BLOCK`), one block timed and scaled: a whole
+    (65k, 20k) operand would cost more memory than the run it measures."""
     import torch
 
     if m == 0 or n == 0:
         return 0.0
-    a = torch.as_tensor(rng.random((m, n)).astype(dtype))
-    b = torch.as_tensor(rng.random((n, c)).astype(dtype))
+    rows = m if block is None else min(m, block)
+    a = torch.as_tensor(rng.random((rows, n), dtype=np.float32).astype(dtype, copy=False))
+    b = torch.as_tensor(rng.random((n, c), dtype=np.float32).astype(dtype, copy=False))
+    a @ b  # warm-up: the first product of a shape pays for its buffers
     t0 = time.perf_counter()
     a @ b
-    return time.perf_counter() - t0
+    return (time.perf_counter() - t0) * m / rows
 
 
 def floor(sizes: list[dict], threads: int) -> dict:
     """Seconds of the unavoidable Choleskys + solves and kernel-coefficient products (module doc)."""
     import torch
+
+    from edge.krls import _PREDICT_BLOCK
 
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
@@ -171,10 +178,10 @@ def floor(sizes: list[dict], threads: int) -> dict:
             out["grid_search_cholesky"] += k * _time_cholesky_solve(n_t, c, rng, chol)
             out["grid_search_products"] += k * _time_product(n_v, n_t, c, rng)
         out["fit_cholesky"] += _time_cholesky_solve(s["n_train"], c, rng, chol)
-        out["predict_products"] += _time_product(s["n_test"], s["n_train"], c, rng)
+        out["predict_products"] += _time_product(s["n_test"], s["n_train"], c, rng, block=_PREDICT_BLOCK)
         if s["n_train_v"]:  # EMG+CNN; the CNN classifier is solved and predicted through its distinct vectors
             out["fit_cholesky"] += _time_cholesky_solve(s["n_train_v"], c, rng, chol)
-            out["predict_products"] += _time_product(s["n_test_v"], s["n_train_v"], c, rng)
+            out["predict_products"] += _time_product(s["n_test_v"], s["n_train_v"], c, rng, block=_PREDICT_BLOCK)
     out["total"] = float(sum(out.values()))
     return out
 

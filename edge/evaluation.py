@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from edge.datasets import DatasetParams, SampleSet
-from edge.kernels import chi2_distance, sq_euclidean_distance
+from edge.kernels import chi2_distance, principal_submatrix, sq_euclidean_distance
 from edge.krls import KRLSClassifier
 from edge.metrics import (
     MAJORITY_VOTE_KS,
@@ -157,8 +157,7 @@ def fit_classifiers(train: SampleSet, hyper: SampleSet, params: TrainParams = Tr
     shared = None
     vis_rows = np.flatnonzero(train.has_visual)
     if has_visual and choices["EMG+CNN"].weights[0] > 0:
-        idx = torch.as_tensor(vis_rows)
-        shared = {"emg": emg_dist[idx][:, idx]}
+        shared = {"emg": principal_submatrix(emg_dist, vis_rows)}
     emg = KRLSClassifier(choices["EMG"].cue_kernels(grid), choices["EMG"].lam, **kw)
     emg.fit(xe, train.grasp, distances={"emg": emg_dist})
     del emg_dist

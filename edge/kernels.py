@@ -86,15 +86,20 @@ def chi2_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
     numba, by the torch formulation :func:`chi2_distance_torch` (the reference; tested equal within float32
     rounding). Returns a tensor on ``device`` (CPU by default); ``out``: a C-contiguous CPU (n, m) tensor of
     ``dtype`` to write into on the compiled path (a buffer reused across calls; other paths copy into it).
+    Without ``out`` the result is allocated by torch: numpy advises the kernel to back large arrays with huge
+    pages, and where transparent huge pages are "madvise" with direct compaction (this VM) the first touch of
+    a fresh 20,000^2 float32 result then stalls for compaction: 4-6 s instead of 1.3-1.6 s for the whole
+    symmetric distance computation after other large allocations (measured, one process).
     """
     symmetric = y is x
     xt, yt = _check_chi2_inputs(x, y, dtype)
     if (device is None or torch.device(device).type == "cpu") and _jit_available():
         from edge.chi2_jit import chi2_distance_jit
 
-        res = chi2_distance_jit(xt.numpy(), None if symmetric else yt.numpy(), torch.get_num_threads(),
-                                None if out is None else out.numpy())
-        return out if out is not None else torch.from_numpy(res)
+        if out is None:  # torch's allocation, not numpy's: see the docstring
+            out = torch.empty((xt.shape[0], yt.shape[0]), dtype=dtype)
+        chi2_distance_jit(xt.numpy(), None if symmetric else yt.numpy(), torch.get_num_threads(), out.numpy())
+        return out
     d = _chi2_torch(xt, yt, dtype, device)
     return d if out is None else out.copy_(d)
 
@@ -275,6 +280,31 @@ def _add_gathered_rbf(out: torch.Tensor | None, cue: CueKernel, x, y, dtype: tor
     for r0 in range(0, len(kx), _BLOCK_ROWS):
         out[r0:r0 + _BLOCK_ROWS].add_(kx[r0:r0 + _BLOCK_ROWS][:, iy])
     return out
+
+
+def principal_submatrix(d: torch.Tensor, rows: np.ndarray) -> torch.Tensor:
+    """``d[rows][:, rows]`` as a new C-contiguous (k, k) tensor, for sorted distinct ``rows`` (k,) of (n, n) ``d``.
+
+    Copied run by run of consecutive rows (slices: memcpy-speed) rather than by a two-step gather (which
+    writes an extra (k, n) copy and gathers every element): 0.4 s against 1.4 s at n = 20,000 when the rows are
+    one range (the protocol's visual rows: all but those before the first fixation). Many short runs (more
+    than :data:`_MAX_RUNS`) fall back to ``index_select``; the result is the same either way."""
+    rows = np.asarray(rows, dtype=np.int64)
+    if rows.ndim != 1 or (len(rows) > 1 and not bool(np.all(np.diff(rows) > 0))):
+        raise ValueError("rows must be a sorted 1-D array of distinct indices")
+    breaks = np.flatnonzero(np.diff(rows) != 1) + 1
+    starts, ends = np.r_[0, breaks], np.r_[breaks, len(rows)]  # runs rows[a:b] of consecutive indices
+    if len(rows) == 0 or len(starts) > _MAX_RUNS:
+        idx = torch.as_tensor(rows)
+        return d.index_select(0, idx).index_select(1, idx)
+    out = torch.empty((len(rows), len(rows)), dtype=d.dtype)
+    for a, b in zip(starts, ends, strict=True):
+        for a2, b2 in zip(starts, ends, strict=True):
+            out[a:b, a2:b2] = d[rows[a]:rows[b - 1] + 1, rows[a2]:rows[b2 - 1] + 1]
+    return out
+
+
+_MAX_RUNS = 16
 
 
 def n_samples(x: Cues) -> int:

@@ -32,7 +32,7 @@ from edge.patches import PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, segment
 
-CACHE_VERSION = 2  # 2: CNN features computed with 1 torch thread (cnn_threads)
+CACHE_VERSION = 3  # 2: CNN features computed with 1 torch thread (cnn_threads); 3: channels-last CNN
 
 
 def fixation_points(fixations: np.ndarray | Iterable[Any]) -> np.ndarray:

@@ -11,7 +11,7 @@ import torch
 
 from edge.datasets import recording_samples
 from edge.evaluation import TrainParams, _scaled_cues, fit_classifiers, predict_all
-from edge.kernels import chi2_distance
+from edge.kernels import chi2_distance, principal_submatrix
 from edge.krls import KRLSClassifier
 from edge.model_selection import GridSpec
 from sim_sources.synthetic import generate_subject
@@ -42,6 +42,29 @@ def test_chi2_submatrix_equals_its_own_computation(fitted):
     full = chi2_distance(x, x)
     idx = torch.as_tensor(rows)
     assert torch.equal(full[idx][:, idx], chi2_distance(x[rows], x[rows]))
+
+
+@pytest.mark.parametrize("rows", [
+    np.arange(7, 200),  # one range: the protocol's case (all rows but those before the first fixation)
+    np.r_[0:5, 9:60, 61:62, 100:200],  # a few runs, one of a single row
+    np.arange(0, 200, 3),  # many short runs: the index_select fallback
+    np.arange(200),
+    np.zeros(0, np.int64),
+])
+def test_principal_submatrix_is_the_gathered_submatrix(rows):
+    d = torch.rand(200, 200, generator=torch.Generator().manual_seed(1))
+    idx = torch.as_tensor(rows, dtype=torch.int64)
+    before = d.clone()
+    sub = principal_submatrix(d, rows)
+    assert sub.is_contiguous() and torch.equal(sub, d[idx][:, idx])
+    sub.fill_(-1.0)  # a copy: the source is untouched
+    assert torch.equal(d, before)
+
+
+@pytest.mark.parametrize("rows", [np.array([3, 2]), np.array([1, 1]), np.zeros((2, 2), np.int64)])
+def test_principal_submatrix_rejects_unsorted_or_repeated_rows(rows):
+    with pytest.raises(ValueError, match="sorted 1-D"):
+        principal_submatrix(torch.zeros(5, 5), rows)
 
 
 def test_shared_fits_equal_independent_fits(fitted):
