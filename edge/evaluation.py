@@ -201,7 +201,10 @@ def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray
     if share:
         dtype = fit.emg._torch_dtype
         cols = torch.as_tensor(fit.visual_rows)
-        all_cols = len(fit.visual_rows) == len(fit.emg.X_fit_["emg"])
+        # EMG+CNN's training rows as a range of EMG's (the protocol's case: all but the rows before the first
+        # fixation): its columns are a slice of the block, copied without a gather
+        vr = fit.visual_rows
+        col_range = (int(vr[0]), int(vr[-1]) + 1) if len(vr) and int(vr[-1]) - int(vr[0]) + 1 == len(vr) else None
         emg_scores = np.empty((len(test), len(fit.emg.classes_)))
         mc_scores = np.empty((len(vis), len(fit.emg_cnn.classes_)))
         # two block buffers reused by every block (each block's distances are consumed in place): fresh large
@@ -216,8 +219,8 @@ def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray
             dv = None
             if hi > lo:  # one gather pass: the columns, and the rows only when some lack a visual feature
                 dv = dv_buf[: r1 - r0]
-                if all_cols:
-                    dv.copy_(d)
+                if col_range is not None:
+                    dv.copy_(d[:, col_range[0]:col_range[1]])
                 else:
                     torch.index_select(d, 1, cols, out=dv)
                 if hi - lo < r1 - r0:

@@ -96,3 +96,33 @@ def test_shared_prediction_equals_independent_prediction(fitted, monkeypatch):
     assert np.array_equal(shared["CNN"][vis], fit.cnn.predict(xv))
     novis = np.flatnonzero(~test.has_visual)
     assert np.array_equal(shared["EMG+CNN"][novis], shared["EMG"][novis])
+
+
+def test_shared_fit_and_prediction_with_visual_gaps_inside_the_training_rows(fitted, monkeypatch):
+    """Training rows without a visual feature in the middle too (lost gaze), so EMG+CNN's rows are no range of
+    EMG's: the fit's sub-matrix and the prediction's columns are gathered, and still equal the unshared paths."""
+    from dataclasses import replace
+
+    import edge.krls
+
+    samples, _, _ = fitted
+    gap = np.flatnonzero(samples.repetition == 2)[400:900]
+    samples = replace(samples, visual_index=samples.visual_index.copy())
+    samples.visual_index[gap] = -1
+    train_all = samples.repetitions([1, 2])
+    train, hyper = train_all.every(10), train_all.every(40)
+    fit = fit_classifiers(train, hyper, PARAMS)
+    assert fit.choices["EMG+CNN"].weights[0] > 0, "the test needs a multi-cue choice"
+    vr = fit.visual_rows
+    assert vr[-1] - vr[0] + 1 > len(vr) and vr[0] > 0, "visual rows must have a gap inside"
+    grid = PARAMS.grid
+    train_v = train.take(vr)
+    mc = KRLSClassifier(fit.choices["EMG+CNN"].cue_kernels(grid), fit.choices["EMG+CNN"].lam,
+                        scale_lambda_by_n=grid.scale_lambda_by_n, dtype=grid.dtype)
+    mc.fit(_scaled_cues(train_v, fit.scales, True), train_v.grasp)
+    assert np.array_equal(mc.dual_coef_, fit.emg_cnn.dual_coef_)
+    monkeypatch.setattr(edge.krls, "_PREDICT_BLOCK", 1000)
+    test = samples.repetitions([1])
+    shared = predict_all(fit, test)
+    vis = np.flatnonzero(test.has_visual)
+    assert np.array_equal(shared["EMG+CNN"][vis], fit.emg_cnn.predict(_scaled_cues(test.take(vis), fit.scales, True)))
