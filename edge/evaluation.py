@@ -36,7 +36,7 @@ import numpy as np
 import torch
 
 from edge.datasets import DatasetParams, SampleSet
-from edge.kernels import chi2_distance, principal_submatrix, sq_euclidean_distance
+from edge.kernels import chi2_distance, index_runs, principal_submatrix, sq_euclidean_distance
 from edge.krls import KRLSClassifier
 from edge.metrics import (
     MAJORITY_VOTE_KS,
@@ -203,8 +203,8 @@ def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray
         cols = torch.as_tensor(fit.visual_rows)
         # EMG+CNN's training rows as a range of EMG's (the protocol's case: all but the rows before the first
         # fixation): its columns are a slice of the block, copied without a gather
-        vr = fit.visual_rows
-        col_range = (int(vr[0]), int(vr[-1]) + 1) if len(vr) and int(vr[-1]) - int(vr[0]) + 1 == len(vr) else None
+        runs = index_runs(fit.visual_rows)
+        col_range = runs[0] if len(runs) == 1 else None
         emg_scores = np.empty((len(test), len(fit.emg.classes_)))
         mc_scores = np.empty((len(vis), len(fit.emg_cnn.classes_)))
         # two block buffers reused by every block (each block's distances are consumed in place): fresh large

@@ -289,19 +289,29 @@ def principal_submatrix(d: torch.Tensor, rows: np.ndarray) -> torch.Tensor:
     writes an extra (k, n) copy and gathers every element): 0.4 s against 1.4 s at n = 20,000 when the rows are
     one range (the protocol's visual rows: all but those before the first fixation). Many short runs (more
     than :data:`_MAX_RUNS`) fall back to ``index_select``; the result is the same either way."""
-    rows = np.asarray(rows, dtype=np.int64)
-    if rows.ndim != 1 or (len(rows) > 1 and not bool(np.all(np.diff(rows) > 0))):
-        raise ValueError("rows must be a sorted 1-D array of distinct indices")
-    breaks = np.flatnonzero(np.diff(rows) != 1) + 1
-    starts, ends = np.r_[0, breaks], np.r_[breaks, len(rows)]  # runs rows[a:b] of consecutive indices
-    if len(rows) == 0 or len(starts) > _MAX_RUNS:
-        idx = torch.as_tensor(rows)
+    runs = index_runs(rows)
+    if not runs or len(runs) > _MAX_RUNS:
+        idx = torch.as_tensor(np.asarray(rows, dtype=np.int64))
         return d.index_select(0, idx).index_select(1, idx)
-    out = torch.empty((len(rows), len(rows)), dtype=d.dtype)
-    for a, b in zip(starts, ends, strict=True):
-        for a2, b2 in zip(starts, ends, strict=True):
-            out[a:b, a2:b2] = d[rows[a]:rows[b - 1] + 1, rows[a2]:rows[b2 - 1] + 1]
+    k = sum(hi - lo for lo, hi in runs)
+    out = torch.empty((k, k), dtype=d.dtype)
+    at = np.cumsum([0] + [hi - lo for lo, hi in runs])[:-1]  # where each run starts in the result
+    for (lo, hi), a in zip(runs, at, strict=True):
+        for (lo2, hi2), a2 in zip(runs, at, strict=True):
+            out[a:a + hi - lo, a2:a2 + hi2 - lo2] = d[lo:hi, lo2:hi2]
     return out
+
+
+def index_runs(rows: np.ndarray) -> list[tuple[int, int]]:
+    """The maximal ranges ``[lo, hi)`` of consecutive values of sorted distinct indices ``rows`` (k,), in order
+    (``[(3, 7)]`` for 3, 4, 5, 6; ``[]`` for none). Raises ValueError for unsorted, repeated or non-1-D rows."""
+    rows = np.asarray(rows, dtype=np.int64)
+    step = np.diff(rows) if rows.ndim == 1 else None
+    if step is None or bool(np.any(step <= 0)):
+        raise ValueError("rows must be a sorted 1-D array of distinct indices")
+    breaks = np.flatnonzero(step != 1) + 1
+    starts, ends = np.r_[0, breaks], np.r_[breaks, len(rows)]
+    return [] if len(rows) == 0 else [(int(rows[a]), int(rows[b - 1]) + 1) for a, b in zip(starts, ends, strict=True)]
 
 
 _MAX_RUNS = 16

@@ -11,7 +11,7 @@ import torch
 
 from edge.datasets import recording_samples
 from edge.evaluation import TrainParams, _scaled_cues, fit_classifiers, predict_all
-from edge.kernels import chi2_distance, principal_submatrix
+from edge.kernels import chi2_distance, index_runs, principal_submatrix
 from edge.krls import KRLSClassifier
 from edge.model_selection import GridSpec
 from sim_sources.synthetic import generate_subject
@@ -65,6 +65,15 @@ def test_principal_submatrix_is_the_gathered_submatrix(rows):
 def test_principal_submatrix_rejects_unsorted_or_repeated_rows(rows):
     with pytest.raises(ValueError, match="sorted 1-D"):
         principal_submatrix(torch.zeros(5, 5), rows)
+    with pytest.raises(ValueError, match="sorted 1-D"):
+        index_runs(rows)
+
+
+def test_index_runs_are_the_maximal_ranges_of_consecutive_indices():
+    assert index_runs(np.arange(3, 7)) == [(3, 7)]
+    assert index_runs(np.r_[0:5, 9:60, 61:62]) == [(0, 5), (9, 60), (61, 62)]
+    assert index_runs(np.array([4])) == [(4, 5)]
+    assert index_runs(np.zeros(0, np.int64)) == []
 
 
 def test_shared_fits_equal_independent_fits(fitted):
