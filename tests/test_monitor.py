@@ -2,7 +2,6 @@
 
 import json
 import os
-import time
 
 import numpy as np
 
@@ -10,7 +9,16 @@ from edge import wire
 from edge.keys import Keys
 from peers.monitor import render
 from tests import zenoh_util
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_present
+from tests.zenoh_util import (
+    HealthWatch,
+    Router,
+    matched_publisher,
+    open_test_session,
+    spawn_peer,
+    stop_peer,
+    wait_absent,
+    wait_present,
+)
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
@@ -22,22 +30,26 @@ def test_monitor_snapshot_shows_everything():
         arm_args = ("--driver", "replay_fixtures:armband", "--clock-offset", "2.5", "--linger", "30")
         arm = spawn_peer("armband", *arm_args, endpoint=router.endpoint)
         monitor = spawn_peer("monitor", "--json", "--duration", "120", endpoint=router.endpoint)
-        with open_test_session(router.endpoint) as s:
+        with open_test_session(router.endpoint) as s, HealthWatch(s, KEYS) as health:
             wait_present(s, {"monitor", "armband"}, 15, KEYS)
-            time.sleep(1.5)
+            # streaming to the monitor, which ran a whole clock burst (8 probes) on it
+            health.wait_counts("armband", {"sent.emg": 100, "received.clock": 8})
             arm.kill()  # leave ...
             arm.wait()
-            time.sleep(0.3)
+            wait_absent(s, "armband", 15, KEYS)
+            health.forget("armband")
             arm = spawn_peer("armband", *arm_args, endpoint=router.endpoint)  # ... and return
+            emg = matched_publisher(s, KEYS.emg)  # the monitor's subscriptions have reached this session
             for bad in (b"junk", wire.encode_gaze(wire.GazeSamples(0, np.zeros(1), np.zeros((1, 2)),
                                                                    np.ones(1, bool)))):
-                s.put(KEYS.emg, bad)
+                emg.put(bad)
             s.put(KEYS.grasp, wire.encode_grasp(wire.GraspCommand(1, 5.0, 2, "medium_wrap", np.zeros(11),
                                                                   ("emg", "cnn"), "m", {})))
             s.put(KEYS.health("fusion"), wire.encode_health(wire.Health("fusion", 1.0, 1.0, "degraded",
                                                                         {"rejected.gaze": 4}, {}, "no gaze")))
             wait_present(s, "armband", 15, KEYS)  # its return
-            time.sleep(2.5)  # a clock burst of the new armband, its data, the health messages
+            # a clock burst of the new armband, its data, the health messages
+            health.wait_counts("armband", {"sent.emg": 100, "received.clock": 8})
             stop_peer(monitor)  # SIGINT: the monitor prints its snapshot and exits
             out, err = monitor.stdout.read(), monitor.stderr.read()
         stop_peer(arm)

@@ -1,7 +1,6 @@
 """Hostile payloads sent over real Zenoh to every peer input: no peer crashes, every rejection is counted."""
 
 import os
-import time
 
 import msgpack
 import numpy as np
@@ -10,7 +9,16 @@ from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
 from tests import zenoh_util
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
+from tests.zenoh_util import (
+    HealthWatch,
+    Router,
+    matched_publisher,
+    open_test_session,
+    spawn_peer,
+    stop_peer,
+    wait_for,
+    wait_present,
+)
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
@@ -40,14 +48,6 @@ def hostile_payloads(valid: bytes, decoder, n_random: int = 40, seed: int = 0) -
     return rejected
 
 
-def _health(s, device):
-    got = []
-    sub = s.declare_subscriber(KEYS.health(device), lambda smp: got.append(wire.decode_health(smp.payload.to_bytes())))
-    wait_for(lambda: got, 5, what=f"{device} health")
-    sub.undeclare()
-    return got[-1].counters
-
-
 def test_hostile_payloads_to_every_peer_input():
     with Router() as router:
         procs = {"armband": spawn_peer("armband", "--driver", "replay_fixtures:armband", "--linger", "60",
@@ -56,21 +56,21 @@ def test_hostile_payloads_to_every_peer_input():
                                        "--linger", "60", endpoint=router.endpoint),
                  "actuator": spawn_peer("actuator", "--no-fusion-clock", endpoint=router.endpoint)}
         try:
-            with open_test_session(router.endpoint) as s:
+            with open_test_session(router.endpoint) as s, HealthWatch(s, KEYS) as health:
                 for d in procs:
                     wait_present(s, d, 20, KEYS)
                 valid_probe = wire.encode_clock_probe(wire.ClockProbe(1, 1.0))
                 for d in ("armband", "glasses"):
                     wait_for(lambda d=d: [r for r in s.get(KEYS.clock(d), payload=valid_probe, timeout=1.0) if r.ok],
                              10, what=f"{d} clock")
-                time.sleep(0.3)
+                grasp_pub = matched_publisher(s, KEYS.grasp)  # the actuator's subscription reached us
                 grasp = hostile_payloads(wire.encode_grasp(wire.GraspCommand(
                     1, 1.0, 2, GRASPS[2], np.zeros(3, np.float32))), wire.decode_grasp, seed=1)
                 probe = hostile_payloads(wire.encode_clock_probe(wire.ClockProbe(1, 1.0)), wire.decode_clock_probe,
                                          seed=2)
                 fq = hostile_payloads(wire.encode_frame_query(wire.FrameQuery(1.0)), wire.decode_frame_query, seed=3)
                 for p in grasp:
-                    s.put(KEYS.grasp, p)
+                    grasp_pub.put(p)
                 for key in (KEYS.clock("armband"), KEYS.clock("glasses")):
                     for p in probe:
                         replies = list(s.get(key, payload=p, timeout=2.0))
@@ -82,8 +82,11 @@ def test_hostile_payloads_to_every_peer_input():
                 ok = list(s.get(KEYS.clock("armband"), payload=wire.encode_clock_probe(wire.ClockProbe(7, 1.0)),
                                 timeout=2.0))
                 assert wire.decode_clock_reply(ok[0].ok.payload.to_bytes()).id == 7
-                time.sleep(1.2)  # the next health message carries the counters
-                counters = {d: _health(s, d) for d in procs}
+                # the health messages that carry the counters (then checked exactly)
+                counters = {"actuator": health.wait_counts("actuator", {"rejected.grasp": len(grasp)}),
+                            "armband": health.wait_counts("armband", {"rejected.clock": len(probe)}),
+                            "glasses": health.wait_counts("glasses", {"rejected.clock": len(probe),
+                                                                      "rejected.frame_query": len(fq)})}
             assert all(p.poll() is None for p in procs.values())
             assert counters["actuator"]["actuator.malformed"] == len(grasp)
             assert counters["actuator"]["rejected.grasp"] == len(grasp)

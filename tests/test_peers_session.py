@@ -24,7 +24,7 @@ from peers.session import (
     rejection_reason,
     subscribe_decoded,
 )
-from tests.zenoh_util import Router, open_test_session, wait_for
+from tests.zenoh_util import Router, matched_publisher, open_test_session, wait_for
 
 
 def _parse(*argv, default_mode="peer"):
@@ -138,7 +138,7 @@ def test_handler_bug_is_a_handler_error_and_bad_input_a_rejection_by_reason():
         sub = subscribe_decoded(sub_s, "t/emg", stats, on_message, stream="emg", decoder=wire.decode_emg)
         signed = sub_s.declare_subscriber("t/signed", Receiver(stats, None, stream="grasp",
                                                                decoder=wire.decode_emg, verify=verify))
-        time.sleep(0.3)
+        emg_pub, signed_pub = matched_publisher(pub, "t/emg"), matched_publisher(pub, "t/signed")
         good = [wire.encode_emg(wire.EmgChunk(i, i * 0.01, 2000.0, np.ones((20, 4), np.float32))) for i in range(6)]
         bad = {"malformed": [b"", b"\xc1", msgpack.packb([1, 2, 3]), good[0][:-3]],
                "version": [msgpack.packb({"v": 99, "k": "emg"})],
@@ -146,9 +146,9 @@ def test_handler_bug_is_a_handler_error_and_bad_input_a_rejection_by_reason():
                "invalid": [msgpack.packb({**msgpack.unpackb(good[0]), "fs": -1.0})]}
         t0 = time.monotonic()
         for payload in good[:2] + [p for ps in bad.values() for p in ps] + good[2:]:
-            pub.put("t/emg", payload)
-        pub.put("t/signed", good[0], attachment=b"ok")
-        pub.put("t/signed", good[1])
+            emg_pub.put(payload)
+        signed_pub.put(good[0], attachment=b"ok")
+        signed_pub.put(good[1])
         n_bad = sum(len(v) for v in bad.values())
         wait_for(lambda: stats.snapshot()["streams"].get("emg", {}).get("received", 0) == 6, 5, what="6 good")
         wait_for(lambda: stats.snapshot()["streams"]["emg"]["rejected"] == n_bad + 1, 5, what="rejections")

@@ -3,7 +3,6 @@
 import json
 import os
 import signal
-import time
 
 import numpy as np
 import pytest
@@ -14,7 +13,15 @@ from peers.recorder import RecordingWriter, read_event_log
 from sim_sources import load_recording
 from tests import zenoh_util
 from tests.replay_fixtures import array_recording
-from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
+from tests.zenoh_util import (
+    HealthWatch,
+    matched_publisher,
+    open_test_session,
+    spawn_peer,
+    stop_peer,
+    wait_for,
+    wait_present,
+)
 
 zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
@@ -22,9 +29,16 @@ KEYS = Keys()
 
 
 def _wait_recorder(router):
+    # the token is declared once the recorder is subscribed; the devices' --wait-subscribers waits for the route
     with open_test_session(router.endpoint) as s:
         wait_present(s, "recorder", 15, KEYS)
-    time.sleep(0.2)  # the token is declared once the recorder is subscribed; routes settle
+
+
+def _wait_written(router, sent: dict[str, int]):
+    """Until the recorder's health counts every message the devices sent (``sent.S`` -> ``received.S``)."""
+    with open_test_session(router.endpoint) as s, HealthWatch(s, KEYS) as health:
+        health.wait_counts("recorder", {f"received.{k.split('.')[1]}": n for k, n in sent.items()
+                                        if k.startswith("sent.")})
 
 
 def test_record_replay_round_trip(router, tmp_path):
@@ -33,15 +47,19 @@ def test_record_replay_round_trip(router, tmp_path):
                           endpoint=router.endpoint)
     _wait_recorder(router)
     peers = [spawn_peer("armband", "--driver", "replay_fixtures:armband", "--speed", "4", "--wait-subscribers", "10",
-                        "--linger", "1", endpoint=router.endpoint),
+                        "--linger", "1", "--json", endpoint=router.endpoint),
              spawn_peer("glasses", "--driver", "replay_fixtures:glasses", "--speed", "4", "--frames", "stream",
-                        "--wait-subscribers", "10", endpoint=router.endpoint)]
+                        "--wait-subscribers", "10", "--json", endpoint=router.endpoint)]
+    sent = {}
     for p in peers:
-        assert p.wait(timeout=30) == 0
+        out_p, _ = p.communicate(timeout=30)
+        assert p.returncode == 0
+        sent.update(json.loads(out_p.strip().splitlines()[-1]))
+    _wait_written(router, sent)
     with open_test_session(router.endpoint) as s:  # an event of another stream goes to events.log
-        time.sleep(0.5)  # routes of a fresh session
-        s.put(KEYS.posture, wire.encode_posture(wire.PostureEvent(1.0, 0, "rest", "start")))
-        time.sleep(0.5)
+        matched_publisher(s, KEYS.posture).put(wire.encode_posture(wire.PostureEvent(1.0, 0, "rest", "start")))
+        wait_for(lambda: (out / "events.log").exists() and any(
+            k == KEYS.posture for _, k, _p in read_event_log(out / "events.log")), 15, what="the posture written")
     assert stop_peer(recorder) == 0
     summary = json.loads(recorder.stdout.read().strip().splitlines()[-1])
     rec, got = array_recording(), load_recording(out)
@@ -66,13 +84,16 @@ def test_record_synthetic_subject_round_trip(router, tmp_path, small_recording_d
     _wait_recorder(router)
     common = ("--data", str(small_recording_dir), "--start", "20", "--duration", "3", "--speed", "3",
               "--wait-subscribers", "10")
-    peers = [spawn_peer("armband", *common, endpoint=router.endpoint),
+    peers = [spawn_peer("armband", *common, "--json", endpoint=router.endpoint),
              spawn_peer("glasses", *common, "--frames", "stream", "--frame-size", "320x180", "--json",
                         endpoint=router.endpoint)]
+    summaries = []
     for p in peers:
-        assert p.wait(timeout=60) == 0, p.stderr.read()[-2000:]
-    sent_frames = json.loads(peers[1].stdout.read().strip().splitlines()[-1])["sent.frame"]
-    time.sleep(0.5)
+        out_p, err = p.communicate(timeout=60)
+        assert p.returncode == 0, err[-2000:]
+        summaries.append(json.loads(out_p.strip().splitlines()[-1]))
+    sent_frames = summaries[1]["sent.frame"]
+    _wait_written(router, {**summaries[0], **summaries[1]})
     assert stop_peer(recorder) == 0
     src, got = load_recording(small_recording_dir), load_recording(out)
     sl = src.emg_slice(20.0, 23.0)
@@ -134,7 +155,7 @@ def test_record_local_clock_maps_device_times(router, tmp_path):
     out_arm, err = arm.communicate(timeout=30)
     assert arm.returncode == 0, err[-2000:]
     summary = json.loads(out_arm.strip().splitlines()[-1])
-    time.sleep(0.5)
+    _wait_written(router, summary)
     assert stop_peer(recorder) == 0
     got = load_recording(out)
     assert len(got.emg) == 4000  # every sample of the 2 s, none dropped by clock corrections

@@ -11,6 +11,14 @@ helpers are :mod:`peers.supervision`'s (the demo and the bench use the same ones
 - ``spawn_peer(command, *args, endpoint=...)``: ``gazegrasp <command> ...`` as a subprocess (Popen), with
   the loopback flags added; ``stop_peer(proc, sig)`` sends a signal and waits (a peer that does not exit within
   the timeout is killed and fails the test).
+
+Tests wait on conditions, never on the clock ("sleep until routes settle" is what these replace):
+
+- ``matched_publisher(session, key, timeout, **options)``: a publisher that has a matching subscriber (the
+  route to it exists, so a put now is delivered).
+- ``HealthWatch(session, keys)``: the latest health message of each device; ``.wait(device, predicate)`` until
+  a message's counters satisfy ``predicate``; ``.wait_counts(device, {"received.emg": 10})`` (at least these);
+  ``.forget(device)`` after a restart. ``wait_absent(session, name)``: until a device's token is gone.
 """
 
 from __future__ import annotations
@@ -19,14 +27,19 @@ import json
 import os
 import signal
 import subprocess
+import threading
+from collections.abc import Callable, Mapping
 
 import zenoh
 
+from edge import wire
+from edge.keys import Keys
 from peers.session import ZenohOptions
 from peers.supervision import (
     free_port,
     loopback_flags,
     peer_env,
+    present,
     spawn,
     stop_process,
     wait_for,
@@ -34,8 +47,8 @@ from peers.supervision import (
     wait_present,
 )
 
-__all__ = ["PEER_ENV", "Router", "free_port", "loopback_flags", "open_test_session", "session_options", "spawn_peer",
-           "stop_peer", "wait_for", "wait_port", "wait_present"]
+__all__ = ["PEER_ENV", "HealthWatch", "Router", "free_port", "loopback_flags", "matched_publisher", "open_test_session",
+           "session_options", "spawn_peer", "stop_peer", "wait_absent", "wait_for", "wait_port", "wait_present"]
 
 PEER_ENV = peer_env({"RUST_LOG": os.environ.get("RUST_LOG", "error")})
 
@@ -83,3 +96,62 @@ def stop_peer(proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float =
     if not stop_process(proc, sig, timeout, grace=0):
         raise AssertionError(f"{proc.args[3:5]} did not exit within {timeout} s of signal {sig}")
     return proc.returncode
+
+
+def wait_absent(session: zenoh.Session, name: str, timeout: float = 15.0, keys: Keys | None = None) -> None:
+    """Until device ``name``'s liveliness token is gone (it left, or its link to the router closed)."""
+    wait_for(lambda: name not in present(session, keys), timeout, what=f"{name} gone")
+
+
+def matched_publisher(session: zenoh.Session, key: str, timeout: float = 15.0, **options) -> zenoh.Publisher:
+    """``session.declare_publisher(key, **options)`` once a subscriber matches it (``TimeoutError`` otherwise)."""
+    pub = session.declare_publisher(key, **options)
+    wait_for(lambda: pub.matching_status.matching, timeout, what=f"a subscriber of {key}")
+    return pub
+
+
+class HealthWatch:
+    """Every device's latest health message as ``session`` sees it (subscribed to ``keys.health_all``)."""
+
+    def __init__(self, session: zenoh.Session, keys: Keys | None = None) -> None:
+        self.keys = keys or Keys()
+        self.lock = threading.Lock()
+        self.latest: dict[str, wire.Health] = {}
+        self.sub = session.declare_subscriber(self.keys.health_all, self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        msg = wire.decode_health(sample.payload.to_bytes())
+        with self.lock:
+            self.latest[msg.device] = msg
+
+    def counters(self, device: str) -> dict[str, int]:
+        with self.lock:
+            msg = self.latest.get(device)
+        return dict(msg.counters) if msg is not None else {}
+
+    def wait(self, device: str, predicate: Callable[[dict[str, int]], bool], timeout: float = 30.0,
+             what: str = "") -> dict[str, int]:
+        """The counters of ``device``'s latest health message once they satisfy ``predicate``."""
+        def ok():
+            c = self.counters(device)
+            return c if device in self.latest and predicate(c) else None
+        return wait_for(ok, timeout, what=what or f"health of {device}")
+
+    def wait_counts(self, device: str, at_least: Mapping[str, int], timeout: float = 30.0) -> dict[str, int]:
+        """Wait until ``device``'s counters reach ``at_least`` (name -> minimum)."""
+        return self.wait(device, lambda c: all(c.get(k, 0) >= n for k, n in at_least.items()), timeout,
+                         what=f"{device} counters >= {dict(at_least)}")
+
+    def forget(self, device: str) -> None:
+        """Drop ``device``'s latest message (it restarted: wait for the new instance's)."""
+        with self.lock:
+            self.latest.pop(device, None)
+
+    def close(self) -> None:
+        self.sub.undeclare()
+
+    def __enter__(self) -> HealthWatch:
+        return self
+
+    def __exit__(self, *_exc) -> None:
+        self.close()
