@@ -8,7 +8,7 @@ import numpy as np
 from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
+from tests.zenoh_util import Router, matched_publisher, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
 
@@ -30,21 +30,25 @@ def test_actuator_follows_dwells_and_fails_safe(tmp_path):
                           endpoint=router.endpoint)
         try:
             wait_present(s, "actuator", 15, KEYS)
-            time.sleep(0.3)
-            pub = s.declare_publisher(KEYS.grasp)
+            pub = matched_publisher(s, KEYS.grasp)  # the actuator's subscription reached this session
             t = time.monotonic()
             seq = 0
 
-            def send(grasp, duration, period=0.01):
+            def send(grasp, until, timeout=10.0, period=0.01):
+                """Stream ``grasp`` commands at 100 Hz until ``until()`` (or ``timeout`` s: the test fails)."""
                 nonlocal seq
-                end = time.monotonic() + duration
-                while time.monotonic() < end:
+                end = time.monotonic() + timeout
+                while not until():
+                    assert time.monotonic() < end, f"no posture change to {grasp}"
                     seq += 1
                     pub.put(_command(seq, time.monotonic(), grasp))
                     time.sleep(period)
 
-            send(3, 0.1)
-            send(5, 0.5)  # the change to 5 waits for the dwell since the change to 3
+            def moved_to(grasp):
+                return lambda: postures and postures[-1][1].grasp == grasp
+
+            send(3, moved_to(3))  # held by the dwell since the start posture, then applied
+            send(5, moved_to(5))  # applied once the dwell since the change to 3 is over (checked below)
             t_last_sent = time.monotonic()
             for bad in (b"", b"\x00garbage", _command(999, 1.0, 2)[:-4]):
                 pub.put(bad)
@@ -58,11 +62,14 @@ def test_actuator_follows_dwells_and_fails_safe(tmp_path):
     summary = json.loads(proc.stdout.read().strip().splitlines()[-1])
     seqs = [(p.grasp, p.reason) for _, p in postures]
     assert seqs[-3:] == [(3, "command"), (5, "command"), (0, "deadman")]
-    change3 = next(ts for ts, p in postures if p.grasp == 3)
-    change5 = next(ts for ts, p in postures if p.grasp == 5)
-    assert change5 - change3 >= 0.28  # minimum dwell (measured at the subscriber)
-    t_dead = postures[-1][0]
-    assert 0.35 < t_dead - t_last_sent < 0.8  # dead man 0.4 s (+ tick and transport)
+    # the actuator's own stamps (its monotonic clock is this process's): the dwell and the dead man are lower
+    # bounds a loaded machine cannot break; their exact timing is tested with injected time in test_actuator_logic
+    change3 = next(p.t for _, p in postures if p.grasp == 3)
+    change5 = next(p.t for _, p in postures if p.grasp == 5)
+    assert change5 - change3 >= 0.3 - 1e-6  # minimum dwell
+    t_dead = postures[-1][1].t
+    assert t_dead - t_last_sent > 0.35  # dead man 0.4 s after the last command received (sent <= 10 ms before)
+    assert all(ts >= t_dead for ts, _ in postures[-1:])  # published after it was decided
     assert summary["malformed"] == 3 and summary["out_of_order"] == 1 and summary["deadman_trips"] == 1
     assert summary["final_grasp"] == 0
     logged = [json.loads(line)["grasp"] for line in hand_log.read_text().splitlines()]
