@@ -7,7 +7,6 @@ from __future__ import annotations
 import json
 import subprocess
 import threading
-import time
 from pathlib import Path
 
 import zenoh
@@ -15,7 +14,7 @@ import zenoh
 from edge.access_control import parse_devices
 from peers.security import Deployment, write_deployment
 from peers.supervision import spawn
-from tests.zenoh_util import PEER_ENV, free_port, stop_peer, wait_port
+from tests.zenoh_util import PEER_ENV, free_port, stop_peer, wait_for, wait_port
 
 ALL_DEVICES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", "monitor")
 
@@ -86,9 +85,22 @@ class Collector:
             return [p for _, p in self.items]
 
 
-def settle(seconds: float = 0.6) -> None:
-    """Declarations propagate asynchronously: give them time on loopback."""
-    time.sleep(seconds)
+def flush_links(marks: list[tuple[zenoh.Session, str, Collector]], timeout: float = 10.0,
+                tag: bytes = b"flush") -> None:
+    """The wait of a negative test (something must NOT arrive): each ``(session, key, collector)`` puts a
+    permitted marker on ``key``, repeated until ``collector`` has it. A link's messages are handled in order, so
+    once the marker is through, whatever that session sent before it has been routed or refused."""
+    tags = [b"%s-%d-%s" % (tag, i, key.encode()) for i, (_, key, _) in enumerate(marks)]
+
+    def through() -> bool:
+        done = True
+        for (session, key, collector), tag in zip(marks, tags, strict=True):
+            if tag not in collector.payloads():
+                session.put(key, tag)
+                done = False
+        return done
+
+    wait_for(through, timeout, interval=0.05, what="markers sent after")
 
 
 # ------------------------------------------------------------------------------------ real peers, secure

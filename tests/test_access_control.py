@@ -15,7 +15,7 @@ from edge.access_control import (
     role_of,
 )
 from edge.keys import Keys
-from tests.secure_util import Collector, SecureRouter, make_deployment, open_device, settle
+from tests.secure_util import Collector, SecureRouter, make_deployment, open_device
 from tests.zenoh_util import wait_for
 
 KEYS = Keys(user="alice")
@@ -123,7 +123,6 @@ def test_rules_enforced_over_real_zenoh(tmp_path, mode):
                      and b"gaze-ok-after" in to_monitor.payloads(), timeout=5, what="samples after the forged ones")
             replies = [r.ok.payload.to_bytes() for r in s["fusion"].get(KEYS.frame_query, timeout=2) if r.ok]
             denied_query = [r for r in s["actuator"].get(KEYS.frame_query, timeout=1)]
-            settle(0.4)
             assert set(to_actuator.payloads()) == {b"grasp-ok", b"grasp-ok-after"}
             assert set(to_fusion.payloads()) == {b"emg-ok", b"gaze-ok", b"emg-ok-after", b"gaze-ok-after"}
             assert set(to_monitor.payloads()) == {p + x for p in (b"emg-ok", b"gaze-ok", b"grasp-ok")

@@ -29,7 +29,7 @@ from peers.security import (
     write_cert,
     write_key,
 )
-from tests.secure_util import Collector, SecureRouter, make_deployment, open_device, settle
+from tests.secure_util import Collector, SecureRouter, flush_links, make_deployment, open_device
 from tests.zenoh_util import free_port, wait_for
 
 A, B = Keys(user="alice"), Keys(user="bob")
@@ -131,7 +131,9 @@ def test_two_users_on_one_router_are_isolated_on_every_key(tmp_path):
                 sa[d].put(A.grasp, b"forged-grasp-by-alice-" + d.encode(), allowed_destination=REMOTE)
             replies_b = [r for d in sb for r in sb[d].get(A.clock("armband"), timeout=0.5)]
             replies_own = [r.ok.payload.to_bytes() for r in sb["fusion"].get(B.clock("armband"), timeout=2) if r.ok]
-            settle(1.0)
+            # every forging session's own health put after its forgeries is through: those were routed or refused
+            flush_links([(sb[d], B.health(d), seen_b) for d in sb]
+                        + [(sa[d], A.health(d), seen_a) for d in ("armband", "glasses", "actuator", "monitor")])
             for d in sb:  # (a session's own token matches its own liveliness subscriber locally)
                 assert [k for k, _ in stolen[d].items if k != A.alive(d)] == [], d
             assert {k for k, _ in alive_a.items} == {A.alive(d) for d in sa}  # none of bob's forged tokens
@@ -224,12 +226,10 @@ def test_revoked_device_is_locked_out_and_the_others_keep_working_after_a_router
             return b"a-emg" in seen_a.payloads() and b"b-emg" in seen_b.payloads()
 
         wait_for(others_work, timeout=10, interval=0.2, what="alice's and bob's devices after the restart")
-        for _ in range(5):
+        for i in range(5):  # each round's control: alice's armband's sample, put after the lost one's, arrives
             glasses.put(A.gaze, b"lost-gaze", allowed_destination=REMOTE)
             glasses.put(A.health("glasses"), b"lost-health", allowed_destination=REMOTE)
-            armband_a.put(A.emg, b"a-emg")
-            settle(0.1)
-        settle(0.5)
+            flush_links([(armband_a, A.emg, seen_a)], tag=b"round%d" % i)
         assert to_lost.items == [] and to_fusion.items == []
         assert not [p for p in seen_a.payloads() if p.startswith(b"lost")]
         # the replacement: same name, next generation of its certificate name; the lost one stays out
@@ -249,7 +249,8 @@ def test_revoked_device_is_locked_out_and_the_others_keep_working_after_a_router
             return b"new-gaze" in seen2.payloads()
 
         wait_for(replacement_works, timeout=10, interval=0.2, what="the replacement glasses")
-        settle(0.5)
+        glasses.put(A.gaze, b"lost-gaze", allowed_destination=REMOTE)
+        flush_links([(new_glasses, A.gaze, seen2)])  # the replacement's gaze, put after it, is through
         assert b"lost-gaze" not in seen2.payloads()
         for s in subs:
             s.undeclare()

@@ -93,6 +93,7 @@ def test_killed_devices_restart_with_new_clocks_and_fusion_follows(tmp_path):
             procs["armband"].wait()
             wait_for(lambda: watch.seen(t_kill, "armband", False), 10, what="armband leaves")
             wait_for(lambda: watch.commands_after(t_kill, ()), 5, what="safe commands")
+            t_safe = watch.commands_after(t_kill, ())[0][0]
             t_back = time.monotonic()
             procs["armband"] = _device(tmp_path, router.endpoint, "armband", 37.0)
             wait_for(lambda: watch.seen(t_back, "armband", True), 30, what="armband returns")
@@ -100,6 +101,8 @@ def test_killed_devices_restart_with_new_clocks_and_fusion_follows(tmp_path):
             first = watch.commands_after(t_back, ("emg",))[0][0]
             returned = next(ta for ta, d, p in watch.presence if ta > t_back and d == "armband" and p)
             resume_s = first - returned
+            # order, not speed: once safe, no EMG command until the armband is back
+            assert not [ta for ta, _ in watch.commands_after(t_safe, ("emg",)) if ta < returned]
 
             # the glasses reboot: EMG-only meanwhile, then full fusion again
             t_kill = time.monotonic()
@@ -122,7 +125,6 @@ def test_killed_devices_restart_with_new_clocks_and_fusion_follows(tmp_path):
             # gaze of the returning glasses held for their clock (one probe, <= 50 ms) while EMG went on alone
             # is older than the EMG already processed: rejected as late, counted; nothing else is rejected
             assert set(rejected) <= {"rejected.gaze.late"} and rejected.get("rejected.gaze.late", 0) <= 10, rejected
-            assert resume_s < 3.0
             print("RESTART", json.dumps({"armband_return_to_command_s": round(resume_s, 3), "rejected": rejected}))
             assert procs["fusion"].poll() is None
         finally:

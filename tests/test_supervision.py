@@ -8,13 +8,12 @@ import json
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
 from edge import wire
 from edge.keys import Keys
-from peers.supervision import Observer, Peer, free_port, loopback_flags, stop_process, wait_port
+from peers.supervision import Observer, Peer, free_port, loopback_flags, stop_process, wait_for, wait_port
 
 KEYS = Keys()
 
@@ -36,18 +35,13 @@ def test_peers_start_are_seen_present_and_stop_with_their_exit_codes(tmp_path):
             observer.session.put(KEYS.health("fusion"), wire.encode_health(
                 wire.Health("fusion", 1.0, 1.0, "ok", {}, {}, "")))
             observer.session.put(KEYS.health("armband"), b"not msgpack")
-            deadline = time.monotonic() + 10
-            while time.monotonic() < deadline and not ("fusion" in observer.health and observer.rejected):
-                time.sleep(0.05)
+            wait_for(lambda: "fusion" in observer.health and observer.rejected, 10, what="health and a rejection")
             assert observer.health["fusion"].status == "ok"
             assert observer.rejected == 1
             assert monitor.stop(timeout=20.0) == 0
             assert monitor.returncode == 0 and monitor.signaled and not monitor.killed
             assert monitor.log is not None and monitor.log.exists()
-            deadline = time.monotonic() + 15
-            while time.monotonic() < deadline and "monitor" in observer.alive():
-                time.sleep(0.1)
-            assert "monitor" not in observer.alive()
+            wait_for(lambda: "monitor" not in observer.alive(), 15, interval=0.1, what="the monitor gone")
         assert router.stop(timeout=20.0) == 0
         assert "listening on tcp/127.0.0.1" in router.tail()  # no log dir: stderr collected
     finally:
@@ -64,10 +58,9 @@ def test_waiting_for_a_peer_that_exits_fails_early_with_its_log(tmp_path):
         with Observer(port) as observer:
             broken = Peer("fusion", ["fusion", *loopback_flags(port), "--model", str(tmp_path / "missing.npz")],
                           tmp_path)
-            t0 = time.monotonic()
+            # early, because it exited (a timeout would say "did not come up"), whatever the machine's load
             with pytest.raises(RuntimeError, match="fusion exited with [12]") as err:
                 observer.wait_alive({"fusion"}, [router, broken], timeout=120.0)
-            assert time.monotonic() - t0 < 60.0  # not the whole timeout
             assert "missing.npz" in str(err.value)  # the log's tail is in the message
             assert broken.stop() in (1, 2)
             with pytest.raises(RuntimeError, match=r"did not come up in 1 s"):
@@ -82,9 +75,8 @@ def test_stop_escalates_to_a_kill_when_sigint_is_ignored():
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "up"
     called = []
-    t0 = time.monotonic()
+    # escalated, not waited out: the child would exit 0 by itself after its 60 s
     assert stop_process(proc, signal.SIGINT, timeout=0.5, grace=0, before_kill=called.append) is False
-    assert time.monotonic() - t0 < 10.0
     assert proc.returncode == -signal.SIGKILL and called == [proc]
     quick = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
     assert stop_process(quick, signal.SIGTERM, timeout=10.0) is True

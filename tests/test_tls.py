@@ -10,7 +10,7 @@ import zenoh
 from edge.access_control import common_name
 from edge.keys import Keys
 from peers.security import TlsFiles, load_cert, load_key, make_device_cert, tls_section, write_cert, write_key
-from tests.secure_util import Collector, SecureRouter, make_deployment, open_device, router_port, settle
+from tests.secure_util import Collector, SecureRouter, make_deployment, open_device, router_port
 from tests.zenoh_util import wait_for
 
 KEYS = Keys(user="alice")
@@ -87,7 +87,8 @@ def test_another_users_certificate_cannot_connect_or_publish(alice):
     # a peer does open (peers start alone) but never gets a link, so its commands go nowhere
     with zenoh.open(_config("peer", alice["endpoint"], cross, ["tls/127.0.0.1:0"])) as peer:
         peer.put(KEYS.grasp, b"from-bob")
-        settle(0.8)
+        with open_device(alice["dep"], "fusion") as control:  # opened after it, linked: Bob's had its time
+            wait_for(lambda: control.info.routers_zid(), 10, what="a legitimate device linked")
         assert not peer.info.routers_zid() and not peer.info.peers_zid()
     assert b"from-bob" not in alice["received"].payloads()
 
@@ -97,12 +98,19 @@ def test_unknown_device_of_the_same_ca_connects_but_may_do_nothing(alice):
     tls = tls_section(alice["intruder"])
     intruder = zenoh.open(_config("client", alice["endpoint"], tls))
     try:
-        seen = Collector()
+        seen, control = Collector(), Collector()
         sub = intruder.declare_subscriber(KEYS.emg, seen)
-        settle(0.6)
-        intruder.put(KEYS.grasp, b"from-intruder")
-        armband.put(KEYS.emg, b"emg")
-        settle(0.8)
+        fusion = open_device(alice["dep"], "fusion")
+        control_sub = fusion.declare_subscriber(KEYS.emg, control)
+
+        def armband_delivered() -> bool:  # after the intruder's put and its subscription, the armband's samples
+            intruder.put(KEYS.grasp, b"from-intruder")  # reach a legitimate subscriber
+            armband.put(KEYS.emg, b"emg")
+            return b"emg" in control.payloads()
+
+        wait_for(armband_delivered, timeout=10, interval=0.1, what="the armband's samples at a legitimate device")
+        control_sub.undeclare()
+        fusion.close()
         assert b"from-intruder" not in alice["received"].payloads()
         assert seen.payloads() == []
         sub.undeclare()
