@@ -65,8 +65,8 @@ def test_brainflow_playback_values_clock_gaps_and_bad_rows(router, tmp_path):
         # the first report with every sample (1 Hz): before the board is re-opened (>= 2 s after the last one)
         done = w.wait_health(lambda h: h.counters.get("emg.samples") == 400 - 3, timeout=10, first=True)
         w.wait_health(lambda h: h.status == "degraded" and "no data" in h.message, timeout=10)
-        time.sleep(1.0)  # the driver re-opens the board: the file replays with stamps from the past
-        refused = w.wait_health(lambda h: h.counters.get("emg.rejected_backwards", 0) > 100, timeout=10)
+        # the driver re-opens the board: the file replays with stamps from the past
+        refused = w.wait_health(lambda h: h.counters.get("emg.rejected_backwards", 0) > 100, timeout=15)
         offset = wall_minus_monotonic()
         assert w.stop() == 0
         x, t = w.samples()

@@ -25,8 +25,7 @@ def _outlet(name, labels):
 
 
 def _wait_consumer(outlet):
-    assert outlet.wait_for_consumers(15)
-    time.sleep(0.2)
+    assert outlet.wait_for_consumers(15)  # the inlet is connected: it gets every sample pushed from now on
 
 
 def _push_pupil(outlet, n, phase=0.0):
@@ -55,7 +54,9 @@ def test_lsl_gaze_pupil_capture_layout_bad_input_and_reconnect(router):
         sent += _push_pupil(outlet, 40, 1.0)
         peer.wait_synced()
         peer.wait_samples(len(sent))
-        time.sleep(0.2)
+        # a health message counting every gaze message the test has: published after them, nothing else on its way
+        h = peer.wait_health(lambda h: h.counters.get("sent.gaze", 0) >= len(peer.gaze))
+        assert h.counters["sent.gaze"] == len(peer.gaze)
         check_sent(peer, sent, t_atol=1e-3)  # LSL's clock-sync correction (same host: µs)
         h = peer.wait_health(lambda h: h.counters.get("rejected.backwards", 0) >= 1)
         assert h.counters["rejected.backwards"] == 1 and h.counters["rejected.nan"] == 1

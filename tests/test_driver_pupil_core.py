@@ -70,7 +70,10 @@ def test_pupil_core_gaze_frames_bad_input_and_reconnect(router):
         peer.wait_synced()
         peer.wait_samples(len(sent))
         wait_for(lambda: len(peer.frames) >= 3, 10, what="3 frames")
-        time.sleep(0.2)
+        # a health message counting every message the test has: published after them, nothing else on its way
+        h = peer.wait_health(lambda h: h.counters.get("sent.gaze", 0) >= len(peer.gaze)
+                             and h.counters.get("sent.frame", 0) >= len(peer.frames))
+        assert h.counters["sent.gaze"] == len(peer.gaze) and h.counters["sent.frame"] == len(peer.frames)
         check_sent(peer, sent)
         assert [f.seq for f in peer.frames] == [0, 1, 2]
         np.testing.assert_allclose([f.t for f in peer.frames], frames_t, atol=1e-9)

@@ -51,9 +51,12 @@ def test_tobii_gaze_values_clock_bad_input_and_reconnect(router):
         sim.send_object({"ts": last_ts + 3_600_000_000, "s": 0, "gp": [0.5, 0.5]})  # an hour ahead
         sent += _send_stream(sim, 150, phase=1.0)
         peer.wait_samples(len(sent))
-        time.sleep(0.2)
+        # a health message counting every gaze message the test has: published after them, so nothing else
+        # (an extra, a duplicate) is still on its way
+        h = peer.wait_health(lambda h: h.counters.get("rejected.garbage", 0) >= 3
+                             and h.counters.get("sent.gaze", 0) >= len(peer.gaze))
+        assert h.counters["sent.gaze"] == len(peer.gaze)
         check_sent(peer, sent)
-        h = peer.wait_health(lambda h: h.counters.get("rejected.garbage", 0) >= 3)
         assert h.counters["rejected.garbage"] == 3 and h.counters["rejected.shape"] == 3
         assert h.counters["rejected.nan"] == 1
         assert h.counters["rejected.backwards"] == 1 and h.counters["rejected.future"] == 1

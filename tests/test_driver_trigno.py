@@ -83,11 +83,12 @@ def test_trigno_driver_resyncs_after_misaligned_bytes_and_selects_channels():
         driver.start()
         try:
             wait_for(lambda: driver.connected, 10, what="connected")
-            time.sleep(0.3)
+            wait_for(lambda: driver.counters().get("emg.samples", 0) >= 200, 10, what="samples before the bytes")
             sim.stray_bytes = b"\x01\x02"
             wait_for(lambda: driver.counters().get("emg.garbage_resyncs", 0) >= 1, 10, what="a resync")
             wait_for(lambda: len(sim.starts) >= 2 and driver.connected, 10, what="re-connected")
-            time.sleep(0.3)
+            n_back = driver.counters().get("emg.samples", 0)
+            wait_for(lambda: driver.counters().get("emg.samples", 0) >= n_back + 200, 10, what="samples after it")
             chunks = []
             while (c := driver.read(0.01)) is not None:
                 chunks.append(c)
