@@ -68,7 +68,12 @@ def version() -> str:
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error (the usage block of a big command buries the message): exit 2."""
+    """argparse with a one-line error (the usage block of a big command buries the message): exit 2. No prefix
+    matching: ``evaluate --test X`` would otherwise silently mean ``--test-repetition X``."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

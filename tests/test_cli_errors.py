@@ -33,6 +33,7 @@ def one_line(text: str) -> str:
     (["synth", "--out", "o", "--tasks", "999"], "task indices must be in 0.."),
     (["synth", "--out", "o", "--emg-fs", "500"], "--emg-fs must exceed 945 Hz"),
     (["armband", "--driver", "list", "--driver-opt", "novalue"], None),  # list wins: nothing to check
+    (["evaluate", "--data", ".", "--out", "o", "--test", "2"], "unrecognized arguments: --test 2"),  # no prefixes
 ])
 def test_usage_errors_are_one_line_exit_2_before_any_work(argv, needle):
     r = run(*argv)
