@@ -4,7 +4,6 @@ clock maps, the vision worker off the tick path, majority vote. Deterministic: a
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -15,6 +14,7 @@ from edge.majority_vote import PAPER_K, MajorityVote, MajorityVoteParams, majori
 from edge.pipeline import FusionPipeline, PipelineEvents, PipelineParams
 from edge.vision_jobs import VirtualLatencyWorker, decode_frame
 from tests.pipeline_stages import TinyFrontEnd, TinyPredictor
+from tests.zenoh_util import wait_for
 
 FS = 1000.0
 C = 2
@@ -375,10 +375,11 @@ def test_fixation_frame_is_the_latest_at_or_before_it_and_bytes_are_decoded():
 def test_thread_worker_never_blocks_the_tick_path():
     from peers.vision_worker import ThreadVisionWorker
 
-    release = threading.Event()
+    release, returned = threading.Event(), threading.Event()
 
     def slow(frame, xy):
-        release.wait(5.0)  # a CNN that takes as long as we like
+        release.wait(60.0)  # a CNN that takes as long as we like
+        returned.set()
         return np.array([7.0, 1.0])
 
     worker = ThreadVisionWorker(slow)
@@ -386,17 +387,13 @@ def test_thread_worker_never_blocks_the_tick_path():
         t, emg, gt, gxy = make_session()
         p, _, _ = pipeline(worker=worker)
         p.frame_fetch = lambda tt: np.zeros((4, 4, 3), np.uint8)
-        w0 = time.perf_counter()
         ev = replay(p, t, emg, gt, gxy, t_end=3.0)
-        assert time.perf_counter() - w0 < 2.0  # the whole replay ran while the CNN was still busy
+        assert not returned.is_set()  # the whole replay ran while the CNN was still busy: causality, not speed
         assert len(ev.fixations) == 1 and all(c.cues == ("emg",) for c in ev.commands if not c.safe)
         assert worker.pending == 1
         release.set()
-        deadline = time.time() + 5
         got = PipelineEvents()
-        while not got.features and time.time() < deadline:
-            got.extend(p.poll(3.05))
-            time.sleep(0.01)
+        wait_for(lambda: got.extend(p.poll(3.05)) or got.features, 5, interval=0.01, what="the feature")
         assert got.features and got.features[0].applied and got.features[0].latency_s > 0
         assert p.visual_fixation == ev.fixations[0].id
     finally:
@@ -408,9 +405,10 @@ def test_thread_worker_keeps_only_the_newest_pending_job():
     from peers.vision_worker import ThreadVisionWorker
 
     gate = threading.Event()
-    done = []
+    done, started = [], []
 
     def describe(frame, xy):
+        started.append(float(xy[0]))
         gate.wait(5.0)
         done.append(float(xy[0]))
         return np.array([float(xy[0])])
@@ -418,15 +416,13 @@ def test_thread_worker_keeps_only_the_newest_pending_job():
     w = ThreadVisionWorker(describe)
     try:
         frame = np.zeros((2, 2, 3), np.uint8)
-        for i in range(4):
+        w.submit(VisionJob(0, 0.0, np.array([0, 0.0]), frame, 0.0, 0.0))
+        wait_for(lambda: started, 5, interval=0.005, what="job 0 running")  # the others then queue behind it
+        for i in range(1, 4):
             w.submit(VisionJob(i, float(i), np.array([i, 0.0]), frame, 0.0, float(i)))
-            time.sleep(0.05)
         gate.set()
-        deadline = time.time() + 5
         res = []
-        while len(res) < 2 and time.time() < deadline:
-            res += w.poll(0.0)
-            time.sleep(0.01)
+        wait_for(lambda: (res.extend(w.poll(0.0)) or len(res) >= 2), 5, interval=0.01, what="two results")
         assert [r.fixation_id for r in res] == [0, 3] and w.superseded == 2
     finally:
         w.close()
