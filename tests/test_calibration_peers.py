@@ -119,7 +119,8 @@ def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
             shutil.copy(a, tmp)
             os.replace(tmp, live)
             wait_for(lambda: grasps.snapshot()[-1][1].model_id == id_a, 10, what="watched model")
-            time.sleep(0.5)
+            n_watched = len(grasps.snapshot())
+            wait_for(lambda: len(grasps.snapshot()) >= n_watched + 50, 20, what="commands after the reload")
             items = grasps.snapshot()
             ids = [m.model_id for _, m in items]
             seqs = np.array([m.seq for _, m in items])
@@ -137,6 +138,14 @@ def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
         summary = json.loads(fusion.stdout.read().strip().splitlines()[-1])
         assert summary["models"] == {"accepted": 2, "refused": 3} and summary["model_id"] == id_a
 
+
+
+def _recorded_cues(out) -> list:
+    """The protocol cues in the recorder's ``events.log`` so far (each record is one ``os.write``)."""
+    from peers.recorder import read_event_log
+
+    path = out / "events.log"
+    return [wire.decode_cue(p) for _, k, p in read_event_log(path) if k == KEYS.cue] if path.exists() else []
 
 def test_recorded_protocol_session_loads_labelled(tmp_path):
     """Router, closed-loop armband and glasses, recorder started after the protocol (missed start), the protocol
@@ -161,13 +170,15 @@ def test_recorded_protocol_session_loads_labelled(tmp_path):
             wait_for(lambda: len(cues.snapshot()) >= 2, 60, what="first cues")  # the recorder misses them
             rec = spawn_peer("record", "--out", str(out), "--json", endpoint=ep)
             wait_for(lambda: os.path.exists(out / "meta.json"), 20, what="recorder")
-            time.sleep(2.0)
+            # the recorder has written a cue of the first run: the second starts on a recorded first
+            wait_for(lambda: _recorded_cues(out), 30, what="a cue of the first run recorded")
             stop_peer(first, timeout=10)  # interrupted: publishes an abort
             # restarted on a machine whose clock is 50 s ahead: the new run's cue times map through their own offset
             second = _cli("protocol", *short, *_flags(ep), "--wait-for", "recorder", "armband", "--clock-offset", "50",
                           timeout=60)
             assert second.returncode == 0, second.stderr
-            time.sleep(0.5)
+            last = cues.snapshot()[-1][1]  # the second run's last cue, recorded before the recorder stops
+            wait_for(lambda: last in _recorded_cues(out), 20, what="the last cue recorded")
             from peers.glasses import fetch_frame
             from sim_sources.replay import decode_jpeg
 

@@ -2,7 +2,6 @@
 
 import json
 import os
-import time
 
 import numpy as np
 import pytest
@@ -102,7 +101,8 @@ def test_clock_sync_over_zenoh_within_1ms():
             t_begin = now()
             for c in clients.values():
                 c.start()
-            time.sleep(3.0)
+            # 7 bursts each, >= 0.35 s apart: they span >= 2.1 s whatever the machine's load
+            wait_for(lambda: all(c.sync.n_bursts_ >= 7 for c in clients.values()), 30, what="7 bursts per clock")
             t_end = now()
             for c in clients.values():
                 c.stop()

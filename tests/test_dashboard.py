@@ -94,7 +94,7 @@ class FakeRig:
             t.undeclare()
         self.tokens.clear()
 
-    def stream(self, seconds: float = 60.0) -> None:
+    def stream(self, seconds: float = 600.0) -> None:  # until close(): a loaded machine takes minutes to get there
         def run() -> None:
             rng = np.random.default_rng(0)
             t0, k, end = time.monotonic(), 0, time.monotonic() + seconds
@@ -277,10 +277,11 @@ def test_page_before_peers_after_peers_many_browsers_stalls_and_memory(tmp_path)
             page2.wait_for_function("() => window.__gg.updates > 5 && window.__gg.emgPoints > 100", timeout=40_000)
             counts = [r.count for r in readers]
             before = page.evaluate("window.__gg.updates")
-            time.sleep(4.0)  # ~40 updates at 10 Hz; a loaded 2-core machine may deliver half of them
-            assert page.evaluate("window.__gg.updates") - before >= 8  # not held up by the staller
-            got = [r.count - c for r, c in zip(readers, counts, strict=True)]
-            assert all(n >= 8 for n in got) and all(r.error is None for r in readers), got
+            # 8 more updates each (10 Hz): a page and readers held up by the staller would never get them
+            page.wait_for_function(f"() => window.__gg.updates >= {before + 8}", timeout=30_000)
+            wait_for(lambda: all(r.count - c >= 8 for r, c in zip(readers, counts, strict=True)), 30,
+                     what="8 updates at every reader")
+            assert all(r.error is None for r in readers)
             # a browser that goes away and comes back gets a full message again, then deltas
             page2.reload()
             page2.wait_for_function("() => window.__gg.fulls >= 1 && window.__gg.updates > 3", timeout=30_000)

@@ -11,7 +11,6 @@ import os
 import subprocess
 import sys
 import threading
-import time
 
 from edge import wire
 from edge.keys import Keys
@@ -48,7 +47,7 @@ def test_browser_shows_live_demo(tmp_path):
             page.wait_for_function("() => window.__gg.emgPoints > 50", timeout=30_000)
             t_a, img_a = page.evaluate("window.__gg.lastEmgT"), page.evaluate(
                 "document.getElementById('emg').toDataURL()")
-            time.sleep(1.0)
+            page.wait_for_function(f"() => window.__gg.lastEmgT > {t_a + 0.5}", timeout=30_000)
             t_b, img_b = page.evaluate("window.__gg.lastEmgT"), page.evaluate(
                 "document.getElementById('emg').toDataURL()")
             assert t_b > t_a + 0.5 and img_a != img_b

@@ -114,11 +114,12 @@ def test_lsl_bridge_streams_metadata_values_and_clock_mapping():
             data, stamps = _pull_all(inlets["emg"], 10)
             assert np.abs(stamps - (local0 + np.arange(10) / 1000.0)).max() < 0.002
             token.undeclare()
-            hsub.undeclare()
 
             pubs["emg"].put(wire.encode_emg(wire.EmgChunk(99, 1.0, 1000.0, np.zeros((5, 3), np.float32))))
             pubs["gaze"].put(b"\x93 not a message")
-            time.sleep(0.3)
+            wait_for(lambda: health and health[-1].counters.get("rejected.emg", 0) >= 1
+                     and health[-1].counters.get("rejected.gaze", 0) >= 1, 10, what="both rejections counted")
+            hsub.undeclare()
         finally:
             for inlet in inlets.values():
                 inlet.close_stream()
