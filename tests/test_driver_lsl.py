@@ -153,7 +153,7 @@ def test_lsl_driver_with_liblsl_dejitter_on_a_gap_free_stream():
         wait_for(outlet.have_consumers, 10, what="inlet")
         t0 = pylsl.local_clock() + 0.05
         with Pusher(outlet, t0) as p:
-            time.sleep(1.0)
+            wait_for(lambda: p.k >= FS, 30, what="1 s of samples pushed")  # counted, whatever the machine's load
             p.stop.set()
         chunks = []
         while (c := driver.read(0.3)) is not None:
