@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("peers.commands.demo", "run the whole system on loopback with a synthetic subject (the main job)"),
     "synth": ("peers.commands.synth", "generate synthetic MeganePro-like recordings"),
     "inspect": ("peers.commands.inspect", "summarize a recording (synthetic directory or MDS1 .mat)"),
+    "import": ("peers.commands.import_segments", "import a real dataset (one file per repetition x class)"),
     "fixations": ("peers.commands.fixations", "run the online fixation detector over a recording"),
     "show-fixation": ("peers.commands.show_fixation", "draw frame, gaze, segmentation and patch to a PNG"),
     "vision-eval": ("peers.commands.vision_eval", "measure segmentation IoU and CNN feature quality"),

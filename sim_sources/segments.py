@@ -214,12 +214,8 @@ def _sniff_csv(path: Path, delimiter: str | None) -> tuple[str | None, int, list
     lines = [ln for ln in text.splitlines()[:-1 if len(head) == 65536 else None] if ln.strip()][:3]
     if not lines:
         raise RecordingError(f"{path}: empty file (no samples)")
-    if delimiter is None:
-        for cand in (",", ";", "\t"):
-            counts = {ln.count(cand) for ln in lines}
-            if len(counts) == 1 and counts.pop() > 0:
-                delimiter = cand
-                break
+    if delimiter is None:  # the first of these in the first line; else whitespace (a bad row is loadtxt's to name)
+        delimiter = next((c for c in (",", ";", "\t") if c in lines[0]), None)
     first = [t.strip() for t in (lines[0].split(delimiter) if delimiter else lines[0].split())]
     try:
         [float(t) for t in first]
@@ -232,15 +228,25 @@ def _read_csv(path: Path, delimiter: str | None) -> tuple[np.ndarray, list[str] 
     delim, skip, header = _sniff_csv(path, delimiter)
     try:
         data = np.loadtxt(path, delimiter=delim, skiprows=skip, dtype=np.float64, ndmin=2, encoding="utf-8-sig")
-    except (ValueError, UnicodeDecodeError) as exc:  # numpy names the row and column: pass it on in one line
-        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise RecordingError(f"{path}: corrupted line ({msg}{'; the header line not counted' if skip else ''})") \
-            from None
+    except (ValueError, UnicodeDecodeError) as exc:  # numpy names the row and column: say it as a file line
+        raise RecordingError(f"{path}: corrupted line ({_loadtxt_message(exc, skip)})") from None
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read ({exc.strerror or exc})") from None
     if header is not None and len(header) != data.shape[1]:
         raise RecordingError(f"{path}: header names {len(header)} columns, the rows hold {data.shape[1]}")
     return data, header
+
+
+def _loadtxt_message(exc: Exception, skip: int) -> str:
+    """numpy.loadtxt's message with its row turned into the file's line number (1-based)."""
+    msg = (str(exc).splitlines() or [type(exc).__name__])[0]
+    m = re.search(r"could not convert string (.*) to float64 at row (\d+), column (\d+)", msg)
+    if m:  # loadtxt counts these rows from 0
+        return f"line {int(m.group(2)) + 1 + skip}, column {m.group(3)}: {m.group(1)} is not a number"
+    m = re.search(r"number of columns changed from (\d+) to (\d+) at row (\d+)", msg)
+    if m:  # ... and these from 1
+        return f"line {int(m.group(3)) + skip}: {m.group(2)} columns, the lines before have {m.group(1)}"
+    return msg
 
 
 def _mat_variables(path: Path, names: Sequence[str]) -> dict[str, np.ndarray]:

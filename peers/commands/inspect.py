@@ -1,5 +1,7 @@
 """``gazegrasp inspect --data PATH [--subject ID] [--json]``: summarize a recording (directory or MDS1 .mat
-file); ``gazegrasp inspect --model FILE [--json]``: a model file (``.npz`` of ``gazegrasp train``). The older
+file); ``gazegrasp inspect --model FILE [--json]``: a model file (``.npz`` of ``gazegrasp train``);
+``gazegrasp inspect --data DIR --preset NAME | --layout PATTERN --fs HZ`` (or an imported folder): a real dataset
+of one file per repetition x class (:mod:`peers.commands.segment_summary`). The older
 ``gazegrasp inspect PATH`` (either kind) still works.
 
 A model: ``--json`` prints ``model_id``, ``subject``, ``created``, ``grid``, ``cv_accuracy``, ``cues`` (and
@@ -34,6 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a model file (.npz of gazegrasp train) to summarize instead of a recording")
     parser.add_argument("--subject", default=None, help="subject to inspect in a directory of subjects")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    from sim_sources.segments import add_layout_arguments
+
+    add_layout_arguments(parser)  # a real dataset of one file per repetition x class (peers.commands.segment_summary)
 
 
 def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
@@ -86,6 +91,21 @@ def _inspect_model(path: Path, args: argparse.Namespace) -> int:
     return 0
 
 
+def _inspect_segments(path: Path, layout, args: argparse.Namespace) -> int:
+    from peers.commands.segment_summary import print_summary, summarize_segments
+    from sim_sources.segments import open_segments
+
+    ds = open_segments(path, layout)
+    if args.subject is not None and args.subject not in ds.subjects():
+        raise UsageError(f"--subject {args.subject}: not in {path} (subjects: {', '.join(ds.subjects())})")
+    info = summarize_segments(ds, args.subject)
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print_summary(info)
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
     from edge.taxonomy import GRASPS
 
@@ -93,7 +113,12 @@ def main(args: argparse.Namespace) -> int:
         if args.data is not None:
             raise UsageError("give --data (a recording) or --model (a model file), not both")
         return _inspect_model(args.model, args)
+    from sim_sources.segments import is_imported, layout_from_args
+
+    layout = layout_from_args(args)
     path = data_path(args)
+    if layout is not None or is_imported(path):
+        return _inspect_segments(path, layout, args)
     if path.is_file() and path.suffix == ".npz":  # the older `inspect MODEL.npz`
         return _inspect_model(path, args)
     info = summarize(path, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
