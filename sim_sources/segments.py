@@ -261,6 +261,22 @@ def _mat_variables(path: Path, names: Sequence[str]) -> dict[str, np.ndarray]:
     return data
 
 
+def _check_mat_names(path: Path, names: Sequence[str], layout: Layout) -> None:
+    """RecordingError naming the first of ``names`` the .mat file lacks (its headers only are read)."""
+    import scipy.io
+
+    try:
+        present = {v[0] for v in scipy.io.whosmat(path)}
+    except NotImplementedError:
+        raise RecordingError(f"{path}: a MATLAB v7.3 (HDF5) file: save it with -v7 or convert it to .npy") from None
+    except Exception as exc:
+        raise RecordingError(f"{path}: not a readable .mat file ({exc})") from None
+    for n in names:
+        if n not in present:
+            flag = "--label-variable" if n == layout.label_variable else "--variable"
+            raise RecordingError(f"{path}: no variable {n!r} ({flag}; it has {', '.join(sorted(present))})")
+
+
 def _npz_variables(path: Path, names: Sequence[str]) -> dict[str, np.ndarray]:
     try:
         with np.load(path, allow_pickle=False) as z:
@@ -319,6 +335,8 @@ def _read_labels(path: Path, layout: Layout) -> np.ndarray:
     if path.suffix.lower() in (".mat", ".npz"):
         if not path.is_file():
             raise RecordingError(f"{path}: missing (not a file)")
+        if path.suffix.lower() == ".mat" and layout.variable is not None:  # the data variable too, before any work
+            _check_mat_names(path, [layout.variable, layout.label_variable], layout)
         return np.asarray(_variables(path, [layout.label_variable], layout)[layout.label_variable]).ravel()
     if path.suffix.lower() == ".npy":
         raise UsageError(".npy files hold one array: per-sample labels (--label-variable) need .csv, .mat or .npz")
@@ -639,8 +657,8 @@ def open_segments(root: str | os.PathLike, layout: Layout | None = None) -> Segm
         unnamed = sorted(labels - set(class_names), key=_sort_key)
         if unnamed:
             first = next(i for i in infos if i.label == unnamed[0])
-            raise UsageError(f"{first.relpath}: class {unnamed[0]!r} has no name in --classes "
-                             f"({', '.join(sorted(class_names, key=_sort_key))})")
+            raise RecordingError(f"{first.path}: class {unnamed[0]!r} has no name (named: "
+                                 f"{', '.join(sorted(class_names, key=_sort_key))}; --classes VALUE=NAME,...)")
     if layout.rest_class is not None and layout.rest_class not in labels:
         raise UsageError(f"--rest-class {layout.rest_class!r}: no segment of that class (classes: "
                          f"{', '.join(sorted(labels, key=_sort_key))})")
@@ -681,10 +699,11 @@ _UNIBO_CLASSES = {"1": "rest", "2": "power_grip", "3": "two_finger_pinch", "4": 
 #: Long-term 30-day set: its README names M1 (rest) and M2 (wrist flexion) only
 _LT_CLASSES = {"1": "rest", "2": "wrist_flexion", **{str(m): f"M{m}" for m in range(3, 23)}}
 
-#: root = the repository's top folder (a clone)
+#: root = the repository's top folder (a clone). ContractionIntensity's MVC files (2 reps) are segments of split
+#: "MVC" (LibEMG tests on 20P..80P and MVC after training on Ramp); ``--exclude '*_MVC_*'`` leaves them out.
 PRESETS: dict[str, Layout] = {
     "contraction-intensity": Layout("S{subject}/S{subject}_{split}_C{class}_R{rep}.csv", fs=1000.0, units="volts",
-                                    classes=_CI_CLASSES, rest_class="1", n_channels=8, exclude=("*_MVC_*",)),
+                                    classes=_CI_CLASSES, rest_class="1", n_channels=8),
     "ciil-electrode-shift": Layout("ElectrodeShift/subject{subject}/{split}/R_{rep}_C_{class}.csv", fs=200.0,
                                    units="counts", rest_class="2", n_channels=8,
                                    classes_file="ElectrodeShift/*/*/metadata.json"),
@@ -721,11 +740,13 @@ def add_layout_arguments(parser: argparse.ArgumentParser | Any) -> None:
     g.add_argument("--variable", default=None, metavar="NAME", help=".mat/.npz variable of the (T, C) array")
     g.add_argument("--label-variable", default=None, metavar="NAME",
                    help="per-sample labels (.mat/.npz variable or CSV column): each run of one label is a segment")
-    g.add_argument("--delimiter", default=None, help="CSV delimiter (default: detected)")
+    g.add_argument("--fs-variable", default=None, metavar="NAME",
+                   help=".mat/.npz variable holding each file's rate (checked against --fs: mixed rates refused)")
+    g.add_argument("--delimiter", default=None, help="CSV delimiter (default: detected; 'tab', 'space')")
     g.add_argument("--channels", type=int, default=None, metavar="N", help="expected channel count (default: "
                    "the first file's)")
     g.add_argument("--exclude", action="append", default=None, metavar="GLOB",
-                   help="leave out files whose relative path matches (repeatable)")
+                   help="leave out files whose relative path matches (repeatable; replaces a preset's)")
 
 
 def layout_from_args(ns: argparse.Namespace) -> Layout | None:
@@ -735,6 +756,7 @@ def layout_from_args(ns: argparse.Namespace) -> Layout | None:
     overrides = {k: getattr(ns, a, None) for k, a in (("fs", "fs"), ("units", "units"), ("scale", "scale"),
                                                      ("rest_class", "rest_class"), ("variable", "variable"),
                                                      ("label_variable", "label_variable"),
+                                                     ("fs_variable", "fs_variable"),
                                                      ("delimiter", "delimiter"), ("n_channels", "channels"))}
     classes = getattr(ns, "classes", None)
     exclude = getattr(ns, "exclude", None)

@@ -4,6 +4,7 @@ written in each public dataset's exact layout (tests/segment_fixtures.py), and o
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 from pathlib import Path
 
@@ -37,9 +38,12 @@ def _equal_reads(ds, arrays, scale=1.0):
 def test_contraction_intensity(tmp_path):
     arrays = fx.contraction_intensity(tmp_path)
     ds = open_segments(tmp_path, PRESETS["contraction-intensity"])
-    assert len(ds) == 2 * 2 * 7 * 2 and len(ds.excluded) == 2 * 7 * 2  # the MVC files left out, counted
-    assert all("_MVC_" in rel for rel in ds.excluded)
-    assert ds.subjects() == ["1", "2"] and ds.sessions() == ["20P", "Ramp"] == ds.sessions("2", field="split")
+    assert len(ds) == 2 * 2 * 7 * 2 + 2 * 7 * 2 and ds.excluded == ()  # the MVC files: split "MVC", 2 reps
+    assert ds.subjects() == ["1", "2"] and ds.sessions() == ["20P", "MVC", "Ramp"] == ds.sessions("2", field="split")
+    assert {i.rep for i in ds.select(split="MVC")} == {"1", "2"}
+    no_mvc = open_segments(tmp_path, dataclasses.replace(PRESETS["contraction-intensity"], exclude=("*_MVC_*",)))
+    assert len(no_mvc) == 2 * 2 * 7 * 2 and len(no_mvc.excluded) == 2 * 7 * 2  # left out, counted
+    assert all("_MVC_" in rel for rel in no_mvc.excluded)
     assert ds.classes()["6"] == "chuck_grip" and ds.rest_class == "1"
     assert ds.kind == "raw" and ds.n_channels == 8 and ds.fs == 1000.0
     ramp = ds.select("1", split=["Ramp"])
@@ -198,6 +202,6 @@ def test_classes_from_a_metadata_file_given_on_the_command_line(tmp_path):
                     "LibEMG/ContractionIntensity")
 def test_real_contraction_intensity_clone():
     ds = open_segments(Path(os.environ["GAZEGRASP_REAL_CI"]), PRESETS["contraction-intensity"])
-    assert len(ds.subjects()) == 10 and len(ds) == 10 * 11 * 7 * 4 and len(ds.excluded) == 10 * 7 * 2
+    assert len(ds.subjects()) == 10 and len(ds) == 10 * (11 * 7 * 4 + 7 * 2)
     seg = ds.read(ds.select("1", split="Ramp", label="1")[0])
     assert seg.emg.shape == (3008, 8) and np.all(np.abs(seg.emg) < 10)
