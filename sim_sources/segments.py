@@ -455,7 +455,7 @@ def _classes_from_files(root: Path, spec: str) -> dict[str, str]:
     return out
 
 
-def _sort_key(label: str) -> tuple:
+def label_sort_key(label: str) -> tuple:
     try:
         return (0, float(label), label)
     except ValueError:
@@ -482,16 +482,16 @@ class SegmentDataset:
                 f"{self.n_channels} ch at {self.fs:g} Hz, {self.kind})")
 
     def subjects(self) -> list[str]:
-        return sorted({i.subject for i in self.infos}, key=_sort_key)
+        return sorted({i.subject for i in self.infos}, key=label_sort_key)
 
     def sessions(self, subject: str | None = None, field: str = "session") -> list[str]:
         """The values of a field (``"session"``: :attr:`SegmentInfo.session`) among one subject's segments."""
         infos = self.infos if subject is None else [i for i in self.infos if i.subject == str(subject)]
-        return sorted({_field(i, field) for i in infos}, key=_sort_key)
+        return sorted({_field(i, field) for i in infos}, key=label_sort_key)
 
     def classes(self) -> dict[str, str]:
         """label -> name, labels in numeric order when numbers (the label itself when no name was given)."""
-        labels = sorted({i.label for i in self.infos}, key=_sort_key)
+        labels = sorted({i.label for i in self.infos}, key=label_sort_key)
         return {lab: self._class_names.get(lab, lab) for lab in labels}
 
     @property
@@ -654,14 +654,14 @@ def open_segments(root: str | os.PathLike, layout: Layout | None = None) -> Segm
             class_names.setdefault(key, name)
     labels = {i.label for i in infos}
     if layout.classes or layout.classes_file:
-        unnamed = sorted(labels - set(class_names), key=_sort_key)
+        unnamed = sorted(labels - set(class_names), key=label_sort_key)
         if unnamed:
             first = next(i for i in infos if i.label == unnamed[0])
             raise RecordingError(f"{first.path}: class {unnamed[0]!r} has no name (named: "
-                                 f"{', '.join(sorted(class_names, key=_sort_key))}; --classes VALUE=NAME,...)")
+                                 f"{', '.join(sorted(class_names, key=label_sort_key))}; --classes VALUE=NAME,...)")
     if layout.rest_class is not None and layout.rest_class not in labels:
         raise UsageError(f"--rest-class {layout.rest_class!r}: no segment of that class (classes: "
-                         f"{', '.join(sorted(labels, key=_sort_key))})")
+                         f"{', '.join(sorted(labels, key=label_sort_key))})")
     n_channels = layout.n_channels or _peek_channels(infos[0].path, layout)
     return SegmentDataset(root.resolve(), layout, infos, class_names, n_channels, excluded)
 

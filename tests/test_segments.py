@@ -125,6 +125,21 @@ def test_a_layout_no_preset_knows(tmp_path):
     assert len(ds.select("B", hand="left", label="7")) == 3
     assert _equal_reads(ds, arrays, scale=0.5e-6) == 24
 
+    # comma-separated .txt files two folders below the split, rep before class
+    deep = {}
+    for subj in (1, 12):
+        for split in ("train", "test"):
+            for r in range(2):
+                for c in (0, 10):
+                    rel = f"Participant{subj}/{split}/EMG/arm_EMG_gesture_{r}_{c}.txt"
+                    deep[rel] = rng.normal(0, 1e-4, (20 + c, 10))
+                    fx.write_csv(tmp_path / "deep" / rel, deep[rel], fmt="%.17g")
+                    deep[rel] = np.loadtxt(tmp_path / "deep" / rel, delimiter=",")
+    ds = open_segments(tmp_path / "deep", Layout("Participant{subject}/{split}/EMG/arm_EMG_gesture_{rep}_{class}.txt",
+                                                 fs=1000.0))
+    assert ds.subjects() == ["1", "12"] and ds.sessions() == ["test", "train"] and list(ds.classes()) == ["0", "10"]
+    assert _equal_reads(ds, deep) == 16
+
     for kind in ("txt", "npy", "mat"):
         d = tmp_path / kind
         d.mkdir()

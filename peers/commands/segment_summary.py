@@ -65,10 +65,10 @@ def summarize_segments(ds, subject: str | None = None, progress: bool = True) ->
             cls["segments"] += 1
             cls["reps"].add(i.rep)
             bar.update()
-    from sim_sources.segments import _sort_key
+    from sim_sources.segments import label_sort_key
 
     flags = []
-    for (subj, sess), total in sorted(sq.items(), key=lambda kv: (_sort_key(kv[0][0]), _sort_key(kv[0][1]))):
+    for (subj, sess), total in sorted(sq.items(), key=lambda kv: (label_sort_key(kv[0][0]), label_sort_key(kv[0][1]))):
         rms = np.sqrt(total / max(n[(subj, sess)], 1))
         med = float(np.median(rms))
         for ch, r in enumerate(rms):
@@ -95,11 +95,11 @@ def summarize_segments(ds, subject: str | None = None, progress: bool = True) ->
         "segments": len(infos),
         "files": len({i.path for i in infos}),
         "excluded": len(ds.excluded),
-        "subjects": {s: {"sessions": sorted(v["sessions"], key=_sort_key), "segments": v["segments"],
+        "subjects": {s: {"sessions": sorted(v["sessions"], key=label_sort_key), "segments": v["segments"],
                          "duration_s": round(v["duration_s"], 3)}
-                     for s, v in sorted(per_subject.items(), key=lambda kv: _sort_key(kv[0]))},
-        "classes": {lab: {"name": v["name"], "segments": v["segments"], "reps": sorted(v["reps"], key=_sort_key)}
-                    for lab, v in sorted(per_class.items(), key=lambda kv: _sort_key(kv[0]))},
+                     for s, v in sorted(per_subject.items(), key=lambda kv: label_sort_key(kv[0]))},
+        "classes": {lab: {"name": v["name"], "segments": v["segments"], "reps": sorted(v["reps"], key=label_sort_key)}
+                    for lab, v in sorted(per_class.items(), key=lambda kv: label_sort_key(kv[0]))},
         "rest_class": ds.rest_class,
         "reps_per_cell": [min(cell_counts), max(cell_counts)] if cell_counts else [0, 0],
         "duration_s": round(float(lengths_s.sum()), 3),
@@ -122,7 +122,9 @@ def print_summary(info: dict[str, Any]) -> None:
           f"{info['duration_s']:.1f} s in all, per segment {seg_s[0]:.3f} / {seg_s[1]:.3f} / {seg_s[2]:.3f} s "
           f"(min / median / max)")
     subjects = info["subjects"]
-    sessions = sorted({s for v in subjects.values() for s in v["sessions"]})
+    from sim_sources.segments import label_sort_key
+
+    sessions = sorted({s for v in subjects.values() for s in v["sessions"]}, key=label_sort_key)
     print(f"subjects     {len(subjects)}: {', '.join(subjects)}")
     print(f"sessions     {len(sessions)}: {', '.join(sessions[:12])}{' ...' if len(sessions) > 12 else ''}")
     lo, hi = info["reps_per_cell"]
