@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from sim_sources.segments import import_segments, layout_from_args, open_segments
+    from sim_sources.segments import import_segments, label_sort_key, layout_from_args, open_segments
 
     layout = layout_from_args(args)
     if layout is None:
@@ -63,9 +63,9 @@ def main(args: argparse.Namespace) -> int:
 
         import_segments(ds, out, infos, progress=progress)
     seconds = time.perf_counter() - t0
-    result = {"out": str(out), "segments": len(infos), "subjects": sorted({i.subject for i in infos}),
-              "classes": ds.classes(), "fs": ds.fs, "channels": ds.n_channels, "kind": ds.kind, "bytes": nbytes,
-              "seconds": round(seconds, 3)}
+    result = {"out": str(out), "segments": len(infos),
+              "subjects": sorted({i.subject for i in infos}, key=label_sort_key), "classes": ds.classes(),
+              "fs": ds.fs, "channels": ds.n_channels, "kind": ds.kind, "bytes": nbytes, "seconds": round(seconds, 3)}
     if args.json:
         print(json.dumps(result))
     else:
