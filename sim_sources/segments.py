@@ -364,7 +364,9 @@ def _as_emg(raw: np.ndarray, path: Path, layout: Layout, n_channels: int | None)
     if not (np.issubdtype(arr.dtype, np.number) and not np.issubdtype(arr.dtype, np.complexfloating)):
         raise RecordingError(f"{path}: {arr.dtype} values; numbers are needed")
     if n_channels is not None and arr.shape[1] != n_channels:
-        raise RecordingError(f"{path}: {arr.shape[1]} channels, the dataset has {n_channels} (mixed channel counts)")
+        hint = " (transposed? samples must be rows)" if arr.shape[0] == n_channels else ""
+        raise RecordingError(f"{path}: {arr.shape[1]} channels, the dataset has {n_channels} (mixed channel counts)"
+                             f"{hint}")
     if len(arr) == 0:
         raise RecordingError(f"{path}: no samples")
     out = np.array(arr, dtype=np.float64)  # a copy: never a view of a memory map
@@ -468,8 +470,11 @@ class SegmentDataset:
     """The segments of one dataset (names scanned; each file read only by :meth:`read`)."""
 
     def __init__(self, root: Path, layout: Layout, infos: Sequence[SegmentInfo], class_names: Mapping[str, str],
-                 n_channels: int, excluded: Sequence[str] = ()) -> None:
+                 n_channels: int, excluded: Sequence[str] = (), source_pattern: str | None = None) -> None:
         self.root, self.layout, self.infos = root, layout, tuple(infos)
+        #: the pattern the files were found with (for an imported folder: the source dataset's)
+        self.source_pattern = layout.pattern if source_pattern is None else source_pattern
+        self.imported = source_pattern is not None
         self.fs, self.n_channels, self.kind = float(layout.fs), int(n_channels), layout.kind
         self.excluded = tuple(excluded)  # relative paths left out by Layout.exclude
         self._class_names = dict(class_names)
@@ -866,4 +871,5 @@ def open_imported(root: str | os.PathLike) -> SegmentDataset:
         raise RecordingError(f"{index_path}: not a readable segment index ({type(exc).__name__}: {exc})") from None
     if not infos:
         raise RecordingError(f"{index_path}: no segments")
-    return SegmentDataset(root.resolve(), layout, infos, classes, layout.n_channels or 0)
+    return SegmentDataset(root.resolve(), layout, infos, classes, layout.n_channels or 0,
+                          source_pattern=str(index.get("source", {}).get("pattern", "?")))

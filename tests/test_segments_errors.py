@@ -61,8 +61,14 @@ def test_import_then_inspect_round_trip(capsys, tmp_path, ci):
     assert b["excluded"] == 2 * 2 * 2 and b["classes"]["2"] == {"name": "wrist_flexion", "segments": 4,
                                                                 "reps": ["1", "2"]}
     assert b["subjects"]["1"]["sessions"] == ["Ramp"] and b["flags"] == []
+    assert a["imported"] is True and b["imported"] is False and a["pattern"] == b["pattern"]
     rc, out, _ = _run(capsys, "inspect", "--data", str(ci), *CI)
     assert rc == 0 and "wrist_flexion" in out and "no dead or noisy channel" in out and "1000 Hz" in out
+    rc, out, _ = _run(capsys, "inspect", "--data", str(ci), *CI, "--subject", "2", "--json")
+    two = json.loads(out)
+    assert rc == 0 and list(two["subjects"]) == ["2"] and two["segments"] == 4
+    rc, _, err = _run(capsys, "inspect", "--data", str(ci), *CI, "--subject", "3")
+    assert rc == 2 and "--subject 3" in _one_line(err)
 
 
 def test_inspect_flags_a_dead_and_a_noisy_channel(capsys, tmp_path):
@@ -104,6 +110,15 @@ def test_mixed_channel_counts(capsys, tmp_path, ci):
     assert "S2_Ramp_C2_R2.csv" in line and "7 channels" in line and "8" in line
     rc, _, err = _run(capsys, "inspect", "--data", str(ci), *CI)
     assert rc == 1 and "S2_Ramp_C2_R2.csv" in _one_line(err)
+
+
+def test_transposed_arrays_are_refused_with_a_hint(capsys, tmp_path):
+    (tmp_path / "src").mkdir()
+    np.save(tmp_path / "src/s1_c1_r1.npy", np.ones((20, 4)))
+    np.save(tmp_path / "src/s1_c1_r2.npy", np.ones((4, 20)))
+    line = _import_fails(capsys, tmp_path, tmp_path / "src", "--layout", "s{subject}_c{class}_r{rep}.npy", "--fs",
+                         "1000", rc=1)
+    assert "s1_c1_r2.npy: 20 channels, the dataset has 4" in line and "transposed" in line
 
 
 def test_mixed_rates(capsys, tmp_path):

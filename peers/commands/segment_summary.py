@@ -4,7 +4,7 @@ dataset of one file per repetition x class, reading every file once (one at a ti
 Reports subjects, sessions, classes x repetitions, fs, channels, duration (total and per segment), per-channel RMS
 (all segments; rest and movement apart when the rest class is known), and flags channels that look dead (RMS
 below ``DEAD_RATIO`` of the median channel's within a subject's session) or noisy (above ``NOISY_RATIO`` of it).
-``--json`` prints one object with the keys ``format``, ``root``, ``pattern``, ``kind``, ``units``, ``fs``,
+``--json`` prints one object with the keys ``format``, ``root``, ``pattern``, ``imported``, ``kind``, ``units``, ``fs``,
 ``channels``, ``segments``, ``files``, ``excluded``, ``subjects`` (id -> sessions, segments, duration_s), ``classes``
 (label -> name, segments, reps), ``reps_per_cell`` ([min, max] segments per subject x session x class),
 ``duration_s``, ``segment_s`` ([min, median, max]), ``rms``, ``rms_rest``, ``rms_move`` (per channel),
@@ -87,7 +87,8 @@ def summarize_segments(ds, subject: str | None = None, progress: bool = True) ->
     return {
         "format": "segments",
         "root": str(ds.root),
-        "pattern": ds.layout.pattern,
+        "pattern": ds.source_pattern,
+        "imported": ds.imported,
         "kind": ds.kind,
         "units": ds.layout.units,
         "fs": ds.fs,
@@ -115,7 +116,7 @@ def summarize_segments(ds, subject: str | None = None, progress: bool = True) ->
 def print_summary(info: dict[str, Any]) -> None:
     """The human-readable form of :func:`summarize_segments`."""
     kind = "ENVELOPE (rectified, smoothed amplitude; not raw EMG)" if info["kind"] == "envelope" else "raw EMG"
-    print(f"dataset      {info['root']}  ({info['pattern']})")
+    print(f"dataset      {info['root']}  ({'imported; source ' if info['imported'] else ''}{info['pattern']})")
     print(f"signal       {kind}, units {info['units']}, {info['channels']} channels at {info['fs']:g} Hz")
     seg_s = info["segment_s"]
     print(f"segments     {info['segments']} in {info['files']} files ({info['excluded']} files excluded); "
