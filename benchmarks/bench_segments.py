@@ -1,7 +1,7 @@
 """Reading and importing a real dataset of one file per repetition x class (sim_sources.segments).
 
     python3 benchmarks/bench_segments.py --data DIR --preset NAME [--layout ... --fs HZ] [--subjects N]
-                                         [--no-import] [--json]
+                                         [--workers N] [--no-import] [--json]
 
 1. **scan**: ``open_segments`` (file names only; the per-sample label variant also reads its label variable);
 2. **read**: every segment once through ``iter_segments`` (one file in memory at a time), as inspect and
@@ -11,7 +11,8 @@
    how much of the read time is text parsing.
 
 Prints files/s and MB/s (of the source files on disk) per stage, and the peak RSS of the process (``ru_maxrss``),
-which bounds the memory of the whole run (streamed: it should stay near one file's size above the interpreter's).
+which bounds the memory of the whole run (streamed: it should stay near one file's size above the interpreter's;
+with ``--workers N`` the workers' own RSS is not in it: each holds one file at a time).
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ def main() -> int:
     p.add_argument("--data", type=Path, required=True, help="the dataset's folder")
     p.add_argument("--subjects", type=int, default=None, help="only the first N subjects")
     p.add_argument("--no-import", action="store_true", help="skip the import and read-back stages")
+    p.add_argument("--workers", type=int, default=1, help="processes parsing the files (read and import stages)")
     p.add_argument("--json", action="store_true")
     add_layout_arguments(p)
     args = p.parse_args()
@@ -62,11 +64,12 @@ def main() -> int:
         out[name] = {"seconds": round(s, 3), "files_per_s": round(len(files) / s, 1), "mb_per_s": round(mb / s, 1),
                      "samples": samples, "peak_rss_mb": round(_rss_mb(), 1)}
 
-    stage("read", lambda: sum(len(seg.emg) for seg in ds.iter_segments(infos)))
+    out["workers"] = args.workers
+    stage("read", lambda: sum(len(seg.emg) for seg in ds.iter_segments(infos, workers=args.workers)))
     if not args.no_import:
         with tempfile.TemporaryDirectory(prefix="bench_segments.") as tmp:
             dest = Path(tmp) / "imported"
-            stage("import", lambda: (import_segments(ds, dest, infos), len(infos))[1])
+            stage("import", lambda: (import_segments(ds, dest, infos, workers=args.workers), len(infos))[1])
             back = open_segments(dest)
             stage("read_back", lambda: sum(len(seg.emg) for seg in back.iter_segments()))
             out["read_back"]["ratio_read_over_read_back"] = round(out["read"]["seconds"] /

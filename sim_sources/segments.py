@@ -523,27 +523,33 @@ class SegmentDataset:
 
     def read(self, info: SegmentInfo) -> Segment:
         """One segment: (T, C) float64 in the layout's units; RecordingError naming the file on any problem."""
-        raw, _ = _read_file(info.path, self.layout, want_labels=False)
-        if info.stop is not None or info.start:
-            if info.stop is not None and info.stop > len(raw):
-                raise RecordingError(f"{info.path}: {len(raw)} samples, the segment ends at {info.stop}")
-            raw = raw[info.start:info.stop]
-        return Segment(info, _as_emg(raw, info.path, self.layout, self.n_channels), self.fs)
+        return _read_group(self.layout, self.n_channels, [info])[0]
 
-    def iter_segments(self, infos: Iterable[SegmentInfo] | None = None) -> Iterator[Segment]:
-        """Segments one at a time (one file in memory; a file of several segments is read once for all of them
-        when they follow each other)."""
-        cache: tuple[Path, np.ndarray] | None = None
-        for info in (self.infos if infos is None else infos):
-            if info.start == 0 and info.stop is None:
-                yield self.read(info)
-                continue
-            if cache is None or cache[0] != info.path:
-                cache = (info.path, _read_file(info.path, self.layout, want_labels=False)[0])
-            raw = cache[1]
-            if info.stop is not None and info.stop > len(raw):
-                raise RecordingError(f"{info.path}: {len(raw)} samples, the segment ends at {info.stop}")
-            yield Segment(info, _as_emg(raw[info.start:info.stop], info.path, self.layout, self.n_channels), self.fs)
+    def iter_segments(self, infos: Iterable[SegmentInfo] | None = None, workers: int = 1) -> Iterator[Segment]:
+        """Segments in order, streamed: one file in memory at a time (a file of several segments is read once for
+        the run of them that follows each other). ``workers > 1``: files parsed in that many processes, at most
+        ``2 x workers`` files ahead of the consumer, so memory stays bounded; the same segments in the same order."""
+        groups = _file_groups(self.infos if infos is None else infos)
+        if workers <= 1:
+            for group in groups:
+                yield from _read_group(self.layout, self.n_channels, group)
+            return
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            pending: list = []
+            it = iter(groups)
+            for group in it:
+                pending.append(pool.submit(_read_group, self.layout, self.n_channels, group))
+                if len(pending) >= 2 * workers:
+                    break
+            while pending:
+                segs = pending.pop(0).result()  # a worker's RecordingError is raised here, named
+                nxt = next(it, None)
+                if nxt is not None:
+                    pending.append(pool.submit(_read_group, self.layout, self.n_channels, nxt))
+                yield from segs
 
     def missing_classes(self, train: Iterable[SegmentInfo], test: Iterable[SegmentInfo]) -> dict[str, SegmentInfo]:
         """The classes of ``test`` that ``train`` never shows: label -> the first test segment of it."""
@@ -563,6 +569,30 @@ class SegmentDataset:
             raise RecordingError(f"{info.relpath}: class {label} ({names.get(label, label)}) is in the test split "
                                  f"but not in training" + (f" (and {len(missing) - 1} more)" if len(missing) > 1
                                                            else ""))
+
+
+def _file_groups(infos: Iterable[SegmentInfo]) -> Iterator[list[SegmentInfo]]:
+    """Consecutive segments of one file together (each file is then read once)."""
+    group: list[SegmentInfo] = []
+    for info in infos:
+        if group and info.path != group[0].path:
+            yield group
+            group = []
+        group.append(info)
+    if group:
+        yield group
+
+
+def _read_group(layout: Layout, n_channels: int | None, infos: Sequence[SegmentInfo]) -> list[Segment]:
+    """The segments of one file (module level: the worker processes of ``iter_segments`` run it)."""
+    path = infos[0].path
+    raw = _read_file(path, layout, want_labels=False)[0]
+    out = []
+    for info in infos:
+        if info.stop is not None and info.stop > len(raw):
+            raise RecordingError(f"{path}: {len(raw)} samples, the segment ends at {info.stop}")
+        out.append(Segment(info, _as_emg(raw[info.start:info.stop], path, layout, n_channels), float(layout.fs)))
+    return out
 
 
 def _field(info: SegmentInfo, name: str) -> str:
@@ -803,10 +833,11 @@ def _index_entry(info: SegmentInfo, file: str, n: int) -> dict[str, Any]:
 
 
 def import_segments(ds: SegmentDataset, out: str | os.PathLike, infos: Iterable[SegmentInfo] | None = None,
-                    progress: Any = None) -> Path:
+                    progress: Any = None, workers: int = 1) -> Path:
     """Write ``ds`` (or the ``infos`` of it) into ``out``: ``segments/NNNNNN.npy`` ((T, C) float64, in the
     dataset's units, ``scale`` applied) and ``segments.json``. Atomic: written into a temporary folder beside
-    ``out`` and renamed; on any error nothing is left. ``out`` must not exist or be an empty folder."""
+    ``out`` and renamed; on any error nothing is left. ``out`` must not exist or be an empty folder. ``workers``:
+    processes parsing the source files (:meth:`SegmentDataset.iter_segments`)."""
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"--out {out}: exists and is not an empty folder (nothing written)")
@@ -815,7 +846,7 @@ def import_segments(ds: SegmentDataset, out: str | os.PathLike, infos: Iterable[
     try:
         (tmp / "segments").mkdir()
         entries = []
-        for k, seg in enumerate(ds.iter_segments(ds.infos if infos is None else infos)):
+        for k, seg in enumerate(ds.iter_segments(ds.infos if infos is None else infos, workers=workers)):
             file = f"segments/{k:06d}.npy"
             np.save(tmp / file, seg.emg)
             entries.append(_index_entry(seg.info, file, len(seg.emg)))

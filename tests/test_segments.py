@@ -189,6 +189,22 @@ def test_import_reads_back_equal_and_keeps_the_kind(tmp_path):
     assert _equal_reads(back, {i.relpath: arrays[s.relpath] for i, s in zip(back.infos, sel, strict=True)}) == 15
 
 
+def test_worker_processes_read_the_same_segments_in_order(tmp_path):
+    fx.unibo(tmp_path / "u", users=(1,), postures=(1, 2))
+    fx.contraction_intensity(tmp_path / "c", subjects=(1,), classes=3, reps=2)
+    for root, preset in ((tmp_path / "u", "unibo-inail"), (tmp_path / "c", "contraction-intensity")):
+        ds = open_segments(root, PRESETS[preset])
+        one, two = list(ds.iter_segments()), list(ds.iter_segments(workers=2))
+        assert [s.info for s in one] == [s.info for s in two] == list(ds.infos)
+        for a, b in zip(one, two, strict=True):
+            np.testing.assert_array_equal(a.emg, b.emg)
+    fx.write_csv(tmp_path / "c/S1/S1_Ramp_C2_R2.csv", np.full((4, 8), np.nan))
+    from edge.recording import RecordingError
+
+    with pytest.raises(RecordingError, match=r"S1_Ramp_C2_R2.csv: 32 non-finite values"):
+        list(ds.iter_segments(workers=2))
+
+
 def test_train_test_class_check_helper(tmp_path):
     fx.contraction_intensity(tmp_path, subjects=(1,), classes=3, reps=1)
     ds = open_segments(tmp_path, PRESETS["contraction-intensity"])

@@ -1,4 +1,5 @@
-"""``gazegrasp import SRC --out DIR (--preset NAME | --layout PATTERN --fs HZ ...) [--subject S] [--json]``: copy a
+"""``gazegrasp import SRC --out DIR (--preset NAME | --layout PATTERN --fs HZ ...) [--subject S] [--workers N]
+[--json]``: copy a
 real dataset of one file per repetition x class into gazegrasp's segment format (one ``.npy`` per segment, float64
 in the dataset's units, and ``segments.json``: fields, fs, units, kind, classes). Atomic: written into a temporary
 folder beside DIR and renamed at the end, so an error (exit 1, one line naming the file) leaves nothing in DIR.
@@ -20,12 +21,15 @@ from peers.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from peers.arguments import positive_int
     from sim_sources.segments import add_layout_arguments
 
     parser.add_argument("src", type=Path, metavar="SRC", help="the dataset's folder (e.g. a clone of its repository)")
     parser.add_argument("--out", type=Path, required=True, metavar="DIR", help="folder to create (must not exist "
                         "or be empty)")
     parser.add_argument("--subject", default=None, help="import only this subject (comma-separated for several)")
+    parser.add_argument("--workers", type=positive_int, default=1, metavar="N",
+                        help="processes parsing the source files (default 1; 2 on 2 idle cores halves the time)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     add_layout_arguments(parser)
 
@@ -61,7 +65,7 @@ def main(args: argparse.Namespace) -> int:
             nbytes += seg.emg.nbytes
             bar.update()
 
-        import_segments(ds, out, infos, progress=progress)
+        import_segments(ds, out, infos, progress=progress, workers=args.workers)
     seconds = time.perf_counter() - t0
     result = {"out": str(out), "segments": len(infos),
               "subjects": sorted({i.subject for i in infos}, key=label_sort_key), "classes": ds.classes(),

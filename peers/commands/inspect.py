@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from peers.arguments import add_data_argument, data_path
+from peers.arguments import add_data_argument, data_path, positive_int
 from peers.errors import UsageError
 
 
@@ -39,6 +39,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from sim_sources.segments import add_layout_arguments
 
     add_layout_arguments(parser)  # a real dataset of one file per repetition x class (peers.commands.segment_summary)
+    parser.add_argument("--workers", type=positive_int, default=1, metavar="N",
+                        help="processes parsing a real dataset's files (default 1)")
 
 
 def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
@@ -98,7 +100,7 @@ def _inspect_segments(path: Path, layout, args: argparse.Namespace) -> int:
     ds = open_segments(path, layout)
     if args.subject is not None and args.subject not in ds.subjects():
         raise UsageError(f"--subject {args.subject}: not in {path} (subjects: {', '.join(ds.subjects())})")
-    info = summarize_segments(ds, args.subject)
+    info = summarize_segments(ds, args.subject, workers=args.workers)
     if args.json:
         print(json.dumps(info))
     else:

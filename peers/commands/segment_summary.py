@@ -26,7 +26,7 @@ DEAD_RATIO = 0.05
 NOISY_RATIO = 10.0
 
 
-def summarize_segments(ds, subject: str | None = None, progress: bool = True) -> dict[str, Any]:
+def summarize_segments(ds, subject: str | None = None, progress: bool = True, workers: int = 1) -> dict[str, Any]:
     """The summary of :func:`sim_sources.segments.open_segments`'s dataset (``subject``: only that subject's)."""
     from tqdm import tqdm
 
@@ -43,7 +43,7 @@ def summarize_segments(ds, subject: str | None = None, progress: bool = True) ->
     names = ds.classes()
     with tqdm(total=len(infos), unit="segment", file=sys.stderr, disable=None if progress else True,
               desc="inspect") as bar:
-        for seg in ds.iter_segments(infos):
+        for seg in ds.iter_segments(infos, workers=workers):
             i, x = seg.info, seg.emg
             s2 = np.einsum("tc,tc->c", x, x)
             key = (i.subject, i.session)
