@@ -200,8 +200,9 @@ def _fmt_value(v: Any) -> str:
 
 # ---------------------------------------------------------------------------------------------------- file reading
 
-def _sniff_csv(path: Path, delimiter: str | None) -> tuple[str | None, int, list[str] | None]:
-    """(delimiter, lines to skip, header names or None) from the first lines of a text file."""
+def _sniff_csv(path: Path, delimiter: str | None) -> tuple[str | None, int, list[str] | None, int]:
+    """(delimiter, lines to skip, header names or None, width of a trailing-delimiter line or 0) from the first
+    lines of a text file."""
     try:
         with open(path, "rb") as fh:
             head = fh.read(65536)
@@ -218,20 +219,42 @@ def _sniff_csv(path: Path, delimiter: str | None) -> tuple[str | None, int, list
         delimiter = next((c for c in (",", ";", "\t") if c in lines[0]), None)
     first = [t.strip() for t in (lines[0].split(delimiter) if delimiter else lines[0].split())]
     try:
-        [float(t) for t in first]
-        return delimiter, 0, None
+        [float(t) for t in (first[:-1] if delimiter and len(first) > 1 and first[-1] == "" else first)]
+        skip, header = 0, None
     except ValueError:
-        return delimiter, 1, [t.strip('"') for t in first]
+        skip, header = 1, [t.strip('"') for t in first]
+    data_line = lines[skip].rstrip() if len(lines) > skip else ""
+    # some exporters end every line with the delimiter: an empty last column, dropped once checked empty
+    trailing = len(data_line.split(delimiter)) if delimiter and data_line.endswith(delimiter) else 0
+    return delimiter, skip, header, trailing
+
+
+def _blank_is_nan(text: str) -> float:
+    return float(text) if text.strip() else float("nan")
 
 
 def _read_csv(path: Path, delimiter: str | None) -> tuple[np.ndarray, list[str] | None]:
-    delim, skip, header = _sniff_csv(path, delimiter)
+    import warnings
+
+    delim, skip, header, trailing = _sniff_csv(path, delimiter)
     try:
-        data = np.loadtxt(path, delimiter=delim, skiprows=skip, dtype=np.float64, ndmin=2, encoding="utf-8-sig")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "input contained no data": reported below as no samples
+            data = np.loadtxt(path, delimiter=delim, skiprows=skip, dtype=np.float64, ndmin=2, encoding="utf-8-sig",
+                              converters={trailing - 1: _blank_is_nan} if trailing else None)
     except (ValueError, UnicodeDecodeError) as exc:  # numpy names the row and column: say it as a file line
         raise RecordingError(f"{path}: corrupted line ({_loadtxt_message(exc, skip)})") from None
     except OSError as exc:
         raise RecordingError(f"{path}: cannot read ({exc.strerror or exc})") from None
+    if trailing and data.size:
+        extra = np.flatnonzero(np.isfinite(data[:, -1]))
+        if extra.size:
+            raise RecordingError(f"{path}: corrupted line (line {int(extra[0]) + 1 + skip}: a value after the "
+                                 f"delimiter that ends the other lines)")
+        data = data[:, :-1]
+        header = header[:-1] if header is not None and len(header) > data.shape[1] else header
+    if data.size == 0:
+        raise RecordingError(f"{path}: no samples" + (" (a header line only)" if header is not None else ""))
     if header is not None and len(header) != data.shape[1]:
         raise RecordingError(f"{path}: header names {len(header)} columns, the rows hold {data.shape[1]}")
     return data, header

@@ -157,6 +157,17 @@ def test_a_layout_no_preset_knows(tmp_path):
         np.testing.assert_array_equal(got.read(got.infos[0]).emg, x)
 
 
+def test_csv_lines_ending_with_the_delimiter(tmp_path):
+    x = np.arange(12.0).reshape(4, 3)
+    (tmp_path / "s1_c0_r1.csv").write_text("".join(",".join(f"{v:g}" for v in row) + ",\n" for row in x))
+    (tmp_path / "s1_c0_r2.csv").write_text("a;b;c;\n" + "".join(";".join(f"{v:g}" for v in row) + ";\n"
+                                                                for row in x))
+    ds = open_segments(tmp_path, Layout("s{subject}_c{class}_r{rep}.csv", fs=100.0))
+    assert ds.n_channels == 3
+    for seg in ds.iter_segments():
+        np.testing.assert_array_equal(seg.emg, x)
+
+
 def test_csv_with_a_per_sample_label_column(tmp_path):
     lab = np.repeat([0, 3, 0, 3], [5, 7, 6, 4])
     x = np.c_[np.arange(22.0)[:, None] * np.ones(3), lab]

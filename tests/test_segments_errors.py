@@ -139,6 +139,18 @@ def test_corrupted_csv_line(capsys, tmp_path, ci):
     assert "S1_Ramp_C2_R1.csv" in line and "line 7" in line
 
 
+def test_a_line_longer_than_the_trailing_delimiter_ones_and_a_header_only_file(capsys, tmp_path):
+    (tmp_path / "src").mkdir()
+    (tmp_path / "src/s1_c1_r1.csv").write_text("1,2,3,\n4,5,6,\n7,8,9,1\n")
+    line = _import_fails(capsys, tmp_path, tmp_path / "src", "--layout", "s{subject}_c{class}_r{rep}.csv", "--fs",
+                         "100", rc=1)
+    assert "s1_c1_r1.csv: corrupted line (line 3:" in line
+    (tmp_path / "src/s1_c1_r1.csv").write_text("ch1,ch2\n")
+    line = _import_fails(capsys, tmp_path, tmp_path / "src", "--layout", "s{subject}_c{class}_r{rep}.csv", "--fs",
+                         "100", rc=1)
+    assert "s1_c1_r1.csv: no samples (a header line only)" in line
+
+
 def test_non_finite_values_refused_by_name(capsys, tmp_path, ci):
     path = ci / "S2/S2_Ramp_C1_R2.csv"
     lines = path.read_text().splitlines()
