@@ -785,8 +785,9 @@ def add_layout_arguments(parser: argparse.ArgumentParser | Any) -> None:
     g = parser.add_argument_group("real datasets (one file per repetition x class)") \
         if hasattr(parser, "add_argument_group") else parser
     g.add_argument("--layout", default=None, metavar="PATTERN",
-                   help="file name pattern under --data, e.g. 'S{subject}/S{subject}_{split}_C{class}_R{rep}.csv' "
-                        "(fields subject, session, day, split, posture, rep, class; '*' ignored)")
+                   help="file name pattern under the dataset folder, e.g. "
+                        "'S{subject}/S{subject}_{split}_C{class}_R{rep}.csv' (fields subject, session, day, split, "
+                        "posture, rep, class; '*' ignored)")
     g.add_argument("--preset", default=None, choices=sorted(PRESETS), help="a known dataset's layout")
     g.add_argument("--fs", type=float, default=None, metavar="HZ", help="sampling rate (required with --layout)")
     g.add_argument("--units", default=None, choices=UNITS, help="what the files hold (default volts)")
