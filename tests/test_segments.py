@@ -240,10 +240,24 @@ def test_classes_from_a_metadata_file_given_on_the_command_line(tmp_path):
     assert parse_classes("0=rest, 7=power_grip") == {"0": "rest", "7": "power_grip"}
 
 
-@pytest.mark.skipif(not os.environ.get("GAZEGRASP_REAL_CI"), reason="set GAZEGRASP_REAL_CI to a clone of "
-                    "LibEMG/ContractionIntensity")
-def test_real_contraction_intensity_clone():
-    ds = open_segments(Path(os.environ["GAZEGRASP_REAL_CI"]), PRESETS["contraction-intensity"])
-    assert len(ds.subjects()) == 10 and len(ds) == 10 * (11 * 7 * 4 + 7 * 2)
-    seg = ds.read(ds.select("1", split="Ramp", label="1")[0])
-    assert seg.emg.shape == (3008, 8) and np.all(np.abs(seg.emg) < 10)
+def _real_clones() -> list[tuple[str, Path]]:
+    """GAZEGRASP_REAL_DATASETS="contraction-intensity=PATH,unibo-inail=PATH,...": clones to check the presets on."""
+    spec = os.environ.get("GAZEGRASP_REAL_DATASETS", "")
+    return [(k.strip(), Path(v.strip())) for k, _, v in (item.partition("=") for item in spec.split(",") if item)]
+
+
+#: what each clone holds (checked on the clones: see docs/real-data.md)
+_REAL = {"contraction-intensity": (10, 3220, 8), "ciil-electrode-shift": (21, 1380, 8), "ciil-minimal": (11, 880, 8),
+         "long-term-30day": (5, 13200, 8), "unibo-inail": (7, 22807, 4), "one-subject-myo": (1, 60, 8)}
+
+
+@pytest.mark.skipif(not _real_clones(), reason="set GAZEGRASP_REAL_DATASETS=PRESET=CLONE[,...] to check real clones")
+@pytest.mark.parametrize("preset,root", _real_clones() or [("none", Path("."))])
+def test_real_clone(preset, root):
+    ds = open_segments(root, PRESETS[preset])
+    subjects, segments, channels = _REAL[preset]
+    assert (len(ds.subjects()), len(ds), ds.n_channels) == (subjects, segments, channels)
+    for info in (ds.infos[0], ds.infos[-1]):
+        seg = ds.read(info)
+        assert seg.emg.shape[1] == channels and len(seg.emg) > 0.1 * ds.fs
+    assert ds.kind == ("envelope" if preset == "unibo-inail" else "raw")
