@@ -1,7 +1,7 @@
 """Reading and importing a real dataset of one file per repetition x class (sim_sources.segments).
 
     python3 benchmarks/bench_segments.py --data DIR --preset NAME [--layout ... --fs HZ] [--subjects N]
-                                         [--workers N] [--no-import] [--json]
+                                         [--workers N] [--compare-workers M] [--no-import] [--json]
 
 1. **scan**: ``open_segments`` (file names only; the per-sample label variant also reads its label variable);
 2. **read**: every segment once through ``iter_segments`` (one file in memory at a time), as inspect and
@@ -9,6 +9,9 @@
 3. **import**: ``import_segments`` into a temporary folder (read + ``.npy`` writes + the index, atomic rename);
 4. **read back**: the imported folder read again (``open_imported`` + ``iter_segments``), the same-run reference:
    how much of the read time is text parsing.
+
+``--compare-workers M``: the read stage again with ``--workers`` and M processes alternately (A B A B), so that the
+ratio of the two is measured under the same load (the machine is shared).
 
 Prints files/s and MB/s (of the source files on disk) per stage, and the peak RSS of the process (``ru_maxrss``),
 which bounds the memory of the whole run (streamed: it should stay near one file's size above the interpreter's;
@@ -39,6 +42,8 @@ def main() -> int:
     p.add_argument("--data", type=Path, required=True, help="the dataset's folder")
     p.add_argument("--subjects", type=int, default=None, help="only the first N subjects")
     p.add_argument("--no-import", action="store_true", help="skip the import and read-back stages")
+    p.add_argument("--compare-workers", type=int, default=None, metavar="N",
+                   help="also read with N worker processes, alternating with --workers twice (ABAB: same-run ratio)")
     p.add_argument("--workers", type=int, default=1, help="processes parsing the files (read and import stages)")
     p.add_argument("--json", action="store_true")
     add_layout_arguments(p)
@@ -74,6 +79,16 @@ def main() -> int:
             stage("read_back", lambda: sum(len(seg.emg) for seg in back.iter_segments()))
             out["read_back"]["ratio_read_over_read_back"] = round(out["read"]["seconds"] /
                                                                   out["read_back"]["seconds"], 2)
+    if args.compare_workers is not None:
+        times: dict[int, list[float]] = {args.workers: [], args.compare_workers: []}
+        for w in (args.workers, args.compare_workers, args.workers, args.compare_workers):
+            t = time.perf_counter()
+            for _ in ds.iter_segments(infos, workers=w):
+                pass
+            times[w].append(round(time.perf_counter() - t, 2))
+        a, b = sum(times[args.workers]), sum(times[args.compare_workers])
+        out["compare"] = {"workers_a": args.workers, "workers_b": args.compare_workers, "a_s": times[args.workers],
+                          "b_s": times[args.compare_workers], "ratio_a_over_b": round(a / b, 2)}
     out["peak_rss_mb"] = round(_rss_mb(), 1)
     if args.json:
         print(json.dumps(out))
@@ -85,6 +100,10 @@ def main() -> int:
             r = out[name]
             print(f"{name:<10} {r['seconds']:8.1f} s  {r['files_per_s']:8.1f} files/s  {r['mb_per_s']:7.1f} MB/s  "
                   f"peak RSS {r['peak_rss_mb']:.0f} MB")
+    if "compare" in out:
+        c = out["compare"]
+        print(f"read, ABAB: {c['workers_a']} worker(s) {c['a_s']} s, {c['workers_b']} worker(s) {c['b_s']} s; "
+              f"ratio {c['ratio_a_over_b']}x")
     if "read_back" in out:
         print(f"read / read back (text parsing vs .npy): {out['read_back']['ratio_read_over_read_back']}x")
     print(f"peak RSS {out['peak_rss_mb']:.0f} MB (at start {out['rss_start_mb']:.0f} MB)")

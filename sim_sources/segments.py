@@ -31,6 +31,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import fnmatch
+import itertools
 import json
 import os
 import re
@@ -550,8 +551,9 @@ class SegmentDataset:
 
     def iter_segments(self, infos: Iterable[SegmentInfo] | None = None, workers: int = 1) -> Iterator[Segment]:
         """Segments in order, streamed: one file in memory at a time (a file of several segments is read once for
-        the run of them that follows each other). ``workers > 1``: files parsed in that many processes, at most
-        ``2 x workers`` files ahead of the consumer, so memory stays bounded; the same segments in the same order."""
+        the run of them that follows each other). ``workers > 1``: files parsed in that many processes, in chunks of
+        up to CHUNK_FILES files or CHUNK_BYTES bytes, at most ``2 x workers`` chunks ahead of the consumer (memory
+        bounded); the same segments in the same order."""
         groups = _file_groups(self.infos if infos is None else infos)
         if workers <= 1:
             for group in groups:
@@ -561,17 +563,14 @@ class SegmentDataset:
         from concurrent.futures import ProcessPoolExecutor
 
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
-            pending: list = []
-            it = iter(groups)
-            for group in it:
-                pending.append(pool.submit(_read_group, self.layout, self.n_channels, group))
-                if len(pending) >= 2 * workers:
-                    break
+            chunks = _chunks(groups)
+            pending = [pool.submit(_read_groups, self.layout, self.n_channels, c)
+                       for c in itertools.islice(chunks, 2 * workers)]
             while pending:
                 segs = pending.pop(0).result()  # a worker's RecordingError is raised here, named
-                nxt = next(it, None)
+                nxt = next(chunks, None)
                 if nxt is not None:
-                    pending.append(pool.submit(_read_group, self.layout, self.n_channels, nxt))
+                    pending.append(pool.submit(_read_groups, self.layout, self.n_channels, nxt))
                 yield from segs
 
     def missing_classes(self, train: Iterable[SegmentInfo], test: Iterable[SegmentInfo]) -> dict[str, SegmentInfo]:
@@ -604,6 +603,30 @@ def _file_groups(infos: Iterable[SegmentInfo]) -> Iterator[list[SegmentInfo]]:
         group.append(info)
     if group:
         yield group
+
+
+#: files handed to a worker process at once: enough work per round trip to hide its latency on a loaded host
+CHUNK_FILES, CHUNK_BYTES = 32, 8_000_000
+
+
+def _chunks(groups: Iterable[list[SegmentInfo]]) -> Iterator[list[list[SegmentInfo]]]:
+    chunk: list[list[SegmentInfo]] = []
+    size = 0
+    for g in groups:
+        chunk.append(g)
+        try:
+            size += g[0].path.stat().st_size
+        except OSError:  # missing: the worker names it
+            pass
+        if len(chunk) >= CHUNK_FILES or size >= CHUNK_BYTES:
+            yield chunk
+            chunk, size = [], 0
+    if chunk:
+        yield chunk
+
+
+def _read_groups(layout: Layout, n_channels: int | None, groups: Sequence[Sequence[SegmentInfo]]) -> list[Segment]:
+    return [seg for g in groups for seg in _read_group(layout, n_channels, g)]
 
 
 def _read_group(layout: Layout, n_channels: int | None, infos: Sequence[SegmentInfo]) -> list[Segment]:

@@ -200,7 +200,10 @@ def test_import_reads_back_equal_and_keeps_the_kind(tmp_path):
     assert _equal_reads(back, {i.relpath: arrays[s.relpath] for i, s in zip(back.infos, sel, strict=True)}) == 15
 
 
-def test_worker_processes_read_the_same_segments_in_order(tmp_path):
+def test_worker_processes_read_the_same_segments_in_order(tmp_path, monkeypatch):
+    from sim_sources import segments
+
+    monkeypatch.setattr(segments, "CHUNK_FILES", 3)  # several chunks in flight, some beyond the look-ahead window
     fx.unibo(tmp_path / "u", users=(1,), postures=(1, 2))
     fx.contraction_intensity(tmp_path / "c", subjects=(1,), classes=3, reps=2)
     for root, preset in ((tmp_path / "u", "unibo-inail"), (tmp_path / "c", "contraction-intensity")):

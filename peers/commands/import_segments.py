@@ -29,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "or be empty)")
     parser.add_argument("--subject", default=None, help="import only this subject (comma-separated for several)")
     parser.add_argument("--workers", type=positive_int, default=1, metavar="N",
-                        help="processes parsing the source files (default 1; 2 on 2 idle cores halves the time)")
+                        help="processes parsing the source files (default 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     add_layout_arguments(parser)
 
