@@ -872,6 +872,15 @@ def layout_from_args(ns: argparse.Namespace) -> Layout | None:
     return Layout(pattern=pattern, **values)
 
 
+def open_from_args(data: str | os.PathLike, ns: argparse.Namespace) -> SegmentDataset | None:
+    """What a command's ``--data`` names when it may be a real dataset: the layout of ``--preset``/``--layout``,
+    or an imported folder; None when it is neither (the command reads its older formats)."""
+    layout = layout_from_args(ns)
+    if layout is None and not is_imported(data):
+        return None
+    return open_segments(data, layout)
+
+
 # ---------------------------------------------------------------------------------------------------- import
 
 def _index_entry(info: SegmentInfo, file: str, n: int) -> dict[str, Any]:

@@ -93,11 +93,9 @@ def _inspect_model(path: Path, args: argparse.Namespace) -> int:
     return 0
 
 
-def _inspect_segments(path: Path, layout, args: argparse.Namespace) -> int:
+def _inspect_segments(path: Path, ds, args: argparse.Namespace) -> int:
     from peers.commands.segment_summary import print_summary, summarize_segments
-    from sim_sources.segments import open_segments
 
-    ds = open_segments(path, layout)
     if args.subject is not None and args.subject not in ds.subjects():
         raise UsageError(f"--subject {args.subject}: not in {path} (subjects: {', '.join(ds.subjects())})")
     info = summarize_segments(ds, args.subject, workers=args.workers)
@@ -115,12 +113,12 @@ def main(args: argparse.Namespace) -> int:
         if args.data is not None:
             raise UsageError("give --data (a recording) or --model (a model file), not both")
         return _inspect_model(args.model, args)
-    from sim_sources.segments import is_imported, layout_from_args
+    from sim_sources.segments import open_from_args
 
-    layout = layout_from_args(args)
     path = data_path(args)
-    if layout is not None or is_imported(path):
-        return _inspect_segments(path, layout, args)
+    ds = open_from_args(path, args)  # a real dataset (a layout given, or an imported folder)
+    if ds is not None:
+        return _inspect_segments(path, ds, args)
     if path.is_file() and path.suffix == ".npz":  # the older `inspect MODEL.npz`
         return _inspect_model(path, args)
     info = summarize(path, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
