@@ -88,13 +88,26 @@ def add_grid_argument(parser: argparse.ArgumentParser, default: str) -> None:
 
 def check_subject(data: str, subject: str | None) -> None:
     """UsageError unless ``subject`` (if given) is one of the subjects in ``data``."""
-    if subject is None:
+    check_subjects(data, None if subject is None else [subject])
+
+
+def check_subjects(data: str, subjects: Sequence[str] | None) -> None:
+    """UsageError unless every one of ``subjects`` (if given) is in ``data``, naming those that are: a subject
+    that is not in the data is the user's error, found before any work starts. A ``data`` that cannot be listed
+    is left to the loader (its RecordingError names the file)."""
+    if not subjects:
         return
     from sim_sources import list_subjects
+    from sim_sources.storage import RecordingError
 
-    subjects = list_subjects(data)
-    if subjects and subject not in subjects:
-        raise UsageError(f"no subject {subject!r} in {data} (it holds {', '.join(subjects)})")
+    try:
+        have = list_subjects(data)
+    except RecordingError:
+        return
+    missing = [s for s in subjects if s not in have]
+    if have and missing:
+        names = ", ".join(repr(s) for s in missing)
+        raise UsageError(f"no subject {names} in {data} (it holds {', '.join(have)})")
 
 
 # ------------------------------------------------------------------------------------------ shared vocabulary

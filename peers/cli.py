@@ -68,7 +68,14 @@ def version() -> str:
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error (the usage block of a big command buries the message): exit 2."""
+    """argparse with a one-line error (the usage block of a big command buries the message): exit 2.
+
+    Prefix matching is off: with it, ``evaluate --test X`` silently meant ``--test-repetition X``.
+    """
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")

@@ -30,7 +30,7 @@ import numpy as np
 import zenoh
 
 from edge.wire import WireError
-from peers.arguments import add_data_argument, positive_float
+from peers.arguments import add_data_argument, check_subject, positive_float
 from peers.errors import UsageError
 from peers.session import (
     HealthReporter,
@@ -90,6 +90,7 @@ def replay_params(args: argparse.Namespace, **extra: Any) -> ReplayParams:
 def load_replay_recording(args: argparse.Namespace):
     from sim_sources import load_recording
 
+    check_subject(args.data, args.subject)  # an unknown subject is the user's error (exit 2), not the data's
     return load_recording(args.data, subject=args.subject)
 
 

@@ -100,3 +100,29 @@ def test_vision_eval_refuses_a_backbone_that_is_not_installed_before_any_work(sm
         pytest.skip("vgg16-fc7 weights are installed here")
     r = run("vision-eval", "--data", str(small_recording_dir), "--backbone", "vgg16-fc7")
     assert r.returncode == 2 and "vgg16-fc7 is not installed" in one_line(r.stderr)
+
+
+@pytest.mark.parametrize("command", [
+    ["evaluate", "--subjects", "S001,S999"],
+    ["train", "--subject", "S999"],
+    ["armband", "--subject", "S999"],
+    ["glasses", "--subject", "S999"],
+    ["fixations", "--subject", "S999"],
+    ["inspect", "--subject", "S999"],
+])
+def test_a_subject_not_in_the_data_is_a_usage_error_before_any_work(command, small_recording_dir, tmp_path):
+    out = tmp_path / "out"
+    argv = [command[0], "--data", str(small_recording_dir.parent), *command[1:]]
+    if command[0] in ("evaluate", "train"):
+        argv += ["--out", str(out / "m.npz" if command[0] == "train" else out)]
+    r = run(*argv)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    line = one_line(r.stderr)
+    assert "no subject 'S999'" in line and "S001" in line  # names what exists
+    assert not out.exists()  # nothing written
+
+
+def test_long_options_are_never_abbreviated():
+    # with argparse's prefix matching, `evaluate --test-rep 1` silently meant --test-repetition
+    r = run("evaluate", "--data", ".", "--out", "o", "--test-rep", "1")
+    assert r.returncode == 2 and "unrecognized arguments: --test-rep" in one_line(r.stderr)

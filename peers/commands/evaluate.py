@@ -45,7 +45,14 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from peers.arguments import BACKBONE_NAMES, DEFAULT_BACKBONE, add_data_argument, add_list_argument, grid_name
+from peers.arguments import (
+    BACKBONE_NAMES,
+    DEFAULT_BACKBONE,
+    add_data_argument,
+    add_list_argument,
+    check_subjects,
+    grid_name,
+)
 from peers.commands.eval_jobs import clean as _clean
 from peers.commands.eval_jobs import write_json
 from peers.commands.eval_report import compare_variants, subject_entry, summarize, tables
@@ -153,7 +160,7 @@ def parse_variants(args: argparse.Namespace) -> list[Variant]:
     """The variants of the command line (without ``--variant``: one, "default", from the flags)."""
     if not args.variant:
         return [_variant("default", "", args)]
-    parser = _VariantParser(prog="--variant", add_help=False)
+    parser = _VariantParser(prog="--variant", add_help=False, allow_abbrev=False)
     _add_pipeline_arguments(parser, argparse.SUPPRESS)
     out = []
     for spec in args.variant:
@@ -209,6 +216,7 @@ def _assemble(units, variants: list[Variant], args, stats, executor_desc: str, t
 
 
 def main(args: argparse.Namespace) -> int:
+    check_subjects(args.data, args.subjects)  # before the job pool starts or anything is written
     if getattr(args, "online", False):
         from peers.commands.evaluate_online import main as online_main
 

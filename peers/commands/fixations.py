@@ -17,7 +17,7 @@ import time
 
 import numpy as np
 
-from peers.arguments import add_data_argument, data_path
+from peers.arguments import add_data_argument, check_subject, data_path
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -104,6 +104,7 @@ def main(args: argparse.Namespace) -> int:
     from edge.ticks import SignalError
     from sim_sources import load_recording
 
+    check_subject(str(data_path(args)), args.subject)
     rec = load_recording(data_path(args), args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
     cfg = frontend_config(args)
     t0 = time.perf_counter()

@@ -23,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from peers.arguments import add_data_argument, data_path
+from peers.arguments import add_data_argument, check_subject, data_path
 from peers.errors import UsageError
 
 
@@ -96,6 +96,7 @@ def main(args: argparse.Namespace) -> int:
     path = data_path(args)
     if path.is_file() and path.suffix == ".npz":  # the older `inspect MODEL.npz`
         return _inspect_model(path, args)
+    check_subject(str(path), args.subject)
     info = summarize(path, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
     if args.json:
         print(json.dumps(info))

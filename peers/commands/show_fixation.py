@@ -15,7 +15,7 @@ import numpy as np
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, iou, segment
-from peers.arguments import add_data_argument, data_path
+from peers.arguments import add_data_argument, check_subject, data_path
 from peers.errors import UsageError
 
 
@@ -100,6 +100,7 @@ def main(args: argparse.Namespace) -> int:
     from sim_sources import load_recording
 
     # a RecordingError (unreadable recording, no video, no gaze at T): one line, exit 1 (peers.cli)
+    check_subject(str(data_path(args)), args.subject)
     rec = load_recording(data_path(args), args.subject)
     t = args.time
     if t is None:

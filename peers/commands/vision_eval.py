@@ -29,7 +29,7 @@ import numpy as np
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, fixed_crop, iou, segment
-from peers.arguments import add_backbone_argument, add_data_argument, data_path
+from peers.arguments import add_backbone_argument, add_data_argument, check_subject, data_path
 from peers.errors import RuntimeFailure, UsageError
 
 
@@ -216,6 +216,7 @@ def main(args: argparse.Namespace) -> int:
                              f"{', '.join(available_backbones()) or 'none'}); pass --no-features for the "
                              "segmentation figures only")
     # a RecordingError (unreadable or non-synthetic recording): one line, exit 1 (peers.cli)
+    check_subject(str(path), args.subject)
     rec = load_recording(path, args.subject)
     try:
         res = evaluate(rec, args.backbone, patch_params=PatchParams(background=args.background),
