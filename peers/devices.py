@@ -221,6 +221,23 @@ class Lateness:
                 "late_max_ms": self.hist.max * 1e3}
 
 
+def match_release_log(scheduled: np.ndarray, log: np.ndarray, atol_s: float = 1e-6) -> np.ndarray:
+    """Row of a ``--release-log`` (``log``: (n, 2) scheduled release, put done; monotonic s) whose scheduled
+    release equals each of ``scheduled`` (within ``atol_s``), or -1 where none does. Matching by time, not by
+    position: a message that was dropped, refused or released before the log started shifts no other."""
+    sched_log = np.asarray(log, np.float64).reshape(-1, 2)[:, 0]
+    scheduled = np.asarray(scheduled, np.float64)
+    if not len(sched_log):
+        return np.full(scheduled.shape, -1, np.int64)
+    i = np.clip(np.searchsorted(sched_log, scheduled), 1, len(sched_log) - 1) if len(sched_log) > 1 else \
+        np.zeros(scheduled.shape, np.int64)
+    left = np.maximum(i - 1, 0)
+    nearest = np.where(np.abs(sched_log[left] - scheduled) <= np.abs(sched_log[i] - scheduled), left, i)
+    finite = np.isfinite(scheduled)
+    ok = finite & (np.abs(sched_log[nearest] - np.where(finite, scheduled, 0.0)) <= atol_s)
+    return np.where(ok, nearest, -1).astype(np.int64)
+
+
 def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle) -> int:
     """Open the session, declare presence/clock/health, call ``setup(session, keys, stats, shutdown)``
     (returns the main publisher and a closer), then loop ``handle(item)`` over ``driver.read`` until the

@@ -227,6 +227,7 @@ def main(args: argparse.Namespace) -> int:
         return frame_source_main(args.frame_source, args.connect)
     from peers.commands.demo import Observer, cache_root, prepare_model, prepare_subject
     from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan
+    from peers.devices import match_release_log
     from peers.supervision import Peer, free_port, loopback_flags
     from sim_sources import load_recording
     from sim_sources.replay import encode_jpeg
@@ -299,12 +300,12 @@ def main(args: argparse.Namespace) -> int:
     end = np.minimum(i0 + ((idx - i0) // chunk + 1) * chunk - 1, len(rec.emg_t) - 1)
     scheduled = start + (rec.emg_t[end] - plan.segments[0][0])
     # the armband's own log: when each chunk's put really returned (a replay may release a chunk late)
-    releases = np.load(run_dir / "armband_releases.npy")
-    k = (end - i0) // chunk
-    ok = np.isfinite(r) & (k < len(releases))
-    k = np.minimum(k, len(releases) - 1)
-    assert np.allclose(releases[k[ok], 0], scheduled[ok], atol=1e-6), "release log does not match the chunks"
-    e2e = (t_rx - releases[k, 1])[ok] * 1e3
+    # matched by scheduled time, not by chunk position: a command whose window is outside the replayed span
+    # (before its first chunk, after its last) or whose chunk is not in the log is counted, never mismatched
+    releases = np.load(run_dir / "armband_releases.npy").reshape(-1, 2)
+    row = match_release_log(np.where((idx >= i0) & np.isfinite(r), scheduled, np.nan), releases)
+    ok = row >= 0
+    e2e = (t_rx[ok] - releases[row[ok], 1]) * 1e3
     e2e_scheduled = (t_rx - scheduled)[ok] * 1e3
     e2e_capture = (t_rx - (start + (dev - plan.starts[0])))[ok] * 1e3
     rtt = np.asarray(pinger.rtt) * 1e3 if pinger is not None else np.zeros(0)
@@ -318,7 +319,8 @@ def main(args: argparse.Namespace) -> int:
         "armband_release_late_ms_p99": _pct((releases[:, 1] - releases[:, 0]) * 1e3, 99),
         "e2e_from_window_end_ms_p50": _pct(e2e_capture, 50), "e2e_from_window_end_ms_p99": _pct(e2e_capture, 99),
         "zenoh_rtt_ms_p50": _pct(rtt, 50), "zenoh_rtt_ms_p99": _pct(rtt, 99), "zenoh_rtt_bytes": size,
-        "commands": len(commands), "fixations": fusion.get("fixations"),
+        "commands": len(commands), "commands_timed": int(ok.sum()),
+        "commands_without_release": int(len(ok) - ok.sum()), "fixations": fusion.get("fixations"),
         "frames_sent": peers["frames"].json().get("sent", 0) if "frames" in peers else 0,
         "fusion_rejected": fusion.get("rejected"), "emg_fs": rec.emg_fs, "emg_channels": rec.n_channels,
         "live_s": plan.duration_s, "exit_codes": codes,
