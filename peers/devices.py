@@ -167,7 +167,8 @@ class DevicePresence:
 
     def status(self) -> tuple[str, str]:
         if self.device_connected:
-            return "ok", ""
+            warning = getattr(self.driver, "warning", "")  # a device that works in part (e.g. gaze, no frames)
+            return ("degraded", warning) if warning else ("ok", "")
         reason = getattr(self.driver, "lost_reason", "") or "no data from the device"
         return "degraded", f"device lost: {reason}"
 

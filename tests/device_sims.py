@@ -143,6 +143,7 @@ class PupilCoreSim:
             self.sub_port = self.pub.bind_to_random_port("tcp://127.0.0.1")
         self.remote_port = remote_port
         self.requests: list[str] = []
+        self.notifications: list[dict] = []  # notify.* requests (e.g. start_plugin Frame_Publisher), decoded
         self._stop = threading.Event()
         self._pub_lock = threading.Lock()
         self._thread = threading.Thread(target=self._serve, daemon=True)
@@ -166,9 +167,13 @@ class PupilCoreSim:
                     self.subscriptions.append(msg[1:])
             if self.rep not in ready:
                 continue
-            req = self.rep.recv_string()
+            parts = self.rep.recv_multipart()
+            req = parts[0].decode()
             self.requests.append(req)
-            if req == "SUB_PORT":
+            if req.startswith("notify.") and len(parts) == 2:  # a notification: topic + msgpack payload
+                self.notifications.append(msgpack.unpackb(parts[1], raw=False))
+                self.rep.send_string("Notification received.")
+            elif req == "SUB_PORT":
                 self.rep.send_string(str(self.sub_port))
             elif req == "PUB_PORT":
                 self.rep.send_string(str(self.sub_port + 1))

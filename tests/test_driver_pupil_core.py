@@ -101,3 +101,37 @@ def test_pupil_core_gaze_frames_bad_input_and_reconnect(router):
     finally:
         peer.stop()
         sim.close()
+
+
+def test_pupil_core_starts_the_frame_publisher_and_says_when_frames_are_missing(router):
+    # the usual case: Pupil Capture runs without its Frame Publisher plugin, so no frame.world arrives
+    remote = free_port()
+    sim = PupilCoreSim(remote, offset_s=-300.0)
+    peer = GlassesPeer(router.endpoint, "pupil-core", {"host": "127.0.0.1", "port": remote, "frame_timeout": 1.0,
+                                                        "frame_format": "bgr"}, "--frames", "stream")
+    try:
+        sim.wait_subscribed(b"frame.world", 15)
+        wait_for(lambda: sim.notifications, 10, what="a notification to Pupil Remote")
+        assert sim.notifications[0] == {"subject": "start_plugin", "name": "Frame_Publisher",
+                                        "args": {"format": "bgr"}}
+        assert "notify.start_plugin" in sim.requests
+        _gaze(sim, 10)  # gaze flows, frames do not: degraded with the reason, the device stays present
+        h = peer.wait_health(lambda h: h.status == "degraded")
+        assert "no scene frames within 1 s" in h.message and "Frame Publisher" in h.message, h.message
+        assert peer.present()
+        sim.send_frame(_img(40), 0, "bgr")  # the plugin started after all
+        wait_for(lambda: len(peer.frames) >= 1, 10, what="a frame")
+        peer.wait_health(lambda h: h.status == "ok")
+    finally:
+        peer.stop()
+        sim.close()
+
+
+def test_pupil_core_frame_options_are_checked(tmp_path):
+    import subprocess
+    import sys
+
+    r = subprocess.run([sys.executable, "-m", "peers.cli", "glasses", "--driver", "pupil-core", "--driver-opt",
+                        "frame_format=png", "-e", "tcp/127.0.0.1:1", "--no-multicast-scouting"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "frame_format must be one of jpeg, bgr, gray, yuv" in r.stderr, r.stderr

@@ -20,6 +20,13 @@ last accepted one, a frame whose pixel buffer does not match its size) is counte
 never published; Pupil Capture's binocular mapper can emit a monocular sample slightly out of order,
 which is rejected as ``rejected.backwards`` (use ``topic=gaze.3d.01.`` to take binocular samples only).
 
+Frames: Pupil Capture publishes scene frames only while its Frame Publisher plugin runs, and it does not by
+default. On each connection the driver asks Pupil Remote to start it (the notification ``notify.start_plugin``
+with ``{"subject": "start_plugin", "name": "Frame_Publisher", "args": {"format": frame_format}}``, as Pupil
+Labs' own helper scripts do); if no frame arrives within ``frame_timeout`` s anyway (Pupil Service has no
+world camera; the plugin failed), health says so (degraded, the gaze still flows) and one log line names the
+plugin.
+
 Loss: Pupil Remote not answering within ``req_timeout`` s (or no data for ``timeout`` s) -> ``connected``
 False with the reason; the driver reconnects (asking ``SUB_PORT`` again: a restarted Capture may use
 another port), re-syncs the clock and accepts the restarted clock afresh (``device.reconnects``).
@@ -27,6 +34,7 @@ another port), re-syncs the clock and accepts the restarted clock afresh (``devi
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -58,6 +66,10 @@ OPTIONS = {
     "min_confidence": Option(0.6, "samples below this confidence are invalid", float),
     "topic": Option("gaze.", "gaze topic prefix to subscribe to"),
     "frames": Option(True, "subscribe to frame.world (Frame Publisher plugin)", parse_bool),
+    "frame_format": Option("jpeg", "format asked of the Frame Publisher plugin: jpeg, bgr, gray or yuv",
+                           lambda text: _frame_format(text)),
+    "frame_timeout": Option(5.0, "no scene frame this long after connecting = say so in health, s",
+                            lambda text: _frame_timeout(float(text))),
     "sync_interval": Option(2.0, "clock sync burst interval, s", float),
     "req_timeout": Option(0.5, "Pupil Remote reply timeout, s", float),
     "timeout": Option(2.0, "no data for this long = device lost, s", float),
@@ -65,10 +77,24 @@ OPTIONS = {
 }
 
 BURST = 8
+FRAME_FORMATS = ("jpeg", "bgr", "gray", "yuv")
+LOG = logging.getLogger(__name__)
 
 
 def create(**options) -> PupilCore:
     return PupilCore(**options)
+
+
+def _frame_format(text: str) -> str:
+    if text not in FRAME_FORMATS:
+        raise ValueError(f"frame_format must be one of {', '.join(FRAME_FORMATS)}, got {text!r}")
+    return text
+
+
+def _frame_timeout(seconds: float) -> float:
+    if not seconds > 0:  # NaN too
+        raise ValueError(f"frame_timeout must be > 0 s, got {seconds}")
+    return seconds
 
 
 def _number(v) -> bool:
@@ -80,12 +106,17 @@ class PupilCore(ReaderDriver):
 
     def __init__(self, host: str = "127.0.0.1", port: int = 50020, min_confidence: float = 0.6,
                  topic: str = "gaze.", frames: bool = True, sync_interval: float = 2.0, req_timeout: float = 0.5,
-                 timeout: float = 2.0, jpeg_quality: int = 85) -> None:
+                 timeout: float = 2.0, jpeg_quality: int = 85, frame_format: str = "jpeg",
+                 frame_timeout: float = 5.0) -> None:
+        _frame_format(frame_format), _frame_timeout(frame_timeout)
         self.zmq = require("zmq", EXTRA, NAME)
         self.msgpack = require("msgpack", EXTRA, NAME)
         self.host, self.port, self.min_confidence, self.topic = host, port, min_confidence, topic
         self.want_frames, self.sync_interval, self.req_timeout = frames, sync_interval, req_timeout
         self.jpeg_quality = jpeg_quality
+        self.frame_format, self.frame_timeout = frame_format, frame_timeout
+        self._frames_due: float | None = None  # monotonic time by which a frame should have arrived
+        self._no_frames = ""  # the health message while frames are missing
         self.counts = Counts()
         self.link = Link(timeout, f"Pupil Remote {host}:{port}")
         self.gate = GazeGate(self.counts)
@@ -114,14 +145,22 @@ class PupilCore(ReaderDriver):
         if not self._thread.is_alive():  # term() would wait for a stuck thread's sockets forever
             self._ctx.term()
 
+    @property
+    def warning(self) -> str:
+        """Why the device works only in part ("" when it works fully): scene frames missing."""
+        return self._no_frames
+
     # ------------------------------------------------------------------ Pupil Remote
-    def _request(self, text: str) -> str | None:
+    def _request(self, text: str, payload: bytes | None = None) -> str | None:
         zmq = self.zmq
         if self._req is None:
             self._req = self._ctx.socket(zmq.REQ)
             self._req.setsockopt(zmq.LINGER, 0)
             self._req.connect(f"tcp://{self.host}:{self.port}")
-        self._req.send_string(text)
+        if payload is None:
+            self._req.send_string(text)
+        else:  # a notification: topic and msgpack payload in one two-part request
+            self._req.send_multipart([text.encode(), payload])
         if self._req.poll(int(self.req_timeout * 1000)):
             return self._req.recv_string()
         self._req.close(0)  # a REQ socket without its reply is stuck: start over with a new one
@@ -169,7 +208,22 @@ class PupilCore(ReaderDriver):
         self._sub.setsockopt_string(zmq.SUBSCRIBE, self.topic)
         if self.want_frames:
             self._sub.setsockopt_string(zmq.SUBSCRIBE, "frame.world")
+            self._start_frame_publisher()
         return True
+
+    def _start_frame_publisher(self) -> None:
+        """Ask Pupil Capture to run its Frame Publisher (a no-op when it already runs); start the frame clock."""
+        note = {"subject": "start_plugin", "name": "Frame_Publisher", "args": {"format": self.frame_format}}
+        if self._request("notify.start_plugin", self.msgpack.packb(note, use_bin_type=True)) is None:
+            self.counts.add("device.frame_publisher_unanswered")
+        self._frames_due = time.monotonic() + self.frame_timeout
+
+    def _check_frames(self) -> None:
+        if self._frames_due is None or self._no_frames or time.monotonic() < self._frames_due:
+            return
+        self._no_frames = (f"no scene frames within {self.frame_timeout:g} s: is Pupil Capture's Frame Publisher "
+                           "plugin running? (the driver asked it to start; gaze only until frames arrive)")
+        LOG.warning(f"{self.link.what}: {self._no_frames}")
 
     def _disconnect(self) -> None:
         if self._sub is not None:
@@ -209,6 +263,7 @@ class PupilCore(ReaderDriver):
                 self._disconnect()
                 return
         self._receive()
+        self._check_frames()
 
     def _receive(self) -> None:
         if not self._sub.poll(50):
@@ -274,6 +329,7 @@ class PupilCore(ReaderDriver):
             self.counts.add("rejected.frame_backwards" if math.isfinite(ts) else "rejected.nan")
             return
         self._last_frame_t = float(ts)
+        self._frames_due, self._no_frames = None, ""
         self._flush()  # gaze captured before this frame goes out first
         self.frame_size = (w, h)
         self.items.put(Frame(self._frame_seq, float(ts), w, h, self._renderer(bytes(data), fmt, w, h)))
