@@ -19,6 +19,10 @@ One run, all figures from it (ratios against references measured in the same run
   instead (adds the replay's own release lateness, ``armband_release_late_ms_p99``);
   ``e2e_from_window_end_ms_*`` start at the window's last sample (adds the wait for the rest of its chunk:
   ticks and 19-sample chunks are not aligned);
+- ``commands_timed``: the commands the e2e figures use. Each is matched to the armband's logged put of its
+  chunk by scheduled time; ``commands_outside_replay`` (a window ending before the replay's first sample) and
+  ``commands_without_release`` (its chunk not in the log) are counted, never timed against another chunk (a
+  positional match mis-indexed them once: "release log does not match the chunks");
 - ``zenoh_rtt_ms_p50/p99``: bare Zenoh round trip of an EMG-chunk-sized payload (12 x 19 float32 + header)
   between this process and an echo peer process through the same router, at 100 Hz, during the run;
   ``e2e_over_rtt_p99`` is the ratio;
@@ -303,7 +307,8 @@ def main(args: argparse.Namespace) -> int:
     # matched by scheduled time, not by chunk position: a command whose window is outside the replayed span
     # (before its first chunk, after its last) or whose chunk is not in the log is counted, never mismatched
     releases = np.load(run_dir / "armband_releases.npy").reshape(-1, 2)
-    row = match_release_log(np.where((idx >= i0) & np.isfinite(r), scheduled, np.nan), releases)
+    inside = (idx >= i0) & np.isfinite(r)  # a window ending before the replay's first sample has no chunk
+    row = match_release_log(np.where(inside, scheduled, np.nan), releases)
     ok = row >= 0
     e2e = (t_rx[ok] - releases[row[ok], 1]) * 1e3
     e2e_scheduled = (t_rx - scheduled)[ok] * 1e3
@@ -320,7 +325,8 @@ def main(args: argparse.Namespace) -> int:
         "e2e_from_window_end_ms_p50": _pct(e2e_capture, 50), "e2e_from_window_end_ms_p99": _pct(e2e_capture, 99),
         "zenoh_rtt_ms_p50": _pct(rtt, 50), "zenoh_rtt_ms_p99": _pct(rtt, 99), "zenoh_rtt_bytes": size,
         "commands": len(commands), "commands_timed": int(ok.sum()),
-        "commands_without_release": int(len(ok) - ok.sum()), "fixations": fusion.get("fixations"),
+        "commands_outside_replay": int(len(ok) - inside.sum()),
+        "commands_without_release": int((inside & ~ok).sum()), "fixations": fusion.get("fixations"),
         "frames_sent": peers["frames"].json().get("sent", 0) if "frames" in peers else 0,
         "fusion_rejected": fusion.get("rejected"), "emg_fs": rec.emg_fs, "emg_channels": rec.n_channels,
         "live_s": plan.duration_s, "exit_codes": codes,
