@@ -47,8 +47,9 @@ from edge.metrics import (
     normalized_error,
     prediction_delay,
 )
-from edge.model_io import GraspModel
+from edge.model_io import GraspModel, validate
 from edge.model_selection import Choice, GridSpec, SearchResult, grid_search
+from edge.reduced_set import DEFAULT_TICK_BUDGET, TickBudgetParams, tick_terms
 from edge.taxonomy import GRASPS
 
 CLASSIFIERS = ("Baseline", "CNN", "EMG", "EMG+CNN")
@@ -373,13 +374,14 @@ def build_model(fit: FittedClassifiers, n_channels: int, emg_fs: float, params: 
 def train_model(recording, params: TrainParams = TrainParams(), fixation_times: np.ndarray | None = None,
                 fixation_features: np.ndarray | None = None, backbone: str | None = None,
                 repetitions: Sequence[int] | None = None, relabel: bool = True, progress: bool = False,
-                samples: SampleSet | None = None) -> GraspModel:
+                samples: SampleSet | None = None, tick_budget: TickBudgetParams = DEFAULT_TICK_BUDGET) -> GraspModel:
     """Train the deployable model of one subject: grid search + EMG+CNN main + EMG-only fallback.
 
     ``recording``: an :class:`edge.recording.Recording`; visual cue from ``fixation_times`` (K,) s and
     ``fixation_features`` (K, dim) (e.g. :func:`sim_sources.feature_cache.fixation_features` of the detected
     fixations), or EMG-only when None. ``repetitions``: which to train on (default all). ``samples`` may pass
-    a prebuilt :class:`SampleSet` of the recording.
+    a prebuilt :class:`SampleSet` of the recording. ``tick_budget``: the most training rows the per-tick EMG
+    term may use (:mod:`edge.reduced_set`; ``TickBudgetParams(None)``: all rows, the paper's model).
     """
     from edge.datasets import recording_samples
 
@@ -396,4 +398,11 @@ def train_model(recording, params: TrainParams = TrainParams(), fixation_times: 
     info = {"subject": recording.subject, "repetitions": sorted(int(r) for r in np.unique(samples.repetition)),
             "n_train": len(train), "n_hyper": len(hyper), "samples_s": t_samples,
             "train_total_s": time.perf_counter() - t0}
-    return build_model(fit, recording.n_channels, recording.emg_fs, params, backbone, info)
+    model = build_model(fit, recording.n_channels, recording.emg_fs, params, backbone, info)
+    t1 = time.perf_counter()
+    model.tick_terms = tick_terms({"main": model.main, "fallback": model.fallback}, tick_budget)
+    model.info["tick_budget"] = {"rows": tick_budget.rows, "reduce_s": time.perf_counter() - t1,
+                                 **{name: {"rows": len(t.basis), "source_rows": t.source_rows,
+                                           "fit_rel_rmse": t.fit_rel_rmse} for name, t in model.tick_terms.items()}}
+    validate(model)
+    return model

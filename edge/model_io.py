@@ -15,7 +15,10 @@ File layout (one ``.npz``, loaded with ``allow_pickle=False``):
   "classifiers": {"main"|"fallback": {"lam", "scale_lambda_by_n", "dtype", "n", "classes",
   "cues": [{"name", "kind", "gamma", "weight"}]}}};
 - per classifier ``<clf>/dual`` (n, n_classes) float32 and, per cue, ``<clf>/<cue>/rows`` (U, d) float32 (the
-  unique training vectors: held CNN features repeat) and ``<clf>/<cue>/index`` (n,) int32 into them.
+  unique training vectors: held CNN features repeat) and ``<clf>/<cue>/index`` (n,) int32 into them;
+- optionally, per classifier, the bounded per-tick EMG term (:mod:`edge.reduced_set`): ``<clf>/tick/basis``
+  (m, d) and ``<clf>/tick/coef`` (m, n_classes) float32, with ``"tick": {"gamma", "weight", "source_rows",
+  "fit_rel_rmse"}`` in that classifier's meta (a reader without it uses the full rows: same file version).
 Loading checks format, version, presence, shapes, index ranges and finiteness; problems raise
 :class:`ModelError` naming the file and the field.
 
@@ -41,6 +44,7 @@ import numpy as np
 
 from edge.kernels import CueKernel
 from edge.krls import KRLSClassifier
+from edge.reduced_set import ReducedEmgTerm
 
 FORMAT = "gazegrasp-model"
 VERSION = 1
@@ -62,6 +66,8 @@ class GraspModel:
     feature_settings: dict[str, Any] = field(default_factory=dict)
     backbone: str | None = None
     info: dict[str, Any] = field(default_factory=dict)
+    #: classifier name -> its EMG term on a reduced set of rows for the tick path (:mod:`edge.reduced_set`)
+    tick_terms: dict[str, ReducedEmgTerm] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.class_ids = np.asarray(self.class_ids, np.int64)
@@ -105,6 +111,12 @@ def validate(model: GraspModel, where: str = "model") -> None:
     for k, s in model.cue_scales.items():
         if not (np.isfinite(s) and s > 0):
             raise ModelError(f"{where}: cue scale {k!r} must be finite and > 0, got {s}")
+    for name, term in model.tick_terms.items():
+        if name not in CLASSIFIERS:
+            raise ModelError(f"{where}: tick term for unknown classifier {name!r}")
+        if term.basis.shape[1] != model.cue_dims.get("emg") or term.coef.shape[1] != n_classes:
+            raise ModelError(f"{where}: {name}/tick has basis {term.basis.shape} and coef {term.coef.shape}, "
+                             f"expected (m, {model.cue_dims.get('emg')}) and (m, {n_classes})")
 
 
 def _classifier_meta(clf: KRLSClassifier) -> dict:
@@ -129,6 +141,12 @@ def model_bytes(model: GraspModel) -> bytes:
             rows, index = np.unique(np.asarray(clf.X_fit_[cue.name], np.float32), axis=0, return_inverse=True)
             arrays[f"{name}/{cue.name}/rows"] = rows
             arrays[f"{name}/{cue.name}/index"] = index.reshape(-1).astype(np.int32)
+        term = model.tick_terms.get(name)
+        if term is not None:
+            arrays[f"{name}/tick/basis"] = np.asarray(term.basis, np.float32)
+            arrays[f"{name}/tick/coef"] = np.asarray(term.coef, np.float32)
+            classifiers[name]["tick"] = {"gamma": term.gamma, "weight": term.weight, "source_rows": term.source_rows,
+                                         "fit_rel_rmse": term.fit_rel_rmse}
     info = {k: v for k, v in model.info.items() if k != "model_id"}
     info.setdefault("created", datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
     meta = {"format": FORMAT, "version": VERSION, "class_ids": model.class_ids.tolist(),
@@ -202,7 +220,7 @@ def load_model_bytes(data: bytes, where: str = "model") -> GraspModel:
         raise ModelError(f"{path}: unsupported model version {meta.get('version')!r} (this code reads {VERSION})")
     model_id = meta.get("model_id")
     try:
-        classifiers = {}
+        classifiers, tick_terms = {}, {}
         for name in CLASSIFIERS:
             cm = meta["classifiers"][name]
             cues = [CueKernel(c["name"], c["kind"], float(c["gamma"]), float(c["weight"])) for c in cm["cues"]]
@@ -222,10 +240,16 @@ def load_model_bytes(data: bytes, where: str = "model") -> GraspModel:
                                      f"range for {len(rows)} rows (need {n})")
                 clf.X_fit_[cue.name] = rows[index]
             classifiers[name] = clf
+            if "tick" in cm:
+                tm = cm["tick"]
+                tick_terms[name] = ReducedEmgTerm(_array(arrays, f"{name}/tick/basis", path, np.float32, ndim=2),
+                                                  _array(arrays, f"{name}/tick/coef", path, np.float32, ndim=2),
+                                                  float(tm["gamma"]), float(tm["weight"]), int(tm["source_rows"]),
+                                                  float(tm["fit_rel_rmse"]))
         model = GraspModel(classifiers["main"], classifiers["fallback"], np.asarray(meta["class_ids"]),
                            list(meta["class_names"]), {k: int(v) for k, v in meta["cue_dims"].items()},
                            {k: float(v) for k, v in meta["cue_scales"].items()}, dict(meta["feature_settings"]),
-                           meta.get("backbone"), dict(meta.get("info", {})))
+                           meta.get("backbone"), dict(meta.get("info", {})), tick_terms)
         # checked after the structure, so a broken field is reported by name rather than as a hash mismatch
         if model_id is not None and model_id != content_hash(arrays, meta):
             raise ModelError(f"{path}: content does not match its model_id {model_id!r} (corrupt or edited file)")

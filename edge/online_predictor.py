@@ -4,7 +4,8 @@ Scores of the multi-cue KRLS are ``s = sum_j alpha_j (w_emg k_chi2(x, x_j) + w_c
 ``= w_emg k_chi2(x, X) @ alpha + w_cnn k_rbf(v, V) @ alpha``. The visual feature ``v`` only changes at
 fixations, so :meth:`OnlinePredictor.set_visual` computes the second term once (a (n_classes,) vector, the RBF
 row over the unique training features gathered to all n) and every tick only pays for the EMG part:
-one exp-chi2 row of n training vectors (O(n d)) and one (n,) x (n, n_classes) product.
+one exp-chi2 row of n training vectors (O(n d)) and one (n,) x (n, n_classes) product. A model with a
+bounded tick term (:mod:`edge.reduced_set`, ``GraspModel.tick_terms``) pays for its m basis rows instead.
 
 Without a visual feature (``set_visual(None)``, the initial state) the EMG-only fallback classifier is used.
 Inputs are raw (unnormalized) cue vectors; the model's cue scales are applied here. The chi2 row uses the
@@ -18,6 +19,7 @@ import numpy as np
 
 from edge.krls import KRLSClassifier
 from edge.model_io import GraspModel
+from edge.reduced_set import ReducedEmgTerm
 
 #: elements of the (rows, d, n) float32 temporary of one block of :meth:`_EmgRow.scores_many` (256 kB: stays in L2)
 _BLOCK_ELEMENTS = 1 << 16
@@ -30,14 +32,15 @@ class _EmgRow:
     without BLAS. On a busy 2-core machine torch's/OpenBLAS's thread pools made a 1 ms tick take 20-50 ms.
     """
 
-    def __init__(self, clf: KRLSClassifier):
+    def __init__(self, clf: KRLSClassifier, term: ReducedEmgTerm | None = None):
         cue = {c.name: c for c in clf.cues if c.weight > 0}.get("emg")
         self.active = cue is not None
-        self.alpha = np.ascontiguousarray(clf.dual_coef_, np.float32)  # (n, n_classes)
+        self.alpha = np.ascontiguousarray(clf.dual_coef_ if term is None else term.coef, np.float32)  # (n, C)
         if not self.active:
             return
-        x = np.asarray(clf.X_fit_["emg"], np.float32)
-        self.gamma, self.weight = np.float32(cue.gamma), np.float32(cue.weight)
+        x = np.asarray(clf.X_fit_["emg"] if term is None else term.basis, np.float32)
+        gamma, weight = (cue.gamma, cue.weight) if term is None else (term.gamma, term.weight)
+        self.gamma, self.weight = np.float32(gamma), np.float32(weight)
         with np.errstate(divide="ignore"):
             self.inv_t = np.ascontiguousarray((1.0 / x).T)  # (d, n), inf where 0
         self.sum = x.sum(1)
@@ -88,8 +91,8 @@ class OnlinePredictor:
     def __init__(self, model: GraspModel):
         self.model = model
         self.class_ids = model.class_ids
-        self._main = _EmgRow(model.main)
-        self._fallback = _EmgRow(model.fallback)
+        self._main = _EmgRow(model.main, model.tick_terms.get("main"))
+        self._fallback = _EmgRow(model.fallback, model.tick_terms.get("fallback"))
         self._emg_dim = model.cue_dims["emg"]
         self._emg_scale = np.float32(model.cue_scales.get("emg", 1.0))
         self._visual_cues = {c.name: c for c in model.main.cues if c.name != "emg" and c.weight > 0}
@@ -100,6 +103,12 @@ class OnlinePredictor:
             self._visual_rows[name] = (rows, index.reshape(-1))
         self._visual_scores: np.ndarray | None = None
         self.visual_updates = 0
+
+    @property
+    def tick_rows(self) -> dict[str, int]:
+        """Training rows each classifier's per-tick EMG term runs over (its cost is O(rows x EMG dim))."""
+        return {"main": int(self._main.alpha.shape[0]) if self._main.active else 0,
+                "fallback": int(self._fallback.alpha.shape[0]) if self._fallback.active else 0}
 
     @property
     def visual_active(self) -> bool:
@@ -122,7 +131,7 @@ class OnlinePredictor:
             if len(self._visual_cues) != 1:
                 raise ValueError(f"model has visual cues {sorted(self._visual_cues)}: pass a dict")
             feature = {next(iter(self._visual_cues)): feature}
-        alpha = self._main.alpha.astype(np.float64)
+        alpha = np.asarray(self.model.main.dual_coef_, np.float64)  # all rows: the tick term may be reduced
         total = np.zeros(alpha.shape[1])
         for name, cue in self._visual_cues.items():
             if name not in feature:

@@ -126,3 +126,12 @@ def test_long_options_are_never_abbreviated():
     # with argparse's prefix matching, `evaluate --test-rep 1` silently meant --test-repetition
     r = run("evaluate", "--data", ".", "--out", "o", "--test-rep", "1")
     assert r.returncode == 2 and "unrecognized arguments: --test-rep" in one_line(r.stderr)
+
+
+def test_train_tick_budget_is_checked_and_inspect_reports_the_tick_cost(emg_model):
+    r = run("train", "--data", ".", "--out", "m.npz", "--tick-budget", "0")
+    assert r.returncode == 2 and "expected a row count >= 1 or 'all'" in one_line(r.stderr)
+    r = run("inspect", "--model", str(emg_model), "--json")
+    assert r.returncode == 0, r.stderr
+    cost = json.loads(r.stdout)["tick_cost"]
+    assert cost["rows"]["fallback"] > 0 and cost["us_p50"] > 0 and cost["ticks_measured"] > 0

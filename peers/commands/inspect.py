@@ -73,7 +73,8 @@ def _inspect_model(path: Path, args: argparse.Namespace) -> int:
     from edge.model_io import model_card
     from peers.model_files import load_model
 
-    card = model_card(load_model(path))  # a ModelError: one line, exit 1 (peers.cli)
+    model = load_model(path)  # a ModelError: one line, exit 1 (peers.cli)
+    card = {**model_card(model), "tick_cost": tick_cost(model)}
     if args.json:
         print(json.dumps(card))
         return 0
@@ -83,7 +84,38 @@ def _inspect_model(path: Path, args: argparse.Namespace) -> int:
     print(f"grid         {card['grid'] if isinstance(card['grid'], str) else json.dumps(card['grid'])}")
     print(f"cv accuracy  {'n/a' if cv is None else f'{cv:.3f}'}   cues {', '.join(card['cues'])}")
     print(f"classes      {', '.join(card['classes'])}")
+    cost = card["tick_cost"]
+    rows = ", ".join(f"{k} {v}" + (f" of {cost['source_rows'][k]}" if k in cost["source_rows"] else "")
+                     for k, v in cost["rows"].items())
+    print(f"per tick     rows {rows}; EMG term {cost['us_p50']:.0f} us p50 here "
+          f"({cost['ticks_measured']} ticks, one thread)")
     return 0
+
+
+def tick_cost(model, ticks: int = 300) -> dict:
+    """The per-tick cost of the fusion peer's prediction with ``model``: the training rows each classifier's EMG
+    term runs over (a reduced tick term's basis when the model has one) and the time of one EMG-only tick
+    measured here (microseconds, p50 and p99 of ``ticks`` predictions of training vectors)."""
+    import time
+
+    import numpy as np
+
+    from edge.online_predictor import OnlinePredictor
+
+    predictor = OnlinePredictor(model)
+    x = np.asarray(model.fallback.X_fit_["emg"], np.float32) / np.float32(model.cue_scales.get("emg", 1.0))
+    rows = x[np.linspace(0, len(x) - 1, min(ticks, len(x))).astype(int)]
+    times = []
+    for row in rows:
+        t0 = time.perf_counter()
+        predictor.predict(row)
+        times.append(time.perf_counter() - t0)
+    us = np.asarray(times) * 1e6
+    return {"rows": predictor.tick_rows,
+            "source_rows": {k: t.source_rows for k, t in model.tick_terms.items()},
+            "fit_rel_rmse": {k: t.fit_rel_rmse for k, t in model.tick_terms.items()},
+            "us_p50": float(np.percentile(us, 50)), "us_p99": float(np.percentile(us, 99)),
+            "ticks_measured": len(us)}
 
 
 def main(args: argparse.Namespace) -> int:

@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.reduced_set import DEFAULT_TICK_BUDGET
 from peers.arguments import (
     add_backbone_argument,
     add_data_argument,
@@ -72,12 +73,31 @@ def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str
     return times[keep], feats[keep], name
 
 
+DEFAULT_TICK_ROWS = DEFAULT_TICK_BUDGET.rows
+
+
+def tick_budget_rows(text: str) -> int | None:
+    """``--tick-budget``: a positive row count, or "all" (None: the full model on the tick path)."""
+    if text.strip().lower() == "all":
+        return None
+    try:
+        rows = int(text)
+    except ValueError:
+        rows = 0
+    if rows < 1:
+        raise argparse.ArgumentTypeError(f"expected a row count >= 1 or 'all', got {text!r}")
+    return rows
+
+
 def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
-                    cache_dir: str | Path | None = None, repetitions=None, progress: bool = False):
-    """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small"."""
+                    cache_dir: str | Path | None = None, repetitions=None, progress: bool = False,
+                    tick_budget_rows: int | None = DEFAULT_TICK_ROWS):
+    """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small".
+    ``tick_budget_rows``: the most training rows on the per-tick path (:mod:`edge.reduced_set`; None: all)."""
     from edge.datasets import recording_samples
     from edge.evaluation import TrainParams, train_model
     from edge.frontend import process_recording
+    from edge.reduced_set import TickBudgetParams
 
     params = TrainParams(grid=grid_by_name(grid))
     times = feats = name = None
@@ -96,7 +116,8 @@ def train_recording(rec, grid: str = "paper", backbone: str | None = None, visio
         drop = excluded_mask(samples.t, spans, params.dataset.frontend.mdwt.window_s)
         excluded = int(drop.sum())
         samples = samples.take(np.flatnonzero(~drop))
-    model = train_model(rec, params, backbone=name, repetitions=repetitions, progress=progress, samples=samples)
+    model = train_model(rec, params, backbone=name, repetitions=repetitions, progress=progress, samples=samples,
+                        tick_budget=TickBudgetParams(tick_budget_rows))
     model.info.update({"frontend_s": t1 - t0, "vision_s": t2 - t1, "total_s": time.perf_counter() - t0,
                        "grid_name": grid if grid in GRIDS else Path(grid).name, "excluded_samples": excluded,
                        "cue_labels": rec.meta.get("cue_labels")})
@@ -114,6 +135,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_list_argument(parser, "--repetitions", item=int, what="repetition numbers", example="1,2,3", default=None,
                       help="train on these repetitions (default: all)")
     parser.add_argument("--cache", default=None, help="feature cache directory")
+    parser.add_argument("--tick-budget", type=tick_budget_rows, default=DEFAULT_TICK_ROWS, metavar="ROWS|all",
+                        help="most training rows the fusion peer's per-tick EMG term runs over (a reduced set "
+                             f"fitted to the full model, edge.reduced_set; default {DEFAULT_TICK_ROWS}; 'all': the "
+                             "paper's full model)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
 
 
@@ -137,14 +162,15 @@ def main(args: argparse.Namespace) -> int:
     except (RecordingError, ValueError, OSError) as exc:
         raise UsageError(str(exc)) from None
     model = train_recording(rec, args.grid, args.backbone, not args.no_vision, args.cache, args.repetitions,
-                            progress=True)
+                            progress=True, tick_budget_rows=args.tick_budget)
     path = save_model(model, args.out)
     summary = {"model": str(path), "model_id": model.info["model_id"], "subject": rec.subject,
                "cv_accuracy": model_card(model)["cv_accuracy"], "excluded_samples": model.info["excluded_samples"],
                "classes": model.class_names,
                "cues": {k: v for k, v in model.cue_dims.items()}, "backbone": model.backbone,
                "chosen": model.info.get("chosen"), "n_train": model.info.get("n_train"),
-               "n_fixations": model.info.get("n_fixations"), "total_s": time.perf_counter() - t0,
+               "n_fixations": model.info.get("n_fixations"), "tick_budget": model.info.get("tick_budget"),
+               "total_s": time.perf_counter() - t0,
                "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}
     if args.json:
         print(json.dumps(summary))
