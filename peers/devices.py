@@ -30,7 +30,7 @@ import numpy as np
 import zenoh
 
 from edge.wire import WireError
-from peers.arguments import add_data_argument, positive_float
+from peers.arguments import add_data_argument, check_subject, positive_float
 from peers.errors import UsageError
 from peers.session import (
     HealthReporter,
@@ -90,6 +90,7 @@ def replay_params(args: argparse.Namespace, **extra: Any) -> ReplayParams:
 def load_replay_recording(args: argparse.Namespace):
     from sim_sources import load_recording
 
+    check_subject(args.data, args.subject)  # an unknown subject is the user's error (exit 2), not the data's
     return load_recording(args.data, subject=args.subject)
 
 
@@ -166,7 +167,8 @@ class DevicePresence:
 
     def status(self) -> tuple[str, str]:
         if self.device_connected:
-            return "ok", ""
+            warning = getattr(self.driver, "warning", "")  # a device that works in part (e.g. gaze, no frames)
+            return ("degraded", warning) if warning else ("ok", "")
         reason = getattr(self.driver, "lost_reason", "") or "no data from the device"
         return "degraded", f"device lost: {reason}"
 
@@ -218,6 +220,23 @@ class Lateness:
             return {"late_p50_ms": None, "late_p99_ms": None, "late_max_ms": None}
         return {"late_p50_ms": self.hist.percentile(50) * 1e3, "late_p99_ms": self.hist.percentile(99) * 1e3,
                 "late_max_ms": self.hist.max * 1e3}
+
+
+def match_release_log(scheduled: np.ndarray, log: np.ndarray, atol_s: float = 1e-6) -> np.ndarray:
+    """Row of a ``--release-log`` (``log``: (n, 2) scheduled release, put done; monotonic s) whose scheduled
+    release equals each of ``scheduled`` (within ``atol_s``), or -1 where none does. Matching by time, not by
+    position: a message that was dropped, refused or released before the log started shifts no other."""
+    sched_log = np.asarray(log, np.float64).reshape(-1, 2)[:, 0]
+    scheduled = np.asarray(scheduled, np.float64)
+    if not len(sched_log):
+        return np.full(scheduled.shape, -1, np.int64)
+    i = np.clip(np.searchsorted(sched_log, scheduled), 1, len(sched_log) - 1) if len(sched_log) > 1 else \
+        np.zeros(scheduled.shape, np.int64)
+    left = np.maximum(i - 1, 0)
+    nearest = np.where(np.abs(sched_log[left] - scheduled) <= np.abs(sched_log[i] - scheduled), left, i)
+    finite = np.isfinite(scheduled)
+    ok = finite & (np.abs(sched_log[nearest] - np.where(finite, scheduled, 0.0)) <= atol_s)
+    return np.where(ok, nearest, -1).astype(np.int64)
 
 
 def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle) -> int:
