@@ -1,0 +1,181 @@
+"""``gazegrasp ros2`` with real Zenoh sessions on loopback: what a ROS 2 machine running rmw_zenoh would see (plain
+Zenoh subscribers on the rmw_zenoh key expressions, CDR read by rosbags, liveliness tokens, attachments), and a
+JointState published the rmw_zenoh way reaching the peer's feedback subscription."""
+
+from __future__ import annotations
+
+import queue
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from edge import wire
+from edge.keys import Keys
+from edge.ros2 import rmw
+from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
+
+rosbags_typesys = pytest.importorskip("rosbags.typesys")
+STORE = rosbags_typesys.get_typestore(rosbags_typesys.Stores.ROS2_JAZZY)
+
+DOMAIN = 7
+KEYS = Keys(user="rosuser")
+STRING_KEY = "std_msgs::msg::dds_::String_/RIHS01_df668c740482bbd48fb39d76a70dfd4bd59db1288021743503259e948f6b1a18"
+JS_KEY = ("sensor_msgs::msg::dds_::JointState_/"
+          "RIHS01_a13ee3a330e346c9d87b5aa18d24e11690752bd33a0350f11c5882bc9179260e")
+
+
+@pytest.fixture(scope="module")
+def ros2_peer(router):
+    proc = spawn_peer("ros2", "--domain", str(DOMAIN), "--namespace", "/gazegrasp", "--user", KEYS.user, "--json",
+                      endpoint=router.endpoint)
+    session = open_test_session(router.endpoint)
+    try:
+        wait_present(session, "ros2", keys=KEYS, timeout=30)
+        yield proc, session
+    finally:
+        code = stop_peer(proc)
+        out, err = proc.communicate()
+        session.close()
+        assert code == 0, err
+
+
+def _tokens(session) -> list[str]:
+    return sorted(str(r.ok.key_expr) for r in session.liveliness().get(f"@ros2_lv/{DOMAIN}/**", timeout=5.0)
+                  if r.ok is not None)
+
+
+def test_liveliness_tokens_announce_the_node_and_its_endpoints(ros2_peer):
+    _, session = ros2_peer
+    tokens = wait_for(lambda: (t := _tokens(session)) and len(t) == 5 and t, timeout=20, what="5 ROS 2 tokens")
+    infos = [rmw.parse_liveliness_token(t) for t in tokens]
+    assert {i.session_id for i in infos} == {infos[0].session_id} and len(infos[0].session_id) >= 16
+    assert all(i.domain == DOMAIN and i.namespace == "/gazegrasp" and i.node_name == "gazegrasp" for i in infos)
+    kinds = sorted((i.kind, i.topic or "") for i in infos)
+    assert kinds == [("MP", "/gazegrasp/grasp"), ("MP", "/gazegrasp/hand/joint_targets"),
+                     ("MP", "/gazegrasp/posture"), ("MS", "/gazegrasp/hand/joint_states"), ("NN", "")]
+    node = next(t for t in tokens if "/NN/" in t)
+    assert node == f"@ros2_lv/{DOMAIN}/{infos[0].session_id}/0/0/NN/%/%gazegrasp/gazegrasp"
+    grasp = next(t for t in tokens if "/MP/" in t and "%gazegrasp%grasp/" in t)
+    assert grasp.endswith(f"/MP/%/%gazegrasp/gazegrasp/%gazegrasp%grasp/{STRING_KEY}/::,10:,:,:,,")
+    # and a liveliness subscriber sees them come (history) the way rmw_zenoh's graph cache does
+    seen: queue.Queue = queue.Queue()
+    sub = session.liveliness().declare_subscriber(f"@ros2_lv/{DOMAIN}/**", lambda s: seen.put(str(s.key_expr)),
+                                                  history=True)
+    try:
+        wait_for(lambda: seen.qsize() >= 5, timeout=10, what="liveliness history")
+        assert sorted(set(seen.queue)) == tokens
+    finally:
+        sub.undeclare()
+
+
+def test_grasp_commands_and_postures_arrive_as_cdr_with_attachments(ros2_peer):
+    _, session = ros2_peer
+    got: dict[str, queue.Queue] = {"grasp": queue.Queue(), "posture": queue.Queue()}
+    subs = [session.declare_subscriber(f"{DOMAIN}/gazegrasp/{topic}/{STRING_KEY}",
+                                       lambda s, q=q: q.put((s.payload.to_bytes(), s.attachment.to_bytes()
+                                                             if s.attachment is not None else None)))
+            for topic, q in got.items()]
+    seq = [0]
+
+    def send_until(kind: str) -> bool:
+        seq[0] += 1
+        if kind == "grasp":
+            session.put(KEYS.grasp, wire.encode_grasp(wire.GraspCommand(seq[0], time.monotonic(), 3, "tripod",
+                                                                        np.zeros(4, np.float32))))
+        else:
+            session.put(KEYS.posture, wire.encode_posture(wire.PostureEvent(time.monotonic(), 5, "lateral",
+                                                                            "command", seq[0])))
+        return not got[kind].empty()
+
+    try:
+        for kind, name in (("grasp", "tripod"), ("posture", "lateral")):
+            wait_for(lambda kind=kind: send_until(kind), timeout=20, what=f"a ROS 2 {kind} sample")
+            payload, attachment = got[kind].get_nowait()
+            msg = STORE.deserialize_cdr(payload, "std_msgs/msg/String")
+            assert msg.data == name
+            assert payload[:4] == b"\x00\x01\x00\x00"
+            att = rmw.Attachment.decode(attachment)
+            assert att.sequence_number >= 1
+            assert abs(att.source_timestamp - time.time_ns()) < 60e9
+            token = next(t for t in _tokens(session) if f"%gazegrasp%{kind}/" in t)
+            assert att.source_gid == rmw.entity_gid(token)
+        # sequence numbers of one publisher increase by one
+        before = [rmw.Attachment.decode(a).sequence_number for _, a in list(got["grasp"].queue)]
+        got["grasp"] = q2 = queue.Queue()
+        subs.append(session.declare_subscriber(f"{DOMAIN}/gazegrasp/grasp/{STRING_KEY}",
+                                               lambda s: q2.put(rmw.Attachment.decode(
+                                                   s.attachment.to_bytes()).sequence_number)))
+        for _ in range(3):
+            seq[0] += 1
+            session.put(KEYS.grasp, wire.encode_grasp(wire.GraspCommand(seq[0], time.monotonic(), 1, "power",
+                                                                        np.zeros(4, np.float32))))
+        wait_for(lambda: q2.qsize() >= 3, timeout=10, what="three more grasp samples")
+        numbers = list(q2.queue)
+        assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))
+        assert not before or numbers[0] > max(before)
+    finally:
+        for s in subs:
+            s.undeclare()
+
+
+def _health(session) -> wire.Health | None:
+    replies = []
+    sub = session.declare_subscriber(KEYS.health("ros2"), lambda s: replies.append(s.payload.to_bytes()))
+    try:
+        wait_for(lambda: replies, timeout=5, what="ros2 health")
+    except TimeoutError:
+        return None
+    finally:
+        sub.undeclare()
+    return wire.decode_health(replies[-1])
+
+
+def test_joint_state_feedback_published_the_rmw_zenoh_way_is_received(ros2_peer):
+    _, session = ros2_peer
+    key = f"{DOMAIN}/gazegrasp/hand/joint_states/{JS_KEY}"
+    H, T, JS = (STORE.types[n] for n in ("std_msgs/msg/Header", "builtin_interfaces/msg/Time",
+                                         "sensor_msgs/msg/JointState"))
+    names = ["index", "middle", "ring", "pinky", "thumb_flexor", "thumb_rotator"]
+    msg = JS(header=H(stamp=T(sec=1_700_000_000, nanosec=5), frame_id="hand"), name=names,
+             position=np.radians([10.0, 20.0, 30.0, 40.0, 50.0, -60.0]), velocity=np.zeros(0), effort=np.zeros(0))
+    payload = bytes(STORE.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+    pub = session.declare_publisher(key)
+    gid = bytes(range(16))
+    n = [0]
+
+    def publish_until_counted() -> bool:
+        n[0] += 1
+        pub.put(payload, attachment=rmw.Attachment(n[0], time.time_ns(), gid).encode())
+        h = _health(session)
+        return h is not None and h.counters.get("received.ros2.feedback", 0) >= 1 and h
+
+    try:
+        health = wait_for(publish_until_counted, timeout=30, what="feedback counted in the ros2 peer's health")
+        assert "index 10.0" in health.message and "thumb_rotator -60.0" in health.message
+        # malformed CDR and a JointState whose lengths disagree are counted rejections, never a crash
+        bad = JS(header=H(stamp=T(sec=0, nanosec=0), frame_id=""), name=names, position=np.zeros(2),
+                 velocity=np.zeros(0), effort=np.zeros(0))
+        pub.put(payload[:20], attachment=rmw.Attachment(n[0] + 1, time.time_ns(), gid).encode())
+        pub.put(bytes(STORE.serialize_cdr(bad, "sensor_msgs/msg/JointState")))
+
+        def rejected() -> bool:
+            h = _health(session)
+            return h is not None and h.counters.get("rejected.ros2.feedback", 0) >= 2
+        wait_for(rejected, timeout=20, what="two rejected feedback samples")
+    finally:
+        pub.undeclare()
+
+
+@pytest.mark.parametrize("flags,needle", [(["--domain", "233"], "outside 0..232"), (["--domain", "-1"], "0..232"),
+                                          (["--namespace", "gazegrasp"], "namespace"),
+                                          (["--node", "my-node"], "node name"),
+                                          (["--feedback-topic", "bad topic"], "topic")])
+def test_bad_ros_arguments_are_one_line_exit_2(flags, needle):
+    proc = subprocess.run([sys.executable, "-m", "peers.cli", "ros2", *flags, "--no-multicast-scouting"],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr
