@@ -43,6 +43,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "push-model": ("peers.commands.push_model", "send a model file to the running fusion peer (live swap)"),
     "lsl-bridge": ("peers.lsl_bridge", "republish a user's streams as LSL outlets (LabRecorder, XDF)"),
     "dashboard": ("peers.dashboard", "live web dashboard: peers, EMG and onsets, scene and fixation, grasps"),
+    "export": ("peers.commands.export", "write a recorded session as MCAP with ROS 2 schemas (Foxglove, ros2 bag)"),
     "ros2": ("peers.ros2", "grasp commands and hand as ROS 2 topics over Zenoh (rmw_zenoh's wire format)"),
 }
 

@@ -100,6 +100,11 @@ class JpegLogVideo:
     def __len__(self) -> int:
         return len(self._idx)
 
+    def jpeg(self, index: int) -> bytes:
+        """Frame ``index`` as recorded (the JPEG bytes, not decoded)."""
+        _, off, length = self._idx[index]
+        return bytes(self._bin[int(off):int(off) + int(length)])
+
     def _decode(self, index: int) -> np.ndarray:
         _, off, length = self._idx[index]
         buf = np.asarray(self._bin[int(off):int(off) + int(length)])
@@ -348,19 +353,26 @@ def _labels_from_events(d: Path, emg_t: np.ndarray, meta: dict[str, Any]):
             continue  # the recorder keeps whatever arrived; a malformed cue is simply not a cue
     if not records:
         return None
-    to_emg = None
-    if meta.get("clock", "device") != "local":
-        rows = _read_rows(d / "clock_armband.f64", np.dtype("<f8"), 3) if (d / "clock_armband.f64").is_file() \
-            else np.zeros((0, 3))
-        if len(rows) == 0:
-            raise RecordingError(f"{d}: cues need the armband's clock bursts (clock_armband.f64) to be mapped to "
-                                 "its EMG times; none were recorded")
-        loc, off = np.array(rows[:, 0]), np.array(rows[:, 1])
+    return labels_from_cues(records, emg_t, receive_time_to_emg(d, meta, "cues"))
 
-        def to_emg(x):
-            x = np.asarray(x, np.float64)
-            return x + np.interp(x, loc, off)
-    return labels_from_cues(records, emg_t, to_emg)
+
+def receive_time_to_emg(d: Path, meta: dict[str, Any], what: str = "events"):
+    """The map of ``events.log`` receive times (recorder clock, s) onto the EMG time axis: None (identity) when
+    the recorder wrote local times, else through the armband's clock bursts (EMG time = local + offset, the offset
+    interpolated between bursts); RecordingError when those were not recorded."""
+    if meta.get("clock", "device") == "local":
+        return None
+    rows = _read_rows(d / "clock_armband.f64", np.dtype("<f8"), 3) if (d / "clock_armband.f64").is_file() \
+        else np.zeros((0, 3))
+    if len(rows) == 0:
+        raise RecordingError(f"{d}: {what} need the armband's clock bursts (clock_armband.f64) to be mapped to "
+                             "its EMG times; none were recorded")
+    loc, off = np.array(rows[:, 0]), np.array(rows[:, 1])
+
+    def to_emg(x):
+        x = np.asarray(x, np.float64)
+        return x + np.interp(x, loc, off)
+    return to_emg
 
 
 def _load_labels(path: Path, n: int) -> Labels:
