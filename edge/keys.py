@@ -18,6 +18,7 @@ key                             kind          who             how
 ``P/U/fusion/fixation``         fixation      fusion          put, one per detected fixation
 ``P/U/fusion/grasp``            grasp         fusion          put, every 10 ms, real-time prio
 ``P/U/actuator/posture``        posture       actuator        put, on every posture change
+``P/U/actuator/hand``           hand_feedback actuator        put, >= 50 Hz, a real hand's feedback
 ``P/U/protocol/cue``            cue           protocol        put, one per phase change / keyboard event
 ``P/U/fusion/model``            (model file)  fusion          queryable: push a model file -> answer
 ``P/U/fusion/segment``          segment       fusion          put, best effort, one per described fixation
@@ -44,6 +45,7 @@ STREAMS = {  # stream name -> (device that owns it, wire kind); "alive" and "hea
     "fixation": ("fusion", "fixation"),
     "grasp": ("fusion", "grasp"),
     "posture": ("actuator", "posture"),
+    "hand": ("actuator", "hand_feedback"),
     "cue": ("protocol", "cue"),
     "segment": ("fusion", "segment"),
 }
@@ -105,6 +107,11 @@ class Keys:
     @property
     def posture(self) -> str:
         return self.key("actuator", "posture")
+
+    @property
+    def hand(self) -> str:
+        """A real hand's feedback (joint positions, currents, touch) as the actuator reads it."""
+        return self.key("actuator", "hand")
 
     @property
     def cue(self) -> str:

@@ -43,6 +43,13 @@ Messages (kind tag -> dataclass: fields, units):
   (the described frame's capture time, glasses clock: ask ``frame_query`` "nearest" for it); width, height px
   (1..8192); contour float32 (n, 2) normalized (x, y) polygon, 3 <= n <= 512; box (x0, y0, x1, y1) the patch
   fed to the CNN, normalized, end-exclusive, may reach past [0, 1] (padded); cost float (contour cost).
+- ``hand_feedback`` -> :class:`HandFeedback` (schema ``hv`` :data:`HAND_FEEDBACK_VERSION`): seq; t s (actuator
+  clock, when the hand's reply was read); hand str (driver name); joints tuple of n joint names, 1 <= n <= 32;
+  position float32 (n,) degrees (finite); current float32 (n,) A and velocity float32 (n,) (the hand's unit;
+  Ability Hand: motor rotor rad/s), NaN where the reply did not carry them; touch float32 (m,) N, 0 <= m <= 64
+  (m = 0: not in this reply); target float32 (n,) degrees commanded (NaN: a built-in grip runs); hot_cold int
+  0..255 (the hand's per-joint limit bitmask); limited int 0..2**32-1 (bit i: joint i held by the actuator's
+  current or grip-force cap); grasp id 0..255 and grasp_name (the posture commanded).
 
 ``encode(msg)`` / ``decode(payload)`` dispatch on the dataclass / the kind tag (for recorders and monitors).
 The pipeline's own events (:mod:`edge.pipeline`) become these messages in one place: :mod:`edge.event_messages`.
@@ -77,6 +84,9 @@ MAX_ID = 2**63 - 1  # seq numbers and ids
 MAX_UINT64 = 2**64 - 1  # health counters (msgpack's largest integer)
 MAX_INDEX = 2**31 - 1  # protocol task and repetition numbers
 MAX_GRASP = 255
+HAND_FEEDBACK_VERSION = 1  # schema of the hand_feedback message (its field "hv"), within WIRE_VERSION
+MAX_HAND_JOINTS = 32
+MAX_TOUCH = 64
 
 
 class WireError(ValueError):
@@ -213,6 +223,25 @@ class SegmentResult:
     contour: np.ndarray  # (n, 2) float32 normalized (x, y)
     box: tuple[float, float, float, float]  # patch (x0, y0, x1, y1), normalized
     cost: float = 0.0
+
+
+@dataclass(frozen=True)
+class HandFeedback:
+    """One reply of a real hand (joint positions, currents/velocities, touch), as the actuator read it."""
+
+    seq: int
+    t: float  # actuator clock, s
+    hand: str  # driver name, e.g. "ability-hand"
+    joints: tuple[str, ...]  # joint names, the order of every (n,) array
+    position: np.ndarray  # (n,) float32 degrees
+    current: np.ndarray  # (n,) float32 A, NaN where not reported
+    velocity: np.ndarray  # (n,) float32, the hand's unit (Ability Hand: rotor rad/s), NaN where not reported
+    touch: np.ndarray  # (m,) float32 N, m = 0 when the reply has no touch data
+    target: np.ndarray  # (n,) float32 degrees commanded, NaN while a built-in grip runs
+    hot_cold: int = 0  # the hand's bitmask (Ability Hand: bit i = joint i limited by its own protection)
+    limited: int = 0  # bit i: joint i held by the actuator's current limit or grip-force cap
+    grasp: int = 0
+    grasp_name: str = "rest"
 
 
 HEALTH_STATUS = ("ok", "degraded", "error")
@@ -660,18 +689,74 @@ def decode_segment(payload: bytes) -> SegmentResult:
     return SegmentResult(fid, t, frame_t, width, height, contour, box_t, _float(obj, k, "cost"))
 
 
+# --------------------------------------------------------------------------------------------- hand_feedback
+def _f32_vector(value: Any, kind: str, name: str, n: int | None, max_n: int, allow_nan: bool) -> np.ndarray:
+    a = np.ascontiguousarray(value, dtype="<f4").reshape(-1)
+    if (n is not None and len(a) != n) or len(a) > max_n:
+        raise WireError(f"{kind}.{name}: {len(a)} values, expected {n if n is not None else f'at most {max_n}'}")
+    if np.isinf(a).any() or (not allow_nan and np.isnan(a).any()):
+        raise WireError(f"{kind}.{name}: {'inf' if allow_nan else 'NaN or inf'}")
+    return a
+
+
+def encode_hand_feedback(msg: HandFeedback) -> bytes:
+    k = "hand_feedback"
+    joints = [_check_name(j, k, "joints") for j in msg.joints]
+    n = len(joints)
+    if not 1 <= n <= MAX_HAND_JOINTS:
+        raise WireError(f"{k}.joints: {n} joints, expected 1..{MAX_HAND_JOINTS}")
+    arrays = {"pos": _f32_vector(msg.position, k, "position", n, n, False),
+              "cur": _f32_vector(msg.current, k, "current", n, n, True),
+              "vel": _f32_vector(msg.velocity, k, "velocity", n, n, True),
+              "touch": _f32_vector(msg.touch, k, "touch", None, MAX_TOUCH, False),
+              "tgt": _f32_vector(msg.target, k, "target", n, n, True)}
+    return _pack(k, {"hv": HAND_FEEDBACK_VERSION, "seq": _enc_int(msg.seq, k, "seq", 0, MAX_ID),
+                     "t": _enc_float(msg.t, k, "t"), "hand": _check_name(msg.hand, k, "hand"), "j": joints,
+                     **{f: a.tobytes() for f, a in arrays.items()},
+                     "hc": _enc_int(msg.hot_cold, k, "hot_cold", 0, 255),
+                     "lim": _enc_int(msg.limited, k, "limited", 0, 2**32 - 1),
+                     "g": _enc_int(msg.grasp, k, "grasp", 0, MAX_GRASP), "gname": _check_name(msg.grasp_name, k,
+                                                                                             "grasp_name")})
+
+
+def decode_hand_feedback(payload: bytes) -> HandFeedback:
+    k = "hand_feedback"
+    obj = _unpack(payload, k, MAX_SMALL_PAYLOAD)
+    if type(obj.get("hv")) is not int or obj["hv"] != HAND_FEEDBACK_VERSION:
+        raise WireError(f"{k}: unsupported schema hv={obj.get('hv')!r} (this build reads {HAND_FEEDBACK_VERSION})")
+    joints = obj.get("j")
+    if (type(joints) is not list or not 1 <= len(joints) <= MAX_HAND_JOINTS
+            or not all(type(j) is str and len(j) <= MAX_NAME for j in joints)):
+        raise WireError(f"{k}.j: expected a list of 1..{MAX_HAND_JOINTS} joint names")
+    n = len(joints)
+
+    def vec(name: str, allow_nan: bool, length: int | None = None) -> np.ndarray:
+        raw = _bytes(obj, k, name, length=None if length is None else 4 * length, max_len=4 * MAX_TOUCH)
+        if len(raw) % 4:
+            raise WireError(f"{k}.{name}: length is not a whole number of float32")
+        a = np.frombuffer(raw, dtype="<f4")
+        if np.isinf(a).any() or (not allow_nan and np.isnan(a).any()):
+            raise WireError(f"{k}.{name}: {'inf' if allow_nan else 'NaN or inf'}")
+        return a
+
+    return HandFeedback(_int(obj, k, "seq", 0, MAX_ID), _float(obj, k, "t"), _str(obj, k, "hand"), tuple(joints),
+                        vec("pos", False, n), vec("cur", True, n), vec("vel", True, n), vec("touch", False),
+                        vec("tgt", True, n), _int(obj, k, "hc", 0, 255), _int(obj, k, "lim", 0, 2**32 - 1),
+                        _int(obj, k, "g", 0, MAX_GRASP), _str(obj, k, "gname"))
+
+
 # --------------------------------------------------------------------------------------------- dispatch
 ENCODERS = {EmgChunk: encode_emg, GazeSamples: encode_gaze, SceneFrame: encode_frame, FrameQuery: encode_frame_query,
             FixationEvent: encode_fixation, GraspCommand: encode_grasp, ClockProbe: encode_clock_probe,
             ClockReply: encode_clock_reply, PostureEvent: encode_posture, ProtocolCue: encode_cue,
-            Health: encode_health, SegmentResult: encode_segment}
+            Health: encode_health, SegmentResult: encode_segment, HandFeedback: encode_hand_feedback}
 DECODERS = {"emg": decode_emg, "gaze": decode_gaze, "frame": decode_frame, "frame_query": decode_frame_query,
             "fixation": decode_fixation, "grasp": decode_grasp, "clock_probe": decode_clock_probe,
             "clock_reply": decode_clock_reply, "posture": decode_posture, "cue": decode_cue, "health": decode_health,
-            "segment": decode_segment}
+            "segment": decode_segment, "hand_feedback": decode_hand_feedback}
 
 Message = (EmgChunk | GazeSamples | SceneFrame | FrameQuery | FixationEvent | GraspCommand | ClockProbe | ClockReply
-           | PostureEvent | ProtocolCue | Health | SegmentResult)
+           | PostureEvent | ProtocolCue | Health | SegmentResult | HandFeedback)
 
 
 def encode(msg: Message) -> bytes:

@@ -17,6 +17,7 @@ from edge.wire import (
     FrameQuery,
     GazeSamples,
     GraspCommand,
+    HandFeedback,
     Health,
     PostureEvent,
     ProtocolCue,
@@ -32,6 +33,9 @@ RNG = np.random.default_rng(0)
 EMG = EmgChunk(7, 12.5, 2000.0, RNG.standard_normal((20, 12)).astype(np.float32) * 1e-4)
 GAZE = GazeSamples(3, np.array([1.0, 1.01, 1.02]), np.array([[0.1, 0.2], [NAN, NAN], [0.5, 1.2]], np.float32),
                    np.array([True, False, True]))
+J6 = ("index", "middle", "ring", "pinky", "thumb_flexor", "thumb_rotator")
+HAND = HandFeedback(4, 12.0, "ability-hand", J6, np.arange(6, dtype=np.float32), np.full(6, NAN, np.float32),
+                    np.zeros(6, np.float32), np.ones(30, np.float32), np.full(6, 10.0, np.float32), 3, 1, 2, "lateral")
 RING = np.stack([np.cos(np.linspace(0, 6, 8)), np.sin(np.linspace(0, 6, 8))], 1).astype(np.float32)
 
 
@@ -117,6 +121,17 @@ CASES = [
      None),
     (SegmentResult(4, 10.0, 9.96, 640, 480, RING, (0.2, 0.3, 0.55, 0.75), 0.4), "contour", "ct",
      [RING, _nan_at(RING, (2, 0))], _f32),
+    (HAND, "seq", "seq", IDS, None),
+    (HAND, "t", "t", TIMES, None),
+    (HAND, "position", "pos", [np.zeros(6), _nan_at(np.zeros(6), 2), np.full(6, INF), np.zeros(5)], _f32),
+    (HAND, "current", "cur", [np.full(6, NAN), np.ones(6), np.full(6, -INF), np.ones(7)], _f32),
+    (HAND, "velocity", "vel", [np.zeros(6), np.full(6, NAN), np.full(6, INF)], _f32),
+    (HAND, "touch", "touch", [np.zeros(30), np.zeros(0), np.zeros(64), np.zeros(65), _nan_at(np.zeros(30), 0)], _f32),
+    (HAND, "target", "tgt", [np.full(6, NAN), np.zeros(6), np.full(6, INF)], _f32),
+    (HAND, "hot_cold", "hc", [0, 255, -1, 256], None),
+    (HAND, "limited", "lim", [0, 2**32 - 1, -1, 2**32], None),
+    (HAND, "grasp", "g", [0, 255, -1, 256], None),
+    (HAND, "joints", "j", [J6, ("j",), ("j",) * 33, ()], list),
 ]
 
 
