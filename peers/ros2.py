@@ -9,8 +9,11 @@ topic                      type                          from
 =========================  ============================  ==================================================
 ``grasp``                  ``std_msgs/msg/String``       every grasp command (``P/U/fusion/grasp``): its name
 ``posture``                ``std_msgs/msg/String``       every posture change of the actuator (``P/U/actuator/posture``)
-``hand/joint_targets``     ``sensor_msgs/msg/JointState``  the posture's six joint targets (rad) when a hand map
-                                                         gives joint targets for it (``--grasp-map``)
+``hand/joint_targets``     ``sensor_msgs/msg/JointState``  the posture's joint targets (rad) when the hand map
+                                                         (``--grasp-map``, default: the Ability Hand's) gives
+                                                         joint targets for it (a built-in grip has none)
+``hand/feedback``          ``sensor_msgs/msg/JointState``  our hand's feedback (``P/U/actuator/hand``): positions
+                                                         rad, velocity as reported, effort = motor current A
 ``--feedback-topic``       ``sensor_msgs/msg/JointState``  subscribed: a robot hand's joint states (default
 (``hand/joint_states``)                                  ``hand/joint_states``)
 =========================  ============================  ==================================================
@@ -18,12 +21,14 @@ topic                      type                          from
 Each sample goes to the rmw_zenoh key expression of its topic with the rmw_zenoh attachment (sequence number,
 source timestamp, gid); the node, each publisher and the subscription declare rmw_zenoh liveliness tokens, so
 ``ros2 topic list`` / ``ros2 topic echo`` on a machine running rmw_zenoh (connected to the same Zenoh router) see
-them. Feedback received from ROS is checked (:func:`edge.ros2.node.joint_feedback`) and reported in this peer's
-health (``P/U/ros2/health``: counters ``ros2.feedback`` and rejections, the last joint angles in the status text);
-malformed CDR or a JointState whose lengths disagree is a counted rejection, never a crash.
+them. Feedback received from ROS is checked (:func:`edge.ros2.node.joint_feedback`), republished on our key
+space as :class:`edge.wire.HandFeedback` on ``P/U/ros2/hand`` (positions in degrees; recorded by ``gazegrasp
+record``) and reported in this peer's health (``P/U/ros2/health``: counter ``received.ros2.feedback``, rejections,
+the last joint angles in the status text); malformed CDR or a JointState whose lengths disagree is a counted
+rejection, never a crash. It never reaches a hand driver: the actuator stays the only thing that commands a hand.
 
-Bad input: ``--domain`` outside 0..232, a namespace, node or topic name ROS refuses: one line, exit 2, before any
-session is opened.
+Bad input: ``--domain`` outside 0..232, a namespace, node or topic name ROS refuses, a grasp map that cannot be
+used: one line, exit 2, before any session is opened.
 """
 
 from __future__ import annotations
@@ -58,11 +63,21 @@ from peers.session import (
 LOG = logging.getLogger(__name__)
 
 STRING, JOINT_STATE = "std_msgs/msg/String", "sensor_msgs/msg/JointState"
-TOPIC_GRASP, TOPIC_POSTURE, TOPIC_TARGETS = "grasp", "posture", "hand/joint_targets"
+TOPIC_GRASP, TOPIC_POSTURE, TOPIC_TARGETS, TOPIC_HAND = "grasp", "posture", "hand/joint_targets", "hand/feedback"
 DEFAULT_FEEDBACK_TOPIC = "hand/joint_states"
 
-#: a hand map: grasp name -> six joint targets in degrees (HAND_JOINTS order), or None (a built-in grip, no joints)
-TargetsFor = Callable[[str], "Sequence[float] | None"]
+#: a hand map: grasp name -> (joint names, targets in degrees), or None (a built-in grip or no entry: no joints)
+TargetsFor = Callable[[str], "tuple[Sequence[str], Sequence[float]] | None"]
+
+
+def map_targets(grasp_map) -> TargetsFor:
+    """The joint targets of an :class:`edge.grasp_map.GraspMap` (None for a grip or a grasp it does not name)."""
+    from edge.grasp_map import JointTarget
+
+    def targets_for(name: str):
+        target = grasp_map.entries.get(name)
+        return (grasp_map.hand.joints, target.degrees) if isinstance(target, JointTarget) else None
+    return targets_for
 
 
 @dataclass(frozen=True)
@@ -72,6 +87,7 @@ class Ros2Options:
     node_name: str
     feedback_topic: str | None
     depth: int
+    grasp_map: str | None = None  # a TOML file; None: the default map of the Ability Hand
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Ros2Options:
@@ -85,12 +101,23 @@ class Ros2Options:
             raise UsageError(str(exc)) from None
         if not 1 <= args.depth <= 10_000:
             raise UsageError(f"--depth {args.depth} outside 1..10000")
-        return cls(args.domain, ns, args.node, feedback, args.depth)
+        options = cls(args.domain, ns, args.node, feedback, args.depth, args.grasp_map)
+        options.load_grasp_map()  # a map that cannot be used fails here, before any session
+        return options
+
+    def load_grasp_map(self):
+        from edge.grasp_map import GraspMapError, default_grasp_map, load_grasp_map
+
+        try:
+            return load_grasp_map(self.grasp_map) if self.grasp_map else default_grasp_map()
+        except GraspMapError as exc:
+            raise UsageError(str(exc)) from None
 
     def layout(self, session_id: str) -> node.NodeLayout:
         subs = [(self.feedback_topic, JOINT_STATE)] if self.feedback_topic else []
         return node.NodeLayout.build(self.domain, self.namespace, self.node_name, session_id,
-                                     [(TOPIC_GRASP, STRING), (TOPIC_POSTURE, STRING), (TOPIC_TARGETS, JOINT_STATE)],
+                                     [(TOPIC_GRASP, STRING), (TOPIC_POSTURE, STRING), (TOPIC_TARGETS, JOINT_STATE),
+                                      (TOPIC_HAND, JOINT_STATE)],
                                      subs, rmw.Qos(depth=self.depth))
 
 
@@ -106,6 +133,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="JointState topic of a robot hand to subscribe to, relative to the namespace or absolute "
                         f"(default {DEFAULT_FEEDBACK_TOPIC}; '' for none)")
     g.add_argument("--depth", type=int, default=10, help="QoS history depth announced (default 10)")
+    g.add_argument("--grasp-map", metavar="FILE", default=None,
+                   help="hand map (TOML) giving each posture's joint targets (default: the Ability Hand's)")
     parser.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
 
@@ -127,6 +156,10 @@ class Ros2Bridge:
         self.tokens: list = []
         self.subs: list = []
         self.feedback: node.JointFeedback | None = None
+        self.feedback_seq = 0
+        self.posture: tuple[int, str] = (0, "rest")  # the last posture of the actuator (tags republished feedback)
+        self.feedback_key = keys.key("ros2", "hand")
+        self.feedback_pub = None
 
     def topic(self, relative: str) -> str:
         return rmw.fully_qualified(self.layout.namespace, relative)
@@ -134,12 +167,15 @@ class Ros2Bridge:
     def start(self) -> Ros2Bridge:
         for topic, pub in self.publications.items():
             self.publishers[topic] = self.session.declare_publisher(pub.keyexpr)
+        self.feedback_pub = self.session.declare_publisher(self.feedback_key)
         for ent in self.layout.subscription_entities:
             self.subs.append(self.session.declare_subscriber(ent.keyexpr, self._on_feedback))
         self.subs.append(subscribe_decoded(self.session, self.keys.grasp, self.stats, self._on_grasp, stream="grasp",
                                            decoder=wire.decode_grasp))
         self.subs.append(subscribe_decoded(self.session, self.keys.posture, self.stats, self._on_posture,
                                            stream="posture", decoder=wire.decode_posture))
+        self.subs.append(subscribe_decoded(self.session, self.keys.hand, self.stats, self._on_hand, stream="hand",
+                                           decoder=wire.decode_hand_feedback))
         # tokens last: a ROS graph that sees this node finds its endpoints already declared
         self.tokens = [self.session.liveliness().declare_token(ent.token) for ent in self.layout.entities()]
         return self
@@ -156,10 +192,18 @@ class Ros2Bridge:
 
     def _on_posture(self, rx: Received) -> None:
         ev: wire.PostureEvent = rx.msg
+        with self.lock:
+            self.posture = (ev.grasp, ev.name)
         self.publish(TOPIC_POSTURE, node.string_message(ev.name))
         targets = self.targets_for(ev.name) if self.targets_for is not None else None
-        if targets is not None:
-            self.publish(TOPIC_TARGETS, node.targets_joint_state(self.clock(), targets))
+        if targets is None:
+            self.stats.count("ros2.posture_without_joint_targets")  # a built-in grip, or a name the map lacks
+            return
+        names, degrees = targets
+        self.publish(TOPIC_TARGETS, node.targets_joint_state(self.clock(), degrees, names))
+
+    def _on_hand(self, rx: Received) -> None:
+        self.publish(TOPIC_HAND, node.hand_joint_state(rx.msg, self.clock()))
 
     def _on_feedback(self, sample) -> None:
         stream = "ros2.feedback"
@@ -178,7 +222,16 @@ class Ros2Bridge:
             return
         with self.lock:
             self.feedback = fb
+            self.feedback_seq += 1
+            source = f"ros2:{self.layout.subscriptions[0].topic}"
+            msg = node.feedback_wire(fb, self.feedback_seq, time.monotonic(), source, *self.posture)
         self.stats.received(stream, len(payload))
+        try:
+            self.feedback_pub.put(wire.encode_hand_feedback(msg))
+        except wire.WireError as exc:  # e.g. a joint name longer than our messages allow: counted, not sent
+            self.stats.rejected("ros2.feedback_republish", str(exc), "invalid")
+            return
+        self.stats.sent("ros2.feedback_republish")
 
     def status(self) -> tuple[str, str]:
         with self.lock:
@@ -200,6 +253,8 @@ class Ros2Bridge:
             sub.undeclare()
         for pub in self.publishers.values():
             pub.undeclare()
+        if self.feedback_pub is not None:
+            self.feedback_pub.undeclare()
 
 
 def main(args: argparse.Namespace) -> int:
@@ -208,7 +263,7 @@ def main(args: argparse.Namespace) -> int:
     stats = StreamStats()
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         layout = options.layout(str(session.zid()))
-        bridge = Ros2Bridge(session, keys, layout, stats).start()
+        bridge = Ros2Bridge(session, keys, layout, stats, map_targets(options.load_grasp_map())).start()
         health = HealthReporter(session, keys, "ros2", stats, status=bridge.status,
                                 extra_counters=bridge.counters).start()
         token = declare_presence(session, keys, "ros2")

@@ -14,6 +14,10 @@ topic                       type                                one message per
                                                                 encoded at ``jpeg_quality``)
 ``grasp``                   ``std_msgs/msg/String``             grasp command in ``events.log`` (its name)
 ``posture``                 ``std_msgs/msg/String``             posture change in ``events.log`` (its name)
+``hand/feedback``           ``sensor_msgs/msg/JointState``      hand feedback in ``events.log`` (the actuator's
+                                                                ``P/U/actuator/hand`` or ``gazegrasp ros2``'s
+                                                                ``P/U/ros2/hand``): positions rad, velocity as
+                                                                reported, effort = motor current A
 ==========================  ==================================  ==============================================
 
 Times (log time = publish time = header stamp, ns): EMG, gaze and frames at their recorded capture times; the
@@ -39,10 +43,21 @@ from edge.recording import RecordingError
 from edge.ros2 import cdr, log_messages, node, rmw, types
 
 EMG, GAZE, IMAGE = "std_msgs/msg/Float32MultiArray", "geometry_msgs/msg/PointStamped", "sensor_msgs/msg/CompressedImage"
-STRING = "std_msgs/msg/String"
+STRING, JOINT_STATE = "std_msgs/msg/String", "sensor_msgs/msg/JointState"
 #: relative topic -> type
-TOPICS = {"emg": EMG, "gaze": GAZE, "scene/image/compressed": IMAGE, "grasp": STRING, "posture": STRING}
-_EVENT_KINDS = {"/fusion/grasp": ("grasp", wire.decode_grasp), "/actuator/posture": ("posture", wire.decode_posture)}
+TOPICS = {"emg": EMG, "gaze": GAZE, "scene/image/compressed": IMAGE, "grasp": STRING, "posture": STRING,
+          "hand/feedback": JOINT_STATE}
+
+
+def _name(msg, _t_ns: int) -> dict:
+    return node.string_message(msg.name)
+
+
+#: key suffix in events.log -> (topic, decoder, message -> ROS message fields)
+_EVENT_KINDS = {"/fusion/grasp": ("grasp", wire.decode_grasp, _name),
+                "/actuator/posture": ("posture", wire.decode_posture, _name),
+                "/actuator/hand": ("hand/feedback", wire.decode_hand_feedback, node.hand_joint_state),
+                "/ros2/hand": ("hand/feedback", wire.decode_hand_feedback, node.hand_joint_state)}
 
 
 def _events(d: Path, meta: dict[str, Any], counts: dict[str, int]) -> tuple[list[tuple[int, str, dict]], str]:
@@ -60,14 +75,15 @@ def _events(d: Path, meta: dict[str, Any], counts: dict[str, int]) -> tuple[list
         kind = next((v for k, v in _EVENT_KINDS.items() if key.endswith(k)), None)
         if kind is None:
             continue
-        topic, decoder = kind
+        topic, decoder, convert = kind
         try:
             msg = decoder(payload)
         except wire.WireError:
             counts["rejected_events"] = counts.get("rejected_events", 0) + 1
             continue
         t = float(to_emg(t_rx)) if to_emg is not None else t_rx
-        out.append((log_messages.to_ns(_non_negative(t, "event time")), topic, node.string_message(msg.name)))
+        t_ns = log_messages.to_ns(_non_negative(t, "event time"))
+        out.append((t_ns, topic, convert(msg, t_ns)))
     out.sort(key=lambda item: item[0])
     return out, axis
 

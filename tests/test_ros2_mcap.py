@@ -53,6 +53,12 @@ def _session(tmp_path, clock: str = "local"):
         w.append_event(10.1 + i * 0.1, f"{base}/fusion/grasp", wire.encode_grasp(cmd))
         w.append_event(10.12 + i * 0.1, f"{base}/actuator/posture",
                        wire.encode_posture(wire.PostureEvent(10.12 + i * 0.1, i + 1, name, "command", i)))
+    joints = ("index", "middle", "ring", "pinky", "thumb_flexor", "thumb_rotator")
+    for i in range(5):  # the actuator's hand feedback
+        fb = wire.HandFeedback(i, 10.2 + i * 0.02, "ability-hand", joints, np.full(6, 10.0 * i, np.float32),
+                               np.full(6, 0.1 * i, np.float32), np.full(6, np.nan, np.float32),
+                               np.zeros(30, np.float32), np.full(6, np.nan, np.float32))
+        w.append_event(10.2 + i * 0.02, f"{base}/actuator/hand", wire.encode_hand_feedback(fb))
     w.append_event(10.45, f"{base}/fusion/grasp", b"\x81\xa1v\x07")  # malformed: counted, not exported
     w.append_event(10.46, f"{base}/recorder/gap", msgpack.packb({"stream": "emg"}))  # not a topic of the log
     if clock == "device":
@@ -84,7 +90,7 @@ def test_export_round_trip(tmp_path, capsys):
     for topic, schema, t, dec in msgs:
         by.setdefault(topic, []).append((schema, t, dec))
     assert set(by) == {"/gazegrasp/emg", "/gazegrasp/gaze", "/gazegrasp/scene/image/compressed", "/gazegrasp/grasp",
-                       "/gazegrasp/posture"}
+                       "/gazegrasp/posture", "/gazegrasp/hand/feedback"}
     times = [t for _, _, t, _ in msgs]
     assert times == sorted(times)  # one time-ordered log
     # EMG: every sample, in order, in chunks that never span the hole
@@ -120,6 +126,12 @@ def test_export_round_trip(tmp_path, capsys):
     assert [dec.data for _, _, dec in by["/gazegrasp/grasp"]] == grasps
     assert [dec.data for _, _, dec in by["/gazegrasp/posture"]] == grasps
     assert by["/gazegrasp/grasp"][0][1] == round(10.1 * 1e9)
+    hand = by["/gazegrasp/hand/feedback"]
+    assert [t for _, t, _ in hand] == [round((10.2 + i * 0.02) * 1e9) for i in range(5)]
+    for i, (schema, _, dec) in enumerate(hand):
+        assert schema == "sensor_msgs/msg/JointState" and list(dec.name)[0] == "index"
+        assert np.allclose(np.degrees(dec.position), 10.0 * i) and np.allclose(dec.effort, 0.1 * i)
+        assert len(dec.velocity) == 0
 
 
 def test_events_are_mapped_to_the_emg_clock(tmp_path, capsys):

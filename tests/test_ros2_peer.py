@@ -47,15 +47,21 @@ def _tokens(session) -> list[str]:
                   if r.ok is not None)
 
 
+def _all_tokens(session) -> list[str]:
+    """The six tokens of the node (a liveliness get may answer before the router has them all: asked again)."""
+    return wait_for(lambda: (t := _tokens(session)) and len(t) == 6 and t, timeout=20, what="6 ROS 2 tokens")
+
+
 def test_liveliness_tokens_announce_the_node_and_its_endpoints(ros2_peer):
     _, session = ros2_peer
-    tokens = wait_for(lambda: (t := _tokens(session)) and len(t) == 5 and t, timeout=20, what="5 ROS 2 tokens")
+    tokens = _all_tokens(session)
     infos = [rmw.parse_liveliness_token(t) for t in tokens]
     assert {i.session_id for i in infos} == {infos[0].session_id} and len(infos[0].session_id) >= 16
     assert all(i.domain == DOMAIN and i.namespace == "/gazegrasp" and i.node_name == "gazegrasp" for i in infos)
     kinds = sorted((i.kind, i.topic or "") for i in infos)
-    assert kinds == [("MP", "/gazegrasp/grasp"), ("MP", "/gazegrasp/hand/joint_targets"),
-                     ("MP", "/gazegrasp/posture"), ("MS", "/gazegrasp/hand/joint_states"), ("NN", "")]
+    assert kinds == [("MP", "/gazegrasp/grasp"), ("MP", "/gazegrasp/hand/feedback"),
+                     ("MP", "/gazegrasp/hand/joint_targets"), ("MP", "/gazegrasp/posture"),
+                     ("MS", "/gazegrasp/hand/joint_states"), ("NN", "")]
     node = next(t for t in tokens if "/NN/" in t)
     assert node == f"@ros2_lv/{DOMAIN}/{infos[0].session_id}/0/0/NN/%/%gazegrasp/gazegrasp"
     grasp = next(t for t in tokens if "/MP/" in t and "%gazegrasp%grasp/" in t)
@@ -65,7 +71,7 @@ def test_liveliness_tokens_announce_the_node_and_its_endpoints(ros2_peer):
     sub = session.liveliness().declare_subscriber(f"@ros2_lv/{DOMAIN}/**", lambda s: seen.put(str(s.key_expr)),
                                                   history=True)
     try:
-        wait_for(lambda: seen.qsize() >= 5, timeout=10, what="liveliness history")
+        wait_for(lambda: seen.qsize() >= 6, timeout=10, what="liveliness history")
         assert sorted(set(seen.queue)) == tokens
     finally:
         sub.undeclare()
@@ -100,7 +106,7 @@ def test_grasp_commands_and_postures_arrive_as_cdr_with_attachments(ros2_peer):
             att = rmw.Attachment.decode(attachment)
             assert att.sequence_number >= 1
             assert abs(att.source_timestamp - time.time_ns()) < 60e9
-            token = next(t for t in _tokens(session) if f"%gazegrasp%{kind}/" in t)
+            token = next(t for t in _all_tokens(session) if f"%gazegrasp%{kind}/" in t)
             assert att.source_gid == rmw.entity_gid(token)
         # sequence numbers of one publisher increase by one
         before = [rmw.Attachment.decode(a).sequence_number for _, a in list(got["grasp"].queue)]
@@ -119,6 +125,41 @@ def test_grasp_commands_and_postures_arrive_as_cdr_with_attachments(ros2_peer):
     finally:
         for s in subs:
             s.undeclare()
+
+
+def _collect(session, key: str, fn):
+    q: queue.Queue = queue.Queue()
+    return q, session.declare_subscriber(key, lambda s: q.put(fn(s)))
+
+
+def test_postures_with_joint_targets_and_hand_feedback_become_joint_states(ros2_peer):
+    _, session = ros2_peer
+    from edge.grasp_map import default_grasp_map
+
+    grasp_map = default_grasp_map()
+    decode = lambda s: STORE.deserialize_cdr(s.payload.to_bytes(), "sensor_msgs/msg/JointState")  # noqa: E731
+    targets, sub_t = _collect(session, f"{DOMAIN}/gazegrasp/hand/joint_targets/{JS_KEY}", decode)
+    hand, sub_h = _collect(session, f"{DOMAIN}/gazegrasp/hand/feedback/{JS_KEY}", decode)
+    joints = grasp_map.hand.joints
+    fb = wire.HandFeedback(1, time.monotonic(), "ability-hand", joints, np.array([10, 20, 30, 40, 50, -60], np.float32),
+                           np.full(6, 0.25, np.float32), np.full(6, np.nan, np.float32), np.zeros(30, np.float32),
+                           np.full(6, np.nan, np.float32), 0, 0, 0, "rest")
+    try:
+        def send() -> bool:
+            session.put(KEYS.posture, wire.encode_posture(wire.PostureEvent(time.monotonic(), 0, "rest", "command")))
+            session.put(KEYS.hand, wire.encode_hand_feedback(fb))
+            return not targets.empty() and not hand.empty()
+
+        wait_for(send, timeout=20, what="joint targets and hand feedback on ROS 2")
+        t = targets.get_nowait()
+        assert list(t.name) == list(joints)
+        assert np.allclose(np.degrees(t.position), grasp_map.entries["rest"].degrees)
+        h = hand.get_nowait()
+        assert list(h.name) == list(joints) and np.allclose(np.degrees(h.position), fb.position)
+        assert np.allclose(h.effort, 0.25) and len(h.velocity) == 0  # velocity not reported: left out
+    finally:
+        sub_t.undeclare()
+        sub_h.undeclare()
 
 
 def _health(session) -> wire.Health | None:
@@ -143,6 +184,8 @@ def test_joint_state_feedback_published_the_rmw_zenoh_way_is_received(ros2_peer)
              position=np.radians([10.0, 20.0, 30.0, 40.0, 50.0, -60.0]), velocity=np.zeros(0), effort=np.zeros(0))
     payload = bytes(STORE.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
     pub = session.declare_publisher(key)
+    republished, sub_r = _collect(session, KEYS.key("ros2", "hand"),
+                                  lambda s: wire.decode_hand_feedback(s.payload.to_bytes()))
     gid = bytes(range(16))
     n = [0]
 
@@ -155,6 +198,10 @@ def test_joint_state_feedback_published_the_rmw_zenoh_way_is_received(ros2_peer)
     try:
         health = wait_for(publish_until_counted, timeout=30, what="feedback counted in the ros2 peer's health")
         assert "index 10.0" in health.message and "thumb_rotator -60.0" in health.message
+        again = wait_for(lambda: not republished.empty() and republished.get_nowait(), timeout=10,
+                         what="feedback republished on our key space")
+        assert again.joints == tuple(names) and np.allclose(again.position, [10, 20, 30, 40, 50, -60], atol=1e-4)
+        assert again.hand == "ros2:/gazegrasp/hand/joint_states" and len(again.touch) == 0
         # malformed CDR and a JointState whose lengths disagree are counted rejections, never a crash
         bad = JS(header=H(stamp=T(sec=0, nanosec=0), frame_id=""), name=names, position=np.zeros(2),
                  velocity=np.zeros(0), effort=np.zeros(0))
@@ -167,12 +214,14 @@ def test_joint_state_feedback_published_the_rmw_zenoh_way_is_received(ros2_peer)
         wait_for(rejected, timeout=20, what="two rejected feedback samples")
     finally:
         pub.undeclare()
+        sub_r.undeclare()
 
 
 @pytest.mark.parametrize("flags,needle", [(["--domain", "233"], "outside 0..232"), (["--domain", "-1"], "0..232"),
                                           (["--namespace", "gazegrasp"], "namespace"),
                                           (["--node", "my-node"], "node name"),
-                                          (["--feedback-topic", "bad topic"], "topic")])
+                                          (["--feedback-topic", "bad topic"], "topic"),
+                                          (["--grasp-map", "no_such_map.toml"], "no such file")])
 def test_bad_ros_arguments_are_one_line_exit_2(flags, needle):
     proc = subprocess.run([sys.executable, "-m", "peers.cli", "ros2", *flags, "--no-multicast-scouting"],
                           capture_output=True, text=True, timeout=60)

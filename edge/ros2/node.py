@@ -9,7 +9,10 @@ attachment of each. The converters build message dicts from the project's events
 - six joint targets in degrees (a hand map) -> ``sensor_msgs/msg/JointState`` positions in radians (ROS units,
   REP 103), joint names of :data:`HAND_JOINTS`;
 - a ``sensor_msgs/msg/JointState`` received from a robot hand -> :class:`JointFeedback` (checked: one position per
-  name, finite values, at most :data:`MAX_JOINTS` joints).
+  name, finite values, at most :data:`MAX_JOINTS` joints) -> :class:`edge.wire.HandFeedback` (our key space);
+- our hand's :class:`edge.wire.HandFeedback` (the actuator's driver) -> ``sensor_msgs/msg/JointState``: positions
+  rad, velocities as the hand reports them, effort = motor current in A (the hand reports no torque); a quantity the
+  reply did not carry (NaN) is left out (an empty array, as JointState allows).
 
 Header stamps are wall-clock time (ns since the UNIX epoch, what ROS tools expect), taken by the caller.
 """
@@ -22,13 +25,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from edge import wire
 from edge.ros2 import cdr
 from edge.ros2.rmw import Attachment, Entity, Qos, check_domain, check_namespace, check_node_name, fully_qualified
 from edge.ros2.types import Ros2Error, definition
 
 #: joint order of the six-joint hands (Ability Hand order: index, middle, ring, pinky, thumb flexor, thumb rotator)
 HAND_JOINTS = ("index", "middle", "ring", "pinky", "thumb_flexor", "thumb_rotator")
-MAX_JOINTS = 64
+MAX_JOINTS = wire.MAX_HAND_JOINTS
 DEFAULT_QOS = Qos()
 
 
@@ -168,3 +172,24 @@ def joint_feedback(msg: dict) -> JointFeedback:
         raise Ros2Error("joint feedback: NaN or infinite values")
     st = msg["header"]["stamp"]
     return JointFeedback(int(st["sec"]) * 1_000_000_000 + int(st["nanosec"]), names, position, velocity, effort)
+
+
+def feedback_wire(fb: JointFeedback, seq: int, t: float, source: str, grasp: int = 0,
+                  grasp_name: str = "rest") -> wire.HandFeedback:
+    """A robot hand's ROS joint state as our hand feedback message (positions in degrees; velocity kept in the
+    sender's rad/s; no current, touch or target: NaN / empty). ``t``: this machine's monotonic receive time, s."""
+    n = len(fb.names)
+    nan = np.full(n, np.nan, np.float32)
+    velocity = fb.velocity.astype(np.float32) if len(fb.velocity) else nan
+    return wire.HandFeedback(seq, t, source, fb.names, np.degrees(fb.position).astype(np.float32), nan, velocity,
+                             np.zeros(0, np.float32), nan, 0, 0, grasp, grasp_name)
+
+
+def hand_joint_state(fb: wire.HandFeedback, t_ns: int, frame_id: str = "") -> dict:
+    """Our hand's feedback as a JointState (see the module docstring for units)."""
+
+    def known(a: np.ndarray) -> np.ndarray:
+        return np.zeros(0) if np.isnan(a).any() else np.asarray(a, np.float64)
+
+    return joint_state(t_ns, fb.joints, np.radians(np.asarray(fb.position, np.float64)), frame_id,
+                       velocity=known(fb.velocity), effort=known(fb.current))
