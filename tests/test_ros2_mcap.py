@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from edge import wire
+from edge.keys import Keys
 from peers.cli import main
 from peers.recorder import RecordingWriter
 
@@ -159,3 +160,47 @@ def test_bad_export_arguments(tmp_path, capsys):
     assert len(err) == 1 and "not a recording" in err[0]
     assert not (tmp_path / "z.mcap").exists() and not (tmp_path / "z.mcap.part").exists()
     assert main(["export", "--data", str(d), "--out", str(tmp_path / "w.mcap"), "--namespace", "rig"]) == 2
+
+
+def test_a_session_recorded_by_gazegrasp_record_exports_whole(router, tmp_path, capsys):
+    """The real recorder peer records what a test session publishes; the export holds every sample of it."""
+    from sim_sources import load_recording
+    from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
+
+    keys = Keys(user="mcapuser")
+    out_dir = tmp_path / "recorded"
+    recorder = spawn_peer("record", "--out", str(out_dir), "--user", keys.user, "--json", endpoint=router.endpoint)
+    rng = np.random.default_rng(9)
+    chunks = [rng.normal(0, 1e-4, (20, C)).astype(np.float32) for _ in range(15)]
+    with open_test_session(router.endpoint) as s:
+        wait_present(s, "recorder", 30, keys)
+        health: list[wire.Health] = []
+        sub = s.declare_subscriber(keys.health("recorder"), lambda smp: health.append(
+            wire.decode_health(smp.payload.to_bytes())))
+        emg_pub = s.declare_publisher(keys.emg)
+        wait_for(lambda: emg_pub.matching_status.matching, timeout=20, what="the recorder subscribed")
+        for i, x in enumerate(chunks):
+            emg_pub.put(wire.encode_emg(wire.EmgChunk(i, 5.0 + i * 20 / FS, FS, x)))
+        s.put(keys.gaze, wire.encode_gaze(wire.GazeSamples(0, 5.0 + np.arange(10) / 100.0,
+                                                            rng.uniform(0, 1, (10, 2)).astype(np.float32),
+                                                            np.ones(10, bool))))
+        for i in range(3):
+            s.put(keys.frame, wire.encode_frame(wire.SceneFrame(i, 5.0 + i * 0.04, 32, 24, _jpeg(i))))
+            s.put(keys.grasp, wire.encode_grasp(wire.GraspCommand(i, 5.0 + i, 2, f"g{i}", np.zeros(2, np.float32))))
+        wait_for(lambda: health and health[-1].counters.get("received.emg", 0) == len(chunks)
+                 and health[-1].counters.get("received.frame", 0) == 3, timeout=20, what="recorder counts")
+        sub.undeclare()
+    assert stop_peer(recorder) == 0
+    rec = load_recording(out_dir)
+    out = tmp_path / "recorded.mcap"
+    assert main(["export", "--data", str(out_dir), "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["emg_samples"] == len(rec.emg) == 20 * len(chunks)
+    _, meta, msgs = _read(out)
+    emg = np.concatenate([np.asarray(d.data, np.float32).reshape(-1, C)
+                          for t, _, _, d in msgs if t == "/gazegrasp/emg"])
+    assert np.array_equal(emg, np.concatenate(chunks))
+    assert sum(t == "/gazegrasp/gaze" for t, *_ in msgs) == len(rec.gaze_t) == 10
+    assert [bytes(d.data) for t, _, _, d in msgs if t == "/gazegrasp/scene/image/compressed"] == [_jpeg(i)
+                                                                                                  for i in range(3)]
+    assert [d.data for t, _, _, d in msgs if t == "/gazegrasp/grasp"] == ["g0", "g1", "g2"]

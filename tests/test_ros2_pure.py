@@ -220,3 +220,48 @@ def test_names_are_checked():
         rmw.Entity(0, "ab", 0, 0, "NN", "/", "my-node")
     with pytest.raises(rmw.Ros2Error, match="not an rmw_zenoh liveliness token"):
         rmw.parse_liveliness_token("gazegrasp/default/actuator/alive")
+
+
+# ------------------------------------------------------------------------------------------- the node
+def test_node_layout_numbers_entities_and_publications_count():
+    from edge.ros2 import node
+
+    layout = node.NodeLayout.build(0, "/gazegrasp", "gazegrasp", "ab12", [("grasp", "std_msgs/msg/String"),
+                                                                        ("/abs/js", "sensor_msgs/msg/JointState")],
+                                   [("hand/joint_states", "sensor_msgs/msg/JointState")])
+    ents = layout.entities()
+    assert [(e.kind, e.entity_id, e.topic) for e in ents] == [("NN", 0, None), ("MP", 1, "/gazegrasp/grasp"),
+                                                              ("MP", 2, "/abs/js"),
+                                                              ("MS", 3, "/gazegrasp/hand/joint_states")]
+    pub = node.Publication(layout.publisher_entities[0])
+    p1, a1 = pub.sample(node.string_message("tripod"), 1_000)
+    p2, a2 = pub.sample(node.string_message("power"), 2_000)
+    assert STORE.deserialize_cdr(p2, "std_msgs/msg/String").data == "power"
+    assert [rmw.Attachment.decode(a).sequence_number for a in (a1, a2)] == [1, 2]
+    assert rmw.Attachment.decode(a2) == rmw.Attachment(2, 2_000, layout.publisher_entities[0].gid)
+    with pytest.raises(types.Ros2Error):
+        pub.sample({"data": 3}, 3_000)
+    assert pub.sequence_number == 2  # a sample that could not be encoded used no number
+
+
+def test_joint_conversions():
+    from edge import wire
+    from edge.ros2 import node
+
+    js = node.targets_joint_state(1_700_000_000_500_000_000, [10, 20, 30, 40, 50, -60])
+    assert js["header"]["stamp"] == {"sec": 1_700_000_000, "nanosec": 500_000_000}
+    assert np.allclose(np.degrees(js["position"]), [10, 20, 30, 40, 50, -60]) and js["name"][0] == "index"
+    with pytest.raises(types.Ros2Error, match="6 finite angles"):
+        node.targets_joint_state(0, [1, 2, 3])
+    msg = cdr.decode("sensor_msgs/msg/JointState", cdr.encode("sensor_msgs/msg/JointState", js))
+    fb = node.joint_feedback(msg)
+    assert fb.stamp_ns == 1_700_000_000_500_000_000 and round(fb.degrees()["thumb_rotator"], 6) == -60
+    back = wire.decode_hand_feedback(wire.encode_hand_feedback(node.feedback_wire(fb, 1, 2.0, "ros2:/x", 3, "tripod")))
+    assert np.allclose(back.position, [10, 20, 30, 40, 50, -60], atol=1e-4) and back.grasp_name == "tripod"
+    assert np.isnan(back.current).all() and len(back.touch) == 0
+    for bad in ({**msg, "position": np.zeros(2)}, {**msg, "effort": np.zeros(3)}, {**msg, "name": []},
+                {**msg, "position": np.array([np.nan] * 6)}):
+        with pytest.raises(types.Ros2Error, match="joint feedback"):
+            node.joint_feedback(bad)
+    hand = node.hand_joint_state(back, 5)
+    assert len(hand["velocity"]) == 0 and len(hand["effort"]) == 0  # not reported: left out
