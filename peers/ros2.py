@@ -99,6 +99,9 @@ class Ros2Options:
             feedback = None if args.feedback_topic == "" else rmw.fully_qualified(ns, args.feedback_topic)
         except Ros2Error as exc:
             raise UsageError(str(exc)) from None
+        ours = [rmw.fully_qualified(ns, t) for t in (TOPIC_GRASP, TOPIC_POSTURE, TOPIC_TARGETS, TOPIC_HAND)]
+        if feedback in ours:
+            raise UsageError(f"--feedback-topic {feedback} is a topic this node publishes; name the robot hand's")
         if not 1 <= args.depth <= 10_000:
             raise UsageError(f"--depth {args.depth} outside 1..10000")
         options = cls(args.domain, ns, args.node, feedback, args.depth, args.grasp_map)

@@ -221,7 +221,8 @@ def test_joint_state_feedback_published_the_rmw_zenoh_way_is_received(ros2_peer)
                                           (["--namespace", "gazegrasp"], "namespace"),
                                           (["--node", "my-node"], "node name"),
                                           (["--feedback-topic", "bad topic"], "topic"),
-                                          (["--grasp-map", "no_such_map.toml"], "no such file")])
+                                          (["--grasp-map", "no_such_map.toml"], "no such file"),
+                                          (["--feedback-topic", "hand/feedback"], "this node publishes")])
 def test_bad_ros_arguments_are_one_line_exit_2(flags, needle):
     proc = subprocess.run([sys.executable, "-m", "peers.cli", "ros2", *flags, "--no-multicast-scouting"],
                           capture_output=True, text=True, timeout=60)
