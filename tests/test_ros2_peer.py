@@ -11,6 +11,8 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
+import zenoh.ext
 
 from edge import wire
 from edge.keys import Keys
@@ -84,6 +86,12 @@ def test_grasp_commands_and_postures_arrive_as_cdr_with_attachments(ros2_peer):
                                        lambda s, q=q: q.put((s.payload.to_bytes(), s.attachment.to_bytes()
                                                              if s.attachment is not None else None)))
             for topic, q in got.items()]
+    # and as rmw_zenoh subscribes (an advanced subscriber: late-publisher history, recovery, detection)
+    advanced: queue.Queue = queue.Queue()
+    adv = zenoh.ext.declare_advanced_subscriber(
+        session, f"{DOMAIN}/gazegrasp/grasp/{STRING_KEY}", lambda s: advanced.put(s.payload.to_bytes()),
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True, max_samples=10),
+        recovery=zenoh.ext.RecoveryConfig(heartbeat=True), subscriber_detection=True)
     seq = [0]
 
     def send_until(kind: str) -> bool:
@@ -122,7 +130,9 @@ def test_grasp_commands_and_postures_arrive_as_cdr_with_attachments(ros2_peer):
         numbers = list(q2.queue)
         assert numbers == list(range(numbers[0], numbers[0] + len(numbers)))
         assert not before or numbers[0] > max(before)
+        assert STORE.deserialize_cdr(advanced.get(timeout=10), "std_msgs/msg/String").data in ("tripod", "power")
     finally:
+        adv.undeclare()
         for s in subs:
             s.undeclare()
 
@@ -183,7 +193,10 @@ def test_joint_state_feedback_published_the_rmw_zenoh_way_is_received(ros2_peer)
     msg = JS(header=H(stamp=T(sec=1_700_000_000, nanosec=5), frame_id="hand"), name=names,
              position=np.radians([10.0, 20.0, 30.0, 40.0, 50.0, -60.0]), velocity=np.zeros(0), effort=np.zeros(0))
     payload = bytes(STORE.serialize_cdr(msg, "sensor_msgs/msg/JointState"))
-    pub = session.declare_publisher(key)
+    # as rmw_zenoh publishes: an advanced publisher (cache, sample-miss heartbeat, publisher detection)
+    pub = zenoh.ext.declare_advanced_publisher(session, key, cache=zenoh.ext.CacheConfig(10),
+                                               sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=0.5),
+                                               publisher_detection=True)
     republished, sub_r = _collect(session, KEYS.key("ros2", "hand"),
                                   lambda s: wire.decode_hand_feedback(s.payload.to_bytes()))
     gid = bytes(range(16))

@@ -195,6 +195,11 @@ def test_attachment_layout():
     assert raw[8:16] == (1_700_000_000_123_456_789).to_bytes(8, "little")
     assert raw[16] == 16 and raw[17:] == gid
     assert rmw.Attachment.decode(raw) == a
+    # what rmw_zenoh writes with zenoh's serializer (int64, int64, a length-prefixed byte vector): the same bytes
+    import zenoh.ext as zext
+
+    theirs = zext.z_serialize((zext.Int64(a.sequence_number), zext.Int64(a.source_timestamp), gid)).to_bytes()
+    assert theirs == raw
     for bad in (raw[:-1], raw[:16] + b"\x08" + raw[17:], None):
         with pytest.raises(rmw.Ros2Error):
             rmw.Attachment.decode(bad)
