@@ -95,8 +95,10 @@ def _non_negative(t: float, what: str) -> float:
 
 
 def export_mcap(path: str | os.PathLike, out: str | os.PathLike, namespace: str = "/gazegrasp",
-                emg_chunk_s: float = 0.01, jpeg_quality: int = 90, progress: bool = False) -> dict[str, Any]:
-    """Write the recording at ``path`` to ``out`` (.mcap). Returns the counts per topic and the time axes."""
+                emg_chunk_s: float = 0.01, jpeg_quality: int = 90, progress: bool = False,
+                frames: bool = True) -> dict[str, Any]:
+    """Write the recording at ``path`` to ``out`` (.mcap). Returns the counts per topic and the time axes.
+    ``frames`` False leaves the scene frames out (a synthetic video is rendered and encoded frame by frame: slow)."""
     from mcap.writer import Writer
 
     from sim_sources.storage import JpegLogVideo, load_recording
@@ -109,7 +111,7 @@ def export_mcap(path: str | os.PathLike, out: str | os.PathLike, namespace: str 
     for what, t in (("EMG time", emg_t), ("gaze time", gaze_t)):
         if len(t):
             _non_negative(float(np.min(t)), what)
-    video = rec.video
+    video = rec.video if frames else None
     frame_times = np.asarray(video.frame_times if video is not None else [], np.float64)
     if len(frame_times):
         _non_negative(float(np.min(frame_times)), "frame time")

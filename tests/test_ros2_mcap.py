@@ -143,6 +143,9 @@ def test_events_are_mapped_to_the_emg_clock(tmp_path, capsys):
     grasp_t = [t for topic, _, t, _ in msgs if topic == "/rig2/grasp"]
     assert grasp_t[0] == round((10.1 + 5.0) * 1e9)  # receive time + the armband's offset
     assert meta["gazegrasp"]["events_time_axis"].startswith("receive time mapped")
+    assert main(["export", "--data", str(d), "--out", str(tmp_path / "n.mcap"), "--no-frames"]) == 0
+    _, _, msgs = _read(tmp_path / "n.mcap")
+    assert not any(t.endswith("/compressed") for t, *_ in msgs) and any(t.endswith("/emg") for t, *_ in msgs)
 
 
 def test_bad_export_arguments(tmp_path, capsys):

@@ -26,6 +26,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--emg-chunk", type=positive_float, default=0.01, metavar="S",
                         help="EMG seconds per message (default 0.01)")
     parser.add_argument("--jpeg-quality", type=int, default=90, help="JPEG quality of frames of a non-JPEG video")
+    parser.add_argument("--no-frames", dest="frames", action="store_false",
+                        help="leave the scene frames out (a synthetic video is rendered frame by frame: slow)")
     parser.add_argument("--json", action="store_true", help="print the counts as one JSON object")
 
 
@@ -54,7 +56,7 @@ def main(args: argparse.Namespace) -> int:
     from sim_sources.mcap_log import export_mcap
 
     summary = export_mcap(source, args.out, args.namespace, args.emg_chunk, args.jpeg_quality,
-                          progress=sys.stderr.isatty())
+                          progress=sys.stderr.isatty(), frames=args.frames)
     print(json.dumps(summary) if args.json else f"export: {json.dumps(summary)}",
           file=sys.stdout if args.json else sys.stderr)
     return 0
