@@ -11,7 +11,15 @@ Hand driver interface (for serial/CAN hands; load with ``--driver MODULE:FACTORY
 ``FACTORY(**options)`` with the repeatable ``--driver-opt KEY=VALUE`` strings, as the device drivers are):
 ``set_posture(grasp: int, name: str) -> None`` (command the hand; must return quickly: queue the motion,
 do not wait for it to finish) and ``close() -> None``. The default ``SimulatedHand`` logs each change
-(one JSON line per change on stderr, and appended to ``--log FILE`` if given).
+(one JSON line per change on stderr, and appended to ``--log FILE`` if given). Built-in drivers by name
+(``--driver list``): ``simulated`` and ``ability-hand`` (PSYONIC Ability Hand, :mod:`peers.drivers.ability_hand`,
+docs/hands.md). A driver may also have ``health() -> (status, message)`` and ``counters()`` (merged into the
+actuator's health as ``hand.*``) and an ``on_feedback`` attribute (set to a callable taking a
+:class:`edge.wire.HandFeedback`, published on ``P/U/actuator/hand``).
+
+Grasp map (``--grasp-map FILE``, default the package's map for the driver's hand; :mod:`edge.grasp_map`): for
+a driver that uses one, every grasp of the taxonomy and of ``--model FILE``'s classes must have an entry, or the
+peer refuses to start (exit 2, naming the grasps).
 
 Command age: with ``--fusion-clock`` (default on) the peer probes the fusion peer's clock queryable
 (``P/U/fusion/clock``, if the fusion peer serves one) and, once synchronized, rejects commands older than
@@ -31,6 +39,7 @@ import time
 
 from edge import wire
 from edge.actuator_logic import ActuatorLogic, ActuatorParams, Change
+from edge.taxonomy import GRASPS
 from peers.session import (
     ClockClient,
     HealthReporter,
@@ -80,7 +89,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-future", type=float, default=d.max_future_s,
                         help=f"max command time ahead of the clock map / command flow, s ({d.max_future_s})")
     parser.add_argument("--safe-grasp", type=int, default=d.safe_grasp, help="safe posture grasp id (0 rest)")
-    parser.add_argument("--driver", metavar="MODULE:FACTORY", help="hand driver factory (default: simulated hand)")
+    parser.add_argument("--driver", metavar="NAME|MODULE:FACTORY",
+                        help="hand driver: a built-in name ('--driver list' shows them and their options) or a "
+                             "factory (default: simulated hand)")
+    parser.add_argument("--grasp-map", metavar="FILE", help="grasp map TOML (default: the one shipped for the hand)")
+    parser.add_argument("--model", metavar="FILE", help="check the grasp map against this model's class names")
     parser.add_argument("--driver-opt", action="append", default=[], metavar="KEY=VALUE",
                         help="hand driver option, passed to FACTORY as a keyword (repeatable)")
     parser.add_argument("--log", metavar="FILE", help="simulated hand: append posture changes as JSON lines")
@@ -93,15 +106,37 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print a JSON summary on exit")
 
 
-def make_driver(spec: str | None, options: dict[str, str], log_path: str | None = None):
-    """The hand: ``spec`` ``MODULE:FACTORY`` called as ``FACTORY(**options)``, or the simulated hand (None)."""
+def load_checked_map(driver: str | None, map_path: str | None, model_path: str | None, safe_grasp: int):
+    """The grasp map a built-in driver of ``driver``'s name uses (None if it uses none and no file is given),
+    checked to cover the taxonomy and the model's class names (UsageError naming the missing ones)."""
+    from edge.grasp_map import HANDS, GraspMapError, default_grasp_map, load_grasp_map
+    from peers.errors import UsageError
+
+    hand = driver if driver in HANDS else None
+    if map_path is None and hand is None:
+        return None
+    try:
+        gmap = load_grasp_map(map_path, hand) if map_path else default_grasp_map(hand)
+        gmap.require(GRASPS, "the grasp taxonomy")
+        if model_path:
+            from peers.model_files import load_model
+
+            model = load_model(model_path)
+            gmap.require(model.class_names, f"the model {model_path}")
+    except GraspMapError as exc:
+        raise UsageError(str(exc)) from None
+    return gmap
+
+
+def make_driver(spec: str | None, options: dict[str, str], log_path: str | None = None, grasp_map=None,
+                safe_grasp: int = 0):
+    """The hand: a built-in driver NAME, ``MODULE:FACTORY`` called as ``FACTORY(**options)``, or the simulated
+    hand (None)."""
     if spec:
         from peers import drivers
-        from peers.errors import UsageError
 
-        if ":" not in spec:
-            raise UsageError(f"--driver {spec!r}: a hand driver is given as MODULE:FACTORY")
-        return drivers.create_driver("hand", spec, options)
+        context = None if ":" in spec else {"grasp_map": grasp_map, "safe_grasp": (safe_grasp, GRASPS[safe_grasp])}
+        return drivers.create_driver("hand", spec, options, context=context)
     return SimulatedHand(log_path)
 
 
@@ -172,6 +207,10 @@ class Actuator:
 
 
 def main(args: argparse.Namespace) -> int:
+    from peers.devices import print_driver_list_if_asked
+
+    if print_driver_list_if_asked("hand", args):
+        return 0
     keys = keys_from_args(args)
     logic = ActuatorLogic(ActuatorParams(args.deadman, args.dwell, args.max_age, args.max_future, args.safe_grasp))
     verifier = None
@@ -184,19 +223,34 @@ def main(args: argparse.Namespace) -> int:
         verifier = CommandVerifier(args.verify_cert, args.ca, common_name(keys.user, "fusion"), args.expected_model)
     from peers.drivers import parse_driver_opts
 
-    driver = make_driver(args.driver, parse_driver_opts(args.driver_opt), args.log)
+    options = parse_driver_opts(args.driver_opt)
+    grasp_map = load_checked_map(args.driver, args.grasp_map, args.model, args.safe_grasp)
+    driver = make_driver(args.driver, options, args.log, grasp_map, args.safe_grasp)
     stats = StreamStats()
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
+        feedback_pub = None
+        if hasattr(driver, "on_feedback"):  # a real hand's joints and touch, >= 50 Hz
+            feedback_pub = session.declare_publisher(keys.hand)
+            driver.on_feedback = lambda msg: feedback_pub.put(wire.encode_hand_feedback(msg))
         clock = ClockClient(session, keys.clock("fusion"), stats=stats, stream="clock.fusion").start() \
             if args.fusion_clock else None
         actuator = Actuator(session, keys, logic, driver, stats, verifier, clock).start()
         token = declare_presence(session, keys, "actuator")  # present = subscribed to commands
 
         def status():
-            return ("ok", f"posture {logic.grasps[logic.grasp]}")
+            posture = f"posture {logic.grasps[logic.grasp]}"
+            if not hasattr(driver, "health"):
+                return ("ok", posture)
+            hand_status, hand_message = driver.health()
+            return (hand_status, f"{posture}; hand {hand_message}")
 
-        health = HealthReporter(session, keys, "actuator", stats, status=status,
-                                extra_counters=lambda: {f"actuator.{k}": v for k, v in actuator.counters().items()})
+        def counters():
+            out = {f"actuator.{k}": v for k, v in actuator.counters().items()}
+            if hasattr(driver, "counters"):
+                out.update({f"hand.{k}": v for k, v in driver.counters().items()})
+            return out
+
+        health = HealthReporter(session, keys, "actuator", stats, status=status, extra_counters=counters)
         health.start()
         deadline = None if args.duration is None else time.monotonic() + args.duration
         try:
@@ -212,6 +266,8 @@ def main(args: argparse.Namespace) -> int:
                 clock.stop()
             token.undeclare()
             driver.close()
+            if feedback_pub is not None:
+                feedback_pub.undeclare()
     summary = {"device": "actuator", **actuator.counters(), "final_grasp": logic.grasp,
                "handler_errors": stats.totals()["handler_errors"]}
     print(json.dumps(summary) if args.json else f"actuator: {json.dumps(summary)}",

@@ -3,7 +3,8 @@
 Each module of this package is one driver. It declares, at top level and *without* importing its device
 library (that happens in ``create``, so a missing optional library costs nothing until it is used):
 
-- ``KIND``: ``"armband"`` or ``"glasses"``;
+- ``KIND``: ``"armband"``, ``"glasses"`` or ``"hand"`` (the actuator's: ``set_posture``, ``close``; see
+  :mod:`peers.actuator`; its ``create`` also gets the peer's ``grasp_map`` and ``safe_grasp``);
 - ``NAME``: the name given to ``--driver`` (two kinds may share a name, e.g. ``lsl``);
 - ``SUMMARY``: one line shown by ``--driver list``;
 - ``EXTRA``: the pip extra that brings its library (``"lsl"``, ``"brainflow"``, ``"pupil"``) or None;
@@ -24,6 +25,7 @@ how replay-like drivers (the tests' array recordings) take them.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import pkgutil
 from collections.abc import Callable, Sequence
@@ -33,7 +35,8 @@ from typing import Any
 
 from peers.errors import UsageError
 
-KINDS = ("armband", "glasses")
+KINDS = ("armband", "glasses", "hand")
+COMMAND_OF_KIND = {"hand": "actuator"}  # the command whose --driver takes drivers of a kind (default: the kind)
 
 
 class _Required:
@@ -68,6 +71,18 @@ def _modules() -> list[ModuleType]:
         if not info.name.startswith("_"):
             found.append(importlib.import_module(f"{__name__}.{info.name}"))
     return found
+
+
+def _named_module(kind: str, name: str) -> ModuleType | None:
+    """The driver module whose file is named after the driver (``ability-hand`` -> ``ability_hand.py``), found
+    without importing every driver (some import heavy libraries at top level); None if there is none."""
+    module_name = name.replace("-", "_")
+    if not module_name.isidentifier() or module_name.startswith("_"):
+        return None
+    if importlib.util.find_spec(f"{__name__}.{module_name}") is None:
+        return None
+    module = importlib.import_module(f"{__name__}.{module_name}")
+    return module if getattr(module, "KIND", None) == kind and getattr(module, "NAME", None) == name else None
 
 
 def available(kind: str) -> dict[str, ModuleType]:
@@ -107,9 +122,11 @@ def resolve_options(module: ModuleType, given: dict[str, str]) -> dict[str, Any]
     return out
 
 
-def create_driver(kind: str, spec: str, given: dict[str, str], replay: Any = None) -> Any:
+def create_driver(kind: str, spec: str, given: dict[str, str], replay: Any = None,
+                  context: dict[str, Any] | None = None) -> Any:
     """A driver from a built-in NAME or a ``MODULE:FACTORY`` spec, with ``--driver-opt`` strings (and the
-    replay flags for a factory that takes ``replay``)."""
+    replay flags for a factory that takes ``replay``; ``context``: keywords the peer gives a built-in driver's
+    ``create``, e.g. the actuator's grasp map)."""
     if ":" in spec:
         module_name, _, factory = spec.partition(":")
         try:
@@ -120,12 +137,14 @@ def create_driver(kind: str, spec: str, given: dict[str, str], replay: Any = Non
         if replay is not None and "replay" in inspect.signature(make).parameters:
             return make(replay=replay, **given)
         return make(**given)
-    drivers = available(kind)
+    named = _named_module(kind, spec)
+    drivers = {spec: named} if named is not None else available(kind)
     if spec not in drivers:
         raise UsageError(f"unknown {kind} driver {spec!r}; choose one of: {', '.join(sorted(drivers))} "
-                         f"(or MODULE:FACTORY; 'gazegrasp {kind} --driver list' shows their options)")
+                         f"(or MODULE:FACTORY; 'gazegrasp {COMMAND_OF_KIND.get(kind, kind)} --driver list' shows "
+                         "their options)")
     module = drivers[spec]
-    return module.create(**resolve_options(module, given))
+    return module.create(**resolve_options(module, given), **(context or {}))
 
 
 def describe(kind: str) -> str:
