@@ -191,9 +191,14 @@ class HandController:
         if self.mode == "grip":  # stop the built-in grip where it is: joint control holding the measured posture
             self._joints(reply.position, self.limits.max_speed, now)
             self.setpoint = reply.position
+        setpoint = list(self.setpoint) if self.setpoint is not None else None
         for i, why in new:
             self.held[i] = reply.position[i]
             self.counters[f"limit_{why}"] += 1
+            if setpoint is not None and (setpoint[i] - reply.position[i]) * self.closing[i] > 0:
+                setpoint[i] = reply.position[i]  # back to where it tripped now, not at the next step
+        if setpoint is not None:
+            self.setpoint = tuple(setpoint)
 
     @property
     def limited(self) -> int:

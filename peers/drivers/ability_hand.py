@@ -88,7 +88,8 @@ def _variant(text: str) -> int:
 OPTIONS = {
     "port": Option(REQUIRED, "serial port of the hand's UART/RS485 adapter, e.g. /dev/ttyUSB0"),
     "baud": Option(ah.DEFAULT_BAUD, "baud rate (the hand's default)", _baud),
-    "address": Option(ah.DEFAULT_ADDRESS, "hand address 1..255, decimal or 0x.. (the hand's default 0x50 = 80)", _address),
+    "address": Option(ah.DEFAULT_ADDRESS, "hand address 1..255, decimal or 0x.. (the hand's default 0x50 = 80)",
+                      _address),
     "rate": Option(100.0, "command and feedback rate, Hz (50..1000)", _rate),
     "reply": Option(0, "reply variant: 0 position+current+touch, 1 position+rotor velocity+touch, "
                        "2 position+current+velocity (the caps need current / touch)", _variant),
