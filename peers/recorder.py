@@ -5,8 +5,9 @@ Files (exactly the v1 format ``sim_sources.storage`` reads, plus one extra log i
 written with NaN x, y), ``frames.bin`` + ``frames.idx`` (``glasses/frame``: only streamed frames, run the
 glasses with ``--frames stream``), ``meta.json`` (subject, emg_fs, emg_channels, video kind "jpeg-log",
 ``clock`` and ``recorder`` fields), and ``events.log`` (every other message of the user — fixations, grasp
-commands, postures, health — as records ``<f8 receive time, <u2 key length, <u4 payload length, key,
-payload>`` with the raw msgpack payload; read with :func:`read_event_log`).
+commands, postures, a real hand's feedback (``actuator/hand``, counted ``hand_feedback``), health — as records
+``<f8 receive time, <u2 key length, <u4 payload length, key, payload>`` with the raw msgpack payload; read with
+:func:`read_event_log`).
 
 Crash safety and fsync policy: the writer thread takes what its queue holds (up to 64 messages) as one
 batch and appends the batch with one ``os.write`` per file as soon as it is decoded, then pauses 2 ms after a
@@ -118,7 +119,7 @@ class RecordingWriter:
         self.last_gaze_t = -np.inf
         self.last_frame_t = -np.inf
         self.frame_offset = 0
-        self.counts = {"emg_samples": 0, "gaze_samples": 0, "frames": 0, "events": 0}
+        self.counts = {"emg_samples": 0, "gaze_samples": 0, "frames": 0, "events": 0, "hand_feedback": 0}
         self._last_sync = time.monotonic()
         self._syncer: threading.Thread | None = None
         for name in ("emg.f32", "emg_t.f64", "gaze.f64"):
@@ -344,6 +345,8 @@ class Recorder:
         except ValueError:
             return
         self.writer.append_event(t_rx, key, payload)
+        if key == self.keys.hand:
+            self.writer.counts["hand_feedback"] += 1
 
     def _on_message(self, rx: Received) -> None:
         """A decoded EMG, gaze or frame message (writer thread): gap record, then written or held for its clock."""
