@@ -44,6 +44,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "push-model": ("peers.commands.push_model", "send a model file to the running fusion peer (live swap)"),
     "lsl-bridge": ("peers.lsl_bridge", "republish a user's streams as LSL outlets (LabRecorder, XDF)"),
     "dashboard": ("peers.dashboard", "live web dashboard: peers, EMG and onsets, scene and fixation, grasps"),
+    "export": ("peers.commands.export", "write a recorded session as MCAP with ROS 2 schemas (Foxglove, ros2 bag)"),
+    "ros2": ("peers.ros2", "grasp commands and hand as ROS 2 topics over Zenoh (rmw_zenoh's wire format)"),
 }
 
 
@@ -69,7 +71,14 @@ def version() -> str:
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error (the usage block of a big command buries the message): exit 2."""
+    """argparse with a one-line error (the usage block of a big command buries the message): exit 2.
+
+    Prefix matching is off: with it, ``evaluate --test X`` silently meant ``--test-repetition X``.
+    """
+
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str):  # type: ignore[override]
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
