@@ -218,6 +218,11 @@ def touch_newtons(raw: int) -> float:
     return FSR_C1 / (33000.0 / volts + 10000.0) + FSR_C2
 
 
+def touch_newtons_table() -> tuple[float, ...]:
+    """:func:`touch_newtons` of every 12-bit count 0..4095 (index it with the raw values)."""
+    return tuple(touch_newtons(raw) for raw in range(4096))
+
+
 def encode_reply(variant: int, position: Sequence[float], current: Sequence[float] | None = None,
                  velocity: Sequence[float] | None = None, touch: Sequence[int] | None = None, hot_cold: int = 0,
                  header: int | None = None) -> bytes:

@@ -694,7 +694,7 @@ def _f32_vector(value: Any, kind: str, name: str, n: int | None, max_n: int, all
     a = np.ascontiguousarray(value, dtype="<f4").reshape(-1)
     if (n is not None and len(a) != n) or len(a) > max_n:
         raise WireError(f"{kind}.{name}: {len(a)} values, expected {n if n is not None else f'at most {max_n}'}")
-    if np.isinf(a).any() or (not allow_nan and np.isnan(a).any()):
+    if not np.isfinite(a).all() and (not allow_nan or np.isinf(a).any()):  # (one ufunc in the common case)
         raise WireError(f"{kind}.{name}: {'inf' if allow_nan else 'NaN or inf'}")
     return a
 
@@ -735,7 +735,7 @@ def decode_hand_feedback(payload: bytes) -> HandFeedback:
         if len(raw) % 4:
             raise WireError(f"{k}.{name}: length is not a whole number of float32")
         a = np.frombuffer(raw, dtype="<f4")
-        if np.isinf(a).any() or (not allow_nan and np.isnan(a).any()):
+        if not np.isfinite(a).all() and (not allow_nan or np.isinf(a).any()):
             raise WireError(f"{k}.{name}: {'inf' if allow_nan else 'NaN or inf'}")
         return a
 

@@ -2,7 +2,7 @@
 
 The I/O shell around :mod:`edge.ability_hand` (framing, messages) and :class:`edge.hand_control.HandController`
 (rate limit, current limit, grip-force cap, link states). Two threads own the serial port (pyserial, the ``hand``
-extra): a **writer** that sends one frame per period (``rate`` Hz, default 100: position targets while joint
+extra): a **writer** that sends one frame per period (``rate`` Hz, default 60: position targets while joint
 targets are driven, read-only polls while a built-in grip runs or the hand does not answer; the hand leaves API
 mode after 300 ms without a command, so the stream must not stop), and a **reader** that feeds every byte to the
 :class:`edge.ability_hand.ReplyParser` and publishes each reply through ``on_feedback`` (the actuator sets it:
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
+import select
 import threading
 import time
 from typing import Any
@@ -44,6 +45,7 @@ SUMMARY = "PSYONIC Ability Hand, extended UART/RS485 API with byte stuffing (pys
 EXTRA = "hand"
 LOG = logging.getLogger(__name__)
 EXIT_TOLERANCE_DEG = 3.0
+DEFAULT_RATE = 60.0  # Hz: feedback >= 50 Hz with margin; each cycle costs the peer CPU (benchmarks/bench_hand.py)
 
 
 def _int_auto(text: str) -> int:
@@ -90,7 +92,7 @@ OPTIONS = {
     "baud": Option(ah.DEFAULT_BAUD, "baud rate (the hand's default)", _baud),
     "address": Option(ah.DEFAULT_ADDRESS, "hand address 1..255, decimal or 0x.. (the hand's default 0x50 = 80)",
                       _address),
-    "rate": Option(100.0, "command and feedback rate, Hz (50..1000)", _rate),
+    "rate": Option(DEFAULT_RATE, "command and feedback rate, Hz (50..1000)", _rate),
     "reply": Option(0, "reply variant: 0 position+current+touch, 1 position+rotor velocity+touch, "
                        "2 position+current+velocity (the caps need current / touch)", _variant),
     "current_limit": Option(HandLimits.current_limit, "per-joint motor current limit, A", _positive),
@@ -103,6 +105,9 @@ OPTIONS = {
 }
 
 
+_TOUCH_N = np.array(ah.touch_newtons_table(), np.float32)
+
+
 def _nan6() -> np.ndarray:
     return np.full(ah.N_JOINTS, np.nan, np.float32)
 
@@ -113,7 +118,8 @@ class AbilityHandDriver:
 
     name = NAME
 
-    def __init__(self, port: str, baud: int = ah.DEFAULT_BAUD, address: int = ah.DEFAULT_ADDRESS, rate: float = 100.0,
+    def __init__(self, port: str, baud: int = ah.DEFAULT_BAUD, address: int = ah.DEFAULT_ADDRESS,
+                 rate: float = DEFAULT_RATE,
                  reply: int = 0, current_limit: float = HandLimits.current_limit,
                  force_cap: float = HandLimits.force_cap, max_speed: float = HandLimits.max_speed,
                  connect_timeout: float = 3.0, reply_timeout: float = LinkParams.reply_timeout,
@@ -146,7 +152,7 @@ class AbilityHandDriver:
     def _open(self, first: bool = False):
         try:
             ser = self._serial_mod.Serial(port=self.port, baudrate=self.baud, bytesize=8, parity="N", stopbits=1,
-                                          timeout=0.02, write_timeout=0.05, exclusive=True)
+                                          timeout=0, write_timeout=0.05, exclusive=True)  # reads: select
         except (self._serial_mod.SerialException, OSError, ValueError) as exc:
             cause = exc.__context__ if isinstance(exc.__context__, OSError) else exc  # pyserial wraps the OSError
             reason = getattr(cause, "strerror", None) or str(cause)
@@ -209,8 +215,8 @@ class AbilityHandDriver:
                 else:
                     self._write_locked(self.ctrl.next_frames(now))
             next_t += self.period
-            if next_t < now:
-                next_t = now + self.period  # fell behind (a busy machine): do not burst to catch up
+            if next_t < now - 3 * self.period:
+                next_t = now  # far behind (a stalled machine): start a new schedule rather than burst
             self._stop.wait(max(0.0, next_t - time.monotonic()))
 
     def _reader(self) -> None:
@@ -219,9 +225,10 @@ class AbilityHandDriver:
             if ser is None:
                 self._stop.wait(0.01)
                 continue
-            try:
-                data = ser.read(max(1, ser.in_waiting))
-            except (self._serial_mod.SerialException, OSError, TypeError, AttributeError) as exc:
+            try:  # one wake-up and one read per burst of bytes (pyserial's blocking read returns byte by byte)
+                ready, _, _ = select.select([ser.fileno()], [], [], 0.05)
+                data = ser.read(4096) if ready else b""
+            except (self._serial_mod.SerialException, OSError, TypeError, AttributeError, ValueError) as exc:
                 with self.lock:  # (TypeError/AttributeError: pyserial on a port closed under the read)
                     self._fail(ser, exc)
                 continue
@@ -253,8 +260,7 @@ class AbilityHandDriver:
         target = self.ctrl.target_degrees()
         active = self.ctrl.active
         grasp, name = (active[1], active[2]) if active is not None else self.safe
-        touch = np.array([ah.touch_newtons(t) for t in reply.touch], np.float32) if reply.touch is not None \
-            else np.zeros(0, np.float32)
+        touch = _TOUCH_N[list(reply.touch)] if reply.touch is not None else np.zeros(0, np.float32)
         return wire.HandFeedback(
             self._seq, now, NAME, ah.JOINTS, np.array(reply.position, np.float32),
             np.array(reply.current, np.float32) if reply.current is not None else _nan6(),
