@@ -13,7 +13,9 @@ every valid frame addressed to the hand, as the hand does in its standard respon
   (0xA0 + r) and miscellaneous headers are answered with the last reply variant;
 - an **object**: ``obstacle`` degrees per joint (None: free) where a closing joint stops; pushing further raises
   that joint's current (``stall_current`` A at ``obstacle + 10`` degrees of push) and the touch sensors of its
-  finger (to ``stall_touch`` counts), so a driver's current limit and grip-force cap can be exercised;
+  finger (to ``stall_touch`` counts), so a driver's current limit and grip-force cap can be exercised. The
+  squeeze stays when the push stops (the worm-geared fingers hold their force without current) until the
+  finger is commanded open again;
 - the reply carries positions, currents or rotor velocities, the 30 touch sensors and the hot/cold byte
   (``hot_cold``) in the variant the command asked for.
 
@@ -73,6 +75,7 @@ class AbilityHandSim:
         self.mode = mode
         self._rng = random.Random(seed)
         self.position = [0.0] * ah.N_JOINTS
+        self.squeeze = [0.0] * ah.N_JOINTS  # degrees of push the finger holds against the object
         self.target = list(self.position)
         self.speed = speed
         self.variant = 0
@@ -210,11 +213,15 @@ class AbilityHandSim:
 
     def _reply(self, fd: int) -> None:
         pushes = [self._push(i) for i in range(ah.N_JOINTS)]
+        for i, p in enumerate(pushes):
+            ob = self.obstacle[i]
+            opening = ob is not None and (self.target[i] - ob) * (-1.0 if i == 5 else 1.0) < -0.5  # (int16 steps)
+            self.squeeze[i] = 0.0 if opening else max(self.squeeze[i], p)
         current = [min(1.0, p / 10.0) * self.stall_current + 0.05 for p in pushes]
         velocity = [0.0] * ah.N_JOINTS
         touch = []
         for finger in range(5):
-            level = int(min(1.0, pushes[finger] / 10.0) * self.stall_touch)
+            level = int(min(1.0, self.squeeze[finger] / 10.0) * self.stall_touch)
             touch += [level if s < 3 else level // 2 for s in range(6)]
         payload = bytearray(ah.encode_reply(self.variant, self.position, current, velocity, touch, self.hot_cold))
         out = b""

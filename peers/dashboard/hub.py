@@ -89,7 +89,7 @@ class DashboardMonitor(Monitor):
     def start(self) -> DashboardMonitor:
         k = self.keys
         self._subs.append(self.session.liveliness().declare_subscriber(k.alive_all, self._on_alive, history=True))
-        for key in (k.emg, k.gaze, k.fixation, k.grasp, k.posture, k.cue, k.segment, k.health_all):
+        for key in (k.emg, k.gaze, k.fixation, k.grasp, k.posture, k.cue, k.segment, k.health_all, k.hand):
             self._subs.append(self.session.declare_subscriber(key, self._on_sample))
         for client in self.clocks.values():
             client.start()
@@ -125,6 +125,14 @@ def _r(x: float, nd: int = 3) -> float | None:
     return round(float(x), nd) if x is not None and math.isfinite(x) else None
 
 
+def _hand_state(msg: wire.HandFeedback, t: float) -> dict:
+    """The hand panel's state: joint angles and setpoints (degrees), currents (A), touch forces (N), flags."""
+    return {"t": t, "seq": msg.seq, "hand": msg.hand, "joints": list(msg.joints), "grasp_name": msg.grasp_name,
+            "position": [_r(v, 2) for v in msg.position], "target": [_r(v, 2) for v in msg.target],
+            "current": [_r(v, 3) for v in msg.current], "touch": [_r(v, 2) for v in msg.touch],
+            "limited": msg.limited, "hot_cold": msg.hot_cold}
+
+
 class Hub:
     """All the dashboard's state; thread-safe. ``start()``, ``stop()``, ``delta(seq)``, ``full()``."""
 
@@ -158,6 +166,7 @@ class Hub:
         self.grasp: dict | None = None
         self._last_tl: tuple | None = None
         self.posture: dict | None = None
+        self.hand: dict | None = None  # a real hand's latest feedback (the hand panel)
         self.cue: dict | None = None
         self.gaze: dict | None = None
         self.fixation: dict | None = None
@@ -220,6 +229,8 @@ class Hub:
                                 "command_seq": msg.command_seq}
                 if msg.reason != "command":
                     self.safety.append({"t": self.rel(t_rx), "text": f"posture {msg.name}: {msg.reason}"})
+            elif stream == "hand":
+                self.hand = _hand_state(msg, self.rel(t_rx))
             elif stream == "fixation":
                 self.fixation = {"id": msg.id, "x": _r(msg.x, 4), "y": _r(msg.y, 4), "t": self.rel(t_rx),
                                  "duration": _r(msg.duration), "onset_id": msg.onset_id}
@@ -406,7 +417,8 @@ class Hub:
                             if k.startswith("actuator.") and v} if actuator_h else {})
         return {"now": self.rel(t), "base": self.keys.base, "peers": peers, "missing": missing, "mode": mode,
                 "streams": streams, "clocks": clocks, "rejected": rejected, "alerts": list(self.alerts)[-12:],
-                "grasp": self.grasp, "latency": latency, "posture": self.posture, "safety": list(self.safety)[-10:],
+                "grasp": self.grasp, "latency": latency, "posture": self.posture, "hand": self.hand,
+                "safety": list(self.safety)[-10:],
                 "safety_counters": safety_counters, "cue": self.cue, "gaze": self.gaze, "fixation": self.fixation,
                 "clients": self.clients() if self.clients is not None else {},
                 "dashboard": {"emg_dropped": self.emg_dropped, "ignored_devices": self.monitor.ignored,

@@ -112,6 +112,7 @@ function draw() {
   drawOnsets(st);
   drawScene(st);
   drawFixation();
+  drawHand(st);
   gg.draws += 1;
   if (st.grasp) {
     gg.graspSeq = st.grasp.seq;
@@ -194,6 +195,32 @@ function drawGrasp(st) {
     ctx.fillStyle = hue(tl[i][1]); ctx.fillRect(x0, 2, Math.max(1, x1 - x0), H / 2 - 4);
     ctx.fillStyle = hue(tl[i][3]); ctx.fillRect(x0, H / 2 + 2, Math.max(1, x1 - x0), H / 2 - 4);
   }
+}
+
+const FINGERS = ["index", "middle", "ring", "pinky", "thumb"];
+
+function drawHand(st) {  // joint bars and touch map from the actuator's hand_feedback (DOM only on a new message)
+  const h = st.hand;
+  if (!h || h.seq === S.handSeq) return;
+  S.handSeq = h.seq;
+  gg.handSeq = h.seq;
+  $("hand-info").textContent = `${h.hand} · ${h.grasp_name} · #${h.seq}` + (h.hot_cold ? " · HOT" : "");
+  $("hand-joints").innerHTML = h.joints.map((j, i) => {
+    const p = h.position[i], tg = h.target[i], held = (h.limited >> i) & 1;
+    const w = Math.min(100, Math.abs(p ?? 0)), tick = tg === null ? "" : `<div class="tick" style="left:${Math.min(100, Math.abs(tg))}%"></div>`;
+    return `<div class="joint${held ? " held" : ""}" data-joint="${esc(j)}" data-pos="${p}"><span>${esc(j)}</span>` +
+      `<div class="track"><div class="fill" style="width:${w}%"></div>${tick}</div>` +
+      `<span>${fmt(p, 1)}° ${h.current[i] === null ? "" : fmt(h.current[i], 2) + " A"}</span></div>`;
+  }).join("");
+  const cells = [];
+  for (let f = 0; f < h.touch.length / 6; f++) {
+    cells.push(`<div>${FINGERS[f] ?? f}</div>`);
+    for (let k = 0; k < 6; k++) {
+      const n = h.touch[6 * f + k] ?? 0, a = Math.min(1, n / 7);
+      cells.push(`<div class="cell" data-n="${n}" style="background:hsl(${30 - 30 * a} 90% ${20 + 45 * a}%)">${fmt(n, 1)}</div>`);
+    }
+  }
+  $("hand-touch").innerHTML = cells.join("") || "<div>no touch data in this reply variant</div>";
 }
 
 function drawCue(st) {
