@@ -42,11 +42,6 @@ from dataclasses import dataclass
 from importlib import resources
 from typing import Any
 
-try:
-    import tomllib
-except ModuleNotFoundError:  # Python 3.10: the same parser as the backport (the `hand` extra brings it)
-    import tomli as tomllib  # type: ignore[no-redef]
-
 MAP_VERSION = 1
 
 
@@ -190,8 +185,21 @@ def _entry(hand: HandSpec, name: str, raw: Any, where: str) -> Target:
     return JointTarget(tuple(degrees), speed)
 
 
+def _toml():
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10: the backport, same API (the `hand` extra brings it)
+        try:
+            import tomli as tomllib  # type: ignore[no-redef]
+        except ModuleNotFoundError:
+            raise GraspMapError("reading a grasp map on Python 3.10 needs tomli: pip install 'gazegrasp[hand]'") \
+                from None
+    return tomllib
+
+
 def parse_grasp_map(text: str, source: str = "<map>", hand: str | None = None) -> GraspMap:
     """Parse and validate a map's TOML text (``hand``: the hand it must be written for, if given)."""
+    tomllib = _toml()
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
