@@ -93,6 +93,8 @@ class HandController:
         self._api_mode = False  # our last control frame took API control (position targets)
         self.held: list[float | None] = [None] * n  # latched joints: the angle they may not close past
         self.measured: ah.Reply | None = None
+        # the smallest raw touch count whose force reaches the cap (4096: the cap is out of the sensors' reach)
+        self._force_cap_raw = next((r for r in range(4096) if ah.touch_newtons(r) >= self.limits.force_cap), 4096)
         self.counters = {"replies": 0, "bad_frames": 0, "refused": 0, "limit_current": 0, "limit_force": 0,
                          "io_errors": 0, "reconnects": 0, "silences": 0, "grips_sent": 0}
 
@@ -184,7 +186,10 @@ class HandController:
         tripped: list[tuple[int, str]] = []
         if reply.current is not None:
             tripped += [(i, "current") for i, c in enumerate(reply.current) if abs(c) >= self.limits.current_limit]
-        tripped += [(i, "force") for i, f in enumerate(self.finger_forces(reply)) if f >= self.limits.force_cap]
+        if reply.touch is not None:  # compared as raw counts (touch_newtons is increasing): no conversion per reply
+            touch, cap = reply.touch, self._force_cap_raw
+            tripped += [(f, "force") for f in range(len(touch) // FINGER_SENSORS)
+                        if max(touch[f * FINGER_SENSORS:(f + 1) * FINGER_SENSORS]) >= cap]
         new = [(i, why) for i, why in tripped if self.held[i] is None]
         if not new or self.mode == "none":
             return
