@@ -244,29 +244,29 @@ class AbilityHandDriver:
                 self._bad_seen = bad
                 for reply in replies:
                     self.ctrl.on_reply(reply, now)
-                    messages.append(self._feedback(reply, now))
+                    self._seq += 1  # what the message needs of the controller, taken under the lock
+                    active = self.ctrl.active
+                    messages.append((self._seq, reply, self.ctrl.target_degrees(), self.ctrl.limited,
+                                     (active[1], active[2]) if active is not None else self.safe))
                 if replies:
                     self._answered.notify_all()
             sink = self.on_feedback
             if sink is not None:
-                for msg in messages:
+                for seq, reply, target, limited, grasp in messages:  # built outside the lock: set_posture waits less
                     try:
-                        sink(msg)
+                        sink(self._feedback(seq, now, reply, target, limited, grasp))
                     except Exception as exc:  # a publishing failure must not stop the reader
                         LOG.warning(f"{NAME}: feedback publish failed: {exc!r}")
 
-    def _feedback(self, reply: ah.Reply, now: float) -> wire.HandFeedback:
-        self._seq += 1
-        target = self.ctrl.target_degrees()
-        active = self.ctrl.active
-        grasp, name = (active[1], active[2]) if active is not None else self.safe
+    @staticmethod
+    def _feedback(seq: int, now: float, reply: ah.Reply, target: tuple[float, ...] | None, limited: int,
+                  grasp: tuple[int, str]) -> wire.HandFeedback:
         touch = _TOUCH_N[list(reply.touch)] if reply.touch is not None else np.zeros(0, np.float32)
         return wire.HandFeedback(
-            self._seq, now, NAME, ah.JOINTS, np.array(reply.position, np.float32),
+            seq, now, NAME, ah.JOINTS, np.array(reply.position, np.float32),
             np.array(reply.current, np.float32) if reply.current is not None else _nan6(),
             np.array(reply.velocity, np.float32) if reply.velocity is not None else _nan6(), touch,
-            np.array(target, np.float32) if target is not None else _nan6(), reply.hot_cold, self.ctrl.limited,
-            grasp, name)
+            np.array(target, np.float32) if target is not None else _nan6(), reply.hot_cold, limited, *grasp)
 
     # ------------------------------------------------------------------------------------------ driver API
     def set_posture(self, grasp: int, name: str) -> None:
