@@ -80,7 +80,9 @@ def _pct(values, q):
 
 
 def _stats(values) -> dict:
-    return {"n": len(values), "p50_ms": _pct(values, 50), "p99_ms": _pct(values, 99), "max_ms": _pct(values, 100)}
+    over = round(float(np.mean(np.asarray(values) > 2e-3)), 3) if len(values) else None
+    return {"n": len(values), "p50_ms": _pct(values, 50), "p99_ms": _pct(values, 99), "max_ms": _pct(values, 100),
+            "share_over_2ms": over}
 
 
 def bench_latency(endpoint: str, changes: int, tmp: Path) -> dict:

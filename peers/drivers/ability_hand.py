@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import select
 import threading
 import time
@@ -178,7 +179,12 @@ class AbilityHandDriver:
         if ser is None or not frames:
             return
         try:
-            ser.write(frames)
+            try:  # one write(2) on the (non-blocking) port: a few dozen bytes fit the tty's buffer
+                n = os.write(ser.fileno(), frames)
+            except BlockingIOError:
+                n = 0
+            if n < len(frames):
+                ser.write(frames[n:])  # the rest through pyserial, which waits for room (write_timeout)
         except (self._serial_mod.SerialException, OSError) as exc:
             self._fail(ser, exc)
 
