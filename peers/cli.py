@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("peers.commands.demo", "run the whole system on loopback with a synthetic subject (the main job)"),
     "synth": ("peers.commands.synth", "generate synthetic MeganePro-like recordings"),
     "inspect": ("peers.commands.inspect", "summarize a recording (synthetic directory or MDS1 .mat)"),
+    "import": ("peers.commands.import_segments", "import a real dataset (one file per repetition x class)"),
     "fixations": ("peers.commands.fixations", "run the online fixation detector over a recording"),
     "show-fixation": ("peers.commands.show_fixation", "draw frame, gaze, segmentation and patch to a PNG"),
     "vision-eval": ("peers.commands.vision_eval", "measure segmentation IoU and CNN feature quality"),
@@ -43,6 +44,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "push-model": ("peers.commands.push_model", "send a model file to the running fusion peer (live swap)"),
     "lsl-bridge": ("peers.lsl_bridge", "republish a user's streams as LSL outlets (LabRecorder, XDF)"),
     "dashboard": ("peers.dashboard", "live web dashboard: peers, EMG and onsets, scene and fixation, grasps"),
+    "export": ("peers.commands.export", "write a recorded session as MCAP with ROS 2 schemas (Foxglove, ros2 bag)"),
+    "ros2": ("peers.ros2", "grasp commands and hand as ROS 2 topics over Zenoh (rmw_zenoh's wire format)"),
 }
 
 
@@ -68,10 +71,12 @@ def version() -> str:
 
 
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error (the usage block of a big command buries the message): exit 2. No prefix
-    matching: ``evaluate --test X`` would otherwise silently mean ``--test-repetition X``."""
+    """argparse with a one-line error (the usage block of a big command buries the message): exit 2.
 
-    def __init__(self, *args, **kwargs) -> None:
+    Prefix matching is off: with it, ``evaluate --test X`` silently meant ``--test-repetition X``.
+    """
+
+    def __init__(self, *args, **kwargs):
         kwargs.setdefault("allow_abbrev", False)
         super().__init__(*args, **kwargs)
 

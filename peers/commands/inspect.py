@@ -1,5 +1,7 @@
 """``gazegrasp inspect --data PATH [--subject ID] [--json]``: summarize a recording (directory or MDS1 .mat
-file); ``gazegrasp inspect --model FILE [--json]``: a model file (``.npz`` of ``gazegrasp train``). The older
+file); ``gazegrasp inspect --model FILE [--json]``: a model file (``.npz`` of ``gazegrasp train``);
+``gazegrasp inspect --data DIR --preset NAME | --layout PATTERN --fs HZ`` (or an imported folder): a real dataset
+of one file per repetition x class (:mod:`peers.commands.segment_summary`). The older
 ``gazegrasp inspect PATH`` (either kind) still works.
 
 A model: ``--json`` prints ``model_id``, ``subject``, ``created``, ``grid``, ``cv_accuracy``, ``cues`` (and
@@ -23,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from peers.arguments import add_data_argument, data_path
+from peers.arguments import add_data_argument, check_subject, data_path, positive_int
 from peers.errors import UsageError
 
 
@@ -34,6 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a model file (.npz of gazegrasp train) to summarize instead of a recording")
     parser.add_argument("--subject", default=None, help="subject to inspect in a directory of subjects")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    from sim_sources.segments import add_layout_arguments
+
+    add_layout_arguments(parser)  # a real dataset of one file per repetition x class (peers.commands.segment_summary)
+    parser.add_argument("--workers", type=positive_int, default=1, metavar="N",
+                        help="processes parsing a real dataset's files (default 1)")
 
 
 def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
@@ -73,7 +80,8 @@ def _inspect_model(path: Path, args: argparse.Namespace) -> int:
     from edge.model_io import model_card
     from peers.model_files import load_model
 
-    card = model_card(load_model(path))  # a ModelError: one line, exit 1 (peers.cli)
+    model = load_model(path)  # a ModelError: one line, exit 1 (peers.cli)
+    card = {**model_card(model), "tick_cost": tick_cost(model)}
     if args.json:
         print(json.dumps(card))
         return 0
@@ -83,6 +91,50 @@ def _inspect_model(path: Path, args: argparse.Namespace) -> int:
     print(f"grid         {card['grid'] if isinstance(card['grid'], str) else json.dumps(card['grid'])}")
     print(f"cv accuracy  {'n/a' if cv is None else f'{cv:.3f}'}   cues {', '.join(card['cues'])}")
     print(f"classes      {', '.join(card['classes'])}")
+    cost = card["tick_cost"]
+    rows = ", ".join(f"{k} {v}" + (f" of {cost['source_rows'][k]}" if k in cost["source_rows"] else "")
+                     for k, v in cost["rows"].items())
+    print(f"per tick     rows {rows}; EMG term {cost['us_p50']:.0f} us p50 here "
+          f"({cost['ticks_measured']} ticks, one thread)")
+    return 0
+
+
+def tick_cost(model, ticks: int = 300) -> dict:
+    """The per-tick cost of the fusion peer's prediction with ``model``: the training rows each classifier's EMG
+    term runs over (a reduced tick term's basis when the model has one) and the time of one EMG-only tick
+    measured here (microseconds, p50 and p99 of ``ticks`` predictions of training vectors)."""
+    import time
+
+    import numpy as np
+
+    from edge.online_predictor import OnlinePredictor
+
+    predictor = OnlinePredictor(model)
+    x = np.asarray(model.fallback.X_fit_["emg"], np.float32) / np.float32(model.cue_scales.get("emg", 1.0))
+    rows = x[np.linspace(0, len(x) - 1, min(ticks, len(x))).astype(int)]
+    times = []
+    for row in rows:
+        t0 = time.perf_counter()
+        predictor.predict(row)
+        times.append(time.perf_counter() - t0)
+    us = np.asarray(times) * 1e6
+    return {"rows": predictor.tick_rows,
+            "source_rows": {k: t.source_rows for k, t in model.tick_terms.items()},
+            "fit_rel_rmse": {k: t.fit_rel_rmse for k, t in model.tick_terms.items()},
+            "us_p50": float(np.percentile(us, 50)), "us_p99": float(np.percentile(us, 99)),
+            "ticks_measured": len(us)}
+
+
+def _inspect_segments(path: Path, ds, args: argparse.Namespace) -> int:
+    from peers.commands.segment_summary import print_summary, summarize_segments
+
+    if args.subject is not None and args.subject not in ds.subjects():
+        raise UsageError(f"--subject {args.subject}: not in {path} (subjects: {', '.join(ds.subjects())})")
+    info = summarize_segments(ds, args.subject, workers=args.workers)
+    if args.json:
+        print(json.dumps(info))
+    else:
+        print_summary(info)
     return 0
 
 
@@ -93,9 +145,15 @@ def main(args: argparse.Namespace) -> int:
         if args.data is not None:
             raise UsageError("give --data (a recording) or --model (a model file), not both")
         return _inspect_model(args.model, args)
+    from sim_sources.segments import open_from_args
+
     path = data_path(args)
+    ds = open_from_args(path, args)  # a real dataset (a layout given, or an imported folder)
+    if ds is not None:
+        return _inspect_segments(path, ds, args)
     if path.is_file() and path.suffix == ".npz":  # the older `inspect MODEL.npz`
         return _inspect_model(path, args)
+    check_subject(str(path), args.subject)
     info = summarize(path, args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
     if args.json:
         print(json.dumps(info))
