@@ -42,9 +42,10 @@ def _run(*args, timeout=60):
 def test_actuator_drives_the_hand_publishes_records_and_reports_health(tmp_path):
     sim = AbilityHandSim(tmp_path / "ttyHAND").start()
     out = tmp_path / "rec"
-    feedback, health = [], []
+    feedback, health, raw = [], [], []
     with Router() as router, open_test_session(router.endpoint) as s:
-        s.declare_subscriber(KEYS.hand, lambda smp: feedback.append(wire.decode_hand_feedback(smp.payload.to_bytes())))
+        s.declare_subscriber(KEYS.hand, lambda smp: (raw.append(smp.payload.to_bytes()),
+                                                     feedback.append(wire.decode_hand_feedback(raw[-1]))))
         s.declare_subscriber(KEYS.health("actuator"),
                              lambda smp: health.append(wire.decode_health(smp.payload.to_bytes())))
         recorder = spawn_peer("record", "--out", str(out), "--json", endpoint=router.endpoint)
@@ -74,7 +75,10 @@ def test_actuator_drives_the_hand_publishes_records_and_reports_health(tmp_path)
             wait_for(lambda: health[-1].status == "ok", 10, what="healthy again")
         finally:
             code = stop_peer(actuator)
-            time.sleep(0.3)  # let the recorder take the last feedback
+            # the recorder has written the last feedback this session saw (both subscribed before the hand moved)
+            wait_for(lambda: raw and (out / "events.log").exists() and raw[-1] in
+                     [p for _, k, p in read_event_log(out / "events.log") if k == KEYS.hand], 10,
+                     what="the last feedback recorded")
             assert stop_peer(recorder) == 0
             sim.stop()
     assert code == 0, actuator.stderr.read()
