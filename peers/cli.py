@@ -41,6 +41,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("peers.commands.bench", "measure end-to-end performance figures"),
     "protocol": ("peers.protocol", "run an acquisition protocol: cue the subject, publish the cues"),
     "push-model": ("peers.commands.push_model", "send a model file to the running fusion peer (live swap)"),
+    "recalibrate": ("peers.commands.recalibrate", "update a model with a new session's first repetitions"),
     "lsl-bridge": ("peers.lsl_bridge", "republish a user's streams as LSL outlets (LabRecorder, XDF)"),
     "dashboard": ("peers.dashboard", "live web dashboard: peers, EMG and onsets, scene and fixation, grasps"),
 }

@@ -72,30 +72,40 @@ def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str
     return times[keep], feats[keep], name
 
 
-def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
-                    cache_dir: str | Path | None = None, repetitions=None, progress: bool = False):
-    """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small"."""
+def session_samples(rec, dataset, vision: bool = True, backbone: str | None = None,
+                    cache_dir: str | Path | None = None):
+    """(samples, excluded sample count, fixation times or None, backbone name or None, (front-end end, vision end)
+    perf_counter times) of a recording: its relabeled :class:`edge.datasets.SampleSet` with the visual cue when
+    ``vision`` and the recording has video, the samples in the recording's excluded spans left out."""
     from edge.datasets import recording_samples
-    from edge.evaluation import TrainParams, train_model
     from edge.frontend import process_recording
 
-    params = TrainParams(grid=grid_by_name(grid))
     times = feats = name = None
-    t0 = time.perf_counter()
-    front = process_recording(rec, params.dataset.frontend)
+    front = process_recording(rec, dataset.frontend)
     t1 = time.perf_counter()
     if vision:
         times, feats, name = visual_cue(rec, front, backbone, cache_dir)
     t2 = time.perf_counter()
-    samples = recording_samples(rec, params.dataset, True, times, feats, front)
+    samples = recording_samples(rec, dataset, True, times, feats, front)
     excluded = 0
     spans = rec.meta.get("excluded_spans") or []
     if spans:
         from edge.cue_labels import excluded_mask
 
-        drop = excluded_mask(samples.t, spans, params.dataset.frontend.mdwt.window_s)
+        drop = excluded_mask(samples.t, spans, dataset.frontend.mdwt.window_s)
         excluded = int(drop.sum())
         samples = samples.take(np.flatnonzero(~drop))
+    return samples, excluded, times, name, (t1, t2)
+
+
+def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
+                    cache_dir: str | Path | None = None, repetitions=None, progress: bool = False):
+    """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small"."""
+    from edge.evaluation import TrainParams, train_model
+
+    params = TrainParams(grid=grid_by_name(grid))
+    t0 = time.perf_counter()
+    samples, excluded, times, name, (t1, t2) = session_samples(rec, params.dataset, vision, backbone, cache_dir)
     model = train_model(rec, params, backbone=name, repetitions=repetitions, progress=progress, samples=samples)
     model.info.update({"frontend_s": t1 - t0, "vision_s": t2 - t1, "total_s": time.perf_counter() - t0,
                        "grid_name": grid if grid in GRIDS else Path(grid).name, "excluded_samples": excluded,
