@@ -56,6 +56,8 @@ def _accuracy(model, samples) -> float | None:
 
 
 def main(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from edge.evaluation import TrainParams
     from edge.recalibration import (
         ModelRecalibrator,
@@ -84,6 +86,10 @@ def main(args: argparse.Namespace) -> int:
         if rec.labels is None:
             raise RecordingError(f"{args.data}: no labels (a recorded session needs the protocol's cues in "
                                  "events.log: run gazegrasp protocol while recording)")
+        present = np.unique(rec.labels.best_repetition[rec.labels.best_repetition > 0])
+        if len(present) < args.reps:  # known from the labels: refuse before the front end runs
+            raise RecordingError(f"{args.data}: the session has {len(present)} repetition(s), fewer than the "
+                                 f"{args.reps} asked for (--reps)")
     except (RecordingError, OSError) as exc:
         raise UsageError(str(exc)) from None
     why = check_session(old, rec.n_channels, rec.emg_fs)
