@@ -286,10 +286,11 @@ class IncrementalKRLS:
             self._refactor(rows, y_all, gen, "float64")
             return
         n, m = self.factor_.shape[0], len(y)
-        factor = torch.zeros((n + m, n + m), dtype=dt)
+        factor = torch.empty((n + m, n + m), dtype=dt)  # not zeros: only the upper-right block needs them
         factor[:n, :n] = self.factor_
+        factor[:n, n:] = 0.0
         factor[n:, :n] = w.T
-        factor[n:, n:] = ls
+        factor[n:, n:] = ls  # lower triangular, zeros above its diagonal
         self.factor_ = factor
         self.X_fit_, self.y_fit_, self.generation_ = rows, y_all, gen
         self._solve()
