@@ -19,6 +19,7 @@ State start: the causal filter's state is initialised to the steady state for th
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy import signal
@@ -49,7 +50,11 @@ class PowerlineParams:
 
 def notch_sos(fs: float, params: PowerlineParams | None = None) -> np.ndarray:
     """Second-order sections (S, 6) of the notch cascade at sample rate ``fs`` (Hz); (0, 6) when disabled."""
-    p = params or PowerlineParams()
+    return _notch_sos(float(fs), params or PowerlineParams()).copy()
+
+
+@lru_cache(maxsize=32)  # the design costs ~25 ms; a dataset of short files filters thousands of them
+def _notch_sos(fs: float, p: PowerlineParams) -> np.ndarray:
     if not fs > 0:
         raise PowerlineError(f"sample rate must be positive, got {fs}")
     freqs = [k * p.mains_hz for k in range(1, p.n_harmonics + 1) if k * p.mains_hz < 0.95 * fs / 2]

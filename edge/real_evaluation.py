@@ -32,6 +32,7 @@ sign-change counts (ZC, SSC) of a never-negative signal, carry no information th
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 
@@ -257,8 +258,10 @@ def _fit_predict_baseline(method: str, train: FeatureTable, test: FeatureTable) 
     svm = _svm()
     if svm is None:
         return None, "scikit-learn is not installed (pip install 'gazegrasp[baselines]')"
-    svm.fit(x_tr, train.label)
-    return svm.classes_[np.argmax(svm.predict_proba(x_te), axis=1)], ""
+    with warnings.catch_warnings():  # scikit-learn 1.9 deprecates probability=True; LibEMG 2.0.3 uses it
+        warnings.simplefilter("ignore", FutureWarning)
+        svm.fit(x_tr, train.label)
+        return svm.classes_[np.argmax(svm.predict_proba(x_te), axis=1)], ""
 
 
 def evaluate_subject(train_segments: Sequence[LabelledSegment], test_segments: Sequence[LabelledSegment],

@@ -65,20 +65,21 @@ def _moments(w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return m0, m2, m4, d1, d2
 
 
-def _tdpsd_one(name: str, w: np.ndarray) -> np.ndarray:
+def _tdpsd_values(w: np.ndarray) -> dict[str, np.ndarray]:
+    """The six TDPSD quantities of one signal version (before the -2 f_b f_f / (...) combination)."""
     m0, m2, m4, d1, d2 = _moments(w)
     with np.errstate(divide="ignore", invalid="ignore"):
-        if name == "M0":
-            return np.log(np.abs(m0))
-        if name == "M2":
-            return np.log(np.abs(m0 - m2))
-        if name == "M4":
-            return np.log(np.abs(m0 - m4))
-        if name == "SPARSI":
-            return np.log(np.abs(np.sqrt(np.abs((m0 - m2) * (m0 - m4))) / m0))
-        if name == "IRF":
-            return np.log(np.abs(m2 / np.sqrt(m0 * m4)))
-        return np.log(np.abs(np.sqrt(np.sum(np.abs(d1), axis=2) / np.sum(np.abs(d2), axis=2))))  # WLF
+        return {"M0": np.log(np.abs(m0)), "M2": np.log(np.abs(m0 - m2)), "M4": np.log(np.abs(m0 - m4)),
+                "SPARSI": np.log(np.abs(np.sqrt(np.abs((m0 - m2) * (m0 - m4))) / m0)),
+                "IRF": np.log(np.abs(m2 / np.sqrt(m0 * m4))),
+                "WLF": np.log(np.abs(np.sqrt(np.sum(np.abs(d1), axis=2) / np.sum(np.abs(d2), axis=2))))}
+
+
+def _tdpsd(names: Sequence[str], w: np.ndarray) -> list[np.ndarray]:
+    fb = _tdpsd_values(w)
+    ff = _tdpsd_values(np.log(w**2 + np.spacing(1)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return [-2.0 * ff[n] * fb[n] / (ff[n] * ff[n] + fb[n] * fb[n]) for n in names]
 
 
 def _l_scale(w: np.ndarray) -> np.ndarray:
@@ -115,10 +116,7 @@ def feature(name: str, windows: np.ndarray) -> np.ndarray:
     if name == "WAMP":
         return np.sum(np.abs(np.diff(w, axis=2)) > WAMP_THRESHOLD, axis=2).astype(np.float64)
     if name in FEATURE_GROUPS["TDPSD"]:
-        fb = _tdpsd_one(name, w)
-        ff = _tdpsd_one(name, np.log(w**2 + np.spacing(1)))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return -2.0 * ff * fb / (ff * ff + fb * fb)
+        return _tdpsd([name], w)[0]
     raise FeatureError(f"unknown time-domain feature {name!r}")
 
 
@@ -128,4 +126,6 @@ def group_features(group: str | Sequence[str], windows: np.ndarray) -> np.ndarra
     names = FEATURE_GROUPS.get(group) if isinstance(group, str) else tuple(group)
     if names is None:
         raise FeatureError(f"unknown feature group {group!r}; expected one of {sorted(FEATURE_GROUPS)}")
+    if names == FEATURE_GROUPS["TDPSD"]:  # the moments once for all six
+        return np.concatenate(_tdpsd(names, np.asarray(windows, dtype=np.float64)), axis=1)
     return np.concatenate([feature(n, windows) for n in names], axis=1)

@@ -115,6 +115,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replay held-out repetitions through the online pipeline (measured vision latency)")
     parser.add_argument("--test-repetition", type=int, default=None, help="--online: only this held-out repetition")
     parser.add_argument("--vote-k", type=int, default=None, help="--online: majority vote length (fusion default)")
+    from peers.commands import evaluate_segments  # real datasets of one file per repetition x class (issue 25)
+
+    evaluate_segments.add_arguments(parser)
 
 
 @dataclass(frozen=True)
@@ -209,6 +212,10 @@ def _assemble(units, variants: list[Variant], args, stats, executor_desc: str, t
 
 
 def main(args: argparse.Namespace) -> int:
+    from peers.commands import evaluate_segments
+
+    if evaluate_segments.uses_segments(args):
+        return evaluate_segments.main(args)
     if getattr(args, "online", False):
         from peers.commands.evaluate_online import main as online_main
 
