@@ -118,6 +118,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from peers.commands import evaluate_segments  # real datasets of one file per repetition x class (issue 25)
 
     evaluate_segments.add_arguments(parser)
+    from peers.commands import evaluate_sessions  # cross-session decay and recalibration (issue 27)
+
+    evaluate_sessions.add_arguments(parser)
 
 
 @dataclass(frozen=True)
@@ -215,6 +218,10 @@ def main(args: argparse.Namespace) -> int:
     from peers.commands import evaluate_segments
 
     if evaluate_segments.uses_segments(args):
+        from peers.commands import evaluate_sessions
+
+        if evaluate_sessions.uses_sessions(args):
+            return evaluate_sessions.main(args)
         return evaluate_segments.main(args)
     if getattr(args, "online", False):
         from peers.commands.evaluate_online import main as online_main
