@@ -56,6 +56,19 @@ class FrontEndConfig:
         return 2.5 / fs if self.max_gap_s is None else float(self.max_gap_s)
 
 
+def config_from_json(d: dict | None) -> FrontEndConfig:
+    """The :class:`FrontEndConfig` of ``dataclasses.asdict(config)`` (a model's ``feature_settings["frontend"]``),
+    so the online front end computes the features the model was trained on (mDWT window/wavelet/levels, notch
+    frequency); missing stages or fields keep their defaults, unknown fields are ignored."""
+    d = d or {}
+    kinds = {"powerline": PowerlineParams, "onsets": OnsetParams, "fixations": FixationParams, "mdwt": MdwtParams}
+    parts = {}
+    for name, cls in kinds.items():
+        given = d.get(name) or {}
+        parts[name] = cls(**{k: v for k, v in given.items() if k in cls.__dataclass_fields__})
+    return FrontEndConfig(**parts, max_gap_s=d.get("max_gap_s"))
+
+
 @dataclass
 class FrontEndOutput:
     """Everything the front end produced for some ticks (one push, or a whole recording).

@@ -319,13 +319,36 @@ def summarize(subjects: dict[str, dict], params: RealEvalParams = RealEvalParams
         worst = min(acc, key=acc.get)
         out["methods"][m] = {"mean": float(np.mean(list(acc.values()))), "median": float(np.median(list(acc.values()))),
                              "worst": acc[worst], "worst_subject": worst, "n": len(acc),
-                             "confusion": np.sum([subjects[s]["methods"][m]["confusion"] for s in acc], axis=0).tolist()}
+                             "confusion": np.sum([subjects[s]["methods"][m]["confusion"] for s in acc],
+                                                 axis=0).tolist()}
     if METHOD in methods:
         tol = params.tie_points / 100.0
         for b in (m for m in methods if m != METHOD):
             diffs = [s["methods"][METHOD]["accuracy"] - s["methods"][b]["accuracy"] for s in subjects.values()
                      if "accuracy" in s["methods"].get(b, {}) and "accuracy" in s["methods"].get(METHOD, {})]
-            out["versus"][b] = {"wins": int(sum(d > tol for d in diffs)), "ties": int(sum(abs(d) <= tol for d in diffs)),
+            out["versus"][b] = {"wins": int(sum(d > tol for d in diffs)),
+                                "ties": int(sum(abs(d) <= tol for d in diffs)),
                                 "losses": int(sum(d < -tol for d in diffs)),
                                 "mean_difference": float(np.mean(diffs)) if diffs else None, "n": len(diffs)}
     return out
+
+
+def train_method_model(segments: Sequence[LabelledSegment], fs: float, n_channels: int, class_names: Sequence[str],
+                       params: RealEvalParams = RealEvalParams(), info: dict | None = None, progress: bool = False):
+    """The deployable EMG-only :class:`edge.model_io.GraspModel` of the method, trained on ``segments``.
+
+    Class ids are the indices into ``class_names`` (the dataset's classes in order); ``feature_settings`` carry
+    the dataset's rate and channel count and the front end (notch, mDWT window / wavelet / levels) that
+    :func:`edge.frontend.config_from_json` rebuilds for the online front end. Main = fallback (no visual cue).
+    """
+    from edge.evaluation import build_model
+
+    table = feature_table(segments, fs, params, ["mdwt"])
+    if len(table.label) == 0:
+        raise RealEvalError(f"no training windows: files shorter than the {params.windows.window_s} s window?")
+    fit = fit_method(table, params, progress)
+    model = build_model(fit, n_channels, fs, params.train_params(), None,
+                        {"real": True, "n_train": int(len(table.label)), "n_train_files": len(segments),
+                         "windows": asdict(params.windows), **(info or {})})
+    model.class_names = [str(class_names[c]) for c in fit.classes]
+    return model

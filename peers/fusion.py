@@ -206,13 +206,14 @@ def _build_stages(model: Any, vision: bool, on_segment=None):
 
 
 def _front_end(model: Any, fs: float, n_channels: int):
-    from edge.frontend import FrontEnd, FrontEndConfig
+    from edge.frontend import FrontEnd, config_from_json
 
     settings = model.feature_settings or {}
     want_c = settings.get("n_channels")
     if want_c is not None and int(want_c) != n_channels:
         raise ValueError(f"model expects {want_c} EMG channels, armband sends {n_channels}")
-    return FrontEnd(fs, n_channels, FrontEndConfig())
+    # the features the model was trained on (mDWT window, wavelet, levels; notch frequency)
+    return FrontEnd(fs, n_channels, config_from_json(settings.get("frontend")))
 
 
 class _Mapper:

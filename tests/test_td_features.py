@@ -52,6 +52,6 @@ def test_features_equal_libemg_live():
 
     _, _, windows = _fixture()
     fe = FeatureExtractor()
-    for group, names in FEATURE_GROUPS.items():
+    for group in FEATURE_GROUPS:
         theirs = fe.extract_feature_group(group, windows, array=True)
         np.testing.assert_allclose(group_features(group, windows), theirs, rtol=1e-10, atol=1e-12, err_msg=group)

@@ -211,7 +211,8 @@ def check_plan(ds, subjects: list[str], train: dict, test: dict) -> None:
         tr = ds.select(s, **train)
         te = ds.select(s, **test)
         if not tr or not te:
-            raise UsageError(f"subject {s}: no {'training' if not tr else 'test'} files for {train if not tr else test}")
+            which, sel = ("training", train) if not tr else ("test", test)
+            raise UsageError(f"subject {s}: no {which} files for {sel}")
         missing = sorted({i.label for i in te} - {i.label for i in tr}, key=_natural)
         if missing:
             raise UsageError(f"subject {s}: test class(es) {', '.join(f'{m} ({names.get(m, m)})' for m in missing)} "
@@ -224,8 +225,8 @@ def _natural(v: str):
 
 def params_from_args(args: argparse.Namespace):
     """RealEvalParams of the command line (UsageError on a bad value)."""
-    from edge.real_evaluation import METHODS, RealEvalError, RealEvalParams, WindowParams, default_grid
     from edge.model_selection import GridSpec
+    from edge.real_evaluation import METHODS, RealEvalError, RealEvalParams, WindowParams, default_grid
     from peers.commands.fixations import frontend_config
     from peers.commands.train import grid_by_name
 
@@ -246,7 +247,6 @@ def params_from_args(args: argparse.Namespace):
 
 def main(args: argparse.Namespace) -> int:
     from edge.real_evaluation import check_raw, summarize
-    from peers.commands.eval_exec import make_executor
     from peers.commands.eval_jobs import clean, write_json
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
@@ -409,7 +409,8 @@ def print_summary(report: dict, out: Path) -> None:
     s = report["summary"]
     print(f"REAL data ({report['dataset'].get('preset') or report['dataset']['pattern']}): "
           f"{len(report['subjects'])} subjects, train {_fmt_sel(report['split']['train'])}, "
-          f"test {_fmt_sel(report['split']['test'])}; wrote {out / 'report.json'} ({report['timing_s']['total']:.0f} s)")
+          f"test {_fmt_sel(report['split']['test'])}; wrote {out / 'report.json'} "
+          f"({report['timing_s']['total']:.0f} s)")
     if not s:
         return
     subjects = list(report["subjects"])

@@ -115,10 +115,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="train on these repetitions (default: all)")
     parser.add_argument("--cache", default=None, help="feature cache directory")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    from peers.commands import train_segments  # real datasets of one file per repetition x class (issue 25)
+
+    train_segments.add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     import resource
+
+    from peers.commands.evaluate_segments import uses_segments
+
+    if uses_segments(args):
+        from peers.commands.train_segments import main as segments_main
+
+        return segments_main(args)
 
     from edge.model_io import model_card
     from edge.recording import RecordingError
