@@ -46,6 +46,11 @@ DEFAULT_SPLITS: dict[str, tuple[dict[str, list[str]], dict[str, list[str]]]] = {
     "one-subject-myo": ({"session": ["1", "2", "3"]}, {"session": ["4", "5", "6"]}),
 }
 _SPLIT_FIELDS = ("split", "session", "posture")
+#: the mains frequency where each dataset was recorded (the method's powerline notch; ``--mains-hz`` overrides):
+#: LibEMG's sets come from the University of New Brunswick (Canada, 60 Hz); the long-term set from AIST, Tsukuba
+#: (eastern Japan, 50 Hz); unibo-inail from Bologna (50 Hz). A ``--layout`` dataset: 50 Hz unless given.
+DEFAULT_MAINS_HZ = {"contraction-intensity": 60.0, "ciil-electrode-shift": 60.0, "ciil-minimal": 60.0,
+                    "one-subject-myo": 60.0, "long-term-30day": 50.0, "unibo-inail": 50.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,9 +75,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                            "HTD+SVM, LS4+LDA, LS4+SVM, TDPSD+LDA, TDPSD+SVM)")
     g.add_argument("--window-ms", type=float, default=200.0, help="analysis window, ms (default 200)")
     g.add_argument("--step-ms", type=float, default=50.0, help="window step, ms (default 50)")
+    add_mdwt_arguments(g)
     g.add_argument("--baseline", choices=("own", "libemg"), default="own",
                    help="the baselines' implementation: own (LibEMG's definitions, tested equal) or libemg itself "
                         "(needs libemg importable here)")
+
+
+def add_mdwt_arguments(g) -> None:
+    """The method's mDWT settings (they travel with a trained model)."""
+    g.add_argument("--wavelet", default=None, help="mDWT wavelet (default db7, the paper's)")
+    g.add_argument("--levels", type=int, default=None, help="mDWT decomposition levels (default 3, the paper's)")
 
 
 def uses_segments(args: argparse.Namespace) -> bool:
@@ -225,6 +237,8 @@ def _natural(v: str):
 
 def params_from_args(args: argparse.Namespace):
     """RealEvalParams of the command line (UsageError on a bad value)."""
+    from dataclasses import replace
+
     from edge.model_selection import GridSpec
     from edge.real_evaluation import METHODS, RealEvalError, RealEvalParams, WindowParams, default_grid
     from peers.commands.fixations import frontend_config
@@ -239,8 +253,23 @@ def params_from_args(args: argparse.Namespace):
         if not (args.window_ms > 0 and args.step_ms > 0):
             raise RealEvalError("--window-ms and --step-ms must be > 0")
         methods = tuple(args.methods) if args.methods else METHODS
+        frontend = frontend_config(args)
+        preset = getattr(args, "preset", None)
+        if getattr(args, "mains_hz", None) is None and preset in DEFAULT_MAINS_HZ:
+            frontend = replace(frontend, powerline=replace(frontend.powerline, mains_hz=DEFAULT_MAINS_HZ[preset]))
+        mdwt = frontend.mdwt
+        if getattr(args, "wavelet", None):
+            import pywt
+
+            if args.wavelet not in pywt.wavelist(kind="discrete"):
+                raise RealEvalError(f"--wavelet {args.wavelet!r}: not a discrete wavelet of PyWavelets")
+            mdwt = replace(mdwt, wavelet=args.wavelet)
+        if getattr(args, "levels", None) is not None:
+            if args.levels < 1:
+                raise RealEvalError("--levels must be >= 1")
+            mdwt = replace(mdwt, level=args.levels)
         return RealEvalParams(windows=WindowParams(args.window_ms / 1000.0, args.step_ms / 1000.0),
-                              frontend=frontend_config(args), grid=grid, methods=methods)
+                              frontend=replace(frontend, mdwt=mdwt), grid=grid, methods=methods)
     except (ValueError, OSError, KeyError, TypeError) as exc:
         raise UsageError(str(exc)) from exc
 

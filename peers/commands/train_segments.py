@@ -34,6 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="training files: values of the day field")
     g.add_argument("--window-ms", type=float, default=200.0, help="analysis window, ms (default 200)")
     g.add_argument("--step-ms", type=float, default=50.0, help="training window step, ms (default 50)")
+    from peers.commands.evaluate_segments import add_mdwt_arguments
+
+    add_mdwt_arguments(g)
     if "--mains-hz" not in getattr(parser, "_option_string_actions", {}):
         g.add_argument("--mains-hz", type=float, default=None, help="powerline frequency (default 50)")
 
