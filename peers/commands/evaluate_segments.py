@@ -387,7 +387,7 @@ def write_real_figures(report: dict, out: Path) -> list[Path]:
     summary = report["summary"]["methods"]
     methods = list(summary)
     paths = []
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(subjects) * max(1, len(methods)) / 3 + 2), 4.2))
+    fig, ax = plt.subplots(figsize=(min(12.0, max(6.0, 0.12 * len(subjects) * max(1, len(methods)) + 2)), 4.6))
     width = 0.8 / max(len(methods), 1)
     x = np.arange(len(subjects))
     for i, m in enumerate(methods):
@@ -397,11 +397,12 @@ def write_real_figures(report: dict, out: Path) -> list[Path]:
     ax.set_xticks(x, subjects)
     ax.set_xlabel("subject")
     ax.set_ylabel("window accuracy (%)")
-    ax.set_ylim(0, 100)
+    lowest = min(100 * v["worst"] for v in summary.values())
+    ax.set_ylim(max(0.0, 10 * np.floor(lowest / 10) - 10), 100)
     preset = report["dataset"].get("preset") or report["dataset"]["pattern"]
     ax.set_title(f"{preset}: train {_fmt_sel(report['split']['train'])}, test {_fmt_sel(report['split']['test'])}",
                  fontsize=9)
-    ax.legend(fontsize=7, loc="lower right", ncol=2)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=4, frameon=False)
     fig.text(0.99, 0.01, "REAL data (public recordings of people)", ha="right", va="bottom", fontsize=8)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     paths.append(out / "accuracy.png")
