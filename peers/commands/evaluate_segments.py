@@ -46,6 +46,11 @@ DEFAULT_SPLITS: dict[str, tuple[dict[str, list[str]], dict[str, list[str]]]] = {
     "one-subject-myo": ({"session": ["1", "2", "3"]}, {"session": ["4", "5", "6"]}),
 }
 _SPLIT_FIELDS = ("split", "session", "posture")
+#: the mains frequency where each dataset was recorded (the method's powerline notch; ``--mains-hz`` overrides):
+#: LibEMG's sets come from the University of New Brunswick (Canada, 60 Hz); the long-term set from AIST, Tsukuba
+#: (eastern Japan, 50 Hz); unibo-inail from Bologna (50 Hz). A ``--layout`` dataset: 50 Hz unless given.
+DEFAULT_MAINS_HZ = {"contraction-intensity": 60.0, "ciil-electrode-shift": 60.0, "ciil-minimal": 60.0,
+                    "one-subject-myo": 60.0, "long-term-30day": 50.0, "unibo-inail": 50.0}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,9 +75,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                            "HTD+SVM, LS4+LDA, LS4+SVM, TDPSD+LDA, TDPSD+SVM)")
     g.add_argument("--window-ms", type=float, default=200.0, help="analysis window, ms (default 200)")
     g.add_argument("--step-ms", type=float, default=50.0, help="window step, ms (default 50)")
+    add_mdwt_arguments(g)
     g.add_argument("--baseline", choices=("own", "libemg"), default="own",
                    help="the baselines' implementation: own (LibEMG's definitions, tested equal) or libemg itself "
                         "(needs libemg importable here)")
+
+
+def add_mdwt_arguments(g) -> None:
+    """The method's mDWT settings (they travel with a trained model)."""
+    g.add_argument("--wavelet", default=None, help="mDWT wavelet (default db7, the paper's)")
+    g.add_argument("--levels", type=int, default=None, help="mDWT decomposition levels (default 3, the paper's)")
 
 
 def uses_segments(args: argparse.Namespace) -> bool:
@@ -211,7 +223,8 @@ def check_plan(ds, subjects: list[str], train: dict, test: dict) -> None:
         tr = ds.select(s, **train)
         te = ds.select(s, **test)
         if not tr or not te:
-            raise UsageError(f"subject {s}: no {'training' if not tr else 'test'} files for {train if not tr else test}")
+            which, sel = ("training", train) if not tr else ("test", test)
+            raise UsageError(f"subject {s}: no {which} files for {sel}")
         missing = sorted({i.label for i in te} - {i.label for i in tr}, key=_natural)
         if missing:
             raise UsageError(f"subject {s}: test class(es) {', '.join(f'{m} ({names.get(m, m)})' for m in missing)} "
@@ -224,8 +237,10 @@ def _natural(v: str):
 
 def params_from_args(args: argparse.Namespace):
     """RealEvalParams of the command line (UsageError on a bad value)."""
-    from edge.real_evaluation import METHODS, RealEvalError, RealEvalParams, WindowParams, default_grid
+    from dataclasses import replace
+
     from edge.model_selection import GridSpec
+    from edge.real_evaluation import METHODS, RealEvalError, RealEvalParams, WindowParams, default_grid
     from peers.commands.fixations import frontend_config
     from peers.commands.train import grid_by_name
 
@@ -238,15 +253,29 @@ def params_from_args(args: argparse.Namespace):
         if not (args.window_ms > 0 and args.step_ms > 0):
             raise RealEvalError("--window-ms and --step-ms must be > 0")
         methods = tuple(args.methods) if args.methods else METHODS
+        frontend = frontend_config(args)
+        preset = getattr(args, "preset", None)
+        if getattr(args, "mains_hz", None) is None and preset in DEFAULT_MAINS_HZ:
+            frontend = replace(frontend, powerline=replace(frontend.powerline, mains_hz=DEFAULT_MAINS_HZ[preset]))
+        mdwt = frontend.mdwt
+        if getattr(args, "wavelet", None):
+            import pywt
+
+            if args.wavelet not in pywt.wavelist(kind="discrete"):
+                raise RealEvalError(f"--wavelet {args.wavelet!r}: not a discrete wavelet of PyWavelets")
+            mdwt = replace(mdwt, wavelet=args.wavelet)
+        if getattr(args, "levels", None) is not None:
+            if args.levels < 1:
+                raise RealEvalError("--levels must be >= 1")
+            mdwt = replace(mdwt, level=args.levels)
         return RealEvalParams(windows=WindowParams(args.window_ms / 1000.0, args.step_ms / 1000.0),
-                              frontend=frontend_config(args), grid=grid, methods=methods)
+                              frontend=replace(frontend, mdwt=mdwt), grid=grid, methods=methods)
     except (ValueError, OSError, KeyError, TypeError) as exc:
         raise UsageError(str(exc)) from exc
 
 
 def main(args: argparse.Namespace) -> int:
     from edge.real_evaluation import check_raw, summarize
-    from peers.commands.eval_exec import make_executor
     from peers.commands.eval_jobs import clean, write_json
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
@@ -358,7 +387,7 @@ def write_real_figures(report: dict, out: Path) -> list[Path]:
     summary = report["summary"]["methods"]
     methods = list(summary)
     paths = []
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.9 * len(subjects) * max(1, len(methods)) / 3 + 2), 4.2))
+    fig, ax = plt.subplots(figsize=(min(12.0, max(6.0, 0.12 * len(subjects) * max(1, len(methods)) + 2)), 4.6))
     width = 0.8 / max(len(methods), 1)
     x = np.arange(len(subjects))
     for i, m in enumerate(methods):
@@ -368,11 +397,12 @@ def write_real_figures(report: dict, out: Path) -> list[Path]:
     ax.set_xticks(x, subjects)
     ax.set_xlabel("subject")
     ax.set_ylabel("window accuracy (%)")
-    ax.set_ylim(0, 100)
+    lowest = min(100 * v["worst"] for v in summary.values())
+    ax.set_ylim(max(0.0, 10 * np.floor(lowest / 10) - 10), 100)
     preset = report["dataset"].get("preset") or report["dataset"]["pattern"]
     ax.set_title(f"{preset}: train {_fmt_sel(report['split']['train'])}, test {_fmt_sel(report['split']['test'])}",
                  fontsize=9)
-    ax.legend(fontsize=7, loc="lower right", ncol=2)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=4, frameon=False)
     fig.text(0.99, 0.01, "REAL data (public recordings of people)", ha="right", va="bottom", fontsize=8)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     paths.append(out / "accuracy.png")
@@ -409,7 +439,8 @@ def print_summary(report: dict, out: Path) -> None:
     s = report["summary"]
     print(f"REAL data ({report['dataset'].get('preset') or report['dataset']['pattern']}): "
           f"{len(report['subjects'])} subjects, train {_fmt_sel(report['split']['train'])}, "
-          f"test {_fmt_sel(report['split']['test'])}; wrote {out / 'report.json'} ({report['timing_s']['total']:.0f} s)")
+          f"test {_fmt_sel(report['split']['test'])}; wrote {out / 'report.json'} "
+          f"({report['timing_s']['total']:.0f} s)")
     if not s:
         return
     subjects = list(report["subjects"])
