@@ -89,33 +89,43 @@ def tick_budget_rows(text: str) -> int | None:
     return rows
 
 
-def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
-                    cache_dir: str | Path | None = None, repetitions=None, progress: bool = False,
-                    tick_budget_rows: int | None = DEFAULT_TICK_ROWS):
-    """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small".
-    ``tick_budget_rows``: the most training rows on the per-tick path (:mod:`edge.reduced_set`; None: all)."""
+def session_samples(rec, dataset, vision: bool = True, backbone: str | None = None,
+                    cache_dir: str | Path | None = None):
+    """(samples, excluded sample count, fixation times or None, backbone name or None, (front-end end, vision end)
+    perf_counter times) of a recording: its relabeled :class:`edge.datasets.SampleSet` with the visual cue when
+    ``vision`` and the recording has video, the samples in the recording's excluded spans left out."""
     from edge.datasets import recording_samples
-    from edge.evaluation import TrainParams, train_model
     from edge.frontend import process_recording
-    from edge.reduced_set import TickBudgetParams
 
-    params = TrainParams(grid=grid_by_name(grid))
     times = feats = name = None
-    t0 = time.perf_counter()
-    front = process_recording(rec, params.dataset.frontend)
+    front = process_recording(rec, dataset.frontend)
     t1 = time.perf_counter()
     if vision:
         times, feats, name = visual_cue(rec, front, backbone, cache_dir)
     t2 = time.perf_counter()
-    samples = recording_samples(rec, params.dataset, True, times, feats, front)
+    samples = recording_samples(rec, dataset, True, times, feats, front)
     excluded = 0
     spans = rec.meta.get("excluded_spans") or []
     if spans:
         from edge.cue_labels import excluded_mask
 
-        drop = excluded_mask(samples.t, spans, params.dataset.frontend.mdwt.window_s)
+        drop = excluded_mask(samples.t, spans, dataset.frontend.mdwt.window_s)
         excluded = int(drop.sum())
         samples = samples.take(np.flatnonzero(~drop))
+    return samples, excluded, times, name, (t1, t2)
+
+
+def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
+                    cache_dir: str | Path | None = None, repetitions=None, progress: bool = False,
+                    tick_budget_rows: int | None = DEFAULT_TICK_ROWS):
+    """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small".
+    ``tick_budget_rows``: the most training rows on the per-tick path (:mod:`edge.reduced_set`; None: all)."""
+    from edge.evaluation import TrainParams, train_model
+    from edge.reduced_set import TickBudgetParams
+
+    params = TrainParams(grid=grid_by_name(grid))
+    t0 = time.perf_counter()
+    samples, excluded, times, name, (t1, t2) = session_samples(rec, params.dataset, vision, backbone, cache_dir)
     model = train_model(rec, params, backbone=name, repetitions=repetitions, progress=progress, samples=samples,
                         tick_budget=TickBudgetParams(tick_budget_rows))
     model.info.update({"frontend_s": t1 - t0, "vision_s": t2 - t1, "total_s": time.perf_counter() - t0,
@@ -140,10 +150,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"fitted to the full model, edge.reduced_set; default {DEFAULT_TICK_ROWS}; 'all': the "
                              "paper's full model)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    from peers.commands import train_segments  # real datasets of one file per repetition x class (issue 25)
+
+    train_segments.add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
     import resource
+
+    from peers.commands.evaluate_segments import uses_segments
+
+    if uses_segments(args):
+        from peers.commands.train_segments import main as segments_main
+
+        return segments_main(args)
 
     from edge.model_io import model_card
     from edge.recording import RecordingError
