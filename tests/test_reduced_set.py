@@ -113,3 +113,25 @@ def test_a_broken_tick_term_is_refused_by_name():
         model_bytes(model)
     with pytest.raises(ValueError, match="finite"):
         type(term)(term.basis, term.coef * np.nan, term.gamma, term.weight, term.source_rows, 0.0)
+
+
+def test_a_recalibrated_model_gets_tick_terms_of_its_own_solution():
+    from edge.datasets import SampleSet
+    from edge.recalibration import ModelRecalibrator
+
+    clf, (x_new, y_new) = _fitted(n=600)
+    model = _model(clf)
+    model.tick_terms = tick_terms({"main": clf, "fallback": clf}, TickBudgetParams(100))
+    model.info["tick_budget"] = {"rows": 100}
+    n = len(y_new)
+    new = SampleSet(np.arange(n) * 0.1, np.arange(n), x_new, y_new, np.ones(n, np.int64), np.zeros(n, np.int64),
+                    -np.ones(n, np.int64), np.zeros((0, 4), np.float32))
+    updated, report = ModelRecalibrator(model).update(new)
+    assert updated.main.dual_coef_.shape[0] == 600 + n
+    assert set(updated.tick_terms) == {"main", "fallback"} and updated.info["tick_budget"]["rows"] == 100
+    assert updated.tick_terms["fallback"].source_rows == 600 + n and "tick_terms_s" in report
+    # the terms approximate the updated solution, not the parent's
+    full = updated.fallback.decision_function({"emg": x_new})
+    term = updated.tick_terms["fallback"]
+    approx = np.exp(-term.gamma * _chi2(x_new, term.basis)) @ term.coef.astype(np.float64)
+    assert np.mean(np.argmax(full, 1) == np.argmax(approx, 1)) >= 0.97
