@@ -22,6 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from edge.low_rank import row_groups
+
 KERNEL_TYPES = ("chi2", "rbf")
 _BLOCK_ROWS = 512
 
@@ -155,8 +157,6 @@ def sq_euclidean_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Te
 def _distinct_sq_distances(xt: torch.Tensor, yt: torch.Tensor, dtype: torch.dtype
                            ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Squared distances (U_x, U_y) in ``dtype`` between the distinct rows, and each row's distinct-row index."""
-    from edge.low_rank import row_groups
-
     fx, ix = row_groups(xt.numpy())
     fy, iy = row_groups(yt.numpy())
     ux, uy = xt[torch.as_tensor(fx)], yt[torch.as_tensor(fy)]

@@ -29,6 +29,7 @@ from collections.abc import Callable, Mapping, Sequence
 import numpy as np
 import torch
 
+from edge.factorization import NotPositiveDefinite
 from edge.kernels import CueKernel, KernelInputError, MultiCueKernel, distance, n_samples
 from edge.low_rank import project_dual, row_groups, solve_low_rank
 
@@ -220,10 +221,6 @@ class KRLSClassifier:
     def predict(self, X: Mapping[str, np.ndarray]) -> np.ndarray:
         scores = self.decision_function(X)  # first: it checks that the classifier is fitted
         return self.classes_[np.argmax(scores, axis=1)]
-
-
-class NotPositiveDefinite(np.linalg.LinAlgError):
-    """The regularized kernel matrix could not be factorized (in the given precision)."""
 
 
 def check_is_fitted(estimator: object, attribute: str = "dual_coef_") -> None:

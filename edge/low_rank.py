@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from edge.factorization import NotPositiveDefinite
+
 _HASH_SEED = 20180101
 
 
@@ -59,8 +61,6 @@ def solve_low_rank(k_u: torch.Tensor, inverse: np.ndarray, targets: torch.Tensor
     ``k_u`` (U, U) symmetric PSD kernel of the distinct vectors; ``inverse`` (n,) each row's vector index
     (every vector used at least once); ``targets`` (n, c); ``ridge`` r > 0.
     """
-    from edge.krls import NotPositiveDefinite
-
     k = k_u.to(torch.float64)
     inv = torch.as_tensor(inverse, dtype=torch.int64)
     y = targets.to(torch.float64)

@@ -39,8 +39,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from edge.factorization import NotPositiveDefinite
 from edge.kernels import CueKernel, distance, n_samples
-from edge.krls import NotPositiveDefinite, one_vs_all_targets, ridge, solve_dual
+from edge.krls import one_vs_all_targets, ridge, solve_dual
 from edge.ridge_spectral import distinct_rows, fold_scores, spectral_applies
 
 SOLVERS = ("auto", "cholesky", "eigh", "spectral")

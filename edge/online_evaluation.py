@@ -104,7 +104,7 @@ def run_recording(rec: Recording, predictor: Any, front_end: Any, describe: Desc
                   params: RunParams | None = None, segments: tuple[tuple[float, float], ...] | None = None,
                   feature_cache: dict | None = None, progress: Callable[[float], None] | None = None) -> RunResult:
     """Replay ``rec`` (or only ``segments`` = ((r0, r1), ...) recording seconds, played back to back as one
-    session, like :mod:`peers.commands.demo_sources`) through a fresh pipeline around the given stages.
+    session, like :mod:`sim_sources.replay_plan`) through a fresh pipeline around the given stages.
 
     ``describe=None`` and no cache → fixations are detected but never described (EMG-only run).
     Command times in the result are recording times.

@@ -168,3 +168,23 @@ class Recording:
 
     def gaze_slice(self, t0: float, t1: float) -> slice:
         return slice(int(np.searchsorted(self.gaze_t, t0)), int(np.searchsorted(self.gaze_t, t1)))
+
+
+def movements_from_labels(lab: Labels, ts: np.ndarray, fs: float) -> tuple[Movement, ...]:
+    """The movements of per-sample labels: one per run of equal (grasp, repetition) with grasp != 0.
+
+    ``ts`` (n,) the sample times, s; ``fs`` the sample rate, Hz (a movement ends one sample after its last).
+    """
+    g, r = lab.grasp.astype(np.int32), lab.repetition.astype(np.int32)
+    key = g * 1000 + r
+    change = np.flatnonzero(np.diff(key) != 0) + 1
+    starts = np.r_[0, change]
+    ends = np.r_[change, len(g)]
+    out = []
+    for a, b in zip(starts, ends, strict=True):
+        if g[a] == 0:
+            continue
+        obj = int(np.bincount(np.clip(lab.object[a:b], 0, None)).argmax())
+        out.append(Movement(len(out), int(g[a]), obj, int(r[a]), int(lab.position[a]), int(lab.dynamic[a]),
+                            float(ts[a]), float(ts[b - 1] + 1.0 / fs)))
+    return tuple(out)

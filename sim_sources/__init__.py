@@ -23,7 +23,7 @@ def is_synthetic(meta: Mapping[str, Any]) -> bool:
 _EXPORTS = {"SceneDescription": "sim_sources.scene", "SyntheticScene": "sim_sources.scene",
             "JpegLogVideo": "sim_sources.storage", "list_subjects": "sim_sources.storage",
             "load_recording": "sim_sources.storage", "save_recording": "sim_sources.storage",
-            "Physiology": "sim_sources.synthetic", "Protocol": "sim_sources.synthetic",
+            "Physiology": "sim_sources.synthetic_plan", "Protocol": "sim_sources.synthetic_plan",
             "generate_subject": "sim_sources.synthetic", "true_labels": "sim_sources.synthetic"}
 
 __all__ = ["SYNTHETIC_GENERATOR", "JpegLogVideo", "Physiology", "Protocol", "SceneDescription", "SyntheticScene",

@@ -38,7 +38,8 @@ import numpy as np
 
 from edge.recording import frame_index_at
 from edge.wire import ProtocolCue
-from sim_sources.synthetic import Protocol, generate_subject, plan_session
+from sim_sources.synthetic import generate_subject, plan_session
+from sim_sources.synthetic_plan import Protocol
 
 
 @dataclass

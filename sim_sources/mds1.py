@@ -36,7 +36,8 @@ from typing import Any
 import numpy as np
 import scipy.io
 
-from edge.recording import Labels, Movement, Recording, RecordingError
+from edge.recording import Labels, Recording, RecordingError, movements_from_labels
+from sim_sources.video_file import FileVideo
 
 REQUIRED = ("emg", "ts", "grasp", "grasprepetition", "object", "position", "dynamic", "gazepoint",
             "gazepoint_invalid")
@@ -129,32 +130,14 @@ def load_mds1(path: str | os.PathLike, gaze_fs: float | None = 100.0) -> Recordi
     for ext in VIDEO_EXTENSIONS:
         vp = p.with_suffix(ext)
         if vp.is_file():
-            from sim_sources.storage import FileVideo
-
             video = FileVideo(vp, float(ts[0]))
             break
-    movements = _movements(lab, ts, emg_fs)
+    movements = movements_from_labels(lab, ts, emg_fs)
     meta = {"format": "mds1", "source": str(p), "subject": subject, "electrodes": electrodes_for(n_ch),
             "gaze_units": units, "gaze_decimation": step, "ts_gaps": int(np.sum(dts > 5.0 / emg_fs)),
             "video": None if video is None else {"kind": "file", "path": video.path.name}}
     emg32 = np.ascontiguousarray(emg, dtype=np.float32)  # the one copy (MATLAB arrays are column-major)
     return Recording(subject, emg32, ts, emg_fs, g_t, g_xy, valid, lab, video, None, movements, meta)
-
-
-def _movements(lab: Labels, ts: np.ndarray, fs: float) -> tuple[Movement, ...]:
-    g, r = lab.grasp.astype(np.int32), lab.repetition.astype(np.int32)
-    key = g * 1000 + r
-    change = np.flatnonzero(np.diff(key) != 0) + 1
-    starts = np.r_[0, change]
-    ends = np.r_[change, len(g)]
-    out = []
-    for a, b in zip(starts, ends, strict=True):
-        if g[a] == 0:
-            continue
-        obj = int(np.bincount(np.clip(lab.object[a:b], 0, None)).argmax())
-        out.append(Movement(len(out), int(g[a]), obj, int(r[a]), int(lab.position[a]), int(lab.dynamic[a]),
-                            float(ts[a]), float(ts[b - 1] + 1.0 / fs)))
-    return tuple(out)
 
 
 def export_mds1(rec: Recording, path: str | os.PathLike, columns: list[int] | None = None,

@@ -94,85 +94,7 @@ from sim_sources.synthetic_emg import (
     synthesize_emg,
 )
 from sim_sources.synthetic_gaze import PX_PER_DEG, synthesize_gaze
-
-
-@dataclass(frozen=True)
-class Physiology:
-    """Difficulty parameters (see the module docstring for their justification). Units: s, V, deg, Hz."""
-
-    v_scale: float = 150e-6  # V RMS for activation 1.0 directly under an electrode
-    tonic: float = 0.01  # resting activation
-    noise_floor: float = 1.0e-6  # V RMS after the hardware filter (median over electrodes)
-    shwedyk_fl: float = 60.0
-    shwedyk_fh: float = 120.0
-    hw_band: tuple[float, float] = (20.0, 450.0)
-    ring_rotation_sd: float = 12.0
-    muscle_angle_sd: float = 6.0
-    muscle_strength_sigma: float = 0.2
-    fat_sigma: float = 0.25
-    contact_sigma: float = 0.15
-    subject_pattern_sigma: float = 0.1
-    rep_muscle_sigma: float = 0.15
-    rep_force_sigma: float = 0.15
-    reach_s: tuple[float, float] = (0.45, 0.8)
-    overshoot: tuple[float, float] = (0.1, 0.4)
-    hold_fluctuation: float = 0.08
-    reaction_mean_s: tuple[float, float] = (0.25, 0.35)  # range of the subject's mean reaction delay
-    reaction_sd_s: float = 0.07
-    reaction_clip_s: tuple[float, float] = (0.15, 0.7)
-    release_delay_s: tuple[float, float] = (0.30, 0.08)  # mean, sd
-    release_burst_s: tuple[float, float] = (0.25, 0.4)
-    standing_angle_shift: float = 8.0
-    standing_gain_sigma: float = 0.12
-    standing_tone: float = 0.03
-    standing_effort: float = 0.06
-    artefact_median_v: float = 150e-6  # before the hardware high-pass
-    artefact_sigma: float = 0.6
-    artefact_freq: tuple[float, float] = (3.0, 12.0)
-    powerline_hz: float = 50.0
-    powerline_median_v: float = 4e-6
-    powerline_sigma: float = 0.6
-    powerline_third: float = 0.15
-    # gaze
-    gaze_lead_min_s: float = 0.5
-    gaze_lead_gamma: tuple[float, float] = (2.0, 0.15)  # shape, scale (s)
-    gaze_lead_max_s: float = 1.8
-    fixation_median_s: float = 0.28
-    fixation_sigma: float = 0.45
-    accuracy_deg: float = 0.5
-    drift_deg: float = 0.2
-    precision_deg: float = 0.3
-    blink_rate_hz: float = 0.25
-    loss_rate_hz: float = 1.0 / 60.0
-    invalid_fraction: float = 0.01
-
-
-@dataclass(frozen=True)
-class Protocol:
-    """Timing of the acquisition protocol, seconds."""
-
-    grasp_s: tuple[float, float] = (4.0, 5.0)
-    rest_s: tuple[float, float] = (3.0, 4.0)
-    block_pause_s: tuple[float, float] = (2.0, 4.0)
-    lead_in_s: float = 2.0
-    distractors: tuple[int, int] = (4, 6)  # other objects on the table per block (inclusive)
-
-
-@dataclass
-class MovementPlan:
-    task: Task
-    block: int
-    repetition: int
-    stim_start: float
-    stim_end: float
-    onset: float = 0.0
-    offset: float = 0.0
-    contact: float = 0.0
-    release: float = 0.0
-    lead: float = 0.0
-    fixations: list[int] = field(default_factory=list)  # indices of the planned fixations on the target
-    fix_start: float = float("nan")  # first target fixation
-    fix_end: float = float("nan")
+from sim_sources.synthetic_plan import MovementPlan, Physiology, Protocol
 
 
 def _rng(seed: int, subject: str, stream: int) -> np.random.Generator:
@@ -374,5 +296,13 @@ def true_labels(rec: Recording) -> Labels:
     return replace(rec.labels, regrasp=regrasp, rerepetition=rerep)
 
 
-__all__ = ["FUNCTIONAL_MOTIONS", "GRASP_PATTERNS", "MUSCLES", "PX_PER_DEG", "MovementPlan", "Physiology", "Protocol",
-           "SessionPlan", "generate_subject", "plan_session", "planned_duration", "true_labels"]
+__all__ = ["FUNCTIONAL_MOTIONS", "GRASP_PATTERNS", "MUSCLES", "PX_PER_DEG",
+           "SessionPlan", "generate_subject", "plan_session", "planned_duration", "true_labels", "truth_labels"]
+
+
+def truth_labels(rec: Recording) -> Labels | None:
+    """The labels to score against: :func:`true_labels` (true EMG activity) for a synthetic recording with its
+    ground truth, else the recording's own labels."""
+    if rec.truth is not None and rec.movements and not np.isnan(rec.movements[0].emg_onset):
+        return true_labels(rec)
+    return rec.labels

@@ -9,15 +9,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import signal
 
 from edge.taxonomy import FUNCTIONAL, GRASPS, OBJECTS, STANDING, grasp_id
-
-if TYPE_CHECKING:
-    from sim_sources.synthetic import MovementPlan, Physiology
+from sim_sources.synthetic_plan import MovementPlan, Physiology
 
 ENV_FS = 100.0  # rate of the muscle activation envelopes, Hz
 _CHUNK = 1 << 16

@@ -8,14 +8,11 @@ values in :class:`sim_sources.synthetic.Physiology`. World points are reference 
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sim_sources.scene import CUE_REGION, REF_SIZE, STYLES, TABLE_TOP_Y, SceneDescription
-
-if TYPE_CHECKING:
-    from sim_sources.synthetic import MovementPlan, Physiology
+from sim_sources.synthetic_plan import MovementPlan, Physiology
 
 PX_PER_DEG = 0.5 * math.hypot(*REF_SIZE) / math.tan(math.radians(45.0)) * math.radians(1.0)  # ~19.2 px/deg
 

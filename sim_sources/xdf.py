@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from edge import gaze_layouts
-from edge.recording import Labels, Recording, RecordingError
+from edge.recording import Labels, Recording, RecordingError, movements_from_labels
 from edge.taxonomy import GRASPS, OBJECTS
 
 UNIT_SCALE = {"v": 1.0, "volt": 1.0, "volts": 1.0, "mv": 1e-3, "millivolt": 1e-3, "millivolts": 1e-3,
@@ -198,10 +198,8 @@ def load_xdf(path: str | os.PathLike, subject: str | None = None) -> Recording:
                      and _desc_value(s["info"], "gazegrasp_stream") not in BRIDGE_OUTPUTS), None)
     labels, skipped, movements = None, 0, ()
     if marker_s is not None and len(marker_s["time_stamps"]):
-        from sim_sources.mds1 import _movements
-
         labels, skipped = _labels_from_markers(marker_s, emg_t)
-        movements = _movements(labels, emg_t, fs)
+        movements = movements_from_labels(labels, emg_t, fs)
     name = subject or p.stem
     meta = {"format": "xdf", "source": str(p), "subject": name, "emg_units": unit_note, "gaze_layout": layout,
             "streams": [str(_first(s["info"], "name", "")) for s in streams], "markers_skipped": skipped,

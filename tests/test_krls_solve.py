@@ -5,8 +5,9 @@ import numpy as np
 import pytest
 import torch
 
+from edge.factorization import NotPositiveDefinite
 from edge.kernels import CueKernel, MultiCueKernel, chi2_distance
-from edge.krls import KRLSClassifier, NotFittedError, NotPositiveDefinite, fit_dual, solve_dual
+from edge.krls import KRLSClassifier, NotFittedError, fit_dual, solve_dual
 from edge.model_selection import GridSpec, grid_search, repetition_folds
 from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 

@@ -34,7 +34,8 @@ def main(args: argparse.Namespace) -> int:
     from edge.taxonomy import protocol_tasks
     from peers.errors import UsageError
     from sim_sources import generate_subject, save_recording
-    from sim_sources.synthetic import Protocol, planned_duration
+    from sim_sources.synthetic import planned_duration
+    from sim_sources.synthetic_plan import Protocol
 
     n_tasks = len(protocol_tasks())
     tasks = args.tasks
