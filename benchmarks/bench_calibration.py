@@ -3,7 +3,7 @@
     python3 benchmarks/bench_calibration.py [--swaps 6] [--tasks 10] [--repetitions 4] [--json]
 
 1. **Model swap** (real processes: router, replaying armband, fusion peer ``--no-vision``): a subscriber logs the
-   arrival of every grasp command while the model is pushed ``--swaps`` times (``peers.commands.push_model.push``).
+   arrival of every grasp command while the model is pushed ``--swaps`` times (``peers.runtime.model_push.push``).
    Figure: the largest gap between consecutive commands within each swap's window (push sent -> answer + 0.1 s),
    in tick periods (10 ms). Reference measured in the same run: the largest gap in windows of the same length
    without a swap (between swaps). Commands lost = sequence gaps.
@@ -36,9 +36,9 @@ TASKS10 = (0, 3, 6, 9, 12, 15, 18, 21, 24, 27)  # one static seated task per gra
 def bench_swap(n_swaps: int, tmp: Path) -> dict:
     from edge import wire
     from edge.keys import Keys
-    from peers.commands.push_model import push
-    from peers.commands.train import train_recording
     from peers.model_files import save_model
+    from peers.runtime.model_push import push
+    from peers.runtime.training import train_recording
     from sim_sources import generate_subject, save_recording
     from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
@@ -137,7 +137,7 @@ def record_session(directory: Path, tasks, repetitions: int, seed: int = 0) -> f
 
 
 def bench_train(tasks, repetitions: int, tmp: Path) -> dict:
-    from peers.commands.train import train_recording
+    from peers.runtime.training import train_recording
     from sim_sources import generate_subject, load_recording
 
     t0 = time.perf_counter()

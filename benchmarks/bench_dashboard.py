@@ -38,7 +38,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-HELD_OUT_REP = 4  # peers.commands.demo.HELD_OUT
+HELD_OUT_REP = 4  # peers.runtime.demo_subject.HELD_OUT
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
                  "--disable-sync", "--no-first-run", "--disable-dev-shm-usage"]
 
@@ -89,11 +89,11 @@ def main() -> int:
     from edge import wire
     from edge.keys import Keys
     from peers import logs
-    from peers.commands.demo import cache_root, prepare_model, prepare_subject
-    from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
-    from peers.session import open_loopback_session
-    from peers.supervision import Peer, free_port, loopback_flags, wait_port, wait_present
+    from peers.runtime.demo_subject import cache_root, prepare_model, prepare_subject
+    from peers.runtime.fleet import LoopbackFleet
+    from peers.supervision import Observer, free_port, wait_port
     from sim_sources import load_recording
+    from sim_sources.replay_plan import ReplayPlan, repetition_segments
 
     logs.configure()  # the demo's "generating/training..." lines, as under the gazegrasp script
     root = cache_root(args.cache)
@@ -107,19 +107,14 @@ def main() -> int:
     run_dir.mkdir(exist_ok=True)
     plan_path = plan.save(run_dir / "plan.json")
     lat_log = run_dir / "tick_to_command.npy"
-    port, http = free_port(), free_port()
-    flags = loopback_flags(port)
-    peers: dict[str, Peer] = {}
+    http = free_port()
     drawn_cmds: dict[int, float] = {}  # seq -> decision time (monotonic)
     phases: dict[str, tuple[float, float]] = {}
-    try:
-        peers["router"] = Peer("router", ["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
-                               run_dir)
-        time.sleep(0.3)
-        peers["fusion"] = Peer("fusion", ["fusion", *flags, "--model", str(model_path), "--frames", "query",
-                                          "--json", "--quiet", "--latency-log", str(lat_log)], run_dir)
-        peers["actuator"] = Peer("actuator", ["actuator", *flags, "--json"], run_dir)
-        session = open_loopback_session(port)
+    with LoopbackFleet(run_dir, observer=Observer) as fleet:
+        peers, flags, session = fleet.peers, fleet.flags, fleet.observer.session
+        fleet.start("fusion", ["fusion", *flags, "--model", str(model_path), "--frames", "query", "--json", "--quiet",
+                               "--latency-log", str(lat_log)])
+        fleet.start("actuator", ["actuator", *flags, "--json"])
         lock = threading.Lock()
 
         def on_grasp(sample) -> None:
@@ -128,14 +123,9 @@ def main() -> int:
                 drawn_cmds[c.seq] = c.t
 
         sub = session.declare_subscriber(Keys().grasp, on_grasp)
-        wait_present(session, {"fusion", "actuator"}, 120.0, peers=peers.values())
+        fleet.wait_present({"fusion", "actuator"})
         start = time.monotonic() + 1.5
-        env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
-        common = [*flags, "--speed", "1", "--linger", "1.0", "--json"]
-        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.commands.demo_sources:armband", *common],
-                                run_dir, env)
-        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.commands.demo_sources:glasses", "--frames",
-                                            "query", *common], run_dir, env)
+        fleet.start_replay_devices(plan_path, start, [*flags, "--speed", "1", "--linger", "1.0", "--json"])
         q = plan.duration_s / 4.0
         print(f"live replay {plan.duration_s:.0f} s: phases of ~{q:.1f} s (A1 / D dashboard / B dashboard + browser"
               " / A2)", file=sys.stderr)
@@ -146,9 +136,8 @@ def main() -> int:
         time.sleep(max(0.0, start + 2.0 - time.monotonic()))
         phases["A1"] = (start + 2.0, start + q)
         time.sleep(max(0.0, start + q - time.monotonic()))
-        dash = Peer("dashboard", ["dashboard", *flags, "--http", f"127.0.0.1:{http}", "--truth", str(plan_path),
-                                  "--json"], run_dir)
-        peers["dashboard"] = dash
+        dash = fleet.start("dashboard", ["dashboard", *flags, "--http", f"127.0.0.1:{http}", "--truth",
+                                         str(plan_path), "--json"])
         wait_port(http, 60.0)
         d0 = time.monotonic() + 2.0
         time.sleep(2.0)
@@ -174,16 +163,9 @@ def main() -> int:
         while peers["armband"].proc.poll() is None and time.monotonic() < start + plan.duration_s + 30:
             time.sleep(0.2)
         sub.undeclare()
-        session.close()
         browser.close()
         pw.stop()
-    finally:
-        for name in ("armband", "glasses", "actuator", "fusion", "dashboard"):
-            if name in peers:
-                peers[name].interrupt()
-        codes = {name: p.stop(timeout=20.0) for name, p in peers.items() if name != "router"}
-        if "router" in peers:
-            codes["router"] = peers["router"].stop()
+    codes = {name: code for name, code in fleet.codes.items() if name != "dashboard"}
 
     log = np.load(lat_log)  # (publish time monotonic, received -> published s, has vision)
     out: dict = {"phases_s": {k: round(b - a, 2) for k, (a, b) in phases.items()}}

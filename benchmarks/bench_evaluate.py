@@ -5,7 +5,7 @@
                                          [--min-relative-std X] [--json]
 
 Run: the subject's prepare job (front end, fixations, CNN features, samples) and its 4 split jobs
-(:mod:`peers.commands.eval_jobs`) one after another in one spawned child process (so its peak RSS is the
+(:mod:`peers.evaluation.jobs`) one after another in one spawned child process (so its peak RSS is the
 subject's alone), with the phases timed (prepare; per split: grid search, fits, prediction).
 
 Floor, measured in the same run by this process on the split's own sizes: the dense linear algebra the protocol
@@ -51,8 +51,8 @@ def _child(data: str, subject: str, grid: str, vision: bool, threads: int, store
     from edge.evaluation import TrainParams
     from edge.frontend import FrontEndConfig
     from edge.model_selection import GridSpec, repetition_folds
-    from peers.commands.eval_jobs import PrepareJob, SplitJob, load_samples, run_prepare, run_split
-    from peers.commands.train import grid_by_name
+    from peers.evaluation.jobs import PrepareJob, SplitJob, load_samples, run_prepare, run_split
+    from peers.runtime.training import grid_by_name
 
     frontend = FrontEndConfig()
     if min_relative_std is not None:

@@ -3,7 +3,7 @@
     python3 benchmarks/bench_fit_predict.py --prepared JOB.npz [--split 1] [--reference main] [--threads 2]
                                             [--repeat 1] [--json]
 
-``--prepared``: a stored prepare job of ``gazegrasp evaluate`` (:func:`peers.commands.eval_jobs.load_samples`).
+``--prepared``: a stored prepare job of ``gazegrasp evaluate`` (:func:`peers.evaluation.jobs.load_samples`).
 The split's training and test sets are built as :func:`edge.evaluation.evaluate_split` builds them; the grid
 search is replaced by fixed hyper-parameters (EMG gamma 2^-10, CNN gamma 2^-16, lambda 2^-10, EMG+CNN weights
 0.5 / 0.5: the search's own cost is ``benchmarks/bench_grid_solvers.py``'s), then
@@ -42,7 +42,7 @@ import torch
 torch.set_num_threads(int(sys.argv[3]))
 import edge.evaluation as ev
 from edge.model_selection import Choice, SearchResult
-from peers.commands.eval_jobs import load_samples
+from peers.evaluation.jobs import load_samples
 
 def fixed_search(X, y, repetition, grid, progress=False):
     best = Choice(2.0**-10, (2.0**-10, 2.0**-16), (0.5, 0.5), float("nan"))

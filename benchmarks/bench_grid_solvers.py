@@ -5,7 +5,7 @@ split's spectral grid search against the spectral solver of a reference git revi
     python3 benchmarks/bench_grid_solvers.py --prepared JOB.npz [--split 1] [--folds 3] [--reference main]
                                              [--threads 2] [--json]
 
-``--prepared``: a stored prepare job of ``gazegrasp evaluate`` (:func:`peers.commands.eval_jobs.load_samples`);
+``--prepared``: a stored prepare job of ``gazegrasp evaluate`` (:func:`peers.evaluation.jobs.load_samples`);
 the hyper-parameter set of split ``--split`` is built as :func:`edge.evaluation.fit_classifiers` builds it (cue
 scales of the training set, samples with a visual feature) and the paper grid's folds are scored by
 :func:`edge.ridge_spectral.fold_scores` of this tree ("after") and of ``--reference`` ("before", the module's
@@ -54,7 +54,7 @@ def prepared_split(args) -> int:
     from edge.evaluation import TrainParams, _scaled_cues, fit_cue_scales
     from edge.kernels import distance
     from edge.model_selection import _spectral_setup, choose, repetition_folds, spectral_fold_inputs
-    from peers.commands.eval_jobs import load_samples
+    from peers.evaluation.jobs import load_samples
 
     torch.set_num_threads(args.threads)
     samples, meta = load_samples(Path(args.prepared))

@@ -105,7 +105,7 @@ def bench_solvers(n: int, n_lams: int = 6, classes: int = 11) -> dict:
 
 
 def _small_model(tasks: int):
-    from peers.commands.train import train_recording
+    from peers.runtime.training import train_recording
     from sim_sources import generate_subject
 
     rec = generate_subject("S001", seed=0, tasks=list(range(0, 75, max(75 // tasks, 1)))[:tasks])

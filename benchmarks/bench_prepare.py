@@ -3,7 +3,7 @@
     python3 benchmarks/bench_prepare.py [--data DIR --subject S001 | --tasks 0,9,48,67 --repetitions 4]
                                         [--reference main] [--threads 2] [--repeat 1] [--json]
 
-The prepare job (:func:`peers.commands.eval_jobs.run_prepare`: load the recording, front end and fixations,
+The prepare job (:func:`peers.evaluation.jobs.run_prepare`: load the recording, front end and fixations,
 CNN features of the fixations, samples) runs in a fresh process for each code tree, with an empty feature
 cache and store: this working tree, and the reference ``--reference`` (a git revision, exported with
 ``git archive`` into a temporary directory), one after the other (``--repeat`` alternates them). Printed: the
@@ -38,7 +38,7 @@ import json, sys
 import torch
 torch.set_num_threads(int(sys.argv[3]))
 from edge.evaluation import TrainParams
-from peers.commands.eval_jobs import PrepareJob, run_prepare
+from peers.evaluation.jobs import PrepareJob, run_prepare
 store = sys.argv[4]
 job = PrepareJob(sys.argv[1], sys.argv[2], TrainParams(), True, True, None, store + "/cache", store, int(sys.argv[3]))
 res = run_prepare(job)

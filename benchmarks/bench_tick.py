@@ -105,9 +105,8 @@ def main() -> int:
     import torch
 
     from peers import logs
-    from peers.commands.bench import BENCH_TASKS
-    from peers.commands.demo import cache_root, prepare_model, prepare_subject
     from peers.model_files import load_model
+    from peers.runtime.demo_subject import BENCH_TASKS, cache_root, prepare_model, prepare_subject
     from sim_sources import load_recording
 
     logs.configure()  # the demo's "generating/training..." lines, as under the gazegrasp script

@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     from edge.patches import object_patch
     from edge.recording import frame_index_at
     from edge.segmentation import segment
-    from peers.commands.vision_eval import truth_fixations
+    from peers.evaluation.vision import truth_fixations
     from sim_sources import generate_subject
     from sim_sources.backbone_weights import available_backbones, load_backbone
     from sim_sources.feature_cache import fixation_features

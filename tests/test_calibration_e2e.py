@@ -43,8 +43,8 @@ def _truth(cues: list[wire.ProtocolCue], t: np.ndarray) -> np.ndarray:
 
 @pytest.mark.slow
 def test_calibration_day_end_to_end(tmp_path):
-    from peers.commands.train import train_recording
     from peers.model_files import save_model
+    from peers.runtime.training import train_recording
     from sim_sources import generate_subject
 
     generic = save_model(train_recording(generate_subject("S900", seed=7, tasks=(0, 3, 9), repetitions=2),

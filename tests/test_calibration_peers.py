@@ -57,8 +57,8 @@ class Collector:
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     """A short synthetic recording and two EMG-only models of it (different repetitions: different ids)."""
-    from peers.commands.train import train_recording
     from peers.model_files import save_model
+    from peers.runtime.training import train_recording
     from sim_sources import generate_subject, save_recording
 
     d = tmp_path_factory.mktemp("calib")

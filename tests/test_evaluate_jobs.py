@@ -79,8 +79,8 @@ def cluster():
 def test_local_pool_equals_the_one_process_protocol(data_dir, local_run):
     from edge.datasets import recording_samples
     from edge.evaluation import TrainParams, evaluate_samples
-    from peers.commands.eval_jobs import clean
-    from peers.commands.train import grid_by_name
+    from peers.evaluation.jobs import clean
+    from peers.runtime.training import grid_by_name
     from sim_sources import load_recording
     from tests.learning_util import one_torch_thread  # noqa: F401
 
@@ -281,8 +281,8 @@ def test_killed_local_pool_worker_job_is_rerun(data_dir, local_run, tmp_path):
 
 def test_local_pool_default_is_two_threads_per_job(monkeypatch):
     """Default pool: half as many workers as CPUs, each job with CPUs / workers threads (module doc of
-    peers.commands.eval_exec: the jobs are memory-bound, one 2-thread job beat two 1-thread jobs 1.5x)."""
-    from peers.commands.eval_exec import LocalPool
+    peers.evaluation.exec: the jobs are memory-bound, one 2-thread job beat two 1-thread jobs 1.5x)."""
+    from peers.evaluation.exec import LocalPool
 
     for cpus, workers, threads in [(1, 1, 1), (2, 1, 2), (3, 1, 3), (8, 4, 2)]:
         monkeypatch.setattr(os, "cpu_count", lambda c=cpus: c)

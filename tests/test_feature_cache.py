@@ -15,7 +15,7 @@ pytestmark = pytest.mark.skipif("efficientnet-lite0" not in W.available_backbone
 
 
 def _points(rec, n=3):
-    from peers.commands.vision_eval import truth_fixations
+    from peers.evaluation.vision import truth_fixations
 
     tf = truth_fixations(rec)
     return tf["points"][:n], tf["objects"][:n]
@@ -86,7 +86,7 @@ def test_fixation_objects_and_bad_input(small_recording, tmp_path):
 
 
 def test_features_identify_objects_across_repetitions(small_recording):
-    from peers.commands.vision_eval import nn_identification, truth_fixations
+    from peers.evaluation.vision import nn_identification, truth_fixations
 
     tf = truth_fixations(small_recording)
     # 16 fixations spread over the recording (all 4 blocks, 4 repetitions), features straight from the backbone
@@ -98,7 +98,7 @@ def test_features_identify_objects_across_repetitions(small_recording):
 
 
 def test_gaze_error_regeneration_reproduces_the_recording(small_recording_dir):
-    from peers.commands.vision_eval import regenerate_with_gaze_error
+    from peers.evaluation.vision import regenerate_with_gaze_error
     from sim_sources import load_recording
 
     rec = load_recording(small_recording_dir)  # saved meta holds the measured gaze rate, not the nominal one

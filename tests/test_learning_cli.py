@@ -45,7 +45,7 @@ def test_train_and_evaluate_commands(small_recording_dir, tmp_path, capsys):
 def test_train_recording_with_the_vision_stack(small_recording, tmp_path):
     """The real chain: front-end fixations -> segmented patches -> CNN features -> multi-cue model."""
     from edge.online_predictor import OnlinePredictor
-    from peers.commands.train import train_recording
+    from peers.runtime.training import train_recording
 
     model = train_recording(small_recording, grid="small", vision=True, cache_dir=tmp_path, repetitions=[1, 2, 3])
     assert model.backbone and model.info["n_fixations"] > 10

@@ -31,7 +31,7 @@ def tiny_report(synthetic: bool) -> dict:
 
 @pytest.mark.parametrize("synthetic", [True, False])
 def test_report_figures_say_synthetic_data_only_when_it_is(tmp_path, synthetic):
-    from peers.commands.report_plots import write_figures
+    from peers.evaluation.plots import write_figures
 
     written = write_figures(tiny_report(synthetic), tmp_path)
     assert {p.name for p in written} >= {"accuracy.png", "weights.png", "mer_delay.png", "mer_delay_k.png"}

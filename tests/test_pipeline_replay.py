@@ -98,7 +98,7 @@ def test_push_size_never_changes_the_result_and_latency_only_delays_vision(train
 
 
 def test_scores_and_online_vs_offline_report(trained):
-    from peers.commands.demo_sources import repetition_segments
+    from sim_sources.replay_plan import repetition_segments
 
     rec, model, _, _ = trained
     held_out = repetition_segments(rec.labels.repetition, rec.emg_t, 4)  # played back to back, as in the demo

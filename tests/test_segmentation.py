@@ -56,7 +56,7 @@ def test_boundary_only_mode_also_works():
 
 
 def test_iou_on_generator_frames_beats_fixed_crop(small_recording):
-    from peers.commands.vision_eval import truth_fixations
+    from peers.evaluation.vision import truth_fixations
 
     rec = small_recording
     tf = truth_fixations(rec)

@@ -3,7 +3,7 @@
 One run, all figures from it (ratios against references measured in the same run):
 - a router, the fusion peer (``--frames stream``) and the armband and glasses peers as separate processes on
   loopback; the device peers replay a synthetic subject at 1926 Hz x 12 channels (MeganePro's real rate),
-  100 Hz gaze, from one shared start instant (:mod:`peers.commands.demo_sources`), and a frame-source process
+  100 Hz gaze, from one shared start instant (:mod:`sim_sources.replay_plan`), and a frame-source process
   publishes 25 Hz 1920x1080 JPEG scene frames on the glasses' frame key, stamped on the glasses' clock
   (25 frames of the recording rendered once and cycled: a real camera renders nothing, so the 2 cores are not
   spent on the synthetic renderer; the fusion peer's receive/buffer cost is the real one). This process is
@@ -34,18 +34,15 @@ import argparse
 import json
 import logging
 import os
-import struct
-import threading
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-LOG = logging.getLogger(__name__)
+from peers.runtime.bench_peers import Pinger, echo_main, frame_source_main, save_frames
 
-BENCH_TASKS = (0, 3, 6)
-PING, PONG = "gazegrasp/bench/ping", "gazegrasp/bench/pong"
+LOG = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -56,133 +53,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--echo", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--frame-source", default=None, help=argparse.SUPPRESS)
     parser.add_argument("-e", "--connect", default=None, help=argparse.SUPPRESS)
-
-
-def echo_main(endpoint: str) -> int:
-    """Republish every ping as a pong until SIGINT."""
-    import zenoh
-
-    from peers.session import Shutdown, open_loopback_session
-
-    port = int(endpoint.rsplit(":", 1)[1])
-    with Shutdown() as shutdown, open_loopback_session(port) as session:
-        pub = session.declare_publisher(PONG, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
-        sub = session.declare_subscriber(PING, lambda s: pub.put(s.payload.to_bytes()))
-        session.liveliness().declare_token("gazegrasp/bench/echo")
-        shutdown.wait()
-        sub.undeclare()
-    return 0
-
-
-class Pinger:
-    """Paced ping-pong with the echo peer; round-trip times in seconds."""
-
-    def __init__(self, session, size: int, rate_hz: float = 100.0) -> None:
-        import zenoh
-
-        self.size, self.period = size, 1.0 / rate_hz
-        self.sent: dict[int, float] = {}
-        self.rtt: list[float] = []
-        self.lock = threading.Lock()
-        self.pub = session.declare_publisher(PING, express=True, congestion_control=zenoh.CongestionControl.BLOCK)
-        self.sub = session.declare_subscriber(PONG, self._on_pong)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _on_pong(self, sample) -> None:
-        t = time.monotonic()
-        seq = struct.unpack_from("<q", sample.payload.to_bytes())[0]
-        with self.lock:
-            t0 = self.sent.pop(seq, None)
-            if t0 is not None:
-                self.rtt.append(t - t0)
-
-    def _run(self) -> None:
-        pad = bytes(self.size - 8)
-        seq, t_next = 0, time.monotonic()
-        while not self._stop.is_set():
-            with self.lock:
-                self.sent[seq] = time.monotonic()
-            self.pub.put(struct.pack("<q", seq) + pad)
-            seq += 1
-            t_next += self.period
-            self._stop.wait(max(0.0, t_next - time.monotonic()))
-
-    def start(self) -> Pinger:
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.sub.undeclare()
-        self.pub.undeclare()
-
-
-def save_frames(path: Path, jpegs: list[bytes], size: tuple[int, int], start: float, c0: float) -> Path:
-    """The frame source's input: JPEGs (concatenated, with offsets), frame size, start instant, first stamp."""
-    offsets = np.cumsum([0] + [len(j) for j in jpegs])
-    np.savez(path, data=np.frombuffer(b"".join(jpegs), np.uint8), offsets=offsets, size=np.asarray(size),
-             times=np.asarray([start, c0]))
-    return path
-
-
-def frame_source_main(path: str, endpoint: str) -> int:
-    """Publish the saved frames at 25 Hz until SIGINT; print {"sent": n}."""
-    from edge.keys import Keys
-    from peers.session import Shutdown, open_loopback_session
-
-    z = np.load(path)
-    data, off = z["data"].tobytes(), z["offsets"]
-    jpegs = [data[a:b] for a, b in zip(off[:-1], off[1:], strict=True)]
-    start, c0 = (float(v) for v in z["times"])
-    port = int(endpoint.rsplit(":", 1)[1])
-    with Shutdown() as shutdown, open_loopback_session(port) as session:
-        frames = FramePublisher(session, Keys(), jpegs, tuple(int(v) for v in z["size"]), start, c0).start()
-        shutdown.wait()
-        frames.stop()
-    print(json.dumps({"sent": frames.sent}), flush=True)
-    return 0
-
-
-class FramePublisher:
-    """25 Hz full-HD JPEG frames on the glasses' frame key, stamped on the glasses' (replay) clock."""
-
-    def __init__(self, session, keys, jpegs: list[bytes], size: tuple[int, int], start: float, c0: float,
-                 fps: float = 25.0) -> None:
-        import zenoh
-
-        self.jpegs, self.size, self.t_start, self.c0, self.period = jpegs, size, start, c0, 1.0 / fps
-        self.pub = session.declare_publisher(keys.frame, congestion_control=zenoh.CongestionControl.BLOCK,
-                                             priority=zenoh.Priority.DATA)
-        self.sent = 0
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        from edge import wire
-
-        k = 0
-        while not self._stop.is_set():
-            t_cap = self.t_start + k * self.period
-            wait = t_cap - time.monotonic()
-            if wait > 0:
-                self._stop.wait(wait)
-                continue
-            msg = wire.SceneFrame(k, self.c0 + k * self.period, self.size[0], self.size[1],
-                                  self.jpegs[k % len(self.jpegs)])
-            self.pub.put(wire.encode_frame(msg))
-            self.sent += 1
-            k += 1
-
-    def start(self) -> FramePublisher:
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        self._stop.set()
-        self._thread.join(2.0)
-        self.pub.undeclare()
 
 
 def _pct(v, q):
@@ -225,11 +95,11 @@ def main(args: argparse.Namespace) -> int:
         return echo_main(args.connect)
     if args.frame_source:
         return frame_source_main(args.frame_source, args.connect)
-    from peers.commands.demo import Observer, cache_root, prepare_model, prepare_subject
-    from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan
-    from peers.supervision import Peer, free_port, loopback_flags
+    from peers.runtime.demo_subject import BENCH_TASKS, cache_root, prepare_model, prepare_subject
+    from peers.runtime.fleet import LoopbackFleet
     from sim_sources import load_recording
     from sim_sources.replay import encode_jpeg
+    from sim_sources.replay_plan import ReplayPlan
 
     root = cache_root(args.cache)
     root.mkdir(parents=True, exist_ok=True)
@@ -244,47 +114,33 @@ def main(args: argparse.Namespace) -> int:
     run_dir.mkdir(exist_ok=True)
     plan_path = plan.save(run_dir / "plan.json")
 
-    port = free_port()
-    flags = loopback_flags(port)
-    peers: dict[str, Peer] = {}
+    pinger = None
+    with LoopbackFleet(run_dir) as fleet:
+        peers, observer, flags = fleet.peers, fleet.observer, fleet.flags
+        try:
+            argv = ["fusion", *flags, "--model", str(model_path), "--frames", "stream", "--json", "--quiet",
+                    "--latency-log", str(run_dir / "tick_to_command.npy")]
+            fleet.start("fusion", argv + (["--no-vision"] if args.no_vision else []))
+            fleet.start("echo", ["bench", "--echo", "-e", fleet.endpoint])
+            fleet.wait_present({"fusion"})
+            start = time.monotonic() + 1.5
+            fleet.start_replay_devices(plan_path, start, [*flags, "--linger", "0.5", "--json"],
+                                       armband=["--release-log", str(run_dir / "armband_releases.npy")],
+                                       glasses=["--frames", "off"])
+            size = 8 + 4 * 12 * 19 + 60  # an EMG chunk's wire size (19 samples x 12 channels float32 + header)
+            pinger = Pinger(observer.session, size).start()
+            frames_path = save_frames(run_dir / "frames.npz", jpegs, rec.video.size, start, plan.starts[0])
+            fleet.start("frames", ["bench", "--frame-source", str(frames_path), "-e", fleet.endpoint])
+            LOG.info(f"bench: live run of {plan.duration_s:.0f} s...")
+            peers["armband"].proc.wait(plan.duration_s + 60)
+            time.sleep(0.3)
+        finally:
+            if pinger is not None:
+                pinger.stop()
+    codes = fleet.codes
+    with observer.lock:
+        commands = list(observer.commands)
     out: dict[str, Any] = {}
-    observer = pinger = None
-    try:
-        peers["router"] = Peer("router", ["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
-                               run_dir)
-        time.sleep(0.3)
-        observer = Observer(port)
-        argv = ["fusion", *flags, "--model", str(model_path), "--frames", "stream", "--json", "--quiet",
-                "--latency-log", str(run_dir / "tick_to_command.npy")]
-        peers["fusion"] = Peer("fusion", argv + (["--no-vision"] if args.no_vision else []), run_dir)
-        peers["echo"] = Peer("echo", ["bench", "--echo", "-e", f"tcp/127.0.0.1:{port}"], run_dir)
-        observer.wait_alive({"fusion"}, peers.values(), 120.0)
-        start = time.monotonic() + 1.5
-        env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
-        common = [*flags, "--linger", "0.5", "--json"]
-        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.commands.demo_sources:armband", *common,
-                                            "--release-log", str(run_dir / "armband_releases.npy")], run_dir, env)
-        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.commands.demo_sources:glasses", "--frames",
-                                            "off", *common], run_dir, env)
-        size = 8 + 4 * 12 * 19 + 60  # an EMG chunk's wire size (19 samples x 12 channels float32 + header)
-        pinger = Pinger(observer.session, size).start()
-        frames_path = save_frames(run_dir / "frames.npz", jpegs, rec.video.size, start, plan.starts[0])
-        peers["frames"] = Peer("frames", ["bench", "--frame-source", str(frames_path), "-e",
-                                          f"tcp/127.0.0.1:{port}"], run_dir)
-        LOG.info(f"bench: live run of {plan.duration_s:.0f} s...")
-        peers["armband"].proc.wait(plan.duration_s + 60)
-        time.sleep(0.3)
-    finally:
-        if pinger is not None:
-            pinger.stop()
-        for name in ("frames", "glasses", "fusion", "echo"):
-            if name in peers:
-                peers[name].interrupt()
-        codes = {name: p.stop(timeout=20.0) for name, p in peers.items()}
-        if observer is not None:
-            with observer.lock:
-                commands = list(observer.commands)
-            observer.close()
     fusion = peers["fusion"].json()
     live = [(t, c) for t, c in commands if c.source_t]
     # the armband puts a chunk when its last sample is captured; a 10 ms tick usually ends inside a chunk

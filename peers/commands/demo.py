@@ -2,12 +2,12 @@
 
 1. Generates a synthetic subject (one static task per grasp by default, 4 repetitions; ``--tasks``), or
    reuses it from the cache (``--cache``, default ``$GAZEGRASP_CACHE_DIR/demo`` or ``~/.cache/gazegrasp/demo``).
-2. Trains the multi-cue model on repetitions 1-3 (:func:`peers.commands.train.train_recording`, the small grid
+2. Trains the multi-cue model on repetitions 1-3 (:func:`peers.runtime.training.train_recording`, the small grid
    by default so a first run stays well under 10 minutes), cached by subject/grid/backbone.
 3. Starts a router, the fusion peer, the actuator, then the armband and glasses peers as separate processes
    on loopback (explicit ``tcp/127.0.0.1`` endpoints, multicast scouting off). The two device peers replay the
    held-out repetition 4 (each task's 4th movement with the rest before it, back to back:
-   :mod:`peers.commands.demo_sources`) in real time, from one shared start instant. ``--duration`` shortens the replay.
+   :mod:`sim_sources.replay_plan`) in real time, from one shared start instant. ``--duration`` shortens the replay.
 4. Watches the commands as the actuator receives them: live progress (true vs commanded grasp, cues,
    fixations, latency) on stderr, once per second.
 5. Summary: accuracy of the live commands against the synthetic ground truth (true EMG activity), the EMG-only
@@ -26,36 +26,23 @@ on an overloaded machine) are reported with their reasons.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import logging
-import os
-import subprocess
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from edge.taxonomy import GRASPS, protocol_tasks
-from peers import supervision
 from peers.arguments import add_backbone_argument, add_list_argument, positive_float
-from peers.supervision import Peer, free_port, loopback_flags
+from peers.runtime.demo_subject import HELD_OUT, cache_root, log_step, prepare_model, prepare_subject
+from peers.runtime.fleet import LoopbackFleet, SystemObserver
+from peers.supervision import Peer
 
 LOG = logging.getLogger(__name__)
 
 #: one static seated task per grasp (its first object): every grasp, with the many-to-many objects
 DEMO_TASKS = tuple(i for i, t in enumerate(protocol_tasks()) if t.dynamic == 0 and t.position == 0)[::3]
-#: repetitions per task of the demo subject (the paper's protocol); training uses all but :data:`HELD_OUT`
-REPETITIONS = 4
-HELD_OUT = 4  # the repetition replayed live: never seen in training
-#: EMG rate of the demo subject, Hz (the paper's armband)
-EMG_FS = 2000.0
-#: a fresh router accepts connections within this, s (peers retry anyway; this avoids their first warning)
-ROUTER_SETTLE_S = 0.3
-#: fusion (model and backbone load, warm-up) and actuator must be present within this, s (a loaded 2-core
-#: machine needs tens of seconds for torch and the backbone)
-PEER_START_TIMEOUT_S = 120.0
 #: the replay starts this long after the device peers are spawned, s: their interpreters start meanwhile, so
 #: both begin from the same instant without losing the first samples
 REPLAY_START_DELAY_S = 1.5
@@ -69,8 +56,6 @@ REPLAY_OVERRUN_S = 30.0
 WATCH_POLL_S, PROGRESS_PERIOD_S = 0.05, 1.0
 #: device peers end by themselves after replay + linger: wait this long before signalling them, s
 DEVICE_EXIT_WAIT_S = 5.0
-#: a peer that does not stop within this after SIGINT is terminated, s (fusion joins its vision worker)
-PEER_STOP_TIMEOUT_S = 20.0
 #: a fixation counts as on a movement's object when the object was looked at within this of it, s (half a
 #: 100 Hz gaze sample either side: the fixation time and the truth table are on different grids)
 FIXATION_MATCH_S = 0.05
@@ -110,102 +95,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dashboard-token", default=None, help="the dashboard's --token (needed off loopback)")
 
 
-# ---------------------------------------------------------------------------------------------------- caching
-def cache_root(arg: str | None) -> Path:
-    if arg:
-        return Path(arg)
-    base = os.environ.get("GAZEGRASP_CACHE_DIR")
-    return (Path(base) if base else Path.home() / ".cache" / "gazegrasp") / "demo"
-
-
-def _log(msg: str) -> None:
-    LOG.info(f"demo: {msg}")
-
-
-def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...], emg_fs: float = EMG_FS) -> Path:
-    """The subject's recording directory (generated once, then reused)."""
-    from sim_sources import generate_subject, save_recording
-    from sim_sources.synthetic import GENERATOR_VERSION
-
-    # the generator's version is part of the key: a newer generator never reuses an older one's subject
-    spec = [subject, seed, list(tasks)] + ([] if emg_fs == EMG_FS else [emg_fs]) + [f"gen{GENERATOR_VERSION}"]
-    key = hashlib.sha1(json.dumps(spec).encode()).hexdigest()[:10]
-    path = root / f"{subject}-{key}"
-    if (path / "meta.json").exists():
-        return path
-    t0 = time.perf_counter()
-    _log(f"generating synthetic subject {subject} ({len(tasks)} tasks x {REPETITIONS} repetitions)...")
-    rec = generate_subject(subject, seed=seed, tasks=tasks, repetitions=REPETITIONS, emg_fs=emg_fs)
-    tmp = path.with_name(path.name + ".tmp")
-    save_recording(rec, tmp)
-    tmp.rename(path)
-    _log(f"subject saved to {path} ({time.perf_counter() - t0:.1f} s)")
-    return path
-
-
-def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vision: bool) -> Path:
-    """Model trained on repetitions 1-3 (trained once, then reused)."""
-    from dataclasses import asdict
-
-    from edge.patches import PatchParams
-    from edge.segmentation import SegmentationParams
-    from peers.commands.train import train_recording
-    from peers.model_files import save_model
-    from sim_sources import load_recording
-
-    # the visual features' parameters are part of the key: a changed segmentation never reuses an old model
-    feature_params = json.dumps([asdict(SegmentationParams()), asdict(PatchParams())], sort_keys=True, default=str)
-    tag = hashlib.sha1(feature_params.encode()).hexdigest()[:8] if vision else "emg"
-    path = root / f"{rec_dir.name}-model-{grid}-{backbone or 'default'}-{'vision' if vision else 'emg'}-{tag}.npz"
-    if path.exists():
-        return path
-    t0 = time.perf_counter()
-    _log(f"training on repetitions 1-3 ({grid} grid{', with vision' if vision else ''})...")
-    rec = load_recording(rec_dir)
-    training = [r for r in range(1, REPETITIONS + 1) if r != HELD_OUT]
-    model = train_recording(rec, grid, backbone, vision, root / "features", repetitions=training, progress=True)
-    save_model(model, path.with_suffix(".tmp.npz"))
-    path.with_suffix(".tmp.npz").rename(path)
-    _log(f"model saved to {path} ({time.perf_counter() - t0:.1f} s): {model.info.get('chosen')}")
-    return path
-
-
 # ---------------------------------------------------------------------------------------------------- processes
-class Observer(supervision.Observer):
-    """The demo's own Zenoh session: records grasp commands, fixations, health and postures as received."""
-
-    def __init__(self, port: int) -> None:
-        super().__init__(port)
-        wire = self.wire
-        self.commands: list[tuple[float, Any]] = []  # (receipt time, command)
-        self.fixations: list[Any] = []
-        self.postures: list[Any] = []
-
-        def handler(rx) -> None:
-            with self.lock:
-                if rx.stream == "grasp":
-                    self.commands.append((rx.t, rx.msg))
-                elif rx.stream == "fixation":
-                    self.fixations.append(rx.msg)
-                else:
-                    self.postures.append(rx.msg)
-
-        self.subs += [self._sub(key, stream, decoder, handler)
-                      for key, stream, decoder in ((self.keys.grasp, "grasp", wire.decode_grasp),
-                                                   (self.keys.fixation, "fixation", wire.decode_fixation),
-                                                   (self.keys.posture, "posture", wire.decode_posture))]
-
-
 # ---------------------------------------------------------------------------------------------------- scoring
-def truth_labels(rec):
-    """Ground-truth labels (true EMG activity) for synthetic recordings, else the recording's best labels."""
-    if rec.truth is not None and rec.movements and not np.isnan(rec.movements[0].emg_onset):
-        from sim_sources.synthetic import true_labels
-
-        return true_labels(rec)
-    return rec.labels
-
-
 def fixation_targets(rec, r_times: np.ndarray) -> int:
     """How many fixations (recording times) fall on the object of the movement they precede or belong to."""
     if rec.truth is None or len(rec.truth.fixations) == 0 or not rec.movements:
@@ -234,9 +125,10 @@ def main(args: argparse.Namespace) -> int:
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor
     from edge.pipeline import PipelineParams
-    from peers.commands.demo_sources import PLAN_ENV, START_ENV, ReplayPlan, repetition_segments
     from peers.model_files import load_model
     from sim_sources import load_recording
+    from sim_sources.replay_plan import ReplayPlan, repetition_segments
+    from sim_sources.synthetic import truth_labels
 
     if args.dashboard:  # check its address before any work
         from peers.dashboard import parse_http, resolve_token
@@ -271,67 +163,38 @@ def main(args: argparse.Namespace) -> int:
     accuracy_emg_only = float(np.mean(emg_only.grasp == true_ref)) if len(true_ref) else None
     baseline = float(np.mean(true_ref == 0)) if len(true_ref) else None
 
-    port = args.port or free_port()
-    flags = loopback_flags(port)
-    peers: dict[str, Peer] = {}
-    summary: dict[str, Any] = {}
-    observer = None
-    try:
-        peers["router"] = Peer("router", ["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
-                               run_dir)
-        time.sleep(ROUTER_SETTLE_S)
-        observer = Observer(port)
+    with LoopbackFleet(run_dir, args.port, device_wait_s=DEVICE_EXIT_WAIT_S) as fleet:
+        peers, observer, flags = fleet.peers, fleet.observer, fleet.flags
         if args.dashboard:
             dash_argv = ["dashboard", *flags, "--http", args.dashboard, "--truth", str(plan_path), "--json"]
-            peers["dashboard"] = Peer("dashboard", dash_argv + (["--token", args.dashboard_token]
-                                                                if args.dashboard_token else []), run_dir)
-            _log(f"dashboard: http://{args.dashboard}/ (log {peers['dashboard'].log})")
+            fleet.start("dashboard", dash_argv + (["--token", args.dashboard_token] if args.dashboard_token else []))
+            log_step(f"dashboard: http://{args.dashboard}/ (log {peers['dashboard'].log})")
         fusion_argv = ["fusion", *flags, "--model", str(model_path), "--frames", "query", "--json"]
         if args.vote_k:
             fusion_argv += ["--vote-k", str(args.vote_k)]
         if args.no_vision:
             fusion_argv.append("--no-vision")
-        peers["fusion"] = Peer("fusion", fusion_argv, run_dir)
+        fleet.start("fusion", fusion_argv)
         if _has_module("peers.actuator"):
-            peers["actuator"] = Peer("actuator", ["actuator", *flags, "--json"], run_dir)
-        _log(f"waiting for the fusion peer (model {model_path.name})...")
-        observer.wait_alive({"fusion"} | ({"actuator"} if "actuator" in peers else set()), peers.values(),
-                            PEER_START_TIMEOUT_S)
+            fleet.start("actuator", ["actuator", *flags, "--json"])
+        log_step(f"waiting for the fusion peer (model {model_path.name})...")
+        fleet.wait_present({"fusion"} | ({"actuator"} if "actuator" in peers else set()))
         start = time.monotonic() + REPLAY_START_DELAY_S
-        env = {PLAN_ENV: str(plan_path), START_ENV: repr(start)}
-        common = [*flags, "--speed", str(args.speed), "--linger", str(DEVICE_LINGER_S), "--json"]
-        peers["armband"] = Peer("armband", ["armband", "--driver", "peers.commands.demo_sources:armband", *common],
-                                run_dir, env)
-        peers["glasses"] = Peer("glasses", ["glasses", "--driver", "peers.commands.demo_sources:glasses", "--frames",
-                                            "query", *common], run_dir, env)
-        _log(f"replaying held-out repetition {HELD_OUT}: {len(plan.segments)} movements, "
-             f"{plan.duration_s:.0f} s at {args.speed:g}x")
+        fleet.start_replay_devices(plan_path, start, [*flags, "--speed", str(args.speed), "--linger",
+                                                      str(DEVICE_LINGER_S), "--json"])
+        log_step(f"replaying held-out repetition {HELD_OUT}: {len(plan.segments)} movements, "
+                 f"{plan.duration_s:.0f} s at {args.speed:g}x")
         t3 = time.perf_counter()
         killed_at = _watch(observer, peers, plan, rec, labels, start, args)
         time.sleep(IN_FLIGHT_S)
         timings["live_s"] = time.perf_counter() - t3
-    finally:
-        codes = {}
-        for name in ("armband", "glasses"):  # they end by themselves after the replay (+ linger)
-            if name in peers and not peers[name].killed:
-                try:
-                    peers[name].proc.wait(DEVICE_EXIT_WAIT_S)
-                except subprocess.TimeoutExpired:
-                    pass
-        for name in ("armband", "glasses", "actuator", "fusion", "dashboard"):  # signal the rest, then collect
-            if name in peers:
-                peers[name].interrupt()
-        for name in ("armband", "glasses", "actuator", "fusion", "dashboard", "router"):
-            if name in peers:
-                codes[name] = peers[name].stop(timeout=PEER_STOP_TIMEOUT_S)
-        if observer is not None:
-            with observer.lock:
-                commands = list(observer.commands)
-                fixations = list(observer.fixations)
-                postures = list(observer.postures)
-                wire_rejected = observer.rejected
-                observer_errors = observer.stats.totals()["handler_errors"]
-            observer.close()
+    codes = fleet.codes
+    with observer.lock:
+        commands = list(observer.commands)
+        fixations = list(observer.fixations)
+        postures = list(observer.postures)
+        wire_rejected = observer.rejected
+        observer_errors = observer.stats.totals()["handler_errors"]
     if "armband" not in peers:
         for p in peers.values():
             LOG.error(f"--- {p.name} ---\n{p.tail()}")
@@ -382,7 +245,7 @@ def _rec_times(plan, start: float, local: np.ndarray, speed: float) -> np.ndarra
     return plan.to_recording_time(plan.starts[0] + (np.asarray(local, np.float64) - start) * speed)
 
 
-def _watch(observer: Observer, peers: dict[str, Peer], plan, rec, labels, start: float, args) -> float | None:
+def _watch(observer: SystemObserver, peers: dict[str, Peer], plan, rec, labels, start: float, args) -> float | None:
     """Live progress until the armband's replay ends; kill the glasses on request."""
     killed_at = None
     end_by = start + plan.duration_s / args.speed + REPLAY_OVERRUN_S
@@ -393,14 +256,14 @@ def _watch(observer: Observer, peers: dict[str, Peer], plan, rec, labels, start:
         if args.kill_glasses_at is not None and killed_at is None and now - start >= args.kill_glasses_at:
             peers["glasses"].kill()
             killed_at = now
-            _log(f"killed the glasses peer at {now - start:.1f} s")
+            log_step(f"killed the glasses peer at {now - start:.1f} s")
         if now >= next_print:
             next_print += PROGRESS_PERIOD_S
             with observer.lock:
                 recent = [(t, c) for t, c in observer.commands[-PROGRESS_COMMANDS:] if c.source_t]
                 n_fix, n_cmd = len(observer.fixations), len(observer.commands)
             if not recent:
-                _log(f"t={now - start:5.1f} s  waiting for commands")
+                log_step(f"t={now - start:5.1f} s  waiting for commands")
                 continue
             t_rx, cmd = recent[-1]
             r = plan.to_recording_time(np.array([cmd.source_t["emg"]]))
@@ -408,7 +271,7 @@ def _watch(observer: Observer, peers: dict[str, Peer], plan, rec, labels, start:
             lat = (np.array([t for t, _ in recent])
                    - _capture_local(plan, start, np.array([c.source_t["emg"] for _, c in recent]), args.speed)) * 1e3
             name = GRASPS[true] if 0 <= true < len(GRASPS) else "?"
-            _log(f"t={now - start:5.1f} s  true {name:<22} command {cmd.name:<22} "
+            log_step(f"t={now - start:5.1f} s  true {name:<22} command {cmd.name:<22} "
                  f"cues {'+'.join(cmd.cues) or 'none':<8} fixations {n_fix:3d}  commands {n_cmd:5d}  "
                  f"latency p50 {np.median(lat):5.1f} ms")
     return killed_at

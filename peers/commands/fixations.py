@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from peers.arguments import add_data_argument, data_path
+from peers.runtime.frontend_options import add_frontend_arguments, frontend_config
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,36 +32,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", default=None, metavar="PNG", help="write a Fig. 1-style plot")
     parser.add_argument("--plot-range", type=float, nargs=2, default=None, metavar=("T0", "T1"),
                         help="time range of the plot, s (default: the first 30 s)")
-
-
-def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> None:
-    """The front-end flags (also ``gazegrasp evaluate``'s and its ``--variant`` options)."""
-    parser.add_argument("--eta", type=float, default=default, help="Bollinger threshold (default 2)")
-    parser.add_argument("--percentile", type=float, default=default, help="volatility percentile (default 40)")
-    parser.add_argument("--history-s", type=float, default=default, help="threshold history, s (default 30)")
-    parser.add_argument("--min-relative-std", type=float, default=default,
-                        help="onset also needs Bollinger std >= this x mean (default 0.05; 0: the paper's rule)")
-    parser.add_argument("--mains-hz", type=float, default=default, help="powerline frequency (default 50)")
-
-
-def frontend_config(args: argparse.Namespace, cfg=None):
-    """``cfg`` (default :class:`edge.frontend.FrontEndConfig`) with the front-end flags of ``args`` applied."""
-    from dataclasses import replace
-
-    from edge.frontend import FrontEndConfig
-
-    cfg = cfg or FrontEndConfig()
-    if getattr(args, "eta", None) is not None:
-        cfg = replace(cfg, onsets=replace(cfg.onsets, eta=args.eta))
-    if getattr(args, "min_relative_std", None) is not None:
-        cfg = replace(cfg, onsets=replace(cfg.onsets, min_relative_std=args.min_relative_std))
-    if getattr(args, "percentile", None) is not None:
-        cfg = replace(cfg, fixations=replace(cfg.fixations, percentile=args.percentile))
-    if getattr(args, "history_s", None) is not None:
-        cfg = replace(cfg, fixations=replace(cfg.fixations, history_s=args.history_s))
-    if getattr(args, "mains_hz", None) is not None:
-        cfg = replace(cfg, powerline=replace(cfg.powerline, mains_hz=args.mains_hz))
-    return cfg
 
 
 def run_online(rec, cfg, progress: bool = True):
@@ -157,7 +128,7 @@ def _print_text(result: dict) -> None:
 
 
 def _plot(rec, out, path: str, span, cfg) -> None:
-    from peers.commands.figures import mark_synthetic, pyplot
+    from peers.evaluation.figures import mark_synthetic, pyplot
     from sim_sources import is_synthetic
 
     plt = pyplot()

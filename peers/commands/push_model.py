@@ -15,10 +15,10 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 from peers.errors import UsageError
+from peers.runtime.model_push import push
 from peers.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
 
 
@@ -29,37 +29,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the answer")
     parser.add_argument("--no-check", action="store_true", help="send without validating the file here")
     parser.add_argument("--json", action="store_true", help="print the answer as JSON")
-
-
-def push(session, keys, data: bytes, timeout: float = 10.0) -> dict:
-    """Send model bytes to the fusion peer; its answer, or ``{"accepted": False, "reason": "no answer ..."}``.
-
-    Waits (within ``timeout``) until the fusion peer's queryable is known to this session, then sends once: a
-    query sent before the routes are learnt would reach nobody (and resending could swap the model twice)."""
-    deadline = time.monotonic() + timeout
-    querier = session.declare_querier(keys.model, timeout=timeout)
-    try:
-        while not querier.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if not querier.matching_status.matching:
-            return {"accepted": False, "reason": f"no fusion peer serves {keys.model} (waited {timeout:g} s; "
-                                                 "in the secure profile only the admin certificate may push)"}
-        replies = list(querier.get(payload=data))
-    finally:
-        querier.undeclare()
-    for reply in replies:
-        if reply.ok is not None:
-            try:
-                answer = json.loads(reply.ok.payload.to_bytes().decode())
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                return {"accepted": False, "reason": f"unreadable answer ({exc})"}
-            if isinstance(answer, dict):
-                return answer
-        elif reply.err is not None:
-            text = reply.err.payload.to_bytes().decode(errors="replace")
-            return {"accepted": False, "reason": f"error reply: {text}"}
-    return {"accepted": False, "reason": f"no answer from a fusion peer on {keys.model} within {timeout:g} s (in the "
-                                         "secure profile only the admin certificate may push)"}
 
 
 def main(args: argparse.Namespace) -> int:

@@ -41,7 +41,7 @@ def fixated_object(rec: Recording, t: float) -> int:
 def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, window_s: float = 0.2,
            seg_params: SegmentationParams | None = None, patch_params: PatchParams | None = None) -> dict:
     """Draw the figure to ``out`` (PNG); returns what was drawn (gaze, bbox, IoU or None)."""
-    from peers.commands.figures import mark_synthetic, pyplot
+    from peers.evaluation.figures import mark_synthetic, pyplot
     from sim_sources import is_synthetic
 
     plt = pyplot()

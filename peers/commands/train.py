@@ -15,7 +15,7 @@ activity as the paper does (subjects react late to cues: :mod:`edge.relabel`), a
 200 ms window overlaps an excluded span (missing cues, interruptions, clock steps, ...) are left out and counted
 (``excluded_samples`` in the model's info and the summary).
 
-Python entry point for the demo: :func:`train_recording`.
+The training itself: :func:`peers.runtime.training.train_recording`.
 """
 
 from __future__ import annotations
@@ -23,9 +23,6 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from pathlib import Path
-
-import numpy as np
 
 from peers.arguments import (
     add_backbone_argument,
@@ -34,74 +31,7 @@ from peers.arguments import (
     add_list_argument,
     check_subject,
 )
-
-GRIDS = ("paper", "small")
-
-
-def grid_by_name(name: str):
-    """"paper" (IV-B), "small" (demo), or a JSON file of :meth:`edge.model_selection.GridSpec.to_json` fields."""
-    from edge.model_selection import GridSpec
-
-    if name == "paper":
-        return GridSpec()
-    if name == "small":
-        return GridSpec.small()
-    if name.endswith(".json"):
-        return GridSpec.from_json({**GridSpec().to_json(), **json.loads(Path(name).read_text())})
-    raise ValueError(f"unknown grid {name!r}; expected one of {GRIDS} or a .json file")
-
-
-def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str | Path | None = None,
-               progress: bool = True) -> tuple[np.ndarray | None, np.ndarray | None, str | None]:
-    """(fixation detection times (K,) s, features (K, dim), backbone name) of a recording; Nones without video.
-
-    ``frontend_output``: :func:`edge.frontend.process_recording` of ``rec`` (its fixation start events).
-    """
-    if rec.video is None or len(rec.gaze_t) == 0:
-        return None, None, None
-    from edge.backbones import DEFAULT_BACKBONE
-    from sim_sources.feature_cache import fixation_features
-
-    name = backbone or DEFAULT_BACKBONE
-    fixations = [f for f in frontend_output.fixations if not f.ended]
-    if not fixations:
-        return None, None, name
-    feats = np.asarray(fixation_features(rec, fixations, name, None, cache_dir, progress=progress), np.float32)
-    times = np.array([f.t for f in fixations], np.float64)
-    keep = np.r_[True, np.diff(times) > 0]  # one feature per detection time (hold needs increasing times)
-    return times[keep], feats[keep], name
-
-
-def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
-                    cache_dir: str | Path | None = None, repetitions=None, progress: bool = False):
-    """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small"."""
-    from edge.datasets import recording_samples
-    from edge.evaluation import TrainParams, train_model
-    from edge.frontend import process_recording
-
-    params = TrainParams(grid=grid_by_name(grid))
-    times = feats = name = None
-    t0 = time.perf_counter()
-    front = process_recording(rec, params.dataset.frontend)
-    t1 = time.perf_counter()
-    if vision:
-        times, feats, name = visual_cue(rec, front, backbone, cache_dir)
-    t2 = time.perf_counter()
-    samples = recording_samples(rec, params.dataset, True, times, feats, front)
-    excluded = 0
-    spans = rec.meta.get("excluded_spans") or []
-    if spans:
-        from edge.cue_labels import excluded_mask
-
-        drop = excluded_mask(samples.t, spans, params.dataset.frontend.mdwt.window_s)
-        excluded = int(drop.sum())
-        samples = samples.take(np.flatnonzero(~drop))
-    model = train_model(rec, params, backbone=name, repetitions=repetitions, progress=progress, samples=samples)
-    model.info.update({"frontend_s": t1 - t0, "vision_s": t2 - t1, "total_s": time.perf_counter() - t0,
-                       "grid_name": grid if grid in GRIDS else Path(grid).name, "excluded_samples": excluded,
-                       "cue_labels": rec.meta.get("cue_labels")})
-    model.info["n_fixations"] = 0 if times is None else len(times)
-    return model
+from peers.runtime.training import format_choice, grid_by_name, train_recording
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -154,19 +84,3 @@ def main(args: argparse.Namespace) -> int:
         for name, c in (summary["chosen"] or {}).items():
             print("  " + format_choice(name, c))
     return 0
-
-
-def format_choice(name: str, c: dict) -> str:
-    """One line per classifier: CV accuracy, weights, lambda and gammas as powers of two, grid edges."""
-    def power(v):
-        return "-" if v is None else f"2^{np.log2(v):.0f}"
-
-    parts = [f"{name:<8} cv accuracy {100 * c.get('cv_accuracy', float('nan')):5.1f} %",
-             f"w_emg {c.get('w_emg', 1.0):.2f}", f"lambda {power(c.get('lambda'))}"]
-    if c.get("gamma_emg") is not None:
-        parts.append(f"gamma_emg {power(c['gamma_emg'])}")
-    if c.get("gamma_cnn") is not None:
-        parts.append(f"gamma_cnn {power(c['gamma_cnn'])}")
-    edges = c.get("grid_edges") or []
-    line = ", ".join(parts)
-    return line + (f"  (at a grid edge: {', '.join(edges)}; widen the grid?)" if edges else "")

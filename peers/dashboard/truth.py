@@ -23,9 +23,10 @@ class TruthLabels:
     @staticmethod
     def load(path: str, clock_offset_s: float = 0.0) -> TruthLabels:
         """``path``: a replay plan ``.json`` or a recording directory/file (UsageError if unreadable)."""
-        from peers.commands.demo import truth_labels
-        from peers.commands.demo_sources import ReplayPlan
+        # on first use only: the dashboard starts without the recording readers
         from sim_sources import load_recording
+        from sim_sources.replay_plan import ReplayPlan
+        from sim_sources.synthetic import truth_labels
 
         try:
             if str(path).endswith(".json"):

@@ -4,7 +4,7 @@
                        [--test-repetition R] [--vote-k K] [--no-vision] [--cache DIR] [--json]
 
 Per subject and split (each repetition tested once, or only ``--test-repetition``): a model is trained on the
-other three repetitions (:func:`peers.commands.train.train_recording`: grid search with one fold per training
+other three repetitions (:func:`peers.runtime.training.train_recording`: grid search with one fold per training
 repetition, as the offline protocol), then the held-out repetition's stretches (each movement with the rest
 before it, played back to back, as the demo replays them) go through :class:`edge.pipeline.FusionPipeline`
 three times (:func:`edge.online_evaluation.evaluate_online`):
@@ -30,6 +30,8 @@ from pathlib import Path
 
 import numpy as np
 
+from peers.evaluation.jobs import clean, write_json
+
 LOG = logging.getLogger(__name__)
 
 RUNS = ("online", "offline_zero_latency", "emg_only")
@@ -47,9 +49,9 @@ def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, 
     from edge.majority_vote import MajorityVoteParams
     from edge.online_evaluation import RunParams, evaluate_online
     from edge.pipeline import PipelineParams
-    from peers.commands.demo_sources import repetition_segments
-    from peers.commands.train import train_recording
+    from peers.runtime.training import train_recording
     from sim_sources.backbone_weights import load_backbone
+    from sim_sources.replay_plan import repetition_segments
 
     all_reps = sorted(int(r) for r in np.unique(rec.labels.repetition) if r > 0)
     splits = []
@@ -90,7 +92,6 @@ def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, 
 
 
 def main(args) -> int:
-    from peers.commands.evaluate import _clean, _write_json
     from sim_sources import list_subjects, load_recording
 
     t0 = time.perf_counter()
@@ -109,8 +110,8 @@ def main(args) -> int:
         report["subjects"][rec.subject] = evaluate_subject_online(rec, args.grid, args.backbone, not args.no_vision,
                                                                   cache, reps, getattr(args, "vote_k", None))
         report["timing_s"] = time.perf_counter() - t0
-        _write_json(_clean(report), out / "online_report.json")
-    report = _clean(report)
+        write_json(out / "online_report.json", clean(report), indent=1)
+    report = clean(report)
     if args.json:
         print(json.dumps(report, allow_nan=False))
         return 0

@@ -1,7 +1,7 @@
 """The driver loop of ``gazegrasp evaluate``: submit jobs, store results, rerun lost ones, report failures.
 
 :func:`run_jobs` takes the prepare jobs of every (variant, subject) and an executor
-(:mod:`peers.commands.eval_exec`). Stored jobs are reused (a rerun resumes); a prepare job, when done, releases
+(:mod:`peers.evaluation.exec`). Stored jobs are reused (a rerun resumes); a prepare job, when done, releases
 the split jobs of every variant waiting for it. A job whose worker died (``BrokenProcessPool``, Dask's
 ``KilledWorker``) is resubmitted up to ``max_retries`` times; a job that reports a failure (a broken or
 missing subject) is not retried and its (variant, subject) is reported failed with the reason. One tqdm bar
@@ -17,7 +17,7 @@ from concurrent.futures import FIRST_COMPLETED, wait
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from peers.commands.eval_jobs import (
+from peers.evaluation.jobs import (
     PrepareJob,
     SplitJob,
     load_prepare_meta,

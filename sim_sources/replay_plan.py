@@ -2,8 +2,8 @@
 
 The held-out repetition of a subject is not one stretch of the recording: it is the 4th repetition of every
 task (with the rest before it). The demo replays exactly those stretches, one after the other, through the
-ordinary armband and glasses peers: ``gazegrasp armband --driver peers.commands.demo_sources:armband`` (and
-``glasses ... peers.commands.demo_sources:glasses``) with the plan file named by ``$GAZEGRASP_REPLAY_PLAN``
+ordinary armband and glasses peers: ``gazegrasp armband --driver sim_sources.replay_plan:armband`` (and
+``glasses ... sim_sources.replay_plan:glasses``) with the plan file named by ``$GAZEGRASP_REPLAY_PLAN``
 (JSON: ``{"recording": PATH, "subject": ID | null, "segments": [[r0, r1], ...]}``, recording seconds) and,
 optionally, the shared start instant in ``$GAZEGRASP_REPLAY_START`` (monotonic seconds).
 
@@ -165,7 +165,7 @@ def _plan_and_params(replay: ReplayParams):
 
     path = os.environ.get(PLAN_ENV)
     if not path:
-        raise SystemExit(f"peers.commands.demo_sources needs ${PLAN_ENV} (a replay plan JSON file)")
+        raise SystemExit(f"sim_sources.replay_plan needs ${PLAN_ENV} (a replay plan JSON file)")
     plan = ReplayPlan.load(path).capped(replay.duration_s)
     rec = load_recording(plan.recording, subject=plan.subject)
     params = [replace(replay, start_s=r0, duration_s=r1 - r0, clock_offset_s=c - r0 + replay.clock_offset_s,
@@ -175,7 +175,7 @@ def _plan_and_params(replay: ReplayParams):
 
 
 def armband(replay: ReplayParams) -> _Chain:
-    """``--driver peers.commands.demo_sources:armband`` (``replay``: the peer's replay flags)."""
+    """``--driver sim_sources.replay_plan:armband`` (``replay``: the peer's replay flags)."""
     rec, plan, params = _plan_and_params(replay)
     chain = _Chain([ReplayArmband(rec, p) for p in params], replay.speed, plan.starts)
     chain.fs, chain.n_channels = float(rec.emg_fs), rec.n_channels
@@ -183,7 +183,7 @@ def armband(replay: ReplayParams) -> _Chain:
 
 
 def glasses(replay: ReplayParams) -> _Chain:
-    """``--driver peers.commands.demo_sources:glasses`` (``replay``: the peer's replay flags, frames included)."""
+    """``--driver sim_sources.replay_plan:glasses`` (``replay``: the peer's replay flags, frames included)."""
     rec, plan, params = _plan_and_params(replay)
     parts = [ReplayGlasses(rec, p) for p in params]
     chain = _Chain(parts, replay.speed, plan.starts)

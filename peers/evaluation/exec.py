@@ -1,7 +1,7 @@
 """Executors for ``gazegrasp evaluate``'s jobs: a local spawn process pool, or a Dask cluster.
 
 Both hand out ``concurrent.futures.Future`` s (Dask's through ``client.get_executor()``), so one driver loop
-(:mod:`peers.commands.eval_run`) serves both. What differs is how a job's memory need is honoured:
+(:mod:`peers.evaluation.run`) serves both. What differs is how a job's memory need is honoured:
 
 - :class:`LocalPool`: ``ProcessPoolExecutor`` with the **spawn** start method (never fork: torch's thread pool
   and any live session do not survive a fork), ``workers`` processes (default: half the machine's CPU count,

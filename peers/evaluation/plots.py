@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from peers.commands.figures import mark_synthetic, pyplot
+from peers.evaluation.figures import mark_synthetic, pyplot
 
 COLORS = {"Baseline": "#999999", "CNN": "#2ca02c", "EMG": "#1f77b4", "EMG+CNN": "#d62728"}
 

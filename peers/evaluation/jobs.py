@@ -223,7 +223,7 @@ def run_prepare(job: PrepareJob) -> dict:
         _set_threads(job.threads)
         from edge.datasets import recording_samples
         from edge.frontend import process_recording
-        from peers.commands.train import visual_cue
+        from peers.runtime.training import visual_cue
         from sim_sources import is_synthetic, load_recording
 
         rec = load_recording(job.data, job.subject)
@@ -275,5 +275,5 @@ def run_split(job: SplitJob) -> dict:
 
 
 def run_job(job: PrepareJob | SplitJob) -> dict:
-    """The one entry point executors call (picklable by reference: ``peers.commands.eval_jobs.run_job``)."""
+    """The one entry point executors call (picklable by reference: ``peers.evaluation.jobs.run_job``)."""
     return run_prepare(job) if isinstance(job, PrepareJob) else run_split(job)

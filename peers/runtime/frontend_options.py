@@ -1,0 +1,36 @@
+"""The front-end flags of the commands that run the front end (``fixations``, ``evaluate`` and its ``--variant``
+options), and the :class:`edge.frontend.FrontEndConfig` they give.
+"""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+
+from edge.frontend import FrontEndConfig
+
+
+def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> None:
+    """The front-end flags (also ``gazegrasp evaluate``'s and its ``--variant`` options)."""
+    parser.add_argument("--eta", type=float, default=default, help="Bollinger threshold (default 2)")
+    parser.add_argument("--percentile", type=float, default=default, help="volatility percentile (default 40)")
+    parser.add_argument("--history-s", type=float, default=default, help="threshold history, s (default 30)")
+    parser.add_argument("--min-relative-std", type=float, default=default,
+                        help="onset also needs Bollinger std >= this x mean (default 0.05; 0: the paper's rule)")
+    parser.add_argument("--mains-hz", type=float, default=default, help="powerline frequency (default 50)")
+
+
+def frontend_config(args: argparse.Namespace, cfg=None):
+    """``cfg`` (default :class:`edge.frontend.FrontEndConfig`) with the front-end flags of ``args`` applied."""
+    cfg = cfg or FrontEndConfig()
+    if getattr(args, "eta", None) is not None:
+        cfg = replace(cfg, onsets=replace(cfg.onsets, eta=args.eta))
+    if getattr(args, "min_relative_std", None) is not None:
+        cfg = replace(cfg, onsets=replace(cfg.onsets, min_relative_std=args.min_relative_std))
+    if getattr(args, "percentile", None) is not None:
+        cfg = replace(cfg, fixations=replace(cfg.fixations, percentile=args.percentile))
+    if getattr(args, "history_s", None) is not None:
+        cfg = replace(cfg, fixations=replace(cfg.fixations, history_s=args.history_s))
+    if getattr(args, "mains_hz", None) is not None:
+        cfg = replace(cfg, powerline=replace(cfg.powerline, mains_hz=args.mains_hz))
+    return cfg

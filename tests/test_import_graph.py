@@ -1,0 +1,135 @@
+"""The package's import graph: no circles, and the sub-commands are leaves.
+
+Every import statement of every module of ``edge``, ``peers``, ``sim_sources`` and ``benchmarks`` counts,
+imports inside functions included (they hide a circle from Python, not from a reader). Built from the source
+with :mod:`ast`: nothing is imported.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("edge", "peers", "sim_sources", "benchmarks")
+COMMANDS = "peers.commands"
+CLI = "peers.cli"
+
+
+def _modules(root: Path) -> dict[str, Path]:
+    out = {}
+    for package in PACKAGES:
+        for path in sorted((root / package).rglob("*.py")):
+            parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts[-1] == "__init__":
+                parts.pop()
+            out[".".join(parts)] = path
+    return out
+
+
+def _resolve(name: str, modules: dict[str, Path]) -> str | None:
+    """The module of ours that ``name`` (a module or a name in one) refers to, else None."""
+    while name:
+        if name in modules:
+            return name
+        name = name.rpartition(".")[0]
+    return None
+
+
+def import_graph(root: Path = ROOT) -> dict[str, dict[str, int]]:
+    """module -> {imported module of ours: line of the first such import}."""
+    modules = _modules(root)
+    graph: dict[str, dict[str, int]] = {}
+    for name, path in modules.items():
+        package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+        targets: dict[str, int] = {}
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    parts = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join(parts + ([base] if base else []))
+                names = [f"{base}.{alias.name}" for alias in node.names]
+            else:
+                continue
+            for imported in names:
+                target = _resolve(imported, modules)
+                if target is not None and target != name:
+                    targets.setdefault(target, node.lineno)
+        graph[name] = targets
+    return graph
+
+
+def cycles(graph: dict[str, dict[str, int]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan, iterative)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    out: list[list[str]] = []
+    for start in graph:
+        if start in index:
+            continue
+        work = [(start, iter(graph[start]))]
+        index[start] = low[start] = len(index)
+        stack.append(start)
+        on_stack.add(start)
+        while work:
+            v, children = work[-1]
+            for w in children:
+                if w not in index:
+                    index[w] = low[w] = len(index)
+                    stack.append(w)
+                    on_stack.add(w)
+                    work.append((w, iter(graph[w])))
+                    break
+                if w in on_stack:
+                    low[v] = min(low[v], index[w])
+            else:
+                work.pop()
+                if work:
+                    low[work[-1][0]] = min(low[work[-1][0]], low[v])
+                if low[v] == index[v]:
+                    component = []
+                    while True:
+                        w = stack.pop()
+                        on_stack.discard(w)
+                        component.append(w)
+                        if w == v:
+                            break
+                    if len(component) > 1:
+                        out.append(sorted(component))
+    return out
+
+
+def command_imports(graph: dict[str, dict[str, int]]) -> list[str]:
+    """Imports of a ``peers.commands`` module by anything but the console script."""
+    return [f"{source}:{line} imports {target}" for source, targets in graph.items() if source != CLI
+            for target, line in targets.items() if target.startswith(COMMANDS + ".")]
+
+
+def test_no_import_cycles():
+    assert cycles(import_graph()) == []
+
+
+def test_commands_are_leaves():
+    assert command_imports(import_graph()) == []
+
+
+def test_the_checks_see_what_they_look_for(tmp_path):
+    """A circle through an import inside a function, a relative import, and a command imported by a peer."""
+    for package in PACKAGES:
+        (tmp_path / package).mkdir()
+        (tmp_path / package / "__init__.py").write_text("")
+    (tmp_path / "edge" / "a.py").write_text("from edge.b import f\n")
+    (tmp_path / "edge" / "b.py").write_text("def f():\n    from . import a\n    return a\n")
+    (tmp_path / "peers" / "commands").mkdir()
+    (tmp_path / "peers" / "commands" / "__init__.py").write_text("")
+    (tmp_path / "peers" / "commands" / "demo.py").write_text("import edge.a\n")
+    (tmp_path / "peers" / "cli.py").write_text("import peers.commands.demo\n")
+    (tmp_path / "peers" / "fusion.py").write_text("def main():\n    from peers.commands.demo import x\n")
+    graph = import_graph(tmp_path)
+    assert cycles(graph) == [["edge.a", "edge.b"]]
+    assert command_imports(graph) == ["peers.fusion:2 imports peers.commands.demo"]
