@@ -36,7 +36,7 @@ TASKS10 = (0, 3, 6, 9, 12, 15, 18, 21, 24, 27)  # one static seated task per gra
 def bench_swap(n_swaps: int, tmp: Path) -> dict:
     from edge import wire
     from edge.keys import Keys
-    from peers.model_files import save_model
+    from peers.runtime.model_files import save_model
     from peers.runtime.model_push import push
     from peers.runtime.training import train_recording
     from sim_sources import generate_subject, save_recording

@@ -70,9 +70,6 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def _pct(v, q):
-    return float(np.percentile(v, q)) if len(v) else None
-
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -87,11 +84,12 @@ def main() -> int:
     from playwright.sync_api import sync_playwright
 
     from edge import wire
+    from edge.json_values import percentile_or_none
     from edge.keys import Keys
-    from peers import logs
+    from peers.runtime import logs
     from peers.runtime.demo_subject import cache_root, prepare_model, prepare_subject
     from peers.runtime.fleet import LoopbackFleet
-    from peers.supervision import Observer, free_port, wait_port
+    from peers.runtime.supervision import Observer, free_port, wait_port
     from sim_sources import load_recording
     from sim_sources.replay_plan import ReplayPlan, repetition_segments
 
@@ -171,8 +169,8 @@ def main() -> int:
     out: dict = {"phases_s": {k: round(b - a, 2) for k, (a, b) in phases.items()}}
     for name, (a, b) in phases.items():
         lat = log[(log[:, 0] >= a) & (log[:, 0] < b), 1] * 1e3
-        out[name] = {"commands": int(len(lat)), "tick_to_command_ms_p50": _pct(lat, 50),
-                     "tick_to_command_ms_p99": _pct(lat, 99)}
+        out[name] = {"commands": int(len(lat)), "tick_to_command_ms_p50": percentile_or_none(lat, 50),
+                     "tick_to_command_ms_p99": percentile_or_none(lat, 99)}
     if any(out[k]["commands"] == 0 for k in ("A1", "D", "B", "A2")):
         raise SystemExit(f"a phase has no commands (machine too loaded for these phase lengths?): {out}")
     ref50 = np.mean([out[k]["tick_to_command_ms_p50"] for k in ("A1", "A2")])
@@ -188,8 +186,8 @@ def main() -> int:
         if seq in drawn_cmds and seq not in seen:  # first draw showing that command
             seen.add(seq)
             page_lat.append(wall_ms - (drawn_cmds[seq] + mono_to_wall) * 1e3)
-    out["page_latency_ms_p50"] = _pct(page_lat, 50)
-    out["page_latency_ms_p99"] = _pct(page_lat, 99)
+    out["page_latency_ms_p50"] = percentile_or_none(page_lat, 50)
+    out["page_latency_ms_p99"] = percentile_or_none(page_lat, 99)
     out["page_updates_drawn"] = len(page_lat)
     wall_b = phases["B"][1] - phases["B"][0]
     out["dashboard_cpu_pct"] = 100.0 * (cpu_d1 - cpu_d0) / wall_b

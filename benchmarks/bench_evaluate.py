@@ -49,12 +49,12 @@ def _child(data: str, subject: str, grid: str, vision: bool, threads: int, store
 
     from edge.datasets import DatasetParams
     from edge.evaluation import TrainParams
-    from edge.frontend import FrontEndConfig
+    from edge.frontend import FrontEndParams
     from edge.model_selection import GridSpec, repetition_folds
     from peers.evaluation.jobs import PrepareJob, SplitJob, load_samples, run_prepare, run_split
     from peers.runtime.training import grid_by_name
 
-    frontend = FrontEndConfig()
+    frontend = FrontEndParams()
     if min_relative_std is not None:
         frontend = replace(frontend, onsets=replace(frontend.onsets, min_relative_std=min_relative_std))
     params = TrainParams(grid=grid_by_name(grid), dataset=DatasetParams(frontend=frontend))

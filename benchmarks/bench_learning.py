@@ -124,7 +124,7 @@ def main(argv=None) -> int:
 
     out: dict = {"torch_threads": torch.get_num_threads()}
     if args.model:
-        from peers.model_files import load_model
+        from peers.runtime.model_files import load_model
 
         model = load_model(args.model)
         out["model"] = args.model

@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from edge import wire  # noqa: E402
 from edge.keys import Keys  # noqa: E402
 from peers.recorder import Recorder, RecordingWriter  # noqa: E402
-from peers.session import StreamStats  # noqa: E402
+from peers.runtime.stats import StreamStats  # noqa: E402
 
 FS, CHANNELS = 2000.0, 12
 

@@ -46,11 +46,11 @@ class _PerTickPredictor:
 def run(rec, model, ticks: int, sleep_s: float, chunk_s: float = 0.01, chunk_path: bool = True,
         ) -> dict[str, dict[str, float]]:
     from edge import mdwt
-    from edge.frontend import FrontEnd, FrontEndConfig
+    from edge.frontend import FrontEnd, FrontEndParams
     from edge.online_predictor import OnlinePredictor
     from edge.pipeline import FusionPipeline, PipelineParams
 
-    front_end = FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig())
+    front_end = FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams())
     predictor = OnlinePredictor(model) if chunk_path else _PerTickPredictor(OnlinePredictor(model))
     batch_min = mdwt.BATCH_MIN_WINDOWS
     mdwt.BATCH_MIN_WINDOWS = batch_min if chunk_path else 1 << 30
@@ -104,9 +104,9 @@ def main() -> int:
     chunk_s = args.chunk_ms / 1e3
     import torch
 
-    from peers import logs
-    from peers.model_files import load_model
+    from peers.runtime import logs
     from peers.runtime.demo_subject import BENCH_TASKS, cache_root, prepare_model, prepare_subject
+    from peers.runtime.model_files import load_model
     from sim_sources import load_recording
 
     logs.configure()  # the demo's "generating/training..." lines, as under the gazegrasp script

@@ -71,8 +71,8 @@ import zenoh  # noqa: E402
 from edge import wire  # noqa: E402
 from edge.access_control import parse_devices  # noqa: E402
 from edge.keys import Keys  # noqa: E402
-from peers import supervision  # noqa: E402
-from peers.security import write_deployment  # noqa: E402
+from peers.runtime import supervision  # noqa: E402
+from peers.runtime.security import write_deployment  # noqa: E402
 
 FS, CHANNELS, GAZE_HZ = 2000.0, 12, 100.0
 DEVICE_START_S = 8.0  # from spawning the device peers to their common replay start (they connect meanwhile)

@@ -30,7 +30,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from edge.feature_hold import hold_indices
-from edge.frontend import FrontEndConfig, FrontEndOutput, process_recording
+from edge.frontend import FrontEndOutput, FrontEndParams, process_recording
 from edge.recording import Labels, Recording, RecordingError
 
 
@@ -52,7 +52,7 @@ class SamplingParams:
 
 @dataclass(frozen=True)
 class DatasetParams:
-    frontend: FrontEndConfig = field(default_factory=FrontEndConfig)  # powerline, onsets, fixations, mDWT
+    frontend: FrontEndParams = field(default_factory=FrontEndParams)  # powerline, onsets, fixations, mDWT
     sampling: SamplingParams = field(default_factory=SamplingParams)
 
     def __post_init__(self) -> None:

@@ -38,7 +38,7 @@ from edge.ticks import SignalError
 
 
 @dataclass(frozen=True)
-class FrontEndConfig:
+class FrontEndParams:
     """Per-stage parameters (paper defaults) and the gap tolerance (seconds; None = 2.5 sample periods)."""
 
     powerline: PowerlineParams = field(default_factory=PowerlineParams)
@@ -104,8 +104,8 @@ class EmgFeatures:
 class FrontEnd:
     """Online, causal front end for one user (see the module docstring)."""
 
-    def __init__(self, emg_fs: float, n_channels: int, config: FrontEndConfig | None = None) -> None:
-        self.config = config or FrontEndConfig()
+    def __init__(self, emg_fs: float, n_channels: int, config: FrontEndParams | None = None) -> None:
+        self.config = config or FrontEndParams()
         self.fs = float(emg_fs)
         self.n_channels = int(n_channels)
         c = self.config
@@ -194,10 +194,10 @@ class FrontEnd:
         return self.fixations.reset()
 
 
-def segments(emg_t: np.ndarray, fs: float, config: FrontEndConfig | None = None) -> list[tuple[int, int]]:
+def segments(emg_t: np.ndarray, fs: float, config: FrontEndParams | None = None) -> list[tuple[int, int]]:
     """Continuous pieces [a, b) of a recording's EMG, split where the time steps by more than the gap tolerance.
     Raises SignalError where time goes backwards."""
-    cfg = config or FrontEndConfig()
+    cfg = config or FrontEndParams()
     t = np.asarray(emg_t, dtype=np.float64)
     if len(t) == 0:
         return []
@@ -212,9 +212,9 @@ def segments(emg_t: np.ndarray, fs: float, config: FrontEndConfig | None = None)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def process_recording(rec: Recording, config: FrontEndConfig | None = None) -> FrontEndOutput:
+def process_recording(rec: Recording, config: FrontEndParams | None = None) -> FrontEndOutput:
     """Offline, vectorized twin of :class:`FrontEnd` over a whole recording (same ticks, values and events)."""
-    cfg = config or FrontEndConfig()
+    cfg = config or FrontEndParams()
     fs = rec.emg_fs
     n_feat = cfg.mdwt.n_bands() * rec.n_channels
     window = cfg.mdwt.window_len(fs)

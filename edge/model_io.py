@@ -24,7 +24,7 @@ shape and bytes, in name order, and the canonical JSON of ``meta`` without ``mod
 :func:`model_bytes` and re-checked by :func:`load_model_bytes` (a mismatch is a corrupt or edited file). ``meta`` also
 carries ``subject``, ``created`` (UTC, ISO 8601), ``grid``, ``cv_accuracy`` and ``cues`` (:func:`model_card`);
 ``model.info["model_id"]`` holds the id once saved or loaded. This module only turns models into bytes and
-back (a model sent over the network is read the same way); :mod:`peers.model_files` reads and writes files.
+back (a model sent over the network is read the same way); :mod:`peers.runtime.model_files` reads and writes files.
 """
 
 from __future__ import annotations
@@ -116,7 +116,7 @@ def _classifier_meta(clf: KRLSClassifier) -> dict:
 
 def model_bytes(model: GraspModel) -> bytes:
     """The file bytes of ``model`` (npz, no pickle); sets ``model.info["model_id"]`` to their content hash.
-    Writing them to disk is the shell's part (:func:`peers.model_files.save_model`)."""
+    Writing them to disk is the shell's part (:func:`peers.runtime.model_files.save_model`)."""
     validate(model)
     arrays: dict[str, np.ndarray] = {}
     classifiers = {}

@@ -11,7 +11,7 @@ Two workers share one interface (``submit(job)``, ``poll(t) -> list[VisionResult
   value (0 = the paper's offline, zero-latency setting). Used by offline/causal evaluation: deterministic when
   the latency is fixed, realistic when measured. An optional ``cache`` (fixation time → feature and measured
   compute time) lets a second replay of the same recording skip the CNN while keeping the measured latency.
-- :class:`peers.vision_worker.ThreadVisionWorker`: a real thread for the fusion peer.
+- :class:`peers.runtime.vision_worker.ThreadVisionWorker`: a real thread for the fusion peer.
 
 Frames may be RGB arrays (H, W, 3) uint8 or encoded bytes (JPEG/PNG); bytes are decoded in the worker.
 """

@@ -4,7 +4,7 @@ Every payload is a msgpack map ``{"v": WIRE_VERSION, "k": <kind>, ...fields}``. 
 sender: they check the payload size, the version and kind, every field's type (``bool`` is not an int),
 array lengths against the declared shape, size limits, and finiteness, and raise :class:`WireError` (a
 ``ValueError``) with a message naming the field. Nothing else escapes a decoder, so a subscriber callback
-can ``except WireError`` and count the rejection (see ``peers.session.subscribe_decoded``). Encoders enforce the
+can ``except WireError`` and count the rejection (``peers.runtime.receiving``). Encoders enforce the
 same ranges and limits (an encoder raises :class:`WireError` exactly for the values its decoder would reject:
 NaN or infinite floats, negative durations, ids or grasp ids out of range, oversized payloads), so a peer finds
 out when it builds a bad message rather than its subscribers dropping it.

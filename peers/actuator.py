@@ -17,7 +17,7 @@ Command age: with ``--fusion-clock`` (default on) the peer probes the fusion pee
 (``P/U/fusion/clock``, if the fusion peer serves one) and, once synchronized, rejects commands older than
 ``--max-age`` on arrival; otherwise ordering by command time is the protection against old commands.
 Origin: ``--verify-cert FUSION_CERT --ca CA_PEM`` accepts only commands signed by the fusion device
-(:class:`peers.security.CommandVerifier`; optional ``--expected-model``).
+(:class:`peers.runtime.security.CommandVerifier`; optional ``--expected-model``).
 """
 
 from __future__ import annotations
@@ -31,20 +31,12 @@ import time
 
 from edge import wire
 from edge.actuator_logic import ActuatorLogic, ActuatorParams, Change
-from peers.session import (
-    ClockClient,
-    HealthReporter,
-    Received,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-    subscribe_decoded,
-)
+from peers.runtime.clock import ClockClient
+from peers.runtime.health import HealthReporter, declare_presence
+from peers.runtime.receiving import Received, subscribe_decoded
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
 
@@ -97,7 +89,7 @@ def make_driver(spec: str | None, options: dict[str, str], log_path: str | None 
     """The hand: ``spec`` ``MODULE:FACTORY`` called as ``FACTORY(**options)``, or the simulated hand (None)."""
     if spec:
         from peers import drivers
-        from peers.errors import UsageError
+        from peers.runtime.errors import UsageError
 
         if ":" not in spec:
             raise UsageError(f"--driver {spec!r}: a hand driver is given as MODULE:FACTORY")
@@ -177,7 +169,7 @@ def main(args: argparse.Namespace) -> int:
     verifier = None
     if args.verify_cert:
         from edge.access_control import common_name
-        from peers.security import CommandVerifier
+        from peers.runtime.security import CommandVerifier
 
         if not args.ca:
             raise SystemExit("--verify-cert needs --ca")

@@ -4,7 +4,7 @@ Publishes :class:`edge.wire.EmgChunk` (~10 ms chunks, ``--chunk-ms``) on ``P/U/a
 congestion control, DATA_HIGH priority, express: no batching delay), answers clock probes on
 ``P/U/armband/clock`` with its device clock, holds the liveliness token ``P/U/armband/alive`` and publishes
 health at 1 Hz. Source: ``--data PATH --subject ID`` or ``--driver MODULE:FACTORY`` (see
-:mod:`peers.devices`, :mod:`sim_sources.replay`).
+:mod:`peers.runtime.devices`, :mod:`sim_sources.replay`).
 
 Example: ``gazegrasp armband -e tcp/192.168.1.10:7447 --data data/synth --subject S001``
 """
@@ -16,7 +16,8 @@ import argparse
 import zenoh
 
 from edge import wire
-from peers.devices import (
+from peers.runtime.devices import (
+    DeviceOptions,
     add_source_arguments,
     load_driver,
     load_replay_recording,
@@ -56,4 +57,4 @@ def main(args: argparse.Namespace) -> int:
         state["pub"].put(payload)
         state["stats"].sent("emg", len(payload), chunk.n_samples)
 
-    return run_device(args, "armband", driver, setup, handle)
+    return run_device(DeviceOptions.from_args(args), "armband", driver, setup, handle)

@@ -3,7 +3,7 @@
 Each sub-command lives in its own module exposing ``add_arguments(parser)`` and ``main(args) -> int``.
 Modules are imported only when their command runs, so a device peer never pays for torch or the
 vision stack at start-up. ``--log-level LEVEL`` (before the command, or among its options) sets the level of
-the diagnostic messages on stderr (:mod:`peers.logs`).
+the diagnostic messages on stderr (:mod:`peers.runtime.logs`).
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ import os
 import sys
 from collections.abc import Sequence
 
-from peers import logs
-from peers.errors import RuntimeFailure, UsageError
+from peers.runtime import logs
+from peers.runtime.errors import RuntimeFailure, UsageError
 
 LOG = logging.getLogger("peers.cli")  # not __name__: it is "__main__" under python -m peers.cli
 

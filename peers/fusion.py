@@ -2,7 +2,7 @@
 
 Subscribes to one user's armband EMG, glasses gaze and scene frames (``--frames stream``; or ``--frames query``:
 only a fixation's frame is fetched from the glasses' frame queryable, off the tick path), probes both devices'
-clocks (LSL-style, :class:`peers.session.ClockClient`) and maps every sample onto this machine's monotonic clock,
+clocks (LSL-style, :class:`peers.runtime.clock.ClockClient`) and maps every sample onto this machine's monotonic clock,
 and runs :class:`edge.pipeline.FusionPipeline`: front end (filter, onsets, gaze volatility, fixations, mDWT
 every 10 ms), CNN feature of each fixation in a worker thread, multi-cue KRLS prediction, majority vote.
 
@@ -65,23 +65,15 @@ from edge.event_messages import fixation_message, grasp_message
 from edge.keys import Keys
 from edge.majority_vote import MajorityVoteParams
 from edge.pipeline import EMG, FRAMES, GAZE, FusionPipeline, PipelineEvents, PipelineParams
-from peers.errors import UsageError
-from peers.segments import SegmentPublisher
-from peers.session import (
-    ClockClient,
-    LatencyHistogram,
-    Received,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-    serve_clock,
-    subscribe_decoded,
-)
+from peers.runtime.clock import ClockClient, serve_clock
+from peers.runtime.errors import UsageError
+from peers.runtime.health import declare_presence
+from peers.runtime.latency import LatencyHistogram
+from peers.runtime.receiving import Received, subscribe_decoded
+from peers.runtime.segments import SegmentPublisher
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
 
@@ -206,13 +198,13 @@ def _build_stages(model: Any, vision: bool, on_segment=None):
 
 
 def _front_end(model: Any, fs: float, n_channels: int):
-    from edge.frontend import FrontEnd, FrontEndConfig
+    from edge.frontend import FrontEnd, FrontEndParams
 
     settings = model.feature_settings or {}
     want_c = settings.get("n_channels")
     if want_c is not None and int(want_c) != n_channels:
         raise ValueError(f"model expects {want_c} EMG channels, armband sends {n_channels}")
-    return FrontEnd(fs, n_channels, FrontEndConfig())
+    return FrontEnd(fs, n_channels, FrontEndParams())
 
 
 class _Mapper:
@@ -255,7 +247,7 @@ class FusionPeer:
         self._warm_up()
         self.worker = None
         if self.describe is not None:
-            from peers.vision_worker import ThreadVisionWorker
+            from peers.runtime.vision_worker import ThreadVisionWorker
 
             self.worker = ThreadVisionWorker(self.describe, clock=now)
         self.clients: dict[str, ClockClient | None] = {"armband": None, "glasses": None}
@@ -282,7 +274,7 @@ class FusionPeer:
         self._closing = threading.Event()
         self.signer = None
         if options.sign_key:
-            from peers.security import CommandSigner
+            from peers.runtime.security import CommandSigner
 
             self.signer = CommandSigner(options.sign_key)
         # not express: Zenoh then batches only while the link is busy, so a lone 10 ms command goes out at once,
@@ -407,7 +399,8 @@ class FusionPeer:
         self.predictor.set_visual(None)
 
     def _subscribe(self, key: str, decoder, stream: str):
-        """Decoded, counted by :class:`peers.session.Receiver`; stamped on receipt (``rx.t``, local monotonic s)."""
+        """Decoded, counted by :class:`peers.runtime.receiving.Receiver`; stamped on receipt (``rx.t``, local
+        monotonic s)."""
         return subscribe_decoded(self.session, key, self.stats, self._on_message, stream=stream, decoder=decoder)
 
     def _on_segment(self, seg: Any, frame_hw: tuple[int, int]) -> None:
@@ -652,7 +645,7 @@ def main(args: argparse.Namespace) -> int:
     import faulthandler
     import signal
 
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     faulthandler.register(signal.SIGUSR1)  # `kill -USR1 PID` dumps every thread's stack to stderr (hangs)
     # a Zenoh callback waiting for the GIL while the vision worker holds it gets it within 1 ms, not Python's

@@ -29,8 +29,9 @@ from collections import deque
 import zenoh
 
 from edge import wire
-from peers.arguments import positive_int
-from peers.devices import (
+from peers.runtime.arguments import positive_int
+from peers.runtime.devices import (
+    DeviceOptions,
     add_source_arguments,
     load_driver,
     load_replay_recording,
@@ -255,4 +256,4 @@ def main(args: argparse.Namespace) -> int:
             if state["streamer"] is not None:
                 state["streamer"].submit(item)
 
-    return run_device(args, "glasses", driver, setup, handle)
+    return run_device(DeviceOptions.from_args(args), "glasses", driver, setup, handle)

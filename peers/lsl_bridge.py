@@ -16,7 +16,7 @@ posture     Markers    grasp_id, grasp_name, reason (strings)       irregular   
 
 Timestamps: every sample gets the LSL clock of this machine (``pylsl.local_clock()``, the same
 CLOCK_MONOTONIC as ``time.monotonic()`` on Linux). The bridge syncs to the armband's, glasses' and fusion's
-clock queryables (:class:`peers.session.ClockClient`, LSL-style bursts, min-RTT and drift fit of
+clock queryables (:class:`peers.runtime.clock.ClockClient`, LSL-style bursts, min-RTT and drift fit of
 :mod:`edge.clock_sync`) and maps each sample's device time to local time; samples arriving before the first
 sync wait (bounded, ``--hold`` messages per stream, then dropped and counted) and go out once it is there. A
 device whose presence token appears again (a restart: maybe another clock) is re-synced the same way.
@@ -37,27 +37,21 @@ import logging
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import zenoh
 
 from edge import wire
-from peers.errors import UsageError
-from peers.session import (
-    ClockClient,
-    HealthReporter,
-    Received,
-    Rejected,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    keys_from_args,
-    open_session,
-    subscribe_decoded,
-)
+from edge.keys import Keys
+from peers.runtime.clock import ClockClient
+from peers.runtime.errors import UsageError
+from peers.runtime.health import HealthReporter
+from peers.runtime.receiving import Received, Rejected, subscribe_decoded
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
 
@@ -141,19 +135,37 @@ def stream_info(lsl, stream: str, user: str, prefix: str, emg_channels: int, emg
     return info
 
 
+@dataclass(frozen=True)
+class BridgeOptions:
+    """The bridge's outlets and clock options (parsed once from the command line: :meth:`from_args`)."""
+
+    keys: Keys
+    name_prefix: str
+    emg_channels: int
+    emg_rate: float
+    gaze_rate: float
+    hold: int  # samples of a device held while its clock is not synchronized
+    clock_sync: bool = True
+
+    @staticmethod
+    def from_args(args: argparse.Namespace) -> BridgeOptions:
+        return BridgeOptions(keys_from_args(args), args.name_prefix, args.emg_channels, args.emg_rate, args.gaze_rate,
+                             args.hold, not args.no_clock_sync)
+
+
 class Bridge:
     """Zenoh subscribers -> clock mapping -> LSL outlets, one per stream."""
 
-    def __init__(self, args: argparse.Namespace, session, lsl, streams: list[str]) -> None:
-        self.args, self.session, self.lsl, self.streams = args, session, lsl, streams
-        self.keys = keys_from_args(args)
+    def __init__(self, options: BridgeOptions, session, lsl, streams: list[str]) -> None:
+        self.options, self.session, self.lsl, self.streams = options, session, lsl, streams
+        self.keys = options.keys
         self.stats = StreamStats()
-        self.outlets = {s: lsl.StreamOutlet(stream_info(lsl, s, self.keys.user, args.name_prefix, args.emg_channels,
-                                                        args.emg_rate, args.gaze_rate), chunk_size=0,
-                                            max_buffered=60)
+        self.outlets = {s: lsl.StreamOutlet(stream_info(lsl, s, self.keys.user, options.name_prefix,
+                                                        options.emg_channels, options.emg_rate, options.gaze_rate),
+                                            chunk_size=0, max_buffered=60)
                         for s in streams}
         self.clients: dict[str, ClockClient] = {}
-        if not args.no_clock_sync:
+        if options.clock_sync:
             for owner in sorted({CLOCK_OWNER[s] for s in streams} - {None}):
                 self.clients[owner] = ClockClient(session, self.keys.clock(owner), stats=self.stats,
                                                   interval_s=2.0).start()
@@ -182,11 +194,11 @@ class Bridge:
 
     def _on_message(self, rx: Received) -> None:
         stream, msg = rx.stream, rx.msg
-        if stream == "emg" and msg.n_channels != self.args.emg_channels:
-            raise Rejected("channels", f"{msg.n_channels} channels, the outlet has {self.args.emg_channels}")
+        if stream == "emg" and msg.n_channels != self.options.emg_channels:
+            raise Rejected("channels", f"{msg.n_channels} channels, the outlet has {self.options.emg_channels}")
         with self.lock:
             held = self.held[stream]
-            if len(held) >= self.args.hold:
+            if len(held) >= self.options.hold:
                 held.popleft()
                 self.stats.count(f"dropped.{stream}")
             held.append(msg)
@@ -233,7 +245,7 @@ def main(args: argparse.Namespace) -> int:
     lsl = require("pylsl", "lsl", "lsl-bridge")
     started = time.monotonic()
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
-        bridge = Bridge(args, session, lsl, streams)
+        bridge = Bridge(BridgeOptions.from_args(args), session, lsl, streams)
         health = HealthReporter(session, bridge.keys, "lsl-bridge", bridge.stats,
                                 extra_counters=bridge.counters).start()
         LOG.info(json.dumps({"lsl_bridge": "ready", "streams": streams}) if args.json

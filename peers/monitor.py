@@ -24,19 +24,12 @@ import zenoh
 
 from edge import wire
 from edge.keys import STREAMS
-from peers.session import (
-    ClockClient,
-    Received,
-    Receiver,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-)
+from peers.runtime.clock import ClockClient
+from peers.runtime.health import declare_presence
+from peers.runtime.receiving import Received, Receiver
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
 
 _DECODERS = {stream: wire.DECODERS[kind] for stream, (_, kind) in STREAMS.items() if stream != "frame_query"}
 _DECODERS["health"] = wire.decode_health
@@ -107,7 +100,7 @@ class Monitor:
                 self.posture = msg
 
     def _on_sample(self, sample: zenoh.Sample) -> tuple[str, str, Any] | None:
-        """Decode, count (:class:`peers.session.Receiver`) and keep the latest health/grasp/posture;
+        """Decode, count (:class:`peers.runtime.receiving.Receiver`) and keep the latest health/grasp/posture;
         ``(device, stream, message)`` of an accepted message, else None."""
         rx = self.receiver(sample)
         if rx is None:

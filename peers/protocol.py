@@ -39,20 +39,13 @@ import zenoh
 from edge import wire
 from edge.protocol import ProtocolError, ProtocolRunner, ProtocolSpec, planned_duration
 from edge.taxonomy import GRASPS, protocol_tasks
-from peers.arguments import add_list_argument
-from peers.errors import UsageError
-from peers.session import (
-    HealthReporter,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-    serve_clock,
-)
+from peers.runtime.arguments import add_list_argument
+from peers.runtime.clock import serve_clock
+from peers.runtime.errors import UsageError
+from peers.runtime.health import HealthReporter, declare_presence
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
 

@@ -21,7 +21,7 @@ replaced atomically (write, fsync, rename) when the EMG format or the video beco
 
 Times: ``--clock device`` (default) writes each stream's own device timestamps (replayed recordings come
 back exactly); ``--clock local`` maps EMG and gaze/frame times to the recorder's monotonic clock through
-:class:`peers.session.ClockClient` probes of the armband and glasses (samples are held, up to
+:class:`peers.runtime.clock.ClockClient` probes of the armband and glasses (samples are held, up to
 ``--sync-hold`` seconds' worth, until a whole clock burst of their device succeeded: the quick first probe
 that lets the fusion peer start is too rough to be written for good; mapped times are
 kept strictly increasing: a backwards correction of the estimate shifts the next chunk by at most that
@@ -60,20 +60,13 @@ import msgpack
 import numpy as np
 
 from edge import wire
-from peers.session import (
-    ClockClient,
-    HealthReporter,
-    Received,
-    Receiver,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-)
+from peers.runtime.clock import ClockClient
+from peers.runtime.health import HealthReporter, declare_presence
+from peers.runtime.receiving import Received, Receiver
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
+from sim_sources.atomic_files import atomic_write_bytes
 from sim_sources.event_log import EVENT_HEAD, read_event_log  # noqa: F401 (the format lives there)
 
 LOG = logging.getLogger(__name__)
@@ -158,12 +151,7 @@ class RecordingWriter:
     def _write_meta(self) -> None:
         meta = {**self.meta_extra, "format": "gazegrasp-recording", "version": 1, "subject": self.subject,
                 "emg_fs": self.emg_fs or 0.0, "emg_channels": self.emg_channels or 0, "video": self.video}
-        tmp = self.dir / "meta.json.tmp"
-        with open(tmp, "w") as f:
-            json.dump(meta, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.dir / "meta.json")
+        atomic_write_bytes(self.dir / "meta.json", json.dumps(meta, indent=1).encode())
 
     def append_emg(self, t: np.ndarray, samples: np.ndarray, fs: float) -> str | None:
         """Append EMG rows (times (n,) s, samples (n, C) V). Returns a rejection reason or None."""
@@ -257,7 +245,7 @@ class RecordingWriter:
 
 class Recorder:
     """Subscribes to every key of the user; the Zenoh callback stamps and queues the raw bytes, the writer
-    thread decodes and counts them (:class:`peers.session.Receiver`) and writes them."""
+    thread decodes and counts them (:class:`peers.runtime.receiving.Receiver`) and writes them."""
 
     def __init__(self, session, keys, writer: RecordingWriter, stats: StreamStats, clock: str = "device",
                  sync_hold_s: float = 10.0, clock_interval_s: float = 2.0, queue_size: int = 2000,

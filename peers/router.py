@@ -13,7 +13,8 @@ import argparse
 import json
 import logging
 
-from peers.session import Shutdown, ZenohOptions, add_zenoh_arguments, open_session
+from peers.runtime.session import ZenohOptions, add_zenoh_arguments, open_session
+from peers.runtime.signals import Shutdown
 
 LOG = logging.getLogger(__name__)
 

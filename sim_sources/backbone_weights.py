@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import tempfile
 import threading
 from pathlib import Path
 
 from edge import backbones as B
+from sim_sources.atomic_files import atomic_path
 
 _loaded: dict[str, B.Backbone] = {}
 _load_lock = threading.Lock()
@@ -102,16 +102,9 @@ def ported_vgg16_path() -> Path:
 def _atomic_torch_save(obj: object, path: Path) -> None:
     import torch
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(obj, tmp)
         os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def vgg16_pool5_state() -> tuple[dict, Path, Path]:

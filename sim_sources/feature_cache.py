@@ -18,7 +18,6 @@ import hashlib
 import json
 import os
 import sys
-import tempfile
 from collections import deque
 from collections.abc import Iterable, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -31,6 +30,7 @@ import numpy as np
 from edge.patches import PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, segment
+from sim_sources.atomic_files import atomic_path
 
 CACHE_VERSION = 3  # 2: CNN features computed with 1 torch thread (cnn_threads); 3: channels-last CNN
 
@@ -173,14 +173,7 @@ def _read_cache(path: Path, key: str, shape: tuple[int, int]) -> np.ndarray | No
 
 def _write_cache(path: Path, key: str, feats: np.ndarray, points: np.ndarray) -> None:
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".tmp.npz")
-        os.close(fd)
-        try:
+        with atomic_path(path, suffix=".tmp.npz") as tmp:
             np.savez(tmp, key=np.array(key), features=feats, points=points)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
     except OSError as exc:  # read-only cache dir: results are still returned, just not cached
         print(f"feature cache: cannot write {path}: {exc}", file=sys.stderr)

@@ -50,6 +50,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from edge.json_values import json_safe
 from edge.recording import GroundTruth, Labels, Movement, Recording, RecordingError, VideoSource
 from sim_sources.video_file import FileVideo
 
@@ -393,10 +394,6 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
-def _nan_to_none(v: Any) -> Any:
-    return None if isinstance(v, float) and math.isnan(v) else v
-
-
 def save_recording(rec: Recording, directory: str | os.PathLike, jpeg_quality: int = 90) -> Path:
     """Write ``rec`` as a recording directory (format v1). Returns the directory.
 
@@ -432,7 +429,7 @@ def save_recording(rec: Recording, directory: str | os.PathLike, jpeg_quality: i
         np.savez(d / "labels.npz", **arrays)
     movements = rec.movements or (rec.truth.movements if rec.truth is not None else ())
     if movements:
-        data = [{k: _nan_to_none(v) for k, v in asdict(m).items()} for m in movements]
+        data = [{k: json_safe(v) for k, v in asdict(m).items()} for m in movements]
         (d / "movements.json").write_text(json.dumps(data, default=_json_default))
     if rec.truth is not None:
         np.savez(d / "truth.npz", fixations=np.asarray(rec.truth.fixations, float))

@@ -2,7 +2,7 @@
 
 ``ArmbandWatch(endpoint)`` (context manager) subscribes to ``P/U/armband/emg`` (decoded chunks with their
 receive time), the armband's liveliness token (PUT / DELETE events, with history) and health, and runs a
-:class:`peers.session.ClockClient` on the armband's clock queryable, as the fusion peer does, so device
+:class:`peers.runtime.clock.ClockClient` on the armband's clock queryable, as the fusion peer does, so device
 times can be mapped onto this process's monotonic clock (``to_local``). ``spawn(*driver_args)`` starts the
 peer; ``stop()`` stops it with SIGINT and returns its exit code.
 """
@@ -19,7 +19,7 @@ import zenoh
 
 from edge import wire
 from edge.keys import Keys
-from peers.session import ClockClient
+from peers.runtime.clock import ClockClient
 from tests import zenoh_util
 from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 

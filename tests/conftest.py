@@ -36,7 +36,7 @@ def small_recording_dir(small_recording, tmp_path_factory):
 @pytest.fixture(scope="module")
 def emg_model(small_recording, tmp_path_factory):
     """An EMG-only model file (small grid) trained on repetitions 1-3 of :func:`small_recording`."""
-    from peers.model_files import save_model
+    from peers.runtime.model_files import save_model
     from peers.runtime.training import train_recording
 
     model = train_recording(small_recording, "small", vision=False, repetitions=[1, 2, 3])

@@ -18,7 +18,7 @@ import tempfile
 
 import pytest
 
-from peers.supervision import spawn
+from peers.runtime.supervision import spawn
 from tests.zenoh_util import PEER_ENV, free_port, loopback_flags, stop_peer, wait_port
 
 CHROMIUM = os.environ.get("GAZEGRASP_CHROMIUM", shutil.which("chromium") or "/usr/bin/chromium")

@@ -9,7 +9,7 @@ import numpy as np
 
 from edge import wire
 from edge.keys import Keys
-from peers.session import ClockClient
+from peers.runtime.clock import ClockClient
 from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 
 KEYS = Keys()

@@ -13,8 +13,8 @@ from pathlib import Path
 import zenoh
 
 from edge.access_control import parse_devices
-from peers.security import Deployment, write_deployment
-from peers.supervision import spawn
+from peers.runtime.security import Deployment, write_deployment
+from peers.runtime.supervision import spawn
 from tests.zenoh_util import PEER_ENV, free_port, stop_peer, wait_port
 
 ALL_DEVICES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", "monitor")
@@ -119,7 +119,7 @@ def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, classes: tup
     from edge.kernels import CueKernel
     from edge.krls import KRLSClassifier
     from edge.model_io import GraspModel
-    from peers.model_files import save_model
+    from peers.runtime.model_files import save_model
 
     rng = np.random.default_rng(seed)
     dim = 4 * n_channels
@@ -135,6 +135,6 @@ def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, classes: tup
 
 
 def model_id_of(path: Path) -> str:
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     return load_model(path).info["model_id"]

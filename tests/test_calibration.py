@@ -138,7 +138,7 @@ def test_bad_input_spans_are_marked_never_mislabelled():
 
 def test_model_id_is_a_content_hash(tmp_path):
     from edge.model_io import ModelError, model_card
-    from peers.model_files import load_model, save_model
+    from peers.runtime.model_files import load_model, save_model
     from tests.test_model_io import _model, _rewrite
 
     model, _, _ = _model()

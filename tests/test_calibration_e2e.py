@@ -43,7 +43,7 @@ def _truth(cues: list[wire.ProtocolCue], t: np.ndarray) -> np.ndarray:
 
 @pytest.mark.slow
 def test_calibration_day_end_to_end(tmp_path):
-    from peers.model_files import save_model
+    from peers.runtime.model_files import save_model
     from peers.runtime.training import train_recording
     from sim_sources import generate_subject
 

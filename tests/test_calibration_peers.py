@@ -17,7 +17,7 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from peers.supervision import spawn
+from peers.runtime.supervision import spawn
 from tests.zenoh_util import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
@@ -57,7 +57,7 @@ class Collector:
 @pytest.fixture(scope="module")
 def models(tmp_path_factory):
     """A short synthetic recording and two EMG-only models of it (different repetitions: different ids)."""
-    from peers.model_files import save_model
+    from peers.runtime.model_files import save_model
     from peers.runtime.training import train_recording
     from sim_sources import generate_subject, save_recording
 
@@ -70,7 +70,7 @@ def models(tmp_path_factory):
 
 
 def _model_id(path) -> str:
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     return load_model(path).info["model_id"]
 
@@ -84,7 +84,7 @@ def test_live_model_swap_push_watch_and_bad_models(models, tmp_path):
     live = tmp_path / "live.npz"
     shutil.copy(a, live)
     wrong = tmp_path / "wrong_shape.npz"
-    from peers.model_files import save_model
+    from peers.runtime.model_files import save_model
 
     save_model(_model()[0], wrong)  # a valid model file of 8-d EMG features: the running front end makes 48
     (tmp_path / "corrupt.npz").write_bytes(os.urandom(5000))

@@ -12,7 +12,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID
 
 from edge.access_control import common_name
 from peers.cli import main
-from peers.security import (
+from peers.runtime.security import (
     CommandSigner,
     CommandVerifier,
     cert_common_name,

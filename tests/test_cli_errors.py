@@ -87,8 +87,8 @@ def test_version_and_exit_code_convention():
 
 def test_backbone_names_match_the_registry():
     from edge.backbones import BACKBONES, DEFAULT_BACKBONE
-    from peers.arguments import BACKBONE_NAMES
-    from peers.arguments import DEFAULT_BACKBONE as ARG_DEFAULT
+    from peers.runtime.arguments import BACKBONE_NAMES
+    from peers.runtime.arguments import DEFAULT_BACKBONE as ARG_DEFAULT
 
     assert set(BACKBONE_NAMES) == set(BACKBONES) and ARG_DEFAULT == DEFAULT_BACKBONE
 

@@ -9,7 +9,7 @@ import pytest
 
 from edge.clock_sync import ClockSync, MonotonicMapper, ProbeResult
 from edge.keys import Keys
-from peers.session import ClockClient, now
+from peers.runtime.clock import ClockClient, now
 from tests import zenoh_util
 from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 

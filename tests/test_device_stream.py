@@ -8,7 +8,7 @@ import pytest
 
 from edge.device_stream import EmgAssembler, Float32Frames, GridClock, SampleIndexer, parse_channels
 from peers.drivers import available, describe, require
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 
 def test_parse_channels():

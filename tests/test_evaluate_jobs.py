@@ -79,7 +79,7 @@ def cluster():
 def test_local_pool_equals_the_one_process_protocol(data_dir, local_run):
     from edge.datasets import recording_samples
     from edge.evaluation import TrainParams, evaluate_samples
-    from peers.evaluation.jobs import clean
+    from edge.json_values import json_safe
     from peers.runtime.training import grid_by_name
     from sim_sources import load_recording
     from tests.learning_util import one_torch_thread  # noqa: F401
@@ -98,7 +98,7 @@ def test_local_pool_equals_the_one_process_protocol(data_dir, local_run):
         today = evaluate_samples(recording_samples(rec, params.dataset), params)
     finally:
         torch.set_num_threads(n)
-    today = json.loads(json.dumps(clean(today)))
+    today = json.loads(json.dumps(json_safe(today)))
     entry = {k: v for k, v in report["subjects"]["S002"].items()
              if k not in ("n_fixations", "backbone", "n_samples", "has_visual_fraction")}
     assert strip_timing(entry) == strip_timing(today)

@@ -11,7 +11,7 @@ from edge.datasets import recording_samples
 from edge.evaluation import CLASSIFIERS, TrainParams, evaluate_samples, predict_all, train_model
 from edge.model_selection import GridSpec
 from edge.online_predictor import OnlinePredictor
-from peers.model_files import load_model, save_model
+from peers.runtime.model_files import load_model, save_model
 from sim_sources.synthetic import generate_subject
 from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 

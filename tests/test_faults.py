@@ -24,7 +24,7 @@ import pytest
 from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
-from peers.security import CommandSigner
+from peers.runtime.security import CommandSigner
 from tests.secure_util import SecureRouter, emg_only_model, make_deployment, model_id_of, open_device, spawn_secure
 from tests.zenoh_util import wait_for
 

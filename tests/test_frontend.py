@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from edge.fixations import FixationParams
-from edge.frontend import FrontEnd, FrontEndConfig, FrontEndOutput, process_recording, segments
+from edge.frontend import FrontEnd, FrontEndOutput, FrontEndParams, process_recording, segments
 from edge.mdwt import MdwtParams, mdwt
 from edge.onsets import OnsetParams
 from edge.powerline import causal_powerline
@@ -111,8 +111,8 @@ def test_features_are_mdwt_of_filtered_emg():
 
 def test_config_must_share_tick():
     with pytest.raises(ValueError, match="tick"):
-        FrontEndConfig(onsets=OnsetParams(step_s=0.02))
-    cfg = FrontEndConfig(onsets=OnsetParams(step_s=0.02), fixations=FixationParams(step_s=0.02),
+        FrontEndParams(onsets=OnsetParams(step_s=0.02))
+    cfg = FrontEndParams(onsets=OnsetParams(step_s=0.02), fixations=FixationParams(step_s=0.02),
                          mdwt=MdwtParams(step_s=0.02))
     out = process_recording(_recording(seconds=4.0), cfg)
     assert np.allclose(np.diff(out.tick_t), 0.02)

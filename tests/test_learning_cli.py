@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from peers.cli import main
-from peers.model_files import load_model
+from peers.runtime.model_files import load_model
 from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 

@@ -5,7 +5,7 @@ error."""
 
 from __future__ import annotations
 
-from peers.supervision import Peer, free_port
+from peers.runtime.supervision import Peer, free_port
 from tests.zenoh_util import PEER_ENV
 
 READY = "listening on tcp/127.0.0.1:"

@@ -13,7 +13,7 @@ import pytest
 from edge import wire
 from edge.keys import Keys
 from peers.lsl_bridge import _streams
-from peers.session import serve_clock
+from peers.runtime.clock import serve_clock
 from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 pylsl = pytest.importorskip("pylsl")
@@ -133,7 +133,7 @@ def test_lsl_bridge_streams_metadata_values_and_clock_mapping():
 
 
 def test_lsl_bridge_usage_errors():
-    from peers.errors import UsageError
+    from peers.runtime.errors import UsageError
 
     with pytest.raises(UsageError, match="unknown frames"):
         _streams("emg,frames")

@@ -11,7 +11,7 @@ from edge.kernels import CueKernel
 from edge.krls import KRLSClassifier
 from edge.model_io import GraspModel, ModelError
 from edge.online_predictor import OnlinePredictor
-from peers.model_files import load_model, save_model
+from peers.runtime.model_files import load_model, save_model
 from tests.learning_util import one_torch_thread  # noqa: F401  (autouse fixture)
 
 
@@ -134,7 +134,7 @@ def test_online_predictor_matches_batch_and_caches_visual():
 
 
 def test_edge_model_io_does_no_file_io_and_its_bytes_round_trip(tmp_path):
-    """edge.model_io turns models into bytes and back; files are the shell's (peers.model_files)."""
+    """edge.model_io turns models into bytes and back; files are the shell's (peers.runtime.model_files)."""
     import inspect
 
     import edge.model_io as core

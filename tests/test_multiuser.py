@@ -16,9 +16,9 @@ from cryptography.x509.oid import NameOID
 
 from edge.access_control import common_name, parse_devices
 from edge.keys import Keys
-from peers import site
 from peers.cli import main
-from peers.security import (
+from peers.runtime import site
+from peers.runtime.security import (
     Deployment,
     TlsFiles,
     load_cert,

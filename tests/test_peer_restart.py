@@ -20,7 +20,7 @@ import zenoh
 
 from edge import wire
 from edge.keys import Keys
-from peers.supervision import spawn
+from peers.runtime.supervision import spawn
 from tests.secure_util import emg_only_model
 from tests.zenoh_util import PEER_ENV, Router, loopback_flags, open_test_session, stop_peer, wait_for
 

@@ -373,7 +373,7 @@ def test_fixation_frame_is_the_latest_at_or_before_it_and_bytes_are_decoded():
 
 
 def test_thread_worker_never_blocks_the_tick_path():
-    from peers.vision_worker import ThreadVisionWorker
+    from peers.runtime.vision_worker import ThreadVisionWorker
 
     release = threading.Event()
 
@@ -405,7 +405,7 @@ def test_thread_worker_never_blocks_the_tick_path():
 
 def test_thread_worker_keeps_only_the_newest_pending_job():
     from edge.vision_jobs import VisionJob
-    from peers.vision_worker import ThreadVisionWorker
+    from peers.runtime.vision_worker import ThreadVisionWorker
 
     gate = threading.Event()
     done = []

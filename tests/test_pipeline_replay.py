@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from edge.frontend import FrontEnd, FrontEndConfig, process_recording
+from edge.frontend import FrontEnd, FrontEndParams, process_recording
 from edge.majority_vote import MajorityVoteParams
 from edge.online_evaluation import RunParams, evaluate_online, run_recording, score_run
 from edge.online_predictor import OnlinePredictor
@@ -31,7 +31,7 @@ def trained(small_recording):
     from edge.model_selection import GridSpec
 
     rec = small_recording
-    fixes = [f for f in process_recording(rec, FrontEndConfig()).fixations if not f.ended]
+    fixes = [f for f in process_recording(rec, FrontEndParams()).fixations if not f.ended]
     times = np.array([f.t for f in fixes])
     feats = np.array([colour_describe(rec.frame_at(f.t, SIZE), np.array([f.x, f.y])) for f in fixes])
     keep = np.r_[True, np.diff(times) > 0]
@@ -43,7 +43,7 @@ def trained(small_recording):
 def _run(rec, model, chunk_s=0.1, latency=0.0, k=1, describe=colour_describe, segments=None, commands_first=None):
     params = RunParams(chunk_s=chunk_s, vision_latency_s=latency, frame_size=SIZE,
                        pipeline=PipelineParams(vote=MajorityVoteParams(k), commands_first=commands_first))
-    return run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
+    return run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
                          describe, params, segments)
 
 
@@ -108,7 +108,7 @@ def test_scores_and_online_vs_offline_report(trained):
     assert s["accuracy"] > s["baseline_accuracy"] + 0.2
     assert set(s["mer"]) == {"1", "3", "5", "11", "25", "50", "100", "150", "250"}
     report = evaluate_online(rec, model, colour_describe, 4,
-                             lambda: FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
+                             lambda: FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
                              RunParams(frame_size=SIZE), segments=held_out)
     assert report["offline_zero_latency"]["accuracy"] == pytest.approx(s["accuracy"])
     assert report["vision_latency_ms"]["n"] > 0 and report["vision_latency_ms"]["p50"] > 0

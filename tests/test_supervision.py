@@ -1,4 +1,4 @@
-"""peers.supervision with real processes: a router and a monitor peer started as ``gazegrasp`` processes, their
+"""peers.runtime.supervision with real processes: a router and a monitor peer started as ``gazegrasp`` processes, their
 presence seen by an Observer, stopped with SIGINT and their exit codes collected; a peer that dies while being
 waited for fails the wait early with its log; a process that ignores SIGINT is escalated to a kill."""
 
@@ -14,7 +14,7 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from peers.supervision import Observer, Peer, free_port, loopback_flags, stop_process, wait_port
+from peers.runtime.supervision import Observer, Peer, free_port, loopback_flags, stop_process, wait_port
 
 KEYS = Keys()
 

@@ -1,12 +1,14 @@
 """Helpers for tests that need real Zenoh: free loopback ports, a router subprocess, client/peer sessions.
 
 Everything uses explicit ``tcp/127.0.0.1:PORT`` endpoints and multicast scouting OFF. The process and port
-helpers are :mod:`peers.supervision`'s (the demo and the bench use the same ones), under the names the tests use:
+helpers are :mod:`peers.runtime.supervision`'s (the demo and the bench use the same ones), under the names the
+tests use:
 
 - ``free_port() -> int``, ``wait_port(port, timeout)``, ``wait_for(predicate, timeout, what=...)``,
   ``wait_present(session, names, timeout)`` (devices' liveliness tokens), ``loopback_flags(endpoint, mode)``.
 - ``Router(port=None)``: context manager running ``gazegrasp router`` as a subprocess; ``.endpoint``.
-- ``session_options(endpoint, mode="peer")``: the :class:`peers.session.ZenohOptions` of a loopback test session.
+- ``session_options(endpoint, mode="peer")``: the :class:`peers.runtime.session.ZenohOptions` of a loopback test
+  session.
 - ``open_test_session(endpoint, mode="peer")``: a zenoh session connected to the router.
 - ``spawn_peer(command, *args, endpoint=...)``: ``gazegrasp <command> ...`` as a subprocess (Popen), with
   the loopback flags added; ``stop_peer(proc, sig)`` sends a signal and waits (a peer that does not exit within
@@ -22,8 +24,8 @@ import subprocess
 
 import zenoh
 
-from peers.session import ZenohOptions
-from peers.supervision import (
+from peers.runtime.session import ZenohOptions
+from peers.runtime.supervision import (
     free_port,
     loopback_flags,
     peer_env,

@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from edge.json_values import percentile_or_none
 from peers.runtime.bench_peers import Pinger, echo_main, frame_source_main, save_frames
 
 LOG = logging.getLogger(__name__)
@@ -55,18 +56,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("-e", "--connect", default=None, help=argparse.SUPPRESS)
 
 
-def _pct(v, q):
-    return float(np.percentile(v, q)) if len(v) else None
-
 
 def offline_factor(rec, model_path: Path, vision: bool) -> dict[str, Any]:
     """Replay the recording through the pipeline offline: a first pass fills the feature cache (and measures
     the real CNN latency), the timed second pass reuses it."""
     from edge.backbones import describe as describe_fn
-    from edge.frontend import FrontEnd, FrontEndConfig
+    from edge.frontend import FrontEnd, FrontEndParams
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
     from sim_sources.backbone_weights import load_backbone
 
     model = load_model(model_path)
@@ -78,11 +76,11 @@ def offline_factor(rec, model_path: Path, vision: bool) -> dict[str, Any]:
         def describe(frame, xy):
             return describe_fn(frame, xy, backbone)
 
-        run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
+        run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
                       describe, RunParams(), feature_cache=cache)
-    run = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
+    run = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
                         None, RunParams(), feature_cache=cache or None)
-    run10 = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
+    run10 = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
                           None, RunParams(chunk_s=0.01), feature_cache=cache or None)
     same = bool(np.array_equal(run.grasp, run10.grasp) and np.array_equal(run.visual, run10.visual))
     return {"offline_realtime_factor": run.realtime_factor, "offline_realtime_factor_10ms_pushes":
@@ -168,12 +166,14 @@ def main(args: argparse.Namespace) -> int:
         "fusion_cpu_pct": fusion.get("cpu_pct"), "vision_cpu_pct": fusion.get("vision_cpu_pct"),
         "tick_to_command_ms_p50": fusion.get("tick_to_command_ms_p50"),
         "tick_to_command_ms_p99": fusion.get("tick_to_command_ms_p99"),
-        "e2e_ms_p50": _pct(e2e, 50), "e2e_ms_p99": _pct(e2e, 99),
-        "e2e_from_scheduled_put_ms_p50": _pct(e2e_scheduled, 50),
-        "e2e_from_scheduled_put_ms_p99": _pct(e2e_scheduled, 99),
-        "armband_release_late_ms_p99": _pct((releases[:, 1] - releases[:, 0]) * 1e3, 99),
-        "e2e_from_window_end_ms_p50": _pct(e2e_capture, 50), "e2e_from_window_end_ms_p99": _pct(e2e_capture, 99),
-        "zenoh_rtt_ms_p50": _pct(rtt, 50), "zenoh_rtt_ms_p99": _pct(rtt, 99), "zenoh_rtt_bytes": size,
+        "e2e_ms_p50": percentile_or_none(e2e, 50), "e2e_ms_p99": percentile_or_none(e2e, 99),
+        "e2e_from_scheduled_put_ms_p50": percentile_or_none(e2e_scheduled, 50),
+        "e2e_from_scheduled_put_ms_p99": percentile_or_none(e2e_scheduled, 99),
+        "armband_release_late_ms_p99": percentile_or_none((releases[:, 1] - releases[:, 0]) * 1e3, 99),
+        "e2e_from_window_end_ms_p50": percentile_or_none(e2e_capture, 50),
+        "e2e_from_window_end_ms_p99": percentile_or_none(e2e_capture, 99),
+        "zenoh_rtt_ms_p50": percentile_or_none(rtt, 50), "zenoh_rtt_ms_p99": percentile_or_none(rtt, 99),
+        "zenoh_rtt_bytes": size,
         "commands": len(commands), "fixations": fusion.get("fixations"),
         "frames_sent": peers["frames"].json().get("sent", 0) if "frames" in peers else 0,
         "fusion_rejected": fusion.get("rejected"), "emg_fs": rec.emg_fs, "emg_channels": rec.n_channels,

@@ -6,7 +6,7 @@ Example (loopback)::
     gazegrasp router -c secure/alice/router/zenoh.json5
     gazegrasp armband -c secure/alice/armband/zenoh.json5 --user alice ...
 
-Several users on one router (:mod:`peers.site`)::
+Several users on one router (:mod:`peers.runtime.site`)::
 
     gazegrasp certs --user bob --out secure/bob --join secure/alice   # bob's CA and devices, alice's router
     gazegrasp certs --revoke bob glasses --out secure/alice            # lock out a lost device
@@ -15,7 +15,7 @@ Several users on one router (:mod:`peers.site`)::
 ``--revoke`` and ``--remove-user`` take the site (the deployment holding the router) as ``--out`` and print
 which devices must be redeployed (their ``zenoh.json5``; certificates are unchanged).
 
-Layout written (see :mod:`peers.security`): ``ca.pem``, ``ca.key`` (keep it offline), and per device
+Layout written (see :mod:`peers.runtime.security`): ``ca.pem``, ``ca.key`` (keep it offline), and per device
 ``<device>/ca.pem``, ``<device>/cert.pem``, ``<device>/key.pem`` (0600), ``<device>/zenoh.json5`` (+
 ``actuator/fusion-cert.pem``). Copy each device's directory to that device (``--deploy-dir`` sets the
 directory the configs name there).
@@ -29,8 +29,8 @@ import sys
 from pathlib import Path
 
 from edge.access_control import ROLE_NAMES, parse_devices
-from peers import site
-from peers.security import DEFAULT_ROUTER_PORT, RECORD, load_cert, load_key, load_record, write_deployment
+from peers.runtime import site
+from peers.runtime.security import DEFAULT_ROUTER_PORT, RECORD, load_cert, load_key, load_record, write_deployment
 
 DEFAULT_DEVICES = "router,armband,glasses,fusion,actuator,recorder,monitor,protocol,admin"
 

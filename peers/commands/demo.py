@@ -33,11 +33,12 @@ from typing import Any
 
 import numpy as np
 
+from edge.json_values import percentile_or_none
 from edge.taxonomy import GRASPS, protocol_tasks
-from peers.arguments import add_backbone_argument, add_list_argument, positive_float
+from peers.runtime.arguments import add_backbone_argument, add_list_argument, positive_float
 from peers.runtime.demo_subject import HELD_OUT, cache_root, log_step, prepare_model, prepare_subject
 from peers.runtime.fleet import LoopbackFleet, SystemObserver
-from peers.supervision import Peer
+from peers.runtime.supervision import Peer
 
 LOG = logging.getLogger(__name__)
 
@@ -115,17 +116,13 @@ def fixation_targets(rec, r_times: np.ndarray) -> int:
     return hits
 
 
-def _pct(values: list[float], q: float) -> float | None:
-    return float(np.percentile(values, q)) if len(values) else None
-
-
 # ---------------------------------------------------------------------------------------------------- main
 def main(args: argparse.Namespace) -> int:
-    from edge.frontend import FrontEnd, FrontEndConfig
+    from edge.frontend import FrontEnd, FrontEndParams
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor
     from edge.pipeline import PipelineParams
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
     from sim_sources import load_recording
     from sim_sources.replay_plan import ReplayPlan, repetition_segments
     from sim_sources.synthetic import truth_labels
@@ -156,7 +153,7 @@ def main(args: argparse.Namespace) -> int:
     # references on the same stretches, through the same pipeline object offline: EMG-only fallback
     model = load_model(model_path)
     t2 = time.perf_counter()
-    emg_only = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
+    emg_only = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
                              None, RunParams(pipeline=PipelineParams()), plan.segments)
     timings["offline_reference_s"] = time.perf_counter() - t2
     true_ref = _labels_at(rec, labels, emg_only.t)
@@ -185,7 +182,7 @@ def main(args: argparse.Namespace) -> int:
         log_step(f"replaying held-out repetition {HELD_OUT}: {len(plan.segments)} movements, "
                  f"{plan.duration_s:.0f} s at {args.speed:g}x")
         t3 = time.perf_counter()
-        killed_at = _watch(observer, peers, plan, rec, labels, start, args)
+        killed_at = _watch(observer, peers, plan, rec, labels, start, args.speed, args.kill_glasses_at)
         time.sleep(IN_FLIGHT_S)
         timings["live_s"] = time.perf_counter() - t3
     codes = fleet.codes
@@ -200,7 +197,8 @@ def main(args: argparse.Namespace) -> int:
             LOG.error(f"--- {p.name} ---\n{p.tail()}")
         return 1
 
-    summary = _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at, args)
+    summary = _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at,
+                         args.speed)
     summary.update({"accuracy_emg_only": accuracy_emg_only, "baseline_accuracy": baseline,
                     "wire_rejected_at_actuator_side": wire_rejected, "timings_s": timings,
                     "model": str(model_path), "recording": str(rec_dir)})
@@ -209,7 +207,7 @@ def main(args: argparse.Namespace) -> int:
     summary["handler_errors"] += observer_errors
     if "dashboard" in peers:
         summary["dashboard"] = peers["dashboard"].json()
-    summary["clean"] = _clean(summary, codes, peers)
+    summary["clean"] = _run_was_clean(summary, codes, peers)
     if args.json:
         print(json.dumps(summary), flush=True)
     else:
@@ -245,15 +243,16 @@ def _rec_times(plan, start: float, local: np.ndarray, speed: float) -> np.ndarra
     return plan.to_recording_time(plan.starts[0] + (np.asarray(local, np.float64) - start) * speed)
 
 
-def _watch(observer: SystemObserver, peers: dict[str, Peer], plan, rec, labels, start: float, args) -> float | None:
+def _watch(observer: SystemObserver, peers: dict[str, Peer], plan, rec, labels, start: float, speed: float,
+           kill_glasses_at: float | None) -> float | None:
     """Live progress until the armband's replay ends; kill the glasses on request."""
     killed_at = None
-    end_by = start + plan.duration_s / args.speed + REPLAY_OVERRUN_S
+    end_by = start + plan.duration_s / speed + REPLAY_OVERRUN_S
     next_print = time.monotonic() + PROGRESS_PERIOD_S
     while peers["armband"].proc.poll() is None and time.monotonic() < end_by:
         time.sleep(WATCH_POLL_S)
         now = time.monotonic()
-        if args.kill_glasses_at is not None and killed_at is None and now - start >= args.kill_glasses_at:
+        if kill_glasses_at is not None and killed_at is None and now - start >= kill_glasses_at:
             peers["glasses"].kill()
             killed_at = now
             log_step(f"killed the glasses peer at {now - start:.1f} s")
@@ -269,7 +268,7 @@ def _watch(observer: SystemObserver, peers: dict[str, Peer], plan, rec, labels, 
             r = plan.to_recording_time(np.array([cmd.source_t["emg"]]))
             true = int(_labels_at(rec, labels, r)[0])
             lat = (np.array([t for t, _ in recent])
-                   - _capture_local(plan, start, np.array([c.source_t["emg"] for _, c in recent]), args.speed)) * 1e3
+                   - _capture_local(plan, start, np.array([c.source_t["emg"] for _, c in recent]), speed)) * 1e3
             name = GRASPS[true] if 0 <= true < len(GRASPS) else "?"
             log_step(f"t={now - start:5.1f} s  true {name:<22} command {cmd.name:<22} "
                  f"cues {'+'.join(cmd.cues) or 'none':<8} fixations {n_fix:3d}  commands {n_cmd:5d}  "
@@ -277,7 +276,8 @@ def _watch(observer: SystemObserver, peers: dict[str, Peer], plan, rec, labels, 
     return killed_at
 
 
-def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at, args) -> dict:
+def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at,
+               speed: float) -> dict:
     live = [(t, c) for t, c in commands if c.source_t]
     r = plan.to_recording_time(np.array([c.source_t["emg"] for _, c in live]))
     true = _labels_at(rec, labels, r)
@@ -286,14 +286,14 @@ def _summarize(rec, labels, plan, start, commands, fixations, postures, peers, c
     # latency: the instant the window's last EMG sample was captured (exact, from the shared replay start and
     # the command's device time) -> the command received here; independent of the fusion's clock estimate
     lat = list((np.array([t for t, _ in live]) - _capture_local(plan, start, np.array([c.source_t["emg"] for _, c
-                                                                                      in live]), args.speed)) * 1e3)
+                                                                                      in live]), speed)) * 1e3)
     seqs = sorted(c.seq for _, c in commands)
     lost = (seqs[-1] - seqs[0] + 1 - len(set(seqs))) if seqs else 0
     fusion = peers["fusion"].json() if "fusion" in peers else {}
-    fix_r = _rec_times(plan, start, np.array([f.t for f in fixations]), args.speed)
+    fix_r = _rec_times(plan, start, np.array([f.t for f in fixations]), speed)
     out: dict[str, Any] = {
         "accuracy": float(np.mean(pred[ok] == true[ok])) if ok.any() else None,
-        "latency_ms_p50": _pct(lat, 50), "latency_ms_p99": _pct(lat, 99),
+        "latency_ms_p50": percentile_or_none(lat, 50), "latency_ms_p99": percentile_or_none(lat, 99),
         "tick_to_command_ms_p50": fusion.get("tick_to_command_ms_p50"),
         "tick_to_command_ms_p99": fusion.get("tick_to_command_ms_p99"),
         "fixations": len(fixations), "fixations_on_target": fixation_targets(rec, fix_r[np.isfinite(fix_r)]),
@@ -324,7 +324,7 @@ def _max_gap_ms(times: list[float]) -> float | None:
     return float(np.max(np.diff(times)) * 1e3) if len(times) > 1 else None
 
 
-def _clean(summary: dict, codes: dict[str, int], peers: dict[str, Peer]) -> bool:
+def _run_was_clean(summary: dict, codes: dict[str, int], peers: dict[str, Peer]) -> bool:
     """Every peer exited normally (bar one killed on purpose), commands came and none was lost, no malformed
     message anywhere, no handler error (a bug). Late samples (beyond the fusion's bounded wait) are reported,
     not counted against it."""

@@ -12,10 +12,11 @@ import sys
 import time
 from pathlib import Path
 
-from peers.arguments import add_data_argument, add_list_argument
-from peers.errors import UsageError
+from edge.json_values import json_safe
 from peers.evaluation.jobs import write_json
 from peers.evaluation.protocol import add_pipeline_arguments, assemble, parse_variants, peak_rss_mb
+from peers.runtime.arguments import add_data_argument, add_list_argument
+from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -49,9 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def main(args: argparse.Namespace) -> int:
     if getattr(args, "online", False):
-        from peers.evaluation.online import main as online_main
-
-        return online_main(args)
+        return _main_online(args)
     from peers.evaluation.exec import make_executor
     from peers.evaluation.jobs import PrepareJob
     from peers.evaluation.plots import write_figures, write_variant_figures
@@ -88,7 +87,7 @@ def main(args: argparse.Namespace) -> int:
     holder: dict = {"stats": None}
 
     def interim(_unit) -> None:  # the report so far, whenever a subject completes or fails
-        write_json(out / "report.json", assemble(units, variants, args, holder["stats"], executor.describe(), t0),
+        write_json(out / "report.json", assemble(units, variants, args.data, holder["stats"], executor.describe(), t0),
                    indent=1)
 
     try:
@@ -97,7 +96,7 @@ def main(args: argparse.Namespace) -> int:
         executor.close(cancel=True)
         raise
     executor.close()
-    report = assemble(units, variants, args, holder["stats"], executor.describe(), t0)
+    report = assemble(units, variants, args.data, holder["stats"], executor.describe(), t0)
     figures = [p.name for p in write_figures(report, out)]
     if len(variants) > 1:
         figures += [str(p.relative_to(out)) for p in write_variant_figures(report, out)]
@@ -149,3 +148,42 @@ def _print_summary(report: dict, out: Path) -> None:
 
 def _fmt(v, scale: float = 1.0) -> str:
     return "  n/a" if v is None else f"{v * scale:.3g}"
+
+
+def _main_online(args: argparse.Namespace) -> int:
+    """``--online``: held-out repetitions through the online pipeline (:mod:`peers.evaluation.online`)."""
+    from peers.evaluation.online import RUNS, evaluate_subject_online
+    from sim_sources import list_subjects, load_recording
+
+    t0 = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.cache) if args.cache else out / "feature_cache"
+    subjects = args.subjects or list_subjects(args.data)
+    if not subjects:
+        print(f"gazegrasp evaluate: no subjects found in {args.data}", file=sys.stderr)
+        return 2
+    reps = [args.test_repetition] if getattr(args, "test_repetition", None) else None
+    report = {"format": "gazegrasp-online-report", "version": 1, "data": str(args.data), "grid": args.grid,
+              "vision": not args.no_vision, "subjects": {}}
+    for subject in subjects:
+        rec = load_recording(args.data, subject)
+        report["subjects"][rec.subject] = evaluate_subject_online(rec, args.grid, args.backbone, not args.no_vision,
+                                                                  cache, reps, getattr(args, "vote_k", None))
+        report["timing_s"] = time.perf_counter() - t0
+        write_json(out / "online_report.json", json_safe(report), indent=1)
+    report = json_safe(report)
+    if args.json:
+        print(json.dumps(report, allow_nan=False))
+        return 0
+    print(f"wrote {out / 'online_report.json'} ({report['timing_s']:.0f} s)")
+    for subject, entry in report["subjects"].items():
+        s = entry["summary"]
+        print(f"  {subject}: vision latency p50 {s['vision_latency_ms_p50']} ms, p99 {s['vision_latency_ms_p99']} ms")
+        for name in RUNS:
+            r = s[name]
+            print(f"    {name:22s} accuracy {100 * r['accuracy']:5.1f} % (voted {100 * r['accuracy_voted']:5.1f} %)"
+                  f"  MER k=1 {r['mer']['1']:.3g} k=25 {r['mer']['25']:.3g}"
+                  f"  delay k=1 {1000 * (r['delay_s']['1'] or 0):.0f} ms"
+                  f"  baseline {100 * r['baseline_accuracy']:.1f} %")
+    return 0

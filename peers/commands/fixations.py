@@ -11,14 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 
 import numpy as np
 
-from peers.arguments import add_data_argument, data_path
-from peers.runtime.frontend_options import add_frontend_arguments, frontend_config
+from edge.json_values import json_safe
+from peers.runtime.arguments import add_data_argument, data_path
+from peers.runtime.frontend_options import add_frontend_arguments, frontend_params
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -57,18 +57,6 @@ def run_online(rec, cfg, progress: bool = True):
     return FrontEndOutput.concatenate(parts, fe.n_features)
 
 
-def _clean(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.generic):
-        return _clean(value.item())
-    return value
-
-
 def main(args: argparse.Namespace) -> int:
     from edge.frontend import process_recording
     from edge.recording import RecordingError
@@ -76,7 +64,7 @@ def main(args: argparse.Namespace) -> int:
     from sim_sources import load_recording
 
     rec = load_recording(data_path(args), args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
-    cfg = frontend_config(args)
+    cfg = frontend_params(args)
     t0 = time.perf_counter()
     try:
         out = process_recording(rec, cfg) if args.offline else run_online(rec, cfg, progress=not args.json)
@@ -98,7 +86,7 @@ def main(args: argparse.Namespace) -> int:
         _plot(rec, out, args.plot, args.plot_range, cfg)
         result["plot"] = args.plot
     if args.json:
-        print(json.dumps(_clean(result)))
+        print(json.dumps(json_safe(result)))
     else:
         _print_text(result)
     return 0

@@ -23,8 +23,8 @@ from typing import Any
 
 import numpy as np
 
-from peers.arguments import add_data_argument, data_path
-from peers.errors import UsageError
+from peers.runtime.arguments import add_data_argument, data_path
+from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -71,7 +71,7 @@ def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
 
 def _inspect_model(path: Path, args: argparse.Namespace) -> int:
     from edge.model_io import model_card
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     card = model_card(load_model(path))  # a ModelError: one line, exit 1 (peers.cli)
     if args.json:

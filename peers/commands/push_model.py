@@ -4,10 +4,10 @@
 
 The file's bytes go to the fusion peer's queryable ``P/U/fusion/model``; the peer validates the model and swaps
 it in between two ticks (see :mod:`peers.fusion`). Prints ``accepted <model_id>`` or ``refused: <reason>``
-(``--json``: the peer's answer as one object). The file is checked here first (:func:`peers.model_files.load_model`),
-so an unreadable file is a usage error (exit 2) before anything is sent (``--no-check`` sends it anyway, e.g. to
-test the peer's refusal). Exit 0 accepted, 1 refused or no answer (no fusion peer, or access denied: in the
-secure profile only the ``admin`` certificate may push models).
+(``--json``: the peer's answer as one object). The file is checked here first
+(:func:`peers.runtime.model_files.load_model`), so an unreadable file is a usage error (exit 2) before anything is
+sent (``--no-check`` sends it anyway, e.g. to test the peer's refusal). Exit 0 accepted, 1 refused or no answer (no
+fusion peer, or access denied: in the secure profile only the ``admin`` certificate may push models).
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ import json
 import sys
 from pathlib import Path
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 from peers.runtime.model_push import push
-from peers.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     if not args.model.is_file():
         raise UsageError(f"{args.model}: no such model file")

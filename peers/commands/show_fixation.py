@@ -15,8 +15,8 @@ import numpy as np
 from edge.patches import BACKGROUNDS, PatchParams, object_patch
 from edge.recording import Recording, RecordingError, frame_index_at
 from edge.segmentation import SegmentationParams, iou, segment
-from peers.arguments import add_data_argument, data_path
-from peers.errors import UsageError
+from peers.runtime.arguments import add_data_argument, data_path
+from peers.runtime.errors import UsageError
 
 
 def gaze_near(rec: Recording, t: float, window_s: float) -> np.ndarray:

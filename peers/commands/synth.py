@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from peers.arguments import add_list_argument
+from peers.runtime.arguments import add_list_argument
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -32,7 +32,7 @@ def main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from edge.taxonomy import protocol_tasks
-    from peers.errors import UsageError
+    from peers.runtime.errors import UsageError
     from sim_sources import generate_subject, save_recording
     from sim_sources.synthetic import planned_duration
     from sim_sources.synthetic_plan import Protocol

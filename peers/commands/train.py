@@ -24,7 +24,7 @@ import argparse
 import json
 import time
 
-from peers.arguments import (
+from peers.runtime.arguments import (
     add_backbone_argument,
     add_data_argument,
     add_grid_argument,
@@ -52,8 +52,8 @@ def main(args: argparse.Namespace) -> int:
 
     from edge.model_io import model_card
     from edge.recording import RecordingError
-    from peers.errors import UsageError
-    from peers.model_files import save_model
+    from peers.runtime.errors import UsageError
+    from peers.runtime.model_files import save_model
     from sim_sources import load_recording
 
     t0 = time.perf_counter()

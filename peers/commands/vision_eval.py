@@ -10,9 +10,9 @@ import json
 import sys
 
 from edge.patches import BACKGROUNDS, PatchParams
-from peers.arguments import add_backbone_argument, add_data_argument, data_path
-from peers.errors import RuntimeFailure, UsageError
 from peers.evaluation.vision import evaluate
+from peers.runtime.arguments import add_backbone_argument, add_data_argument, data_path
+from peers.runtime.errors import RuntimeFailure, UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

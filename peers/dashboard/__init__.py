@@ -36,17 +36,10 @@ import socket
 import threading
 import time
 
-from peers.errors import UsageError
-from peers.session import (
-    HealthReporter,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-)
+from peers.runtime.errors import UsageError
+from peers.runtime.health import HealthReporter, declare_presence
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
 

@@ -42,7 +42,7 @@ from edge.powerline import PowerlineFilter, PowerlineParams
 from edge.taxonomy import GRASPS
 from edge.trace_decimation import MinMaxDecimator
 from peers.monitor import Monitor
-from peers.session import Received
+from peers.runtime.receiving import Received
 
 EXPECTED = ("armband", "glasses", "fusion", "actuator")  # what a working rig has; protocol/recorder optional
 now = time.monotonic

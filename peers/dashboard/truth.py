@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 
 class TruthLabels:

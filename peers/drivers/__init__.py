@@ -31,7 +31,7 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 KINDS = ("armband", "glasses")
 

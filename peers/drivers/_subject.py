@@ -2,7 +2,7 @@
 
 The driver opens its own Zenoh session (``connect=ENDPOINT``, repeatable as a comma list; ``mode``), subscribes
 to the protocol cues (``P/U/protocol/cue``; ``prefix``/``user`` options), maps each cue's time from the protocol
-peer's clock to this machine's with :class:`peers.session.ClockClient` probes of ``P/U/protocol/clock`` (the
+peer's clock to this machine's with :class:`peers.runtime.clock.ClockClient` probes of ``P/U/protocol/clock`` (the
 receive time until the first probe burst), and hands the cue to a
 :class:`sim_sources.closed_loop.ClosedLoopSubject` on a worker thread (generation never runs in Zenoh's
 callback). Both drivers derive every segment from the same cue and seed, so armband and glasses in different
@@ -49,14 +49,10 @@ class CueFollower:
                  clock_offset: float) -> None:
         import zenoh
 
-        from peers.session import (
-            LOOPBACK_LISTEN,
-            ClockClient,
-            StreamStats,
-            ZenohOptions,
-            open_session,
-            subscribe_decoded,
-        )
+        from peers.runtime.clock import ClockClient
+        from peers.runtime.receiving import subscribe_decoded
+        from peers.runtime.session import LOOPBACK_LISTEN, ZenohOptions, open_session
+        from peers.runtime.stats import StreamStats
 
         self.subject, self.clock_offset = subject, clock_offset
         endpoints = [e.strip() for e in connect.split(",") if e.strip()]

@@ -32,7 +32,7 @@ import numpy as np
 from edge.device_stream import GridClock, parse_channels
 from peers.drivers import REQUIRED, Option
 from peers.drivers._emg_base import DeviceLost, ThreadedEmgDriver
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 KIND = "armband"
 NAME = "brainflow"

@@ -37,7 +37,7 @@ import numpy as np
 from edge.device_stream import GridClock, SampleIndexer, parse_channels
 from peers.drivers import Option, require
 from peers.drivers._emg_base import DeviceLost, ThreadedEmgDriver
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 KIND = "armband"
 NAME = "lsl"

@@ -95,14 +95,14 @@ class DaskCluster:
         try:
             from distributed import Client
         except ImportError as exc:  # the extra is not installed
-            from peers.errors import UsageError
+            from peers.runtime.errors import UsageError
 
             raise UsageError("--scheduler needs dask.distributed: pip install 'gazegrasp[cluster]'") from exc
         self.address = address
         try:
             self.client = Client(address, timeout=timeout_s)
         except OSError as exc:
-            from peers.errors import UsageError
+            from peers.runtime.errors import UsageError
 
             raise UsageError(f"cannot connect to the Dask scheduler at {address}: {exc}") from exc
         self._executors: dict[int | None, object] = {}

@@ -27,14 +27,15 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from edge.json_values import json_safe
+from sim_sources.atomic_files import atomic_write_bytes
 
 JOB_VERSION = 1
 _SAMPLE_FIELDS = ("t", "tick", "emg", "grasp", "repetition", "segment", "visual_index", "visual_table")
@@ -96,21 +97,6 @@ class SplitJob:
         return f"split {self.prepare.subject} r{self.test_repetition}"
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same directory and ``os.replace``."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix="." + path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def write_json(path: Path, obj, indent: int | None = None) -> None:
     atomic_write_bytes(path, json.dumps(obj, indent=indent, allow_nan=False, default=json_default).encode())
 
@@ -125,22 +111,11 @@ def json_default(o):
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
-def clean(o):
-    """NaN/inf -> None (recursively) so results are strict JSON."""
-    if isinstance(o, dict):
-        return {k: clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [clean(v) for v in o]
-    if isinstance(o, (float, np.floating)):
-        return float(o) if np.isfinite(o) else None
-    return o
-
-
 def save_samples(path: Path, samples, meta: dict) -> None:
     import io
 
     buf = io.BytesIO()
-    np.savez(buf, meta=np.array(json.dumps(clean(meta), default=json_default)),
+    np.savez(buf, meta=np.array(json.dumps(json_safe(meta), default=json_default)),
              **{k: getattr(samples, k) for k in _SAMPLE_FIELDS})
     atomic_write_bytes(path, buf.getvalue())
 
@@ -268,7 +243,7 @@ def run_split(job: SplitJob) -> dict:
         samples, _ = load_samples(job.prepare.path)
         split = evaluate_split(samples, job.test_repetition, job.params)
         write_json(job.path, {"format": "gazegrasp-eval-split", "version": JOB_VERSION, "key": job.key,
-                              "subject": job.prepare.subject, "split": clean(split)})
+                              "subject": job.prepare.subject, "split": json_safe(split)})
         return {"ok": True, "path": str(job.path), "seconds": time.perf_counter() - t0, "reused": False}
     except Exception as exc:
         return _failure(exc, t0)

@@ -22,15 +22,10 @@ vision latency (p50/p99/max) and the replay speed. ``OUT/online_report.json`` ho
 
 from __future__ import annotations
 
-import json
 import logging
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
-
-from peers.evaluation.jobs import clean, write_json
 
 LOG = logging.getLogger(__name__)
 
@@ -45,7 +40,7 @@ def _mean(values):
 def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, cache, reps, vote_k: int | None,
                             progress: bool = True) -> dict:
     from edge.backbones import describe as describe_fn
-    from edge.frontend import FrontEnd, FrontEndConfig
+    from edge.frontend import FrontEnd, FrontEndParams
     from edge.majority_vote import MajorityVoteParams
     from edge.online_evaluation import RunParams, evaluate_online
     from edge.pipeline import PipelineParams
@@ -69,7 +64,7 @@ def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, 
         pipeline = PipelineParams() if vote_k is None else PipelineParams(vote=MajorityVoteParams(vote_k))
         segments = repetition_segments(rec.labels.repetition, rec.emg_t, test_rep)
         result = evaluate_online(rec, model, describe, test_rep,
-                                 lambda: FrontEnd(rec.emg_fs, rec.n_channels, FrontEndConfig()),
+                                 lambda: FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
                                  RunParams(pipeline=pipeline), segments=segments)
         result.update({"train_s": t_train, "total_s": time.perf_counter() - t0,
                        "chosen": model.info.get("chosen"), "vote_k": pipeline.vote.k})
@@ -89,40 +84,3 @@ def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, 
     summary["vision_latency_ms_p99"] = _mean([s["vision_latency_ms"]["p99"] for s in splits])
     summary["offline_realtime_factor_cached"] = _mean([s["offline_realtime_factor_cached"] for s in splits])
     return {"splits": splits, "summary": summary}
-
-
-def main(args) -> int:
-    from sim_sources import list_subjects, load_recording
-
-    t0 = time.perf_counter()
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    cache = Path(args.cache) if args.cache else out / "feature_cache"
-    subjects = args.subjects or list_subjects(args.data)
-    if not subjects:
-        print(f"gazegrasp evaluate: no subjects found in {args.data}", file=sys.stderr)
-        return 2
-    reps = [args.test_repetition] if getattr(args, "test_repetition", None) else None
-    report = {"format": "gazegrasp-online-report", "version": 1, "data": str(args.data), "grid": args.grid,
-              "vision": not args.no_vision, "subjects": {}}
-    for subject in subjects:
-        rec = load_recording(args.data, subject)
-        report["subjects"][rec.subject] = evaluate_subject_online(rec, args.grid, args.backbone, not args.no_vision,
-                                                                  cache, reps, getattr(args, "vote_k", None))
-        report["timing_s"] = time.perf_counter() - t0
-        write_json(out / "online_report.json", clean(report), indent=1)
-    report = clean(report)
-    if args.json:
-        print(json.dumps(report, allow_nan=False))
-        return 0
-    print(f"wrote {out / 'online_report.json'} ({report['timing_s']:.0f} s)")
-    for subject, entry in report["subjects"].items():
-        s = entry["summary"]
-        print(f"  {subject}: vision latency p50 {s['vision_latency_ms_p50']} ms, p99 {s['vision_latency_ms_p99']} ms")
-        for name in RUNS:
-            r = s[name]
-            print(f"    {name:22s} accuracy {100 * r['accuracy']:5.1f} % (voted {100 * r['accuracy_voted']:5.1f} %)"
-                  f"  MER k=1 {r['mer']['1']:.3g} k=25 {r['mer']['25']:.3g}"
-                  f"  delay k=1 {1000 * (r['delay_s']['1'] or 0):.0f} ms"
-                  f"  baseline {100 * r['baseline_accuracy']:.1f} %")
-    return 0

@@ -43,11 +43,11 @@ import shlex
 import time
 from dataclasses import dataclass
 
-from peers.arguments import BACKBONE_NAMES, DEFAULT_BACKBONE, grid_name
-from peers.errors import UsageError
-from peers.evaluation.jobs import clean as _clean
+from edge.json_values import json_safe
 from peers.evaluation.report import compare_variants, subject_entry, summarize, tables
-from peers.runtime.frontend_options import add_frontend_arguments, frontend_config
+from peers.runtime.arguments import BACKBONE_NAMES, DEFAULT_BACKBONE, grid_name
+from peers.runtime.errors import UsageError
+from peers.runtime.frontend_options import add_frontend_arguments, frontend_params
 from peers.runtime.training import grid_by_name
 
 FORMAT = "gazegrasp-report"
@@ -103,7 +103,7 @@ def _variant(name: str, options: str, ns: argparse.Namespace) -> Variant:
 
     try:
         grid = grid_by_name(ns.grid)
-        frontend = frontend_config(ns)
+        frontend = frontend_params(ns)
     except (ValueError, OSError, KeyError, TypeError) as exc:
         raise UsageError(f"variant {name!r}: {exc}") from exc
     params = TrainParams(grid=grid, dataset=DatasetParams(frontend=frontend))
@@ -131,7 +131,7 @@ def parse_variants(args: argparse.Namespace) -> list[Variant]:
     return out
 
 
-def assemble(units, variants: list[Variant], args, stats, executor_desc: str, t0: float) -> dict:
+def assemble(units, variants: list[Variant], data: str, stats, executor_desc: str, t0: float) -> dict:
     by_variant: dict[str, dict] = {}
     synthetic = None
     backbone = None
@@ -150,14 +150,14 @@ def assemble(units, variants: list[Variant], args, stats, executor_desc: str, t0
                 failed[u.subject] = "a stored split result is missing or unreadable"
                 continue
             sid = u.meta["subject"]
-            subjects[sid] = _clean(subject_entry(u.meta, splits, v.params))
+            subjects[sid] = json_safe(subject_entry(u.meta, splits, v.params))
             synthetic = u.meta["synthetic"] if synthetic is None else (synthetic and u.meta["synthetic"])
             backbone = backbone or u.meta["backbone"]
         by_variant[v.name] = {"options": v.options, "settings": v.settings(), "subjects": subjects,
                               "summary": summarize(subjects), "failed": failed}
     ref = by_variant[variants[0].name]
-    return _clean({
-        "format": FORMAT, "version": VERSION, "data": str(args.data), "synthetic": synthetic,
+    return json_safe({
+        "format": FORMAT, "version": VERSION, "data": str(data), "synthetic": synthetic,
         "note": ("synthetic-data figures (sim_sources generator), not a reproduction of the paper's results"
                  if synthetic else ""),
         "settings": ref["settings"], "backbone": backbone, "subjects": ref["subjects"], "summary": ref["summary"],

@@ -23,7 +23,8 @@ def echo_main(endpoint: str) -> int:
     """Republish every ping as a pong until SIGINT."""
     import zenoh
 
-    from peers.session import Shutdown, open_loopback_session
+    from peers.runtime.session import open_loopback_session
+    from peers.runtime.signals import Shutdown
 
     port = int(endpoint.rsplit(":", 1)[1])
     with Shutdown() as shutdown, open_loopback_session(port) as session:
@@ -91,7 +92,8 @@ def save_frames(path: Path, jpegs: list[bytes], size: tuple[int, int], start: fl
 def frame_source_main(path: str, endpoint: str) -> int:
     """Publish the saved frames at 25 Hz until SIGINT; print {"sent": n}."""
     from edge.keys import Keys
-    from peers.session import Shutdown, open_loopback_session
+    from peers.runtime.session import open_loopback_session
+    from peers.runtime.signals import Shutdown
 
     z = np.load(path)
     data, off = z["data"].tobytes(), z["offsets"]

@@ -64,7 +64,7 @@ def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vi
 
     from edge.patches import PatchParams
     from edge.segmentation import SegmentationParams
-    from peers.model_files import save_model
+    from peers.runtime.model_files import save_model
     from peers.runtime.training import train_recording
     from sim_sources import load_recording
 
@@ -79,7 +79,6 @@ def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vi
     rec = load_recording(rec_dir)
     training = [r for r in range(1, REPETITIONS + 1) if r != HELD_OUT]
     model = train_recording(rec, grid, backbone, vision, root / "features", repetitions=training, progress=True)
-    save_model(model, path.with_suffix(".tmp.npz"))
-    path.with_suffix(".tmp.npz").rename(path)
+    save_model(model, path)  # atomic: a crash never leaves a partial model to reuse
     log_step(f"model saved to {path} ({time.perf_counter() - t0:.1f} s): {model.info.get('chosen')}")
     return path

@@ -24,8 +24,8 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-from peers import supervision
-from peers.supervision import Peer, free_port, loopback_endpoint, loopback_flags, wait_port
+from peers.runtime import supervision
+from peers.runtime.supervision import Peer, free_port, loopback_endpoint, loopback_flags, wait_port
 from sim_sources.replay_plan import PLAN_ENV, START_ENV
 
 #: the router accepts connections within this, s (a loaded 2-core machine starts an interpreter slowly)
@@ -67,7 +67,7 @@ class LoopbackFleet:
     """The system's peers as ``gazegrasp`` processes around one loopback router (module doc).
 
     ``run_dir``: where each peer's stderr log goes (``NAME.log``); ``port``: the router's (default a free one);
-    ``observer``: the :class:`peers.supervision.Observer` class of :attr:`observer`; ``device_wait_s``: how long
+    ``observer``: the :class:`peers.runtime.supervision.Observer` class of :attr:`observer`; ``device_wait_s``: how long
     the device peers are given to end by themselves before the fleet is stopped.
     """
 

@@ -1,5 +1,5 @@
 """The front-end flags of the commands that run the front end (``fixations``, ``evaluate`` and its ``--variant``
-options), and the :class:`edge.frontend.FrontEndConfig` they give.
+options), and the :class:`edge.frontend.FrontEndParams` they give.
 """
 
 from __future__ import annotations
@@ -7,7 +7,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 
-from edge.frontend import FrontEndConfig
+from edge.frontend import FrontEndParams
 
 
 def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> None:
@@ -20,9 +20,9 @@ def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> Non
     parser.add_argument("--mains-hz", type=float, default=default, help="powerline frequency (default 50)")
 
 
-def frontend_config(args: argparse.Namespace, cfg=None):
-    """``cfg`` (default :class:`edge.frontend.FrontEndConfig`) with the front-end flags of ``args`` applied."""
-    cfg = cfg or FrontEndConfig()
+def frontend_params(args: argparse.Namespace, cfg=None):
+    """``cfg`` (default :class:`edge.frontend.FrontEndParams`) with the front-end flags of ``args`` applied."""
+    cfg = cfg or FrontEndParams()
     if getattr(args, "eta", None) is not None:
         cfg = replace(cfg, onsets=replace(cfg.onsets, eta=args.eta))
     if getattr(args, "min_relative_std", None) is not None:

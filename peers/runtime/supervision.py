@@ -328,7 +328,8 @@ class Observer:
     def __init__(self, port: int, keys=None) -> None:
         from edge import wire
         from edge.keys import Keys
-        from peers.session import StreamStats, open_loopback_session
+        from peers.runtime.session import open_loopback_session
+        from peers.runtime.stats import StreamStats
 
         self.wire, self.keys = wire, keys or Keys()
         self.session = open_loopback_session(port)
@@ -339,7 +340,7 @@ class Observer:
 
     def _sub(self, key: str, stream: str, decoder, handler):
         """Subscribe ``handler(received)`` to ``key`` through the peers' one subscriber helper."""
-        from peers.session import subscribe_decoded
+        from peers.runtime.receiving import subscribe_decoded
 
         return subscribe_decoded(self.session, key, self.stats, handler, stream=stream, decoder=decoder)
 

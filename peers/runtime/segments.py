@@ -14,7 +14,7 @@ import zenoh
 from edge import wire
 from edge.keys import Keys
 from edge.segment_report import segment_result
-from peers.session import StreamStats
+from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
 

@@ -24,27 +24,22 @@ import json
 import logging
 import time
 from array import array
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import zenoh
 
+from edge.keys import Keys
 from edge.wire import WireError
-from peers.arguments import add_data_argument, positive_float
-from peers.errors import UsageError
-from peers.session import (
-    HealthReporter,
-    LatencyHistogram,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-    serve_clock,
-)
+from peers.runtime.arguments import add_data_argument, positive_float
+from peers.runtime.clock import serve_clock
+from peers.runtime.errors import UsageError
+from peers.runtime.health import HealthReporter, declare_presence
+from peers.runtime.latency import LatencyHistogram
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
 from sim_sources.replay import Replay, ReplayParams
 
 LOG = logging.getLogger(__name__)
@@ -198,7 +193,7 @@ def wait_for_subscribers(publisher: zenoh.Publisher, timeout_s: float, shutdown:
 
 class Lateness:
     """Release lateness (publish time minus scheduled release time), seconds, in bounded memory
-    (:class:`peers.session.LatencyHistogram`). The per-message log of (scheduled release, put done) is kept
+    (:class:`peers.runtime.latency.LatencyHistogram`). The per-message log of (scheduled release, put done) is kept
     only when asked for (``keep_log``: ``--release-log``), 16 bytes a message."""
 
     def __init__(self, keep_log: bool = False) -> None:
@@ -220,18 +215,36 @@ class Lateness:
                 "late_max_ms": self.hist.max * 1e3}
 
 
-def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle) -> int:
+@dataclass(frozen=True)
+class DeviceOptions:
+    """The device peers' session and loop options (parsed once from the command line: :meth:`from_args`)."""
+
+    zenoh: ZenohOptions
+    keys: Keys
+    start_at: float | None = None  # a replay's shared start instant, monotonic s
+    release_log: str | None = None  # file of (scheduled release, put done) per message
+    wait_subscribers: float = 0.0  # s to wait for a subscriber of the main stream before starting
+    linger: float = 0.0  # s to keep serving after the source ended
+    json: bool = False  # print the summary as JSON
+
+    @staticmethod
+    def from_args(args: argparse.Namespace) -> DeviceOptions:
+        return DeviceOptions(ZenohOptions.from_args(args), keys_from_args(args), getattr(args, "start_at", None),
+                             args.release_log, args.wait_subscribers, args.linger, args.json)
+
+
+def run_device(options: DeviceOptions, device: str, driver: Any, setup, handle) -> int:
     """Open the session, declare presence/clock/health, call ``setup(session, keys, stats, shutdown)``
     (returns the main publisher and a closer), then loop ``handle(item)`` over ``driver.read`` until the
     source ends or a signal arrives."""
-    start_at = getattr(args, "start_at", None)
+    start_at = options.start_at
     if start_at is not None and not isinstance(driver, Replay):
         raise UsageError("--start-at applies to replays only")
     stats = StreamStats()
-    keys = keys_from_args(args)
-    lateness = Lateness(keep_log=bool(args.release_log))
+    keys = options.keys
+    lateness = Lateness(keep_log=bool(options.release_log))
     started = time.monotonic()
-    with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
+    with Shutdown() as shutdown, open_session(options.zenoh) as session:
         presence = DevicePresence(session, keys, device, driver)
         health = HealthReporter(session, keys, device, stats, status=presence.status,
                                 extra_counters=presence.counters).start()
@@ -240,8 +253,8 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
         audience = AudienceWatch(main_pub, device)
         source_end = None
         try:
-            if args.wait_subscribers > 0:
-                wait_for_subscribers(main_pub, args.wait_subscribers, shutdown)
+            if options.wait_subscribers > 0:
+                wait_for_subscribers(main_pub, options.wait_subscribers, shutdown)
             if start_at is not None:
                 if start_at < time.monotonic():
                     LOG.warning(f"{device}: --start-at is {time.monotonic() - start_at:.2f} s in the past: "
@@ -262,8 +275,8 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                         continue
                     lateness.add(driver)
             source_end = time.monotonic()
-            if args.linger > 0 and not shutdown.requested:
-                shutdown.wait(args.linger)
+            if options.linger > 0 and not shutdown.requested:
+                shutdown.wait(options.linger)
         finally:
             health.publish()
             health.stop()
@@ -272,8 +285,8 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                 clock_q.undeclare()
             presence.undeclare()
             driver.close()
-    if args.release_log:
-        np.save(args.release_log, np.frombuffer(lateness.log or array("d"), np.float64).reshape(-1, 2))
+    if options.release_log:
+        np.save(options.release_log, np.frombuffer(lateness.log or array("d"), np.float64).reshape(-1, 2))
     counters, _ = stats.health_fields()
     summary = {"device": device, "stopped_by_signal": shutdown.signal is not None,
                "elapsed_s": time.monotonic() - started, "replay_start_monotonic": getattr(driver, "w_start", None),
@@ -281,7 +294,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                "source_wall_s": None if source_end is None or getattr(driver, "w_start", None) is None
                else source_end - driver.w_start, **counters, **lateness.summary()}
     summary["subscribed"] = audience.ever_matched
-    if args.json:
+    if options.json:
         print(json.dumps(summary), flush=True)
     else:
         LOG.info(f"{device}: {json.dumps(summary)}")

@@ -31,7 +31,7 @@ from pathlib import Path
 from cryptography.hazmat.primitives import serialization
 
 from edge.access_control import merge_acl, name_generation
-from peers.security import (
+from peers.runtime.security import (
     Deployment,
     cert_common_name,
     deployment_acl,

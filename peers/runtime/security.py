@@ -14,7 +14,7 @@ A deployment directory (``gazegrasp certs --user U --out DIR``) holds ``ca.pem``
 ``-c FILE``) and, for the actuator, ``fusion-cert.pem`` (to verify command signatures), and
 ``deployment.json`` (devices, roles, certificate names, revoked devices, addresses: what the configs are
 rebuilt from, :func:`write_configs`). Copy a device's directory to the device (``deploy_dir``: the directory
-it will live in there). Several users on one router, revocation: :mod:`peers.site`. The configs give:
+it will live in there). Several users on one router, revocation: :mod:`peers.runtime.site`. The configs give:
 
 - TLS on every link, mutual (``enable_mtls``), only the ``tls`` protocol accepted (a plain ``tcp`` client
   cannot even open a link), the user's CA as the only root: a certificate of another user's CA, or none,
@@ -226,7 +226,7 @@ def write_deployment(out: str | Path, user: str, devices: dict[str, str], *, pre
     device, ``{device}`` replaced by the device name (default: the absolute path of ``out/<device>``);
     ``peer_mode``: ``peer`` (direct links found by gossip, rules enforced in every node) or ``client``
     (everything through the router). ``router_cn`` + ``router_ca_pem``: the devices join another
-    deployment's router (:mod:`peers.site`): no router device here; the router is trusted by its
+    deployment's router (:mod:`peers.runtime.site`): no router device here; the router is trusted by its
     certificate name in the rules and its CA certificate, appended to each device's ``ca.pem``.
 
     With ``ca`` (``--reuse-ca``) an existing deployment grows: ``devices`` are (re-)issued, the others kept,
@@ -297,7 +297,7 @@ def deployment_acl(record: dict, id_prefix: str = "") -> dict:
 def write_configs(out: str | Path, router_acl: dict | None = None) -> list[str]:
     """(Re)write every active device's ``zenoh.json5`` from ``deployment.json``; returns the devices written.
 
-    ``router_acl``: the rules for this deployment's router (several users' merged, :mod:`peers.site`);
+    ``router_acl``: the rules for this deployment's router (several users' merged, :mod:`peers.runtime.site`);
     default: this deployment's own."""
     out = Path(out).resolve()
     record = load_record(out)

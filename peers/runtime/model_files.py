@@ -11,17 +11,13 @@ import os
 from pathlib import Path
 
 from edge.model_io import GraspModel, ModelError, load_model_bytes, model_bytes
+from sim_sources.atomic_files import atomic_write_bytes
 
 
 def save_model(model: GraspModel, path: str | os.PathLike) -> Path:
     """Write ``model`` to ``path`` atomically; ``model.info["model_id"]`` is set to the file's content hash."""
     data = model_bytes(model)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-    return path
+    return atomic_write_bytes(path, data)
 
 
 def load_model(path: str | os.PathLike) -> GraspModel:

@@ -1,7 +1,7 @@
 """Argument types and checks shared by the sub-commands, so a bad argument fails before any work starts.
 
 Each ``type=`` function raises ``argparse.ArgumentTypeError`` (argparse prints one usage line, exit 2);
-:func:`check_subject` raises :class:`peers.errors.UsageError` (the console script prints one line, exit 2).
+:func:`check_subject` raises :class:`peers.runtime.errors.UsageError` (the console script prints one line, exit 2).
 Nothing here imports torch: the device peers use it too.
 
 One vocabulary for every command: a recording (directory, directory of subjects, MDS1 ``.mat``, XDF) is
@@ -18,7 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 #: the CNN backbones of :mod:`edge.backbones` (kept here so argument parsing does not import torch;
 #: a test checks both lists agree)
