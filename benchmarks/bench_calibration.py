@@ -36,11 +36,11 @@ TASKS10 = (0, 3, 6, 9, 12, 15, 18, 21, 24, 27)  # one static seated task per gra
 def bench_swap(n_swaps: int, tmp: Path) -> dict:
     from edge import wire
     from edge.keys import Keys
+    from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
     from peers.runtime.model_files import save_model
     from peers.runtime.model_push import push
     from peers.runtime.training import train_recording
     from sim_sources import generate_subject, save_recording
-    from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
     rec = generate_subject("S001", seed=1, emg_fs=2000.0, tasks=(0, 9), repetitions=3)
     save_recording(rec, tmp / "rec")

@@ -13,7 +13,7 @@ Each figure is taken at the last sample of each chunk (the sample that lets the 
 ``put`` p50 minus ``library`` p50: what gazegrasp adds on top of the library (target <= 1 ms).
 
 Sources and emission times:
-- ``trigno``: our Trigno Control Utility simulator (tests/trigno_sim.py, 1925.926 Hz, a block every 5 ms);
+- ``trigno``: our Trigno Control Utility simulator (sim_sources/devices/trigno.py, 1925.926 Hz, a block every 5 ms);
   emission = just before the block's bytes are written to the socket; library = a plain socket reader
   (command port START, EMG bytes cut into 64-byte samples) - run before the peer, the TCU serves one reader;
 - ``lsl``: a pylsl StreamOutlet here (12 ch x 2 kHz, 10 ms chunks); emission = just before ``push_chunk``;
@@ -62,7 +62,7 @@ class PeerRun:
         self.measure_from = np.inf
 
     def __enter__(self) -> PeerRun:
-        from tests.zenoh_util import open_test_session, spawn_peer
+        from peers.runtime.loopback import open_test_session, spawn_peer
 
         self.session = open_test_session(self.endpoint)
         self.sub = self.session.declare_subscriber(KEYS.emg, self._on)
@@ -88,7 +88,7 @@ class PeerRun:
 
     def stop(self) -> np.ndarray:
         """Stop the peer; its (taken from device, put done) monotonic times per chunk, in seq order."""
-        from tests.zenoh_util import stop_peer
+        from peers.runtime.loopback import stop_peer
 
         stop_peer(self.proc)
         self.sub.undeclare()
@@ -120,8 +120,8 @@ def _put_and_sub(run: PeerRun, release: np.ndarray, emitted_of: Callable[[int, w
 
 # ------------------------------------------------------------------------------------------------- trigno
 def bench_trigno(seconds: float, endpoint: str) -> dict[str, list[float]]:
-    from tests.trigno_sim import TrignoSimulator
-    from tests.zenoh_util import free_port
+    from peers.runtime.loopback import free_port
+    from sim_sources.devices.trigno import TrignoSimulator
 
     cmd_port, emg_port = free_port(), free_port()
     with TrignoSimulator(cmd_port, emg_port, fs=1925.926, seed=1) as sim:
@@ -302,7 +302,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown driver(s) {', '.join(unknown)}; choose from {', '.join(BENCHES)}")
     os.environ.setdefault("LSLAPICFG", str(ROOT / "tests" / "lsl_api.cfg"))  # LSL stays on this machine
-    from tests.zenoh_util import Router
+    from peers.runtime.loopback import Router
 
     results = {}
     with Router() as router:

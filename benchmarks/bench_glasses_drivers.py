@@ -73,7 +73,7 @@ def _stats(sent: list[float], got: list[float]) -> dict:
 
 
 def _peer(endpoint: str, driver: str, opts: dict):
-    from tests.zenoh_util import spawn_peer
+    from peers.runtime.loopback import spawn_peer
 
     args = ["--driver", driver, "--frames", "off"]
     for k, v in opts.items():
@@ -98,7 +98,7 @@ def _wait(pred, timeout: float) -> None:
 
 
 def bench_tobii(endpoint: str, session, n: int, rate: float) -> dict:
-    from tests.device_sims import TobiiG2Sim
+    from sim_sources.devices.glasses import TobiiG2Sim
 
     sim = TobiiG2Sim()
     bare = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -129,7 +129,7 @@ def bench_tobii(endpoint: str, session, n: int, rate: float) -> dict:
         sent = _pace(n, rate, lambda i: sim.send_gaze(0.5, 0.5)[1])
         _wait(lambda: arrivals.count() >= n and len(bare_got) >= n, 10)
     finally:
-        from tests.zenoh_util import stop_peer
+        from peers.runtime.loopback import stop_peer
 
         stop_peer(proc)
         stop.set()
@@ -143,8 +143,8 @@ def bench_pupil(endpoint: str, session, n: int, rate: float) -> dict:
     import msgpack
     import zmq
 
-    from tests.device_sims import PupilCoreSim
-    from tests.zenoh_util import free_port, stop_peer
+    from peers.runtime.loopback import free_port, stop_peer
+    from sim_sources.devices.glasses import PupilCoreSim
 
     remote = free_port()
     sim = PupilCoreSim(remote)
@@ -187,7 +187,7 @@ def bench_pupil(endpoint: str, session, n: int, rate: float) -> dict:
 def bench_lsl(endpoint: str, session, n: int, rate: float) -> dict:
     import pylsl
 
-    from tests.zenoh_util import stop_peer
+    from peers.runtime.loopback import stop_peer
 
     name = f"bench_gaze_{uuid.uuid4().hex[:8]}"
     info = pylsl.StreamInfo(name, "Gaze", 3, rate, pylsl.cf_double64, name)
@@ -237,7 +237,7 @@ def main() -> int:
     import os
 
     os.environ.setdefault("LSLAPICFG", str(Path(__file__).resolve().parents[1] / "tests" / "lsl_api.cfg"))
-    from tests.zenoh_util import Router, open_test_session
+    from peers.runtime.loopback import Router, open_test_session
 
     benches = {"tobii-g2": bench_tobii, "pupil-core": bench_pupil, "lsl": bench_lsl}
     results = {}

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import zenoh  # noqa: E402
 
-from tests.zenoh_util import free_port  # noqa: E402
+from peers.runtime.loopback import free_port  # noqa: E402
 
 PAYLOAD_BYTES = 120
 KEY = "bench/publish"

@@ -60,7 +60,7 @@ def bench_codec(n: int = 20000) -> dict:
 
 
 def _publisher(endpoint: str, n: int, rate: float, size: int) -> None:
-    from tests.zenoh_util import open_test_session
+    from peers.runtime.loopback import open_test_session
 
     keys = Keys(prefix="bench")
     with open_test_session(endpoint) as s:
@@ -90,7 +90,7 @@ def _pct(values) -> dict:
 
 
 def bench_latency(endpoint: str, n: int) -> dict:
-    from tests.zenoh_util import open_test_session
+    from peers.runtime.loopback import open_test_session
 
     keys = Keys(prefix="bench")
     size = len(wire.encode_emg(wire.EmgChunk(0, 0.0, 2000.0, np.zeros((20, 12), np.float32))))
@@ -109,7 +109,7 @@ def bench_latency(endpoint: str, n: int) -> dict:
 
 
 def _spawn(command, *args, endpoint):
-    from tests.zenoh_util import spawn_peer
+    from peers.runtime.loopback import spawn_peer
 
     return spawn_peer(command, *args, endpoint=endpoint)
 
@@ -122,7 +122,7 @@ def _summary(proc, timeout):
 
 
 def bench_armband_latency(endpoint: str, rec_dir: str, seconds: float) -> dict:
-    from tests.zenoh_util import open_test_session
+    from peers.runtime.loopback import open_test_session
 
     keys = Keys()
     rx = []
@@ -141,7 +141,7 @@ def bench_armband_latency(endpoint: str, rec_dir: str, seconds: float) -> dict:
 def bench_pacing(endpoint: str, rec_dir: str, seconds: float, frames: str = "stream") -> dict:
     """Both device peers replaying in real time, with a subscriber (this process) receiving every stream, as
     the fusion peer would: frames that are not subscribed are never sent, so they would cost nothing."""
-    from tests.zenoh_util import open_test_session
+    from peers.runtime.loopback import open_test_session
 
     keys = Keys()
     got = {"emg": 0, "gaze": 0, "frame": 0, "frame_bytes": 0}
@@ -184,7 +184,7 @@ def bench_frame_query(endpoint: str, rec_dir: str, n: int = 40) -> dict:
     """Round trip of a frame query for the latest 1920x1080 frame (rendered + JPEG-encoded on first query),
     and of the same query again (already encoded: the ring caches it)."""
     from peers.glasses import fetch_frame
-    from tests.zenoh_util import open_test_session
+    from peers.runtime.loopback import open_test_session
 
     keys = Keys()
     proc = _spawn("glasses", "--data", rec_dir, "--start", "5", "--duration", "30", "--frames", "query",
@@ -209,7 +209,7 @@ def bench_frame_query(endpoint: str, rec_dir: str, n: int = 40) -> dict:
                 again.append(time.monotonic() - t)
                 sizes.append(len(frame.jpeg))
     finally:
-        from tests.zenoh_util import stop_peer
+        from peers.runtime.loopback import stop_peer
 
         stop_peer(proc)
     return {"frame": "1920x1080", "jpeg_kb_mean": float(np.mean(sizes)) / 1024, "first_query": _pct(first),
@@ -237,8 +237,8 @@ def main() -> int:
     parser.add_argument("--only", default=None, help="run only the steps whose name contains this")
     args = parser.parse_args()
     os.environ.setdefault("RUST_LOG", "error")
+    from peers.runtime.loopback import Router
     from sim_sources import generate_subject, save_recording
-    from tests.zenoh_util import Router
 
     results: dict = {"codec": bench_codec()}
     if not args.json:

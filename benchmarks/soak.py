@@ -256,8 +256,8 @@ def _stop(proc: subprocess.Popen, timeout: float = 60.0) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
-    from tests.secure_util import emg_only_model
-    from tests.zenoh_util import free_port, wait_port
+    from peers.runtime.loopback import free_port, wait_port
+    from peers.runtime.stand_in_model import emg_only_model
 
     fusion_on = bool(getattr(args, "fusion", False))
     bins = args.bins or max(1, int(np.ceil(args.hours)))

@@ -19,13 +19,13 @@ import zenoh
 
 from edge import wire
 from edge.keys import Keys
+from peers.runtime import loopback
 from peers.runtime.clock import ClockClient
-from tests import zenoh_util
-from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
+from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for
 
 KEYS = Keys()
-zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
-    [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
+loopback.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
+    [os.path.dirname(__file__), loopback.PEER_ENV.get("PYTHONPATH", "")])
 
 
 class ArmbandWatch:

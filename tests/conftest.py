@@ -45,8 +45,8 @@ def emg_model(small_recording, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def router():
-    """A Zenoh router on a free loopback port (``tests.zenoh_util.Router``), one per test module."""
-    from tests.zenoh_util import Router
+    """A Zenoh router on a free loopback port (``peers.runtime.loopback.Router``), one per test module."""
+    from peers.runtime.loopback import Router
 
     with Router() as r:
         yield r

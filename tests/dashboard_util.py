@@ -18,8 +18,8 @@ import tempfile
 
 import pytest
 
+from peers.runtime.loopback import PEER_ENV, free_port, loopback_flags, stop_peer, wait_port
 from peers.runtime.supervision import spawn
-from tests.zenoh_util import PEER_ENV, free_port, loopback_flags, stop_peer, wait_port
 
 CHROMIUM = os.environ.get("GAZEGRASP_CHROMIUM", shutil.which("chromium") or "/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",

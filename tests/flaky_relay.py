@@ -16,7 +16,7 @@ import socket
 import threading
 import time
 
-from tests.zenoh_util import free_port
+from peers.runtime.loopback import free_port
 
 
 class FlakyRelay:

@@ -10,7 +10,7 @@ import numpy as np
 from edge import wire
 from edge.keys import Keys
 from peers.runtime.clock import ClockClient
-from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
+from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for
 
 KEYS = Keys()
 

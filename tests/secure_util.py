@@ -13,9 +13,9 @@ from pathlib import Path
 import zenoh
 
 from edge.access_control import parse_devices
+from peers.runtime.loopback import PEER_ENV, free_port, stop_peer, wait_port
 from peers.runtime.security import Deployment, write_deployment
 from peers.runtime.supervision import spawn
-from tests.zenoh_util import PEER_ENV, free_port, stop_peer, wait_port
 
 ALL_DEVICES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", "monitor")
 
@@ -106,32 +106,6 @@ def peer_env(**extra: str) -> dict[str, str]:
 def spawn_secure(dep: Deployment, command: str, device: str, *args: str, **env: str) -> subprocess.Popen:
     """``gazegrasp <command> -c <dep>/<device>/zenoh.json5 --user <user> ARGS`` as a subprocess."""
     return spawn([command, "-c", str(dep.config_path(device)), "--user", dep.user, *args], env=peer_env(**env))
-
-
-def emg_only_model(path: Path, n_channels: int = 12, seed: int = 0, classes: tuple[int, ...] = (0, 1, 2)) -> Path:
-    """A small fitted EMG-only KRLS grasp model for ``n_channels`` (mDWT: 4 features per channel). Its model id
-    (a content hash) is :func:`model_id_of` the file.
-
-    Trained on random features: the fault tests need a real model file the fusion peer loads and runs, not
-    accuracy."""
-    import numpy as np
-
-    from edge.kernels import CueKernel
-    from edge.krls import KRLSClassifier
-    from edge.model_io import GraspModel
-    from peers.runtime.model_files import save_model
-
-    rng = np.random.default_rng(seed)
-    dim = 4 * n_channels
-    from edge.taxonomy import GRASPS
-
-    y = np.repeat(np.asarray(classes), 20)
-    x = (np.abs(rng.normal(size=(len(y), dim))) + np.searchsorted(classes, y)[:, None]).astype(np.float32)
-    main = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-6).fit({"emg": x}, y)
-    fallback = KRLSClassifier([CueKernel("emg", "chi2", 0.5, 1.0)], lam=2.0**-6).fit({"emg": x}, y)
-    model = GraspModel(main, fallback, np.asarray(classes), [GRASPS[c] for c in classes], {"emg": dim}, {"emg": 1e3},
-                       {"n_channels": n_channels}, None, {})
-    return save_model(model, path)
 
 
 def model_id_of(path: Path) -> str:

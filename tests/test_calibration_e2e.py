@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from edge import wire
+from peers.runtime.loopback import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer
 from tests.test_calibration_peers import KEYS, Collector, _cli, _flags
-from tests.zenoh_util import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer
 
 TASKS = ["0", "3", "9"]  # medium wrap / bottle, lateral / cup, tripod / bottle (seated)
 

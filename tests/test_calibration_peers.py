@@ -17,8 +17,8 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
+from peers.runtime.loopback import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 from peers.runtime.supervision import spawn
-from tests.zenoh_util import PEER_ENV, Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
 

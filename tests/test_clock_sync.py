@@ -9,12 +9,12 @@ import pytest
 
 from edge.clock_sync import ClockSync, MonotonicMapper, ProbeResult
 from edge.keys import Keys
+from peers.runtime import loopback
 from peers.runtime.clock import ClockClient, now
-from tests import zenoh_util
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
-zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
-    [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
+loopback.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
+    [os.path.dirname(__file__), loopback.PEER_ENV.get("PYTHONPATH", "")])
 
 
 def _simulate(sync, offset, drift, n_bursts, rng, interval=2.0, asym=0.0):

@@ -26,8 +26,8 @@ from edge.powerline import PowerlineFilter
 from edge.segment_report import segment_result
 from edge.segmentation import Segmentation
 from edge.trace_decimation import MinMaxDecimator, minmax_offline
+from peers.runtime.loopback import PEER_ENV, Router, open_test_session, wait_for
 from tests.dashboard_util import CHROMIUM, CHROMIUM_ARGS, Dashboard, needs_chromium
-from tests.zenoh_util import PEER_ENV, Router, open_test_session, wait_for
 
 KEYS = Keys()
 

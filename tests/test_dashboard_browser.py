@@ -15,8 +15,8 @@ import time
 
 from edge import wire
 from edge.keys import Keys
+from peers.runtime.loopback import PEER_ENV, free_port, open_test_session, wait_for, wait_port
 from tests.dashboard_util import CHROMIUM_ARGS, contour_pixels, needs_chromium
-from tests.zenoh_util import PEER_ENV, free_port, open_test_session, wait_for, wait_port
 
 
 @needs_chromium

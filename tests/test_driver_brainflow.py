@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import zenoh
 
+from peers.runtime.loopback import wait_for
 from tests.armband_watch import ArmbandWatch
-from tests.zenoh_util import wait_for
 
 pytest.importorskip("brainflow")
 

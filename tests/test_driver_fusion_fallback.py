@@ -12,8 +12,8 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from tests.device_sims import TobiiG2Sim
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from sim_sources.devices.glasses import TobiiG2Sim
 
 KEYS = Keys()
 

@@ -10,8 +10,8 @@ import uuid
 import numpy as np
 import pytest
 
+from peers.runtime.loopback import wait_for
 from tests.glasses_driver_util import GlassesPeer, check_sent
-from tests.zenoh_util import wait_for
 
 pylsl = pytest.importorskip("pylsl")
 

@@ -10,10 +10,10 @@ import os
 import numpy as np
 import pytest
 
+from peers.runtime import loopback
+from peers.runtime.loopback import wait_for
 from sim_sources.replay import decode_jpeg
-from tests import zenoh_util
 from tests.glasses_driver_util import GlassesPeer, check_sent
-from tests.zenoh_util import wait_for
 
 
 def _records(path, kind):
@@ -27,9 +27,9 @@ def test_neon_fake_device_gaze_frames_offset_and_reconnect(router, tmp_path, mon
     out = tmp_path / "emitted.jsonl"
     cfg = {"out": str(out), "n": 900, "lose_after": 200, "down_s": 1.5, "offset_s": 3600.25, "bad": [100],
            "skip": [150]}
-    monkeypatch.setitem(zenoh_util.PEER_ENV, "GG_NEON_FAKE", json.dumps(cfg))
-    monkeypatch.setitem(zenoh_util.PEER_ENV, "PYTHONPATH",
-                        os.pathsep.join([os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")]))
+    monkeypatch.setitem(loopback.PEER_ENV, "GG_NEON_FAKE", json.dumps(cfg))
+    monkeypatch.setitem(loopback.PEER_ENV, "PYTHONPATH",
+                        os.pathsep.join([os.path.dirname(__file__), loopback.PEER_ENV.get("PYTHONPATH", "")]))
     peer = GlassesPeer(router.endpoint, "neon", {"factory": "neon_fake:device", "scene_size": "160x120",
                                                  "timeout": 3.0}, "--frames", "stream", "--ring", "8")
     try:

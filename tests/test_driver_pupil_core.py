@@ -13,9 +13,9 @@ import msgpack
 import numpy as np
 import pytest
 
-from tests.device_sims import PupilCoreSim
+from peers.runtime.loopback import free_port, wait_for
+from sim_sources.devices.glasses import PupilCoreSim
 from tests.glasses_driver_util import KEYS, GlassesPeer, check_sent
-from tests.zenoh_util import free_port, wait_for
 
 pytest.importorskip("zmq")
 

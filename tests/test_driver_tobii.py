@@ -16,10 +16,10 @@ import numpy as np
 
 from edge import wire
 from peers.drivers import tobii_g2
+from peers.runtime.loopback import wait_for
+from sim_sources.devices.glasses import TobiiG2Sim
 from sim_sources.replay import decode_jpeg
-from tests.device_sims import TobiiG2Sim
 from tests.glasses_driver_util import KEYS, GlassesPeer, check_sent
-from tests.zenoh_util import wait_for
 
 
 def _send_stream(sim, n, phase=0.0, period=0.01):

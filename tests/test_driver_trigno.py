@@ -7,9 +7,9 @@ import pytest
 import zenoh
 
 from peers.drivers.trigno import TrignoDriver
+from peers.runtime.loopback import Router, free_port, wait_for
+from sim_sources.devices.trigno import TrignoSimulator, value
 from tests.armband_watch import ArmbandWatch
-from tests.trigno_sim import TrignoSimulator, value
-from tests.zenoh_util import Router, free_port, wait_for
 
 FS = 1925.926
 
@@ -113,8 +113,8 @@ def test_fusion_follows_a_lost_and_returning_trigno(tmp_path):
     from test_peer_restart import Watch, _spawn
 
     from edge.keys import Keys
-    from tests.secure_util import emg_only_model
-    from tests.zenoh_util import open_test_session, stop_peer
+    from peers.runtime.loopback import open_test_session, stop_peer
+    from peers.runtime.stand_in_model import emg_only_model
 
     keys = Keys()
     model = emg_only_model(tmp_path / "model.npz", classes=(1, 2))

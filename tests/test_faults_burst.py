@@ -20,8 +20,8 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
+from peers.runtime.loopback import wait_for
 from tests.secure_util import SecureRouter, make_deployment, open_device, peer_env, spawn_secure
-from tests.zenoh_util import wait_for
 
 KEYS = Keys(user="alice")
 

@@ -18,8 +18,9 @@ import numpy as np
 
 from edge import wire
 from edge.keys import Keys
-from tests.secure_util import SecureRouter, emg_only_model, make_deployment, open_device, spawn_secure
-from tests.zenoh_util import wait_for
+from peers.runtime.loopback import wait_for
+from peers.runtime.stand_in_model import emg_only_model
+from tests.secure_util import SecureRouter, make_deployment, open_device, spawn_secure
 
 KEYS = Keys(user="alice")
 

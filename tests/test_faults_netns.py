@@ -22,9 +22,10 @@ import pytest
 import zenoh
 
 from edge.keys import Keys
-from tests.secure_util import SecureRouter, emg_only_model, make_deployment, open_device, peer_env, spawn_secure
+from peers.runtime.loopback import free_port, wait_for
+from peers.runtime.stand_in_model import emg_only_model
+from tests.secure_util import SecureRouter, make_deployment, open_device, peer_env, spawn_secure
 from tests.test_faults import Watch, _first
-from tests.zenoh_util import free_port, wait_for
 
 KEYS = Keys(user="alice")
 LEASE_S = 10.0  # Zenoh default transport/link/tx/lease

@@ -16,10 +16,10 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
+from peers.runtime.loopback import wait_for, wait_present
 from sim_sources import load_recording
 from tests.replay_fixtures import array_recording
 from tests.secure_util import SecureRouter, make_deployment, open_device, spawn_secure
-from tests.zenoh_util import wait_for, wait_present
 
 KEYS = Keys(user="alice")
 

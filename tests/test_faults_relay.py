@@ -23,10 +23,11 @@ from edge import wire
 from edge.actuator_logic import ActuatorParams
 from edge.keys import Keys
 from peers.recorder import read_event_log
+from peers.runtime.loopback import wait_for
+from peers.runtime.stand_in_model import emg_only_model
 from sim_sources import load_recording
 from tests.flaky_relay import FlakyRelay
-from tests.secure_util import SecureRouter, emg_only_model, make_deployment, open_device, router_port, spawn_secure
-from tests.zenoh_util import wait_for
+from tests.secure_util import SecureRouter, make_deployment, open_device, router_port, spawn_secure
 
 KEYS = Keys(user="alice")
 DURATION_S = 14.0

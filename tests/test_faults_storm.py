@@ -20,16 +20,9 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from tests.secure_util import (
-    Collector,
-    SecureRouter,
-    emg_only_model,
-    make_deployment,
-    open_device,
-    peer_env,
-    spawn_secure,
-)
-from tests.zenoh_util import wait_for
+from peers.runtime.loopback import wait_for
+from peers.runtime.stand_in_model import emg_only_model
+from tests.secure_util import Collector, SecureRouter, make_deployment, open_device, peer_env, spawn_secure
 
 KEYS = Keys(user="alice")
 STORM = 100

@@ -19,9 +19,9 @@ import pytest
 from edge import wire
 from edge.keys import Keys
 from peers.runtime.clock import serve_clock
+from peers.runtime.loopback import free_port
 from peers.runtime.session import open_loopback_session
 from peers.runtime.supervision import loopback_flags, spawn
-from tests.zenoh_util import free_port
 
 OFFSET = 100.0
 

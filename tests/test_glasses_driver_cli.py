@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from tests.zenoh_util import PEER_ENV
+from peers.runtime.loopback import PEER_ENV
 
 
 def _run(*args):

@@ -1,4 +1,4 @@
-"""The package's import graph: no circles, and the sub-commands are leaves.
+"""The package's import graph: no circles, the sub-commands are leaves, and only tests import ``tests``.
 
 Every import statement of every module of ``edge``, ``peers``, ``sim_sources`` and ``benchmarks`` counts,
 imports inside functions included (they hide a circle from Python, not from a reader). Built from the source
@@ -110,12 +110,27 @@ def command_imports(graph: dict[str, dict[str, int]]) -> list[str]:
             for target, line in targets.items() if target.startswith(COMMANDS + ".")]
 
 
+def tests_imports(root: Path = ROOT) -> list[str]:
+    """Imports of the ``tests`` package by the package or the benchmarks (tests keep only tests)."""
+    out = []
+    for name, path in _modules(root).items():
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                     [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else [])
+            out += [f"{name}:{node.lineno} imports {n}" for n in names if n == "tests" or n.startswith("tests.")]
+    return out
+
+
 def test_no_import_cycles():
     assert cycles(import_graph()) == []
 
 
 def test_commands_are_leaves():
     assert command_imports(import_graph()) == []
+
+
+def test_nothing_but_tests_imports_tests():
+    assert tests_imports() == []
 
 
 def test_the_checks_see_what_they_look_for(tmp_path):
@@ -130,6 +145,8 @@ def test_the_checks_see_what_they_look_for(tmp_path):
     (tmp_path / "peers" / "commands" / "demo.py").write_text("import edge.a\n")
     (tmp_path / "peers" / "cli.py").write_text("import peers.commands.demo\n")
     (tmp_path / "peers" / "fusion.py").write_text("def main():\n    from peers.commands.demo import x\n")
+    (tmp_path / "benchmarks" / "bench_x.py").write_text("def main():\n    from tests.zenoh_util import Router\n")
     graph = import_graph(tmp_path)
     assert cycles(graph) == [["edge.a", "edge.b"]]
     assert command_imports(graph) == ["peers.fusion:2 imports peers.commands.demo"]
+    assert tests_imports(tmp_path) == ["benchmarks.bench_x:2 imports tests.zenoh_util"]

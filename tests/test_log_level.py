@@ -5,8 +5,8 @@ error."""
 
 from __future__ import annotations
 
+from peers.runtime.loopback import PEER_ENV
 from peers.runtime.supervision import Peer, free_port
-from tests.zenoh_util import PEER_ENV
 
 READY = "listening on tcp/127.0.0.1:"
 DEBUG_LINE = "router: pid "

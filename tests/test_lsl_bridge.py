@@ -14,7 +14,7 @@ from edge import wire
 from edge.keys import Keys
 from peers.lsl_bridge import _streams
 from peers.runtime.clock import serve_clock
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_for
 
 pylsl = pytest.importorskip("pylsl")
 KEYS = Keys(user="bridgetest")

@@ -9,11 +9,11 @@ import numpy as np
 from edge import wire
 from edge.keys import Keys
 from peers.monitor import render
-from tests import zenoh_util
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_present
+from peers.runtime import loopback
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_present
 
-zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
-    [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
+loopback.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
+    [os.path.dirname(__file__), loopback.PEER_ENV.get("PYTHONPATH", "")])
 KEYS = Keys()
 
 

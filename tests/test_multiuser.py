@@ -18,6 +18,7 @@ from edge.access_control import common_name, parse_devices
 from edge.keys import Keys
 from peers.cli import main
 from peers.runtime import site
+from peers.runtime.loopback import free_port, wait_for
 from peers.runtime.security import (
     Deployment,
     TlsFiles,
@@ -30,7 +31,6 @@ from peers.runtime.security import (
     write_key,
 )
 from tests.secure_util import Collector, SecureRouter, make_deployment, open_device, settle
-from tests.zenoh_util import free_port, wait_for
 
 A, B = Keys(user="alice"), Keys(user="bob")
 DEVICES = ("router", "armband", "glasses", "fusion", "actuator", "monitor")

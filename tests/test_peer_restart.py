@@ -20,9 +20,9 @@ import zenoh
 
 from edge import wire
 from edge.keys import Keys
+from peers.runtime.loopback import PEER_ENV, Router, loopback_flags, open_test_session, stop_peer, wait_for
+from peers.runtime.stand_in_model import emg_only_model
 from peers.runtime.supervision import spawn
-from tests.secure_util import emg_only_model
-from tests.zenoh_util import PEER_ENV, Router, loopback_flags, open_test_session, stop_peer, wait_for
 
 KEYS = Keys()
 ENV = {**PEER_ENV, "PYTHONPATH": os.pathsep.join([os.path.dirname(__file__), PEER_ENV.get("PYTHONPATH", "")]),

@@ -12,13 +12,13 @@ import zenoh
 from edge import wire
 from edge.keys import Keys
 from peers.glasses import fetch_frame
+from peers.runtime import loopback
+from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for
 from sim_sources.replay import decode_jpeg
-from tests import zenoh_util
 from tests.replay_fixtures import array_recording, expected_emg_value
-from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
 
-zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
-    [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
+loopback.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
+    [os.path.dirname(__file__), loopback.PEER_ENV.get("PYTHONPATH", "")])
 KEYS = Keys()
 
 

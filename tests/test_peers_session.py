@@ -13,10 +13,10 @@ import pytest
 
 from edge import wire
 from peers.runtime.errors import UsageError
+from peers.runtime.loopback import Router, open_test_session, wait_for
 from peers.runtime.receiving import Receiver, Rejected, subscribe_decoded
 from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args
 from peers.runtime.stats import StreamStats, rejection_reason
-from tests.zenoh_util import Router, open_test_session, wait_for
 
 
 def _parse(*argv, default_mode="peer"):

@@ -11,13 +11,13 @@ import pytest
 from edge import wire
 from edge.keys import Keys
 from peers.recorder import RecordingWriter, read_event_log
+from peers.runtime import loopback
+from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 from sim_sources import load_recording
-from tests import zenoh_util
 from tests.replay_fixtures import array_recording
-from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
-zenoh_util.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
-    [os.path.dirname(__file__), zenoh_util.PEER_ENV.get("PYTHONPATH", "")])
+loopback.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
+    [os.path.dirname(__file__), loopback.PEER_ENV.get("PYTHONPATH", "")])
 KEYS = Keys()
 
 

@@ -13,9 +13,9 @@ import zenoh
 from edge import wire
 from edge.keys import Keys
 from peers.recorder import Recorder, RecordingWriter, read_event_log
+from peers.runtime.loopback import Router, open_test_session, wait_for
 from peers.runtime.stats import StreamStats
 from sim_sources import load_recording
-from tests.zenoh_util import Router, open_test_session, wait_for
 
 KEYS = Keys(user="bp")
 

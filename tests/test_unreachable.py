@@ -6,8 +6,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+from peers.runtime.loopback import free_port, loopback_flags
 from tests.secure_util import SecureRouter, make_deployment, peer_env, spawn_secure
-from tests.zenoh_util import free_port, loopback_flags
 
 
 def test_client_without_router_fails_in_one_line():

@@ -12,9 +12,9 @@ from edge import wire
 from edge.keys import Keys
 from edge.recording import RecordingError
 from edge.taxonomy import grasp_id, object_id
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, wait_for
 from sim_sources import load_recording
 from tests.xdf_writer import XdfStream, write_xdf
-from tests.zenoh_util import Router, open_test_session, spawn_peer, wait_for
 
 pytest.importorskip("pyxdf")
 KEYS = Keys()

@@ -1,8 +1,8 @@
-"""Helpers for tests that need real Zenoh: free loopback ports, a router subprocess, client/peer sessions.
+"""Real Zenoh on loopback for the tests and the benchmarks: free ports, a router subprocess, client/peer sessions.
 
 Everything uses explicit ``tcp/127.0.0.1:PORT`` endpoints and multicast scouting OFF. The process and port
 helpers are :mod:`peers.runtime.supervision`'s (the demo and the bench use the same ones), under the names the
-tests use:
+tests and benchmarks use:
 
 - ``free_port() -> int``, ``wait_port(port, timeout)``, ``wait_for(predicate, timeout, what=...)``,
   ``wait_present(session, names, timeout)`` (devices' liveliness tokens), ``loopback_flags(endpoint, mode)``.
