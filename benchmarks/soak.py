@@ -266,19 +266,7 @@ def run(args: argparse.Namespace) -> dict:
     keys = Keys(user="soak")
     port = free_port()
     names = ("router", "armband", "glasses", "fusion", "recorder", "monitor", "observer")
-    configs: dict[str, Path | None] = {d: None for d in names}
-    if args.plain:
-        endpoint = f"tcp/127.0.0.1:{port}"
-        session_config = zenoh.Config()
-        for k, v in (("mode", "peer"), ("connect/endpoints", [endpoint]), ("listen/endpoints", ["tcp/127.0.0.1:0"]),
-                     ("scouting/multicast/enabled", False)):
-            session_config.insert_json5(k, json.dumps(v))
-    else:
-        endpoint = None
-        devices = parse_devices([*names[:-1], "observer:monitor"])
-        dep = write_deployment(work / "certs", "soak", devices, router=f"127.0.0.1:{port}")
-        configs = {d: dep.config_path(d) for d in names}
-        session_config = zenoh.Config.from_file(str(configs["observer"]))
+    endpoint, configs, session_config = _profile(args.plain, work, port, names)
     procs: dict[str, subprocess.Popen] = {}
     procs["router"] = spawn(configs["router"], endpoint, "router")
     procs["router"].stdout.readline()
@@ -334,51 +322,14 @@ def run(args: argparse.Namespace) -> dict:
                                  "--gaze-per-message", str(gaze_per_message))
         time.sleep(max(0.0, start_at - time.monotonic()))
         t0 = time.monotonic()  # the replays' start
-        own = os.getpid()
-        progress = None
-        if not args.json and sys.stderr.isatty():
-            from tqdm import tqdm
-
-            progress = tqdm(total=round(args.hours * 3600 / args.speed), unit="s", desc="soak", leave=False)
-        while procs["armband"].poll() is None or procs["glasses"].poll() is None:
-            t = time.monotonic() - t0
-            for name, pid in [*((n, p.pid) for n, p in procs.items()), ("soak_observer", own)]:
-                mb = rss_mb(pid)
-                if mb is not None:
-                    memory.setdefault(name, []).append((t, mb))
-                c = cpu_s(pid)
-                if c is not None:
-                    cpu.setdefault(name, [c, c])[1] = c
-            time.sleep(args.memory_interval)
-            if progress is not None:
-                progress.n = min(progress.total, round(t))
-                progress.refresh()
-            if t > args.hours * 3600 / args.speed * 8 + 120:  # back-pressure may slow it, a hang may not
-                raise RuntimeError("replay did not finish in 8x its expected wall time")
-        if progress is not None:
-            progress.close()
+        _sample_until_replayed(procs, t0, args, memory, cpu)
         wall = time.monotonic() - t0
         sent = {}
         for name in ("armband", "glasses"):
             out, err = procs[name].communicate(timeout=30)
             sent[name] = counters[name] = supervision.last_json(out)
-        # a back-pressured recorder, the fusion peer (buffers on its path hold thousands of messages) or this
-        # observer may still be catching up: wait while it makes progress (its counts from its 1 Hz health)
-        n_sent = sent["armband"].get("sent.emg", 0)
         t_drain = time.monotonic()
-        # (the fusion peer's health, published from its main loop, may pause while its callbacks are busy)
-        for what, count, target, patience_s in (
-                ("observer", lambda: len(receiver.arrays("emg")), n_sent, 10.0),
-                ("observer", lambda: len(receiver.arrays("gaze")), sent["glasses"].get("sent.gaze", 0), 10.0),
-                ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0), n_sent, 10.0),
-                ("fusion", lambda: last_health.get("fusion", {}).get("accepted.emg", 0), n_emg, 30.0)):
-            if what not in procs and what != "observer":
-                continue
-            last, t_last = -1, time.monotonic()
-            while count() < target and time.monotonic() - t_last < patience_s:
-                if count() != last:
-                    last, t_last = count(), time.monotonic()
-                time.sleep(0.5)
+        _wait_while_catching_up(procs, receiver, last_health, sent, n_emg)
         drain_s = time.monotonic() - t_drain  # catching up after the devices ended (0 when all kept up)
         time.sleep(2.0)  # the monitor sees everyone's final health
         receiver.close()
@@ -390,6 +341,101 @@ def run(args: argparse.Namespace) -> dict:
         if "recorder" in procs:
             counters["recorder"] = recorder_summary = _stop(procs["recorder"])
     _stop(procs["router"], 30)
+    streams = _streams(args, receiver, sent, counters, n_emg, n_gaze, work, t0, wall, bins, fusion_t2c, fusion_gaze,
+                       recorder_summary if "recorder" in procs else None)
+    hours_done = streams["emg"]["received_samples"] / FS / 3600
+    mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
+    if not args.keep:
+        import shutil
+
+        shutil.rmtree(work, ignore_errors=True)
+    lost = [streams["emg"]["emg_lost_received"], streams["emg"].get("emg_lost_recorded", 0)]
+    chunk_ms, gaze_per_message = message_sizes(args)
+    return {"profile": "plain" if args.plain else "secure", "hours": args.hours, "speed": args.speed,
+            "device_rate": args.device_rate, "chunk_ms": chunk_ms, "gaze_per_message": gaze_per_message,
+            "wall_s": wall, "drain_s": drain_s, "recording_hours_replayed": hours_done,
+            "fusion": fusion_on, "emg_lost": max(lost), "streams": streams, "memory": mem, "counters": counters,
+            "cpu": {name: {"cpu_s": c1 - c0, "cores": (c1 - c0) / wall if wall > 0 else None}
+                    for name, (c0, c1) in cpu.items()},
+            "rejected_here": receiver.rejected,
+            "emg_equal": streams["emg"]["received_samples"] == n_emg and max(lost) == 0
+            and streams["emg"]["received_messages"] == streams["emg"]["sent_messages"],
+            **({"work_dir": str(work)} if args.keep else {})}
+
+
+def _profile(plain: bool, work: Path, port: int, names: tuple[str, ...]
+             ) -> tuple[str | None, dict[str, Path | None], zenoh.Config]:
+    """(the router endpoint of the plain profile, each process's Zenoh config file of the secure one, this
+    observer's session config)."""
+    configs: dict[str, Path | None] = {d: None for d in names}
+    if plain:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        session_config = zenoh.Config()
+        for k, v in (("mode", "peer"), ("connect/endpoints", [endpoint]), ("listen/endpoints", ["tcp/127.0.0.1:0"]),
+                     ("scouting/multicast/enabled", False)):
+            session_config.insert_json5(k, json.dumps(v))
+        return endpoint, configs, session_config
+    devices = parse_devices([*names[:-1], "observer:monitor"])
+    dep = write_deployment(work / "certs", "soak", devices, router=f"127.0.0.1:{port}")
+    configs = {d: dep.config_path(d) for d in names}
+    return None, configs, zenoh.Config.from_file(str(configs["observer"]))
+
+
+def _wait_while_catching_up(procs: dict[str, subprocess.Popen], receiver, last_health: dict[str, dict], sent: dict,
+                            n_emg: int) -> None:
+    """After the devices ended: wait while each receiver (this observer, the recorder, the fusion peer) still makes
+    progress towards what was sent."""
+    # a back-pressured recorder, the fusion peer (buffers on its path hold thousands of messages) or this
+    # observer may still be catching up: wait while it makes progress (its counts from its 1 Hz health)
+    n_sent = sent["armband"].get("sent.emg", 0)
+    # (the fusion peer's health, published from its main loop, may pause while its callbacks are busy)
+    for what, count, target, patience_s in (
+            ("observer", lambda: len(receiver.arrays("emg")), n_sent, 10.0),
+            ("observer", lambda: len(receiver.arrays("gaze")), sent["glasses"].get("sent.gaze", 0), 10.0),
+            ("recorder", lambda: last_health.get("recorder", {}).get("received.emg", 0), n_sent, 10.0),
+            ("fusion", lambda: last_health.get("fusion", {}).get("accepted.emg", 0), n_emg, 30.0)):
+        if what not in procs and what != "observer":
+            continue
+        last, t_last = -1, time.monotonic()
+        while count() < target and time.monotonic() - t_last < patience_s:
+            if count() != last:
+                last, t_last = count(), time.monotonic()
+            time.sleep(0.5)
+
+
+def _sample_until_replayed(procs: dict[str, subprocess.Popen], t0: float, args: argparse.Namespace,
+                           memory: dict[str, list[tuple[float, float]]], cpu: dict[str, list[float]]) -> None:
+    """Every process's RSS and CPU time every ``--memory-interval`` s until both device peers ended."""
+    own = os.getpid()
+    progress = None
+    if not args.json and sys.stderr.isatty():
+        from tqdm import tqdm
+
+        progress = tqdm(total=round(args.hours * 3600 / args.speed), unit="s", desc="soak", leave=False)
+    while procs["armband"].poll() is None or procs["glasses"].poll() is None:
+        t = time.monotonic() - t0
+        for name, pid in [*((n, p.pid) for n, p in procs.items()), ("soak_observer", own)]:
+            mb = rss_mb(pid)
+            if mb is not None:
+                memory.setdefault(name, []).append((t, mb))
+            c = cpu_s(pid)
+            if c is not None:
+                cpu.setdefault(name, [c, c])[1] = c
+        time.sleep(args.memory_interval)
+        if progress is not None:
+            progress.n = min(progress.total, round(t))
+            progress.refresh()
+        if t > args.hours * 3600 / args.speed * 8 + 120:  # back-pressure may slow it, a hang may not
+            raise RuntimeError("replay did not finish in 8x its expected wall time")
+    if progress is not None:
+        progress.close()
+
+
+def _streams(args: argparse.Namespace, receiver, sent: dict, counters: dict, n_emg: int, n_gaze: int, work: Path,
+             t0: float, wall: float, bins: int, fusion_t2c, fusion_gaze, recorder_summary: dict | None) -> dict:
+    """Per stream: messages and samples sent, received (and recorded, and accepted by the fusion peer), sequence
+    gaps, lateness per time bin and its trend."""
+    fusion_on = bool(getattr(args, "fusion", False))
     emg, gaze = receiver.arrays("emg"), receiver.arrays("gaze")
     streams = {}
     for name, rows, total, dev in (("emg", emg, n_emg, "armband"), ("gaze", gaze, n_gaze, "glasses")):
@@ -419,24 +465,7 @@ def run(args: argparse.Namespace) -> dict:
                                                                 t0, wall, bins, args.hours)
         streams["fusion_gaze_alignment"] = gaze_alignment_bins(np.frombuffer(fusion_gaze, np.float64).reshape(-1, 3),
                                                                t0, wall, bins)
-    hours_done = streams["emg"]["received_samples"] / FS / 3600
-    mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
-    if not args.keep:
-        import shutil
-
-        shutil.rmtree(work, ignore_errors=True)
-    lost = [streams["emg"]["emg_lost_received"], streams["emg"].get("emg_lost_recorded", 0)]
-    chunk_ms, gaze_per_message = message_sizes(args)
-    return {"profile": "plain" if args.plain else "secure", "hours": args.hours, "speed": args.speed,
-            "device_rate": args.device_rate, "chunk_ms": chunk_ms, "gaze_per_message": gaze_per_message,
-            "wall_s": wall, "drain_s": drain_s, "recording_hours_replayed": hours_done,
-            "fusion": fusion_on, "emg_lost": max(lost), "streams": streams, "memory": mem, "counters": counters,
-            "cpu": {name: {"cpu_s": c1 - c0, "cores": (c1 - c0) / wall if wall > 0 else None}
-                    for name, (c0, c1) in cpu.items()},
-            "rejected_here": receiver.rejected,
-            "emg_equal": streams["emg"]["received_samples"] == n_emg and max(lost) == 0
-            and streams["emg"]["received_messages"] == streams["emg"]["sent_messages"],
-            **({"work_dir": str(work)} if args.keep else {})}
+    return streams
 
 
 def message_sizes(args: argparse.Namespace) -> tuple[float, int]:

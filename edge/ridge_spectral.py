@@ -181,7 +181,6 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
     """
     from edge.krls import one_vs_all_targets
 
-    n_t = d1_tt.shape[0]
     targets = torch.as_tensor(one_vs_all_targets(y_t, classes), dtype=_F64)
     ut, lt = np.unique(inv_t, return_inverse=True)  # the fold's distinct training vectors; row -> local id
     lt_t = torch.as_tensor(lt.reshape(-1))
@@ -195,13 +194,43 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
     g2s = sorted({g[1] for _, g in configs if len(g) > 1 and g[1] is not None})
     inner = sorted({w for w, g in configs if len(g) > 1 and g[0] is not None and g[1] is not None})
 
+    accuracy = _accuracy(classes, y_v)
+    second = _second_cue(d2_u, g2s, ut_t, iv_t, cnt, p_y, ridges, index, scores, accuracy)
+    n_eig = 0
+    for g1 in g1s:
+        e, q = torch.linalg.eigh(torch.exp(d1_tt.to(_F64) * -g1))
+        n_eig += 1
+        b = q.T @ targets
+        bv = torch.exp(d1_vt.to(_F64) * -g1) @ q  # K_1,vt Q
+        i = index.get((1.0, (g1, None)) if len(configs[0][1]) > 1 else (1.0, (g1,)))
+        if i is not None:
+            for j, r in enumerate(ridges):
+                scores[i, j] = accuracy(bv @ (b / (e + r)[:, None]))
+        if inner:
+            _combined_scores(g1, e, q, b, bv, lt_t, len(ut), second, g2s, inner, ridges, shared_gram, index, scores,
+                             _accuracies(classes, y_v))
+    return scores, n_eig
+
+
+def _accuracy(classes: np.ndarray, y_v: np.ndarray):
+    """Validation accuracy of scores (n_v, c)."""
     def accuracy(s: torch.Tensor) -> float:
         return float(np.mean(classes[torch.argmax(s, dim=1).numpy()] == y_v))
+    return accuracy
 
-    def accuracies(s: torch.Tensor) -> np.ndarray:  # (n_ridges, n_v, c) -> (n_ridges,)
+
+def _accuracies(classes: np.ndarray, y_v: np.ndarray):
+    """Validation accuracies of a batch of scores (n_ridges, n_v, c) -> (n_ridges,)."""
+    def accuracies(s: torch.Tensor) -> np.ndarray:
         return np.mean(classes[torch.argmax(s, dim=2).numpy()] == y_v[None, :], axis=1)
+    return accuracies
 
-    second = {}  # gamma_2 -> (G (U_t, U_t), K_U validation rows x training vectors (n_v, U_t))
+
+def _second_cue(d2_u: torch.Tensor, g2s: list[float], ut_t: torch.Tensor, iv_t: torch.Tensor, cnt: torch.Tensor,
+                p_y: torch.Tensor, ridges: Sequence[float], index: dict, scores: np.ndarray, accuracy) -> dict:
+    """gamma_2 -> (G (U_t, m) square-root factor of the training vectors' kernel, K_U validation rows x training
+    vectors (n_v, U_t)); fills the second-cue-only configurations' scores."""
+    second = {}
     for g2 in g2s:
         k_u = torch.exp(d2_u.to(_F64) * -g2)
         negligible = DROP_RELATIVE * min(ridges) / float(cnt.max())
@@ -216,60 +245,57 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
         for j, r in enumerate(ridges):
             x = torch.linalg.solve(f + r * eye, rhs)  # SPD, eigenvalues >= r
             scores[i, j] = accuracy(k_vu @ ((p_y - cnt[:, None] * (g @ x)) / r))
-    n_eig = 0
+    return second
+
+
+def _combined_scores(g1: float, e: torch.Tensor, q: torch.Tensor, b: torch.Tensor, bv: torch.Tensor,
+                     lt_t: torch.Tensor, n_ut: int, second: dict, g2s: list[float], inner: list[float],
+                     ridges: Sequence[float], shared_gram: bool | None, index: dict, scores: np.ndarray,
+                     accuracies) -> None:
+    """Fill the scores of the two-cue configurations (w, (gamma_1, gamma_2)) of one gamma_1 (its eigendecomposition
+    ``e``, ``q`` of the first cue's training kernel; ``b = Q^T Y``, ``bv = K_1,vt Q``)."""
+    n_t = q.shape[0]
     r_all = torch.tensor([float(r) for r in ridges], dtype=_F64)
-    for g1 in g1s:
-        e, q = torch.linalg.eigh(torch.exp(d1_tt.to(_F64) * -g1))
-        n_eig += 1
-        b = q.T @ targets
-        bv = torch.exp(d1_vt.to(_F64) * -g1) @ q  # K_1,vt Q
-        i = index.get((1.0, (g1, None)) if len(configs[0][1]) > 1 else (1.0, (g1,)))
-        if i is not None:
-            for j, r in enumerate(ridges):
-                scores[i, j] = accuracy(bv @ (b / (e + r)[:, None]))
-        if not inner:
-            continue
-        qp = torch.zeros((len(ut), n_t), dtype=_F64).index_add_(0, lt_t, q).T  # Q^T P (n_t, U_t)
-        qp32 = qp.to(torch.float32)
-        hs = {g2: qp @ second[g2][0] for g2 in g2s}  # H = Q^T P G (n_t, m) per gamma_2
-        ms = [second[g2][0].shape[1] for g2 in g2s]
-        # C = I / s + G^T (B^T D^-1 B) G with B = Q^T P: one n_t U_t^2 product for every gamma_2, unless the
-        # per-gamma_2 H^T D^-1 H (n_t m^2 each) is cheaper (smooth kernels of small rank m)
-        shared = shared_gram if shared_gram is not None else (
-            n_t * len(ut) ** 2 + sum(2 * len(ut) ** 2 * m for m in ms) < sum(n_t * m * m for m in ms))
-        h32s = {} if shared else {g2: hs[g2].to(torch.float32) for g2 in g2s}
-        g32s = {g2: second[g2][0].to(torch.float32) for g2 in g2s} if shared else {}
-        # The float32 C depends on (w, r) only through t = r / w: (w e + r)^-1 = (e + t)^-1 / w, so C32 =
-        # N(t) / w + I / s with N(t) = G^T B^T (E + t I)^-1 B G. The grid repeats t (w = 0.1 and 0.4, or 0.2 and
-        # 0.8, with ridges 4x apart): each distinct t's N is formed once (the float64 refinement uses the exact
-        # dinv of (w, r), so the solution is the same to ``REFINE_TOL``)
-        uses = Counter(float(r) / w for w in inner for r in ridges)
-        parts: dict[float, dict[float, torch.Tensor]] = {}  # t -> gamma_2 -> N(t) (m, m) float32
-        for w in inner:  # all ridges at once: batched (n_ridges, ...) products
-            s = 1.0 - w
-            dinv = 1.0 / (w * e[None, :] + r_all[:, None])  # (n_ridges, n_t)
-            t_w = [float(r) / w for r in ridges]
-            new = [t for t in dict.fromkeys(t_w) if t not in parts]
-            if new:
-                dinv_t = 1.0 / (e[None, :] + torch.tensor(new, dtype=_F64)[:, None])  # (n_new, n_t)
-                if shared:
-                    m32 = gram32(qp32, dinv_t)  # (n_new, U_t, U_t)
-                    per = {g2: g32s[g2].T @ (m32 @ g32s[g2]) for g2 in g2s}
-                    del m32
-                else:
-                    per = {g2: gram32(h32s[g2], dinv_t) for g2 in g2s}
-                for k, t in enumerate(new):  # kept beyond this weight: an own copy, not a view of the batch
-                    parts[t] = {g2: per[g2][k].clone() if uses[t] > 1 else per[g2][k] for g2 in g2s}
-                del per
-            for g2 in g2s:
-                _, k_vu = second[g2]
-                c32 = torch.stack([parts[t][g2] for t in t_w]).div_(w)
-                c32.diagonal(dim1=1, dim2=2).add_(1.0 / s)
-                _, hx = woodbury_solve(hs[g2], dinv, b, s, c32)
-                z = dinv[:, :, None] * (b[None] - hx)  # (n_ridges, n_t, c)
-                scores[index[(w, (g1, g2))]] = accuracies(w * _apply(bv, z) + s * _apply(k_vu, _apply(qp.T, z)))
-            for t in t_w:
-                uses[t] -= 1
-                if uses[t] == 0:
-                    del parts[t]
-    return scores, n_eig
+    qp = torch.zeros((n_ut, n_t), dtype=_F64).index_add_(0, lt_t, q).T  # Q^T P (n_t, U_t)
+    qp32 = qp.to(torch.float32)
+    hs = {g2: qp @ second[g2][0] for g2 in g2s}  # H = Q^T P G (n_t, m) per gamma_2
+    ms = [second[g2][0].shape[1] for g2 in g2s]
+    # C = I / s + G^T (B^T D^-1 B) G with B = Q^T P: one n_t U_t^2 product for every gamma_2, unless the
+    # per-gamma_2 H^T D^-1 H (n_t m^2 each) is cheaper (smooth kernels of small rank m)
+    shared = shared_gram if shared_gram is not None else (
+        n_t * n_ut ** 2 + sum(2 * n_ut ** 2 * m for m in ms) < sum(n_t * m * m for m in ms))
+    h32s = {} if shared else {g2: hs[g2].to(torch.float32) for g2 in g2s}
+    g32s = {g2: second[g2][0].to(torch.float32) for g2 in g2s} if shared else {}
+    # The float32 C depends on (w, r) only through t = r / w: (w e + r)^-1 = (e + t)^-1 / w, so C32 =
+    # N(t) / w + I / s with N(t) = G^T B^T (E + t I)^-1 B G. The grid repeats t (w = 0.1 and 0.4, or 0.2 and
+    # 0.8, with ridges 4x apart): each distinct t's N is formed once (the float64 refinement uses the exact
+    # dinv of (w, r), so the solution is the same to ``REFINE_TOL``)
+    uses = Counter(float(r) / w for w in inner for r in ridges)
+    parts: dict[float, dict[float, torch.Tensor]] = {}  # t -> gamma_2 -> N(t) (m, m) float32
+    for w in inner:  # all ridges at once: batched (n_ridges, ...) products
+        s = 1.0 - w
+        dinv = 1.0 / (w * e[None, :] + r_all[:, None])  # (n_ridges, n_t)
+        t_w = [float(r) / w for r in ridges]
+        new = [t for t in dict.fromkeys(t_w) if t not in parts]
+        if new:
+            dinv_t = 1.0 / (e[None, :] + torch.tensor(new, dtype=_F64)[:, None])  # (n_new, n_t)
+            if shared:
+                m32 = gram32(qp32, dinv_t)  # (n_new, U_t, U_t)
+                per = {g2: g32s[g2].T @ (m32 @ g32s[g2]) for g2 in g2s}
+                del m32
+            else:
+                per = {g2: gram32(h32s[g2], dinv_t) for g2 in g2s}
+            for k, t in enumerate(new):  # kept beyond this weight: an own copy, not a view of the batch
+                parts[t] = {g2: per[g2][k].clone() if uses[t] > 1 else per[g2][k] for g2 in g2s}
+            del per
+        for g2 in g2s:
+            _, k_vu = second[g2]
+            c32 = torch.stack([parts[t][g2] for t in t_w]).div_(w)
+            c32.diagonal(dim1=1, dim2=2).add_(1.0 / s)
+            _, hx = woodbury_solve(hs[g2], dinv, b, s, c32)
+            z = dinv[:, :, None] * (b[None] - hx)  # (n_ridges, n_t, c)
+            scores[index[(w, (g1, g2))]] = accuracies(w * _apply(bv, z) + s * _apply(k_vu, _apply(qp.T, z)))
+        for t in t_w:
+            uses[t] -= 1
+            if uses[t] == 0:
+                del parts[t]

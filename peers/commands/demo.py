@@ -29,6 +29,7 @@ import argparse
 import json
 import logging
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -118,11 +119,6 @@ def fixation_targets(rec, r_times: np.ndarray) -> int:
 
 # ---------------------------------------------------------------------------------------------------- main
 def main(args: argparse.Namespace) -> int:
-    from edge.frontend import FrontEnd, FrontEndParams
-    from edge.online_evaluation import RunParams, run_recording
-    from edge.online_predictor import OnlinePredictor
-    from edge.pipeline import PipelineParams
-    from peers.runtime.model_files import load_model
     from sim_sources import load_recording
     from sim_sources.replay_plan import ReplayPlan, repetition_segments
     from sim_sources.synthetic import truth_labels
@@ -149,43 +145,11 @@ def main(args: argparse.Namespace) -> int:
     run_dir = root / "run"
     run_dir.mkdir(exist_ok=True)
     plan_path = plan.save(run_dir / "plan.json")
-
-    # references on the same stretches, through the same pipeline object offline: EMG-only fallback
-    model = load_model(model_path)
-    t2 = time.perf_counter()
-    emg_only = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
-                             None, RunParams(pipeline=PipelineParams()), plan.segments)
-    timings["offline_reference_s"] = time.perf_counter() - t2
-    true_ref = _labels_at(rec, labels, emg_only.t)
-    accuracy_emg_only = float(np.mean(emg_only.grasp == true_ref)) if len(true_ref) else None
-    baseline = float(np.mean(true_ref == 0)) if len(true_ref) else None
+    reference = _offline_reference(rec, labels, model_path, plan, timings)
 
     with LoopbackFleet(run_dir, args.port, device_wait_s=DEVICE_EXIT_WAIT_S) as fleet:
-        peers, observer, flags = fleet.peers, fleet.observer, fleet.flags
-        if args.dashboard:
-            dash_argv = ["dashboard", *flags, "--http", args.dashboard, "--truth", str(plan_path), "--json"]
-            fleet.start("dashboard", dash_argv + (["--token", args.dashboard_token] if args.dashboard_token else []))
-            log_step(f"dashboard: http://{args.dashboard}/ (log {peers['dashboard'].log})")
-        fusion_argv = ["fusion", *flags, "--model", str(model_path), "--frames", "query", "--json"]
-        if args.vote_k:
-            fusion_argv += ["--vote-k", str(args.vote_k)]
-        if args.no_vision:
-            fusion_argv.append("--no-vision")
-        fleet.start("fusion", fusion_argv)
-        if _has_module("peers.actuator"):
-            fleet.start("actuator", ["actuator", *flags, "--json"])
-        log_step(f"waiting for the fusion peer (model {model_path.name})...")
-        fleet.wait_present({"fusion"} | ({"actuator"} if "actuator" in peers else set()))
-        start = time.monotonic() + REPLAY_START_DELAY_S
-        fleet.start_replay_devices(plan_path, start, [*flags, "--speed", str(args.speed), "--linger",
-                                                      str(DEVICE_LINGER_S), "--json"])
-        log_step(f"replaying held-out repetition {HELD_OUT}: {len(plan.segments)} movements, "
-                 f"{plan.duration_s:.0f} s at {args.speed:g}x")
-        t3 = time.perf_counter()
-        killed_at = _watch(observer, peers, plan, rec, labels, start, args.speed, args.kill_glasses_at)
-        time.sleep(IN_FLIGHT_S)
-        timings["live_s"] = time.perf_counter() - t3
-    codes = fleet.codes
+        start, killed_at = _run_live(fleet, args, model_path, plan, plan_path, rec, labels, timings)
+    peers, observer = fleet.peers, fleet.observer
     with observer.lock:
         commands = list(observer.commands)
         fixations = list(observer.fixations)
@@ -197,18 +161,72 @@ def main(args: argparse.Namespace) -> int:
             LOG.error(f"--- {p.name} ---\n{p.tail()}")
         return 1
 
-    summary = _summarize(rec, labels, plan, start, commands, fixations, postures, peers, codes, killed_at,
+    summary = _summarize(rec, labels, plan, start, commands, fixations, postures, peers, fleet.codes, killed_at,
                          args.speed)
-    summary.update({"accuracy_emg_only": accuracy_emg_only, "baseline_accuracy": baseline,
-                    "wire_rejected_at_actuator_side": wire_rejected, "timings_s": timings,
+    summary.update({**reference, "wire_rejected_at_actuator_side": wire_rejected, "timings_s": timings,
                     "model": str(model_path), "recording": str(rec_dir)})
     summary["rejected"] += wire_rejected
     summary["malformed"] += wire_rejected
     summary["handler_errors"] += observer_errors
     if "dashboard" in peers:
         summary["dashboard"] = peers["dashboard"].json()
-    summary["clean"] = _run_was_clean(summary, codes, peers)
-    if args.json:
+    summary["clean"] = _run_was_clean(summary, fleet.codes, peers)
+    return _report(summary, peers, args.json)
+
+
+def _offline_reference(rec, labels, model_path: Path, plan, timings: dict[str, float]) -> dict[str, float | None]:
+    """The references on the same stretches, through the same pipeline object offline: the EMG-only fallback's
+    accuracy and the always-rest baseline."""
+    from edge.frontend import FrontEnd, FrontEndParams
+    from edge.online_evaluation import RunParams, run_recording
+    from edge.online_predictor import OnlinePredictor
+    from edge.pipeline import PipelineParams
+    from peers.runtime.model_files import load_model
+
+    model = load_model(model_path)
+    t2 = time.perf_counter()
+    emg_only = run_recording(rec, OnlinePredictor(model), FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams()),
+                             None, RunParams(pipeline=PipelineParams()), plan.segments)
+    timings["offline_reference_s"] = time.perf_counter() - t2
+    true_ref = _labels_at(rec, labels, emg_only.t)
+    return {"accuracy_emg_only": float(np.mean(emg_only.grasp == true_ref)) if len(true_ref) else None,
+            "baseline_accuracy": float(np.mean(true_ref == 0)) if len(true_ref) else None}
+
+
+def _run_live(fleet: LoopbackFleet, args: argparse.Namespace, model_path: Path, plan, plan_path: Path, rec, labels,
+              timings: dict[str, float]) -> tuple[float, float | None]:
+    """Start the dashboard (if asked), fusion and actuator, then the replaying device peers, and watch the run;
+    (the replay's start instant, when the glasses were killed)."""
+    peers, flags = fleet.peers, fleet.flags
+    if args.dashboard:
+        dash_argv = ["dashboard", *flags, "--http", args.dashboard, "--truth", str(plan_path), "--json"]
+        fleet.start("dashboard", dash_argv + (["--token", args.dashboard_token] if args.dashboard_token else []))
+        log_step(f"dashboard: http://{args.dashboard}/ (log {peers['dashboard'].log})")
+    fusion_argv = ["fusion", *flags, "--model", str(model_path), "--frames", "query", "--json"]
+    if args.vote_k:
+        fusion_argv += ["--vote-k", str(args.vote_k)]
+    if args.no_vision:
+        fusion_argv.append("--no-vision")
+    fleet.start("fusion", fusion_argv)
+    if _has_module("peers.actuator"):
+        fleet.start("actuator", ["actuator", *flags, "--json"])
+    log_step(f"waiting for the fusion peer (model {model_path.name})...")
+    fleet.wait_present({"fusion"} | ({"actuator"} if "actuator" in peers else set()))
+    start = time.monotonic() + REPLAY_START_DELAY_S
+    fleet.start_replay_devices(plan_path, start, [*flags, "--speed", str(args.speed), "--linger",
+                                                  str(DEVICE_LINGER_S), "--json"])
+    log_step(f"replaying held-out repetition {HELD_OUT}: {len(plan.segments)} movements, "
+             f"{plan.duration_s:.0f} s at {args.speed:g}x")
+    t3 = time.perf_counter()
+    killed_at = _watch(fleet.observer, peers, plan, rec, labels, start, args.speed, args.kill_glasses_at)
+    time.sleep(IN_FLIGHT_S)
+    timings["live_s"] = time.perf_counter() - t3
+    return start, killed_at
+
+
+def _report(summary: dict, peers: dict[str, Peer], as_json: bool) -> int:
+    """Print the summary (one JSON object or lines for a person) and the logs of failed peers; the exit code."""
+    if as_json:
         print(json.dumps(summary), flush=True)
     else:
         _print_summary(summary)

@@ -79,6 +79,91 @@ class ClientStats:
         return dict(vars(self))
 
 
+class _Client:
+    """One browser's websocket: its acknowledgements (``{"ack": seq}``) and the updates sent to it, at most
+    ``max_unacked`` ahead of the last acknowledgement; a browser silent for ``send_timeout_s`` is dropped."""
+
+    def __init__(self, ws: WebSocket, hub: Any, broadcaster: Broadcaster, stats: ClientStats, send_timeout_s: float,
+                 max_unacked: int) -> None:
+        self.ws, self.hub, self.broadcaster, self.stats = ws, hub, broadcaster, stats
+        self.send_timeout_s, self.max_unacked = send_timeout_s, max_unacked
+        self.closed, self.acked = asyncio.Event(), asyncio.Event()
+        self.loop = asyncio.get_running_loop()
+        self.ack = {"seq": 0, "t": self.loop.time()}
+        self.cursor: int | None = None  # the seq of the last update sent
+
+    async def read_acks(self) -> None:
+        """Acknowledgements from the page; notices a closed connection."""
+        with contextlib.suppress(Exception):
+            while True:
+                msg = await self.ws.receive()
+                if msg["type"] == "websocket.disconnect":
+                    break
+                text = msg.get("text") or ""
+                if len(text) <= 100:
+                    with contextlib.suppress(ValueError, TypeError, AttributeError):
+                        seq = int(json.loads(text).get("ack"))
+                        if seq > self.ack["seq"]:
+                            self.ack["seq"], self.ack["t"] = seq, self.loop.time()
+                            self.acked.set()
+        self.closed.set()
+
+    async def wait_for_ack(self) -> bool:
+        """The browser has not taken the last updates: send nothing more until it does (False: it timed out)."""
+        if self.loop.time() - self.ack["t"] > self.send_timeout_s:
+            self.stats.timed_out += 1
+            return False
+        self.acked.clear()
+        waits = [asyncio.ensure_future(self.acked.wait()), asyncio.ensure_future(self.closed.wait())]
+        _, pending = await asyncio.wait(waits, timeout=0.5, return_when=asyncio.FIRST_COMPLETED)
+        for w in pending:
+            w.cancel()
+        return True
+
+    async def send_next(self) -> bool:
+        """Wait for the next update and send it (the deltas since the last one sent, else the full state);
+        False when the connection is done."""
+        seq = await self.broadcaster.wait(self.cursor, 1.0, self.closed)
+        if self.closed.is_set():
+            return False
+        if seq == self.cursor or seq == 0:
+            return True
+        texts = self.hub.deltas_since(self.cursor, seq) if self.cursor is not None else None
+        if texts is None:
+            seq, text = self.hub.full_message()
+            texts = [text]
+            self.stats.full_sent += 1
+        else:
+            self.stats.delta_sent += len(texts)
+        if self.cursor is None or self.ack["seq"] >= self.cursor:
+            self.ack["t"] = self.loop.time()  # (the timeout runs from the first unanswered update)
+        try:
+            for text in texts:
+                await asyncio.wait_for(self.ws.send_text(text), self.send_timeout_s)
+        except asyncio.TimeoutError:
+            self.stats.timed_out += 1
+            return False
+        self.cursor = seq
+        return True
+
+    async def serve(self) -> None:
+        reading = asyncio.create_task(self.read_acks())
+        try:
+            while not self.closed.is_set():
+                if self.cursor is not None and self.cursor - self.ack["seq"] >= self.max_unacked:
+                    if not await self.wait_for_ack():
+                        break
+                    continue
+                if not await self.send_next():
+                    break
+        except (WebSocketDisconnect, RuntimeError, OSError):
+            pass  # the browser went away mid-send
+        finally:
+            reading.cancel()
+            with contextlib.suppress(Exception):
+                await self.ws.close()
+
+
 def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_clients: int = 64,
               max_unacked: int = 20, hosts: tuple[str, ...] = ()) -> Starlette:
     """The ASGI app over a :class:`peers.dashboard.hub.Hub` (``token`` None: no authentication); a browser gets
@@ -126,68 +211,10 @@ def build_app(hub: Any, token: str | None, send_timeout_s: float = 10.0, max_cli
         await ws.accept()
         stats.connected += 1
         stats.served += 1
-        closed, acked = asyncio.Event(), asyncio.Event()
-        loop = asyncio.get_running_loop()
-        ack = {"seq": 0, "t": loop.time()}
-
-        async def reader() -> None:  # acknowledgements ({"ack": seq}) from the page; notices a closed connection
-            with contextlib.suppress(Exception):
-                while True:
-                    msg = await ws.receive()
-                    if msg["type"] == "websocket.disconnect":
-                        break
-                    text = msg.get("text") or ""
-                    if len(text) <= 100:
-                        with contextlib.suppress(ValueError, TypeError, AttributeError):
-                            seq = int(json.loads(text).get("ack"))
-                            if seq > ack["seq"]:
-                                ack["seq"], ack["t"] = seq, loop.time()
-                                acked.set()
-            closed.set()
-
-        reading = asyncio.create_task(reader())
-        cursor: int | None = None
         try:
-            while not closed.is_set():
-                if cursor is not None and cursor - ack["seq"] >= max_unacked:
-                    # the browser has not taken the last updates: send nothing more until it does
-                    if loop.time() - ack["t"] > send_timeout_s:
-                        stats.timed_out += 1
-                        break
-                    acked.clear()
-                    waits = [asyncio.ensure_future(acked.wait()), asyncio.ensure_future(closed.wait())]
-                    _, pending = await asyncio.wait(waits, timeout=0.5, return_when=asyncio.FIRST_COMPLETED)
-                    for w in pending:
-                        w.cancel()
-                    continue
-                seq = await broadcaster.wait(cursor, 1.0, closed)
-                if closed.is_set():
-                    break
-                if seq == cursor or seq == 0:
-                    continue
-                texts = hub.deltas_since(cursor, seq) if cursor is not None else None
-                if texts is None:
-                    seq, text = hub.full_message()
-                    texts = [text]
-                    stats.full_sent += 1
-                else:
-                    stats.delta_sent += len(texts)
-                if cursor is None or ack["seq"] >= cursor:
-                    ack["t"] = loop.time()  # (the timeout runs from the first unanswered update)
-                try:
-                    for text in texts:
-                        await asyncio.wait_for(ws.send_text(text), send_timeout_s)
-                except asyncio.TimeoutError:
-                    stats.timed_out += 1
-                    break
-                cursor = seq
-        except (WebSocketDisconnect, RuntimeError, OSError):
-            pass  # the browser went away mid-send
+            await _Client(ws, hub, broadcaster, stats, send_timeout_s, max_unacked).serve()
         finally:
             stats.connected -= 1
-            reading.cancel()
-            with contextlib.suppress(Exception):
-                await ws.close()
 
     @contextlib.asynccontextmanager
     async def lifespan(_app: Starlette):

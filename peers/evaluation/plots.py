@@ -41,16 +41,21 @@ def write_figures(report: dict, out_dir: str | Path, synthetic: bool | None = No
     written: list[Path] = []
     if not names:
         return written
-
-    def save(fig, name):
-        path = out_dir / name
+    clfs = [c for c in ("Baseline", "CNN", "EMG", "EMG+CNN") if all(c in subjects[s]["classifiers"] for s in names)]
+    for file_name, figure in FIGURES:
+        fig = figure(plt, subjects, names, clfs)
+        if fig is None:  # its classifiers or entries are missing
+            continue
+        path = out_dir / file_name
         fig.tight_layout()
         mark_synthetic(fig, synthetic)
         fig.savefig(path, dpi=110)
         plt.close(fig)
         written.append(path)
+    return written
 
-    clfs = [c for c in ("Baseline", "CNN", "EMG", "EMG+CNN") if all(c in subjects[s]["classifiers"] for s in names)]
+
+def _accuracy_figure(plt, subjects: dict, names: list[str], clfs: list[str]):
     fig, ax = plt.subplots(figsize=(max(5, 1.4 * len(names) + 3), 3.2))
     width = 0.8 / len(clfs)
     for i, c in enumerate(clfs):
@@ -61,21 +66,25 @@ def write_figures(report: dict, out_dir: str | Path, synthetic: bool | None = No
     ax.set_ylim(0, 100)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # outside: bars reach 100 %
     ax.set_title("Per-subject accuracy (mean over splits)", fontsize=10)
-    save(fig, "accuracy.png")
+    return fig
 
-    have_mc = all("EMG+CNN" in subjects[s].get("chosen", {}) for s in names)
-    if have_mc:
-        w_emg = np.array([subjects[s]["chosen"]["EMG+CNN"]["w_emg"] for s in names])
-        # wide enough for the title and the legend beside the bars even for one subject
-        fig, ax = plt.subplots(figsize=(max(5, 1.0 * len(names) + 3), 3.0))
-        ax.bar(names, w_emg, color=COLORS["EMG"], label="w_emg")
-        ax.bar(names, 1 - w_emg, bottom=w_emg, color=COLORS["CNN"], label="w_cnn")
-        ax.set_ylim(0, 1)
-        ax.set_ylabel("kernel weight")
-        ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # stacked bars fill 0..1
-        ax.set_title("Chosen kernel weights (mean over splits)", fontsize=10)
-        save(fig, "weights.png")
 
+def _weights_figure(plt, subjects: dict, names: list[str], clfs: list[str]):
+    if not all("EMG+CNN" in subjects[s].get("chosen", {}) for s in names):
+        return None
+    w_emg = np.array([subjects[s]["chosen"]["EMG+CNN"]["w_emg"] for s in names])
+    # wide enough for the title and the legend beside the bars even for one subject
+    fig, ax = plt.subplots(figsize=(max(5, 1.0 * len(names) + 3), 3.0))
+    ax.bar(names, w_emg, color=COLORS["EMG"], label="w_emg")
+    ax.bar(names, 1 - w_emg, bottom=w_emg, color=COLORS["CNN"], label="w_cnn")
+    ax.set_ylim(0, 1)
+    ax.set_ylabel("kernel weight")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # stacked bars fill 0..1
+    ax.set_title("Chosen kernel weights (mean over splits)", fontsize=10)
+    return fig
+
+
+def _normalized_error_figure(plt, subjects: dict, names: list[str], clfs: list[str]):
     pair = [c for c in ("EMG", "EMG+CNN") if c in clfs]
     centers = np.array(subjects[names[0]]["normalized_error_centers"])
     fig, ax = plt.subplots(figsize=(5, 3))
@@ -90,24 +99,31 @@ def write_figures(report: dict, out_dir: str | Path, synthetic: bool | None = No
     ax.set_ylabel("error (%)")
     ax.legend(fontsize=8)
     ax.set_title("Normalized error")
-    save(fig, "normalized_error.png")
+    return fig
 
-    if all("confusion_difference" in subjects[s] for s in names):
-        diffs = [np.array(subjects[s]["confusion_difference"]) for s in names]
-        if len({d.shape for d in diffs}) == 1:
-            diff = 100 * np.mean(diffs, axis=0)
-            labels = subjects[names[0]]["class_names"]
-            fig, ax = plt.subplots(figsize=(6, 5))
-            lim = max(float(np.abs(diff).max()), 1e-9)
-            im = ax.imshow(diff, cmap="RdBu", vmin=-lim, vmax=lim)
-            ax.set_xticks(range(len(labels)), labels, rotation=90, fontsize=7)
-            ax.set_yticks(range(len(labels)), labels, fontsize=7)
-            ax.set_xlabel("predicted")
-            ax.set_ylabel("true")
-            fig.colorbar(im, ax=ax, label="percentage points")
-            ax.set_title("Confusion EMG+CNN - EMG (row-normalized)")
-            save(fig, "confusion_difference.png")
 
+def _confusion_difference_figure(plt, subjects: dict, names: list[str], clfs: list[str]):
+    if not all("confusion_difference" in subjects[s] for s in names):
+        return None
+    diffs = [np.array(subjects[s]["confusion_difference"]) for s in names]
+    if len({d.shape for d in diffs}) != 1:
+        return None
+    diff = 100 * np.mean(diffs, axis=0)
+    labels = subjects[names[0]]["class_names"]
+    fig, ax = plt.subplots(figsize=(6, 5))
+    lim = max(float(np.abs(diff).max()), 1e-9)
+    im = ax.imshow(diff, cmap="RdBu", vmin=-lim, vmax=lim)
+    ax.set_xticks(range(len(labels)), labels, rotation=90, fontsize=7)
+    ax.set_yticks(range(len(labels)), labels, fontsize=7)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("true")
+    fig.colorbar(im, ax=ax, label="percentage points")
+    ax.set_title("Confusion EMG+CNN - EMG (row-normalized)")
+    return fig
+
+
+def _mer_delay_figure(plt, subjects: dict, names: list[str], clfs: list[str]):
+    pair = [c for c in ("EMG", "EMG+CNN") if c in clfs]
     fig, ax = plt.subplots(figsize=(5, 3.5))
     for c in pair:
         ks = list(subjects[names[0]]["classifiers"][c]["mer"])
@@ -125,30 +141,39 @@ def write_figures(report: dict, out_dir: str | Path, synthetic: bool | None = No
     ax.set_yscale("log")
     ax.legend(fontsize=8)
     ax.set_title("MER vs delay over majority vote k")
-    save(fig, "mer_delay.png")
+    return fig
 
+
+def _mer_delay_k_figure(plt, subjects: dict, names: list[str], clfs: list[str]):
     voted = [c for c in clfs if c != "Baseline"]
-    if voted:
-        ks = list(subjects[names[0]]["classifiers"][voted[0]]["mer"])
-        fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
-        for c in voted:
-            for ax, key, scale in ((axes[0], "mer", 1.0), (axes[1], "delay_s", 1000.0)):
-                v = scale * np.array([[_val(subjects[s]["classifiers"][c][key][k]) for k in ks] for s in names])
-                with np.errstate(invalid="ignore"), warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN k (no delay measured)
-                    mean = np.nanmean(v, 0)
-                    sd = np.nanstd(v, 0, ddof=1) if len(names) > 1 else np.zeros(len(ks))
-                ax.errorbar([int(k) for k in ks], mean, yerr=sd, marker="o", ms=3, capsize=2, label=c,
-                            color=COLORS[c])
-        for ax, label in ((axes[0], "movement error rate"), (axes[1], "prediction delay (ms)")):
-            ax.set_xscale("log")
-            ax.set_xlabel("majority vote length k")
-            ax.set_ylabel(label)
-        axes[0].set_yscale("log")
-        axes[0].legend(fontsize=8)
-        fig.suptitle(f"MER and delay vs k (mean, sd across {len(names)} subjects)", fontsize=10)
-        save(fig, "mer_delay_k.png")
-    return written
+    if not voted:
+        return None
+    ks = list(subjects[names[0]]["classifiers"][voted[0]]["mer"])
+    fig, axes = plt.subplots(1, 2, figsize=(8, 3.2))
+    for c in voted:
+        for ax, key, scale in ((axes[0], "mer", 1.0), (axes[1], "delay_s", 1000.0)):
+            v = scale * np.array([[_val(subjects[s]["classifiers"][c][key][k]) for k in ks] for s in names])
+            with np.errstate(invalid="ignore"), warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN k (no delay measured)
+                mean = np.nanmean(v, 0)
+                sd = np.nanstd(v, 0, ddof=1) if len(names) > 1 else np.zeros(len(ks))
+            ax.errorbar([int(k) for k in ks], mean, yerr=sd, marker="o", ms=3, capsize=2, label=c,
+                        color=COLORS[c])
+    for ax, label in ((axes[0], "movement error rate"), (axes[1], "prediction delay (ms)")):
+        ax.set_xscale("log")
+        ax.set_xlabel("majority vote length k")
+        ax.set_ylabel(label)
+    axes[0].set_yscale("log")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(f"MER and delay vs k (mean, sd across {len(names)} subjects)", fontsize=10)
+    return fig
+
+
+#: (file name, figure function) of :func:`write_figures`, in the order they are written
+FIGURES = (("accuracy.png", _accuracy_figure), ("weights.png", _weights_figure),
+           ("normalized_error.png", _normalized_error_figure),
+           ("confusion_difference.png", _confusion_difference_figure), ("mer_delay.png", _mer_delay_figure),
+           ("mer_delay_k.png", _mer_delay_k_figure))
 
 
 def write_variant_figures(report: dict, out_dir: str | Path) -> list[Path]:
