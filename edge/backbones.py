@@ -323,6 +323,7 @@ def describe(frame_rgb: np.ndarray, gaze_xy: Sequence[float] | np.ndarray, backb
 def describe_segmented(frame_rgb: np.ndarray, gaze_xy: Sequence[float] | np.ndarray, backbone: Backbone,
                        seg_params: object | None = None) -> tuple[np.ndarray, object]:
     """:func:`describe` that also returns the :class:`edge.segmentation.Segmentation` it cut the patch from."""
+    # imported here, not at the top: keeps start-up fast
     from edge.patches import object_patch
     from edge.segmentation import SegmentationParams, segment
 

@@ -299,6 +299,7 @@ def evaluate_samples(samples: SampleSet, params: TrainParams = TrainParams(), pr
     In one process, one split after the other (:func:`evaluate_split`); ``gazegrasp evaluate`` runs the same
     splits as separate jobs.
     """
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     reps = check_repetitions(samples)

@@ -96,6 +96,7 @@ def chi2_distance(x: np.ndarray | torch.Tensor, y: np.ndarray | torch.Tensor,
     symmetric = y is x
     xt, yt = _check_chi2_inputs(x, y, dtype)
     if (device is None or torch.device(device).type == "cpu") and _jit_available():
+        # imported here, not at the top: keeps start-up fast
         from edge.chi2_jit import chi2_distance_jit
 
         if out is None:  # torch's allocation, not numpy's: see the docstring

@@ -188,6 +188,7 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
 
     ``X`` maps cue name -> (n, d_c) features (names as in ``grid.cues``), ``y`` (n,) class ids.
     """
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     dtype = getattr(torch, grid.dtype)

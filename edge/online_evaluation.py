@@ -109,6 +109,7 @@ def run_recording(rec: Recording, predictor: Any, front_end: Any, describe: Desc
     ``describe=None`` and no cache → fixations are detected but never described (EMG-only run).
     Command times in the result are recording times.
     """
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     threads = torch.get_num_threads()
@@ -168,6 +169,7 @@ def _run(rec, predictor, front_end, describe, params, segments, feature_cache, p
 
 def command_labels(rec: Recording, t: np.ndarray, labels: Labels | None = None) -> tuple[np.ndarray, ...]:
     """(true grasp, assigned repetition, segment) at the EMG sample each command's window ends on."""
+    # imported here, not at the top: keeps start-up fast
     from edge.datasets import assign_repetitions
 
     labels = labels if labels is not None else rec.labels

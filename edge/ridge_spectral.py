@@ -179,6 +179,7 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
     ``shared_gram``: form C through the one B^T diag(1/d) B per (gamma_1, w) (True) or per gamma_2 (False);
     None: whichever costs fewer flops. Returns scores (n_configs, n_ridges).
     """
+    # imported here, not at the top: keeps start-up fast
     from edge.krls import one_vs_all_targets
 
     targets = torch.as_tensor(one_vs_all_targets(y_t, classes), dtype=_F64)

@@ -174,6 +174,7 @@ def main(args: argparse.Namespace) -> int:
         if not args.ca:
             raise SystemExit("--verify-cert needs --ca")
         verifier = CommandVerifier(args.verify_cert, args.ca, common_name(keys.user, "fusion"), args.expected_model)
+    # imported here, not at the top: keeps start-up fast
     from peers.drivers import parse_driver_opts
 
     driver = make_driver(args.driver, parse_driver_opts(args.driver_opt), args.log)

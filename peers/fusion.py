@@ -171,6 +171,7 @@ class FusionOptions:
 def _build_stages(model: Any, vision: bool, on_segment=None):
     """Predictor and the vision describe function (None when the model has no visual cue or --no-vision);
     ``on_segment(segmentation, frame_hw)`` sees every segmentation the CNN's patch was cut from."""
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     from edge.online_predictor import OnlinePredictor, SwappablePredictor
@@ -198,6 +199,7 @@ def _build_stages(model: Any, vision: bool, on_segment=None):
 
 
 def _front_end(model: Any, fs: float, n_channels: int):
+    # imported here, not at the top: keeps start-up fast
     from edge.frontend import FrontEnd, FrontEndParams
 
     settings = model.feature_settings or {}
@@ -303,6 +305,7 @@ class FusionPeer:
     # ------------------------------------------------------------------ live model swap
     def swap_model(self, data: bytes, source: str) -> dict[str, Any]:
         """Validate a model file's bytes and swap it in (see the module docstring); returns the answer."""
+        # imported here, not at the top: keeps start-up fast
         from edge.model_io import ModelError, load_model_bytes
         from edge.online_predictor import swap_compatible
 

@@ -240,6 +240,7 @@ def main(args: argparse.Namespace) -> int:
     streams = _streams(args.streams)
     if args.emg_channels < 1 or args.emg_rate <= 0 or args.gaze_rate < 0:
         raise UsageError("--emg-channels must be >= 1, --emg-rate > 0 and --gaze-rate >= 0")
+    # imported here, not at the top: keeps start-up fast
     from peers.drivers import require
 
     lsl = require("pylsl", "lsl", "lsl-bridge")

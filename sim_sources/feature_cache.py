@@ -69,6 +69,7 @@ def cache_key(rec: Recording, points: np.ndarray, backbone_name: str, seg_params
 
 
 def default_cache_dir() -> Path:
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.backbone_weights import cache_dir
 
     return cache_dir() / "features"
@@ -106,6 +107,7 @@ def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], bac
     also makes the features independent of the machine's core count (torch splits its reductions by thread
     count: 1 and 2 threads differ by ~5e-6).
     """
+    # imported here, not at the top: keeps start-up fast
     from edge.backbones import DEFAULT_BACKBONE, backbone_dim
     from sim_sources.backbone_weights import load_backbone
 
@@ -126,9 +128,11 @@ def fixation_features(rec: Recording, fixations: np.ndarray | Sequence[Any], bac
     if cached is not None:
         return cached
 
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     backbone = load_backbone(name)
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     feats = np.empty((len(points), dim), np.float32)

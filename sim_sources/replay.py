@@ -75,6 +75,7 @@ PREFETCH_MAX_SPEED = 2.0  # replays faster than this build canvases when first n
 
 def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
     """RGB uint8 (H, W, 3) -> JPEG bytes."""
+    # imported here, not at the top: keeps start-up fast
     import cv2
 
     ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(rgb[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
@@ -85,6 +86,7 @@ def encode_jpeg(rgb: np.ndarray, quality: int = 85) -> bytes:
 
 def decode_jpeg(data: bytes) -> np.ndarray:
     """JPEG bytes -> RGB uint8 (H, W, 3)."""
+    # imported here, not at the top: keeps start-up fast
     import cv2
 
     bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)

@@ -95,6 +95,7 @@ class ReplayPlan:
 def repetition_segments(repetition: np.ndarray, emg_t: np.ndarray, which: int) -> tuple[tuple[float, float], ...]:
     """Stretches (t0, t1) of repetition ``which``: each movement with the rest before it (rest after the last
     movement belongs to it), the grouping :func:`edge.datasets.assign_repetitions` uses."""
+    # imported here, not at the top: keeps start-up fast
     from edge.datasets import assign_repetitions
 
     assigned, segment = assign_repetitions(repetition)
@@ -161,6 +162,7 @@ class _Chain:
 def _plan_and_params(replay: ReplayParams):
     """The plan's recording and one ReplayParams per segment, from the peer's replay flags (``duration_s`` caps
     the plan; the segment's own start, length and clock offset replace ``start_s``/``duration_s``)."""
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import load_recording
 
     path = os.environ.get(PLAN_ENV)

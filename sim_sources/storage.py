@@ -186,6 +186,7 @@ def list_subjects(path: str | os.PathLike) -> list[str]:
     """Subjects available at ``path``: a recording dir (its subject), a dir of them, or an MDS1 .mat file."""
     p = Path(path)
     if p.is_file():
+        # imported here, not at the top: keeps start-up fast
         from sim_sources.mds1 import subject_from_filename
 
         return [subject_from_filename(p)]
@@ -207,10 +208,12 @@ def load_recording(path: str | os.PathLike, subject: str | None = None) -> Recor
     """
     p = Path(path)
     if p.is_file() and p.suffix.lower() == ".xdf":
+        # imported here, not at the top: keeps start-up fast
         from sim_sources.xdf import load_xdf
 
         return load_xdf(p, subject)
     if p.is_file():
+        # imported here, not at the top: keeps start-up fast
         from sim_sources.mds1 import load_mds1
 
         return load_mds1(p)
@@ -229,6 +232,7 @@ def load_recording(path: str | os.PathLike, subject: str | None = None) -> Recor
         raise RecordingError(f"{p}: no subject {name!r} (have {', '.join(subjects)})")
     if (p / name).is_dir():
         return _load_dir(p / name)
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.mds1 import load_mds1
 
     return load_mds1(p / f"{name}_ex1.mat")
@@ -365,6 +369,7 @@ def _load_video(d: Path, spec: Any, meta_path: Path) -> VideoSource | None:
         raise RecordingError(f"{meta_path}: field 'video' must be null or an object with a 'kind'")
     kind = spec["kind"]
     if kind == "synthetic":
+        # imported here, not at the top: keeps start-up fast
         from sim_sources.scene import SceneDescription, SyntheticScene
 
         path = d / spec.get("scene", "scene.json")
@@ -400,6 +405,7 @@ def save_recording(rec: Recording, directory: str | os.PathLike, jpeg_quality: i
     A synthetic scene is stored as its description (``scene.json``); any other video is written frame by
     frame as a JPEG log (slow for long recordings).
     """
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.scene import SyntheticScene
 
     d = Path(directory)

@@ -179,6 +179,7 @@ def _labels_from_markers(stream: dict, emg_t: np.ndarray) -> tuple[Labels, int]:
 def load_xdf(path: str | os.PathLike, subject: str | None = None) -> Recording:
     """An XDF file with an EMG and a gaze stream (and optional label markers) as a Recording."""
     try:
+        # imported here, not at the top: keeps start-up fast
         import pyxdf
     except ImportError:
         raise RecordingError("reading XDF needs pyxdf: pip install 'gazegrasp[xdf]'") from None

@@ -60,6 +60,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def offline_factor(rec, model_path: Path, vision: bool) -> dict[str, Any]:
     """Replay the recording through the pipeline offline: a first pass fills the feature cache (and measures
     the real CNN latency), the timed second pass reuses it."""
+    # imported here, not at the top: keeps start-up fast
     from edge.backbones import describe as describe_fn
     from edge.frontend import FrontEnd, FrontEndParams
     from edge.online_evaluation import RunParams, run_recording

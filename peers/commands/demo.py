@@ -119,11 +119,13 @@ def fixation_targets(rec, r_times: np.ndarray) -> int:
 
 # ---------------------------------------------------------------------------------------------------- main
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import load_recording
     from sim_sources.replay_plan import ReplayPlan, repetition_segments
     from sim_sources.synthetic import truth_labels
 
     if args.dashboard:  # check its address before any work
+        # imported here, not at the top: keeps start-up fast
         from peers.dashboard import parse_http, resolve_token
 
         resolve_token(args.dashboard_token, parse_http(args.dashboard)[0])
@@ -177,6 +179,7 @@ def main(args: argparse.Namespace) -> int:
 def _offline_reference(rec, labels, model_path: Path, plan, timings: dict[str, float]) -> dict[str, float | None]:
     """The references on the same stretches, through the same pipeline object offline: the EMG-only fallback's
     accuracy and the always-rest baseline."""
+    # imported here, not at the top: keeps start-up fast
     from edge.frontend import FrontEnd, FrontEndParams
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor

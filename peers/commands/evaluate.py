@@ -51,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     if getattr(args, "online", False):
         return _main_online(args)
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation.exec import make_executor
     from peers.evaluation.jobs import PrepareJob
     from peers.evaluation.plots import write_figures, write_variant_figures
@@ -152,6 +153,7 @@ def _fmt(v, scale: float = 1.0) -> str:
 
 def _main_online(args: argparse.Namespace) -> int:
     """``--online``: held-out repetitions through the online pipeline (:mod:`peers.evaluation.online`)."""
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation.online import RUNS, evaluate_subject_online
     from sim_sources import list_subjects, load_recording
 

@@ -36,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run_online(rec, cfg, progress: bool = True):
     """Replay ``rec`` through the online front end in tick-sized chunks; returns the concatenated output."""
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     from edge.frontend import FrontEnd, FrontEndOutput
@@ -58,6 +59,7 @@ def run_online(rec, cfg, progress: bool = True):
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.frontend import process_recording
     from edge.recording import RecordingError
     from edge.ticks import SignalError
@@ -116,6 +118,7 @@ def _print_text(result: dict) -> None:
 
 
 def _plot(rec, out, path: str, span, cfg) -> None:
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation.figures import mark_synthetic, pyplot
     from sim_sources import is_synthetic
 

@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import list_subjects, load_recording
 
     subjects = list_subjects(path)
@@ -70,6 +71,7 @@ def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
 
 
 def _inspect_model(path: Path, args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.model_io import model_card
     from peers.runtime.model_files import load_model
 

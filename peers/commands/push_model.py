@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.model_files import load_model
 
     if not args.model.is_file():

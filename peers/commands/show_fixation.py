@@ -41,6 +41,7 @@ def fixated_object(rec: Recording, t: float) -> int:
 def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, window_s: float = 0.2,
            seg_params: SegmentationParams | None = None, patch_params: PatchParams | None = None) -> dict:
     """Draw the figure to ``out`` (PNG); returns what was drawn (gaze, bbox, IoU or None)."""
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation.figures import mark_synthetic, pyplot
     from sim_sources import is_synthetic
 
@@ -97,6 +98,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import load_recording
 
     # a RecordingError (unreadable recording, no video, no gaze at T): one line, exit 1 (peers.cli)

@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     from edge.taxonomy import protocol_tasks

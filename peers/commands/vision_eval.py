@@ -29,6 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.backbones import DEFAULT_BACKBONE, BackboneUnavailable
     from sim_sources import load_recording
     from sim_sources.backbone_weights import available_backbones

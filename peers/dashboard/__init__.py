@@ -47,6 +47,7 @@ TOKEN_ENV = "GAZEGRASP_DASHBOARD_TOKEN"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    # imported here, not at the top: keeps start-up fast
     from peers.dashboard.hub import HubParams
 
     add_zenoh_arguments(parser)
@@ -116,6 +117,7 @@ def _bind(host: str, port: int) -> socket.socket:
 
 
 def _server_class():
+    # imported here, not at the top: keeps start-up fast
     import uvicorn
 
     class Server(uvicorn.Server):
@@ -139,11 +141,13 @@ def _server_class():
 
 def main(args: argparse.Namespace) -> int:
     try:
+        # imported here, not at the top: keeps start-up fast
         import uvicorn
 
         from peers.dashboard.server import build_app
     except ImportError as exc:
         raise UsageError(f"the dashboard needs its extra: pip install 'gazegrasp[dashboard]' ({exc})") from None
+    # imported here, not at the top: keeps start-up fast
     from peers.dashboard.hub import Hub, HubParams
 
     _Server = _server_class()
@@ -160,6 +164,7 @@ def main(args: argparse.Namespace) -> int:
     keys = keys_from_args(args)
     truth = None
     if args.truth:
+        # imported here, not at the top: keeps start-up fast
         from peers.dashboard.truth import TruthLabels
 
         truth = TruthLabels.load(args.truth, args.truth_clock_offset)

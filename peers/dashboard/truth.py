@@ -24,6 +24,7 @@ class TruthLabels:
     def load(path: str, clock_offset_s: float = 0.0) -> TruthLabels:
         """``path``: a replay plan ``.json`` or a recording directory/file (UsageError if unreadable)."""
         # on first use only: the dashboard starts without the recording readers
+        # imported here, not at the top: keeps start-up fast
         from sim_sources import load_recording
         from sim_sources.replay_plan import ReplayPlan
         from sim_sources.synthetic import truth_labels

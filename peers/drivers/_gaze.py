@@ -290,6 +290,7 @@ def report_error(counts: Counts, link: Link, exc: BaseException) -> None:
 
 def bgr_frame_jpeg(bgr: np.ndarray, quality: int = 85) -> bytes:
     """BGR uint8 (H, W, 3) or gray (H, W) -> JPEG bytes."""
+    # imported here, not at the top: keeps start-up fast
     import cv2
 
     ok, buf = cv2.imencode(".jpg", np.ascontiguousarray(bgr), [cv2.IMWRITE_JPEG_QUALITY, int(quality)])

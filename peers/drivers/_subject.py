@@ -47,6 +47,7 @@ class CueFollower:
 
     def __init__(self, subject: ClosedLoopSubject, connect: str, mode: str, prefix: str, user: str,
                  clock_offset: float) -> None:
+        # imported here, not at the top: keeps start-up fast
         import zenoh
 
         from peers.runtime.clock import ClockClient

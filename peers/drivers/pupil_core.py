@@ -285,6 +285,8 @@ class PupilCore(ReaderDriver):
             return lambda: data
 
         def render() -> bytes:
+            # imported here, not at the top: keeps start-up fast
+            # imported here, not at the top: keeps start-up fast
             import cv2
 
             buf = np.frombuffer(data, np.uint8)

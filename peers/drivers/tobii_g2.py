@@ -264,6 +264,7 @@ class TobiiG2(ReaderDriver):
         return f"udp://127.0.0.1:{relay_port}?overrun_nonfatal=1&fifo_size=1000000", thread
 
     def _video_loop(self) -> None:
+        # imported here, not at the top: keeps start-up fast
         import cv2
 
         source = self._video_source
@@ -290,6 +291,7 @@ class TobiiG2(ReaderDriver):
         self._video_done = True
 
     def _play(self, cap, paced: bool) -> None:
+        # imported here, not at the top: keeps start-up fast
         import cv2
 
         start, device_start = time.monotonic(), self.clock()

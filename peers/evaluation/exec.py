@@ -93,6 +93,7 @@ class DaskCluster:
 
     def __init__(self, address: str, timeout_s: float = 30.0):
         try:
+            # imported here, not at the top: keeps start-up fast
             from distributed import Client
         except ImportError as exc:  # the extra is not installed
             from peers.runtime.errors import UsageError
@@ -128,6 +129,7 @@ class DaskCluster:
 
     def is_lost_worker(self, exc: BaseException) -> bool:
         # the scheduler reruns a lost worker's task itself; KilledWorker means it died allowed-failures times
+        # imported here, not at the top: keeps start-up fast
         from distributed.scheduler import KilledWorker
 
         return isinstance(exc, (KilledWorker, OSError, TimeoutError))

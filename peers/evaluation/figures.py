@@ -14,9 +14,11 @@ SYNTHETIC_NOTE = "synthetic data"
 
 def pyplot() -> Any:
     """``matplotlib.pyplot`` on the Agg backend (no display needed; PNG output only)."""
+    # imported here, not at the top: keeps start-up fast
     import matplotlib
 
     matplotlib.use("Agg")
+    # imported here, not at the top: keeps start-up fast
     import matplotlib.pyplot as plt
 
     return plt

@@ -122,6 +122,7 @@ def save_samples(path: Path, samples, meta: dict) -> None:
 
 def load_samples(path: Path):
     """(SampleSet, meta dict) of a stored prepare job."""
+    # imported here, not at the top: keeps start-up fast
     from edge.datasets import SampleSet
 
     with np.load(path, allow_pickle=False) as z:
@@ -176,6 +177,7 @@ def prepare_memory_bytes(data: str, subject: str) -> int:
 
 
 def _set_threads(n: int) -> None:
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     if n >= 1 and torch.get_num_threads() != n:
@@ -196,6 +198,7 @@ def run_prepare(job: PrepareJob) -> dict:
         return {"ok": True, "path": str(job.path), "seconds": 0.0, "meta": meta, "reused": True}
     try:
         _set_threads(job.threads)
+        # imported here, not at the top: keeps start-up fast
         from edge.datasets import recording_samples
         from edge.frontend import process_recording
         from peers.runtime.training import visual_cue
@@ -238,6 +241,7 @@ def run_split(job: SplitJob) -> dict:
         return {"ok": True, "path": str(job.path), "seconds": 0.0, "reused": True}
     try:
         _set_threads(job.threads)
+        # imported here, not at the top: keeps start-up fast
         from edge.evaluation import evaluate_split
 
         samples, _ = load_samples(job.prepare.path)

@@ -39,6 +39,7 @@ def _mean(values):
 
 def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, cache, reps, vote_k: int | None,
                             progress: bool = True) -> dict:
+    # imported here, not at the top: keeps start-up fast
     from edge.backbones import describe as describe_fn
     from edge.frontend import FrontEnd, FrontEndParams
     from edge.majority_vote import MajorityVoteParams

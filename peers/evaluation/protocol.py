@@ -98,6 +98,7 @@ class Variant:
 
 
 def _variant(name: str, options: str, ns: argparse.Namespace) -> Variant:
+    # imported here, not at the top: keeps start-up fast
     from edge.datasets import DatasetParams
     from edge.evaluation import TrainParams
 
@@ -143,6 +144,7 @@ def assemble(units, variants: list[Variant], data: str, stats, executor_desc: st
                 continue
             if not u.finished:
                 continue
+            # imported here, not at the top: keeps start-up fast
             from peers.evaluation.jobs import load_split
 
             splits = [load_split(j.path) for j in u.splits]

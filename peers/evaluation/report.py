@@ -20,6 +20,7 @@ CLASSIFIERS = ("Baseline", "CNN", "EMG", "EMG+CNN")
 
 def subject_entry(meta: dict, splits: list[dict], params) -> dict:
     """A subject's report entry from its prepare meta and split results (any order; sorted by test repetition)."""
+    # imported here, not at the top: keeps start-up fast
     from edge.evaluation import subject_summary
 
     splits = sorted(splits, key=lambda s: s["test_repetition"])

@@ -72,6 +72,7 @@ class _JobRun:
 
     def __init__(self, units: list[Unit], executor, threads: int, progress: bool, max_retries: int,
                  on_unit_done: Callable[[Unit], None] | None) -> None:
+        # imported here, not at the top: keeps start-up fast
         from tqdm import tqdm
 
         self.executor, self.threads, self.max_retries, self.on_unit_done = executor, threads, max_retries, on_unit_done

@@ -117,6 +117,7 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
              noise_factors: tuple[float, ...] = (2.0, 4.0), features: bool = True,
              progress: bool = True) -> dict[str, Any]:
     """All vision figures for one synthetic recording (see the module docstring)."""
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     seg_params = seg_params or SegmentationParams()
@@ -163,6 +164,7 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
     for k in noise_factors:
         result[f"iou_noise_{k:g}x"] = float(np.mean(noise_ious[k]))
     if features:
+        # imported here, not at the top: keeps start-up fast
         from edge.backbones import DEFAULT_BACKBONE
         from sim_sources.backbone_weights import load_backbone
 

@@ -90,6 +90,7 @@ def check_subject(data: str, subject: str | None) -> None:
     """UsageError unless ``subject`` (if given) is one of the subjects in ``data``."""
     if subject is None:
         return
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import list_subjects
 
     subjects = list_subjects(data)

@@ -21,6 +21,7 @@ PING, PONG = "gazegrasp/bench/ping", "gazegrasp/bench/pong"
 
 def echo_main(endpoint: str) -> int:
     """Republish every ping as a pong until SIGINT."""
+    # imported here, not at the top: keeps start-up fast
     import zenoh
 
     from peers.runtime.session import open_loopback_session
@@ -40,6 +41,7 @@ class Pinger:
     """Paced ping-pong with the echo peer; round-trip times in seconds."""
 
     def __init__(self, session, size: int, rate_hz: float = 100.0) -> None:
+        # imported here, not at the top: keeps start-up fast
         import zenoh
 
         self.size, self.period = size, 1.0 / rate_hz
@@ -113,6 +115,7 @@ class FramePublisher:
 
     def __init__(self, session, keys, jpegs: list[bytes], size: tuple[int, int], start: float, c0: float,
                  fps: float = 25.0) -> None:
+        # imported here, not at the top: keeps start-up fast
         import zenoh
 
         self.jpegs, self.size, self.t_start, self.c0, self.period = jpegs, size, start, c0, 1.0 / fps

@@ -39,6 +39,7 @@ def log_step(msg: str) -> None:
 
 def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...], emg_fs: float = EMG_FS) -> Path:
     """The subject's recording directory (generated once, then reused)."""
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import generate_subject, save_recording
     from sim_sources.synthetic import GENERATOR_VERSION
 

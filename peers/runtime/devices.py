@@ -83,6 +83,7 @@ def replay_params(args: argparse.Namespace, **extra: Any) -> ReplayParams:
 
 
 def load_replay_recording(args: argparse.Namespace):
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import load_recording
 
     return load_recording(args.data, subject=args.subject)

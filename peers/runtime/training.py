@@ -16,6 +16,7 @@ GRIDS = ("paper", "small")
 
 def grid_by_name(name: str):
     """"paper" (IV-B), "small" (demo), or a JSON file of :meth:`edge.model_selection.GridSpec.to_json` fields."""
+    # imported here, not at the top: keeps start-up fast
     from edge.model_selection import GridSpec
 
     if name == "paper":
@@ -35,6 +36,7 @@ def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str
     """
     if rec.video is None or len(rec.gaze_t) == 0:
         return None, None, None
+    # imported here, not at the top: keeps start-up fast
     from edge.backbones import DEFAULT_BACKBONE
     from sim_sources.feature_cache import fixation_features
 
@@ -51,6 +53,7 @@ def visual_cue(rec, frontend_output, backbone: str | None = None, cache_dir: str
 def train_recording(rec, grid: str = "paper", backbone: str | None = None, vision: bool = True,
                     cache_dir: str | Path | None = None, repetitions=None, progress: bool = False):
     """Train a :class:`edge.model_io.GraspModel` for ``rec`` (the demo calls this). ``grid``: "paper" | "small"."""
+    # imported here, not at the top: keeps start-up fast
     from edge.datasets import recording_samples
     from edge.evaluation import TrainParams, train_model
     from edge.frontend import process_recording

@@ -126,6 +126,7 @@ class PupilCoreSim:
     """Pupil Capture's Pupil Remote + IPC backbone on loopback; Pupil time = monotonic + offset_s."""
 
     def __init__(self, remote_port: int, offset_s: float = -300.0, pub_port: int | None = None) -> None:
+        # imported here, not at the top: keeps start-up fast
         import zmq
 
         self.offset_s = offset_s
@@ -152,6 +153,7 @@ class PupilCoreSim:
         return time.monotonic() + self.offset_s
 
     def _serve(self) -> None:
+        # imported here, not at the top: keeps start-up fast
         import zmq
 
         poller = zmq.Poller()
@@ -201,6 +203,7 @@ class PupilCoreSim:
         return ts, local, x, 1.0 - y_bottom_left, confidence
 
     def send_frame(self, bgr: np.ndarray, index: int, fmt: str = "bgr", t: float | None = None):
+        # imported here, not at the top: keeps start-up fast
         import cv2
 
         local = time.monotonic()
