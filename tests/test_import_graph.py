@@ -110,7 +110,7 @@ def command_imports(graph: dict[str, dict[str, int]]) -> list[str]:
             for target, line in targets.items() if target.startswith(COMMANDS + ".")]
 
 
-def tests_imports(root: Path = ROOT) -> list[str]:
+def imports_of_tests(root: Path = ROOT) -> list[str]:
     """Imports of the ``tests`` package by the package or the benchmarks (tests keep only tests)."""
     out = []
     for name, path in _modules(root).items():
@@ -130,7 +130,7 @@ def test_commands_are_leaves():
 
 
 def test_nothing_but_tests_imports_tests():
-    assert tests_imports() == []
+    assert imports_of_tests() == []
 
 
 def test_the_checks_see_what_they_look_for(tmp_path):
@@ -149,4 +149,4 @@ def test_the_checks_see_what_they_look_for(tmp_path):
     graph = import_graph(tmp_path)
     assert cycles(graph) == [["edge.a", "edge.b"]]
     assert command_imports(graph) == ["peers.fusion:2 imports peers.commands.demo"]
-    assert tests_imports(tmp_path) == ["benchmarks.bench_x:2 imports tests.zenoh_util"]
+    assert imports_of_tests(tmp_path) == ["benchmarks.bench_x:2 imports tests.zenoh_util"]
