@@ -105,7 +105,7 @@ def bench_solvers(n: int, n_lams: int = 6, classes: int = 11) -> dict:
 
 
 def _small_model(tasks: int):
-    from peers.commands.train import train_recording
+    from peers.runtime.training import train_recording
     from sim_sources import generate_subject
 
     rec = generate_subject("S001", seed=0, tasks=list(range(0, 75, max(75 // tasks, 1)))[:tasks])
@@ -124,7 +124,7 @@ def main(argv=None) -> int:
 
     out: dict = {"torch_threads": torch.get_num_threads()}
     if args.model:
-        from peers.model_files import load_model
+        from peers.runtime.model_files import load_model
 
         model = load_model(args.model)
         out["model"] = args.model

@@ -39,8 +39,9 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 import torch
 
+from edge.factorization import NotPositiveDefinite
 from edge.kernels import CueKernel, distance, n_samples
-from edge.krls import NotPositiveDefinite, one_vs_all_targets, ridge, solve_dual
+from edge.krls import one_vs_all_targets, ridge, solve_dual
 from edge.ridge_spectral import distinct_rows, fold_scores, spectral_applies
 
 SOLVERS = ("auto", "cholesky", "eigh", "spectral")
@@ -187,6 +188,7 @@ def grid_search(X: Mapping[str, np.ndarray], y: np.ndarray, repetition: np.ndarr
 
     ``X`` maps cue name -> (n, d_c) features (names as in ``grid.cues``), ``y`` (n,) class ids.
     """
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     dtype = getattr(torch, grid.dtype)

@@ -25,7 +25,7 @@ Command age: with ``--fusion-clock`` (default on) the peer probes the fusion pee
 (``P/U/fusion/clock``, if the fusion peer serves one) and, once synchronized, rejects commands older than
 ``--max-age`` on arrival; otherwise ordering by command time is the protection against old commands.
 Origin: ``--verify-cert FUSION_CERT --ca CA_PEM`` accepts only commands signed by the fusion device
-(:class:`peers.security.CommandVerifier`; optional ``--expected-model``).
+(:class:`peers.runtime.security.CommandVerifier`; optional ``--expected-model``).
 """
 
 from __future__ import annotations
@@ -40,20 +40,12 @@ import time
 from edge import wire
 from edge.actuator_logic import ActuatorLogic, ActuatorParams, Change
 from edge.taxonomy import GRASPS
-from peers.session import (
-    ClockClient,
-    HealthReporter,
-    Received,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-    subscribe_decoded,
-)
+from peers.runtime.clock import ClockClient
+from peers.runtime.health import HealthReporter, declare_presence
+from peers.runtime.receiving import Received, subscribe_decoded
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
 
@@ -134,6 +126,7 @@ def make_driver(spec: str | None, options: dict[str, str], log_path: str | None 
     hand (None)."""
     if spec:
         from peers import drivers
+        from peers.runtime.errors import UsageError
 
         context = None if ":" in spec else {"grasp_map": grasp_map, "safe_grasp": (safe_grasp, GRASPS[safe_grasp])}
         return drivers.create_driver("hand", spec, options, context=context)
@@ -216,11 +209,12 @@ def main(args: argparse.Namespace) -> int:
     verifier = None
     if args.verify_cert:
         from edge.access_control import common_name
-        from peers.security import CommandVerifier
+        from peers.runtime.security import CommandVerifier
 
         if not args.ca:
             raise SystemExit("--verify-cert needs --ca")
         verifier = CommandVerifier(args.verify_cert, args.ca, common_name(keys.user, "fusion"), args.expected_model)
+    # imported here, not at the top: keeps start-up fast
     from peers.drivers import parse_driver_opts
 
     options = parse_driver_opts(args.driver_opt)

@@ -18,11 +18,11 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import tempfile
 import threading
 from pathlib import Path
 
 from edge import backbones as B
+from sim_sources.atomic_files import atomic_path
 
 _loaded: dict[str, B.Backbone] = {}
 _load_lock = threading.Lock()
@@ -100,23 +100,18 @@ def ported_vgg16_path() -> Path:
 
 
 def _atomic_torch_save(obj: object, path: Path) -> None:
+    # imported here, not at the top: keeps start-up fast
     import torch
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
+    with atomic_path(path) as tmp:
         torch.save(obj, tmp)
         os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def vgg16_pool5_state() -> tuple[dict, Path, Path]:
     """(ported ``VGG16.features`` state dict, its ONNX source, the cache file): from the cache when it holds
     the pinned source's port, else ported now (and cached when the cache dir is writable)."""
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     onnx_path = vgg16_onnx_path()
@@ -165,6 +160,7 @@ def load_backbone(name: str | None = None, *, num_threads: int | None = None) ->
     ``ValueError`` for unknown names."""
     name = B.DEFAULT_BACKBONE if name is None else B.check_backbone_name(name)
     if num_threads is not None:
+        # imported here, not at the top: keeps start-up fast
         import torch
 
         torch.set_num_threads(int(num_threads))

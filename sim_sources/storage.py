@@ -50,7 +50,9 @@ from typing import Any
 import cv2
 import numpy as np
 
+from edge.json_values import json_safe
 from edge.recording import GroundTruth, Labels, Movement, Recording, RecordingError, VideoSource
+from sim_sources.video_file import FileVideo
 
 FORMAT = "gazegrasp-recording"
 VERSION = 1
@@ -117,35 +119,6 @@ class JpegLogVideo:
         if not 0 <= index < len(self._idx):
             raise IndexError(f"frame index {index} out of range [0, {len(self._idx)})")
         img = self._decode(index)
-        if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
-            img = cv2.resize(img, tuple(int(v) for v in size), interpolation=cv2.INTER_AREA)
-        return img
-
-
-class FileVideo:
-    """A video file (e.g. MP4) read with OpenCV; frame ``i`` is captured at ``t0 + i / fps``."""
-
-    def __init__(self, path: str | os.PathLike, t0: float = 0.0, fps: float | None = None) -> None:
-        self.path = Path(path)
-        cap = cv2.VideoCapture(str(self.path))
-        if not cap.isOpened():
-            raise RecordingError(f"{self.path}: cannot open video file")
-        n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
-        self.fps = float(fps or cap.get(cv2.CAP_PROP_FPS) or 25.0)
-        self.size = (int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT)))
-        self.frame_times = t0 + np.arange(max(n, 0)) / self.fps
-        self._cap, self._next = cap, 0
-
-    def frame(self, index: int, size: tuple[int, int] | None = None) -> np.ndarray:
-        if not 0 <= index < len(self.frame_times):
-            raise IndexError(f"frame index {index} out of range [0, {len(self.frame_times)})")
-        if index != self._next:  # sequential reads are cheap, seeks are not
-            self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-        ok, img = self._cap.read()
-        if not ok:
-            raise RecordingError(f"{self.path}: cannot decode frame {index}")
-        self._next = index + 1
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
         if size is not None and (img.shape[1], img.shape[0]) != tuple(size):
             img = cv2.resize(img, tuple(int(v) for v in size), interpolation=cv2.INTER_AREA)
         return img
@@ -218,6 +191,7 @@ def list_subjects(path: str | os.PathLike) -> list[str]:
     """Subjects available at ``path``: a recording dir (its subject), a dir of them, or an MDS1 .mat file."""
     p = Path(path)
     if p.is_file():
+        # imported here, not at the top: keeps start-up fast
         from sim_sources.mds1 import subject_from_filename
 
         return [subject_from_filename(p)]
@@ -239,10 +213,12 @@ def load_recording(path: str | os.PathLike, subject: str | None = None) -> Recor
     """
     p = Path(path)
     if p.is_file() and p.suffix.lower() == ".xdf":
+        # imported here, not at the top: keeps start-up fast
         from sim_sources.xdf import load_xdf
 
         return load_xdf(p, subject)
     if p.is_file():
+        # imported here, not at the top: keeps start-up fast
         from sim_sources.mds1 import load_mds1
 
         return load_mds1(p)
@@ -261,6 +237,7 @@ def load_recording(path: str | os.PathLike, subject: str | None = None) -> Recor
         raise RecordingError(f"{p}: no subject {name!r} (have {', '.join(subjects)})")
     if (p / name).is_dir():
         return _load_dir(p / name)
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.mds1 import load_mds1
 
     return load_mds1(p / f"{name}_ex1.mat")
@@ -404,6 +381,7 @@ def _load_video(d: Path, spec: Any, meta_path: Path) -> VideoSource | None:
         raise RecordingError(f"{meta_path}: field 'video' must be null or an object with a 'kind'")
     kind = spec["kind"]
     if kind == "synthetic":
+        # imported here, not at the top: keeps start-up fast
         from sim_sources.scene import SceneDescription, SyntheticScene
 
         path = d / spec.get("scene", "scene.json")
@@ -433,16 +411,13 @@ def _json_default(o: Any) -> Any:
     raise TypeError(f"not JSON serializable: {type(o).__name__}")
 
 
-def _nan_to_none(v: Any) -> Any:
-    return None if isinstance(v, float) and math.isnan(v) else v
-
-
 def save_recording(rec: Recording, directory: str | os.PathLike, jpeg_quality: int = 90) -> Path:
     """Write ``rec`` as a recording directory (format v1). Returns the directory.
 
     A synthetic scene is stored as its description (``scene.json``); any other video is written frame by
     frame as a JPEG log (slow for long recordings).
     """
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.scene import SyntheticScene
 
     d = Path(directory)
@@ -472,7 +447,7 @@ def save_recording(rec: Recording, directory: str | os.PathLike, jpeg_quality: i
         np.savez(d / "labels.npz", **arrays)
     movements = rec.movements or (rec.truth.movements if rec.truth is not None else ())
     if movements:
-        data = [{k: _nan_to_none(v) for k, v in asdict(m).items()} for m in movements]
+        data = [{k: json_safe(v) for k, v in asdict(m).items()} for m in movements]
         (d / "movements.json").write_text(json.dumps(data, default=_json_default))
     if rec.truth is not None:
         np.savez(d / "truth.npz", fixations=np.asarray(rec.truth.fixations, float))

@@ -9,8 +9,8 @@ import numpy as np
 
 from edge import wire
 from edge.keys import Keys
-from peers.session import ClockClient
-from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for
+from peers.runtime.clock import ClockClient
+from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for
 
 KEYS = Keys()
 

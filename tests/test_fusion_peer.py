@@ -18,9 +18,10 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from peers.session import open_loopback_session, serve_clock
-from peers.supervision import loopback_flags, spawn
-from tests.zenoh_util import free_port
+from peers.runtime.clock import serve_clock
+from peers.runtime.loopback import free_port
+from peers.runtime.session import open_loopback_session
+from peers.runtime.supervision import loopback_flags, spawn
 
 OFFSET = 100.0
 

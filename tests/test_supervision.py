@@ -1,4 +1,4 @@
-"""peers.supervision with real processes: a router and a monitor peer started as ``gazegrasp`` processes, their
+"""peers.runtime.supervision with real processes: a router and a monitor peer started as ``gazegrasp`` processes, their
 presence seen by an Observer, stopped with SIGINT and their exit codes collected; a peer that dies while being
 waited for fails the wait early with its log; a process that ignores SIGINT is escalated to a kill."""
 

@@ -11,13 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 import time
 
 import numpy as np
 
-from peers.arguments import add_data_argument, check_subject, data_path
+from edge.json_values import json_safe
+from peers.runtime.arguments import add_data_argument, check_subject, data_path
+from peers.runtime.frontend_options import add_frontend_arguments, frontend_params
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,38 +34,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="time range of the plot, s (default: the first 30 s)")
 
 
-def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> None:
-    """The front-end flags (also ``gazegrasp evaluate``'s and its ``--variant`` options)."""
-    parser.add_argument("--eta", type=float, default=default, help="Bollinger threshold (default 2)")
-    parser.add_argument("--percentile", type=float, default=default, help="volatility percentile (default 40)")
-    parser.add_argument("--history-s", type=float, default=default, help="threshold history, s (default 30)")
-    parser.add_argument("--min-relative-std", type=float, default=default,
-                        help="onset also needs Bollinger std >= this x mean (default 0.05; 0: the paper's rule)")
-    parser.add_argument("--mains-hz", type=float, default=default, help="powerline frequency (default 50)")
-
-
-def frontend_config(args: argparse.Namespace, cfg=None):
-    """``cfg`` (default :class:`edge.frontend.FrontEndConfig`) with the front-end flags of ``args`` applied."""
-    from dataclasses import replace
-
-    from edge.frontend import FrontEndConfig
-
-    cfg = cfg or FrontEndConfig()
-    if getattr(args, "eta", None) is not None:
-        cfg = replace(cfg, onsets=replace(cfg.onsets, eta=args.eta))
-    if getattr(args, "min_relative_std", None) is not None:
-        cfg = replace(cfg, onsets=replace(cfg.onsets, min_relative_std=args.min_relative_std))
-    if getattr(args, "percentile", None) is not None:
-        cfg = replace(cfg, fixations=replace(cfg.fixations, percentile=args.percentile))
-    if getattr(args, "history_s", None) is not None:
-        cfg = replace(cfg, fixations=replace(cfg.fixations, history_s=args.history_s))
-    if getattr(args, "mains_hz", None) is not None:
-        cfg = replace(cfg, powerline=replace(cfg.powerline, mains_hz=args.mains_hz))
-    return cfg
-
-
 def run_online(rec, cfg, progress: bool = True):
     """Replay ``rec`` through the online front end in tick-sized chunks; returns the concatenated output."""
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     from edge.frontend import FrontEnd, FrontEndOutput
@@ -86,19 +58,8 @@ def run_online(rec, cfg, progress: bool = True):
     return FrontEndOutput.concatenate(parts, fe.n_features)
 
 
-def _clean(value):
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _clean(v) for k, v in value.items()}
-    if isinstance(value, list):
-        return [_clean(v) for v in value]
-    if isinstance(value, np.generic):
-        return _clean(value.item())
-    return value
-
-
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.frontend import process_recording
     from edge.recording import RecordingError
     from edge.ticks import SignalError
@@ -106,7 +67,7 @@ def main(args: argparse.Namespace) -> int:
 
     check_subject(str(data_path(args)), args.subject)
     rec = load_recording(data_path(args), args.subject)  # a RecordingError: one line, exit 1 (peers.cli)
-    cfg = frontend_config(args)
+    cfg = frontend_params(args)
     t0 = time.perf_counter()
     try:
         out = process_recording(rec, cfg) if args.offline else run_online(rec, cfg, progress=not args.json)
@@ -128,7 +89,7 @@ def main(args: argparse.Namespace) -> int:
         _plot(rec, out, args.plot, args.plot_range, cfg)
         result["plot"] = args.plot
     if args.json:
-        print(json.dumps(_clean(result)))
+        print(json.dumps(json_safe(result)))
     else:
         _print_text(result)
     return 0
@@ -158,7 +119,8 @@ def _print_text(result: dict) -> None:
 
 
 def _plot(rec, out, path: str, span, cfg) -> None:
-    from peers.commands.figures import mark_synthetic, pyplot
+    # imported here, not at the top: keeps start-up fast
+    from peers.evaluation.figures import mark_synthetic, pyplot
     from sim_sources import is_synthetic
 
     plt = pyplot()

@@ -25,8 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from peers.arguments import add_data_argument, check_subject, data_path, positive_int
-from peers.errors import UsageError
+from peers.runtime.arguments import add_data_argument, check_subject, data_path, positive_int
+from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import list_subjects, load_recording
 
     subjects = list_subjects(path)
@@ -77,8 +78,9 @@ def summarize(path: Path, subject: str | None = None) -> dict[str, Any]:
 
 
 def _inspect_model(path: Path, args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.model_io import model_card
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     model = load_model(path)  # a ModelError: one line, exit 1 (peers.cli)
     card = {**model_card(model), "tick_cost": tick_cost(model)}

@@ -4,10 +4,10 @@
 
 The file's bytes go to the fusion peer's queryable ``P/U/fusion/model``; the peer validates the model and swaps
 it in between two ticks (see :mod:`peers.fusion`). Prints ``accepted <model_id>`` or ``refused: <reason>``
-(``--json``: the peer's answer as one object). The file is checked here first (:func:`peers.model_files.load_model`),
-so an unreadable file is a usage error (exit 2) before anything is sent (``--no-check`` sends it anyway, e.g. to
-test the peer's refusal). Exit 0 accepted, 1 refused or no answer (no fusion peer, or access denied: in the
-secure profile only the ``admin`` certificate may push models).
+(``--json``: the peer's answer as one object). The file is checked here first
+(:func:`peers.runtime.model_files.load_model`), so an unreadable file is a usage error (exit 2) before anything is
+sent (``--no-check`` sends it anyway, e.g. to test the peer's refusal). Exit 0 accepted, 1 refused or no answer (no
+fusion peer, or access denied: in the secure profile only the ``admin`` certificate may push models).
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
-from peers.errors import UsageError
-from peers.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.errors import UsageError
+from peers.runtime.model_push import push
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,39 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the answer as JSON")
 
 
-def push(session, keys, data: bytes, timeout: float = 10.0) -> dict:
-    """Send model bytes to the fusion peer; its answer, or ``{"accepted": False, "reason": "no answer ..."}``.
-
-    Waits (within ``timeout``) until the fusion peer's queryable is known to this session, then sends once: a
-    query sent before the routes are learnt would reach nobody (and resending could swap the model twice)."""
-    deadline = time.monotonic() + timeout
-    querier = session.declare_querier(keys.model, timeout=timeout)
-    try:
-        while not querier.matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.02)
-        if not querier.matching_status.matching:
-            return {"accepted": False, "reason": f"no fusion peer serves {keys.model} (waited {timeout:g} s; "
-                                                 "in the secure profile only the admin certificate may push)"}
-        replies = list(querier.get(payload=data))
-    finally:
-        querier.undeclare()
-    for reply in replies:
-        if reply.ok is not None:
-            try:
-                answer = json.loads(reply.ok.payload.to_bytes().decode())
-            except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-                return {"accepted": False, "reason": f"unreadable answer ({exc})"}
-            if isinstance(answer, dict):
-                return answer
-        elif reply.err is not None:
-            text = reply.err.payload.to_bytes().decode(errors="replace")
-            return {"accepted": False, "reason": f"error reply: {text}"}
-    return {"accepted": False, "reason": f"no answer from a fusion peer on {keys.model} within {timeout:g} s (in the "
-                                         "secure profile only the admin certificate may push)"}
-
-
 def main(args: argparse.Namespace) -> int:
-    from peers.model_files import load_model
+    # imported here, not at the top: keeps start-up fast
+    from peers.runtime.model_files import load_model
 
     if not args.model.is_file():
         raise UsageError(f"{args.model}: no such model file")

@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 KINDS = ("armband", "glasses", "hand")
 COMMAND_OF_KIND = {"hand": "actuator"}  # the command whose --driver takes drivers of a kind (default: the kind)

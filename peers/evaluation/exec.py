@@ -1,7 +1,7 @@
 """Executors for ``gazegrasp evaluate``'s jobs: a local spawn process pool, or a Dask cluster.
 
 Both hand out ``concurrent.futures.Future`` s (Dask's through ``client.get_executor()``), so one driver loop
-(:mod:`peers.commands.eval_run`) serves both. What differs is how a job's memory need is honoured:
+(:mod:`peers.evaluation.run`) serves both. What differs is how a job's memory need is honoured:
 
 - :class:`LocalPool`: ``ProcessPoolExecutor`` with the **spawn** start method (never fork: torch's thread pool
   and any live session do not survive a fork), ``workers`` processes (default: half the machine's CPU count,
@@ -93,16 +93,17 @@ class DaskCluster:
 
     def __init__(self, address: str, timeout_s: float = 30.0):
         try:
+            # imported here, not at the top: keeps start-up fast
             from distributed import Client
         except ImportError as exc:  # the extra is not installed
-            from peers.errors import UsageError
+            from peers.runtime.errors import UsageError
 
             raise UsageError("--scheduler needs dask.distributed: pip install 'gazegrasp[cluster]'") from exc
         self.address = address
         try:
             self.client = Client(address, timeout=timeout_s)
         except OSError as exc:
-            from peers.errors import UsageError
+            from peers.runtime.errors import UsageError
 
             raise UsageError(f"cannot connect to the Dask scheduler at {address}: {exc}") from exc
         self._executors: dict[int | None, object] = {}
@@ -128,6 +129,7 @@ class DaskCluster:
 
     def is_lost_worker(self, exc: BaseException) -> bool:
         # the scheduler reruns a lost worker's task itself; KilledWorker means it died allowed-failures times
+        # imported here, not at the top: keeps start-up fast
         from distributed.scheduler import KilledWorker
 
         return isinstance(exc, (KilledWorker, OSError, TimeoutError))
