@@ -82,7 +82,7 @@ def main(argv=None) -> int:
     from edge.krls import KRLSClassifier
     from edge.model_selection import GridSpec
     from edge.recalibration import IncrementalKRLS, first_repetitions, sample_stride
-    from peers.commands.train import session_samples
+    from peers.runtime.training import session_samples
 
     out: dict = {"data": "synthetic", "torch_threads": torch.get_num_threads()}
     t0 = time.perf_counter()

@@ -34,8 +34,9 @@ from edge import wire  # noqa: E402
 from edge.keys import Keys  # noqa: E402
 from edge.ros2 import node  # noqa: E402
 from peers.ros2 import Ros2Bridge, Ros2Options  # noqa: E402
-from peers.session import StreamStats, ZenohOptions  # noqa: E402
-from peers.supervision import free_port  # noqa: E402
+from peers.runtime.session import ZenohOptions  # noqa: E402
+from peers.runtime.stats import StreamStats  # noqa: E402
+from peers.runtime.supervision import free_port  # noqa: E402
 
 KEYS = Keys(user="bench")
 

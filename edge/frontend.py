@@ -56,8 +56,8 @@ class FrontEndParams:
         return 2.5 / fs if self.max_gap_s is None else float(self.max_gap_s)
 
 
-def config_from_json(d: dict | None) -> FrontEndConfig:
-    """The :class:`FrontEndConfig` of ``dataclasses.asdict(config)`` (a model's ``feature_settings["frontend"]``),
+def config_from_json(d: dict | None) -> FrontEndParams:
+    """The :class:`FrontEndParams` of ``dataclasses.asdict(config)`` (a model's ``feature_settings["frontend"]``),
     so the online front end computes the features the model was trained on (mDWT window/wavelet/levels, notch
     frequency); missing stages or fields keep their defaults, unknown fields are ignored."""
     d = d or {}
@@ -66,7 +66,7 @@ def config_from_json(d: dict | None) -> FrontEndConfig:
     for name, cls in kinds.items():
         given = d.get(name) or {}
         parts[name] = cls(**{k: v for k, v in given.items() if k in cls.__dataclass_fields__})
-    return FrontEndConfig(**parts, max_gap_s=d.get("max_gap_s"))
+    return FrontEndParams(**parts, max_gap_s=d.get("max_gap_s"))
 
 
 @dataclass

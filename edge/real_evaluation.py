@@ -40,7 +40,7 @@ import numpy as np
 
 from edge.datasets import DatasetParams, SampleSet
 from edge.evaluation import ScalingParams, TrainParams, fit_classifiers, predict_all
-from edge.frontend import FrontEndConfig
+from edge.frontend import FrontEndParams
 from edge.lda import LDAClassifier
 from edge.mdwt import mdwt_batch
 from edge.metrics import confusion_matrix
@@ -97,7 +97,7 @@ class RealEvalParams:
     below this many points counts as a tie."""
 
     windows: WindowParams = field(default_factory=WindowParams)
-    frontend: FrontEndConfig = field(default_factory=FrontEndConfig)
+    frontend: FrontEndParams = field(default_factory=FrontEndParams)
     grid: GridSpec = field(default_factory=default_grid)
     scaling: ScalingParams = field(default_factory=ScalingParams)
     methods: tuple[str, ...] = METHODS
@@ -110,7 +110,7 @@ class RealEvalParams:
         if unknown:
             raise RealEvalError(f"unknown method(s) {unknown}; expected some of {', '.join(METHODS)}")
 
-    def method_frontend(self) -> FrontEndConfig:
+    def method_frontend(self) -> FrontEndParams:
         """The front end of the method with its mDWT window = the evaluation window."""
         return replace(self.frontend, mdwt=replace(self.frontend.mdwt, window_s=self.windows.window_s))
 
@@ -143,7 +143,7 @@ def check_raw(kind: str) -> None:
                             "evaluate refuses it")
 
 
-def method_features(emg: np.ndarray, fs: float, ends: np.ndarray, frontend: FrontEndConfig) -> np.ndarray:
+def method_features(emg: np.ndarray, fs: float, ends: np.ndarray, frontend: FrontEndParams) -> np.ndarray:
     """The method's features of one file: causal powerline notch, then the mDWT of the windows ending at ``ends``
     -> (K, bands*C) float64 (what :class:`edge.frontend.FrontEnd` computes online for the file as a segment)."""
     y = causal_powerline(np.asarray(emg, dtype=np.float64), fs, frontend.powerline)

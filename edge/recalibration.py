@@ -44,8 +44,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from edge.factorization import NotPositiveDefinite
 from edge.kernels import CueKernel, MultiCueKernel, n_samples
-from edge.krls import KRLSClassifier, NotPositiveDefinite, check_is_fitted, cholesky_solve, one_vs_all_targets, ridge
+from edge.krls import KRLSClassifier, check_is_fitted, cholesky_solve, one_vs_all_targets, ridge
 from edge.reduced_set import TickBudgetParams, tick_terms
 
 _LABEL_TOLERANCE = 0.25  # |Y - (+-1)| above which a recovered training target is not a one-vs-all target

@@ -102,7 +102,7 @@ def load_checked_map(driver: str | None, map_path: str | None, model_path: str |
     """The grasp map a built-in driver of ``driver``'s name uses (None if it uses none and no file is given),
     checked to cover the taxonomy and the model's class names (UsageError naming the missing ones)."""
     from edge.grasp_map import HANDS, GraspMapError, default_grasp_map, load_grasp_map
-    from peers.errors import UsageError
+    from peers.runtime.errors import UsageError
 
     hand = driver if driver in HANDS else None
     if map_path is None and hand is None:
@@ -111,7 +111,7 @@ def load_checked_map(driver: str | None, map_path: str | None, model_path: str |
         gmap = load_grasp_map(map_path, hand) if map_path else default_grasp_map(hand)
         gmap.require(GRASPS, "the grasp taxonomy")
         if model_path:
-            from peers.model_files import load_model
+            from peers.runtime.model_files import load_model
 
             model = load_model(model_path)
             gmap.require(model.class_names, f"the model {model_path}")
@@ -126,7 +126,6 @@ def make_driver(spec: str | None, options: dict[str, str], log_path: str | None 
     hand (None)."""
     if spec:
         from peers import drivers
-        from peers.runtime.errors import UsageError
 
         context = None if ":" in spec else {"grasp_map": grasp_map, "safe_grasp": (safe_grasp, GRASPS[safe_grasp])}
         return drivers.create_driver("hand", spec, options, context=context)
@@ -200,7 +199,7 @@ class Actuator:
 
 
 def main(args: argparse.Namespace) -> int:
-    from peers.devices import print_driver_list_if_asked
+    from peers.runtime.devices import print_driver_list_if_asked
 
     if print_driver_list_if_asked("hand", args):
         return 0

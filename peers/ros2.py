@@ -45,20 +45,12 @@ from dataclasses import dataclass
 from edge import wire
 from edge.ros2 import cdr, node, rmw
 from edge.ros2.types import Ros2Error
-from peers.errors import UsageError
-from peers.session import (
-    HealthReporter,
-    Received,
-    Shutdown,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    declare_presence,
-    keys_from_args,
-    open_session,
-    subscribe_decoded,
-)
+from peers.runtime.errors import UsageError
+from peers.runtime.health import HealthReporter, declare_presence
+from peers.runtime.receiving import Received, subscribe_decoded
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args, open_session
+from peers.runtime.signals import Shutdown
+from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
 

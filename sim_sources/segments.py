@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 
 from edge.recording import RecordingError
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 #: fields with a meaning; the first present of SESSION_FIELDS makes SegmentInfo.session (all present, joined by "-")
 SESSION_FIELDS = ("session", "day", "split", "posture")

@@ -12,9 +12,9 @@ from pathlib import Path
 import zenoh
 
 from edge.access_control import parse_devices
-from peers.security import Deployment, write_deployment
-from peers.supervision import spawn
-from tests.zenoh_util import PEER_ENV, free_port, stop_peer, wait_for, wait_port
+from peers.runtime.loopback import PEER_ENV, free_port, stop_peer, wait_for, wait_port
+from peers.runtime.security import Deployment, write_deployment
+from peers.runtime.supervision import spawn
 
 ALL_DEVICES = ("router", "armband", "glasses", "fusion", "actuator", "recorder", "monitor")
 

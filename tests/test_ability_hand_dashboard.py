@@ -12,9 +12,9 @@ import numpy as np
 from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 from sim_sources.ability_hand_sim import AbilityHandSim
 from tests.dashboard_util import Dashboard, browser, needs_chromium
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
 

@@ -7,9 +7,9 @@ from edge import ability_hand as ah
 from edge.grasp_map import GripTarget, JointTarget, default_grasp_map
 from edge.hand_control import HandController, HandLimits, LinkParams
 from peers.drivers import create_driver
-from peers.errors import RuntimeFailure
+from peers.runtime.errors import RuntimeFailure
+from peers.runtime.loopback import wait_for
 from sim_sources.ability_hand_sim import AbilityHandSim
-from tests.zenoh_util import wait_for
 
 MAP = default_grasp_map()
 

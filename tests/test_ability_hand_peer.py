@@ -14,8 +14,8 @@ from edge.grasp_map import default_grasp_map
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
 from peers.recorder import read_event_log
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 from sim_sources.ability_hand_sim import AbilityHandSim
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
 MAP = default_grasp_map()
@@ -32,7 +32,7 @@ def _near(values, goal, tol=1.5):
 
 
 def _run(*args, timeout=60):
-    from peers.supervision import spawn
+    from peers.runtime.supervision import spawn
 
     proc = spawn(list(args))
     out, err = proc.communicate(timeout=timeout)
@@ -137,8 +137,8 @@ def test_bad_grasp_maps_are_refused_at_start(tmp_path, body, message):
 
 def test_a_model_grasp_with_no_entry_is_refused_naming_it(tmp_path):
     from peers.actuator import load_checked_map
-    from peers.errors import UsageError
-    from peers.model_files import save_model
+    from peers.runtime.errors import UsageError
+    from peers.runtime.model_files import save_model
     from tests.test_model_io import _model
 
     model, _, _ = _model()

@@ -15,8 +15,8 @@ from edge.access_control import (
     role_of,
 )
 from edge.keys import Keys
+from peers.runtime.loopback import wait_for
 from tests.secure_util import Collector, SecureRouter, make_deployment, open_device
-from tests.zenoh_util import wait_for
 
 KEYS = Keys(user="alice")
 REMOTE = zenoh.Locality.REMOTE  # forged puts: only what other sessions would receive counts

@@ -8,7 +8,15 @@ import numpy as np
 from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
-from tests.zenoh_util import Router, matched_publisher, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
+from peers.runtime.loopback import (
+    Router,
+    matched_publisher,
+    open_test_session,
+    spawn_peer,
+    stop_peer,
+    wait_for,
+    wait_present,
+)
 
 KEYS = Keys()
 

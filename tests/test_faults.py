@@ -24,9 +24,10 @@ import pytest
 from edge import wire
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
-from peers.security import CommandSigner
-from tests.secure_util import SecureRouter, emg_only_model, make_deployment, model_id_of, open_device, spawn_secure
-from tests.zenoh_util import wait_for, wait_present
+from peers.runtime.loopback import wait_for, wait_present
+from peers.runtime.security import CommandSigner
+from peers.runtime.stand_in_model import emg_only_model
+from tests.secure_util import SecureRouter, make_deployment, model_id_of, open_device, spawn_secure
 
 KEYS = Keys(user="alice")
 DEADMAN_S = 0.5  # actuator --deadman default

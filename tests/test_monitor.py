@@ -8,8 +8,8 @@ import numpy as np
 from edge import wire
 from edge.keys import Keys
 from peers.monitor import render
-from tests import zenoh_util
-from tests.zenoh_util import (
+from peers.runtime import loopback
+from peers.runtime.loopback import (
     HealthWatch,
     Router,
     matched_publisher,

@@ -31,7 +31,6 @@ from peers.runtime.security import (
     write_key,
 )
 from tests.secure_util import Collector, SecureRouter, flush_links, make_deployment, open_device
-from tests.zenoh_util import free_port, wait_for
 
 A, B = Keys(user="alice"), Keys(user="bob")
 DEVICES = ("router", "armband", "glasses", "fusion", "actuator", "monitor")

@@ -12,19 +12,11 @@ import numpy as np
 import pytest
 
 from edge import wire
-from peers.errors import UsageError
-from peers.session import (
-    Receiver,
-    Rejected,
-    StreamStats,
-    ZenohOptions,
-    add_key_arguments,
-    add_zenoh_arguments,
-    keys_from_args,
-    rejection_reason,
-    subscribe_decoded,
-)
-from tests.zenoh_util import Router, matched_publisher, open_test_session, wait_for
+from peers.runtime.errors import UsageError
+from peers.runtime.loopback import Router, matched_publisher, open_test_session, wait_for
+from peers.runtime.receiving import Receiver, Rejected, subscribe_decoded
+from peers.runtime.session import ZenohOptions, add_key_arguments, add_zenoh_arguments, keys_from_args
+from peers.runtime.stats import StreamStats, rejection_reason
 
 
 def _parse(*argv, default_mode="peer"):

@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 from edge.majority_vote import PAPER_K, MajorityVote, MajorityVoteParams, majority_vote_batch
 from edge.pipeline import FusionPipeline, PipelineEvents, PipelineParams
 from edge.vision_jobs import VirtualLatencyWorker, decode_frame
+from peers.runtime.loopback import wait_for
 from tests.pipeline_stages import TinyFrontEnd, TinyPredictor
-from tests.zenoh_util import wait_for
 
 FS = 1000.0
 C = 2

@@ -10,7 +10,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from edge.frontend import FrontEnd, FrontEndConfig, config_from_json
+from edge.frontend import FrontEnd, FrontEndParams, config_from_json
 from edge.mdwt import MdwtParams
 from edge.real_evaluation import (
     METHOD,
@@ -70,7 +70,7 @@ def test_method_features_equal_the_online_front_end(fs, mdwt):
     offline twin's (the model's front end settings, rebuilt from JSON as the fusion peer does)."""
     from dataclasses import asdict
 
-    params = RealEvalParams(frontend=replace(FrontEndConfig(), mdwt=mdwt))
+    params = RealEvalParams(frontend=replace(FrontEndParams(), mdwt=mdwt))
     cfg = config_from_json(asdict(params.method_frontend()))
     assert cfg == params.method_frontend()
     rng = np.random.default_rng(2)
@@ -171,7 +171,7 @@ def test_trained_model_drives_the_fusion_front_end(tmp_path, capsys):
     the model's feature settings) and predictor give the offline pipeline's predictions on a test file."""
     from edge.model_io import model_card
     from peers.fusion import _front_end
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     data = write_ci_fixture(tmp_path / "ci", subjects=("1",))
     path = tmp_path / "S1.model.npz"

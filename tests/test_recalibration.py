@@ -146,7 +146,7 @@ def _samples(rng, reps=(1, 2, 3), per=30, visual_dim=16, shift=0.0):
 
 
 def test_model_recalibration_ids_lineage_and_generations_round_trip(tmp_path):
-    from peers.model_files import load_model, save_model
+    from peers.runtime.model_files import load_model, save_model
     from tests.test_model_io import _model
 
     model, _, _ = _model()

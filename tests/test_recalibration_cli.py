@@ -11,8 +11,8 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 from tests.test_calibration_peers import Collector, _cli, _flags
-from tests.zenoh_util import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 KEYS = Keys()
 
@@ -20,8 +20,8 @@ KEYS = Keys()
 @pytest.fixture(scope="module")
 def sessions(tmp_path_factory):
     """Day 1 (trained, EMG-only) and day 2 of subject S001 (other timeline and noise; armband rotated)."""
-    from peers.commands.train import train_recording
-    from peers.model_files import save_model
+    from peers.runtime.model_files import save_model
+    from peers.runtime.training import train_recording
     from sim_sources import generate_subject, save_recording
 
     d = tmp_path_factory.mktemp("recal")
@@ -35,7 +35,7 @@ def sessions(tmp_path_factory):
 
 
 def test_recalibrate_writes_a_child_model(sessions, tmp_path):
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     d = sessions
     out = _cli("recalibrate", "--model", str(d / "day1.npz"), "--data", str(d / "day2"), "--out",
@@ -60,7 +60,7 @@ def test_recalibrate_writes_a_child_model(sessions, tmp_path):
 
 def test_recalibrate_refusals_one_line(sessions, tmp_path, capsys):
     from peers.cli import main
-    from peers.model_files import load_model, save_model
+    from peers.runtime.model_files import load_model, save_model
 
     d = sessions
     base = ["--data", str(d / "day2"), "--out", str(tmp_path / "x.npz")]
@@ -89,7 +89,7 @@ def test_recalibrate_refusals_one_line(sessions, tmp_path, capsys):
 
 
 def test_recalibrated_model_swaps_live_and_rolls_back(sessions, tmp_path):
-    from peers.model_files import load_model
+    from peers.runtime.model_files import load_model
 
     d = sessions
     child = tmp_path / "day2.npz"

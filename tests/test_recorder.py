@@ -11,10 +11,7 @@ from edge import wire
 from edge.keys import Keys
 from peers.recorder import RecordingWriter, read_event_log
 from peers.runtime import loopback
-from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
-from sim_sources import load_recording
-from tests.replay_fixtures import array_recording
-from tests.zenoh_util import (
+from peers.runtime.loopback import (
     HealthWatch,
     matched_publisher,
     open_test_session,
@@ -23,6 +20,8 @@ from tests.zenoh_util import (
     wait_for,
     wait_present,
 )
+from sim_sources import load_recording
+from tests.replay_fixtures import array_recording
 
 loopback.PEER_ENV["PYTHONPATH"] = os.pathsep.join(
     [os.path.dirname(__file__), loopback.PEER_ENV.get("PYTHONPATH", "")])

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from peers.devices import match_release_log
+from peers.runtime.devices import match_release_log
 
 
 def test_rows_are_found_by_scheduled_time_not_position():

@@ -13,8 +13,8 @@ from edge import wire
 from edge.grasp_map import default_grasp_map
 from edge.keys import Keys
 from edge.taxonomy import GRASPS
+from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 from sim_sources.ability_hand_sim import AbilityHandSim
-from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 rosbags_typesys = pytest.importorskip("rosbags.typesys")
 STORE = rosbags_typesys.get_typestore(rosbags_typesys.Stores.ROS2_JAZZY)

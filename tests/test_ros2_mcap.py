@@ -167,8 +167,8 @@ def test_bad_export_arguments(tmp_path, capsys):
 
 def test_a_session_recorded_by_gazegrasp_record_exports_whole(router, tmp_path, capsys):
     """The real recorder peer records what a test session publishes; the export holds every sample of it."""
+    from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
     from sim_sources import load_recording
-    from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
     keys = Keys(user="mcapuser")
     out_dir = tmp_path / "recorded"

@@ -17,7 +17,7 @@ import zenoh.ext
 from edge import wire
 from edge.keys import Keys
 from edge.ros2 import rmw
-from tests.zenoh_util import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
+from peers.runtime.loopback import open_test_session, spawn_peer, stop_peer, wait_for, wait_present
 
 rosbags_typesys = pytest.importorskip("rosbags.typesys")
 STORE = rosbags_typesys.get_typestore(rosbags_typesys.Stores.ROS2_JAZZY)

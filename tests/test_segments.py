@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 from sim_sources.segments import (
     PRESETS,
     Layout,

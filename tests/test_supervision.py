@@ -13,7 +13,7 @@ import pytest
 
 from edge import wire
 from edge.keys import Keys
-from peers.supervision import Observer, Peer, free_port, loopback_flags, stop_process, wait_for, wait_port
+from peers.runtime.supervision import Observer, Peer, free_port, loopback_flags, stop_process, wait_for, wait_port
 
 KEYS = Keys()
 

@@ -9,9 +9,9 @@ import zenoh
 
 from edge.access_control import common_name
 from edge.keys import Keys
-from peers.security import TlsFiles, load_cert, load_key, make_device_cert, tls_section, write_cert, write_key
+from peers.runtime.loopback import wait_for
+from peers.runtime.security import TlsFiles, load_cert, load_key, make_device_cert, tls_section, write_cert, write_key
 from tests.secure_util import Collector, SecureRouter, make_deployment, open_device, router_port
-from tests.zenoh_util import wait_for
 
 KEYS = Keys(user="alice")
 

@@ -13,8 +13,8 @@ import json
 import sys
 from pathlib import Path
 
-from peers.arguments import add_data_argument, existing_path, positive_float
-from peers.errors import UsageError
+from peers.runtime.arguments import add_data_argument, existing_path, positive_float
+from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -17,11 +17,11 @@ import sys
 import time
 from pathlib import Path
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from peers.arguments import positive_int
+    from peers.runtime.arguments import positive_int
     from sim_sources.segments import add_layout_arguments
 
     parser.add_argument("src", type=Path, metavar="SRC", help="the dataset's folder (e.g. a clone of its repository)")

@@ -1,7 +1,7 @@
 """``gazegrasp inspect --data PATH [--subject ID] [--json]``: summarize a recording (directory or MDS1 .mat
 file); ``gazegrasp inspect --model FILE [--json]``: a model file (``.npz`` of ``gazegrasp train``);
 ``gazegrasp inspect --data DIR --preset NAME | --layout PATTERN --fs HZ`` (or an imported folder): a real dataset
-of one file per repetition x class (:mod:`peers.commands.segment_summary`). The older
+of one file per repetition x class (:mod:`sim_sources.segment_summary`). The older
 ``gazegrasp inspect PATH`` (either kind) still works.
 
 A model: ``--json`` prints ``model_id``, ``subject``, ``created``, ``grid``, ``cv_accuracy``, ``cues`` (and
@@ -38,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     from sim_sources.segments import add_layout_arguments
 
-    add_layout_arguments(parser)  # a real dataset of one file per repetition x class (peers.commands.segment_summary)
+    add_layout_arguments(parser)  # a real dataset of one file per repetition x class (sim_sources.segment_summary)
     parser.add_argument("--workers", type=positive_int, default=1, metavar="N",
                         help="processes parsing a real dataset's files (default 1)")
 
@@ -128,7 +128,7 @@ def tick_cost(model, ticks: int = 300) -> dict:
 
 
 def _inspect_segments(path: Path, ds, args: argparse.Namespace) -> int:
-    from peers.commands.segment_summary import print_summary, summarize_segments
+    from sim_sources.segment_summary import print_summary, summarize_segments
 
     if args.subject is not None and args.subject not in ds.subjects():
         raise UsageError(f"--subject {args.subject}: not in {path} (subjects: {', '.join(ds.subjects())})")

@@ -22,7 +22,7 @@ import sys
 import time
 from pathlib import Path
 
-from peers.arguments import add_data_argument, check_subject, positive_int
+from peers.runtime.arguments import add_data_argument, check_subject, positive_int
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -67,9 +67,9 @@ def main(args: argparse.Namespace) -> int:
         sample_stride,
     )
     from edge.recording import RecordingError
-    from peers.commands.train import session_samples
-    from peers.errors import RuntimeFailure, UsageError
-    from peers.model_files import load_model, save_model
+    from peers.runtime.errors import RuntimeFailure, UsageError
+    from peers.runtime.model_files import load_model, save_model
+    from peers.runtime.training import session_samples
     from sim_sources import load_recording
 
     t0 = time.perf_counter()

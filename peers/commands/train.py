@@ -49,7 +49,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"fitted to the full model, edge.reduced_set; default {DEFAULT_TICK_ROWS}; 'all': the "
                              "paper's full model)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
-    from peers.commands import train_segments  # real datasets of one file per repetition x class (issue 25)
+    from peers.evaluation import (
+        segment_training as train_segments,  # real datasets of one file per repetition x class (issue 25)
+    )
 
     train_segments.add_arguments(parser)
 
@@ -57,10 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     import resource
 
-    from peers.commands.evaluate_segments import uses_segments
+    from peers.evaluation.segments import uses_segments
 
     if uses_segments(args):
-        from peers.commands.train_segments import main as segments_main
+        from peers.evaluation.segment_training import main as segments_main
 
         return segments_main(args)
 

@@ -38,7 +38,7 @@ from edge import wire
 from edge.grasp_map import GraspMap, JointTarget, default_grasp_map
 from edge.hand_control import HandController, HandLimits, LinkParams
 from peers.drivers import REQUIRED, Option, require
-from peers.errors import RuntimeFailure, UsageError
+from peers.runtime.errors import RuntimeFailure, UsageError
 
 KIND = "hand"
 NAME = "ability-hand"

@@ -115,7 +115,7 @@ def parse_variants(args: argparse.Namespace) -> list[Variant]:
     """The variants of the command line (without ``--variant``: one, "default", from the flags)."""
     if not args.variant:
         return [_variant("default", "", args)]
-    parser = _VariantParser(prog="--variant", add_help=False)
+    parser = _VariantParser(prog="--variant", add_help=False, allow_abbrev=False)
     add_pipeline_arguments(parser, argparse.SUPPRESS)
     out = []
     for spec in args.variant:

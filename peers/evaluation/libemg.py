@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 
 def check_libemg() -> None:

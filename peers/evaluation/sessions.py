@@ -24,7 +24,7 @@ import sys
 import time
 from pathlib import Path
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 FORMAT = "gazegrasp-sessions-report"
 VERSION = 1
@@ -39,7 +39,7 @@ DEFAULT_SESSIONS: dict[str, tuple[dict[str, list[str]], str, list[str]]] = {
 
 def add_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--adapt`` and its options (added to ``gazegrasp evaluate``)."""
-    from peers.arguments import add_list_argument, positive_int
+    from peers.runtime.arguments import add_list_argument, positive_int
 
     g = parser.add_argument_group("cross-session evaluation (with --preset/--layout)")
     add_list_argument(g, "--adapt", what="strategies", example="none,recalibrate", default=None,
@@ -58,7 +58,7 @@ def uses_sessions(args: argparse.Namespace) -> bool:
 def session_plan(args: argparse.Namespace, ds, preset: str | None) -> tuple[dict, str, list[str], dict]:
     """(training selection, session field, test session values, other test fields) from the options or the
     preset (UsageError when neither says it)."""
-    from peers.commands.evaluate_segments import selections
+    from peers.evaluation.segments import selections
 
     given = any(getattr(args, o, None) for o in ("train", "test", "train_reps", "test_reps", "train_days",
                                                  "test_days"))
@@ -90,7 +90,7 @@ def params_from_args(args: argparse.Namespace):
 
     from edge.cross_session import BASELINE, METHOD, CrossSessionParams
     from edge.real_evaluation import RealEvalError
-    from peers.commands.evaluate_segments import params_from_args as real_params
+    from peers.evaluation.segments import params_from_args as real_params
 
     real = replace(real_params(args), methods=(METHOD, BASELINE))
     try:
@@ -104,9 +104,10 @@ def main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from edge.cross_session import evaluate_subject_sessions, natural_key, summarize_sessions
+    from edge.json_values import json_safe
     from edge.real_evaluation import check_raw
-    from peers.commands.eval_jobs import clean, write_json
-    from peers.commands.evaluate_segments import check_plan
+    from peers.evaluation.jobs import write_json
+    from peers.evaluation.segments import check_plan
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
 
@@ -141,7 +142,7 @@ def main(args: argparse.Namespace) -> int:
             results[s] = evaluate_subject_sessions(train, sessions, ds.fs, params)
         except (ValueError, RecordingError) as exc:  # a broken subject: reported, the others go on
             failed[s] = str(exc)
-    report = clean({
+    report = json_safe({
         "format": FORMAT, "version": VERSION, "real": True, "synthetic": False,
         "note": "REAL data: recordings of people from a public dataset, EMG only",
         "data": str(args.data), "dataset": {"preset": preset, "pattern": layout.pattern if layout else None,
@@ -163,7 +164,7 @@ def main(args: argparse.Namespace) -> int:
 def write_session_figure(report: dict, out: Path) -> Path:
     """``sessions.png``: mean accuracy over subjects vs session, one line per strategy x method, the training
     session's cross-validated accuracy as the first point; marked REAL data."""
-    from peers.commands.figures import pyplot
+    from peers.evaluation.figures import pyplot
 
     plt = pyplot()
     s = report["summary"]

@@ -7,7 +7,7 @@ The model (:func:`edge.real_evaluation.train_method_model`) is what the fusion p
 fallback), the dataset's rate and channel count, the front end's notch and mDWT settings in its
 ``feature_settings`` (the peer's online front end rebuilds them: :func:`edge.frontend.config_from_json`), class
 names from the dataset. Without a split option a preset's default training split is used
-(:data:`peers.commands.evaluate_segments.DEFAULT_SPLITS`).
+(:data:`peers.evaluation.segments.DEFAULT_SPLITS`).
 """
 
 from __future__ import annotations
@@ -20,7 +20,7 @@ import time
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The real-data options of ``gazegrasp train``."""
-    from peers.arguments import add_list_argument
+    from peers.runtime.arguments import add_list_argument
     from sim_sources.segments import add_layout_arguments
 
     if "--layout" not in getattr(parser, "_option_string_actions", {}):
@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="training files: values of the day field")
     g.add_argument("--window-ms", type=float, default=200.0, help="analysis window, ms (default 200)")
     g.add_argument("--step-ms", type=float, default=50.0, help="training window step, ms (default 50)")
-    from peers.commands.evaluate_segments import add_mdwt_arguments
+    from peers.evaluation.segments import add_mdwt_arguments
 
     add_mdwt_arguments(g)
     if "--mains-hz" not in getattr(parser, "_option_string_actions", {}):
@@ -45,9 +45,9 @@ def main(args: argparse.Namespace) -> int:
     import resource
 
     from edge.real_evaluation import check_raw, train_method_model
-    from peers.commands.evaluate_segments import DEFAULT_SPLITS, _labelled, _split_field, check_plan, params_from_args
-    from peers.errors import UsageError
-    from peers.model_files import save_model
+    from peers.evaluation.segments import DEFAULT_SPLITS, _labelled, _split_field, check_plan, params_from_args
+    from peers.runtime.errors import UsageError
+    from peers.runtime.model_files import save_model
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
 
@@ -91,7 +91,7 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        from peers.commands.train import format_choice
+        from peers.runtime.training import format_choice
 
         print(f"wrote {path} (model_id {summary['model_id']}): REAL subject {args.subject}, {ds.fs:g} Hz x "
               f"{ds.n_channels} channels, {summary['n_train']} training windows, {summary['total_s']:.1f} s")

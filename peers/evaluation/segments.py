@@ -13,7 +13,7 @@ combine. Without any, a preset's authors' split is used (:data:`DEFAULT_SPLITS`)
 work: an unknown subject, split value or a test class absent from a subject's training files is one line, exit 2.
 
 One job per subject (:func:`run_subject_job`) on the same executors as the protocol's jobs
-(:mod:`peers.commands.eval_exec`: a local spawn pool, or Dask with ``--scheduler``); finished subjects are stored
+(:mod:`peers.evaluation.exec`: a local spawn pool, or Dask with ``--scheduler``); finished subjects are stored
 in ``OUT/jobs/segments/`` (a rerun with the same settings reuses them). ``OUT/report.json`` ("format":
 "gazegrasp-real-report", "real": true) holds per subject every method's accuracy and confusion matrix and the
 method's chosen hyper-parameters; ``summary``: per method mean / median / worst subject, the method's wins / ties /
@@ -31,7 +31,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from peers.errors import UsageError
+from peers.runtime.errors import UsageError
 
 FORMAT = "gazegrasp-real-report"
 VERSION = 1
@@ -55,7 +55,7 @@ DEFAULT_MAINS_HZ = {"contraction-intensity": 60.0, "ciil-electrode-shift": 60.0,
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The real-data options of ``gazegrasp evaluate`` (the layout options come from the reader)."""
-    from peers.arguments import add_list_argument
+    from peers.runtime.arguments import add_list_argument
     from sim_sources.segments import add_layout_arguments
 
     if "--layout" not in getattr(parser, "_option_string_actions", {}):
@@ -108,7 +108,7 @@ class SubjectJob:
 
     @property
     def key(self) -> str:
-        from peers.commands.eval_jobs import _digest
+        from peers.evaluation.jobs import _digest
 
         return _digest({"v": JOB_VERSION, "root": self.root, "layout": repr(self.layout), "subject": self.subject,
                         "train": self.train, "test": self.test, "params": self.params.to_json(),
@@ -135,7 +135,7 @@ def _labelled(ds, infos, classes: list[str]):
 
 def run_subject_job(job: SubjectJob) -> dict:
     """Run (or find stored) one subject. Returns {"ok", "path", "seconds", "reused"} or {"ok": False, "error"}."""
-    from peers.commands.eval_jobs import _failure, _set_threads, write_json
+    from peers.evaluation.jobs import _failure, _set_threads, write_json
 
     t0 = time.perf_counter()
     try:
@@ -154,15 +154,15 @@ def run_subject_job(job: SubjectJob) -> dict:
         train = _labelled(ds, ds.select(job.subject, **{k: list(v) for k, v in job.train}), classes)
         test = _labelled(ds, ds.select(job.subject, **{k: list(v) for k, v in job.test}), classes)
         if job.baseline == "libemg":
-            from peers.commands.libemg_baselines import evaluate_subject_libemg
+            from peers.evaluation.libemg import evaluate_subject_libemg
 
             result = evaluate_subject_libemg(train, test, ds.fs, len(classes), job.params)
         else:
             result = evaluate_subject(train, test, ds.fs, len(classes), job.params)
-        from peers.commands.eval_jobs import clean
+        from edge.json_values import json_safe
 
         write_json(job.path, {"format": "gazegrasp-real-subject", "version": JOB_VERSION, "key": job.key,
-                              "subject": job.subject, "result": clean(result)})
+                              "subject": job.subject, "result": json_safe(result)})
         return {"ok": True, "path": str(job.path), "seconds": time.perf_counter() - t0, "reused": False}
     except Exception as exc:  # a broken subject: reported, the others go on
         return _failure(exc, t0)
@@ -241,8 +241,8 @@ def params_from_args(args: argparse.Namespace):
 
     from edge.model_selection import GridSpec
     from edge.real_evaluation import METHODS, RealEvalError, RealEvalParams, WindowParams, default_grid
-    from peers.commands.fixations import frontend_config
-    from peers.commands.train import grid_by_name
+    from peers.runtime.frontend_options import frontend_params
+    from peers.runtime.training import grid_by_name
 
     try:
         grid = default_grid()
@@ -253,7 +253,7 @@ def params_from_args(args: argparse.Namespace):
         if not (args.window_ms > 0 and args.step_ms > 0):
             raise RealEvalError("--window-ms and --step-ms must be > 0")
         methods = tuple(args.methods) if args.methods else METHODS
-        frontend = frontend_config(args)
+        frontend = frontend_params(args)
         preset = getattr(args, "preset", None)
         if getattr(args, "mains_hz", None) is None and preset in DEFAULT_MAINS_HZ:
             frontend = replace(frontend, powerline=replace(frontend.powerline, mains_hz=DEFAULT_MAINS_HZ[preset]))
@@ -275,8 +275,9 @@ def params_from_args(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
+    from edge.json_values import json_safe
     from edge.real_evaluation import check_raw, summarize
-    from peers.commands.eval_jobs import clean, write_json
+    from peers.evaluation.jobs import write_json
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
 
@@ -284,7 +285,7 @@ def main(args: argparse.Namespace) -> int:
     layout = layout_from_args(args)
     params = params_from_args(args)
     if args.baseline == "libemg":
-        from peers.commands.libemg_baselines import check_libemg
+        from peers.evaluation.libemg import check_libemg
 
         check_libemg()
     root = os.path.abspath(args.data)
@@ -312,7 +313,7 @@ def main(args: argparse.Namespace) -> int:
     results, failed, stats = _run(jobs, args)
     subj = {s: results[s] for s in subjects if s in results}
     classes = ds.classes()
-    report = clean({
+    report = json_safe({
         "format": FORMAT, "version": VERSION, "real": True, "synthetic": False,
         "note": "REAL data: recordings of people from a public dataset, EMG only",
         "data": str(args.data), "dataset": {"preset": getattr(args, "preset", None), "pattern": layout.pattern,
@@ -338,7 +339,7 @@ def _run(jobs: list[SubjectJob], args) -> tuple[dict, dict, dict]:
 
     from tqdm import tqdm
 
-    from peers.commands.eval_exec import make_executor
+    from peers.evaluation.exec import make_executor
 
     results: dict = {}
     failed: dict = {}
@@ -380,7 +381,7 @@ def write_real_figures(report: dict, out: Path) -> list[Path]:
     import numpy as np
 
     from edge.real_evaluation import METHOD
-    from peers.commands.figures import pyplot
+    from peers.evaluation.figures import pyplot
 
     plt = pyplot()
     subjects = list(report["subjects"])
