@@ -1,4 +1,10 @@
-"""Grasp-onset detection from EMG (paper III-A): RMS envelope, AvgRmsEmg and Bollinger bands.
+"""Grasp-onset detection from EMG (paper III-A): RMS envelope, AvgRmsEmg and Bollinger bands; rule dispatch.
+
+Rules (``OnsetParams.rule``; docs/onsets.md compares them on real and synthetic EMG):
+- ``rest`` (the default): AvgRmsEmg against the user's rest level, hysteresis, minimum durations, slow tracking
+  (:mod:`edge.onset_rules`); ``hodges`` (Hodges & Bui 1996) and ``tkeo`` (Li 2007) there too.
+- ``paper``: the paper's Bollinger rule exactly (below; ``min_relative_std`` ignored, i.e. 0).
+- ``gated``: the Bollinger rule with the relative-width gate ``min_relative_std`` (the previous default).
 
 - Per channel, RMS over the trailing tau_rms = 300 ms of (powerline-filtered) EMG samples;
   AvgRmsEmg = mean of the channel RMS values (volts).
@@ -18,7 +24,7 @@ Choices where the paper is silent (documented, tested):
   reached by noise (several times a second); the gate keeps only real rises. Default 0.05, chosen by the
   ablation ``gazegrasp evaluate --variant paper="--min-relative-std 0" --variant gated=`` on 5 synthetic
   subjects (README, "Onset rule"): higher EMG+CNN accuracy and lower MER at every vote length than the paper's
-  rule. ``min_relative_std=0`` is the paper's rule exactly.
+  rule. ``rule="paper"`` (or "gated" with ``min_relative_std=0``) is the paper's rule exactly.
 - Onset ids count rising edges of the active state from 1; the id stays on the ticks after the onset ends
   (the "latest onset"), 0 before the first.
 
@@ -34,7 +40,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from edge.onset_rules import REFERENCED_RULES, RestReference, RuleDetector, rule_offline
 from edge.ticks import SignalError, TickCounter, tick_ends
+
+RULES = ("rest", "paper", "gated", "hodges", "tkeo")
 
 
 @dataclass(frozen=True)
@@ -46,7 +55,36 @@ class OnsetParams:
     boll_s: float = 0.3
     eta: float = 2.0
     step_s: float = 0.01
-    min_relative_std: float = 0.05  # relative-width gate (0 = the paper's rule): see the module docstring
+    min_relative_std: float = 0.05  # relative-width gate of rule "gated": see the module docstring
+    rule: str = "rest"  # one of RULES
+    # referenced rules (edge.onset_rules): conditioning and envelope
+    highpass_hz: float = 20.0  # causal high-pass before the envelope (0: none)
+    env_s: float = 0.1  # rule "rest": AvgRmsEmg window, s
+    lowpass_hz: float = 50.0  # "hodges"/"tkeo": low-pass of the rectified signal, Hz
+    window_s: float = 0.025  # "hodges"/"tkeo": the mean over this window is compared with the threshold, s
+    h: float = 3.0  # threshold = rest mean + h x rest SD ("rest": also at least on_ratio x rest mean)
+    on_ratio: float = 2.0  # "rest": onset threshold >= this x rest level
+    off_ratio: float = 1.5  # "rest": release below this x rest level (hysteresis)
+    min_on_s: float = 0.03  # "rest": above the onset threshold this long before the onset is declared, s
+    min_off_s: float = 0.2  # "rest": below the release threshold this long before the onset ends, s
+    track_s: float = 60.0  # "rest": time constant of the slow rest-level tracking, s (0: no tracking)
+    init_s: float = 2.0  # without a calibration reference: the stream's first init_s is taken as rest, s
+
+    def __post_init__(self) -> None:
+        if self.rule not in RULES:
+            raise ValueError(f"unknown onset rule {self.rule!r}; choose one of {', '.join(RULES)}")
+        if self.rule == "rest" and not 1.0 <= self.off_ratio <= self.on_ratio:
+            raise ValueError(f"need 1 <= off_ratio <= on_ratio, got {self.off_ratio}, {self.on_ratio}")
+
+    @property
+    def referenced(self) -> bool:
+        """True for the rules that compare with a rest reference (edge.onset_rules)."""
+        return self.rule in REFERENCED_RULES
+
+    @property
+    def gate(self) -> float:
+        """The relative-width gate in force (0 for the paper's rule)."""
+        return self.min_relative_std if self.rule == "gated" else 0.0
 
     def rms_len(self, fs: float) -> int:
         return max(int(round(self.rms_s * fs)), 1)
@@ -57,19 +95,27 @@ class OnsetParams:
 
 @dataclass
 class OnsetTrack:
-    """Per-tick onset values: AvgRmsEmg (volts), Bollinger score, active flag, onset id; shapes (K,)."""
+    """Per-tick onset values, shapes (K,): the rule's envelope (AvgRmsEmg, volts, for "paper"/"gated"/"rest";
+    the low-passed rectified mean for "hodges", its TKE for "tkeo"), the score (Bollinger b, or rest standard
+    deviations above the rest level), active flag, onset id; ``threshold``: the envelope's onset threshold
+    (upper Bollinger band, or the rest rule's), NaN where undefined."""
 
     avg_rms: np.ndarray
     bollinger: np.ndarray
     active: np.ndarray
     onset_id: np.ndarray
+    threshold: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.threshold is None:
+            self.threshold = np.full(len(self.avg_rms), np.nan)
 
     @staticmethod
     def concatenate(parts: list[OnsetTrack]) -> OnsetTrack:
         if not parts:
             return OnsetTrack(np.zeros(0), np.zeros(0), np.zeros(0, bool), np.zeros(0, np.int64))
         return OnsetTrack(*(np.concatenate([getattr(p, f) for p in parts])
-                            for f in ("avg_rms", "bollinger", "active", "onset_id")))
+                            for f in ("avg_rms", "bollinger", "active", "onset_id", "threshold")))
 
 
 def _prefix_mean(a: np.ndarray) -> np.ndarray:
@@ -97,8 +143,8 @@ def bollinger_stats(windows: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nda
 def onset_active(b: np.ndarray, mean: np.ndarray, std: np.ndarray, p: OnsetParams) -> np.ndarray:
     """b >= eta, and (extension, when ``min_relative_std`` > 0) a band at least that wide relative to the mean."""
     active = b >= p.eta
-    if p.min_relative_std > 0:
-        active &= std >= p.min_relative_std * mean
+    if p.gate > 0:
+        active &= std >= p.gate * mean
     return active
 
 
@@ -109,11 +155,12 @@ def _onset_ids(active: np.ndarray, last_id: int, was_active: bool) -> np.ndarray
 
 
 def onsets_offline(emg: np.ndarray, fs: float, params: OnsetParams | None = None,
-                   last_id: int = 0) -> tuple[np.ndarray, OnsetTrack]:
+                   last_id: int = 0, reference: RestReference | None = None) -> tuple[np.ndarray, OnsetTrack]:
     """Vectorized twin of :class:`OnsetDetector` over one continuous segment of filtered EMG (T, C) volts.
 
     Returns the tick end indices (K,) (exclusive, :func:`edge.ticks.tick_ends`) and the track; onset ids
-    continue from ``last_id`` (the previous segment's last id).
+    continue from ``last_id`` (the previous segment's last id). ``reference``: the rest reference of a
+    referenced rule (None: learned from the segment's first ``init_s``).
     """
     p = params or OnsetParams()
     x = np.asarray(emg, dtype=np.float64)
@@ -121,6 +168,9 @@ def onsets_offline(emg: np.ndarray, fs: float, params: OnsetParams | None = None
         raise SignalError(f"EMG must be (T, C), got shape {x.shape}")
     if not np.isfinite(x).all():
         raise SignalError("EMG contains NaN or inf")
+    if p.referenced:
+        offs, env, score, thr, active = rule_offline(x, fs, p, reference)
+        return offs, OnsetTrack(env, score, active, _onset_ids(active, last_id, False), thr)
     e = tick_ends(len(x), fs, p.step_s)
     n = p.rms_len(fs)
     cs = np.concatenate([np.zeros((1, x.shape[1])), np.cumsum(x * x, axis=0)])
@@ -132,7 +182,7 @@ def onsets_offline(emg: np.ndarray, fs: float, params: OnsetParams | None = None
     if len(e) >= m:
         b[m - 1:], mean[m - 1:], std[m - 1:] = bollinger_stats(np.lib.stride_tricks.sliding_window_view(avg, m))
     active = onset_active(b, mean, std, p)
-    return e, OnsetTrack(avg, b, active, _onset_ids(active, last_id, False))
+    return e, OnsetTrack(avg, b, active, _onset_ids(active, last_id, False), mean + p.eta * std)
 
 
 class OnsetDetector:
@@ -141,8 +191,11 @@ class OnsetDetector:
     ``push(chunk (n, C)) -> (tick end offsets in 1..n, OnsetTrack)``. Constant work per sample and per tick.
     """
 
-    def __init__(self, fs: float, n_channels: int, params: OnsetParams | None = None) -> None:
+    def __init__(self, fs: float, n_channels: int, params: OnsetParams | None = None,
+                 reference: RestReference | None = None) -> None:
         self.params = params or OnsetParams()
+        # a referenced rule (edge.onset_rules): its own stages; the Bollinger state below is then unused
+        self.rule = RuleDetector(fs, n_channels, self.params, reference) if self.params.referenced else None
         self.fs = float(fs)
         self.n_channels = int(n_channels)
         self.n_rms = self.params.rms_len(self.fs)
@@ -152,7 +205,9 @@ class OnsetDetector:
         self.reset()
 
     def reset(self) -> None:
-        """Restart the windows (after a gap). Onset ids keep counting."""
+        """Restart the windows (after a gap). Onset ids keep counting (and a learned rest level is kept)."""
+        if self.rule is not None:
+            self.rule.reset()
         self._ticks.reset()
         self._cs_hist = np.zeros((self.n_rms + 1, self.n_channels))  # prefix sums at counts count-n_rms..count
         self._avg_hist = np.full(self.n_boll - 1, np.nan)  # the AvgRmsEmg of the previous n_boll - 1 ticks
@@ -168,6 +223,12 @@ class OnsetDetector:
 
     def push_checked(self, x: np.ndarray) -> tuple[np.ndarray, OnsetTrack]:
         """:meth:`push` of an already validated float64 (n, C) chunk."""
+        if self.rule is not None:
+            offs, env, score, thr, active = self.rule.push(x)
+            ids = _onset_ids(active, self._last_id, self._was_active)
+            if len(ids):
+                self._last_id, self._was_active = int(ids[-1]), bool(active[-1])
+            return offs, OnsetTrack(env, score, active, ids, thr)
         before = self._ticks.count
         offs = self._ticks.advance(len(x))
         cs_chunk = np.cumsum(np.concatenate([self._cs_hist[-1:], x * x]), axis=0)[1:]
@@ -187,4 +248,4 @@ class OnsetDetector:
         active = onset_active(b, mean, std, self.params)
         ids = _onset_ids(active, self._last_id, self._was_active)
         self._last_id, self._was_active = int(ids[-1]), bool(active[-1])
-        return offs, OnsetTrack(avg, b, active, ids)
+        return offs, OnsetTrack(avg, b, active, ids, mean + self.params.eta * std)
