@@ -37,6 +37,7 @@ class ReferenceParams:
     hold_s: float = 0.05
     early_s: float = -0.1
     late_s: float = 0.3
+    min_rest_s: float = 0.2  # a reference onset earlier than this after the search start: no rest before it
 
 
 def reference_signal(emg: np.ndarray, fs: float, p: ReferenceParams = ReferenceParams()) -> np.ndarray:

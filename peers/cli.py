@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "inspect": ("peers.commands.inspect", "summarize a recording (synthetic directory or MDS1 .mat)"),
     "import": ("peers.commands.import_segments", "import a real dataset (one file per repetition x class)"),
     "fixations": ("peers.commands.fixations", "run the online fixation detector over a recording"),
+    "onsets": ("peers.commands.onsets", "grasp-onset times and false-onset / detection rates on any data"),
     "show-fixation": ("peers.commands.show_fixation", "draw frame, gaze, segmentation and patch to a PNG"),
     "vision-eval": ("peers.commands.vision_eval", "measure segmentation IoU and CNN feature quality"),
     "train": ("peers.commands.train", "train a multi-cue KRLS model for one subject"),

@@ -5,6 +5,8 @@ from edge.onsets import OnsetDetector, OnsetParams, OnsetTrack, onsets_offline
 from edge.ticks import SignalError, tick_ends
 
 FS = 2000.0
+GATED = OnsetParams(rule="gated")  # the Bollinger rule with the relative-width gate (the previous default)
+PAPER = OnsetParams(rule="paper")
 
 
 def _emg(seconds: float = 8.0, fs: float = FS, bursts=((2.0, 4.5), (6.0, 7.0)), seed: int = 0) -> np.ndarray:
@@ -33,8 +35,8 @@ def _online(x: np.ndarray, fs: float, chunks, params=None) -> tuple[np.ndarray, 
 def test_online_equals_offline_bit_exact(fs):
     x = _emg(fs=fs)
     rng = np.random.default_rng(1)
-    ends, on = _online(x, fs, rng.integers(1, 80, size=100000))
-    e_off, off = onsets_offline(x, fs)
+    ends, on = _online(x, fs, rng.integers(1, 80, size=100000), GATED)
+    e_off, off = onsets_offline(x, fs, GATED)
     np.testing.assert_array_equal(ends, e_off)
     for f in ("avg_rms", "bollinger", "active", "onset_id"):
         np.testing.assert_array_equal(getattr(on, f), getattr(off, f), err_msg=f)
@@ -42,7 +44,7 @@ def test_online_equals_offline_bit_exact(fs):
 
 def test_matches_direct_windowed_numpy():
     x = _emg()
-    p = OnsetParams()
+    p = GATED
     e, tr = onsets_offline(x, FS, p)
     n, m = p.rms_len(FS), p.boll_len()
     assert (n, m) == (600, 30)
@@ -57,7 +59,7 @@ def test_matches_direct_windowed_numpy():
 
 def test_bursts_produce_onsets_near_their_start():
     x = _emg()
-    e, tr = onsets_offline(x, FS)
+    e, tr = onsets_offline(x, FS, GATED)
     t = (e - 1) / FS
     starts = t[np.flatnonzero(np.diff(tr.active.astype(int)) == 1) + 1]
     for burst in (2.0, 6.0):
@@ -71,20 +73,20 @@ def test_bursts_produce_onsets_near_their_start():
 
 def test_constant_signal_std_zero_gives_no_onset():
     x = np.zeros((4000, 3))
-    e, tr = onsets_offline(x, FS)
+    e, tr = onsets_offline(x, FS, GATED)
     assert not tr.active.any()
     assert np.all(tr.bollinger[~np.isnan(tr.bollinger)] == 0.0)
-    _, on = _online(x, FS, [33] * 200)
+    _, on = _online(x, FS, [33] * 200, GATED)
     assert not on.active.any()
 
 
 def test_reset_restarts_windows_keeps_ids():
     x = _emg()
-    det = OnsetDetector(FS, 12)
+    det = OnsetDetector(FS, 12, GATED)
     _, a = det.push(x[:10000])
     det.reset()
     offs, b = det.push(x[10000:])
-    e2, ref = onsets_offline(x[10000:], FS, last_id=int(a.onset_id[-1]))
+    e2, ref = onsets_offline(x[10000:], FS, GATED, last_id=int(a.onset_id[-1]))
     np.testing.assert_array_equal(offs, e2)
     np.testing.assert_array_equal(b.onset_id, ref.onset_id)
     np.testing.assert_array_equal(b.bollinger, ref.bollinger)
@@ -106,8 +108,8 @@ def test_bad_input():
 
 def test_relative_std_gate_removes_rest_onsets_keeps_bursts():
     x = _emg()
-    e, plain = onsets_offline(x, FS, OnsetParams(min_relative_std=0.0))  # the paper's rule
-    p = OnsetParams(min_relative_std=0.2)
+    e, plain = onsets_offline(x, FS, PAPER)
+    p = OnsetParams(rule="gated", min_relative_std=0.2)
     e2, gated = onsets_offline(x, FS, p)
     t = (e - 1) / FS
     rest = (t > 0.8) & (t < 1.9)
@@ -120,12 +122,12 @@ def test_relative_std_gate_removes_rest_onsets_keeps_bursts():
     np.testing.assert_array_equal(on.active, gated.active)
 
 
-def test_the_default_onset_rule_is_the_paper_rule_plus_the_relative_width_gate():
-    """Default 0.05 (chosen by the ablation in the README); 0 gives the paper's rule exactly."""
-    assert OnsetParams().min_relative_std == 0.05
+def test_gated_rule_is_the_paper_rule_plus_the_relative_width_gate():
+    """Gate 0.05 (chosen by the ablation in the README); "paper" ignores it, and gate 0 is the paper's rule."""
+    assert GATED.min_relative_std == 0.05 and OnsetParams().rule == "rest"
     x = _emg()
-    _, default = onsets_offline(x, FS)
-    _, paper = onsets_offline(x, FS, OnsetParams(min_relative_std=0.0))
-    _, gated = onsets_offline(x, FS, OnsetParams(min_relative_std=0.05))
-    np.testing.assert_array_equal(default.active, gated.active)
-    assert not (default.active & ~paper.active).any() and paper.active.sum() > default.active.sum()
+    _, paper = onsets_offline(x, FS, PAPER)
+    _, paper0 = onsets_offline(x, FS, OnsetParams(rule="gated", min_relative_std=0.0))
+    _, gated = onsets_offline(x, FS, GATED)
+    np.testing.assert_array_equal(paper.active, paper0.active)
+    assert not (gated.active & ~paper.active).any() and paper.active.sum() > gated.active.sum()

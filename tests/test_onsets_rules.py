@@ -1,0 +1,163 @@
+"""The rest-referenced onset rules (edge.onset_rules): online = offline twin, thresholds, hysteresis, tracking,
+reference learning and bad input."""
+
+import numpy as np
+import pytest
+
+from edge.onset_eval import onset_times
+from edge.onset_rules import ReferenceError, RestReference, fit_reference
+from edge.onsets import OnsetDetector, OnsetParams, OnsetTrack, onsets_offline
+from edge.ticks import SignalError
+
+FS = 1000.0
+REST_V = 1e-5
+
+
+def _emg(seconds=10.0, fs=FS, bursts=((4.0, 5.5), (7.0, 8.0)), level=8.0, c=4, seed=0, dc=0.0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(int(seconds * fs)) / fs
+    gain = np.full(len(t), REST_V)
+    for a, b in bursts:
+        gain[(t >= a) & (t < b)] = REST_V * level
+    return rng.standard_normal((len(t), c)) * gain[:, None] + dc
+
+
+def _online(x, fs, chunks, params, reference=None):
+    det = OnsetDetector(fs, x.shape[1], params, reference)
+    ends, parts, i = [], [], 0
+    for n in chunks:
+        if i >= len(x):
+            break
+        offs, track = det.push(x[i:i + n])
+        ends.extend(i + offs)
+        parts.append(track)
+        i += n
+    return np.asarray(ends), OnsetTrack.concatenate(parts), det
+
+
+@pytest.mark.parametrize("rule", ["rest", "hodges", "tkeo"])
+@pytest.mark.parametrize("fs", [FS, 200.0, 1926.0])
+def test_online_equals_offline_bit_exact_any_chunking(rule, fs):
+    x = _emg(fs=fs, dc=3e-4)
+    p = OnsetParams(rule=rule)
+    rng = np.random.default_rng(2)
+    ends, on, _ = _online(x, fs, rng.integers(1, 70, size=100000), p)
+    e_off, off = onsets_offline(x, fs, p)
+    np.testing.assert_array_equal(ends, e_off)
+    for f in ("avg_rms", "bollinger", "active", "onset_id", "threshold"):
+        np.testing.assert_array_equal(getattr(on, f), getattr(off, f), err_msg=f)
+    assert off.onset_id[-1] >= 2  # both bursts found
+
+
+def test_rest_rule_finds_bursts_quickly_and_nothing_at_rest():
+    x = _emg()
+    p = OnsetParams()  # the default: rule "rest", rest learned from the first init_s = 2 s
+    e, tr = onsets_offline(x, FS, p)
+    on = onset_times(e, tr.active, FS)
+    assert len(on) == 2, on
+    assert 4.0 < on[0] < 4.0 + 0.1 and 7.0 < on[1] < 7.0 + 0.1  # 100 ms RMS at 8x rest: crosses 2x within 20 ms
+    t = e / FS
+    assert not tr.active[(t > 2.0) & (t < 3.9)].any()
+    # hysteresis: active for the whole burst, released min_off_s after it
+    burst = (t > on[0] + 0.05) & (t < 5.5)
+    assert tr.active[burst].all()
+    assert not tr.active[(t > 5.5 + 0.1 + p.min_off_s + 0.02) & (t < 6.9)].any()
+
+
+def test_reference_from_calibration_rest_is_used_from_the_first_tick():
+    x = _emg(bursts=((0.5, 1.0),))
+    rest = _emg(seconds=3.0, bursts=(), seed=5)
+    p = OnsetParams()
+    ref = fit_reference([rest], FS, p)
+    assert ref.rule == "rest" and ref.level == pytest.approx(REST_V, rel=0.05) and ref.dead_channels == ()
+    e, tr = onsets_offline(x, FS, p, reference=ref)
+    on = onset_times(e, tr.active, FS)
+    assert len(on) >= 1 and 0.5 < on[0] < 0.6
+    _, without = onsets_offline(x, FS, p)  # learning the first 2 s would take the burst as rest
+    assert onset_times(e, without.active, FS).size == 0 or onset_times(e, without.active, FS)[0] > 2.0
+    # the reference survives a dict round trip (model files carry it in info)
+    assert RestReference.from_dict(ref.to_dict()) == ref
+
+
+def test_min_on_suppresses_short_spikes():
+    x = _emg(bursts=((3.0, 3.015), (6.0, 7.0)), level=20.0)
+    p = OnsetParams(min_on_s=0.05, env_s=0.02)
+    on = onset_times(*onsets_offline(x, FS, p)[0:1], onsets_offline(x, FS, p)[1].active, FS)
+    assert len(on) == 1 and on[0] > 6.0
+
+
+def test_tracking_follows_a_slow_rest_drift_but_not_a_contraction():
+    fs = 200.0
+    rng = np.random.default_rng(3)
+    t = np.arange(int(300 * fs)) / fs
+    gain = REST_V * (1.0 + 0.8 * t / t[-1])  # rest level rises 80 % over 5 minutes
+    x = rng.standard_normal((len(t), 4)) * gain[:, None]
+    p = OnsetParams(on_ratio=1.5, off_ratio=1.3)
+    ref = fit_reference([x[:int(5 * fs)]], fs, p)
+    _, fixed = onsets_offline(x, fs, OnsetParams(on_ratio=1.5, off_ratio=1.3, track_s=0.0), reference=ref)
+    _, tracked = onsets_offline(x, fs, p, reference=ref)
+    assert fixed.active.sum() > 100 and tracked.active.sum() == 0
+
+
+def test_hodges_is_the_published_rule_without_hysteresis():
+    x = _emg()
+    p = OnsetParams(rule="hodges")
+    rest = _emg(seconds=3.0, bursts=(), seed=9)
+    ref = fit_reference([rest], FS, p)
+    e, tr = onsets_offline(x, FS, p, reference=ref)
+    ok = np.isfinite(tr.threshold)
+    np.testing.assert_allclose(tr.threshold[ok], ref.level + 3.0 * ref.sd)
+    np.testing.assert_array_equal(tr.active[ok], tr.avg_rms[ok] > tr.threshold[ok])
+    on = onset_times(e, tr.active, FS)
+    assert np.any((on > 4.0) & (on < 4.03)) and np.any((on > 7.0) & (on < 7.03))
+
+
+def test_dead_channels_and_zero_rest_level():
+    p = OnsetParams()
+    with pytest.raises(ReferenceError, match="zero"):
+        fit_reference([np.zeros((3000, 4))], FS, p)
+    with pytest.raises(ReferenceError, match="no rest"):
+        fit_reference([], FS, p)
+    with pytest.raises(ReferenceError, match="no rest"):
+        fit_reference([np.ones((20, 4))], FS, p)  # shorter than the envelope window
+    rest = _emg(seconds=3.0, bursts=())
+    rest[:, 2] = 0.0
+    assert fit_reference([rest], FS, p).dead_channels == (2,)
+    with pytest.raises(ReferenceError):
+        RestReference("rest", 0.0, 0.0, 10)
+    # a silent stream learned online: inert, no onset storm when signal appears
+    x = np.concatenate([np.zeros((3000, 4)), _emg(seconds=3.0, bursts=())])
+    _, tr, det = _online(x, FS, [25] * 400, p)
+    assert det.rule.decider.dead and not tr.active.any()
+
+
+def test_bad_input_and_short_files():
+    p = OnsetParams()
+    det = OnsetDetector(FS, 4, p)
+    bad = np.zeros((20, 4))
+    bad[3, 1] = np.nan
+    with pytest.raises(SignalError):
+        det.push(bad)
+    with pytest.raises(SignalError):
+        onsets_offline(bad, FS, p)
+    e, tr = onsets_offline(np.ones((50, 4)) * 1e-5, FS, p)  # shorter than the window: ticks without values
+    assert not tr.active.any() and np.isnan(tr.avg_rms).all()
+    with pytest.raises(ValueError, match="unknown onset rule"):
+        OnsetParams(rule="nope")
+    with pytest.raises(ValueError, match="off_ratio"):
+        OnsetParams(on_ratio=1.2, off_ratio=1.5)
+    with pytest.raises(ReferenceError, match="learned for rule"):
+        OnsetDetector(FS, 4, OnsetParams(rule="tkeo"), RestReference("rest", 1e-5, 1e-6, 10))
+
+
+def test_reset_keeps_the_learned_rest_level():
+    x = _emg()
+    p = OnsetParams()
+    det = OnsetDetector(FS, 4, p)
+    det.push(x[:3000])
+    level = det.rule.decider.mu
+    det.reset()
+    offs, tr = det.push(x[3000:])
+    assert det.rule.decider.mu == pytest.approx(level, rel=0.05)
+    on = onset_times(offs, tr.active, FS) + 3.0
+    assert len(on) == 2 and 4.0 < on[0] < 4.1  # no 2 s re-learning after the gap
