@@ -8,6 +8,9 @@ Figures (targets from the issue):
   bare ``pywt.wavedec`` of the 200 ms window (the irreducible part of a tick).
 - powerline chunk: the online notch filter on one 10 ms chunk (scipy's C kernel called directly) vs the
   public ``scipy.signal.sosfilt`` on the same chunk and state (its per-call argument checks).
+- onset rules side by side (issue 29): the onset stage alone (:class:`edge.onsets.OnsetDetector` on one 10 ms
+  chunk) and the whole front-end tick with each rule (rest, paper, gated, hodges, tkeo), rounds interleaved so
+  that machine load hits every rule alike; ratios to the paper's rule. ``--only-onsets`` runs just this part.
 - offline: ``process_recording`` of a ``--minutes`` subject (target 40 min <= 15 s). Reference: a per-window
   pywt mDWT loop over 1 % of the windows, extrapolated.
 - relabel: ``relabel`` of the same subject (target <= 30 s). Reference: the exhaustive 10 ms search on 3
@@ -113,6 +116,42 @@ def bench_powerline_chunk(rec: Recording, n_ticks: int) -> dict:
             "sosfilt_over_powerline_chunk": ref_med / med}
 
 
+def bench_onset_rules(rec: Recording, n_ticks: int, rounds: int = 5) -> dict:
+    """Median ms per 10 ms chunk of the onset stage and of the whole front-end tick, per rule (interleaved)."""
+    from dataclasses import replace
+
+    from edge.frontend import FrontEndConfig
+    from edge.onsets import RULES, OnsetDetector, OnsetParams
+
+    chunks = [np.asarray(rec.emg[20 * k:20 * k + 20], np.float64) for k in range(n_ticks + 1)]
+    stage: dict[str, list[float]] = {r: [] for r in RULES}
+    tick: dict[str, list[float]] = {r: [] for r in RULES}
+    per_round = max(n_ticks // rounds, 1)
+    for rnd in range(rounds):
+        for rule in RULES:
+            det = OnsetDetector(FS, rec.n_channels, OnsetParams(rule=rule))
+            fe = FrontEnd(FS, rec.n_channels, replace(FrontEndConfig(), onsets=OnsetParams(rule=rule)))
+            for k in range(rnd * per_round, (rnd + 1) * per_round):
+                t0 = time.perf_counter()
+                det.push_checked(chunks[k])
+                stage[rule].append(time.perf_counter() - t0)
+                a = 20 * k
+                t0 = time.perf_counter()
+                fe.push_gaze(rec.gaze_t[2 * k:2 * k + 1], rec.gaze_xy[2 * k:2 * k + 1],
+                             rec.gaze_valid[2 * k:2 * k + 1])
+                fe.push_emg(rec.emg_t[a], rec.emg[a:a + 20])
+                tick[rule].append(time.perf_counter() - t0)
+    out: dict = {}
+    base_s, base_t = float(np.median(stage["paper"])), float(np.median(tick["paper"]))
+    for rule in RULES:
+        ms, mt = float(np.median(stage[rule])), float(np.median(tick[rule]))
+        out[f"onset_stage_ms_{rule}"] = ms * 1e3
+        out[f"onset_stage_{rule}_over_paper"] = ms / base_s
+        out[f"tick_ms_{rule}"] = mt * 1e3
+        out[f"tick_{rule}_over_paper"] = mt / base_t
+    return out
+
+
 def bench_offline(rec: Recording) -> dict:
     t0, c0 = time.perf_counter(), time.process_time()
     out = process_recording(rec)
@@ -155,15 +194,23 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     ap.add_argument("--minutes", type=float, default=40.0, help="length of the synthetic subject")
     ap.add_argument("--ticks", type=int, default=3000, help="online ticks to time")
+    ap.add_argument("--only-onsets", action="store_true", help="only the onset rules side by side")
     args = ap.parse_args(argv)
-    rec = synthetic_subject(args.minutes)
+    rec = synthetic_subject(min(args.minutes, 2.0) if args.only_onsets else args.minutes)
     res = {"channels": rec.n_channels, "emg_fs": FS, "load_average_1min": os.getloadavg()[0],
            "cpus": os.cpu_count()}
+    res.update(bench_onset_rules(rec, args.ticks))
+    if args.only_onsets:
+        return _print(res, args.json)
     res.update(bench_tick(rec, args.ticks))
     res.update(bench_powerline_chunk(rec, args.ticks))
     res.update(bench_offline(rec))
     res.update(bench_relabel(rec))
-    if args.json:
+    return _print(res, args.json)
+
+
+def _print(res: dict, as_json: bool) -> int:
+    if as_json:
         print(json.dumps(res))
     else:
         for k, v in res.items():

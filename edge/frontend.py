@@ -31,6 +31,7 @@ import numpy as np
 
 from edge.fixations import Fixation, FixationDetector, FixationParams, GazeTrack, fixations_offline
 from edge.mdwt import MdwtParams, MdwtStream, mdwt_batch, tick_end_indices
+from edge.onset_rules import RestReference
 from edge.onsets import OnsetDetector, OnsetParams, OnsetTrack, onsets_offline
 from edge.powerline import PowerlineFilter, PowerlineParams, causal_powerline
 from edge.recording import Recording
@@ -104,13 +105,16 @@ class EmgFeatures:
 class FrontEnd:
     """Online, causal front end for one user (see the module docstring)."""
 
-    def __init__(self, emg_fs: float, n_channels: int, config: FrontEndConfig | None = None) -> None:
+    def __init__(self, emg_fs: float, n_channels: int, config: FrontEndConfig | None = None,
+                 onset_reference: RestReference | None = None) -> None:
+        """``onset_reference``: the user's rest level for a referenced onset rule (e.g. from the model file);
+        None: learned from the stream's first ``config.onsets.init_s``."""
         self.config = config or FrontEndConfig()
         self.fs = float(emg_fs)
         self.n_channels = int(n_channels)
         c = self.config
         self.powerline = PowerlineFilter(self.fs, self.n_channels, c.powerline)
-        self.onsets = OnsetDetector(self.fs, self.n_channels, c.onsets)
+        self.onsets = OnsetDetector(self.fs, self.n_channels, c.onsets, onset_reference)
         self.mdwt = MdwtStream(self.fs, self.n_channels, c.mdwt)
         self.fixations = FixationDetector(c.fixations)
         self.n_features = c.mdwt.n_bands() * self.n_channels
@@ -212,9 +216,13 @@ def segments(emg_t: np.ndarray, fs: float, config: FrontEndConfig | None = None)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def process_recording(rec: Recording, config: FrontEndConfig | None = None) -> FrontEndOutput:
+def process_recording(rec: Recording, config: FrontEndConfig | None = None,
+                      onset_reference: RestReference | None = None) -> FrontEndOutput:
     """Offline, vectorized twin of :class:`FrontEnd` over a whole recording (same ticks, values and events)."""
     cfg = config or FrontEndConfig()
+    # a referenced onset rule keeps its learned rest level across gaps, like the online detector's reset()
+    referenced = OnsetDetector(rec.emg_fs, rec.n_channels, cfg.onsets, onset_reference) \
+        if cfg.onsets.referenced else None
     fs = rec.emg_fs
     n_feat = cfg.mdwt.n_bands() * rec.n_channels
     window = cfg.mdwt.window_len(fs)
@@ -223,7 +231,11 @@ def process_recording(rec: Recording, config: FrontEndConfig | None = None) -> F
     pieces = segments(rec.emg_t, fs, cfg)
     for a, b in pieces:
         y = causal_powerline(np.asarray(rec.emg[a:b]), fs, cfg.powerline)
-        ends, track = onsets_offline(y, fs, cfg.onsets, last_id)
+        if referenced is not None:
+            referenced.reset()
+            ends, track = referenced.push(y)
+        else:
+            ends, track = onsets_offline(y, fs, cfg.onsets, last_id)
         if len(track.onset_id):
             last_id = int(track.onset_id[-1])
         tick_t.append(rec.emg_t[a + ends - 1])

@@ -293,3 +293,14 @@ def fit_reference(segments: list[np.ndarray], fs: float, p: OnsetParams) -> Rest
     sq = np.concatenate(sq_all) if sq_all and len(np.concatenate(sq_all)) else None
     dead = tuple(int(c) for c in np.flatnonzero(sq.mean(axis=0) <= 0)) if sq is not None else ()
     return RestReference(p.rule, level, sd, len(v), dead)
+
+
+def fit_reference_masked(emg: np.ndarray, fs: float, rest: np.ndarray, p: OnsetParams,
+                         guard_s: float = 1.0) -> RestReference:
+    """:func:`fit_reference` over the runs of a recording's rest samples (``rest`` (T,) bool, e.g. repetition 0),
+    each run shrunk by ``guard_s`` at both ends (reaction and release excluded). ``emg`` (T, C) filtered volts."""
+    r = np.asarray(rest, bool)
+    g = int(round(guard_s * fs))
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], r.astype(np.int8), [0]])))
+    runs = [(a + g, b - g) for a, b in zip(edges[::2], edges[1::2], strict=True) if b - a > 2 * g]
+    return fit_reference([np.asarray(emg[a:b], np.float64) for a, b in runs], fs, p)

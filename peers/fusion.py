@@ -206,13 +206,38 @@ def _build_stages(model: Any, vision: bool, on_segment=None):
 
 
 def _front_end(model: Any, fs: float, n_channels: int):
-    from edge.frontend import FrontEnd, FrontEndConfig
+    from edge.frontend import FrontEnd
 
     settings = model.feature_settings or {}
     want_c = settings.get("n_channels")
     if want_c is not None and int(want_c) != n_channels:
         raise ValueError(f"model expects {want_c} EMG channels, armband sends {n_channels}")
-    return FrontEnd(fs, n_channels, FrontEndConfig())
+    return FrontEnd(fs, n_channels, *_onset_settings(model))
+
+
+def _onset_settings(model: Any):
+    """(FrontEndConfig, RestReference | None): the model's onset rule and the user's rest level when the model
+    carries them (``info["onset_params"]``, ``info["onset_reference"]``: :func:`peers.commands.train.
+    onset_calibration`), else the defaults and a rest level learned from the stream's first seconds."""
+    from dataclasses import replace
+
+    from edge.frontend import FrontEndConfig
+    from edge.onset_rules import RestReference
+    from edge.onsets import OnsetParams
+
+    info = getattr(model, "info", None) or {}
+    cfg = FrontEndConfig()
+    if isinstance(info.get("onset_params"), dict):
+        try:
+            cfg = replace(cfg, onsets=OnsetParams(**info["onset_params"]))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"model's onset parameters are invalid: {exc}") from None
+    ref = None
+    if isinstance(info.get("onset_reference"), dict) and cfg.onsets.referenced:
+        ref = RestReference.from_dict(info["onset_reference"])  # ReferenceError (a ValueError) names the field
+        if ref.rule != cfg.onsets.rule:
+            ref = None
+    return cfg, ref
 
 
 class _Mapper:

@@ -90,6 +90,7 @@ from sim_sources.synthetic_emg import (
     MUSCLES,
     artefact_events,
     envelopes,
+    rest_artefacts,
     subject_emg,
     synthesize_emg,
 )
@@ -129,6 +130,16 @@ class Physiology:
     artefact_median_v: float = 150e-6  # before the hardware high-pass
     artefact_sigma: float = 0.6
     artefact_freq: tuple[float, float] = (3.0, 12.0)
+    # rest as real arms show it (sim_sources.synthetic_emg.rest_activity; measured on three public sets there)
+    rest_wander_sd: float = 0.3  # log-SD of the slow wander of the resting activation
+    rest_wander_s: float = 3.0  # its time constant, s
+    rest_flicker_sd: float = 0.35  # log-SD of the fast fluctuation of the resting activation
+    rest_flicker_s: float = 0.05  # its time constant, s
+    rest_burst_per_min: float = 6.0  # small involuntary bursts
+    rest_burst_gain: tuple[float, float] = (1.0, 0.6)  # burst activation / tonic: lognormal median, sigma
+    rest_burst_s: tuple[float, float] = (0.1, 0.5)  # burst duration range, s
+    rest_artefact_per_min: float = 3.0  # small cable / electrode artefacts
+    rest_artefact_v: float = 15e-6  # their median amplitude before the hardware high-pass, V
     powerline_hz: float = 50.0
     powerline_median_v: float = 4e-6
     powerline_sigma: float = 0.6
@@ -296,7 +307,7 @@ def plan_session(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
 
 # Bump whenever the generator's output for a given seed and arguments changes: caches of generated subjects (the
 # demo's, the bench's) are keyed by it, so an old cache is never mistaken for the new generator's output.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2  # 2: realistic rest (wander, flicker, bursts, artefacts)
 
 
 def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.0,
@@ -328,8 +339,10 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
     erng = _rng(seed, subject, 4)
     subj = subject_emg(erng if subject_seed is None else _rng(subject_seed, subject, 4), phys, emg_fs, n_channels)
     block_position = np.array([t.position for t in plan.tasks])
-    env = envelopes(plans, plan.duration_s, subj, phys, erng, block_position, plan.block_starts)
-    events = artefact_events(plans, phys, erng, n_channels, emg_fs)
+    rrng = _rng(seed, subject, 6)  # rest activity: its own stream (the other draws are unchanged by it)
+    env = envelopes(plans, plan.duration_s, subj, phys, erng, block_position, plan.block_starts, rrng)
+    events = sorted(artefact_events(plans, phys, erng, n_channels, emg_fs)
+                    + rest_artefacts(plan.duration_s, phys, rrng, n_channels, emg_fs), key=lambda e: e[0])
     standing = plan.labels.position == STANDING
     emg = synthesize_emg(len(plan.emg_t), emg_fs, env, lambda a, b: standing[a:b], subj, phys, events,
                _rng(seed, subject, 5), progress)
@@ -340,6 +353,21 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
             "gaze_fs": gaze_fs, "physiology": asdict(phys), "protocol": asdict(proto)}
     return Recording(subject, emg, plan.emg_t, float(emg_fs), plan.gaze_t, plan.gaze_xy, plan.gaze_valid,
                      plan.labels, plan.scene, truth, plan.movements, meta)
+
+
+def generate_rest(seconds: float, seed: int = 0, emg_fs: float = 2000.0, n_channels: int = 12, *,
+                  physiology: Physiology | None = None, subject: str = "S001") -> np.ndarray:
+    """(T, C) float32 volts of a synthetic subject at rest only (no movement): the generator's tonic activation
+    with its rest activity and artefacts (:func:`sim_sources.synthetic_emg.rest_activity`), noise floor and
+    powerline, seeded like :func:`generate_subject`."""
+    phys = physiology or Physiology()
+    n = int(round(seconds * emg_fs))
+    subj = subject_emg(_rng(seed, subject, 4), phys, emg_fs, n_channels)
+    rrng = _rng(seed, subject, 6)
+    env = envelopes([], seconds, subj, phys, _rng(seed, subject, 4), np.zeros(1, np.int8), np.zeros(1), rrng)
+    events = sorted(rest_artefacts(seconds, phys, rrng, n_channels, emg_fs), key=lambda e: e[0])
+    return synthesize_emg(n, emg_fs, env, lambda a, b: np.zeros(b - a, bool), subj, phys, events,
+                          _rng(seed, subject, 5), None)
 
 
 def _labels(plans: list[MovementPlan], emg_t: np.ndarray, block_of_sample: np.ndarray,
@@ -375,4 +403,4 @@ def true_labels(rec: Recording) -> Labels:
 
 
 __all__ = ["FUNCTIONAL_MOTIONS", "GRASP_PATTERNS", "MUSCLES", "PX_PER_DEG", "MovementPlan", "Physiology", "Protocol",
-           "SessionPlan", "generate_subject", "plan_session", "planned_duration", "true_labels"]
+           "SessionPlan", "generate_rest", "generate_subject", "plan_session", "planned_duration", "true_labels"]

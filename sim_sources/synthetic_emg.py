@@ -151,13 +151,80 @@ def _smoothstep(u: np.ndarray) -> np.ndarray:
     return u * u * (3.0 - 2.0 * u)
 
 
+def _log_ou(n: int, sd: float, tau_s: float, rng: np.random.Generator) -> np.ndarray:
+    """A stationary Ornstein-Uhlenbeck process (n,) at ENV_FS, standard deviation ``sd``, time constant ``tau_s``
+    (exact discretisation)."""
+    if sd <= 0 or n == 0:
+        return np.zeros(n)
+    a = math.exp(-1.0 / (ENV_FS * max(tau_s, 1e-6)))
+    w = rng.standard_normal(n) * sd * math.sqrt(1.0 - a * a)
+    w[0] = rng.standard_normal() * sd  # start in the stationary distribution
+    return signal.lfilter([1.0], [1.0, -a], w)
+
+
+def rest_activity(te: int, duration: float, phys: Physiology, rng: np.random.Generator) -> tuple[np.ndarray,
+                                                                                                 np.ndarray]:
+    """Resting activity as real arms show it: (gain (Te,), bursts (Te, M)) at ENV_FS.
+
+    The resting activation is ``tonic x gain``: gain = exp(slow wander + fast flicker), two log-scale
+    Ornstein-Uhlenbeck processes (``rest_wander_sd``/``_s``, ``rest_flicker_sd``/``_s``), normalised to mean 1;
+    plus small involuntary bursts (Poisson, ``rest_burst_per_min``; activation tonic x lognormal gain on random
+    muscle weights, sin^2 window of ``rest_burst_s``). Fitted to the rest files of three public datasets
+    (ContractionIntensity 1 kHz, CIIL and the long-term 30-day set at 200 Hz; 100 ms AvgRmsEmg of the 20 Hz
+    high-passed EMG): within-file CV of the 100 ms envelope 0.06-0.15 (this model: ~0.10 at 2 kHz / 12 ch),
+    log-SD of 0.5 s RMS 0.015-0.09 (~0.06), median frequency 61-100 Hz (~75 Hz), rest / movement RMS 0.03-0.45
+    (median ~0.1), and the onset rules' false-onset rates on real rest (docs/onsets.md, tests/test_onsets_synthetic.py).
+    """
+    n_m = len(MUSCLES)
+    z = _log_ou(te, phys.rest_wander_sd, phys.rest_wander_s, rng) + _log_ou(te, phys.rest_flicker_sd,
+                                                                            phys.rest_flicker_s, rng)
+    var = phys.rest_wander_sd ** 2 + phys.rest_flicker_sd ** 2
+    gain = np.exp(z - 0.5 * var)
+    bursts = np.zeros((te, n_m))
+    n_b = rng.poisson(phys.rest_burst_per_min * duration / 60.0) if phys.rest_burst_per_min > 0 else 0
+    for _ in range(int(n_b)):
+        t0 = rng.uniform(0.0, duration)
+        d = rng.uniform(*phys.rest_burst_s)
+        g = phys.tonic * rng.lognormal(math.log(phys.rest_burst_gain[0]), phys.rest_burst_gain[1])
+        w = rng.random(n_m)
+        i0, i1 = int(t0 * ENV_FS), min(int((t0 + d) * ENV_FS) + 1, te)
+        if i1 <= i0:
+            continue
+        u = (np.arange(i0, i1) / ENV_FS - t0) / d
+        bursts[i0:i1] += np.outer(np.sin(np.pi * np.clip(u, 0, 1)) ** 2, g * w / w.mean())
+    return gain, bursts
+
+
+def rest_artefacts(duration: float, phys: Physiology, rng: np.random.Generator, n_channels: int,
+                   fs: float) -> list[tuple[int, np.ndarray]]:
+    """Small electrode "pops" at any time (Poisson, ``rest_artefact_per_min``): a step of ``rest_artefact_v``
+    (lognormal per channel, on ~70 % of the channels) decaying in 10-50 ms, broadband after the hardware band-pass
+    like a contact change (0.6 s events, the motion artefacts' length)."""
+    n_a = rng.poisson(phys.rest_artefact_per_min * duration / 60.0) if phys.rest_artefact_per_min > 0 else 0
+    n = int(0.6 * fs)
+    tt = np.arange(n) / fs
+    events = []
+    for _ in range(int(n_a)):
+        t0 = rng.uniform(0.0, duration)
+        amp = phys.rest_artefact_v * rng.lognormal(0.0, phys.artefact_sigma, n_channels)
+        amp *= rng.choice([-1.0, 1.0], n_channels) * (rng.random(n_channels) < 0.7)
+        wave = np.exp(-tt / rng.uniform(0.01, 0.05))
+        events.append((int(round(t0 * fs)), (wave[:, None] * amp[None, :]).astype(np.float32)))
+    return events
+
+
 def envelopes(plans: list[MovementPlan], duration: float, subj: SubjectEMG, phys: Physiology,
-               rng: np.random.Generator, block_position: np.ndarray, block_starts: np.ndarray) -> np.ndarray:
-    """Muscle activation envelopes (Te, M) at ENV_FS."""
+              rng: np.random.Generator, block_position: np.ndarray, block_starts: np.ndarray,
+              rest_rng: np.random.Generator | None = None) -> np.ndarray:
+    """Muscle activation envelopes (Te, M) at ENV_FS. ``rest_rng``: draws :func:`rest_activity` (its own stream,
+    so the movements' draws do not depend on it); None: a constant tonic activation."""
     n_m = len(MUSCLES)
     te = int(math.ceil(duration * ENV_FS)) + 2
     t = np.arange(te) / ENV_FS
     env = np.full((te, n_m), phys.tonic)
+    if rest_rng is not None:
+        gain, bursts = rest_activity(te, duration, phys, rest_rng)
+        env = env * gain[:, None] + bursts
     # postural tone when standing (whole blocks)
     block_of_t = np.clip(np.searchsorted(block_starts, t, side="right") - 1, 0, len(block_starts) - 1)
     standing_t = block_position[block_of_t] == STANDING

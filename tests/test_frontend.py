@@ -89,7 +89,9 @@ def test_online_equals_offline():
         hits = [f for f in off.fixations if t0 - 0.8 <= f.t <= t0 + 0.5]
         on_target = [f for f in hits if np.hypot(f.x - (0.2 + 0.1 * k), f.y - 0.5) < 0.05]
         assert on_target, (t0, hits)
-        assert on_target[0].start < t0  # the gaze was already stable before the reach
+        # the gaze was already stable before the reach: reported at the onset (the rest rule fires within
+        # min_on_s + the envelope's rise of the burst; the Bollinger rules' spurious rest onsets even before it)
+        assert on_target[0].start < t0 + 0.1
 
 
 def test_online_equals_offline_with_gaps_and_1926hz():

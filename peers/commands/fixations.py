@@ -35,11 +35,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> None:
     """The front-end flags (also ``gazegrasp evaluate``'s and its ``--variant`` options)."""
+    parser.add_argument("--onset-rule", default=default, choices=("rest", "paper", "gated", "hodges", "tkeo"),
+                        help="onset rule (default rest: docs/onsets.md)")
     parser.add_argument("--eta", type=float, default=default, help="Bollinger threshold (default 2)")
     parser.add_argument("--percentile", type=float, default=default, help="volatility percentile (default 40)")
     parser.add_argument("--history-s", type=float, default=default, help="threshold history, s (default 30)")
     parser.add_argument("--min-relative-std", type=float, default=default,
-                        help="onset also needs Bollinger std >= this x mean (default 0.05; 0: the paper's rule)")
+                        help="rule gated: onset also needs Bollinger std >= this x mean (default 0.05; 0: the "
+                             "paper's rule); given alone it selects rule gated")
     parser.add_argument("--mains-hz", type=float, default=default, help="powerline frequency (default 50)")
 
 
@@ -52,8 +55,11 @@ def frontend_config(args: argparse.Namespace, cfg=None):
     cfg = cfg or FrontEndConfig()
     if getattr(args, "eta", None) is not None:
         cfg = replace(cfg, onsets=replace(cfg.onsets, eta=args.eta))
-    if getattr(args, "min_relative_std", None) is not None:
-        cfg = replace(cfg, onsets=replace(cfg.onsets, min_relative_std=args.min_relative_std))
+    if getattr(args, "min_relative_std", None) is not None:  # a Bollinger-gate setting implies that rule
+        rule = getattr(args, "onset_rule", None) or "gated"
+        cfg = replace(cfg, onsets=replace(cfg.onsets, rule=rule, min_relative_std=args.min_relative_std))
+    if getattr(args, "onset_rule", None) is not None:
+        cfg = replace(cfg, onsets=replace(cfg.onsets, rule=args.onset_rule))
     if getattr(args, "percentile", None) is not None:
         cfg = replace(cfg, fixations=replace(cfg.fixations, percentile=args.percentile))
     if getattr(args, "history_s", None) is not None:

@@ -39,7 +39,7 @@ _PARAM_FLAGS = {"eta": "Bollinger threshold (paper/gated, default 2)",
                 "min_on_s": "rest rule: above threshold this long before an onset, s (default 0.03)",
                 "min_off_s": "rest rule: below release this long before it ends, s (default 0.2)",
                 "track_s": "rest rule: rest-level tracking time constant, s (default 60; 0 off)",
-                "init_s": "without --calibrate: initial rest period learned, s (default 2)",
+                "init_s": "without --calibrate: initial rest period learned, s (default 1.5)",
                 "highpass_hz": "high-pass before the referenced rules' envelope, Hz (default 20)"}
 
 

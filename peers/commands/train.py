@@ -101,7 +101,27 @@ def train_recording(rec, grid: str = "paper", backbone: str | None = None, visio
                        "grid_name": grid if grid in GRIDS else Path(grid).name, "excluded_samples": excluded,
                        "cue_labels": rec.meta.get("cue_labels")})
     model.info["n_fixations"] = 0 if times is None else len(times)
+    model.info.update(onset_calibration(rec, params.dataset.frontend))
     return model
+
+
+def onset_calibration(rec, frontend) -> dict:
+    """The onset rule's parameters and the user's rest reference learned from the recording's labelled rest
+    (what the fusion peer's detector starts from: :func:`peers.fusion._front_end`)."""
+    from dataclasses import asdict
+
+    from edge.onset_rules import ReferenceError, fit_reference_masked
+    from edge.powerline import causal_powerline
+
+    out: dict = {"onset_params": asdict(frontend.onsets)}
+    if frontend.onsets.referenced and rec.labels is not None:
+        y = causal_powerline(np.asarray(rec.emg), rec.emg_fs, frontend.powerline)
+        try:
+            ref = fit_reference_masked(y, rec.emg_fs, np.asarray(rec.labels.repetition) == 0, frontend.onsets)
+            out["onset_reference"] = ref.to_dict()
+        except ReferenceError as exc:  # the peer then learns the rest level from its first seconds
+            out["onset_reference_error"] = str(exc)
+    return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
