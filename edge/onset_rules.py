@@ -27,6 +27,11 @@ Rules (``OnsetParams.rule``):
   onset detection", Ann. Biomed. Eng. 35:1532-1538): the same threshold pipeline on the Teager-Kaiser energy
   psi(n) = x(n)^2 - x(n+1) x(n-1) of the high-passed EMG (evaluated one sample late to stay causal), rectified.
 
+Settling: for ``settle_s`` after the stream starts or restarts (a gap) the referenced rules neither fire nor
+learn: the causal powerline notch (Q = 30: time constant ~0.16 s at 60 Hz) and the high-pass start from the
+first sample's steady state, so mains interference rings at first (measured: on ContractionIntensity's rest files,
+2/3 of the false onsets fell in the first 0.2 s without it).
+
 Reference: a :class:`RestReference` (rule, level mu, sd, ticks it was learned from) in the rule's envelope units
 (volts for ``rest`` / ``hodges``, volts^2 for ``tkeo``). A level <= 0 or non-finite (a dead armband: every
 channel zero) is refused by :func:`fit_reference` (``ReferenceError``); learned online from the initial rest it
@@ -171,6 +176,8 @@ class _Decider:
         self.min_on = max(int(round(p.min_on_s / p.step_s)), 1) if p.rule == "rest" else 1
         self.min_off = max(int(round(p.min_off_s / p.step_s)), 1) if p.rule == "rest" else 1
         self.init_n = max(int(round(p.init_s / p.step_s)), 2)
+        self.settle_n = int(round(p.settle_s / p.step_s))
+        self._since = 0  # ticks since the stream (re)started
         self.alpha = p.step_s / p.track_s if p.track_s > 0 else 0.0
         self.dead = False
         self.reference = reference
@@ -191,6 +198,7 @@ class _Decider:
         """After a gap: the hysteresis counters restart (the reference and tracked level are kept)."""
         self.active = False
         self._above = self._below = 0
+        self._since = 0
 
     def run(self, base: np.ndarray, det: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k = len(det)
@@ -199,7 +207,8 @@ class _Decider:
         p = self.p
         for i in range(k):
             d = det[i]
-            if d != d:  # warm-up
+            self._since += 1
+            if d != d or self._since <= self.settle_n:  # warm-up, or the filters settling after a (re)start
                 continue
             if self.mu != self.mu:  # no reference yet: learn it from the initial rest period
                 bv = base[i]

@@ -69,6 +69,7 @@ class OnsetParams:
     min_off_s: float = 0.2  # "rest": below the release threshold this long before the onset ends, s
     track_s: float = 60.0  # "rest": time constant of the slow rest-level tracking, s (0: no tracking)
     init_s: float = 1.5  # without a calibration reference: the stream's first init_s is taken as rest, s
+    settle_s: float = 0.3  # referenced rules: no onset (nor learning) this long after a (re)start, s
 
     def __post_init__(self) -> None:
         if self.rule not in RULES:

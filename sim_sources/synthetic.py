@@ -131,15 +131,16 @@ class Physiology:
     artefact_sigma: float = 0.6
     artefact_freq: tuple[float, float] = (3.0, 12.0)
     # rest as real arms show it (sim_sources.synthetic_emg.rest_activity; measured on three public sets there)
-    rest_wander_sd: float = 0.3  # log-SD of the slow wander of the resting activation
+    rest_wander_sd: float = 0.1  # log-SD of the slow wander of the resting activation
     rest_wander_s: float = 3.0  # its time constant, s
-    rest_flicker_sd: float = 0.35  # log-SD of the fast fluctuation of the resting activation
+    rest_flicker_sd: float = 0.06  # log-SD of the fast fluctuation of the resting activation
     rest_flicker_s: float = 0.05  # its time constant, s
-    rest_burst_per_min: float = 6.0  # small involuntary bursts
-    rest_burst_gain: tuple[float, float] = (1.0, 0.6)  # burst activation / tonic: lognormal median, sigma
+    rest_burst_per_min: float = 3.0  # small involuntary bursts
+    rest_burst_gain: tuple[float, float] = (1.3, 0.6)  # burst activation / tonic: lognormal median, sigma
     rest_burst_s: tuple[float, float] = (0.1, 0.5)  # burst duration range, s
-    rest_artefact_per_min: float = 3.0  # small cable / electrode artefacts
-    rest_artefact_v: float = 15e-6  # their median amplitude before the hardware high-pass, V
+    rest_artefact_per_min: float = 200.0  # electrode "pops" (sharp, decaying in ~1 ms: broadband)
+    rest_artefact_v: float = 12e-6  # their median amplitude before the hardware band-pass, V
+    rest_artefact_decay_s: tuple[float, float] = (0.0005, 0.002)  # their decay time constant range, s
     powerline_hz: float = 50.0
     powerline_median_v: float = 4e-6
     powerline_sigma: float = 0.6

@@ -198,8 +198,8 @@ def rest_activity(te: int, duration: float, phys: Physiology, rng: np.random.Gen
 def rest_artefacts(duration: float, phys: Physiology, rng: np.random.Generator, n_channels: int,
                    fs: float) -> list[tuple[int, np.ndarray]]:
     """Small electrode "pops" at any time (Poisson, ``rest_artefact_per_min``): a step of ``rest_artefact_v``
-    (lognormal per channel, on ~70 % of the channels) decaying in 10-50 ms, broadband after the hardware band-pass
-    like a contact change (0.6 s events, the motion artefacts' length)."""
+    (lognormal per channel, on ~70 % of the channels) decaying in ``rest_artefact_decay_s``, broadband after the
+    hardware band-pass like a contact change (0.6 s events, the motion artefacts' length)."""
     n_a = rng.poisson(phys.rest_artefact_per_min * duration / 60.0) if phys.rest_artefact_per_min > 0 else 0
     n = int(0.6 * fs)
     tt = np.arange(n) / fs
@@ -208,7 +208,7 @@ def rest_artefacts(duration: float, phys: Physiology, rng: np.random.Generator, 
         t0 = rng.uniform(0.0, duration)
         amp = phys.rest_artefact_v * rng.lognormal(0.0, phys.artefact_sigma, n_channels)
         amp *= rng.choice([-1.0, 1.0], n_channels) * (rng.random(n_channels) < 0.7)
-        wave = np.exp(-tt / rng.uniform(0.01, 0.05))
+        wave = np.exp(-tt / rng.uniform(*phys.rest_artefact_decay_s))
         events.append((int(round(t0 * fs)), (wave[:, None] * amp[None, :]).astype(np.float32)))
     return events
 

@@ -40,6 +40,8 @@ _PARAM_FLAGS = {"eta": "Bollinger threshold (paper/gated, default 2)",
                 "min_off_s": "rest rule: below release this long before it ends, s (default 0.2)",
                 "track_s": "rest rule: rest-level tracking time constant, s (default 60; 0 off)",
                 "init_s": "without --calibrate: initial rest period learned, s (default 1.5)",
+                "settle_s": "referenced rules: quiet this long after a file's start (filters settling), s "
+                            "(default 0.3)",
                 "highpass_hz": "high-pass before the referenced rules' envelope, Hz (default 20)"}
 
 
@@ -220,7 +222,7 @@ def _run_segments(opts: OnsetsOptions, layout, run: _Run) -> None:
         # the calibration rest files are not scored (in-sample); the calibration split's movement files are
         scored = [i for i in mine if opts.calibrate is None or i.session != opts.calibrate or i.label != rest_label]
         sub_rest = RestTally()
-        rest_by_key = {}
+        rest_by_key, movements = {}, []  # filtered arrays kept for the spliced transitions (one subject at a time)
         for seg in ds.iter_segments(scored):
             info = seg.info
             x = _filtered(seg.emg, fs, opts, raw)
@@ -237,6 +239,8 @@ def _run_segments(opts: OnsetsOptions, layout, run: _Run) -> None:
                 entry["per_minute"] = round(len(on) / (scored_s / 60.0), 3)
                 rest_by_key[(info.session, info.rep)] = x
             elif base is not None:
+                if opts.splice_rest:
+                    movements.append((info, x))
                 r0 = reference_onset(x, fs, *base, run.rp)
                 if np.isfinite(r0) and r0 < run.rp.min_rest_s:  # no rest before the movement in this file
                     r0 = float("nan")
@@ -248,14 +252,13 @@ def _run_segments(opts: OnsetsOptions, layout, run: _Run) -> None:
             run.files.append(entry)
             bar.update(1)
         if opts.splice_rest and base is not None:
-            _score_spliced(ds, [i for i in scored if i.label != rest_label], rest_by_key, fs, opts, raw, params,
-                           ref, base, run)
+            _score_spliced(movements, rest_by_key, fs, params, ref, base, run)
         run.subjects[subject] = {**run.subjects.get(subject, {}), "rest_per_minute": sub_rest.per_minute,
                                  "rest_reference": None if ref is None else ref.to_dict()}
     bar.close()
 
 
-def _score_spliced(ds, movement_infos, rest_by_key, fs, opts, raw, params, ref, base, run: _Run) -> None:
+def _score_spliced(movements, rest_by_key, fs, params, ref, base, run: _Run) -> None:
     """A scored rest file (same session and rep, else same rep, else the session's first, else any) + movement
     file: one transition each."""
     from edge.onset_eval import reference_onset
@@ -266,13 +269,12 @@ def _score_spliced(ds, movement_infos, rest_by_key, fs, opts, raw, params, ref, 
         by_session.setdefault(session, x)
         by_rep.setdefault(rep, x)
     first = next(iter(by_session.values()), None)
-    for seg in ds.iter_segments(movement_infos):
-        info = seg.info
+    for info, mv in movements:
         rest = rest_by_key.get((info.session, info.rep), by_rep.get(info.rep, by_session.get(info.session, first)))
         if rest is None:
             run.reject("splice_without_rest_file")
             continue
-        x = np.concatenate([rest, _filtered(seg.emg, fs, opts, raw)])  # each file filtered on its own
+        x = np.concatenate([rest, mv])  # each file filtered on its own
         _, _, on = detect(x, fs, params, ref)
         t0 = len(rest) / fs
         run.splice.add(on, reference_onset(x, fs, *base, run.rp, search_from_s=t0))
