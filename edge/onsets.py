@@ -19,7 +19,8 @@ Choices where the paper is silent (documented, tested):
 - Warm-up: no value until tau_rms of samples has been seen (AvgRmsEmg NaN), and no Bollinger score (NaN,
   inactive) until the Bollinger window holds only defined values.
 - std == 0 (a constant window, e.g. a disconnected armband streaming zeros): b = 0, no onset.
-- Relative-width gate (an extension, not in the paper; on by default): ``min_relative_std`` > 0 also requires
+- Relative-width gate (an extension, not in the paper; rule ``gated``, the default before the rest rule):
+  ``min_relative_std`` > 0 also requires
   the Bollinger window's std to be at least that fraction of its mean. At rest AvgRmsEmg is flat, so b >= 2 is
   reached by noise (several times a second); the gate keeps only real rises. Default 0.05, chosen by the
   ablation ``gazegrasp evaluate --variant paper="--min-relative-std 0" --variant gated=`` on 5 synthetic

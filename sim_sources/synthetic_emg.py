@@ -201,7 +201,7 @@ def rest_artefacts(duration: float, phys: Physiology, rng: np.random.Generator, 
     (lognormal per channel, on ~70 % of the channels) decaying in ``rest_artefact_decay_s``, broadband after the
     hardware band-pass like a contact change (0.6 s events, the motion artefacts' length)."""
     n_a = rng.poisson(phys.rest_artefact_per_min * duration / 60.0) if phys.rest_artefact_per_min > 0 else 0
-    n = int(0.6 * fs)
+    n = max(int(math.ceil(10 * phys.rest_artefact_decay_s[1] * fs)), 1)
     tt = np.arange(n) / fs
     events = []
     for _ in range(int(n_a)):
@@ -325,7 +325,7 @@ def synthesize_emg(n: int, fs: float, env: np.ndarray, position_of_sample: Calla
     starts = np.array([e[0] for e in events], np.int64)
     mix = (subj.mixing * phys.v_scale).astype(np.float32)
     w_line = 2 * np.pi * subj.line_hz
-    ev_len = events[0][1].shape[0] if events else 0
+    ev_len = max((e[1].shape[0] for e in events), default=0)  # the longest event (motion artefacts: 0.6 s)
     for i0 in range(0, n, _CHUNK):
         i1 = min(i0 + _CHUNK, n)
         m = i1 - i0

@@ -161,3 +161,66 @@ def test_reset_keeps_the_learned_rest_level():
     assert det.rule.decider.mu == pytest.approx(level, rel=0.05)
     on = onset_times(offs, tr.active, FS) + 3.0
     assert len(on) == 2 and 4.0 < on[0] < 4.1  # no 2 s re-learning after the gap
+
+
+def _labelled_recording(gaps=()):
+    from edge.recording import Labels
+    from tests.test_frontend import _recording
+
+    rec = _recording(seconds=20.0, gaps=gaps)
+    n = len(rec.emg_t)
+    rep = np.zeros(n, np.int16)
+    t = rec.emg_t
+    for k, onset in enumerate(np.arange(2.0, 18, 6.0)):
+        rep[(t >= onset) & (t < onset + 3.0)] = k + 1
+    z = np.zeros(n, np.int16)
+    labels = Labels(np.where(rep > 0, 1, 0).astype(np.int16), rep, z, z.astype(np.int8), z.astype(np.int8))
+    from dataclasses import replace as dc_replace
+
+    return dc_replace(rec, labels=labels)
+
+
+def test_train_stores_the_rest_reference_and_fusion_starts_from_it():
+    from types import SimpleNamespace
+
+    from edge.frontend import FrontEndConfig
+    from peers.commands.train import onset_calibration
+    from peers.fusion import _onset_settings
+
+    rec = _labelled_recording()
+    info = onset_calibration(rec, FrontEndConfig())
+    assert info["onset_params"]["rule"] == "rest"
+    ref = RestReference.from_dict(info["onset_reference"])
+    assert ref.level == pytest.approx(REST_V * np.sqrt(8 / 8), rel=0.1)  # 1e-5 V per channel at rest
+    cfg, got = _onset_settings(SimpleNamespace(info=info))
+    assert cfg.onsets == FrontEndConfig().onsets and got == ref
+    other = dict(info, onset_params={**info["onset_params"], "rule": "gated"})
+    cfg, got = _onset_settings(SimpleNamespace(info=other))
+    assert cfg.onsets.rule == "gated" and got is None  # a reference of another rule is not used
+    cfg, got = _onset_settings(SimpleNamespace(info={}))
+    assert cfg == FrontEndConfig() and got is None
+    with pytest.raises(ValueError, match="onset parameters"):
+        _onset_settings(SimpleNamespace(info={"onset_params": {"rule": "nope"}}))
+
+
+def test_front_end_with_reference_online_equals_offline_across_gaps():
+    from edge.frontend import FrontEnd, FrontEndConfig, process_recording
+    from tests.test_frontend import _assert_same, _run_online
+
+    rec = _labelled_recording(gaps=(7.3,))
+    from peers.commands.train import onset_calibration
+
+    ref = RestReference.from_dict(onset_calibration(rec, FrontEndConfig())["onset_reference"])
+    off = process_recording(rec, FrontEndConfig(), onset_reference=ref)
+    import tests.test_frontend as tf
+
+    orig = tf.FrontEnd
+    tf.FrontEnd = lambda fs, c, cfg=None: FrontEnd(fs, c, cfg, onset_reference=ref)
+    try:
+        on = _run_online(rec)
+    finally:
+        tf.FrontEnd = orig
+    _assert_same(on, off)
+    np.testing.assert_array_equal(on.onsets.threshold, off.onsets.threshold)
+    # the 3 bursts (+ at most one from the notch ringing on a 30x-rest hum after the restart, past settle_s)
+    assert 3 <= off.onsets.onset_id[-1] <= 4 and off.resets == 1
