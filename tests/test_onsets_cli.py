@@ -121,3 +121,21 @@ def test_short_files_are_counted_and_nan_is_a_data_error(dataset, capsys):
     _write(dataset / "S1" / "test1" / "R_5_C_2.csv", bad)
     rc, _, err = _run(capsys, "--data", str(dataset), *LAYOUT, "--calibrate", "train")
     assert rc == 1 and "R_5_C_2.csv" in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_recording_directory(tmp_path, capsys):
+    from sim_sources.storage import save_recording
+    from tests.test_onsets_rules import _labelled_recording
+
+    d = save_recording(_labelled_recording(), tmp_path / "rec")
+    png = tmp_path / "r.png"
+    rc, out, err = _run(capsys, "--data", str(d), "--json", "--plot", str(png), "--file", ".")
+    assert rc == 0, err
+    res = json.loads(out)
+    (f,) = res["files"]
+    assert f["path"] == "." and len(f["onsets_s"]) >= 3
+    assert [round(t) for t in f["onsets_s"][-3:]] == [2, 8, 14]  # the bursts (a ringing onset may come first)
+    assert res["transitions"]["scored"] == 3 and res["transitions"]["detected"] == 3
+    assert res["rest"]["minutes"] > 0.05 and png.exists()
+    rc, _, err = _run(capsys, "--data", str(d), "--calibrate", "x")
+    assert rc == 2 and "--calibrate needs a real dataset" in err

@@ -313,7 +313,7 @@ def _run_recording(opts: OnsetsOptions, run: _Run) -> None:
     on = t_tick[rise] - rec.emg_t[0]
     entry: dict[str, Any] = {"path": name, "subject": rec.subject, "onsets_s": [round(float(t), 4) for t in on]}
     if rec.labels is not None:
-        rep = np.asarray(rec.labels.best_repetition()) > 0
+        rep = np.asarray(rec.labels.best_repetition) > 0
         guard = int(round(1.0 * fs))  # rest this far from any movement sample: reaction and release excluded
         moving = np.convolve(rep.astype(np.int64), np.ones(2 * guard + 1, np.int64), "same") > 0
         rest_tick = ~moving[ends - 1] & np.isfinite(track.threshold if p.referenced else track.bollinger)
