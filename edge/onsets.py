@@ -1,7 +1,9 @@
 """Grasp-onset detection from EMG (paper III-A): RMS envelope, AvgRmsEmg and Bollinger bands; rule dispatch.
 
 Rules (``OnsetParams.rule``; docs/onsets.md compares them on real and synthetic EMG):
-- ``rest`` (the default): AvgRmsEmg against the user's rest level, hysteresis, minimum durations, slow tracking
+- ``rest`` (``gazegrasp onsets``'s default; not yet the front end's: with it the demo's live fixations were on
+  target 3 times in 10, below the demo test's half, so the front end keeps ``gated`` until that is understood):
+  AvgRmsEmg against the user's rest level, hysteresis, minimum durations, slow tracking
   (:mod:`edge.onset_rules`); ``hodges`` (Hodges & Bui 1996) and ``tkeo`` (Li 2007) there too.
 - ``paper``: the paper's Bollinger rule exactly (below; ``min_relative_std`` ignored, i.e. 0).
 - ``gated``: the Bollinger rule with the relative-width gate ``min_relative_std`` (the previous default).
@@ -57,7 +59,7 @@ class OnsetParams:
     eta: float = 2.0
     step_s: float = 0.01
     min_relative_std: float = 0.05  # relative-width gate of rule "gated": see the module docstring
-    rule: str = "rest"  # one of RULES
+    rule: str = "gated"  # one of RULES; the front end's default (gazegrasp onsets defaults to "rest"): see RULES
     # referenced rules (edge.onset_rules): conditioning and envelope
     highpass_hz: float = 20.0  # causal high-pass before the envelope (0: none)
     env_s: float = 0.1  # rule "rest": AvgRmsEmg window, s

@@ -51,7 +51,7 @@ def test_online_equals_offline_bit_exact_any_chunking(rule, fs):
 
 def test_rest_rule_finds_bursts_quickly_and_nothing_at_rest():
     x = _emg()
-    p = OnsetParams()  # the default: rule "rest", rest learned from the first init_s = 2 s
+    p = OnsetParams(rule="rest")  # rest learned from the first init_s
     e, tr = onsets_offline(x, FS, p)
     on = onset_times(e, tr.active, FS)
     assert len(on) == 2, on
@@ -67,7 +67,7 @@ def test_rest_rule_finds_bursts_quickly_and_nothing_at_rest():
 def test_reference_from_calibration_rest_is_used_from_the_first_tick():
     x = _emg(bursts=((0.5, 1.0),))
     rest = _emg(seconds=3.0, bursts=(), seed=5)
-    p = OnsetParams()
+    p = OnsetParams(rule="rest")
     ref = fit_reference([rest], FS, p)
     assert ref.rule == "rest" and ref.level == pytest.approx(REST_V, rel=0.05) and ref.dead_channels == ()
     e, tr = onsets_offline(x, FS, p, reference=ref)
@@ -81,7 +81,7 @@ def test_reference_from_calibration_rest_is_used_from_the_first_tick():
 
 def test_min_on_suppresses_short_spikes():
     x = _emg(bursts=((3.0, 3.015), (6.0, 7.0)), level=20.0)
-    p = OnsetParams(min_on_s=0.05, env_s=0.02)
+    p = OnsetParams(rule="rest", min_on_s=0.05, env_s=0.02)
     on = onset_times(*onsets_offline(x, FS, p)[0:1], onsets_offline(x, FS, p)[1].active, FS)
     assert len(on) == 1 and on[0] > 6.0
 
@@ -92,9 +92,9 @@ def test_tracking_follows_a_slow_rest_drift_but_not_a_contraction():
     t = np.arange(int(300 * fs)) / fs
     gain = REST_V * (1.0 + 0.8 * t / t[-1])  # rest level rises 80 % over 5 minutes
     x = rng.standard_normal((len(t), 4)) * gain[:, None]
-    p = OnsetParams(on_ratio=1.5, off_ratio=1.3)
+    p = OnsetParams(rule="rest", on_ratio=1.5, off_ratio=1.3)
     ref = fit_reference([x[:int(5 * fs)]], fs, p)
-    _, fixed = onsets_offline(x, fs, OnsetParams(on_ratio=1.5, off_ratio=1.3, track_s=0.0), reference=ref)
+    _, fixed = onsets_offline(x, fs, OnsetParams(rule="rest", on_ratio=1.5, off_ratio=1.3, track_s=0.0), reference=ref)
     _, tracked = onsets_offline(x, fs, p, reference=ref)
     assert fixed.active.sum() > 100 and tracked.active.sum() == 0
 
@@ -113,7 +113,7 @@ def test_hodges_is_the_published_rule_without_hysteresis():
 
 
 def test_dead_channels_and_zero_rest_level():
-    p = OnsetParams()
+    p = OnsetParams(rule="rest")
     with pytest.raises(ReferenceError, match="zero"):
         fit_reference([np.zeros((3000, 4))], FS, p)
     with pytest.raises(ReferenceError, match="no rest"):
@@ -132,7 +132,7 @@ def test_dead_channels_and_zero_rest_level():
 
 
 def test_bad_input_and_short_files():
-    p = OnsetParams()
+    p = OnsetParams(rule="rest")
     det = OnsetDetector(FS, 4, p)
     bad = np.zeros((20, 4))
     bad[3, 1] = np.nan
@@ -145,14 +145,14 @@ def test_bad_input_and_short_files():
     with pytest.raises(ValueError, match="unknown onset rule"):
         OnsetParams(rule="nope")
     with pytest.raises(ValueError, match="off_ratio"):
-        OnsetParams(on_ratio=1.2, off_ratio=1.5)
+        OnsetParams(rule="rest", on_ratio=1.2, off_ratio=1.5)
     with pytest.raises(ReferenceError, match="learned for rule"):
         OnsetDetector(FS, 4, OnsetParams(rule="tkeo"), RestReference("rest", 1e-5, 1e-6, 10))
 
 
 def test_reset_keeps_the_learned_rest_level():
     x = _emg()
-    p = OnsetParams()
+    p = OnsetParams(rule="rest")
     det = OnsetDetector(FS, 4, p)
     det.push(x[:3000])
     level = det.rule.decider.mu
@@ -188,12 +188,13 @@ def test_train_stores_the_rest_reference_and_fusion_starts_from_it():
     from peers.fusion import _onset_settings
 
     rec = _labelled_recording()
-    info = onset_calibration(rec, FrontEndConfig())
+    rest_cfg = FrontEndConfig(onsets=OnsetParams(rule="rest"))
+    info = onset_calibration(rec, rest_cfg)
     assert info["onset_params"]["rule"] == "rest"
     ref = RestReference.from_dict(info["onset_reference"])
     assert ref.level == pytest.approx(REST_V * np.sqrt(8 / 8), rel=0.1)  # 1e-5 V per channel at rest
     cfg, got = _onset_settings(SimpleNamespace(info=info))
-    assert cfg.onsets == FrontEndConfig().onsets and got == ref
+    assert cfg.onsets == rest_cfg.onsets and got == ref
     other = dict(info, onset_params={**info["onset_params"], "rule": "gated"})
     cfg, got = _onset_settings(SimpleNamespace(info=other))
     assert cfg.onsets.rule == "gated" and got is None  # a reference of another rule is not used
@@ -210,14 +211,15 @@ def test_front_end_with_reference_online_equals_offline_across_gaps():
     rec = _labelled_recording(gaps=(7.3,))
     from peers.commands.train import onset_calibration
 
-    ref = RestReference.from_dict(onset_calibration(rec, FrontEndConfig())["onset_reference"])
-    off = process_recording(rec, FrontEndConfig(), onset_reference=ref)
+    cfg = FrontEndConfig(onsets=OnsetParams(rule="rest"))
+    ref = RestReference.from_dict(onset_calibration(rec, cfg)["onset_reference"])
+    off = process_recording(rec, cfg, onset_reference=ref)
     import tests.test_frontend as tf
 
     orig = tf.FrontEnd
-    tf.FrontEnd = lambda fs, c, cfg=None: FrontEnd(fs, c, cfg, onset_reference=ref)
+    tf.FrontEnd = lambda fs, c, _cfg=None: FrontEnd(fs, c, cfg, onset_reference=ref)
     try:
-        on = _run_online(rec)
+        on = _run_online(rec, cfg)
     finally:
         tf.FrontEnd = orig
     _assert_same(on, off)
