@@ -206,8 +206,31 @@ def _front_end(model: Any, fs: float, n_channels: int):
     want_c = settings.get("n_channels")
     if want_c is not None and int(want_c) != n_channels:
         raise ValueError(f"model expects {want_c} EMG channels, armband sends {n_channels}")
-    # the features the model was trained on (mDWT window, wavelet, levels; notch frequency)
-    return FrontEnd(fs, n_channels, config_from_json(settings.get("frontend")))
+    # the features the model was trained on (mDWT window, wavelet, levels; notch frequency), its onset rule
+    return FrontEnd(fs, n_channels, *_onset_settings(model, config_from_json(settings.get("frontend"))))
+
+
+def _onset_settings(model: Any, cfg):
+    """(FrontEndParams, RestReference | None): ``cfg`` with the model's onset rule and the user's rest level when
+    the model carries them (``info["onset_params"]``, ``info["onset_reference"]``: :func:`peers.runtime.training.
+    onset_calibration`), else ``cfg``'s rule and a rest level learned from the stream's first seconds."""
+    from dataclasses import replace
+
+    from edge.onset_rules import RestReference
+    from edge.onsets import OnsetParams
+
+    info = getattr(model, "info", None) or {}
+    if isinstance(info.get("onset_params"), dict):
+        try:
+            cfg = replace(cfg, onsets=OnsetParams(**info["onset_params"]))
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"model's onset parameters are invalid: {exc}") from None
+    ref = None
+    if isinstance(info.get("onset_reference"), dict) and cfg.onsets.referenced:
+        ref = RestReference.from_dict(info["onset_reference"])  # ReferenceError (a ValueError) names the field
+        if ref.rule != cfg.onsets.rule:
+            ref = None
+    return cfg, ref
 
 
 class _Mapper:
