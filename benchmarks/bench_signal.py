@@ -120,8 +120,9 @@ def bench_onset_rules(rec: Recording, n_ticks: int, rounds: int = 5) -> dict:
     """Median ms per 10 ms chunk of the onset stage and of the whole front-end tick, per rule (interleaved)."""
     from dataclasses import replace
 
-    from edge.frontend import FrontEndConfig
-    from edge.onsets import RULES, OnsetDetector, OnsetParams
+    from edge.frontend import FrontEndParams
+    from edge.onset_params import RULES
+    from edge.onsets import OnsetDetector, OnsetParams
 
     chunks = [np.asarray(rec.emg[20 * k:20 * k + 20], np.float64) for k in range(n_ticks + 1)]
     stage: dict[str, list[float]] = {r: [] for r in RULES}
@@ -130,7 +131,7 @@ def bench_onset_rules(rec: Recording, n_ticks: int, rounds: int = 5) -> dict:
     for rnd in range(rounds):
         for rule in RULES:
             det = OnsetDetector(FS, rec.n_channels, OnsetParams(rule=rule))
-            fe = FrontEnd(FS, rec.n_channels, replace(FrontEndConfig(), onsets=OnsetParams(rule=rule)))
+            fe = FrontEnd(FS, rec.n_channels, replace(FrontEndParams(), onsets=OnsetParams(rule=rule)))
             for k in range(rnd * per_round, (rnd + 1) * per_round):
                 t0 = time.perf_counter()
                 det.push_checked(chunks[k])

@@ -118,11 +118,11 @@ class EmgFeatures:
 class FrontEnd:
     """Online, causal front end for one user (see the module docstring)."""
 
-    def __init__(self, emg_fs: float, n_channels: int, config: FrontEndConfig | None = None,
+    def __init__(self, emg_fs: float, n_channels: int, config: FrontEndParams | None = None,
                  onset_reference: RestReference | None = None) -> None:
         """``onset_reference``: the user's rest level for a referenced onset rule (e.g. from the model file);
         None: learned from the stream's first ``config.onsets.init_s``."""
-        self.config = config or FrontEndConfig()
+        self.config = config or FrontEndParams()
         self.fs = float(emg_fs)
         self.n_channels = int(n_channels)
         c = self.config
@@ -229,10 +229,10 @@ def segments(emg_t: np.ndarray, fs: float, config: FrontEndParams | None = None)
     return [(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
 
-def process_recording(rec: Recording, config: FrontEndConfig | None = None,
+def process_recording(rec: Recording, config: FrontEndParams | None = None,
                       onset_reference: RestReference | None = None) -> FrontEndOutput:
     """Offline, vectorized twin of :class:`FrontEnd` over a whole recording (same ticks, values and events)."""
-    cfg = config or FrontEndConfig()
+    cfg = config or FrontEndParams()
     # a referenced onset rule keeps its learned rest level across gaps, like the online detector's reset()
     referenced = OnsetDetector(rec.emg_fs, rec.n_channels, cfg.onsets, onset_reference) \
         if cfg.onsets.referenced else None

@@ -47,17 +47,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from scipy import signal
 
+from edge.onset_params import REFERENCED_RULES, OnsetParams
 from edge.ticks import SignalError, TickCounter
-
-if TYPE_CHECKING:
-    from edge.onsets import OnsetParams
-
-REFERENCED_RULES = ("rest", "hodges", "tkeo")
 
 
 class ReferenceError(SignalError):

@@ -210,15 +210,17 @@ def _front_end(model: Any, fs: float, n_channels: int):
     return FrontEnd(fs, n_channels, *_onset_settings(model, config_from_json(settings.get("frontend"))))
 
 
-def _onset_settings(model: Any, cfg):
-    """(FrontEndParams, RestReference | None): ``cfg`` with the model's onset rule and the user's rest level when
+def _onset_settings(model: Any, cfg=None):
+    """(FrontEndParams, RestReference | None): ``cfg`` (default :class:`edge.frontend.FrontEndParams`) with the model's onset rule and the user's rest level when
     the model carries them (``info["onset_params"]``, ``info["onset_reference"]``: :func:`peers.runtime.training.
     onset_calibration`), else ``cfg``'s rule and a rest level learned from the stream's first seconds."""
     from dataclasses import replace
 
+    from edge.frontend import FrontEndParams
     from edge.onset_rules import RestReference
     from edge.onsets import OnsetParams
 
+    cfg = cfg or FrontEndParams()
     info = getattr(model, "info", None) or {}
     if isinstance(info.get("onset_params"), dict):
         try:

@@ -183,12 +183,12 @@ def _labelled_recording(gaps=()):
 def test_train_stores_the_rest_reference_and_fusion_starts_from_it():
     from types import SimpleNamespace
 
-    from edge.frontend import FrontEndConfig
-    from peers.commands.train import onset_calibration
+    from edge.frontend import FrontEndParams
     from peers.fusion import _onset_settings
+    from peers.runtime.training import onset_calibration
 
     rec = _labelled_recording()
-    rest_cfg = FrontEndConfig(onsets=OnsetParams(rule="rest"))
+    rest_cfg = FrontEndParams(onsets=OnsetParams(rule="rest"))
     info = onset_calibration(rec, rest_cfg)
     assert info["onset_params"]["rule"] == "rest"
     ref = RestReference.from_dict(info["onset_reference"])
@@ -199,19 +199,19 @@ def test_train_stores_the_rest_reference_and_fusion_starts_from_it():
     cfg, got = _onset_settings(SimpleNamespace(info=other))
     assert cfg.onsets.rule == "gated" and got is None  # a reference of another rule is not used
     cfg, got = _onset_settings(SimpleNamespace(info={}))
-    assert cfg == FrontEndConfig() and got is None
+    assert cfg == FrontEndParams() and got is None
     with pytest.raises(ValueError, match="onset parameters"):
         _onset_settings(SimpleNamespace(info={"onset_params": {"rule": "nope"}}))
 
 
 def test_front_end_with_reference_online_equals_offline_across_gaps():
-    from edge.frontend import FrontEnd, FrontEndConfig, process_recording
+    from edge.frontend import FrontEnd, FrontEndParams, process_recording
     from tests.test_frontend import _assert_same, _run_online
 
     rec = _labelled_recording(gaps=(7.3,))
-    from peers.commands.train import onset_calibration
+    from peers.runtime.training import onset_calibration
 
-    cfg = FrontEndConfig(onsets=OnsetParams(rule="rest"))
+    cfg = FrontEndParams(onsets=OnsetParams(rule="rest"))
     ref = RestReference.from_dict(onset_calibration(rec, cfg)["onset_reference"])
     off = process_recording(rec, cfg, onset_reference=ref)
     import tests.test_frontend as tf

@@ -5,10 +5,12 @@ import numpy as np
 import pytest
 
 from edge.onset_eval import onset_times
+from edge.onset_params import RULES
 from edge.onset_rules import fit_reference
-from edge.onsets import RULES, OnsetParams, onsets_offline
+from edge.onsets import OnsetParams, onsets_offline
 from edge.powerline import causal_powerline
-from sim_sources.synthetic import Physiology, generate_rest
+from sim_sources.synthetic import generate_rest
+from sim_sources.synthetic_plan import Physiology
 
 FS = 2000.0
 #: false onsets per minute of REAL rest (rest files of the test splits, calibration on another split), per rule:

@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
-from peers.arguments import add_data_argument, data_path
-from peers.errors import UsageError
+from peers.runtime.arguments import add_data_argument, data_path
+from peers.runtime.errors import UsageError
 
 #: rule-parameter flags -> OnsetParams fields
 _PARAM_FLAGS = {"eta": "Bollinger threshold (paper/gated, default 2)",
@@ -62,7 +62,7 @@ class OnsetsOptions:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from edge.onsets import RULES
+    from edge.onset_params import RULES
     from sim_sources.segments import add_layout_arguments
 
     add_data_argument(parser, "a real dataset's root (with --preset/--layout), a recording, a directory of "
@@ -283,7 +283,7 @@ def _score_spliced(movements, rest_by_key, fs, params, ref, base, run: _Run) -> 
 # ---------------------------------------------------------------------------------------------- recordings
 
 def _run_recording(opts: OnsetsOptions, run: _Run) -> None:
-    from edge.frontend import FrontEndConfig, segments
+    from edge.frontend import FrontEndParams, segments
     from edge.onset_eval import reference_onset
     from edge.onsets import OnsetDetector, OnsetTrack
     from sim_sources import load_recording
@@ -299,7 +299,7 @@ def _run_recording(opts: OnsetsOptions, run: _Run) -> None:
     det = OnsetDetector(fs, rec.n_channels, p)
     x_all = np.zeros(rec.emg.shape, np.float64)
     ends_all, parts = [], []
-    for a, b in segments(rec.emg_t, fs, FrontEndConfig()):
+    for a, b in segments(rec.emg_t, fs, FrontEndParams()):
         det.reset()
         x = _filtered(rec.emg[a:b], fs, opts, True)
         x_all[a:b] = x
