@@ -211,9 +211,10 @@ def _front_end(model: Any, fs: float, n_channels: int):
 
 
 def _onset_settings(model: Any, cfg=None):
-    """(FrontEndParams, RestReference | None): ``cfg`` (default :class:`edge.frontend.FrontEndParams`) with the model's onset rule and the user's rest level when
-    the model carries them (``info["onset_params"]``, ``info["onset_reference"]``: :func:`peers.runtime.training.
-    onset_calibration`), else ``cfg``'s rule and a rest level learned from the stream's first seconds."""
+    """(FrontEndParams, RestReference | None): ``cfg`` (default :class:`edge.frontend.FrontEndParams`) with the
+    model's onset rule and the user's rest level when the model carries them (``info["onset_params"]``,
+    ``info["onset_reference"]``: :func:`peers.runtime.training.onset_calibration`), else ``cfg``'s rule and a
+    rest level learned from the stream's first seconds."""
     from dataclasses import replace
 
     from edge.frontend import FrontEndParams
