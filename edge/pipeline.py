@@ -741,7 +741,8 @@ class FusionPipeline:
                                   "max": float(vis.max()) if vis.size else None},
             "command_latency_ms": {"p50": float(np.percentile(lat, 50)) if lat.size else None,
                                    "p99": float(np.percentile(lat, 99)) if lat.size else None},
-            "counters": dict(self.counters),
+            # emg_gaps: the front end's restarts at gaps in the EMG (e.g. between replayed files)
+            "counters": {**self.counters, "emg_gaps": int(getattr(self.front_end, "resets", 0))},
             "rejected": self.rejected_total(),
             "visual_fixation": self._visual_fixation,
         }

@@ -300,6 +300,7 @@ def run_device(args: argparse.Namespace, device: str, driver: Any, setup, handle
                "source_wall_s": None if source_end is None or getattr(driver, "w_start", None) is None
                else source_end - driver.w_start, **counters, **lateness.summary()}
     summary["subscribed"] = audience.ever_matched
+    summary.update(presence.counters())  # the driver's own counters (e.g. files and samples a replay published)
     if args.json:
         print(json.dumps(summary), flush=True)
     else:

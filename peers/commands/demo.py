@@ -108,6 +108,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dashboard", nargs="?", const="127.0.0.1:8080", default=None, metavar="HOST:PORT",
                         help="also run the web dashboard (default address 127.0.0.1:8080; true grasps shown)")
     parser.add_argument("--dashboard-token", default=None, help="the dashboard's --token (needed off loopback)")
+    from peers.commands import demo_segments  # a REAL subject's files (--data DIR --preset NAME): issue 25
+
+    demo_segments.add_arguments(parser)
 
 
 # ---------------------------------------------------------------------------------------------------- caching
@@ -230,6 +233,10 @@ def _pct(values: list[float], q: float) -> float | None:
 
 # ---------------------------------------------------------------------------------------------------- main
 def main(args: argparse.Namespace) -> int:
+    from peers.commands import demo_segments
+
+    if demo_segments.uses_segments(args):
+        return demo_segments.main(args)
     from edge.frontend import FrontEnd, FrontEndConfig
     from edge.online_evaluation import RunParams, run_recording
     from edge.online_predictor import OnlinePredictor
