@@ -289,10 +289,12 @@ def main(args: argparse.Namespace) -> int:
                                "samples": n_samples, "samples_published": arm.get("samples.published"),
                                "emg_gaps": (fus.get("counters") or {}).get("emg_gaps"),
                                "fusion_rejected": fus.get("rejected"), "fusion_rejected_by": fus.get("rejected_by"),
-                               "fusion_counters": fus.get("counters"), "fusion_dropped_unsynced": fus.get("dropped_unsynced"),
+                               "fusion_counters": fus.get("counters"),
+                               "fusion_dropped_unsynced": fus.get("dropped_unsynced"),
                                "tick_to_command_ms_p50": fus.get("tick_to_command_ms_p50"),
                                "armband_late_ms": {k: arm.get(f"late_{k}_ms") for k in ("p50", "p99", "max")},
-                               "clock_offsets_ms": fus.get("clock_offsets_ms"), "actuator": act, "exit_codes": codes, "model": str(model_path), "timings_s": timings}
+                               "clock_offsets_ms": fus.get("clock_offsets_ms"), "actuator": act,
+                               "exit_codes": codes, "model": str(model_path), "timings_s": timings}
     summary["clean"] = (all(c == 0 for c in codes.values()) and summary["samples_published"] == n_samples
                         and summary["files_published"] == len(placed) and summary["commands_scored_windows"] > 0)
     if args.json:
