@@ -236,8 +236,11 @@ def main(args: argparse.Namespace) -> int:
                                run_dir)
         time.sleep(ROUTER_SETTLE_S)
         observer = Observer(port)
+        # a replay faster than real time runs the armband's clock at --speed x: the fusion's clock map (a rate-1
+        # offset fit) would step at every probe, so it then takes the replay's device times as they are
+        sync = [] if args.speed == 1 else ["--no-clock-sync"]
         peers["fusion"] = Peer("fusion", ["fusion", *flags, "--model", str(model_path), "--no-vision",
-                                          "--vote-k", "1", "--json"], run_dir)
+                                          "--vote-k", "1", *sync, "--json"], run_dir)
         peers["actuator"] = Peer("actuator", ["actuator", *flags, "--json"], run_dir)
         _log(f"waiting for the fusion peer (model {model_path.name})...")
         observer.wait_alive({"fusion", "actuator"}, peers.values(), PEER_START_TIMEOUT_S)
@@ -295,6 +298,8 @@ def main(args: argparse.Namespace) -> int:
                                "armband_late_ms": {k: arm.get(f"late_{k}_ms") for k in ("p50", "p99", "max")},
                                "clock_offsets_ms": fus.get("clock_offsets_ms"), "actuator": act,
                                "exit_codes": codes, "model": str(model_path), "timings_s": timings}
+    live, off = summary["accuracy_live"], summary["accuracy_offline"]
+    summary["live_minus_offline_points"] = None if live is None or off is None else 100 * (live - off)
     summary["clean"] = (all(c == 0 for c in codes.values()) and summary["samples_published"] == n_samples
                         and summary["files_published"] == len(placed) and summary["commands_scored_windows"] > 0)
     if args.json:
