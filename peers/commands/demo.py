@@ -18,6 +18,9 @@
    one object. ``--kill-glasses-at S`` kills the glasses peer S seconds into the replay (degraded mode: the
    commands must continue, EMG-only).
 
+With ``--data DIR --preset NAME|--layout ...`` the demo replays a REAL subject's files instead
+(:mod:`peers.commands.demo_segments`).
+
 Exit code 0 only if the run was clean: every peer exited normally (bar the one killed on purpose), commands
 kept coming (none lost), no malformed message. Samples rejected as late (beyond the fusion's bounded wait, e.g.
 on an overloaded machine) are reported with their reasons.
