@@ -323,7 +323,8 @@ def _print_summary(s: dict) -> None:
           f"of {s['window_ms']:g} ms every {s['step_ms']:g} ms got a live command: {pct(s['coverage'])})")
     print(f"  offline accuracy         {pct(s['accuracy_offline'])}  (same model, all windows; "
           f"{pct(s['accuracy_offline_same_windows'])} on the live ones; live = offline on "
-          f"{pct(s['live_equals_offline'])})")
+          f"{pct(s['live_equals_offline'])}); live - offline "
+          f"{'-' if s['live_minus_offline_points'] is None else format(s['live_minus_offline_points'], '+.2f')} points")
     print(f"  files {s['files_published']}/{s['files']}, samples {s['samples_published']}/{s['samples']}, "
           f"front-end restarts at gaps {s['emg_gaps']}, commands straddling a file start "
           f"{s['commands_straddling_file_start']}, fusion rejected {s['fusion_rejected']}")
