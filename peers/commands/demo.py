@@ -18,6 +18,9 @@
    one object. ``--kill-glasses-at S`` kills the glasses peer S seconds into the replay (degraded mode: the
    commands must continue, EMG-only).
 
+With ``--data DIR --preset NAME|--layout ...`` the demo replays a REAL subject's files instead
+(:mod:`peers.runtime.real_demo`).
+
 Exit code 0 only if the run was clean: every peer exited normally (bar the one killed on purpose), commands
 kept coming (none lost), no malformed message. Samples rejected as late (beyond the fusion's bounded wait, e.g.
 on an overloaded machine) are reported with their reasons.
@@ -95,6 +98,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dashboard", nargs="?", const="127.0.0.1:8080", default=None, metavar="HOST:PORT",
                         help="also run the web dashboard (default address 127.0.0.1:8080; true grasps shown)")
     parser.add_argument("--dashboard-token", default=None, help="the dashboard's --token (needed off loopback)")
+    from peers.runtime import real_demo  # a REAL subject's files (--data DIR --preset NAME): issue 25
+
+    real_demo.add_arguments(parser)
 
 
 # ---------------------------------------------------------------------------------------------------- processes
@@ -119,6 +125,10 @@ def fixation_targets(rec, r_times: np.ndarray) -> int:
 
 # ---------------------------------------------------------------------------------------------------- main
 def main(args: argparse.Namespace) -> int:
+    from peers.runtime import real_demo
+
+    if real_demo.uses_segments(args):
+        return real_demo.main(args)
     # imported here, not at the top: keeps start-up fast
     from sim_sources import load_recording
     from sim_sources.replay_plan import ReplayPlan, repetition_segments
