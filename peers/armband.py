@@ -31,7 +31,7 @@ from sim_sources.replay import ReplayArmband
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from peers.arguments import add_list_argument, positive_float
+    from peers.runtime.arguments import add_list_argument, positive_float
     from sim_sources.segment_replay import DEFAULT_GAP_S
     from sim_sources.segments import add_layout_arguments
 
@@ -49,8 +49,8 @@ def segment_driver(args: argparse.Namespace, params):
     Arguments are checked before any file is read (UsageError, exit 2)."""
     import os
 
-    from peers.commands.evaluate_segments import _split_field
-    from peers.errors import UsageError
+    from peers.evaluation.segments import _split_field
+    from peers.runtime.errors import UsageError
     from sim_sources.segment_replay import SegmentReplayArmband, select_replay
     from sim_sources.segments import open_from_args
 

@@ -5,7 +5,7 @@ between files so the fusion's front end restarts every filter and window there (
 Timeline (device time, s): file k's sample i is at ``starts[k] + i / fs`` with ``starts[0] = 0`` and
 ``starts[k + 1] = starts[k] + n_k / fs + gap_s`` (:func:`segment_starts`). ``gap_s`` (default
 :data:`DEFAULT_GAP_S`) must exceed the front end's gap tolerance (2.5 sample periods,
-:meth:`edge.frontend.FrontEndConfig.gap_s`); the chunk after a gap carries its own ``t0``, which is all the
+:meth:`edge.frontend.FrontEndParams.gap_s`); the chunk after a gap carries its own ``t0``, which is all the
 front end needs to see the gap (:meth:`edge.frontend.FrontEnd.begin_emg`). Chunks never span two files.
 
 :class:`SegmentReplayArmband` is an :class:`sim_sources.replay.EmgDriver` (a :class:`sim_sources.replay.Replay`:
@@ -122,7 +122,7 @@ class SegmentReplayArmband(Replay):
 def select_replay(dataset, subject: str, selection: dict[str, list[str]]) -> list:
     """The files of ``subject`` whose fields take the given values, in the dataset's order; UsageError (one line)
     naming an unknown subject, field value or an empty selection."""
-    from peers.errors import UsageError
+    from peers.runtime.errors import UsageError
 
     known = dataset.subjects()
     if subject not in known:

@@ -14,12 +14,12 @@ import pytest
 
 from edge.frontend import FrontEnd, config_from_json
 from edge.real_evaluation import RealEvalParams, WindowParams, method_features, window_ends
+from peers.runtime.loopback import Router, wait_for
 from sim_sources.replay import ReplayParams
 from sim_sources.segment_replay import SegmentReplayArmband, locate, segment_starts, select_replay
 from sim_sources.segments import PRESETS, open_segments
 from tests import segment_fixtures as fx
 from tests.armband_watch import ArmbandWatch
-from tests.zenoh_util import Router, wait_for
 
 
 @pytest.fixture(scope="module")

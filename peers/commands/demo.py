@@ -41,7 +41,7 @@ from edge.json_values import percentile_or_none
 from edge.taxonomy import GRASPS, protocol_tasks
 from peers.runtime.arguments import add_backbone_argument, add_list_argument, positive_float
 from peers.runtime.demo_subject import HELD_OUT, cache_root, log_step, prepare_model, prepare_subject
-from peers.runtime.fleet import LoopbackFleet, SystemObserver
+from peers.runtime.fleet import DEVICE_EXIT_WAIT_S, IN_FLIGHT_S, REPLAY_OVERRUN_S, LoopbackFleet, SystemObserver
 from peers.runtime.supervision import Peer
 
 LOG = logging.getLogger(__name__)
@@ -53,14 +53,8 @@ DEMO_TASKS = tuple(i for i, t in enumerate(protocol_tasks()) if t.dynamic == 0 a
 REPLAY_START_DELAY_S = 1.5
 #: the device peers keep serving (clock probes, frame queries) this long after their replay ends, s
 DEVICE_LINGER_S = 1.0
-#: wait for the last commands in flight after the replay, s (many ticks at 10 ms)
-IN_FLIGHT_S = 0.5
-#: how long the replay may overrun its planned duration before the watch gives up, s
-REPLAY_OVERRUN_S = 30.0
 #: the watch loop's poll period and its progress line's period, s
 WATCH_POLL_S, PROGRESS_PERIOD_S = 0.05, 1.0
-#: device peers end by themselves after replay + linger: wait this long before signalling them, s
-DEVICE_EXIT_WAIT_S = 5.0
 #: a fixation counts as on a movement's object when the object was looked at within this of it, s (half a
 #: 100 Hz gaze sample either side: the fixation time and the truth table are on different grids)
 FIXATION_MATCH_S = 0.05

@@ -34,6 +34,12 @@ ROUTER_START_TIMEOUT_S = 60.0
 PEER_START_TIMEOUT_S = 120.0
 #: each peer's exit after SIGINT is awaited this long before it is terminated, s
 PEER_STOP_TIMEOUT_S = 20.0
+#: device peers end by themselves after replay + linger: wait this long before signalling them, s
+DEVICE_EXIT_WAIT_S = 5.0
+#: how long a replay may overrun its planned duration before a watch gives up, s
+REPLAY_OVERRUN_S = 30.0
+#: wait for the last commands in flight after a replay, s (many ticks at 10 ms)
+IN_FLIGHT_S = 0.5
 #: the device peers of a replay plan (``sim_sources.replay_plan``'s drivers)
 DEVICES = ("armband", "glasses")
 

@@ -47,8 +47,8 @@ REPLAY_START_DELAY_S = 3.0
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The real-data options of ``gazegrasp demo`` (the synthetic demo's own options stay as they are)."""
-    from peers.arguments import add_list_argument, positive_float
-    from peers.commands.evaluate_segments import add_mdwt_arguments
+    from peers.evaluation.segments import add_mdwt_arguments
+    from peers.runtime.arguments import add_list_argument, positive_float
     from sim_sources.segment_replay import DEFAULT_GAP_S
     from sim_sources.segments import add_layout_arguments
 
@@ -79,8 +79,8 @@ def plan(args: argparse.Namespace):
     """(dataset, subject, training infos, test infos, RealEvalParams) of the command line; UsageError (one line)
     on any bad name, before any work."""
     from edge.real_evaluation import RealEvalError, check_raw
-    from peers.commands.evaluate_segments import _split_field, check_plan, params_from_args, selections
-    from peers.errors import UsageError
+    from peers.evaluation.segments import _split_field, check_plan, params_from_args, selections
+    from peers.runtime.errors import UsageError
     from sim_sources.segment_replay import select_replay
     from sim_sources.segments import open_from_args
 
@@ -109,8 +109,8 @@ def plan(args: argparse.Namespace):
 def prepare_model(root: Path, args, ds, subject: str, train_infos, train: dict, params) -> Path:
     """The model trained on ``train_infos`` (trained once, then reused; the key covers everything it depends on)."""
     from edge.real_evaluation import train_method_model
-    from peers.commands.evaluate_segments import _labelled
-    from peers.model_files import save_model
+    from peers.evaluation.segments import _labelled
+    from peers.runtime.model_files import save_model
 
     files = [(i.relpath, os.path.getsize(i.path)) for i in train_infos]
     spec = [str(ds.root), ds.layout.pattern, ds.fs, subject, train, params.to_json(), files]
@@ -195,18 +195,9 @@ def score(commands, placed, per_file, fs: float, window: int) -> dict[str, Any]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from peers.commands.demo import (
-        DEVICE_EXIT_WAIT_S,
-        IN_FLIGHT_S,
-        PEER_START_TIMEOUT_S,
-        PEER_STOP_TIMEOUT_S,
-        REPLAY_OVERRUN_S,
-        ROUTER_SETTLE_S,
-        Observer,
-        cache_root,
-    )
-    from peers.model_files import load_model
-    from peers.supervision import Peer, free_port, loopback_flags
+    from peers.runtime.demo_subject import cache_root
+    from peers.runtime.fleet import DEVICE_EXIT_WAIT_S, IN_FLIGHT_S, REPLAY_OVERRUN_S, LoopbackFleet
+    from peers.runtime.model_files import load_model
 
     t0 = time.perf_counter()
     ds, subject, train_infos, test_infos, train, test, params = plan(args)
@@ -225,58 +216,39 @@ def main(args: argparse.Namespace) -> int:
     run_dir = root / "run"
     run_dir.mkdir(exist_ok=True)
 
-    port = args.port or free_port()
-    flags = loopback_flags(port)
-    peers: dict[str, Peer] = {}
-    observer = None
     commands: list = []
-    codes: dict[str, int] = {}
-    try:
-        peers["router"] = Peer("router", ["router", "-l", f"tcp/127.0.0.1:{port}", "--no-multicast-scouting"],
-                               run_dir)
-        time.sleep(ROUTER_SETTLE_S)
-        observer = Observer(port)
+    with LoopbackFleet(run_dir, args.port or None, device_wait_s=DEVICE_EXIT_WAIT_S) as fleet:
+        flags = fleet.flags
         # a replay faster than real time runs the armband's clock at --speed x: the fusion's clock map (a rate-1
         # offset fit) would step at every probe, so it then takes the replay's device times as they are
         sync = [] if args.speed == 1 else ["--no-clock-sync"]
-        peers["fusion"] = Peer("fusion", ["fusion", *flags, "--model", str(model_path), "--no-vision",
-                                          "--vote-k", "1", *sync, "--json"], run_dir)
-        peers["actuator"] = Peer("actuator", ["actuator", *flags, "--json"], run_dir)
+        fleet.start("fusion", ["fusion", *flags, "--model", str(model_path), "--no-vision", "--vote-k", "1", *sync,
+                               "--json"])
+        fleet.start("actuator", ["actuator", *flags, "--json"])
         _log(f"waiting for the fusion peer (model {model_path.name})...")
-        observer.wait_alive({"fusion", "actuator"}, peers.values(), PEER_START_TIMEOUT_S)
+        fleet.wait_present({"fusion", "actuator"})
         layout_argv = [a for dest, flag in LAYOUT_FLAGS.items() if getattr(args, dest, None) is not None
                        for a in (flag, str(getattr(args, dest)))]
         layout_argv += [a for g in (getattr(args, "exclude", None) or []) for a in ("--exclude", g)]
         start = time.monotonic() + REPLAY_START_DELAY_S
         split = next(iter(test))
-        peers["armband"] = Peer("armband", ["armband", *flags, "--data", str(ds.root), *layout_argv,
-                                            "--subject", subject, "--split", ",".join(test[split]),
-                                            "--speed", str(args.speed), "--gap-ms", str(args.gap_ms),
-                                            "--start-at", repr(start), "--linger", "1", "--json"], run_dir)
+        armband = fleet.start("armband", ["armband", *flags, "--data", str(ds.root), *layout_argv,
+                                          "--subject", subject, "--split", ",".join(test[split]),
+                                          "--speed", str(args.speed), "--gap-ms", str(args.gap_ms),
+                                          "--start-at", repr(start), "--linger", "1", "--json"])
         _log(f"replaying {len(placed)} test files of subject {subject} ({test}): {duration:.0f} s at "
              f"{args.speed:g}x, {ds.fs:g} Hz x {ds.n_channels} channels")
         t2 = time.perf_counter()
-        end_by = start + duration / args.speed + REPLAY_OVERRUN_S
-        while peers["armband"].proc.poll() is None and time.monotonic() < end_by:
-            time.sleep(0.05)
-        time.sleep(IN_FLIGHT_S)
+        try:  # the armband ends by itself after the last file (+ linger)
+            armband.proc.wait(max(start + duration / args.speed + REPLAY_OVERRUN_S - time.monotonic(), 0.0))
+        except subprocess.TimeoutExpired:
+            pass
+        time.sleep(IN_FLIGHT_S)  # the last commands in flight reach the observer
         timings["live_s"] = time.perf_counter() - t2
-    finally:
-        if "armband" in peers:
-            try:
-                peers["armband"].proc.wait(DEVICE_EXIT_WAIT_S)
-            except subprocess.TimeoutExpired:
-                pass
-        for name in ("armband", "actuator", "fusion"):
-            if name in peers:
-                peers[name].interrupt()
-        for name in ("armband", "actuator", "fusion", "router"):
-            if name in peers:
-                codes[name] = peers[name].stop(timeout=PEER_STOP_TIMEOUT_S)
-        if observer is not None:
-            with observer.lock:
-                commands = list(observer.commands)
-            observer.close()
+        fleet.stop()
+        with fleet.observer.lock:
+            commands = list(fleet.observer.commands)
+    peers, codes = fleet.peers, fleet.codes
     if "armband" not in peers:
         for p in peers.values():
             LOG.error(f"--- {p.name} ---\n{p.tail()}")
