@@ -1,7 +1,8 @@
 """Linear discriminant analysis, as scikit-learn's ``LinearDiscriminantAnalysis()`` computes it (solver "svd").
 
 LibEMG's ``EMGClassifier('LDA')`` is that estimator with its defaults; this is a dependency-free port of its
-fit and prediction (tested equal to scikit-learn's predictions and decision values when it is installed), so the
+fit and prediction (tested equal to scikit-learn 1.9's predictions when it is installed; its decision values are
+on another scale, so only the argmax is claimed equal), so the
 baseline runs without scikit-learn and on the device side.
 
 Fit (X (n, d) float64, y (n,)): class priors = class frequencies; the within-class deviations, scaled per feature

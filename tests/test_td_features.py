@@ -55,3 +55,19 @@ def test_features_equal_libemg_live():
     for group in FEATURE_GROUPS:
         theirs = fe.extract_feature_group(group, windows, array=True)
         np.testing.assert_allclose(group_features(group, windows), theirs, rtol=1e-10, atol=1e-12, err_msg=group)
+
+
+def test_lda_equals_scikit_learn():
+    sk = pytest.importorskip("sklearn.discriminant_analysis")
+    from edge.lda import LDAClassifier
+
+    rng = np.random.default_rng(4)
+    y = rng.integers(0, 4, 300)
+    x = rng.standard_normal((300, 12)) * rng.uniform(1e-4, 1.0, 12) + y[:, None] * rng.uniform(0, 0.5, 12)
+    x[:, 5] = x[:, 4] * 2.0  # a rank-deficient pair: the SVD solver drops it alike
+    ours = LDAClassifier().fit(x, y)
+    theirs = sk.LinearDiscriminantAnalysis().fit(x, y)
+    xt = rng.standard_normal((200, 12)) + rng.integers(0, 4, 200)[:, None] * 0.3
+    # the predictions (what the baseline uses); scikit-learn 1.9's decision values are on another scale
+    np.testing.assert_array_equal(ours.predict(xt), theirs.predict(xt))
+    np.testing.assert_array_equal(ours.predict(x), theirs.predict(x))
