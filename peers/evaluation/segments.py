@@ -277,7 +277,6 @@ def params_from_args(args: argparse.Namespace):
 def main(args: argparse.Namespace) -> int:
     from edge.json_values import json_safe
     from edge.real_evaluation import check_raw, summarize
-    from peers.evaluation.jobs import write_json
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
 
@@ -323,14 +322,22 @@ def main(args: argparse.Namespace) -> int:
         "settings": params.to_json(), "subjects": subj, "summary": summarize(subj, params) if subj else {},
         "failed": failed, "jobs": stats, "timing_s": {"total": time.perf_counter() - t0}})
     report["figures"] = [p.name for p in write_real_figures(report, out)] if subj else []
-    write_json(out / "report.json", report, indent=1)
-    if args.json:
+    return emit_report(report, out / "report.json", args.json, lambda: print_summary(report, out))
+
+
+def emit_report(report: dict, path: Path, as_json: bool, print_text) -> int:
+    """Write ``report`` to ``path``, print it (``--json``) or its summary (``print_text()``), name each failed
+    subject on stderr; the exit code (1 if any failed)."""
+    from peers.evaluation.jobs import write_json
+
+    write_json(path, report, indent=1)
+    if as_json:
         print(json.dumps(report, allow_nan=False))
     else:
-        print_summary(report, out)
-    for s, reason in failed.items():
+        print_text()
+    for s, reason in report["failed"].items():
         print(f"gazegrasp evaluate: subject {s} failed: {reason}", file=sys.stderr)
-    return 1 if failed else 0
+    return 1 if report["failed"] else 0
 
 
 def _run(jobs: list[SubjectJob], args) -> tuple[dict, dict, dict]:

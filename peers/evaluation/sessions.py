@@ -18,7 +18,6 @@ method (gazegrasp: mDWT + KRLS) and the Hudgins+LDA baseline, the decay curve (m
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
@@ -106,8 +105,7 @@ def main(args: argparse.Namespace) -> int:
     from edge.cross_session import evaluate_subject_sessions, natural_key, summarize_sessions
     from edge.json_values import json_safe
     from edge.real_evaluation import check_raw
-    from peers.evaluation.jobs import write_json
-    from peers.evaluation.segments import check_plan
+    from peers.evaluation.segments import check_plan, emit_report
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
 
@@ -151,14 +149,7 @@ def main(args: argparse.Namespace) -> int:
         "subjects": results, "summary": summarize_sessions(results, params) if results else {}, "failed": failed,
         "timing_s": {"total": time.perf_counter() - t0}})
     report["figures"] = [write_session_figure(report, out).name] if results else []
-    write_json(out / "sessions.json", report, indent=1)
-    if args.json:
-        print(json.dumps(report, allow_nan=False))
-    else:
-        print_summary(report, out)
-    for s, reason in failed.items():
-        print(f"gazegrasp evaluate: subject {s} failed: {reason}", file=sys.stderr)
-    return 1 if failed else 0
+    return emit_report(report, out / "sessions.json", args.json, lambda: print_summary(report, out))
 
 
 def write_session_figure(report: dict, out: Path) -> Path:
