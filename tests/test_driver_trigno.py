@@ -89,11 +89,11 @@ def test_trigno_driver_resyncs_after_misaligned_bytes_and_selects_channels():
             wait_for(lambda: len(sim.starts) >= 2 and driver.connected, 10, what="re-connected")
             n_back = driver.counters().get("emg.samples", 0)
             wait_for(lambda: driver.counters().get("emg.samples", 0) >= n_back + 200, 10, what="samples after it")
-            chunks = []
-            while (c := driver.read(0.01)) is not None:
-                chunks.append(c)
         finally:
-            driver.close()
+            driver.close()  # the reader stops: what it queued is all there is (draining a live stream never ends)
+    chunks = []
+    while (c := driver.read(0.0)) is not None:
+        chunks.append(c)
     x = np.concatenate([c.samples for c in chunks])
     assert x.shape[1] == 3
     # every published sample is a true sample of sensors 1, 3, 16 (garbage never passed for data)

@@ -163,14 +163,16 @@ def test_broken_and_missing_subjects_fail_with_a_reason(data_dir, local_run, tmp
     labels.write_bytes(labels.read_bytes()[:1000])  # truncated
     (tmp_path / "grid.json").write_text(json.dumps(GRID))
     out = tmp_path / "out"
-    assert main(_args(data, out, "--workers", "2", "--subjects", "S001", "S002", "S404")) == 1
+    # a subject that is not in the data is the user's error: one line naming those there, before any work
+    assert main(_args(data, out, "--workers", "2", "--subjects", "S001", "S002", "S404")) == 2
+    assert "no subject 'S404'" in capsys.readouterr().err and not out.exists()
+    assert main(_args(data, out, "--workers", "2", "--subjects", "S001", "S002")) == 1
     captured = capsys.readouterr()
     report = json.loads(captured.out)
     assert list(report["subjects"]) == ["S001"]
-    assert set(report["failed"]) == {"S002", "S404"}
+    assert set(report["failed"]) == {"S002"}
     assert "labels.npz" in report["failed"]["S002"] and "RecordingError" in report["failed"]["S002"]
-    assert "no subject 'S404'" in report["failed"]["S404"]
-    assert "S002 failed" in captured.err and "S404 failed" in captured.err
+    assert "S002 failed" in captured.err
     s1 = report["subjects"]["S001"]["classifiers"]
     assert strip_timing(s1) == strip_timing(local_run[0]["subjects"]["S001"]["classifiers"])
     # a rerun retries the failed subjects (failures are not stored) and reuses the rest
