@@ -22,7 +22,7 @@ class OnsetParams:
     eta: float = 2.0
     step_s: float = 0.01
     min_relative_std: float = 0.05  # relative-width gate of rule "gated": see the module docstring
-    rule: str = "gated"  # one of RULES; the front end's default (gazegrasp onsets defaults to "rest"): see RULES
+    rule: str = "rest"  # one of RULES (docs/onsets.md); "paper" is the paper's rule exactly
     # referenced rules (edge.onset_rules): conditioning and envelope
     highpass_hz: float = 20.0  # causal high-pass before the envelope (0: none)
     env_s: float = 0.1  # rule "rest": AvgRmsEmg window, s
@@ -33,6 +33,9 @@ class OnsetParams:
     off_ratio: float = 1.5  # "rest": release below this x rest level (hysteresis)
     min_on_s: float = 0.03  # "rest": above the onset threshold this long before the onset is declared, s
     min_off_s: float = 0.2  # "rest": below the release threshold this long before the onset ends, s
+    floor_s: float = 10.0  # "rest": the rest level is at least the envelope's minimum over this window, s (0: off)
+    max_low_s: float = 2.0  # "rest": an onset also ends after this long below the onset threshold, s (0: never)
+    trigger_s: float = 0.5  # "rest": the onset is active (fixation search) at most this long from its start, s
     track_s: float = 60.0  # "rest": time constant of the slow rest-level tracking, s (0: no tracking)
     init_s: float = 1.5  # without a calibration reference: the stream's first init_s is taken as rest, s
     settle_s: float = 0.3  # referenced rules: no onset (nor learning) this long after a (re)start, s
@@ -42,6 +45,8 @@ class OnsetParams:
             raise ValueError(f"unknown onset rule {self.rule!r}; choose one of {', '.join(RULES)}")
         if self.rule == "rest" and not 1.0 <= self.off_ratio <= self.on_ratio:
             raise ValueError(f"need 1 <= off_ratio <= on_ratio, got {self.off_ratio}, {self.on_ratio}")
+        if not self.trigger_s >= 0:
+            raise ValueError(f"trigger_s must be >= 0 (0: the whole contraction), got {self.trigger_s}")
 
     @property
     def referenced(self) -> bool:

@@ -14,10 +14,20 @@ Rules (``OnsetParams.rule``):
 - ``rest`` (default): envelope = AvgRmsEmg of the high-passed EMG over ``env_s``; rest level mu and relative
   spread cv = sd / mu of that envelope at rest. Onset threshold ``mu x max(on_ratio, 1 + h x cv)``, release
   threshold ``off_ratio x mu`` (hysteresis). An onset is declared after ``min_on_s`` above the onset threshold
-  (causal: the onset time is the confirming tick), it ends after ``min_off_s`` below the release threshold.
-  Tracking: while inactive and below the release threshold, mu follows the envelope with time constant
+  (causal: the onset time is the confirming tick), it ends after ``min_off_s`` below the release threshold,
+  or after ``max_low_s`` below the onset threshold.
+  Tracking: while inactive and below the onset threshold, mu follows the envelope with time constant
   ``track_s`` (exponential smoothing per tick), so a slowly drifting rest level (sweat, electrode settling) is
-  followed but a contraction is not learned. Score = (envelope - mu) / (cv x mu): rest standard deviations.
+  followed but a contraction is not learned. Rest floor: the thresholds use max(mu, the envelope's minimum over
+  the last ``floor_s``), once ``floor_s`` of ticks exist: a rest level that steps up (the arm raised: tonic
+  activity; measured on the synthetic generator's postures, 1.5-2x) lifts the minimum within ``floor_s``, a
+  contraction shorter than ``floor_s`` does not. Without the floor and ``max_low_s`` such a step above the
+  release threshold held the first onset for ever (no later onset; tests/test_onsets_rules.py).
+  Trigger: the paper looks for the fixation "when EMG activity rises"; the Bollinger rules are active only
+  during the rise (~0.1-0.3 s), this rule for the whole contraction, so its ``active`` flag (what the fixation
+  stage reads) is limited to ``trigger_s`` from the onset (0: the whole contraction). Measured on the demo's
+  synthetic subject: with the whole contraction 82 fixations, 44 on the grasped object (gaze moves on during the
+  grasp); with 0.5 s, 14 of 14. Score = (envelope - mu) / (cv x mu): rest standard deviations.
 - ``hodges`` (Hodges & Bui 1996, "A comparison of computer-based methods for the determination of onset of
   muscle activity using surface electromyography", EEG Clin. Neurophysiol. 101:511-519): full-wave rectified
   EMG, low-pass ``lowpass_hz`` = 50 Hz (2nd-order Butterworth), channel mean; onset while the mean over the
@@ -46,6 +56,7 @@ chunking gives bit-identical output (tested).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
@@ -171,8 +182,17 @@ class _Decider:
         self.p = p
         self.min_on = max(int(round(p.min_on_s / p.step_s)), 1) if p.rule == "rest" else 1
         self.min_off = max(int(round(p.min_off_s / p.step_s)), 1) if p.rule == "rest" else 1
+        self.max_low = int(round(p.max_low_s / p.step_s)) if p.rule == "rest" and p.max_low_s > 0 else 0
         self.init_n = max(int(round(p.init_s / p.step_s)), 2)
         self.settle_n = int(round(p.settle_s / p.step_s))
+        # ticks an onset of rule "rest" stays active from its start (0: until it is released)
+        self.trigger_n = int(round(p.trigger_s / p.step_s)) if p.rule == "rest" and p.trigger_s > 0 else 0
+        self._on_ticks = 0  # ticks since the current onset was declared
+        # running minimum of the envelope over floor_s (a monotonic deque of (tick, value)): a raised rest
+        # level (arm posture, sweat) lifts it, a contraction shorter than the window does not
+        self.floor_n = int(round(p.floor_s / p.step_s)) if p.rule == "rest" and p.floor_s > 0 else 0
+        self._floor: deque[tuple[int, float]] = deque()
+        self._scored = 0  # ticks evaluated since the (re)start
         self._since = 0  # ticks since the stream (re)started
         self.alpha = p.step_s / p.track_s if p.track_s > 0 else 0.0
         self.dead = False
@@ -181,7 +201,7 @@ class _Decider:
         self._sum = self._sq = 0.0
         self._count = 0
         self.active = False
-        self._above = self._below = 0
+        self._above = self._below = self._low = 0
 
     def _set(self, ref: RestReference | None) -> None:
         if ref is None:
@@ -193,8 +213,11 @@ class _Decider:
     def restart(self) -> None:
         """After a gap: the hysteresis counters restart (the reference and tracked level are kept)."""
         self.active = False
-        self._above = self._below = 0
+        self._above = self._below = self._low = 0
+        self._on_ticks = 0
         self._since = 0
+        self._floor.clear()
+        self._scored = 0
 
     def run(self, base: np.ndarray, det: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k = len(det)
@@ -223,26 +246,45 @@ class _Decider:
             if self.dead:
                 continue
             if p.rule == "rest":
-                on = self.mu * max(p.on_ratio, 1.0 + p.h * self.cv)
-                off = self.mu * p.off_ratio
-                sd = self.cv * self.mu
+                mu = self.mu
+                if self.floor_n:
+                    self._scored += 1
+                    fl = self._floor
+                    while fl and fl[-1][1] >= d:
+                        fl.pop()
+                    fl.append((self._scored, d))
+                    if fl[0][0] <= self._scored - self.floor_n:
+                        fl.popleft()
+                    if self._scored >= self.floor_n and fl[0][1] > mu:
+                        mu = fl[0][1]
+                on = mu * max(p.on_ratio, 1.0 + p.h * self.cv)
+                off = mu * p.off_ratio
+                sd = self.cv * mu
                 if self.active:
                     self._below = self._below + 1 if d < off else 0
-                    if self._below >= self.min_off:
-                        self.active, self._below = False, 0
+                    # a rest level that rose above the release threshold must not hold the onset forever
+                    self._low = self._low + 1 if d < on else 0
+                    if self._below >= self.min_off or (self.max_low and self._low >= self.max_low):
+                        self.active, self._below, self._low = False, 0, 0
                 else:
                     self._above = self._above + 1 if d >= on else 0
                     if self._above >= self.min_on:
-                        self.active, self._above = True, 0
-                    elif d < off:
+                        self.active, self._above, self._on_ticks = True, 0, 0
+                    elif d < on:  # at rest: follow a slowly drifting rest level
                         self.mu += self.alpha * (d - self.mu)
             else:
-                on = self.mu + p.h * self.sd
+                mu = self.mu
+                on = mu + p.h * self.sd
                 sd = self.sd
                 self.active = bool(d > on)
             thr[i] = on
-            score[i] = (d - self.mu) / sd if sd > 0 else (math.inf if d > self.mu else 0.0)
-            active[i] = self.active
+            score[i] = (d - mu) / sd if sd > 0 else (math.inf if d > mu else 0.0)
+            if self.trigger_n and self.active:
+                # the contraction goes on (hysteresis), but the trigger of the visual cue is its rise only
+                self._on_ticks += 1
+                active[i] = self._on_ticks <= self.trigger_n
+            else:
+                active[i] = self.active
         return score, thr, active
 
 

@@ -1,10 +1,9 @@
 """Grasp-onset detection from EMG (paper III-A): RMS envelope, AvgRmsEmg and Bollinger bands; rule dispatch.
 
 Rules (``OnsetParams.rule``; docs/onsets.md compares them on real and synthetic EMG):
-- ``rest`` (``gazegrasp onsets``'s default; not yet the front end's: with it the demo's live fixations were on
-  target 3 times in 10, below the demo test's half, so the front end keeps ``gated`` until that is understood):
-  AvgRmsEmg against the user's rest level, hysteresis, minimum durations, slow tracking
-  (:mod:`edge.onset_rules`); ``hodges`` (Hodges & Bui 1996) and ``tkeo`` (Li 2007) there too.
+- ``rest`` (the default): AvgRmsEmg against the user's rest level, hysteresis, minimum durations, slow tracking
+  and a rest floor, active for the rise only (``trigger_s``) (:mod:`edge.onset_rules`); ``hodges`` (Hodges &
+  Bui 1996) and ``tkeo`` (Li 2007) there too.
 - ``paper``: the paper's Bollinger rule exactly (below; ``min_relative_std`` ignored, i.e. 0).
 - ``gated``: the Bollinger rule with the relative-width gate ``min_relative_std`` (the previous default).
 

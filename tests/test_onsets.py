@@ -124,7 +124,7 @@ def test_relative_std_gate_removes_rest_onsets_keeps_bursts():
 
 def test_gated_rule_is_the_paper_rule_plus_the_relative_width_gate():
     """Gate 0.05 (chosen by the ablation in the README); "paper" ignores it, and gate 0 is the paper's rule."""
-    assert GATED.min_relative_std == 0.05 and OnsetParams().rule == "gated"
+    assert GATED.min_relative_std == 0.05 and OnsetParams().rule == "rest"  # the default since docs/onsets.md
     x = _emg()
     _, paper = onsets_offline(x, FS, PAPER)
     _, paper0 = onsets_offline(x, FS, OnsetParams(rule="gated", min_relative_std=0.0))

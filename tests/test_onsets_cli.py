@@ -70,6 +70,26 @@ def test_json_files_rates_and_transitions(dataset, capsys, tmp_path):
     assert png.stat().st_size > 10000
 
 
+def test_each_session_calibrates_on_its_own_first_rest_repetitions(dataset, capsys):
+    # the armband is put on again for every session: its first rest repetition(s) calibrate that session only
+    rc, out, err = _run(capsys, "--data", str(dataset), *LAYOUT, "--calibrate", "each", "--splice-rest", "--json")
+    assert rc == 0, err
+    res = json.loads(out)
+    paths = {f["path"] for f in res["files"]}
+    for s in ("1", "2"):
+        for split in ("train", "test1", "test2"):
+            assert f"S{s}/{split}/R_0_C_2.csv" not in paths and f"S{s}/{split}/R_1_C_2.csv" in paths
+    refs = res["subjects"]["1"]["rest_reference"]
+    assert isinstance(refs, list) and len(refs) == 3 and all(r["rule"] == "rest" for r in refs)
+    assert res["rest"]["files"] == 6 and res["rest"]["onsets"] == 0
+    assert res["transitions"]["scored"] == 8 and res["transitions"]["detected"] == 8
+    # each:2 leaves no rest file to score; a bad count is a usage error
+    rc, out, _ = _run(capsys, "--data", str(dataset), *LAYOUT, "--calibrate", "each:2", "--json")
+    assert rc == 0 and json.loads(out)["rest"]["files"] == 0
+    rc, _, err = _run(capsys, "--data", str(dataset), *LAYOUT, "--calibrate", "each:0")
+    assert rc == 2 and "each:N with N >= 1" in err and len(err.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize("rule", ["paper", "gated", "hodges", "tkeo"])
 def test_every_rule_runs(dataset, capsys, rule):
     rc, out, err = _run(capsys, "--data", str(dataset), *LAYOUT, "--calibrate", "train", "--rule", rule, "--json")

@@ -1,6 +1,8 @@
 """The rest-referenced onset rules (edge.onset_rules): online = offline twin, thresholds, hysteresis, tracking,
 reference learning and bad input."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -58,10 +60,37 @@ def test_rest_rule_finds_bursts_quickly_and_nothing_at_rest():
     assert 4.0 < on[0] < 4.0 + 0.1 and 7.0 < on[1] < 7.0 + 0.1  # 100 ms RMS at 8x rest: crosses 2x within 20 ms
     t = e / FS
     assert not tr.active[(t > 2.0) & (t < 3.9)].any()
-    # hysteresis: active for the whole burst, released min_off_s after it
+    # the trigger of the visual cue is the rise: active for trigger_s from the onset, one onset per burst
+    rise = (t >= on[0]) & (t < on[0] + p.trigger_s - 0.005)
+    assert tr.active[rise].all() and not tr.active[(t > on[0] + p.trigger_s + 0.005) & (t < 6.9)].any()
+    assert set(np.unique(tr.onset_id[(t > on[0]) & (t < 6.9)])) == {1}
+    # hysteresis (trigger_s = 0: active as long as the contraction): the whole burst, released min_off_s after
+    p = replace(p, trigger_s=0.0)
+    e, tr = onsets_offline(x, FS, p)
     burst = (t > on[0] + 0.05) & (t < 5.5)
     assert tr.active[burst].all()
     assert not tr.active[(t > 5.5 + 0.1 + p.min_off_s + 0.02) & (t < 6.9)].any()
+
+
+def test_a_raised_rest_level_never_locks_the_detector():
+    # the rest level rises to 1.8x after the first burst (arm raised, sweat): above the release threshold
+    # (1.5x), below the onset threshold (2x); the later bursts must still be found, once each
+    t = np.arange(int(40 * FS)) / FS
+    gain = np.where(t < 5.5, REST_V, 1.8 * REST_V)
+    for a, b in ((4.0, 5.5), (20.0, 22.0), (30.0, 32.0)):
+        gain[(t >= a) & (t < b)] = REST_V * 16
+    x = np.random.default_rng(3).standard_normal((len(t), 4)) * gain[:, None]
+    p = OnsetParams(rule="rest")
+    e, tr = onsets_offline(x, FS, p)
+    on = onset_times(e, tr.active, FS)
+    assert len(on) == 3 and abs(on[1] - 20.0) < 0.1 and abs(on[2] - 30.0) < 0.1, on
+    # without the release after max_low_s and the floor, the first onset holds on for ever
+    e, locked = onsets_offline(x, FS, replace(p, max_low_s=0.0, floor_s=0.0))
+    assert len(onset_times(e, locked.active, FS)) == 1
+    # the online detector in chunks gives the same ticks
+    ends, online, _ = _online(x, FS, np.full(2000, 37), p)
+    np.testing.assert_array_equal(online.active, tr.active)
+    np.testing.assert_array_equal(online.threshold, tr.threshold)
 
 
 def test_reference_from_calibration_rest_is_used_from_the_first_tick():

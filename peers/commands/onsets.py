@@ -71,7 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--subject", default=None, help="a recording directory's subject, or one subject of a "
                                                         "real dataset")
     parser.add_argument("--calibrate", default=None, metavar="SPLIT",
-                        help="learn each subject's rest level from the rest files of this split/session/day")
+                        help="learn each subject's rest level from the rest files of this split/session/day; "
+                             "each[:N]: each session's from its own first N rest repetitions (default 1: the "
+                             "rest recorded when the armband is put on)")
     parser.add_argument("--rule", default="rest", choices=RULES, help="onset rule (default rest)")
     parser.add_argument("--splice-rest", action="store_true",
                         help="also score transitions made of a rest file followed by each movement file (for "
@@ -140,7 +142,18 @@ class _Run:
         self.files: list[dict] = []
         self.rejected: dict[str, int] = {}
         self.subjects: dict[str, dict] = {}
+        self._subject_rest: dict[str, RestTally] = {}
         self.plot_data = None
+
+    def add_rest(self, subject: str, onsets: int, seconds: float) -> None:
+        from edge.onset_eval import RestTally
+
+        self.rest.add(onsets, seconds)
+        self._subject_rest.setdefault(subject, RestTally()).add(onsets, seconds)
+
+    def subject_rest(self, subject: str):
+        tally = self._subject_rest.get(subject)
+        return None if tally is None else tally.per_minute
 
     def reject(self, reason: str, n: int = 1) -> None:
         self.rejected[reason] = self.rejected.get(reason, 0) + n
@@ -173,7 +186,6 @@ def _baseline(cal: list[np.ndarray], fs: float, rp) -> tuple[float, float] | Non
 def _run_segments(opts: OnsetsOptions, layout, run: _Run) -> None:
     from tqdm import tqdm
 
-    from edge.onset_eval import RestTally, reference_onset
     from edge.onset_rules import ReferenceError, fit_reference
     from sim_sources.segments import open_segments
 
@@ -186,7 +198,10 @@ def _run_segments(opts: OnsetsOptions, layout, run: _Run) -> None:
         raise UsageError(f"--subject {opts.subject}: not in {opts.data} (subjects: {', '.join(subjects[:20])})")
     if opts.subject is not None:
         subjects = [opts.subject]
-    if opts.calibrate is not None:
+    if opts.calibrate is not None and _each_count(opts.calibrate) is not None:
+        if rest_label is None:
+            raise UsageError("--calibrate needs the rest class (--rest-class VALUE)")
+    elif opts.calibrate is not None:
         if rest_label is None:
             raise UsageError("--calibrate needs the rest class (--rest-class VALUE)")
         sessions = ds.sessions()
@@ -200,16 +215,15 @@ def _run_segments(opts: OnsetsOptions, layout, run: _Run) -> None:
     bar = tqdm(total=len(infos), unit="file", disable=True if opts.json else None, file=sys.stderr, desc="onsets")
     for subject in subjects:
         mine = [i for i in infos if i.subject == subject]
-        ref = base = None
-        if rest_label is not None:
-            cal_infos = [i for i in mine if i.label == rest_label and (opts.calibrate is None
-                                                                       or i.session == opts.calibrate)]
+        refs = []
+        for cal_infos, scored in _calibration_groups(mine, rest_label, opts.calibrate):
             cal = [_filtered(s.emg, fs, opts, raw) for s in ds.iter_segments(cal_infos)]
             base = _baseline(cal, fs, run.rp)
+            ref = None
             if opts.calibrate is not None:
                 if not cal:
                     run.reject("subject_without_calibration_rest")
-                    bar.update(len(mine))
+                    bar.update(len(scored))
                     continue
                 if params.referenced:
                     try:
@@ -217,45 +231,83 @@ def _run_segments(opts: OnsetsOptions, layout, run: _Run) -> None:
                     except ReferenceError as exc:
                         run.reject("calibration_refused")
                         run.subjects[subject] = {"error": str(exc)}
-                        bar.update(len(mine))
+                        bar.update(len(scored))
                         continue
-        # the calibration rest files are not scored (in-sample); the calibration split's movement files are
-        scored = [i for i in mine if opts.calibrate is None or i.session != opts.calibrate or i.label != rest_label]
-        sub_rest = RestTally()
-        rest_by_key, movements = {}, []  # filtered arrays kept for the spliced transitions (one subject at a time)
-        for seg in ds.iter_segments(scored):
-            info = seg.info
-            x = _filtered(seg.emg, fs, opts, raw)
-            ends, track, on = detect(x, fs, params, ref)
-            entry: dict[str, Any] = {"path": info.name, "subject": subject, "session": info.session,
-                                     "class": info.label, "onsets_s": [round(float(t), 4) for t in on]}
-            scored_s = _scored_s(track, params)
-            if scored_s <= 0:
-                run.reject("shorter_than_window_or_init")
-                entry["rejected"] = "shorter than the envelope window (or the initial rest period)"
-            elif rest_label is not None and info.label == rest_label:
-                run.rest.add(len(on), scored_s)
-                sub_rest.add(len(on), scored_s)
-                entry["per_minute"] = round(len(on) / (scored_s / 60.0), 3)
-                rest_by_key[(info.session, info.rep)] = x
-            elif base is not None:
-                if opts.splice_rest:
-                    movements.append((info, x))
-                r0 = reference_onset(x, fs, *base, run.rp)
-                if np.isfinite(r0) and r0 < run.rp.min_rest_s:  # no rest before the movement in this file
-                    r0 = float("nan")
-                d = run.trans.add(on, r0)
-                entry["reference_onset_s"] = None if not np.isfinite(r0) else round(r0, 4)
-                entry["delay_ms"] = None if not np.isfinite(d) else round(d * 1e3, 1)
-            if opts.file == info.name:
-                run.plot_data = (info.name, ends / fs, track, on, entry.get("reference_onset_s"))
-            run.files.append(entry)
-            bar.update(1)
-        if opts.splice_rest and base is not None:
-            _score_spliced(movements, rest_by_key, fs, params, ref, base, run)
-        run.subjects[subject] = {**run.subjects.get(subject, {}), "rest_per_minute": sub_rest.per_minute,
-                                 "rest_reference": None if ref is None else ref.to_dict()}
+                    refs.append(ref.to_dict())
+            _score_group(ds, scored, subject, fs, raw, params, ref, base, rest_label, opts, run, bar)
+        run.subjects[subject] = {**run.subjects.get(subject, {}), "rest_per_minute": run.subject_rest(subject),
+                                 "rest_reference": (refs[0] if len(refs) == 1 else refs) if refs else None}
     bar.close()
+
+
+def _calibration_groups(mine: list, rest_label: str | None, calibrate: str | None) -> list[tuple[list, list]]:
+    """(calibration rest files, files scored with their reference) of one subject. ``--calibrate SPLIT``: one
+    group, the split's rest files calibrate everything else; ``each[:N]``: one group per session, its first N
+    rest repetitions (the rest recorded when the armband is put on) calibrate the session's other files;
+    none: every rest file gives the transitions' baseline, nothing is left out."""
+    if rest_label is None:
+        return [([], mine)]
+    if calibrate is None:
+        return [([i for i in mine if i.label == rest_label], mine)]
+    n_each = _each_count(calibrate)
+    if n_each is None:
+        cal = [i for i in mine if i.label == rest_label and i.session == calibrate]
+        return [(cal, [i for i in mine if i.session != calibrate or i.label != rest_label])]
+    from sim_sources.segments import label_sort_key
+
+    groups = []
+    for session in sorted({i.session for i in mine}, key=label_sort_key):
+        here = [i for i in mine if i.session == session]
+        reps = sorted({i.rep for i in here if i.label == rest_label}, key=label_sort_key)[:n_each]
+        cal = [i for i in here if i.label == rest_label and i.rep in reps]
+        groups.append((cal, [i for i in here if i not in cal]))
+    return groups
+
+
+def _each_count(calibrate: str) -> int | None:
+    """N of ``each`` / ``each:N`` (None for a split name)."""
+    if calibrate != "each" and not calibrate.startswith("each:"):
+        return None
+    n = calibrate.partition(":")[2] or "1"
+    if not n.isdigit() or int(n) < 1:
+        raise UsageError(f"--calibrate {calibrate}: each or each:N with N >= 1 rest repetitions")
+    return int(n)
+
+
+def _score_group(ds, scored, subject, fs, raw, params, ref, base, rest_label, opts, run: _Run, bar) -> None:
+    """Run the detector over ``scored`` files (one reference) and tally rest, transitions and splices."""
+    from edge.onset_eval import reference_onset
+
+    rest_by_key, movements = {}, []  # filtered arrays kept for the spliced transitions (one group at a time)
+    for seg in ds.iter_segments(scored):
+        info = seg.info
+        x = _filtered(seg.emg, fs, opts, raw)
+        ends, track, on = detect(x, fs, params, ref)
+        entry: dict[str, Any] = {"path": info.name, "subject": subject, "session": info.session,
+                                 "class": info.label, "onsets_s": [round(float(t), 4) for t in on]}
+        scored_s = _scored_s(track, params)
+        if scored_s <= 0:
+            run.reject("shorter_than_window_or_init")
+            entry["rejected"] = "shorter than the envelope window (or the initial rest period)"
+        elif rest_label is not None and info.label == rest_label:
+            run.add_rest(subject, len(on), scored_s)
+            entry["per_minute"] = round(len(on) / (scored_s / 60.0), 3)
+            rest_by_key[(info.session, info.rep)] = x
+        elif base is not None:
+            if opts.splice_rest:
+                movements.append((info, x))
+            r0 = reference_onset(x, fs, *base, run.rp)
+            if np.isfinite(r0) and r0 < run.rp.min_rest_s:  # no rest before the movement in this file
+                r0 = float("nan")
+            d = run.trans.add(on, r0)
+            entry["reference_onset_s"] = None if not np.isfinite(r0) else round(r0, 4)
+            entry["delay_ms"] = None if not np.isfinite(d) else round(d * 1e3, 1)
+        if opts.file == info.name:
+            run.plot_data = (info.name, ends / fs, track, on, entry.get("reference_onset_s"))
+        run.files.append(entry)
+        bar.update(1)
+    if opts.splice_rest and base is not None:
+        _score_spliced(movements, rest_by_key, fs, params, ref, base, run)
 
 
 def _score_spliced(movements, rest_by_key, fs, params, ref, base, run: _Run) -> None:

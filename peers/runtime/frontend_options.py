@@ -8,12 +8,16 @@ import argparse
 from dataclasses import replace
 
 from edge.frontend import FrontEndParams
+from peers.runtime.errors import UsageError
 
 
 def add_frontend_arguments(parser: argparse.ArgumentParser, default=None) -> None:
     """The front-end flags (also ``gazegrasp evaluate``'s and its ``--variant`` options)."""
     parser.add_argument("--onset-rule", default=default, choices=("rest", "paper", "gated", "hodges", "tkeo"),
-                        help="onset rule (default gated; rest is the rule for real EMG: docs/onsets.md)")
+                        help="onset rule (default rest; paper: the paper's Bollinger rule exactly; docs/onsets.md)")
+    parser.add_argument("--trigger-s", type=float, default=default,
+                        help="rule rest: an onset triggers the fixation search for this long, s (default 0.5; 0: "
+                             "the whole contraction)")
     parser.add_argument("--eta", type=float, default=default, help="Bollinger threshold (default 2)")
     parser.add_argument("--percentile", type=float, default=default, help="volatility percentile (default 40)")
     parser.add_argument("--history-s", type=float, default=default, help="threshold history, s (default 30)")
@@ -33,6 +37,10 @@ def frontend_params(args: argparse.Namespace, cfg=None):
         cfg = replace(cfg, onsets=replace(cfg.onsets, rule=rule, min_relative_std=args.min_relative_std))
     if getattr(args, "onset_rule", None) is not None:
         cfg = replace(cfg, onsets=replace(cfg.onsets, rule=args.onset_rule))
+    if getattr(args, "trigger_s", None) is not None:
+        if not args.trigger_s >= 0:
+            raise UsageError(f"--trigger-s {args.trigger_s}: a duration >= 0 s")
+        cfg = replace(cfg, onsets=replace(cfg.onsets, trigger_s=args.trigger_s))
     if getattr(args, "percentile", None) is not None:
         cfg = replace(cfg, fixations=replace(cfg.fixations, percentile=args.percentile))
     if getattr(args, "history_s", None) is not None:
