@@ -494,8 +494,11 @@ class SegmentDataset:
     """The segments of one dataset (names scanned; each file read only by :meth:`read`)."""
 
     def __init__(self, root: Path, layout: Layout, infos: Sequence[SegmentInfo], class_names: Mapping[str, str],
-                 n_channels: int, excluded: Sequence[str] = (), source_pattern: str | None = None) -> None:
+                 n_channels: int, excluded: Sequence[str] = (), source_pattern: str | None = None,
+                 origin: str = "real") -> None:
         self.root, self.layout, self.infos = root, layout, tuple(infos)
+        #: "real" (recordings of people) or "synthetic" (written by gazegrasp synth --segments): labels reports
+        self.origin = origin
         #: the pattern the files were found with (for an imported folder: the source dataset's)
         self.source_pattern = layout.pattern if source_pattern is None else source_pattern
         self.imported = source_pattern is not None
@@ -894,6 +897,26 @@ def import_segments(ds: SegmentDataset, out: str | os.PathLike, infos: Iterable[
     dataset's units, ``scale`` applied) and ``segments.json``. Atomic: written into a temporary folder beside
     ``out`` and renamed; on any error nothing is left. ``out`` must not exist or be an empty folder. ``workers``:
     processes parsing the source files (:meth:`SegmentDataset.iter_segments`)."""
+    units = "envelope" if ds.kind == "envelope" else ("volts" if ds.layout.units == "volts" or
+                                                      ds.layout.scale != 1.0 else "counts")
+
+    def pairs() -> Iterator[tuple[SegmentInfo, np.ndarray]]:
+        for seg in ds.iter_segments(ds.infos if infos is None else infos, workers=workers):
+            yield seg.info, seg.emg
+            if progress is not None:  # resumed: the segment is written
+                progress(seg)
+
+    return save_segments(out, pairs(), fs=ds.fs, n_channels=ds.n_channels, units=units, kind=ds.kind,
+                         classes=ds.classes(), rest_class=ds.rest_class,
+                         source={"pattern": ds.layout.pattern, "units": ds.layout.units, "scale": ds.layout.scale})
+
+
+def save_segments(out: str | os.PathLike, segments: Iterable[tuple[SegmentInfo, np.ndarray]], *, fs: float,
+                  n_channels: int, units: str, kind: str, classes: Mapping[str, str], rest_class: str | None,
+                  source: Mapping[str, Any], origin: str = "real") -> Path:
+    """Write ``(info, (T, C) array)`` pairs as an imported segment dataset (:func:`import_segments`'s format,
+    read back by :func:`open_imported`), atomically (nothing is left on any error). ``origin``: "real" or
+    "synthetic" (what every report of the dataset is labelled)."""
     out = Path(out)
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise UsageError(f"--out {out}: exists and is not an empty folder (nothing written)")
@@ -902,18 +925,13 @@ def import_segments(ds: SegmentDataset, out: str | os.PathLike, infos: Iterable[
     try:
         (tmp / "segments").mkdir()
         entries = []
-        for k, seg in enumerate(ds.iter_segments(ds.infos if infos is None else infos, workers=workers)):
+        for k, (info, emg) in enumerate(segments):
             file = f"segments/{k:06d}.npy"
-            np.save(tmp / file, seg.emg)
-            entries.append(_index_entry(seg.info, file, len(seg.emg)))
-            if progress is not None:
-                progress(seg)
-        units = "envelope" if ds.kind == "envelope" else ("volts" if ds.layout.units == "volts" or
-                                                          ds.layout.scale != 1.0 else "counts")
-        index = {"format": INDEX_FORMAT, "version": 1, "fs": ds.fs, "n_channels": ds.n_channels, "units": units,
-                 "kind": ds.kind, "classes": ds.classes(), "rest_class": ds.rest_class,
-                 "source": {"pattern": ds.layout.pattern, "units": ds.layout.units, "scale": ds.layout.scale},
-                 "segments": entries}
+            np.save(tmp / file, emg)
+            entries.append(_index_entry(info, file, len(emg)))
+        index = {"format": INDEX_FORMAT, "version": 1, "fs": fs, "n_channels": n_channels, "units": units,
+                 "kind": kind, "classes": dict(classes), "rest_class": rest_class, "source": dict(source),
+                 "origin": origin, "segments": entries}
         with open(tmp / INDEX_NAME, "w", encoding="utf-8") as fh:
             json.dump(index, fh, indent=1)
             fh.flush()
@@ -959,4 +977,5 @@ def open_imported(root: str | os.PathLike) -> SegmentDataset:
     if not infos:
         raise RecordingError(f"{index_path}: no segments")
     return SegmentDataset(root.resolve(), layout, infos, classes, layout.n_channels or 0,
-                          source_pattern=str(index.get("source", {}).get("pattern", "?")))
+                          source_pattern=str(index.get("source", {}).get("pattern", "?")),
+                          origin="synthetic" if index.get("origin") == "synthetic" else "real")

@@ -84,6 +84,7 @@ from edge.recording import GroundTruth, Labels, Movement, Recording
 from edge.taxonomy import OBJECTS, STANDING, Task, protocol_tasks
 from sim_sources import SYNTHETIC_GENERATOR
 from sim_sources.scene import SceneDescription, SyntheticScene, place_objects
+from sim_sources.synthetic_drift import Drift
 from sim_sources.synthetic_emg import (
     FUNCTIONAL_MOTIONS,
     GRASP_PATTERNS,
@@ -227,7 +228,7 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
                      physiology: Physiology | None = None, protocol: Protocol | None = None,
                      gaze_fs: float = 100.0, video_fps: float = 25.0, n_channels: int = 12,
                      progress: Callable[[int], None] | None = None, subject_seed: int | None = None,
-                     scene_seed: int | None = None) -> Recording:
+                     scene_seed: int | None = None, drift: Drift | None = None) -> Recording:
     """Generate one synthetic subject session.
 
     ``tasks``: None for the full protocol (75 tasks, ~44 min), or a subset as :class:`Task` objects or indices
@@ -240,6 +241,8 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
     come from it and everything else (timeline, repetition variability, noise, gaze, scene) from ``seed``: several
     short sessions of one subject (the closed-loop subject generates one per cue). None: both from ``seed``.
     ``scene_seed``: the table layouts, head motion and lighting from it (see :func:`plan_session`).
+    ``drift``: this session's electrode shift, contact / posture gains and fatigue
+    (:mod:`sim_sources.synthetic_drift`); None or all zero: the plain generator, bit for bit.
     """
     if not 1 <= n_channels <= 12:
         raise ValueError(f"n_channels must be 1..12, got {n_channels}")
@@ -249,7 +252,9 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
                         gaze_fs=gaze_fs, video_fps=video_fps, scene_seed=scene_seed)
     plans = list(plan.plans)
     erng = _rng(seed, subject, 4)
-    subj = subject_emg(erng if subject_seed is None else _rng(subject_seed, subject, 4), phys, emg_fs, n_channels)
+    drift = None if drift is None or drift.none else drift
+    subj = subject_emg(erng if subject_seed is None else _rng(subject_seed, subject, 4), phys, emg_fs, n_channels,
+                       drift)
     block_position = np.array([t.position for t in plan.tasks])
     rrng = _rng(seed, subject, 6)  # rest activity: its own stream (the other draws are unchanged by it)
     env = envelopes(plans, plan.duration_s, subj, phys, erng, block_position, plan.block_starts, rrng)
@@ -257,12 +262,16 @@ def generate_subject(subject: str = "S001", seed: int = 0, emg_fs: float = 2000.
                     + rest_artefacts(plan.duration_s, phys, rrng, n_channels, emg_fs), key=lambda e: e[0])
     standing = plan.labels.position == STANDING
     emg = synthesize_emg(len(plan.emg_t), emg_fs, env, lambda a, b: standing[a:b], subj, phys, events,
-               _rng(seed, subject, 5), progress)
+               _rng(seed, subject, 5), progress, drift)
     truth = GroundTruth(plan.movements, plan.fixations, plan.scene.object_mask)
     meta = {"generator": SYNTHETIC_GENERATOR, "generator_version": GENERATOR_VERSION, "seed": int(seed),
             "subject": subject,
             "tasks": [[t.grasp, t.object, t.dynamic, t.position] for t in plan.tasks], "repetitions": repetitions,
             "gaze_fs": gaze_fs, "physiology": asdict(phys), "protocol": asdict(proto)}
+    if drift is not None:
+        meta["drift"] = drift.to_dict()
+    if subject_seed is not None:
+        meta["subject_seed"] = int(subject_seed)
     return Recording(subject, emg, plan.emg_t, float(emg_fs), plan.gaze_t, plan.gaze_xy, plan.gaze_valid,
                      plan.labels, plan.scene, truth, plan.movements, meta)
 

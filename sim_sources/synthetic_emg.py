@@ -14,6 +14,7 @@ import numpy as np
 from scipy import signal
 
 from edge.taxonomy import FUNCTIONAL, GRASPS, OBJECTS, STANDING, grasp_id
+from sim_sources.synthetic_drift import Drift, fatigue_profile
 from sim_sources.synthetic_plan import MovementPlan, Physiology
 
 ENV_FS = 100.0  # rate of the muscle activation envelopes, Hz
@@ -112,9 +113,12 @@ class SubjectEMG:
     line_mod: tuple[float, float]  # slow modulation freq, phase
 
 
-def subject_emg(rng: np.random.Generator, phys: Physiology, fs: float, n_channels: int) -> SubjectEMG:
+def subject_emg(rng: np.random.Generator, phys: Physiology, fs: float, n_channels: int,
+                drift: Drift | None = None) -> SubjectEMG:
+    """The subject's anatomy and electrodes; ``drift`` (:mod:`sim_sources.synthetic_drift`) rotates the ring and
+    changes contact / standing gains of this session without drawing from ``rng`` (the anatomy stays the same)."""
     n_m = len(MUSCLES)
-    ring = rng.normal(0.0, phys.ring_rotation_sd)
+    ring = rng.normal(0.0, phys.ring_rotation_sd) + (drift.shift_deg if drift is not None else 0.0)
     e_angle = np.r_[np.arange(8) * 45.0, np.arange(4) * 90.0 + 45.0][:n_channels] + ring
     e_z = np.r_[np.zeros(8), np.ones(4)][:n_channels]
     m_angle = np.array([m[1] for m in MUSCLES]) + rng.normal(0.0, phys.muscle_angle_sd, n_m)
@@ -130,6 +134,10 @@ def subject_emg(rng: np.random.Generator, phys: Physiology, fs: float, n_channel
         g = np.exp(-0.5 * (d / spread) ** 2) * np.exp(-0.5 * ((e_z[:, None] - m_z[None, :]) / 0.35) ** 2)
         gains = contact * (1.0 if pos == 0 else rng.lognormal(0.0, phys.standing_gain_sigma, n_channels))
         mixing[pos] = g * strength[None, :] * gains[:, None] * fat
+    if drift is not None and (drift.contact_sigma or drift.posture_sigma):
+        contact_gain, posture_gain = drift.channel_gains(n_channels)
+        mixing[0] *= contact_gain[:, None]
+        mixing[1] *= (contact_gain * posture_gain)[:, None]
     patterns = {}
     for name, pat in GRASP_PATTERNS.items():
         patterns[grasp_id(name)] = np.asarray(pat) * rng.lognormal(0.0, phys.subject_pattern_sigma, n_m)
@@ -308,13 +316,22 @@ def artefact_events(plans: list[MovementPlan], phys: Physiology, rng: np.random.
 
 def synthesize_emg(n: int, fs: float, env: np.ndarray, position_of_sample: Callable[[int, int], np.ndarray],
          subj: SubjectEMG, phys: Physiology, events: list[tuple[int, np.ndarray]], rng: np.random.Generator,
-         progress: Callable[[int], None] | None) -> np.ndarray:
-    """(n, C) float32 volts, generated chunk by chunk with continuous filter states."""
+         progress: Callable[[int], None] | None, drift: Drift | None = None) -> np.ndarray:
+    """(n, C) float32 volts, generated chunk by chunk with continuous filter states. ``drift.fatigue``: the
+    carrier's spectrum moves down and its amplitude up over the session (:mod:`sim_sources.synthetic_drift`)."""
     n_m, n_c = subj.mixing.shape[2], subj.mixing.shape[1]
     shape_sos = shwedyk_sos(fs, phys.shwedyk_fl, phys.shwedyk_fh)
     # normalize the carrier to unit variance (from the filter's impulse response energy)
     imp = signal.sosfilt(shape_sos, np.r_[1.0, np.zeros(int(fs))])
     carrier_gain = 1.0 / math.sqrt(float(np.sum(imp ** 2)))
+    tired = drift is not None and drift.fatigue > 0
+    if tired:
+        # the fatigued carrier: the same white noise through a band shifted down (no extra draws), unit variance
+        tired_sos = shwedyk_sos(fs, phys.shwedyk_fl * drift.freq_shift, phys.shwedyk_fh * drift.freq_shift)
+        imp2 = signal.sosfilt(tired_sos, np.r_[1.0, np.zeros(int(fs))])
+        tired_gain = 1.0 / math.sqrt(float(np.sum(imp2 ** 2)))
+        rho = float(np.sum(imp * imp2)) * carrier_gain * tired_gain  # correlation of the two unit carriers
+        zi_tired = np.zeros((tired_sos.shape[0], 2, n_m))
     hw_sos = signal.butter(2, phys.hw_band, "bandpass", fs=fs, output="sos")
     zi_shape = np.zeros((shape_sos.shape[0], 2, n_m))
     zi_hw = np.zeros((hw_sos.shape[0], 2, n_c))
@@ -333,7 +350,15 @@ def synthesize_emg(n: int, fs: float, env: np.ndarray, position_of_sample: Calla
         k = np.minimum(x.astype(np.int64), len(env) - 2)
         frac = (x - k)[:, None]
         amp = env[k] * (1.0 - frac) + env[k + 1] * frac
-        src = (carrier * carrier_gain * amp).astype(np.float32)
+        if tired:
+            w = fatigue_profile(t, n / fs, drift)[:, None]
+            second, zi_tired = signal.sosfilt(tired_sos, white, axis=0, zi=zi_tired)
+            a1, a2 = np.sqrt(1.0 - w), np.sqrt(w)
+            norm = np.sqrt(a1 ** 2 + a2 ** 2 + 2.0 * a1 * a2 * rho)
+            mixed = (a1 * carrier * carrier_gain + a2 * second * tired_gain) / norm
+            src = (mixed * amp * (1.0 + drift.amp_gain * w)).astype(np.float32)
+        else:
+            src = (carrier * carrier_gain * amp).astype(np.float32)
         pos = position_of_sample(i0, i1)
         y = src @ mix[0].T
         if pos.any():

@@ -30,3 +30,18 @@ def mark_synthetic(fig: Any, synthetic: bool) -> None:
     if synthetic:
         fig.text(0.998, 0.004, SYNTHETIC_NOTE, ha="right", va="bottom", fontsize=8, color="#b03030",
                  style="italic")
+
+
+def data_origin(ds: Any) -> dict[str, Any]:
+    """The ``real`` / ``synthetic`` / ``note`` fields of a segment dataset's report (``ds.origin``)."""
+    if getattr(ds, "origin", "real") == "synthetic":
+        return {"real": False, "synthetic": True,
+                "note": "SYNTHETIC data: gazegrasp synth --sessions (simulated drift), EMG only"}
+    return {"real": True, "synthetic": False, "note": "REAL data: recordings of people from a public dataset, EMG only"}
+
+
+def origin_label(report: dict, long: bool = False) -> str:
+    """"REAL data" / "SYNTHETIC data" (``long``: with what it is) for a report written with :func:`data_origin`."""
+    if report.get("synthetic"):
+        return "SYNTHETIC data (gazegrasp synth)" if long else "SYNTHETIC data"
+    return "REAL data (public recordings of people)" if long else "REAL data"

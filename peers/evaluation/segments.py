@@ -31,6 +31,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from peers.evaluation.figures import data_origin, origin_label
 from peers.runtime.errors import UsageError
 
 FORMAT = "gazegrasp-real-report"
@@ -88,8 +89,13 @@ def add_mdwt_arguments(g) -> None:
 
 
 def uses_segments(args: argparse.Namespace) -> bool:
-    """True when ``evaluate`` was given a real-dataset layout (this module runs it)."""
-    return bool(getattr(args, "layout", None) or getattr(args, "preset", None))
+    """True when ``evaluate`` was given a real-dataset layout or an imported segment folder (this module runs
+    it)."""
+    if getattr(args, "layout", None) or getattr(args, "preset", None):
+        return True
+    from sim_sources.segments import is_imported  # imported here, not at the top: keeps start-up fast
+
+    return bool(getattr(args, "data", None)) and is_imported(args.data)
 
 
 @dataclass(frozen=True)
@@ -313,8 +319,7 @@ def main(args: argparse.Namespace) -> int:
     subj = {s: results[s] for s in subjects if s in results}
     classes = ds.classes()
     report = json_safe({
-        "format": FORMAT, "version": VERSION, "real": True, "synthetic": False,
-        "note": "REAL data: recordings of people from a public dataset, EMG only",
+        "format": FORMAT, "version": VERSION, **data_origin(ds),
         "data": str(args.data), "dataset": {"preset": getattr(args, "preset", None), "pattern": layout.pattern,
                                             "fs": ds.fs, "n_channels": ds.n_channels, "kind": ds.kind,
                                             "classes": list(classes), "class_names": list(classes.values())},
@@ -411,7 +416,7 @@ def write_real_figures(report: dict, out: Path) -> list[Path]:
     ax.set_title(f"{preset}: train {_fmt_sel(report['split']['train'])}, test {_fmt_sel(report['split']['test'])}",
                  fontsize=9)
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=4, frameon=False)
-    fig.text(0.99, 0.01, "REAL data (public recordings of people)", ha="right", va="bottom", fontsize=8)
+    fig.text(0.99, 0.01, origin_label(report, long=True), ha="right", va="bottom", fontsize=8)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     paths.append(out / "accuracy.png")
     fig.savefig(paths[-1], dpi=110)
@@ -431,7 +436,7 @@ def write_real_figures(report: dict, out: Path) -> list[Path]:
         ax.set_xlabel("predicted")
         ax.set_ylabel("true")
         ax.set_title(f"{METHOD}: confusion (% of true class), all subjects", fontsize=9)
-        fig.text(0.99, 0.01, "REAL data", ha="right", va="bottom", fontsize=8)
+        fig.text(0.99, 0.01, origin_label(report), ha="right", va="bottom", fontsize=8)
         fig.tight_layout(rect=(0, 0.03, 1, 1))
         paths.append(out / "confusion.png")
         fig.savefig(paths[-1], dpi=110)
@@ -445,7 +450,7 @@ def _fmt_sel(sel: dict) -> str:
 
 def print_summary(report: dict, out: Path) -> None:
     s = report["summary"]
-    print(f"REAL data ({report['dataset'].get('preset') or report['dataset']['pattern']}): "
+    print(f"{origin_label(report)} ({report['dataset'].get('preset') or report['dataset']['pattern']}): "
           f"{len(report['subjects'])} subjects, train {_fmt_sel(report['split']['train'])}, "
           f"test {_fmt_sel(report['split']['test'])}; wrote {out / 'report.json'} "
           f"({report['timing_s']['total']:.0f} s)")

@@ -23,6 +23,7 @@ import sys
 import time
 from pathlib import Path
 
+from peers.evaluation.figures import data_origin, origin_label
 from peers.runtime.errors import UsageError
 
 FORMAT = "gazegrasp-sessions-report"
@@ -141,9 +142,8 @@ def main(args: argparse.Namespace) -> int:
         except (ValueError, RecordingError) as exc:  # a broken subject: reported, the others go on
             failed[s] = str(exc)
     report = json_safe({
-        "format": FORMAT, "version": VERSION, "real": True, "synthetic": False,
-        "note": "REAL data: recordings of people from a public dataset, EMG only",
-        "data": str(args.data), "dataset": {"preset": preset, "pattern": layout.pattern if layout else None,
+        "format": FORMAT, "version": VERSION, **data_origin(ds),
+        "data": str(args.data), "dataset": {"preset": preset, "pattern": layout.pattern if layout else ds.source_pattern,
                                             "fs": ds.fs, "n_channels": ds.n_channels, "classes": classes},
         "train": train_sel, "session_field": field, "sessions": values, "settings": params.to_json(),
         "subjects": results, "summary": summarize_sessions(results, params) if results else {}, "failed": failed,
@@ -180,7 +180,7 @@ def write_session_figure(report: dict, out: Path) -> Path:
     ax.set_title(f"{preset}: trained on {trained}, {len(report['subjects'])} subjects\nrecalibrate: the first "
                  f"{report['settings']['reps']} repetition(s) of each session, scored on the others", fontsize=9)
     ax.legend(fontsize=7, loc="lower left")
-    fig.text(0.99, 0.01, "REAL data (public recordings of people)", ha="right", va="bottom", fontsize=8)
+    fig.text(0.99, 0.01, origin_label(report, long=True), ha="right", va="bottom", fontsize=8)
     fig.tight_layout(rect=(0, 0.03, 1, 1))
     path = out / "sessions.png"
     fig.savefig(path, dpi=110)
@@ -190,7 +190,7 @@ def write_session_figure(report: dict, out: Path) -> Path:
 
 def print_summary(report: dict, out: Path) -> None:
     s = report["summary"]
-    print(f"REAL data ({report['dataset'].get('preset') or report['dataset']['pattern']}): "
+    print(f"{origin_label(report)} ({report['dataset'].get('preset') or report['dataset']['pattern']}): "
           f"{len(report['subjects'])} subjects, trained on {report['train']}, tested on {len(s.get('sessions', []))} "
           f"sessions ({report['session_field']}); wrote {out / 'sessions.json'} ({report['timing_s']['total']:.0f} s)")
     if not s:
