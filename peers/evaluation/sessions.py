@@ -143,7 +143,8 @@ def main(args: argparse.Namespace) -> int:
             failed[s] = str(exc)
     report = json_safe({
         "format": FORMAT, "version": VERSION, **data_origin(ds),
-        "data": str(args.data), "dataset": {"preset": preset, "pattern": layout.pattern if layout else ds.source_pattern,
+        "data": str(args.data), "dataset": {"preset": preset,
+                                            "pattern": layout.pattern if layout else ds.source_pattern,
                                             "fs": ds.fs, "n_channels": ds.n_channels, "classes": classes},
         "train": train_sel, "session_field": field, "sessions": values, "settings": params.to_json(),
         "subjects": results, "summary": summarize_sessions(results, params) if results else {}, "failed": failed,
