@@ -28,18 +28,21 @@ from pathlib import Path
 
 import numpy as np
 
+from edge import wire
+from edge.keys import Keys
+from edge.protocol import ProtocolRunner, ProtocolSpec
+from peers.runtime.model_push import push
+from peers.runtime.training import train_recording
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 TASKS10 = (0, 3, 6, 9, 12, 15, 18, 21, 24, 27)  # one static seated task per grasp
 
 
 def bench_swap(n_swaps: int, tmp: Path) -> dict:
-    from edge import wire
-    from edge.keys import Keys
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_for, wait_present
     from peers.runtime.model_files import save_model
-    from peers.runtime.model_push import push
-    from peers.runtime.training import train_recording
     from sim_sources import generate_subject, save_recording
 
     rec = generate_subject("S001", seed=1, emg_fs=2000.0, tasks=(0, 9), repetitions=3)
@@ -99,9 +102,7 @@ def bench_swap(n_swaps: int, tmp: Path) -> dict:
 def record_session(directory: Path, tasks, repetitions: int, seed: int = 0) -> float:
     """A recorded session (recorder format) of the closed-loop subject following the protocol; returns its
     length in seconds."""
-    from edge import wire
-    from edge.keys import Keys
-    from edge.protocol import ProtocolRunner, ProtocolSpec
+    # imported here, not at the top: keeps start-up fast
     from peers.recorder import RecordingWriter
     from sim_sources.closed_loop import ClosedLoopSubject
 
@@ -137,7 +138,7 @@ def record_session(directory: Path, tasks, repetitions: int, seed: int = 0) -> f
 
 
 def bench_train(tasks, repetitions: int, tmp: Path) -> dict:
-    from peers.runtime.training import train_recording
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import generate_subject, load_recording
 
     t0 = time.perf_counter()

@@ -24,6 +24,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from peers import cli  # noqa: E402
+
 TIMING_KEYS = {"times_s", "timing_s"}
 
 
@@ -40,12 +42,10 @@ def _numbers(report: dict) -> dict:
 
 
 def _evaluate(argv: list[str]) -> tuple[float, dict]:
-    from peers.cli import main
-
     out = io.StringIO()
     t0 = time.perf_counter()
     with contextlib.redirect_stdout(out):
-        code = main(argv)
+        code = cli.main(argv)
     seconds = time.perf_counter() - t0
     if code != 0:
         raise RuntimeError(f"evaluate exited {code}")
@@ -60,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--vision", action="store_true", help="with fixations and CNN features (default EMG only)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
+    # imported here, not at the top: keeps start-up fast
     import distributed
 
     from sim_sources import generate_subject, save_recording

@@ -35,6 +35,13 @@ from pathlib import Path
 
 import numpy as np
 
+from edge import wire
+from edge.json_values import percentile_or_none
+from edge.keys import Keys
+from peers.runtime import logs
+from peers.runtime.demo_subject import cache_root, prepare_model, prepare_subject
+from sim_sources.replay_plan import ReplayPlan, repetition_segments
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
@@ -81,17 +88,12 @@ def main() -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
 
+    # imported here, not at the top: keeps start-up fast
     from playwright.sync_api import sync_playwright
 
-    from edge import wire
-    from edge.json_values import percentile_or_none
-    from edge.keys import Keys
-    from peers.runtime import logs
-    from peers.runtime.demo_subject import cache_root, prepare_model, prepare_subject
     from peers.runtime.fleet import LoopbackFleet
     from peers.runtime.supervision import Observer, free_port, wait_port
     from sim_sources import load_recording
-    from sim_sources.replay_plan import ReplayPlan, repetition_segments
 
     logs.configure()  # the demo's "generating/training..." lines, as under the gazegrasp script
     root = cache_root(args.cache)

@@ -46,7 +46,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from edge import wire  # noqa: E402
+from edge.device_stream import GridClock  # noqa: E402
 from edge.keys import Keys  # noqa: E402
+from sim_sources.devices.trigno import TrignoSimulator  # noqa: E402
 
 KEYS = Keys()
 
@@ -62,6 +64,7 @@ class PeerRun:
         self.measure_from = np.inf
 
     def __enter__(self) -> PeerRun:
+        # imported here, not at the top: keeps start-up fast
         from peers.runtime.loopback import open_test_session, spawn_peer
 
         self.session = open_test_session(self.endpoint)
@@ -88,6 +91,7 @@ class PeerRun:
 
     def stop(self) -> np.ndarray:
         """Stop the peer; its (taken from device, put done) monotonic times per chunk, in seq order."""
+        # imported here, not at the top: keeps start-up fast
         from peers.runtime.loopback import stop_peer
 
         stop_peer(self.proc)
@@ -120,8 +124,8 @@ def _put_and_sub(run: PeerRun, release: np.ndarray, emitted_of: Callable[[int, w
 
 # ------------------------------------------------------------------------------------------------- trigno
 def bench_trigno(seconds: float, endpoint: str) -> dict[str, list[float]]:
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import free_port
-    from sim_sources.devices.trigno import TrignoSimulator
 
     cmd_port, emg_port = free_port(), free_port()
     with TrignoSimulator(cmd_port, emg_port, fs=1925.926, seed=1) as sim:
@@ -174,6 +178,7 @@ def _trigno_plain_reader(sim, cmd_port: int, emg_port: int, seconds: float) -> l
 
 # ------------------------------------------------------------------------------------------------- lsl
 def bench_lsl(seconds: float, endpoint: str) -> dict[str, list[float]]:
+    # imported here, not at the top: an optional extra (lsl)
     import pylsl
 
     fs, n_ch = 2000.0, 12
@@ -235,7 +240,7 @@ def bench_lsl(seconds: float, endpoint: str) -> dict[str, list[float]]:
 
 # ------------------------------------------------------------------------------------------------- brainflow
 def bench_brainflow(seconds: float, endpoint: str) -> dict[str, list[float]]:
-    from edge.device_stream import GridClock
+    # imported here, not at the top: keeps start-up fast
     from peers.drivers.brainflow_board import BrainFlowDriver, import_brainflow
 
     bf = import_brainflow()
@@ -302,6 +307,7 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"unknown driver(s) {', '.join(unknown)}; choose from {', '.join(BENCHES)}")
     os.environ.setdefault("LSLAPICFG", str(ROOT / "tests" / "lsl_api.cfg"))  # LSL stays on this machine
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import Router
 
     results = {}

@@ -34,25 +34,27 @@ import sys
 import tempfile
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+
+from peers.evaluation.jobs import PrepareJob, SplitJob, load_samples, run_prepare, run_split
+from peers.runtime.training import grid_by_name
 
 
 def _child(data: str, subject: str, grid: str, vision: bool, threads: int, store: str,
            min_relative_std: float | None = None) -> dict:
     """The subject's jobs in this (child) process; returns times, sizes and peak RSS."""
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     torch.set_num_threads(threads)
-    from dataclasses import replace
-
+    # imported here, not at the top: keeps start-up fast
     from edge.datasets import DatasetParams
     from edge.evaluation import TrainParams
     from edge.frontend import FrontEndParams
     from edge.model_selection import GridSpec, repetition_folds
-    from peers.evaluation.jobs import PrepareJob, SplitJob, load_samples, run_prepare, run_split
-    from peers.runtime.training import grid_by_name
 
     frontend = FrontEndParams()
     if min_relative_std is not None:
@@ -99,6 +101,7 @@ def _child(data: str, subject: str, grid: str, vision: bool, threads: int, store
 
 
 def _spd(n: int, rng):
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     x = torch.as_tensor(np.abs(rng.normal(size=(n, 48))).astype(np.float32))
@@ -109,6 +112,7 @@ def _spd(n: int, rng):
 
 
 def _time_cholesky_solve(n: int, c: int, rng, cache: dict) -> float:
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     from edge.krls import cholesky_solve
@@ -128,6 +132,7 @@ def _time_cholesky_solve(n: int, c: int, rng, cache: dict) -> float:
 
 
 def _time_eigh(n: int, rng, cache: dict) -> float:
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     if n not in cache:
@@ -142,6 +147,7 @@ def _time_product(m: int, n: int, c: int, rng, dtype=np.float32, block: int | No
     """Seconds of one (m, n) @ (n, c) product; with ``block``, as ``m / block`` products of ``block`` rows (the
     way test prediction runs them, :data:`edge.krls._PREDICT_BLOCK`), one block timed and scaled: a whole
     (65k, 20k) operand would cost more memory than the run it measures."""
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     if m == 0 or n == 0:
@@ -157,6 +163,7 @@ def _time_product(m: int, n: int, c: int, rng, dtype=np.float32, block: int | No
 
 def floor(sizes: list[dict], threads: int) -> dict:
     """Seconds of the unavoidable Choleskys + solves and kernel-coefficient products (module doc)."""
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     from edge.krls import _PREDICT_BLOCK
@@ -202,6 +209,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-evaluate-") as tmp:
         data = args.data
         if data is None:
+            # imported here, not at the top: keeps start-up fast
             from sim_sources import generate_subject, save_recording
 
             tasks = None if args.tasks == "all" else [int(t) for t in args.tasks.split(",")]

@@ -35,14 +35,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 # run inside the measured tree (PYTHONPATH=tree): argv = prepared job, split, threads, predictions out (.npz)
 _CHILD = r"""
-import json, resource, sys, time
-from pathlib import Path
-import numpy as np
-import torch
+import json, resource, sys, time  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
 torch.set_num_threads(int(sys.argv[3]))
-import edge.evaluation as ev
-from edge.model_selection import Choice, SearchResult
-from peers.evaluation.jobs import load_samples
+import edge.evaluation as ev  # noqa: E402
+from edge.model_selection import Choice, SearchResult  # noqa: E402
+from peers.evaluation.jobs import load_samples  # noqa: E402
 
 def fixed_search(X, y, repetition, grid, progress=False):
     best = Choice(2.0**-10, (2.0**-10, 2.0**-16), (0.5, 0.5), float("nan"))

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 import sys
 import threading
@@ -26,8 +27,11 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import msgpack  # noqa: E402
+
 from edge import wire  # noqa: E402
 from edge.keys import Keys  # noqa: E402
+from sim_sources.devices.glasses import PupilCoreSim, TobiiG2Sim  # noqa: E402
 
 KEYS = Keys()
 
@@ -73,6 +77,7 @@ def _stats(sent: list[float], got: list[float]) -> dict:
 
 
 def _peer(endpoint: str, driver: str, opts: dict):
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import spawn_peer
 
     args = ["--driver", driver, "--frames", "off"]
@@ -98,8 +103,6 @@ def _wait(pred, timeout: float) -> None:
 
 
 def bench_tobii(endpoint: str, session, n: int, rate: float) -> dict:
-    from sim_sources.devices.glasses import TobiiG2Sim
-
     sim = TobiiG2Sim()
     bare = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     bare.settimeout(0.1)
@@ -129,6 +132,7 @@ def bench_tobii(endpoint: str, session, n: int, rate: float) -> dict:
         sent = _pace(n, rate, lambda i: sim.send_gaze(0.5, 0.5)[1])
         _wait(lambda: arrivals.count() >= n and len(bare_got) >= n, 10)
     finally:
+        # imported here, not at the top: keeps start-up fast
         from peers.runtime.loopback import stop_peer
 
         stop_peer(proc)
@@ -140,11 +144,10 @@ def bench_tobii(endpoint: str, session, n: int, rate: float) -> dict:
 
 
 def bench_pupil(endpoint: str, session, n: int, rate: float) -> dict:
-    import msgpack
+    # imported here, not at the top: keeps start-up fast
     import zmq
 
     from peers.runtime.loopback import free_port, stop_peer
-    from sim_sources.devices.glasses import PupilCoreSim
 
     remote = free_port()
     sim = PupilCoreSim(remote)
@@ -185,6 +188,7 @@ def bench_pupil(endpoint: str, session, n: int, rate: float) -> dict:
 
 
 def bench_lsl(endpoint: str, session, n: int, rate: float) -> dict:
+    # imported here, not at the top: keeps start-up fast
     import pylsl
 
     from peers.runtime.loopback import stop_peer
@@ -234,9 +238,8 @@ def main() -> int:
     ap.add_argument("--sources", default="tobii-g2,pupil-core,lsl")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    import os
-
     os.environ.setdefault("LSLAPICFG", str(Path(__file__).resolve().parents[1] / "tests" / "lsl_api.cfg"))
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import Router, open_test_session
 
     benches = {"tobii-g2": bench_tobii, "pupil-core": bench_pupil, "lsl": bench_lsl}

@@ -24,20 +24,21 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import time
+import types
 from pathlib import Path
 
 import numpy as np
+
+from peers.evaluation.jobs import load_samples
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def _reference_module(rev: str):
     """edge.ridge_spectral as of git revision ``rev`` of this repository."""
-    import subprocess
-    import types
-
     root = Path(__file__).resolve().parents[1]
     src = subprocess.run(["git", "-C", str(root), "show", f"{rev}:edge/ridge_spectral.py"], capture_output=True,
                          text=True, check=True).stdout
@@ -48,13 +49,13 @@ def _reference_module(rev: str):
 
 def prepared_split(args) -> int:
     """Before/after of one split's spectral grid search on a prepared subject (module doc)."""
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     import edge.ridge_spectral as after
     from edge.evaluation import TrainParams, _scaled_cues, fit_cue_scales
     from edge.kernels import distance
     from edge.model_selection import _spectral_setup, choose, repetition_folds, spectral_fold_inputs
-    from peers.evaluation.jobs import load_samples
 
     torch.set_num_threads(args.threads)
     samples, meta = load_samples(Path(args.prepared))
@@ -125,6 +126,7 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.prepared:
         return prepared_split(args)
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     from edge.model_selection import GridSpec, grid_search

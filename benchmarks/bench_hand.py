@@ -48,7 +48,11 @@ from edge import wire  # noqa: E402
 from edge.actuator_logic import ActuatorLogic, ActuatorParams  # noqa: E402
 from edge.keys import Keys  # noqa: E402
 from edge.taxonomy import GRASPS  # noqa: E402
-from peers.runtime.supervision import loopback_flags, peer_env, spawn, stop_process, wait_present  # noqa: E402
+from peers.actuator import Actuator, SimulatedHand  # noqa: E402
+from peers.drivers import create_driver  # noqa: E402
+from peers.runtime.session import ZenohOptions, open_session  # noqa: E402
+from peers.runtime.stats import StreamStats  # noqa: E402
+from peers.runtime.supervision import free_port, loopback_flags, peer_env, spawn, stop_process, wait_port, wait_present  # noqa: E402
 
 GRIPS = (1, 2, 7, 8)  # medium_wrap (power), lateral (key), prismatic_pinch (pinch), index_finger_extension (point)
 HAND_KEYS, SIM_KEYS = Keys(user="bench-hand"), Keys(user="bench-sim")
@@ -86,11 +90,6 @@ def _stats(values) -> dict:
 
 
 def bench_latency(endpoint: str, changes: int, tmp: Path) -> dict:
-    from peers.actuator import Actuator, SimulatedHand
-    from peers.drivers import create_driver
-    from peers.runtime.session import ZenohOptions, open_session
-    from peers.runtime.stats import StreamStats
-
     sim = SimProcess(tmp / "ttyLAT")
     received: dict[str, list[tuple[float, int]]] = {"hand": [], "sim": []}
     sim_done: list[tuple[float, float]] = []
@@ -159,8 +158,6 @@ def bench_latency(endpoint: str, changes: int, tmp: Path) -> dict:
 
 
 def bench_cpu(endpoint: str, seconds: float, tmp: Path) -> dict:
-    from peers.runtime.session import ZenohOptions, open_session
-
     sim = SimProcess(tmp / "ttyCPU")
     env = peer_env({"RUST_LOG": "error"})
     peers = {
@@ -218,15 +215,11 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=10.0, help="CPU measurement window, s")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    from peers.runtime.supervision import free_port
-
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router = spawn(["router", "-l", endpoint, "--no-multicast-scouting"], env=peer_env({"RUST_LOG": "error"}),
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        from peers.runtime.supervision import wait_port
-
         wait_port(port)
         with tempfile.TemporaryDirectory() as d:
             result = {"latency": bench_latency(endpoint, args.changes, Path(d)),

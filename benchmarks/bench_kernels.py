@@ -25,6 +25,9 @@ import time
 import numpy as np
 import torch
 
+from edge.kernels import CueKernel, chi2_distance, chi2_distance_torch
+from edge.krls import KRLSClassifier
+
 
 def _median_time(fn, repeat: int) -> tuple[float, object]:
     times, out = [], None
@@ -45,8 +48,6 @@ def first_call_s() -> float:
 
 
 def bench_chi2(rows: int, cols: int, dim: int, repeat: int) -> dict:
-    from edge.kernels import chi2_distance, chi2_distance_torch
-
     rng = np.random.default_rng(0)
     x = rng.gamma(2.0, 1.0, (rows, dim)).astype(np.float32)
     y = rng.gamma(2.0, 1.0, (cols, dim)).astype(np.float32)
@@ -62,9 +63,6 @@ def bench_chi2(rows: int, cols: int, dim: int, repeat: int) -> dict:
 
 
 def bench_low_rank_fit(n: int, u: int) -> dict:
-    from edge.kernels import CueKernel
-    from edge.krls import KRLSClassifier
-
     rng = np.random.default_rng(1)
     feats = rng.normal(size=(u, 64)).astype(np.float32)
     x = {"cnn": feats[np.sort(rng.integers(0, u, n))]}

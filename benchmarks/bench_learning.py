@@ -26,6 +26,12 @@ import time
 import numpy as np
 import torch
 
+from edge.kernels import chi2_distance
+from edge.krls import cholesky_solve
+from edge.online_predictor import OnlinePredictor
+from peers.runtime.model_files import load_model
+from peers.runtime.training import train_recording
+
 
 def _time_each(fn, items) -> list[float]:
     """Seconds of ``fn(item)`` for every item, one call at a time."""
@@ -43,8 +49,6 @@ def _stats(samples: list[float]) -> dict:
 
 
 def bench_online(model, emg: np.ndarray, visual: np.ndarray | None, ticks: int) -> dict:
-    from edge.online_predictor import OnlinePredictor
-
     pred = OnlinePredictor(model)
     n = min(ticks, len(emg))
     x = emg[:n]
@@ -69,15 +73,11 @@ def bench_online(model, emg: np.ndarray, visual: np.ndarray | None, ticks: int) 
 def bench_solvers(n: int, n_lams: int = 6, classes: int = 11) -> dict:
     rng = np.random.default_rng(0)
     x = torch.as_tensor(np.abs(rng.normal(size=(n, 48))).astype(np.float32))
-    from edge.kernels import chi2_distance
-
     t0 = time.perf_counter()
     d = chi2_distance(x, x)
     t_chi2 = time.perf_counter() - t0
     k = torch.exp(d * (-1.0 / float(d.median())))
     y = torch.as_tensor(np.where(rng.integers(0, classes, (n, 1)) == np.arange(classes), 1.0, -1.0), dtype=k.dtype)
-    from edge.krls import cholesky_solve
-
     t0 = time.perf_counter()
     for j in range(n_lams):
         kk = k.clone()
@@ -105,7 +105,7 @@ def bench_solvers(n: int, n_lams: int = 6, classes: int = 11) -> dict:
 
 
 def _small_model(tasks: int):
-    from peers.runtime.training import train_recording
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import generate_subject
 
     rec = generate_subject("S001", seed=0, tasks=list(range(0, 75, max(75 // tasks, 1)))[:tasks])
@@ -124,8 +124,6 @@ def main(argv=None) -> int:
 
     out: dict = {"torch_threads": torch.get_num_threads()}
     if args.model:
-        from peers.runtime.model_files import load_model
-
         model = load_model(args.model)
         out["model"] = args.model
     else:

@@ -112,6 +112,7 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--reference {args.reference}: {exc.stderr.decode(errors='replace').strip()}")
         data = args.data
         if data is None:
+            # imported here, not at the top: keeps start-up fast
             from sim_sources import generate_subject, save_recording
 
             tasks = None if args.tasks == "all" else [int(t) for t in args.tasks.split(",")]

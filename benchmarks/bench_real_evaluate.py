@@ -28,6 +28,7 @@ import torch
 
 def synth_subject(fs: float, channels: int, classes: int, reps: int, file_s: float, seed: int = 0):
     """(train segments, test segments): repetitions 1..reps/2 train, the later ones test (module doc)."""
+    # imported here, not at the top: keeps start-up fast
     from edge.real_evaluation import LabelledSegment
 
     rng = np.random.default_rng(seed)
@@ -59,6 +60,7 @@ def main() -> None:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    # imported here, not at the top: keeps start-up fast
     from edge.real_evaluation import METHODS, RealEvalParams, evaluate_subject
 
     methods = METHODS if args.methods == "all" else tuple(args.methods.split(","))

@@ -30,11 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
+from edge.taxonomy import protocol_tasks
+from peers.runtime.training import session_samples
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def _sessions(per_grasp: int, repetitions: int, shift: int, gain: float):
-    from edge.taxonomy import protocol_tasks
+    # imported here, not at the top: keeps start-up fast
     from sim_sources import generate_subject
 
     tasks = protocol_tasks()
@@ -76,13 +79,13 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     from edge.evaluation import TrainParams, train_model
     from edge.krls import KRLSClassifier
     from edge.model_selection import GridSpec
     from edge.recalibration import IncrementalKRLS, first_repetitions, sample_stride
-    from peers.runtime.training import session_samples
 
     out: dict = {"data": "synthetic", "torch_threads": torch.get_num_threads()}
     t0 = time.perf_counter()

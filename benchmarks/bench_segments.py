@@ -36,6 +36,7 @@ def _rss_mb() -> float:
 
 
 def main() -> int:
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.segments import add_layout_arguments, import_segments, layout_from_args, open_segments
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])

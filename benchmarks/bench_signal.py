@@ -28,12 +28,17 @@ import json
 import os
 import sys
 import time
+from dataclasses import replace
 
 import numpy as np
 import pywt
+from scipy import signal
 
-from edge.frontend import FrontEnd, process_recording
+from edge.frontend import FrontEnd, FrontEndParams, process_recording
 from edge.mdwt import mdwt
+from edge.onset_params import RULES
+from edge.onsets import OnsetDetector, OnsetParams
+from edge.powerline import PowerlineFilter
 from edge.recording import Labels, Recording
 from edge.relabel import RelabelParams, relabel, relabel_intervals
 
@@ -94,9 +99,6 @@ def bench_tick(rec: Recording, n_ticks: int) -> dict:
 def bench_powerline_chunk(rec: Recording, n_ticks: int) -> dict:
     """The online notch filter on one 10 ms chunk (20 samples x 12 channels): :class:`PowerlineFilter`
     (scipy's C kernel called directly) vs the public ``scipy.signal.sosfilt`` on the same chunk and state."""
-    from scipy import signal
-
-    from edge.powerline import PowerlineFilter
 
     filt = PowerlineFilter(FS, rec.n_channels)
     chunks = [np.asarray(rec.emg[20 * k:20 * k + 20], np.float64) for k in range(n_ticks)]
@@ -118,11 +120,6 @@ def bench_powerline_chunk(rec: Recording, n_ticks: int) -> dict:
 
 def bench_onset_rules(rec: Recording, n_ticks: int, rounds: int = 5) -> dict:
     """Median ms per 10 ms chunk of the onset stage and of the whole front-end tick, per rule (interleaved)."""
-    from dataclasses import replace
-
-    from edge.frontend import FrontEndParams
-    from edge.onset_params import RULES
-    from edge.onsets import OnsetDetector, OnsetParams
 
     chunks = [np.asarray(rec.emg[20 * k:20 * k + 20], np.float64) for k in range(n_ticks + 1)]
     stage: dict[str, list[float]] = {r: [] for r in RULES}

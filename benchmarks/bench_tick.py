@@ -29,6 +29,10 @@ import time
 
 import numpy as np
 
+from edge.pipeline import FusionPipeline, PipelineParams
+from peers.runtime import logs
+from peers.runtime.demo_subject import BENCH_TASKS, cache_root, prepare_model, prepare_subject
+
 
 class _PerTickPredictor:
     """The predictor without ``predict_many``: the pipeline then predicts tick by tick."""
@@ -45,10 +49,10 @@ class _PerTickPredictor:
 
 def run(rec, model, ticks: int, sleep_s: float, chunk_s: float = 0.01, chunk_path: bool = True,
         ) -> dict[str, dict[str, float]]:
+    # imported here, not at the top: keeps start-up fast
     from edge import mdwt
     from edge.frontend import FrontEnd, FrontEndParams
     from edge.online_predictor import OnlinePredictor
-    from edge.pipeline import FusionPipeline, PipelineParams
 
     front_end = FrontEnd(rec.emg_fs, rec.n_channels, FrontEndParams())
     predictor = OnlinePredictor(model) if chunk_path else _PerTickPredictor(OnlinePredictor(model))
@@ -102,10 +106,9 @@ def main() -> int:
     if args.ticks < 300 or not 10.0 <= args.chunk_ms <= 1000.0:
         ap.error("--ticks must be >= 300 and --chunk-ms in [10, 1000]")
     chunk_s = args.chunk_ms / 1e3
+    # imported here, not at the top: keeps start-up fast
     import torch
 
-    from peers.runtime import logs
-    from peers.runtime.demo_subject import BENCH_TASKS, cache_root, prepare_model, prepare_subject
     from peers.runtime.model_files import load_model
     from sim_sources import load_recording
 

@@ -24,6 +24,12 @@ import time
 import cv2
 import numpy as np
 
+from edge.patches import object_patch
+from edge.recording import frame_index_at
+from edge.segmentation import segment
+from peers.evaluation.vision import truth_fixations
+from sim_sources.feature_cache import fixation_features
+
 
 def _stats(ms: list[float]) -> dict:
     a = np.asarray(ms)
@@ -39,14 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
+    # imported here, not at the top: keeps start-up fast
     from edge.backbones import DEFAULT_BACKBONE
-    from edge.patches import object_patch
-    from edge.recording import frame_index_at
-    from edge.segmentation import segment
-    from peers.evaluation.vision import truth_fixations
     from sim_sources import generate_subject
     from sim_sources.backbone_weights import available_backbones, load_backbone
-    from sim_sources.feature_cache import fixation_features
     from sim_sources.synthetic import planned_duration
 
     tasks = (0, 9, 48, 67)
@@ -74,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     out["reference_render_frame"] = _stats(render_ms)
     out["segment_over_downscale"] = out["segment"]["median_ms"] / out["reference_downscale"]["median_ms"]
 
+    # imported here, not at the top: keeps start-up fast
     import torch
 
     out["torch_threads"] = torch.get_num_threads()

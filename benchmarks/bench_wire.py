@@ -60,6 +60,7 @@ def bench_codec(n: int = 20000) -> dict:
 
 
 def _publisher(endpoint: str, n: int, rate: float, size: int) -> None:
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import open_test_session
 
     keys = Keys(prefix="bench")
@@ -90,6 +91,7 @@ def _pct(values) -> dict:
 
 
 def bench_latency(endpoint: str, n: int) -> dict:
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import open_test_session
 
     keys = Keys(prefix="bench")
@@ -109,6 +111,7 @@ def bench_latency(endpoint: str, n: int) -> dict:
 
 
 def _spawn(command, *args, endpoint):
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import spawn_peer
 
     return spawn_peer(command, *args, endpoint=endpoint)
@@ -122,6 +125,7 @@ def _summary(proc, timeout):
 
 
 def bench_armband_latency(endpoint: str, rec_dir: str, seconds: float) -> dict:
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import open_test_session
 
     keys = Keys()
@@ -141,6 +145,7 @@ def bench_armband_latency(endpoint: str, rec_dir: str, seconds: float) -> dict:
 def bench_pacing(endpoint: str, rec_dir: str, seconds: float, frames: str = "stream") -> dict:
     """Both device peers replaying in real time, with a subscriber (this process) receiving every stream, as
     the fusion peer would: frames that are not subscribed are never sent, so they would cost nothing."""
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import open_test_session
 
     keys = Keys()
@@ -183,6 +188,7 @@ def bench_pacing(endpoint: str, rec_dir: str, seconds: float, frames: str = "str
 def bench_frame_query(endpoint: str, rec_dir: str, n: int = 40) -> dict:
     """Round trip of a frame query for the latest 1920x1080 frame (rendered + JPEG-encoded on first query),
     and of the same query again (already encoded: the ring caches it)."""
+    # imported here, not at the top: keeps start-up fast
     from peers.glasses import fetch_frame
     from peers.runtime.loopback import open_test_session
 
@@ -209,6 +215,7 @@ def bench_frame_query(endpoint: str, rec_dir: str, n: int = 40) -> dict:
                 again.append(time.monotonic() - t)
                 sizes.append(len(frame.jpeg))
     finally:
+        # imported here, not at the top: keeps start-up fast
         from peers.runtime.loopback import stop_peer
 
         stop_peer(proc)
@@ -237,6 +244,7 @@ def main() -> int:
     parser.add_argument("--only", default=None, help="run only the steps whose name contains this")
     args = parser.parse_args()
     os.environ.setdefault("RUST_LOG", "error")
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.loopback import Router
     from sim_sources import generate_subject, save_recording
 

@@ -52,6 +52,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -72,6 +73,7 @@ from edge import wire  # noqa: E402
 from edge.access_control import parse_devices  # noqa: E402
 from edge.keys import Keys  # noqa: E402
 from peers.runtime import supervision  # noqa: E402
+from peers.runtime.loopback import free_port, wait_port  # noqa: E402
 from peers.runtime.security import write_deployment  # noqa: E402
 
 FS, CHANNELS, GAZE_HZ = 2000.0, 12, 100.0
@@ -256,7 +258,7 @@ def _stop(proc: subprocess.Popen, timeout: float = 60.0) -> dict:
 
 
 def run(args: argparse.Namespace) -> dict:
-    from peers.runtime.loopback import free_port, wait_port
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.stand_in_model import emg_only_model
 
     fusion_on = bool(getattr(args, "fusion", False))
@@ -346,8 +348,6 @@ def run(args: argparse.Namespace) -> dict:
     hours_done = streams["emg"]["received_samples"] / FS / 3600
     mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
     if not args.keep:
-        import shutil
-
         shutil.rmtree(work, ignore_errors=True)
     lost = [streams["emg"]["emg_lost_received"], streams["emg"].get("emg_lost_recorded", 0)]
     chunk_ms, gaze_per_message = message_sizes(args)
@@ -409,6 +409,7 @@ def _sample_until_replayed(procs: dict[str, subprocess.Popen], t0: float, args: 
     own = os.getpid()
     progress = None
     if not args.json and sys.stderr.isatty():
+        # imported here, not at the top: keeps start-up fast
         from tqdm import tqdm
 
         progress = tqdm(total=round(args.hours * 3600 / args.speed), unit="s", desc="soak", leave=False)
@@ -449,6 +450,7 @@ def _streams(args: argparse.Namespace, receiver, sent: dict, counters: dict, n_e
                          "p99_trend_ms_per_hour": trend(lat, args.hours, "p99_ms")}
     streams["emg"]["emg_lost_received"] = n_emg - streams["emg"]["received_samples"]
     if args.record:
+        # imported here, not at the top: keeps start-up fast
         from sim_sources import load_recording
 
         rec = load_recording(work / "recorded")

@@ -32,6 +32,7 @@ import numpy as np
 from edge.feature_hold import hold_indices
 from edge.frontend import FrontEndOutput, FrontEndParams, process_recording
 from edge.recording import Labels, Recording, RecordingError
+from edge.relabel import relabel as _relabel
 
 
 @dataclass(frozen=True)
@@ -198,7 +199,5 @@ def recording_samples(rec: Recording, params: DatasetParams = DatasetParams(), r
         raise RecordingError(f"{rec.subject}: recording has no labels")
     labels = rec.labels
     if relabel and labels.regrasp is None:
-        from edge.relabel import relabel as _relabel
-
         labels = _relabel(np.asarray(rec.emg), rec.emg_fs, labels)
     return build_samples(rec, labels, fixation_times, fixation_features, params, frontend_output)

@@ -35,7 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from edge.datasets import DatasetParams, SampleSet
+from edge import krls
+from edge.datasets import DatasetParams, SampleSet, recording_samples
 from edge.kernels import chi2_distance, index_runs, principal_submatrix, sq_euclidean_distance
 from edge.krls import KRLSClassifier
 from edge.metrics import (
@@ -46,6 +47,7 @@ from edge.metrics import (
     movement_error_rate,
     normalized_error,
     prediction_delay,
+    row_normalize,
 )
 from edge.model_io import GraspModel, validate
 from edge.model_selection import Choice, GridSpec, SearchResult, grid_search
@@ -189,8 +191,6 @@ def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray
     EMG and (their visual-row / visual-column sub-matrix) EMG+CNN; EMG's scores are those of
     ``fit.emg.predict`` exactly, EMG+CNN's equal ``fit.emg_cnn.predict`` up to float rounding of the products
     (blocks of other rows; tested equal predictions)."""
-    from edge.krls import _PREDICT_BLOCK
-
     out = {"Baseline": np.full(len(test), fit.baseline_class, np.int64)}
     xe = _scaled_cues(test, fit.scales, False)
     multi = fit.emg_cnn is not None and fit.cnn is not None
@@ -210,11 +210,11 @@ def predict_all(fit: FittedClassifiers, test: SampleSet) -> dict[str, np.ndarray
         mc_scores = np.empty((len(vis), len(fit.emg_cnn.classes_)))
         # two block buffers reused by every block (each block's distances are consumed in place): fresh large
         # arrays per block cost their page faults, on a virtual machine up to the chi2 time itself
-        block = min(_PREDICT_BLOCK, len(test))
+        block = min(krls._PREDICT_BLOCK, len(test))
         d_buf = torch.empty((block, len(fit.emg.X_fit_["emg"])), dtype=dtype)
         dv_buf = torch.empty((block, len(cols)), dtype=dtype) if len(vis) else None
-        for r0 in range(0, len(test), _PREDICT_BLOCK):
-            r1 = min(r0 + _PREDICT_BLOCK, len(test))
+        for r0 in range(0, len(test), krls._PREDICT_BLOCK):
+            r1 = min(r0 + krls._PREDICT_BLOCK, len(test))
             d = chi2_distance(xe["emg"][r0:r1], fit.emg.X_fit_["emg"], dtype, out=d_buf[: r1 - r0])
             lo, hi = np.searchsorted(vis, [r0, r1])
             dv = None
@@ -342,8 +342,6 @@ def subject_summary(splits: list[dict], classes: np.ndarray, params: TrainParams
                 "grid_edges": sorted({e for c in chosen for e in c["grid_edges"]}),
             }
     if "EMG" in out["classifiers"] and "EMG+CNN" in out["classifiers"]:
-        from edge.metrics import row_normalize
-
         a = row_normalize(np.array(out["classifiers"]["EMG+CNN"]["confusion"]))
         b = row_normalize(np.array(out["classifiers"]["EMG"]["confusion"]))
         out["confusion_difference"] = (a - b).tolist()  # EMG+CNN - EMG, row-normalized
@@ -384,8 +382,6 @@ def train_model(recording, params: TrainParams = TrainParams(), fixation_times: 
     a prebuilt :class:`SampleSet` of the recording. ``tick_budget``: the most training rows the per-tick EMG
     term may use (:mod:`edge.reduced_set`; ``TickBudgetParams(None)``: all rows, the paper's model).
     """
-    from edge.datasets import recording_samples
-
     t0 = time.perf_counter()
     if samples is None:
         samples = recording_samples(recording, params.dataset, relabel, fixation_times, fixation_features)

@@ -187,9 +187,11 @@ def _entry(hand: HandSpec, name: str, raw: Any, where: str) -> Target:
 
 def _toml():
     try:
+        # imported here, not at the top: tomllib is Python >= 3.11, tomli the optional extra for 3.10
         import tomllib
     except ModuleNotFoundError:  # Python 3.10: the backport, same API (the `hand` extra brings it)
         try:
+            # imported here, not at the top: tomllib is Python >= 3.11, tomli the optional extra for 3.10
             import tomli as tomllib  # type: ignore[no-redef]
         except ModuleNotFoundError:
             raise GraspMapError("reading a grasp map on Python 3.10 needs tomli: pip install 'gazegrasp[hand]'") \

@@ -68,6 +68,7 @@ def _jit_available() -> bool:
     global _JIT
     if _JIT is None:
         try:
+            # imported here, not at the top: an optional extra (compute)
             from edge import chi2_jit  # noqa: F401  (numba: the ``compute`` extra)
             _JIT = True
         except ImportError:

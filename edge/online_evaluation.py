@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -123,8 +123,6 @@ def run_recording(rec: Recording, predictor: Any, front_end: Any, describe: Desc
 def _run(rec, predictor, front_end, describe, params, segments, feature_cache, progress) -> RunResult:
     params = params or RunParams()
     if params.pipeline.data_clock_delay_s is None:
-        from dataclasses import replace
-
         params = replace(params, pipeline=replace(params.pipeline, data_clock_delay_s=params.delay_s))
     segments = ((float(rec.emg_t[0]), float(rec.emg_t[-1]) + 1.0),) if segments is None else tuple(segments)
     worker = None
@@ -207,8 +205,7 @@ def evaluate_online(rec: Recording, model: Any, describe: DescribeFn | None, rep
     The CNN runs once (first run, timed); the zero-latency run reuses its features from the cache, so the
     two differ only in when the feature becomes usable.
     """
-    from dataclasses import replace
-
+    # imported here, not at the top: keeps start-up fast
     from edge.online_predictor import OnlinePredictor
 
     params = params or RunParams()

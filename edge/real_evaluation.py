@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, field, replace
 import numpy as np
 
 from edge.datasets import DatasetParams, SampleSet
-from edge.evaluation import ScalingParams, TrainParams, fit_classifiers, predict_all
+from edge.evaluation import ScalingParams, TrainParams, build_model, fit_classifiers, predict_all
 from edge.frontend import FrontEndParams
 from edge.lda import LDAClassifier
 from edge.mdwt import mdwt_batch
@@ -241,6 +241,7 @@ def fit_method(train: FeatureTable, params: RealEvalParams, progress: bool = Fal
 
 def _svm():
     try:
+        # imported here, not at the top: an optional extra (baselines)
         from sklearn.svm import SVC
     except ImportError:
         return None
@@ -341,8 +342,6 @@ def train_method_model(segments: Sequence[LabelledSegment], fs: float, n_channel
     the dataset's rate and channel count and the front end (notch, mDWT window / wavelet / levels) that
     :func:`edge.frontend.config_from_json` rebuilds for the online front end. Main = fallback (no visual cue).
     """
-    from edge.evaluation import build_model
-
     table = feature_table(segments, fs, params, ["mdwt"])
     if len(table.label) == 0:
         raise RealEvalError(f"no training windows: files shorter than the {params.windows.window_s} s window?")

@@ -47,6 +47,7 @@ import torch
 from edge.factorization import NotPositiveDefinite
 from edge.kernels import CueKernel, MultiCueKernel, n_samples
 from edge.krls import KRLSClassifier, check_is_fitted, cholesky_solve, one_vs_all_targets, ridge
+from edge.model_io import GraspModel
 from edge.reduced_set import TickBudgetParams, tick_terms
 
 _LABEL_TOLERANCE = 0.25  # |Y - (+-1)| above which a recovered training target is not a one-vs-all target
@@ -385,8 +386,6 @@ class ModelRecalibrator:
 
     def update(self, samples) -> tuple[object, dict]:
         """(recalibrated model, report) from the new session's ``samples`` (class doc)."""
-        from edge.model_io import GraspModel
-
         dim = self.model.cue_dims.get("emg")
         if samples.emg.ndim != 2 or samples.emg.shape[1] != dim:
             raise RecalibrationError(f"the session's EMG features have {samples.emg.shape[-1]} values, the model's "

@@ -96,6 +96,7 @@ def basis_rows(y: np.ndarray, budget: int) -> np.ndarray:
 
 
 def _exp_chi2(x: np.ndarray, z: np.ndarray, gamma: float) -> np.ndarray:
+    # imported here, not at the top: keeps start-up fast
     from edge.kernels import chi2_distance  # torch: imported when a model is reduced, never on the tick path
 
     d = chi2_distance(x, z).numpy()

@@ -48,6 +48,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from edge.krls import one_vs_all_targets
+
 _F64 = torch.float64
 
 
@@ -179,9 +181,6 @@ def fold_scores(d1_tt: torch.Tensor, d1_vt: torch.Tensor, inv_t: np.ndarray, inv
     ``shared_gram``: form C through the one B^T diag(1/d) B per (gamma_1, w) (True) or per gamma_2 (False);
     None: whichever costs fewer flops. Returns scores (n_configs, n_ridges).
     """
-    # imported here, not at the top: keeps start-up fast
-    from edge.krls import one_vs_all_targets
-
     targets = torch.as_tensor(one_vs_all_targets(y_t, classes), dtype=_F64)
     ut, lt = np.unique(inv_t, return_inverse=True)  # the fold's distinct training vectors; row -> local id
     lt_t = torch.as_tensor(lt.reshape(-1))

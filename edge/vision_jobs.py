@@ -68,6 +68,7 @@ def decode_frame(frame: object) -> np.ndarray:
             raise VisionError(f"frame must be RGB uint8 (H, W, 3), got {frame.dtype} {frame.shape}")
         return frame
     if isinstance(frame, (bytes, bytearray, memoryview)):
+        # imported here, not at the top: keeps start-up fast
         import cv2  # only when encoded frames are used
 
         bgr = cv2.imdecode(np.frombuffer(frame, np.uint8), cv2.IMREAD_COLOR)

@@ -101,6 +101,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def load_checked_map(driver: str | None, map_path: str | None, model_path: str | None, safe_grasp: int):
     """The grasp map a built-in driver of ``driver``'s name uses (None if it uses none and no file is given),
     checked to cover the taxonomy and the model's class names (UsageError naming the missing ones)."""
+    # imported here, not at the top: keeps start-up fast
     from edge.grasp_map import HANDS, GraspMapError, default_grasp_map, load_grasp_map
     from peers.runtime.errors import UsageError
 
@@ -111,6 +112,7 @@ def load_checked_map(driver: str | None, map_path: str | None, model_path: str |
         gmap = load_grasp_map(map_path, hand) if map_path else default_grasp_map(hand)
         gmap.require(GRASPS, "the grasp taxonomy")
         if model_path:
+            # imported here, not at the top: keeps start-up fast
             from peers.runtime.model_files import load_model
 
             model = load_model(model_path)
@@ -125,6 +127,7 @@ def make_driver(spec: str | None, options: dict[str, str], log_path: str | None 
     """The hand: a built-in driver NAME, ``MODULE:FACTORY`` called as ``FACTORY(**options)``, or the simulated
     hand (None)."""
     if spec:
+        # imported here, not at the top: keeps start-up fast
         from peers import drivers
 
         context = None if ":" in spec else {"grasp_map": grasp_map, "safe_grasp": (safe_grasp, GRASPS[safe_grasp])}
@@ -199,6 +202,7 @@ class Actuator:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.devices import print_driver_list_if_asked
 
     if print_driver_list_if_asked("hand", args):
@@ -207,6 +211,7 @@ def main(args: argparse.Namespace) -> int:
     logic = ActuatorLogic(ActuatorParams(args.deadman, args.dwell, args.max_age, args.max_future, args.safe_grasp))
     verifier = None
     if args.verify_cert:
+        # imported here, not at the top: keeps start-up fast
         from edge.access_control import common_name
         from peers.runtime.security import CommandVerifier
 

@@ -14,10 +14,12 @@ Example: ``gazegrasp armband -e tcp/192.168.1.10:7447 --data data/synth --subjec
 from __future__ import annotations
 
 import argparse
+import os
 
 import zenoh
 
 from edge import wire
+from peers.runtime.arguments import add_list_argument, positive_float
 from peers.runtime.devices import (
     DeviceOptions,
     add_source_arguments,
@@ -27,11 +29,12 @@ from peers.runtime.devices import (
     replay_params,
     run_device,
 )
+from peers.runtime.errors import UsageError
 from sim_sources.replay import ReplayArmband
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from peers.runtime.arguments import add_list_argument, positive_float
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.segment_replay import DEFAULT_GAP_S
     from sim_sources.segments import add_layout_arguments
 
@@ -47,10 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def segment_driver(args: argparse.Namespace, params):
     """The replay of a real dataset's files (``--preset``/``--layout``), or None for the older --data formats.
     Arguments are checked before any file is read (UsageError, exit 2)."""
-    import os
-
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation.segments import _split_field
-    from peers.runtime.errors import UsageError
     from sim_sources.segment_replay import SegmentReplayArmband, select_replay
     from sim_sources.segments import open_from_args
 

@@ -63,6 +63,7 @@ def _usage() -> str:
 
 
 def version() -> str:
+    # imported here, not at the top: keeps start-up fast
     from importlib.metadata import PackageNotFoundError
     from importlib.metadata import version as dist_version
 

@@ -48,11 +48,12 @@ import math
 import os
 import queue
 import resource
+import signal
 import sys
 import threading
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -182,6 +183,7 @@ def _build_stages(model: Any, vision: bool, on_segment=None):
     predictor = SwappablePredictor(OnlinePredictor(model))
     describe = None
     if model.visual_cues and vision:
+        # imported here, not at the top: keeps start-up fast
         from edge import backbones
         from sim_sources.backbone_weights import load_backbone
 
@@ -215,8 +217,7 @@ def _onset_settings(model: Any, cfg=None):
     model's onset rule and the user's rest level when the model carries them (``info["onset_params"]``,
     ``info["onset_reference"]``: :func:`peers.runtime.training.onset_calibration`), else ``cfg``'s rule and a
     rest level learned from the stream's first seconds."""
-    from dataclasses import replace
-
+    # imported here, not at the top: keeps start-up fast
     from edge.frontend import FrontEndParams
     from edge.onset_rules import RestReference
     from edge.onsets import OnsetParams
@@ -276,6 +277,7 @@ class FusionPeer:
         self._warm_up()
         self.worker = None
         if self.describe is not None:
+            # imported here, not at the top: keeps start-up fast
             from peers.runtime.vision_worker import ThreadVisionWorker
 
             self.worker = ThreadVisionWorker(self.describe, clock=now)
@@ -303,6 +305,7 @@ class FusionPeer:
         self._closing = threading.Event()
         self.signer = None
         if options.sign_key:
+            # imported here, not at the top: keeps start-up fast
             from peers.runtime.security import CommandSigner
 
             self.signer = CommandSigner(options.sign_key)
@@ -672,8 +675,8 @@ def _cpu_s() -> float:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     import faulthandler
-    import signal
 
     from peers.runtime.model_files import load_model
 

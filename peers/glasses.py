@@ -158,6 +158,7 @@ class FrameStreamer:
     """
 
     def __init__(self, publisher: zenoh.Publisher, stats, backlog: int, workers: int = 2) -> None:
+        # imported here, not at the top: keeps start-up fast
         from concurrent.futures import ThreadPoolExecutor
 
         self.publisher, self.stats = publisher, stats

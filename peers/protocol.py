@@ -106,6 +106,7 @@ class Keyboard:
         if self.stream is None or self.stream.closed:
             return self
         if self.tty:
+            # imported here, not at the top: termios and tty exist on Unix only (optional: a terminal)
             import termios
             import tty
 
@@ -135,6 +136,7 @@ class Keyboard:
 
     def close(self) -> None:
         if self._old is not None:
+            # imported here, not at the top: termios and tty exist on Unix only (optional: a terminal)
             import termios
 
             termios.tcsetattr(self.stream.fileno(), termios.TCSADRAIN, self._old)

@@ -64,6 +64,7 @@ TargetsFor = Callable[[str], "tuple[Sequence[str], Sequence[float]] | None"]
 
 def map_targets(grasp_map) -> TargetsFor:
     """The joint targets of an :class:`edge.grasp_map.GraspMap` (None for a grip or a grasp it does not name)."""
+    # imported here, not at the top: keeps start-up fast
     from edge.grasp_map import JointTarget
 
     def targets_for(name: str):
@@ -101,6 +102,7 @@ class Ros2Options:
         return options
 
     def load_grasp_map(self):
+        # imported here, not at the top: keeps start-up fast
         from edge.grasp_map import GraspMapError, default_grasp_map, load_grasp_map
 
         try:

@@ -21,6 +21,8 @@ import os
 import threading
 from pathlib import Path
 
+import torch
+
 from edge import backbones as B
 from sim_sources.atomic_files import atomic_path
 
@@ -100,9 +102,6 @@ def ported_vgg16_path() -> Path:
 
 
 def _atomic_torch_save(obj: object, path: Path) -> None:
-    # imported here, not at the top: keeps start-up fast
-    import torch
-
     with atomic_path(path) as tmp:
         torch.save(obj, tmp)
         os.chmod(tmp, 0o644)
@@ -111,9 +110,6 @@ def _atomic_torch_save(obj: object, path: Path) -> None:
 def vgg16_pool5_state() -> tuple[dict, Path, Path]:
     """(ported ``VGG16.features`` state dict, its ONNX source, the cache file): from the cache when it holds
     the pinned source's port, else ported now (and cached when the cache dir is writable)."""
-    # imported here, not at the top: keeps start-up fast
-    import torch
-
     onnx_path = vgg16_onnx_path()
     cached = ported_vgg16_path()
     if cached.is_file():
@@ -160,9 +156,6 @@ def load_backbone(name: str | None = None, *, num_threads: int | None = None) ->
     ``ValueError`` for unknown names."""
     name = B.DEFAULT_BACKBONE if name is None else B.check_backbone_name(name)
     if num_threads is not None:
-        # imported here, not at the top: keeps start-up fast
-        import torch
-
         torch.set_num_threads(int(num_threads))
     with _load_lock:
         if name not in _loaded:

@@ -41,6 +41,7 @@ import numpy as np
 from edge import wire
 from edge.recording import RecordingError
 from edge.ros2 import cdr, log_messages, node, rmw, types
+from sim_sources.event_log import read_event_log
 
 EMG, GAZE, IMAGE = "std_msgs/msg/Float32MultiArray", "geometry_msgs/msg/PointStamped", "sensor_msgs/msg/CompressedImage"
 STRING, JOINT_STATE = "std_msgs/msg/String", "sensor_msgs/msg/JointState"
@@ -61,7 +62,7 @@ _EVENT_KINDS = {"/fusion/grasp": ("grasp", wire.decode_grasp, _name),
 
 
 def _events(d: Path, meta: dict[str, Any], counts: dict[str, int]) -> tuple[list[tuple[int, str, dict]], str]:
-    from sim_sources.event_log import read_event_log
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.storage import receive_time_to_emg
 
     if not (d / "events.log").is_file():
@@ -99,6 +100,7 @@ def export_mcap(path: str | os.PathLike, out: str | os.PathLike, namespace: str 
                 frames: bool = True) -> dict[str, Any]:
     """Write the recording at ``path`` to ``out`` (.mcap). Returns the counts per topic and the time axes.
     ``frames`` False leaves the scene frames out (a synthetic video is rendered and encoded frame by frame: slow)."""
+    # imported here, not at the top: keeps start-up fast
     from mcap.writer import Writer
 
     from sim_sources.storage import JpegLogVideo, load_recording
@@ -131,6 +133,7 @@ def export_mcap(path: str | os.PathLike, out: str | os.PathLike, namespace: str 
     def frames() -> Iterator[tuple[int, str, dict]]:
         if video is None:
             return
+        # imported here, not at the top: keeps start-up fast
         import cv2
 
         for i, t in enumerate(frame_times):
@@ -160,6 +163,7 @@ def export_mcap(path: str | os.PathLike, out: str | os.PathLike, namespace: str 
             stream = heapq.merge(emg(), gaze(), frames(), iter(events), key=lambda item: item[0])
             bar = None
             if progress:
+                # imported here, not at the top: keeps start-up fast
                 from tqdm import tqdm
 
                 bar = tqdm(total=total, unit="msg", desc="mcap", leave=False)

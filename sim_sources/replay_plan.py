@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -124,8 +125,6 @@ class _Chain:
     def start(self, w_start: float | None = None) -> None:
         """Start all segments; ``$GAZEGRASP_REPLAY_START`` (a CLOCK_MONOTONIC time, shared by the processes of
         one host) makes the armband and glasses start from the same instant."""
-        import time
-
         env = os.environ.get(START_ENV)
         w0 = float(env) if env and w_start is None else (time.monotonic() if w_start is None else w_start)
         for part, c in zip(self.parts, self.starts, strict=True):

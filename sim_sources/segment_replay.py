@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from edge import wire
+from peers.runtime.errors import UsageError
 from sim_sources.replay import Replay, ReplayParams
 
 #: the pause between two files, s of recording time: far beyond the front end's gap tolerance (2.5 samples) and
@@ -122,8 +123,6 @@ class SegmentReplayArmband(Replay):
 def select_replay(dataset, subject: str, selection: dict[str, list[str]]) -> list:
     """The files of ``subject`` whose fields take the given values, in the dataset's order; UsageError (one line)
     naming an unknown subject, field value or an empty selection."""
-    from peers.runtime.errors import UsageError
-
     known = dataset.subjects()
     if subject not in known:
         raise UsageError(f"no subject {subject!r} in the data (it holds {', '.join(known)})")

@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from sim_sources.segments import label_sort_key
+
 #: a channel whose RMS in a subject's session is below this fraction of that session's median channel RMS
 DEAD_RATIO = 0.05
 #: ... or above this multiple of it
@@ -28,6 +30,7 @@ NOISY_RATIO = 10.0
 
 def summarize_segments(ds, subject: str | None = None, progress: bool = True, workers: int = 1) -> dict[str, Any]:
     """The summary of :func:`sim_sources.segments.open_segments`'s dataset (``subject``: only that subject's)."""
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     infos = ds.infos if subject is None else ds.select(subject)
@@ -65,8 +68,6 @@ def summarize_segments(ds, subject: str | None = None, progress: bool = True, wo
             cls["segments"] += 1
             cls["reps"].add(i.rep)
             bar.update()
-    from sim_sources.segments import label_sort_key
-
     flags = []
     for (subj, sess), total in sorted(sq.items(), key=lambda kv: (label_sort_key(kv[0][0]), label_sort_key(kv[0][1]))):
         rms = np.sqrt(total / max(n[(subj, sess)], 1))
@@ -123,8 +124,6 @@ def print_summary(info: dict[str, Any]) -> None:
           f"{info['duration_s']:.1f} s in all, per segment {seg_s[0]:.3f} / {seg_s[1]:.3f} / {seg_s[2]:.3f} s "
           f"(min / median / max)")
     subjects = info["subjects"]
-    from sim_sources.segments import label_sort_key
-
     sessions = sorted({s for v in subjects.values() for s in v["sessions"]}, key=label_sort_key)
     print(f"subjects     {len(subjects)}: {', '.join(subjects)}")
     print(f"sessions     {len(sessions)}: {', '.join(sessions[:12])}{' ...' if len(sessions) > 12 else ''}")

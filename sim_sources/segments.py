@@ -33,11 +33,14 @@ import dataclasses
 import fnmatch
 import itertools
 import json
+import multiprocessing
 import os
 import re
 import shutil
 import tempfile
+import warnings
 from collections.abc import Iterable, Iterator, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -235,8 +238,6 @@ def _blank_is_nan(text: str) -> float:
 
 
 def _read_csv(path: Path, delimiter: str | None) -> tuple[np.ndarray, list[str] | None]:
-    import warnings
-
     delim, skip, header, trailing = _sniff_csv(path, delimiter)
     try:
         with warnings.catch_warnings():
@@ -274,6 +275,7 @@ def _loadtxt_message(exc: Exception, skip: int) -> str:
 
 
 def _mat_variables(path: Path, names: Sequence[str]) -> dict[str, np.ndarray]:
+    # imported here, not at the top: keeps start-up fast
     import scipy.io
 
     try:
@@ -287,6 +289,7 @@ def _mat_variables(path: Path, names: Sequence[str]) -> dict[str, np.ndarray]:
 
 def _check_mat_names(path: Path, names: Sequence[str], layout: Layout) -> None:
     """RecordingError naming the first of ``names`` the .mat file lacks (its headers only are read)."""
+    # imported here, not at the top: keeps start-up fast
     import scipy.io
 
     try:
@@ -559,9 +562,6 @@ class SegmentDataset:
             for group in groups:
                 yield from _read_group(self.layout, self.n_channels, group)
             return
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
         with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
             chunks = _chunks(groups)
             pending = [pool.submit(_read_groups, self.layout, self.n_channels, c)

@@ -50,9 +50,14 @@ from typing import Any
 import cv2
 import numpy as np
 
+from edge import wire
+from edge.cue_labels import labels_from_cues
 from edge.json_values import json_safe
 from edge.recording import GroundTruth, Labels, Movement, Recording, RecordingError, VideoSource
+from sim_sources.event_log import read_event_log
+from sim_sources.scene import SceneDescription, SyntheticScene
 from sim_sources.video_file import FileVideo
+from sim_sources.xdf import load_xdf
 
 FORMAT = "gazegrasp-recording"
 VERSION = 1
@@ -213,9 +218,6 @@ def load_recording(path: str | os.PathLike, subject: str | None = None) -> Recor
     """
     p = Path(path)
     if p.is_file() and p.suffix.lower() == ".xdf":
-        # imported here, not at the top: keeps start-up fast
-        from sim_sources.xdf import load_xdf
-
         return load_xdf(p, subject)
     if p.is_file():
         # imported here, not at the top: keeps start-up fast
@@ -316,10 +318,6 @@ def _load_dir(d: Path) -> Recording:
 
 def _labels_from_events(d: Path, emg_t: np.ndarray, meta: dict[str, Any]):
     """Cue-derived labels of a recorded session, or None when ``events.log`` holds no valid cue."""
-    from edge import wire
-    from edge.cue_labels import labels_from_cues
-    from sim_sources.event_log import read_event_log
-
     records = []
     for t_rx, key, payload in read_event_log(d / "events.log"):
         if not key.endswith("/protocol/cue"):
@@ -381,9 +379,6 @@ def _load_video(d: Path, spec: Any, meta_path: Path) -> VideoSource | None:
         raise RecordingError(f"{meta_path}: field 'video' must be null or an object with a 'kind'")
     kind = spec["kind"]
     if kind == "synthetic":
-        # imported here, not at the top: keeps start-up fast
-        from sim_sources.scene import SceneDescription, SyntheticScene
-
         path = d / spec.get("scene", "scene.json")
         data = _load_json(path)
         if not isinstance(data, dict):
@@ -417,9 +412,6 @@ def save_recording(rec: Recording, directory: str | os.PathLike, jpeg_quality: i
     A synthetic scene is stored as its description (``scene.json``); any other video is written frame by
     frame as a JPEG log (slow for long recordings).
     """
-    # imported here, not at the top: keeps start-up fast
-    from sim_sources.scene import SyntheticScene
-
     d = Path(directory)
     src = getattr(rec.emg, "filename", None)
     if src is not None and (d / "emg.f32").exists() and Path(src).resolve() == (d / "emg.f32").resolve():

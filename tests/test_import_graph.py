@@ -150,3 +150,80 @@ def test_the_checks_see_what_they_look_for(tmp_path):
     assert cycles(graph) == [["edge.a", "edge.b"]]
     assert command_imports(graph) == ["peers.fusion:2 imports peers.commands.demo"]
     assert imports_of_tests(tmp_path) == ["benchmarks.bench_x:2 imports tests.zenoh_util"]
+
+
+#: An import inside a function says why it is not at the top: a comment with one of these words on its line or
+#: on the line(s) just above its block of imports (or above the ``try:``/``if`` that the block opens).
+REASONS = ("start-up", "optional", "circle")
+
+
+def _explained(lines: list[str], first: int, last: int, header: int | None) -> bool:
+    """Whether a reason is on the block's lines (``first``..``last``), the comment lines just above it, or the
+    header line of the suite it opens (and the comments above that)."""
+    texts = lines[first - 1:last] + ([lines[header - 1]] if header else [])
+    for start in (first, header):
+        k = (start or 0) - 1
+        while k >= 1 and lines[k - 1].strip().startswith("#"):
+            texts.append(lines[k - 1])
+            k -= 1
+    return any(reason in text for text in texts for reason in REASONS)
+
+
+def _suites(node: ast.AST):
+    for field in ("body", "orelse", "finalbody"):
+        value = getattr(node, field, None)
+        if isinstance(value, list) and value and isinstance(value[0], ast.stmt):
+            yield value
+    for handler in getattr(node, "handlers", None) or []:
+        yield handler.body
+
+
+def unexplained_local_imports(root: Path = ROOT) -> list[str]:
+    """Blocks of imports inside functions whose comment gives no reason (:data:`REASONS`).
+
+    A block is a run of consecutive import statements of one suite. The reasons: ``keeps start-up fast`` (a
+    heavy module: torch, OpenCV, SciPy, Zenoh, matplotlib, tqdm, or a module a command's start-up does not
+    load), ``optional`` (an optional extra or a platform module), ``circle`` (the top would make an import
+    circle). Anything else belongs at the top of the module.
+    """
+    out = []
+    for name, path in _modules(root).items():
+        lines = path.read_text().splitlines()
+        for fn in ast.walk(ast.parse("\n".join(lines), str(path))):
+            if not isinstance(fn, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                continue
+            todo = [fn]
+            while todo:
+                node = todo.pop()
+                for suite in _suites(node):
+                    i = 0
+                    while i < len(suite):
+                        if not isinstance(suite[i], (ast.Import, ast.ImportFrom)):
+                            if not isinstance(suite[i], (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+                                todo.append(suite[i])  # nested functions are walked on their own
+                            i += 1
+                            continue
+                        j = i
+                        while j < len(suite) and isinstance(suite[j], (ast.Import, ast.ImportFrom)):
+                            j += 1
+                        header = node.lineno if i == 0 and node is not fn and hasattr(node, "lineno") else None
+                        if not _explained(lines, suite[i].lineno, suite[j - 1].end_lineno, header):
+                            out.append(f"{name}:{suite[i].lineno} ({fn.name})")
+                        i = j
+    return out
+
+
+def test_local_imports_say_why():
+    assert unexplained_local_imports() == []
+
+
+def test_the_local_import_check_sees_a_bare_one(tmp_path):
+    for package in PACKAGES:
+        (tmp_path / package).mkdir()
+    (tmp_path / "edge" / "a.py").write_text(
+        "def f():\n    import json\n    return json\n\n\n"
+        "def g():\n    # imported here, not at the top: keeps start-up fast\n    import torch\n    import cv2\n"
+        "    return torch, cv2\n\n\n"
+        "def h():\n    try:  # optional extra\n        import serial\n    except ImportError:\n        serial = None\n"
+        "    x = 1\n    import os\n    return serial, os, x\n")
+    assert unexplained_local_imports(tmp_path) == ["edge.a:2 (f)", "edge.a:19 (h)"]

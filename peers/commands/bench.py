@@ -98,6 +98,7 @@ def main(args: argparse.Namespace) -> int:
         return echo_main(args.connect)
     if args.frame_source:
         return frame_source_main(args.frame_source, args.connect)
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.demo_subject import BENCH_TASKS, cache_root, prepare_model, prepare_subject
     from peers.runtime.devices import match_release_log
     from peers.runtime.fleet import LoopbackFleet

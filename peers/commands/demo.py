@@ -29,6 +29,7 @@ on an overloaded machine) are reported with their reasons.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import logging
 import time
@@ -43,6 +44,7 @@ from peers.runtime.arguments import add_backbone_argument, add_list_argument, po
 from peers.runtime.demo_subject import HELD_OUT, cache_root, log_step, prepare_model, prepare_subject
 from peers.runtime.fleet import DEVICE_EXIT_WAIT_S, IN_FLIGHT_S, REPLAY_OVERRUN_S, LoopbackFleet, SystemObserver
 from peers.runtime.supervision import Peer
+from sim_sources.replay_plan import ReplayPlan, repetition_segments
 
 LOG = logging.getLogger(__name__)
 
@@ -92,6 +94,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--dashboard", nargs="?", const="127.0.0.1:8080", default=None, metavar="HOST:PORT",
                         help="also run the web dashboard (default address 127.0.0.1:8080; true grasps shown)")
     parser.add_argument("--dashboard-token", default=None, help="the dashboard's --token (needed off loopback)")
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime import real_demo  # a REAL subject's files (--data DIR --preset NAME): issue 25
 
     real_demo.add_arguments(parser)
@@ -119,13 +122,13 @@ def fixation_targets(rec, r_times: np.ndarray) -> int:
 
 # ---------------------------------------------------------------------------------------------------- main
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime import real_demo
 
     if real_demo.uses_segments(args):
         return real_demo.main(args)
     # imported here, not at the top: keeps start-up fast
     from sim_sources import load_recording
-    from sim_sources.replay_plan import ReplayPlan, repetition_segments
     from sim_sources.synthetic import truth_labels
 
     if args.dashboard:  # check its address before any work
@@ -245,8 +248,6 @@ def _report(summary: dict, peers: dict[str, Peer], as_json: bool) -> int:
 
 
 def _has_module(name: str) -> bool:
-    import importlib.util
-
     return importlib.util.find_spec(name) is not None
 
 

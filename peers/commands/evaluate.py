@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 from edge.json_values import json_safe
-from peers.evaluation.jobs import write_json
+from peers.evaluation.jobs import PrepareJob, write_json
 from peers.evaluation.protocol import add_pipeline_arguments, assemble, parse_variants, peak_rss_mb
 from peers.runtime.arguments import add_data_argument, add_list_argument, check_subjects
 from peers.runtime.errors import UsageError
@@ -46,20 +46,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="replay held-out repetitions through the online pipeline (measured vision latency)")
     parser.add_argument("--test-repetition", type=int, default=None, help="--online: only this held-out repetition")
     parser.add_argument("--vote-k", type=int, default=None, help="--online: majority vote length (fusion default)")
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation import (
         segments as evaluate_segments,  # real datasets of one file per repetition x class (issue 25)
     )
 
     evaluate_segments.add_arguments(parser)
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation import sessions as evaluate_sessions  # cross-session decay and recalibration (issue 27)
 
     evaluate_sessions.add_arguments(parser)
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation import segments as evaluate_segments
 
     if evaluate_segments.uses_segments(args):
+        # imported here, not at the top: keeps start-up fast
         from peers.evaluation import sessions as evaluate_sessions
 
         if evaluate_sessions.uses_sessions(args):
@@ -70,7 +74,6 @@ def main(args: argparse.Namespace) -> int:
         return _main_online(args)
     # imported here, not at the top: keeps start-up fast
     from peers.evaluation.exec import make_executor
-    from peers.evaluation.jobs import PrepareJob
     from peers.evaluation.plots import write_figures, write_variant_figures
     from peers.evaluation.run import Unit, run_jobs
     from sim_sources import list_subjects

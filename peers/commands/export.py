@@ -32,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.ros2.rmw import Ros2Error, check_namespace
 
     source = args.data or args.mcap
@@ -50,9 +51,11 @@ def main(args: argparse.Namespace) -> int:
     except Ros2Error as exc:
         raise UsageError(str(exc)) from None
     try:
+        # imported here, not at the top: keeps start-up fast
         import mcap.writer  # noqa: F401
     except ModuleNotFoundError:
         raise UsageError("MCAP export needs the mcap package: pip install 'gazegrasp[ros2]'") from None
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.mcap_log import export_mcap
 
     summary = export_mcap(source, args.out, args.namespace, args.emg_chunk, args.jpeg_quality,

@@ -16,7 +16,11 @@ import time
 
 import numpy as np
 
+from edge.frontend import FrontEnd, FrontEndOutput, process_recording
 from edge.json_values import json_safe
+from edge.powerline import remove_powerline
+from edge.recording import RecordingError
+from edge.ticks import SignalError
 from peers.runtime.arguments import add_data_argument, check_subject, data_path
 from peers.runtime.frontend_options import add_frontend_arguments, frontend_params
 
@@ -39,8 +43,6 @@ def run_online(rec, cfg, progress: bool = True):
     # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
-    from edge.frontend import FrontEnd, FrontEndOutput
-
     fe = FrontEnd(rec.emg_fs, rec.n_channels, cfg)
     chunk = max(int(round(cfg.mdwt.step_s * rec.emg_fs)), 1)
     parts, g = [], 0
@@ -60,9 +62,6 @@ def run_online(rec, cfg, progress: bool = True):
 
 def main(args: argparse.Namespace) -> int:
     # imported here, not at the top: keeps start-up fast
-    from edge.frontend import process_recording
-    from edge.recording import RecordingError
-    from edge.ticks import SignalError
     from sim_sources import load_recording
 
     check_subject(str(data_path(args)), args.subject)
@@ -96,8 +95,8 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _quality(rec, out, no_relabel: bool) -> dict:
+    # imported here, not at the top: keeps start-up fast
     from edge.fixation_quality import score_fixations
-    from edge.powerline import remove_powerline
     from edge.relabel import relabel_intervals
 
     relabeled = None

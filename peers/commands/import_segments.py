@@ -21,6 +21,7 @@ from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.arguments import positive_int
     from sim_sources.segments import add_layout_arguments
 
@@ -35,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     from sim_sources.segments import import_segments, label_sort_key, layout_from_args, open_segments

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import time
 from pathlib import Path
 from typing import Any
 
@@ -36,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="a model file (.npz of gazegrasp train) to summarize instead of a recording")
     parser.add_argument("--subject", default=None, help="subject to inspect in a directory of subjects")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.segments import add_layout_arguments
 
     add_layout_arguments(parser)  # a real dataset of one file per repetition x class (sim_sources.segment_summary)
@@ -105,10 +107,7 @@ def tick_cost(model, ticks: int = 300) -> dict:
     """The per-tick cost of the fusion peer's prediction with ``model``: the training rows each classifier's EMG
     term runs over (a reduced tick term's basis when the model has one) and the time of one EMG-only tick
     measured here (microseconds, p50 and p99 of ``ticks`` predictions of training vectors)."""
-    import time
-
-    import numpy as np
-
+    # imported here, not at the top: keeps start-up fast
     from edge.online_predictor import OnlinePredictor
 
     predictor = OnlinePredictor(model)
@@ -128,6 +127,7 @@ def tick_cost(model, ticks: int = 300) -> dict:
 
 
 def _inspect_segments(path: Path, ds, args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.segment_summary import print_summary, summarize_segments
 
     if args.subject is not None and args.subject not in ds.subjects():
@@ -141,12 +141,14 @@ def _inspect_segments(path: Path, ds, args: argparse.Namespace) -> int:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.taxonomy import GRASPS
 
     if args.model is not None:
         if args.data is not None:
             raise UsageError("give --data (a recording) or --model (a model file), not both")
         return _inspect_model(args.model, args)
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.segments import open_from_args
 
     path = data_path(args)

@@ -62,6 +62,7 @@ class OnsetsOptions:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    # imported here, not at the top: keeps start-up fast
     from edge.onset_params import RULES
     from sim_sources.segments import add_layout_arguments
 
@@ -88,6 +89,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def options(args: argparse.Namespace) -> OnsetsOptions:
+    # imported here, not at the top: keeps start-up fast
     from edge.onsets import OnsetParams
 
     values = {name: getattr(args, name) for name in _PARAM_FLAGS if getattr(args, name, None) is not None}
@@ -108,6 +110,7 @@ def options(args: argparse.Namespace) -> OnsetsOptions:
 # ------------------------------------------------------------------------------------------------- detection
 
 def _filtered(emg: np.ndarray, fs: float, opts: OnsetsOptions, raw: bool) -> np.ndarray:
+    # imported here, not at the top: keeps start-up fast
     from edge.powerline import PowerlineParams, causal_powerline
 
     x = np.asarray(emg, np.float64)
@@ -116,6 +119,7 @@ def _filtered(emg: np.ndarray, fs: float, opts: OnsetsOptions, raw: bool) -> np.
 
 def detect(emg: np.ndarray, fs: float, params, reference=None):
     """(tick ends (K,), OnsetTrack, onset times s) of one file: the online detector's offline twin."""
+    # imported here, not at the top: keeps start-up fast
     from edge.onset_eval import onset_times
     from edge.onsets import onsets_offline
 
@@ -133,6 +137,7 @@ class _Run:
     """Accumulates files, tallies and rejections (one per command run)."""
 
     def __init__(self, opts: OnsetsOptions) -> None:
+        # imported here, not at the top: keeps start-up fast
         from edge.onset_eval import ReferenceParams, RestTally, TransitionTally
 
         self.opts = opts
@@ -146,6 +151,7 @@ class _Run:
         self.plot_data = None
 
     def add_rest(self, subject: str, onsets: int, seconds: float) -> None:
+        # imported here, not at the top: keeps start-up fast
         from edge.onset_eval import RestTally
 
         self.rest.add(onsets, seconds)
@@ -159,6 +165,7 @@ class _Run:
         self.rejected[reason] = self.rejected.get(reason, 0) + n
 
     def summary(self) -> dict:
+        # imported here, not at the top: keeps start-up fast
         from edge.onset_eval import _r
 
         out = {"rule": self.opts.rule, "params": asdict(self.opts.params), "calibrate": self.opts.calibrate,
@@ -172,6 +179,7 @@ class _Run:
 
 
 def _baseline(cal: list[np.ndarray], fs: float, rp) -> tuple[float, float] | None:
+    # imported here, not at the top: keeps start-up fast
     from edge.onset_eval import reference_signal
 
     vals = [reference_signal(x, fs, rp) for x in cal if len(x) >= 32]
@@ -184,6 +192,7 @@ def _baseline(cal: list[np.ndarray], fs: float, rp) -> tuple[float, float] | Non
 # ------------------------------------------------------------------------------------------- real datasets
 
 def _run_segments(opts: OnsetsOptions, layout, run: _Run) -> None:
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     from edge.onset_rules import ReferenceError, fit_reference
@@ -253,6 +262,7 @@ def _calibration_groups(mine: list, rest_label: str | None, calibrate: str | Non
     if n_each is None:
         cal = [i for i in mine if i.label == rest_label and i.session == calibrate]
         return [(cal, [i for i in mine if i.session != calibrate or i.label != rest_label])]
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.segments import label_sort_key
 
     groups = []
@@ -276,6 +286,7 @@ def _each_count(calibrate: str) -> int | None:
 
 def _score_group(ds, scored, subject, fs, raw, params, ref, base, rest_label, opts, run: _Run, bar) -> None:
     """Run the detector over ``scored`` files (one reference) and tally rest, transitions and splices."""
+    # imported here, not at the top: keeps start-up fast
     from edge.onset_eval import reference_onset
 
     rest_by_key, movements = {}, []  # filtered arrays kept for the spliced transitions (one group at a time)
@@ -313,6 +324,7 @@ def _score_group(ds, scored, subject, fs, raw, params, ref, base, rest_label, op
 def _score_spliced(movements, rest_by_key, fs, params, ref, base, run: _Run) -> None:
     """A scored rest file (same session and rep, else same rep, else the session's first, else any) + movement
     file: one transition each."""
+    # imported here, not at the top: keeps start-up fast
     from edge.onset_eval import reference_onset
 
     by_session: dict[str, np.ndarray] = {}
@@ -335,6 +347,7 @@ def _score_spliced(movements, rest_by_key, fs, params, ref, base, run: _Run) -> 
 # ---------------------------------------------------------------------------------------------- recordings
 
 def _run_recording(opts: OnsetsOptions, run: _Run) -> None:
+    # imported here, not at the top: keeps start-up fast
     from edge.frontend import FrontEndParams, segments
     from edge.onset_eval import reference_onset
     from edge.onsets import OnsetDetector, OnsetTrack
@@ -395,9 +408,11 @@ def _run_recording(opts: OnsetsOptions, run: _Run) -> None:
 # ---------------------------------------------------------------------------------------------------- output
 
 def _plot(path: Path, data, rule: str) -> None:
+    # imported here, not at the top: keeps start-up fast
     import matplotlib
 
     matplotlib.use("Agg")
+    # imported here, not at the top: keeps start-up fast
     import matplotlib.pyplot as plt
 
     name, t, track, on, ref = data
@@ -424,6 +439,7 @@ def _plot(path: Path, data, rule: str) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.recording import RecordingError
     from edge.ticks import SignalError
     from sim_sources.segments import layout_from_args

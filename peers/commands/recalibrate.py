@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from peers.runtime.arguments import add_data_argument, check_subject, positive_int
+from peers.runtime.errors import RuntimeFailure, UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -41,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _accuracy(model, samples) -> float | None:
     """Accuracy of ``model`` on ``samples`` (EMG+visual main where a visual feature is held, else the fallback)."""
+    # imported here, not at the top: keeps start-up fast
     import numpy as np
 
     if len(samples) == 0:
@@ -56,6 +58,7 @@ def _accuracy(model, samples) -> float | None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     import numpy as np
 
     from edge.evaluation import TrainParams
@@ -67,7 +70,6 @@ def main(args: argparse.Namespace) -> int:
         sample_stride,
     )
     from edge.recording import RecordingError
-    from peers.runtime.errors import RuntimeFailure, UsageError
     from peers.runtime.model_files import load_model, save_model
     from peers.runtime.training import session_samples
     from sim_sources import load_recording

@@ -68,6 +68,7 @@ def render(rec: Recording, t: float, out: str, gaze: np.ndarray | None = None, w
         ax0.contour(true_mask.astype(float), levels=[0.5], colors=["cyan"], linewidths=1)
         ax0.plot([], [], "-", color="cyan", lw=1, label="true object mask")  # contour() makes no legend entry
     ax0.plot([g[0] * W], [g[1] * H], "o", ms=8, mfc="lime", mec="black", label="gaze")
+    # imported here, not at the top: keeps start-up fast
     from edge.taxonomy import OBJECTS
 
     title = f"{rec.subject}  t = {t:.3f} s  frame {fi}"

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 from peers.runtime.arguments import add_list_argument
+from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,7 +34,6 @@ def main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from edge.taxonomy import protocol_tasks
-    from peers.runtime.errors import UsageError
     from sim_sources import generate_subject, save_recording
     from sim_sources.synthetic import planned_duration
     from sim_sources.synthetic_plan import Protocol

@@ -31,6 +31,7 @@ from peers.runtime.arguments import (
     add_list_argument,
     check_subject,
 )
+from peers.runtime.errors import UsageError
 from peers.runtime.training import DEFAULT_TICK_ROWS, format_choice, grid_by_name, tick_budget_rows, train_recording
 
 
@@ -49,6 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              f"fitted to the full model, edge.reduced_set; default {DEFAULT_TICK_ROWS}; 'all': the "
                              "paper's full model)")
     parser.add_argument("--json", action="store_true", help="print a JSON summary on stdout")
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation import (
         segment_training as train_segments,  # real datasets of one file per repetition x class (issue 25)
     )
@@ -57,18 +59,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     import resource
 
     from peers.evaluation.segments import uses_segments
 
     if uses_segments(args):
+        # imported here, not at the top: keeps start-up fast
         from peers.evaluation.segment_training import main as segments_main
 
         return segments_main(args)
 
+    # imported here, not at the top: keeps start-up fast
     from edge.model_io import model_card
     from edge.recording import RecordingError
-    from peers.runtime.errors import UsageError
     from peers.runtime.model_files import save_model
     from sim_sources import load_recording
 

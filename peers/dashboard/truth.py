@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from peers.runtime.errors import UsageError
+from sim_sources.replay_plan import ReplayPlan
 
 
 class TruthLabels:
@@ -26,7 +27,6 @@ class TruthLabels:
         # on first use only: the dashboard starts without the recording readers
         # imported here, not at the top: keeps start-up fast
         from sim_sources import load_recording
-        from sim_sources.replay_plan import ReplayPlan
         from sim_sources.synthetic import truth_labels
 
         try:

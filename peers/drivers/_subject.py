@@ -19,6 +19,7 @@ import time
 from edge import wire
 from edge.keys import Keys
 from peers.drivers import Option
+from peers.runtime.stats import StreamStats
 from sim_sources.closed_loop import ClosedLoopSubject
 
 LOG = logging.getLogger(__name__)
@@ -53,7 +54,6 @@ class CueFollower:
         from peers.runtime.clock import ClockClient
         from peers.runtime.receiving import subscribe_decoded
         from peers.runtime.session import LOOPBACK_LISTEN, ZenohOptions, open_session
-        from peers.runtime.stats import StreamStats
 
         self.subject, self.clock_offset = subject, clock_offset
         endpoints = [e.strip() for e in connect.split(",") if e.strip()]

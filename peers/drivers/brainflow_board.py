@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from edge.device_stream import GridClock, parse_channels
-from peers.drivers import REQUIRED, Option
+from peers.drivers import REQUIRED, Option, require
 from peers.drivers._emg_base import DeviceLost, ThreadedEmgDriver
 from peers.runtime.errors import UsageError
 
@@ -80,8 +80,6 @@ def import_brainflow():
     giving those modules a ``files`` that resolves a module name to its package's directory (what brainflow
     means) is enough, whenever brainflow was imported.
     """
-    from peers.drivers import require
-
     shim = require("brainflow.board_shim", EXTRA, NAME)
     for name in ("brainflow.board_shim", "brainflow.data_filter", "brainflow.ml_model"):
         module = importlib.import_module(name)

@@ -14,6 +14,7 @@ OPTIONS = {"log_path": Option(None, "also append the JSON lines to this file")}
 
 
 def create(log_path: str | None = None, grasp_map: Any = None, safe_grasp: Any = None):
+    # imported here, not at the top: keeps start-up fast
     from peers.actuator import SimulatedHand
 
     return SimulatedHand(log_path)

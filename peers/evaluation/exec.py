@@ -35,6 +35,8 @@ import os
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
+from peers.runtime.errors import UsageError
+
 LOG = logging.getLogger(__name__)
 
 
@@ -96,15 +98,11 @@ class DaskCluster:
             # imported here, not at the top: keeps start-up fast
             from distributed import Client
         except ImportError as exc:  # the extra is not installed
-            from peers.runtime.errors import UsageError
-
             raise UsageError("--scheduler needs dask.distributed: pip install 'gazegrasp[cluster]'") from exc
         self.address = address
         try:
             self.client = Client(address, timeout=timeout_s)
         except OSError as exc:
-            from peers.runtime.errors import UsageError
-
             raise UsageError(f"cannot connect to the Dask scheduler at {address}: {exc}") from exc
         self._executors: dict[int | None, object] = {}
         self._mem_max = self._worker_mem()

@@ -26,6 +26,7 @@ tell a broken subject (reported, not retried) from a lost worker (retried).
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import time
 import traceback
@@ -35,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from edge.json_values import json_safe
+from peers.runtime.training import visual_cue
 from sim_sources.atomic_files import atomic_write_bytes
 
 JOB_VERSION = 1
@@ -112,8 +114,6 @@ def json_default(o):
 
 
 def save_samples(path: Path, samples, meta: dict) -> None:
-    import io
-
     buf = io.BytesIO()
     np.savez(buf, meta=np.array(json.dumps(json_safe(meta), default=json_default)),
              **{k: getattr(samples, k) for k in _SAMPLE_FIELDS})
@@ -201,7 +201,6 @@ def run_prepare(job: PrepareJob) -> dict:
         # imported here, not at the top: keeps start-up fast
         from edge.datasets import recording_samples
         from edge.frontend import process_recording
-        from peers.runtime.training import visual_cue
         from sim_sources import is_synthetic, load_recording
 
         rec = load_recording(job.data, job.subject)

@@ -13,12 +13,15 @@ import time
 
 import numpy as np
 
+from edge.metrics import confusion_matrix
+from edge.td_features import windows_at
 from peers.runtime.errors import UsageError
 
 
 def check_libemg() -> None:
     """UsageError unless libemg is importable here."""
     try:
+        # imported here, not at the top: an optional extra (LibEMG's own environment)
         import libemg  # noqa: F401
     except ImportError as exc:
         raise UsageError(f"--baseline libemg needs libemg importable in this environment ({exc}); it pins "
@@ -28,12 +31,11 @@ def check_libemg() -> None:
 
 def evaluate_subject_libemg(train_segments, test_segments, fs: float, n_classes: int, params) -> dict:
     """:func:`edge.real_evaluation.evaluate_subject` with every baseline computed by libemg."""
+    # imported here, not at the top: keeps start-up fast
     from libemg.emg_predictor import EMGClassifier
     from libemg.feature_extractor import FeatureExtractor
 
-    from edge.metrics import confusion_matrix
     from edge.real_evaluation import METHOD, evaluate_subject, window_ends
-    from edge.td_features import windows_at
 
     own = evaluate_subject(train_segments, test_segments, fs, n_classes,
                            params.__class__(**{**params.__dict__, "methods": (METHOD,)})) \

@@ -27,6 +27,12 @@ import time
 
 import numpy as np
 
+from edge.majority_vote import MajorityVoteParams
+from edge.online_evaluation import RunParams, evaluate_online
+from edge.pipeline import PipelineParams
+from peers.runtime.training import train_recording
+from sim_sources.replay_plan import repetition_segments
+
 LOG = logging.getLogger(__name__)
 
 RUNS = ("online", "offline_zero_latency", "emg_only")
@@ -42,12 +48,7 @@ def evaluate_subject_online(rec, grid: str, backbone: str | None, vision: bool, 
     # imported here, not at the top: keeps start-up fast
     from edge.backbones import describe as describe_fn
     from edge.frontend import FrontEnd, FrontEndParams
-    from edge.majority_vote import MajorityVoteParams
-    from edge.online_evaluation import RunParams, evaluate_online
-    from edge.pipeline import PipelineParams
-    from peers.runtime.training import train_recording
     from sim_sources.backbone_weights import load_backbone
-    from sim_sources.replay_plan import repetition_segments
 
     all_reps = sorted(int(r) for r in np.unique(rec.labels.repetition) if r > 0)
     splits = []

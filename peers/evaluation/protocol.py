@@ -1,7 +1,6 @@
 """The paper's offline evaluation protocol over subjects (``gazegrasp evaluate``): pipeline variants, the jobs
 per variant and subject, and report.json assembled from the stored jobs.
 
-
     gazegrasp evaluate --data DIR [--subjects S001 S002 ...] --out DIR [--grid paper|small|FILE.json]
                        [--backbone NAME] [--no-vision] [--no-relabel] [front-end flags: --eta --min-relative-std
                        --percentile --history-s --mains-hz] [--cache DIR] [--workers N | --scheduler tcp://H:8786]
@@ -44,6 +43,7 @@ import time
 from dataclasses import dataclass
 
 from edge.json_values import json_safe
+from peers.evaluation.jobs import load_split
 from peers.evaluation.report import compare_variants, subject_entry, summarize, tables
 from peers.runtime.arguments import BACKBONE_NAMES, DEFAULT_BACKBONE, grid_name
 from peers.runtime.errors import UsageError
@@ -144,9 +144,6 @@ def assemble(units, variants: list[Variant], data: str, stats, executor_desc: st
                 continue
             if not u.finished:
                 continue
-            # imported here, not at the top: keeps start-up fast
-            from peers.evaluation.jobs import load_split
-
             splits = [load_split(j.path) for j in u.splits]
             if any(s is None for s in splits):
                 failed[u.subject] = "a stored split result is missing or unreadable"

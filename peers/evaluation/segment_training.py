@@ -15,12 +15,24 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import time
+
+from peers.evaluation.segments import (
+    DEFAULT_SPLITS,
+    _labelled,
+    _split_field,
+    add_mdwt_arguments,
+    check_plan,
+    params_from_args,
+)
+from peers.runtime.arguments import add_list_argument
+from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The real-data options of ``gazegrasp train``."""
-    from peers.runtime.arguments import add_list_argument
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.segments import add_layout_arguments
 
     if "--layout" not in getattr(parser, "_option_string_actions", {}):
@@ -34,19 +46,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="training files: values of the day field")
     g.add_argument("--window-ms", type=float, default=200.0, help="analysis window, ms (default 200)")
     g.add_argument("--step-ms", type=float, default=50.0, help="training window step, ms (default 50)")
-    from peers.evaluation.segments import add_mdwt_arguments
-
     add_mdwt_arguments(g)
     if "--mains-hz" not in getattr(parser, "_option_string_actions", {}):
         g.add_argument("--mains-hz", type=float, default=None, help="powerline frequency (default 50)")
 
 
 def main(args: argparse.Namespace) -> int:
-    import resource
-
+    # imported here, not at the top: keeps start-up fast
     from edge.real_evaluation import check_raw, train_method_model
-    from peers.evaluation.segments import DEFAULT_SPLITS, _labelled, _split_field, check_plan, params_from_args
-    from peers.runtime.errors import UsageError
     from peers.runtime.model_files import save_model
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
@@ -91,6 +98,7 @@ def main(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
+        # imported here, not at the top: keeps start-up fast
         from peers.runtime.training import format_choice
 
         print(f"wrote {path} (model_id {summary['model_id']}): REAL subject {args.subject}, {ds.fs:g} Hz x "

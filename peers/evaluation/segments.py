@@ -28,9 +28,12 @@ import json
 import os
 import sys
 import time
-from dataclasses import dataclass
+from concurrent.futures import FIRST_COMPLETED, wait
+from dataclasses import dataclass, replace
 from pathlib import Path
 
+from peers.evaluation.figures import pyplot
+from peers.runtime.arguments import add_list_argument
 from peers.runtime.errors import UsageError
 
 FORMAT = "gazegrasp-real-report"
@@ -55,7 +58,7 @@ DEFAULT_MAINS_HZ = {"contraction-intensity": 60.0, "ciil-electrode-shift": 60.0,
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The real-data options of ``gazegrasp evaluate`` (the layout options come from the reader)."""
-    from peers.runtime.arguments import add_list_argument
+    # imported here, not at the top: keeps start-up fast
     from sim_sources.segments import add_layout_arguments
 
     if "--layout" not in getattr(parser, "_option_string_actions", {}):
@@ -108,6 +111,7 @@ class SubjectJob:
 
     @property
     def key(self) -> str:
+        # imported here, not at the top: keeps start-up fast
         from peers.evaluation.jobs import _digest
 
         return _digest({"v": JOB_VERSION, "root": self.root, "layout": repr(self.layout), "subject": self.subject,
@@ -124,6 +128,7 @@ class SubjectJob:
 
 
 def _labelled(ds, infos, classes: list[str]):
+    # imported here, not at the top: keeps start-up fast
     from edge.real_evaluation import LabelledSegment
 
     out = []
@@ -135,6 +140,7 @@ def _labelled(ds, infos, classes: list[str]):
 
 def run_subject_job(job: SubjectJob) -> dict:
     """Run (or find stored) one subject. Returns {"ok", "path", "seconds", "reused"} or {"ok": False, "error"}."""
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation.jobs import _failure, _set_threads, write_json
 
     t0 = time.perf_counter()
@@ -146,6 +152,7 @@ def run_subject_job(job: SubjectJob) -> dict:
         pass
     try:
         _set_threads(job.threads)
+        # imported here, not at the top: keeps start-up fast
         from edge.real_evaluation import evaluate_subject
         from sim_sources.segments import open_segments
 
@@ -154,11 +161,13 @@ def run_subject_job(job: SubjectJob) -> dict:
         train = _labelled(ds, ds.select(job.subject, **{k: list(v) for k, v in job.train}), classes)
         test = _labelled(ds, ds.select(job.subject, **{k: list(v) for k, v in job.test}), classes)
         if job.baseline == "libemg":
+            # imported here, not at the top: keeps start-up fast
             from peers.evaluation.libemg import evaluate_subject_libemg
 
             result = evaluate_subject_libemg(train, test, ds.fs, len(classes), job.params)
         else:
             result = evaluate_subject(train, test, ds.fs, len(classes), job.params)
+        # imported here, not at the top: keeps start-up fast
         from edge.json_values import json_safe
 
         write_json(job.path, {"format": "gazegrasp-real-subject", "version": JOB_VERSION, "key": job.key,
@@ -237,8 +246,7 @@ def _natural(v: str):
 
 def params_from_args(args: argparse.Namespace):
     """RealEvalParams of the command line (UsageError on a bad value)."""
-    from dataclasses import replace
-
+    # imported here, not at the top: keeps start-up fast
     from edge.model_selection import GridSpec
     from edge.real_evaluation import METHODS, RealEvalError, RealEvalParams, WindowParams, default_grid
     from peers.runtime.frontend_options import frontend_params
@@ -259,6 +267,7 @@ def params_from_args(args: argparse.Namespace):
             frontend = replace(frontend, powerline=replace(frontend.powerline, mains_hz=DEFAULT_MAINS_HZ[preset]))
         mdwt = frontend.mdwt
         if getattr(args, "wavelet", None):
+            # imported here, not at the top: keeps start-up fast
             import pywt
 
             if args.wavelet not in pywt.wavelist(kind="discrete"):
@@ -275,6 +284,7 @@ def params_from_args(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from edge.json_values import json_safe
     from edge.real_evaluation import check_raw, summarize
     from sim_sources.segments import layout_from_args, open_segments
@@ -284,6 +294,7 @@ def main(args: argparse.Namespace) -> int:
     layout = layout_from_args(args)
     params = params_from_args(args)
     if args.baseline == "libemg":
+        # imported here, not at the top: keeps start-up fast
         from peers.evaluation.libemg import check_libemg
 
         check_libemg()
@@ -328,6 +339,7 @@ def main(args: argparse.Namespace) -> int:
 def emit_report(report: dict, path: Path, as_json: bool, print_text) -> int:
     """Write ``report`` to ``path``, print it (``--json``) or its summary (``print_text()``), name each failed
     subject on stderr; the exit code (1 if any failed)."""
+    # imported here, not at the top: keeps start-up fast
     from peers.evaluation.jobs import write_json
 
     write_json(path, report, indent=1)
@@ -341,9 +353,7 @@ def emit_report(report: dict, path: Path, as_json: bool, print_text) -> int:
 
 
 def _run(jobs: list[SubjectJob], args) -> tuple[dict, dict, dict]:
-    from concurrent.futures import FIRST_COMPLETED, wait
-    from dataclasses import replace
-
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     from peers.evaluation.exec import make_executor
@@ -385,10 +395,10 @@ def _run(jobs: list[SubjectJob], args) -> tuple[dict, dict, dict]:
 def write_real_figures(report: dict, out: Path) -> list[Path]:
     """``accuracy.png`` (per-subject bars, methods side by side, means in the legend) and ``confusion.png``
     (the method's row-normalized confusion summed over subjects), both marked REAL data."""
+    # imported here, not at the top: keeps start-up fast
     import numpy as np
 
     from edge.real_evaluation import METHOD
-    from peers.evaluation.figures import pyplot
 
     plt = pyplot()
     subjects = list(report["subjects"])

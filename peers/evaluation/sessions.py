@@ -21,8 +21,13 @@ import argparse
 import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
+from peers.evaluation.figures import pyplot
+from peers.evaluation.segments import check_plan, emit_report, selections
+from peers.evaluation.segments import params_from_args as real_params
+from peers.runtime.arguments import add_list_argument, positive_int
 from peers.runtime.errors import UsageError
 
 FORMAT = "gazegrasp-sessions-report"
@@ -38,8 +43,6 @@ DEFAULT_SESSIONS: dict[str, tuple[dict[str, list[str]], str, list[str]]] = {
 
 def add_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--adapt`` and its options (added to ``gazegrasp evaluate``)."""
-    from peers.runtime.arguments import add_list_argument, positive_int
-
     g = parser.add_argument_group("cross-session evaluation (with --preset/--layout)")
     add_list_argument(g, "--adapt", what="strategies", example="none,recalibrate", default=None,
                       help="cross-session evaluation with these strategies: none (static), recalibrate (the first "
@@ -57,8 +60,6 @@ def uses_sessions(args: argparse.Namespace) -> bool:
 def session_plan(args: argparse.Namespace, ds, preset: str | None) -> tuple[dict, str, list[str], dict]:
     """(training selection, session field, test session values, other test fields) from the options or the
     preset (UsageError when neither says it)."""
-    from peers.evaluation.segments import selections
-
     given = any(getattr(args, o, None) for o in ("train", "test", "train_reps", "test_reps", "train_days",
                                                  "test_days"))
     if not given:
@@ -78,6 +79,7 @@ def session_plan(args: argparse.Namespace, ds, preset: str | None) -> tuple[dict
 def _labelled(ds, infos, classes: list[str]):
     """Files as :class:`edge.real_evaluation.LabelledSegment` whose group is the repetition (the recalibration
     split is by repetition)."""
+    # imported here, not at the top: keeps start-up fast
     from edge.real_evaluation import LabelledSegment
 
     return [LabelledSegment(seg.emg, classes.index(seg.info.label), seg.info.rep, seg.info.relpath)
@@ -85,11 +87,9 @@ def _labelled(ds, infos, classes: list[str]):
 
 
 def params_from_args(args: argparse.Namespace):
-    from dataclasses import replace
-
+    # imported here, not at the top: keeps start-up fast
     from edge.cross_session import BASELINE, METHOD, CrossSessionParams
     from edge.real_evaluation import RealEvalError
-    from peers.evaluation.segments import params_from_args as real_params
 
     real = replace(real_params(args), methods=(METHOD, BASELINE))
     try:
@@ -100,12 +100,12 @@ def params_from_args(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
+    # imported here, not at the top: keeps start-up fast
     from tqdm import tqdm
 
     from edge.cross_session import evaluate_subject_sessions, natural_key, summarize_sessions
     from edge.json_values import json_safe
     from edge.real_evaluation import check_raw
-    from peers.evaluation.segments import check_plan, emit_report
     from sim_sources.segments import layout_from_args, open_segments
     from sim_sources.storage import RecordingError
 
@@ -155,8 +155,6 @@ def main(args: argparse.Namespace) -> int:
 def write_session_figure(report: dict, out: Path) -> Path:
     """``sessions.png``: mean accuracy over subjects vs session, one line per strategy x method, the training
     session's cross-validated accuracy as the first point; marked REAL data."""
-    from peers.evaluation.figures import pyplot
-
     plt = pyplot()
     s = report["summary"]
     names = s["sessions"]

@@ -62,6 +62,7 @@ def regenerate_with_gaze_error(rec: Recording, factor: float) -> Recording:
     plan or the scene, which use their own random streams). The gaze rate is the nominal (integer) one: a
     saved recording's meta holds the measured rate (e.g. 99.98 Hz).
     """
+    # imported here, not at the top: keeps start-up fast
     from edge.taxonomy import protocol_tasks
     from sim_sources import is_synthetic
     from sim_sources.synthetic import generate_subject
@@ -158,6 +159,7 @@ def evaluate(rec: Recording, backbone_name: str | None = None, seg_params: Segme
         "segment_ms_median": float(np.median(seg_ms)), "segment_ms_p95": float(np.percentile(seg_ms, 95)),
         "background": patch_params.background, "frame_size": list(rec.video.size),
     }
+    # imported here, not at the top: keeps start-up fast
     from edge.taxonomy import OBJECTS
 
     result["iou_per_object"] = {OBJECTS[o]: float(np.mean(np.asarray(ious)[objects == o])) for o in np.unique(objects)}

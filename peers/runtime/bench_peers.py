@@ -93,6 +93,7 @@ def save_frames(path: Path, jpegs: list[bytes], size: tuple[int, int], start: fl
 
 def frame_source_main(path: str, endpoint: str) -> int:
     """Publish the saved frames at 25 Hz until SIGINT; print {"sent": n}."""
+    # imported here, not at the top: keeps start-up fast
     from edge.keys import Keys
     from peers.runtime.session import open_loopback_session
     from peers.runtime.signals import Shutdown
@@ -126,6 +127,7 @@ class FramePublisher:
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
+        # imported here, not at the top: keeps start-up fast
         from edge import wire
 
         k = 0

@@ -13,6 +13,7 @@ import json
 import logging
 import os
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 LOG = logging.getLogger(__name__)
@@ -61,8 +62,7 @@ def prepare_subject(root: Path, subject: str, seed: int, tasks: tuple[int, ...],
 
 def prepare_model(root: Path, rec_dir: Path, grid: str, backbone: str | None, vision: bool) -> Path:
     """Model trained on repetitions 1-3 (trained once, then reused)."""
-    from dataclasses import asdict
-
+    # imported here, not at the top: keeps start-up fast
     from edge.patches import PatchParams
     from edge.segmentation import SegmentationParams
     from peers.runtime.model_files import save_model

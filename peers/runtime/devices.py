@@ -93,6 +93,7 @@ def load_replay_recording(args: argparse.Namespace):
 def load_driver(kind: str, args: argparse.Namespace, replay: ReplayParams | None = None):
     """The driver named by ``--driver`` with its ``--driver-opt`` options (UsageError on bad ones);
     ``replay`` (the replay flags) goes to third-party factories that take it."""
+    # imported here, not at the top: keeps start-up fast
     from peers import drivers
 
     return drivers.create_driver(kind, args.driver, drivers.parse_driver_opts(args.driver_opt), replay=replay)
@@ -102,6 +103,7 @@ def print_driver_list_if_asked(kind: str, args: argparse.Namespace) -> bool:
     """``--driver list``: print the drivers of this kind and their options; True if it did."""
     if args.driver != "list":
         return False
+    # imported here, not at the top: keeps start-up fast
     from peers import drivers
 
     print(drivers.describe(kind))

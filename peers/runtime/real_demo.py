@@ -34,6 +34,20 @@ from typing import Any
 
 import numpy as np
 
+from peers.evaluation.segments import (
+    _labelled,
+    _split_field,
+    add_mdwt_arguments,
+    check_plan,
+    params_from_args,
+    selections,
+)
+from peers.runtime.arguments import add_list_argument, positive_float
+from peers.runtime.demo_subject import cache_root
+from peers.runtime.errors import UsageError
+from sim_sources.segment_replay import DEFAULT_GAP_S, PlacedSegment, locate, segment_starts, select_replay
+from sim_sources.segments import add_layout_arguments, open_from_args
+
 LOG = logging.getLogger(__name__)
 
 #: layout options handed on to the armband peer as given (dest -> flag)
@@ -47,11 +61,6 @@ REPLAY_START_DELAY_S = 3.0
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The real-data options of ``gazegrasp demo`` (the synthetic demo's own options stay as they are)."""
-    from peers.evaluation.segments import add_mdwt_arguments
-    from peers.runtime.arguments import add_list_argument, positive_float
-    from sim_sources.segment_replay import DEFAULT_GAP_S
-    from sim_sources.segments import add_layout_arguments
-
     add_layout_arguments(parser)
     g = parser.add_argument_group("real datasets (with --preset/--layout)")
     g.add_argument("--data", default=None, metavar="DIR", help="the dataset's root folder")
@@ -78,11 +87,8 @@ def _log(msg: str) -> None:
 def plan(args: argparse.Namespace):
     """(dataset, subject, training infos, test infos, RealEvalParams) of the command line; UsageError (one line)
     on any bad name, before any work."""
+    # imported here, not at the top: keeps start-up fast
     from edge.real_evaluation import RealEvalError, check_raw
-    from peers.evaluation.segments import _split_field, check_plan, params_from_args, selections
-    from peers.runtime.errors import UsageError
-    from sim_sources.segment_replay import select_replay
-    from sim_sources.segments import open_from_args
 
     if not args.data:
         raise UsageError("--data DIR is required with --preset/--layout")
@@ -108,8 +114,8 @@ def plan(args: argparse.Namespace):
 
 def prepare_model(root: Path, args, ds, subject: str, train_infos, train: dict, params) -> Path:
     """The model trained on ``train_infos`` (trained once, then reused; the key covers everything it depends on)."""
+    # imported here, not at the top: keeps start-up fast
     from edge.real_evaluation import train_method_model
-    from peers.evaluation.segments import _labelled
     from peers.runtime.model_files import save_model
 
     files = [(i.relpath, os.path.getsize(i.path)) for i in train_infos]
@@ -136,10 +142,10 @@ def prepare_model(root: Path, args, ds, subject: str, train_infos, train: dict, 
 def offline_reference(model, ds, test_infos, params, gap_s: float):
     """The test files on the replay timeline and the model's prediction of each of their windows:
     (placed segments, [(window ends (K,), class index, predictions (K,))] per file)."""
+    # imported here, not at the top: keeps start-up fast
     from edge.frontend import config_from_json
     from edge.online_predictor import OnlinePredictor
     from edge.real_evaluation import method_features, window_ends
-    from sim_sources.segment_replay import PlacedSegment, segment_starts
 
     predictor = OnlinePredictor(model)
     frontend = config_from_json((model.feature_settings or {}).get("frontend"))
@@ -159,8 +165,6 @@ def offline_reference(model, ds, test_infos, params, gap_s: float):
 
 def score(commands, placed, per_file, fs: float, window: int) -> dict[str, Any]:
     """Live vs offline on the windows (module doc). ``commands``: [(receipt time, wire.GraspCommand)]."""
-    from sim_sources.segment_replay import locate
-
     live = [c for _, c in commands if c.source_t]
     t = np.array([c.source_t["emg"] for c in live], np.float64)
     k, end = locate(placed, fs, t) if len(live) else (np.zeros(0, np.int64), np.zeros(0, np.int64))
@@ -195,7 +199,7 @@ def score(commands, placed, per_file, fs: float, window: int) -> dict[str, Any]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from peers.runtime.demo_subject import cache_root
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.fleet import DEVICE_EXIT_WAIT_S, IN_FLIGHT_S, REPLAY_OVERRUN_S, LoopbackFleet
     from peers.runtime.model_files import load_model
 

@@ -59,6 +59,7 @@ LOOPBACK_LISTEN = "tcp/127.0.0.1:0"  # a free loopback port, chosen by the OS
 def parse_cfg_item(item: str) -> tuple[str, str]:
     """``"KEY:VALUE"`` (``--cfg``) -> ``(KEY, VALUE)``; a :class:`peers.runtime.errors.UsageError` without a colon
     or key."""
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.errors import UsageError
 
     key, sep, value = item.partition(":")
@@ -109,6 +110,7 @@ class ZenohOptions:
 
     def to_config(self) -> zenoh.Config:
         """A ``zenoh.Config`` (UsageError naming the flag when a --cfg value is not accepted)."""
+        # imported here, not at the top: keeps start-up fast
         from peers.runtime.errors import UsageError
 
         config = zenoh.Config.from_file(self.config) if self.config else zenoh.Config()
@@ -151,6 +153,7 @@ def open_session(options: ZenohOptions, warn_unreached_s: float | None = UNREACH
     :class:`peers.runtime.errors.RuntimeFailure` (one line, exit 1) naming the flags to check. A session (not a
     router) that has reached no router and no peer after ``warn_unreached_s`` seconds prints one warning
     naming the likely causes (Zenoh keeps trying; the warning is printed once)."""
+    # imported here, not at the top: keeps start-up fast
     from peers.runtime.errors import RuntimeFailure
 
     try:

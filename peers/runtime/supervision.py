@@ -291,6 +291,7 @@ def wait_for(predicate: Callable[[], Any], timeout: float = 10.0, interval: floa
 def present(session: zenoh.Session, keys=None, timeout: float = 1.0) -> set[str]:
     """The devices whose liveliness token (``P/U/<device>/alive``) is declared now, as seen by ``session``."""
     if keys is None:
+        # imported here, not at the top: keeps start-up fast
         from edge.keys import Keys
 
         keys = Keys()
@@ -326,6 +327,7 @@ class Observer:
     state with ``lock``."""
 
     def __init__(self, port: int, keys=None) -> None:
+        # imported here, not at the top: keeps start-up fast
         from edge import wire
         from edge.keys import Keys
         from peers.runtime.session import open_loopback_session
@@ -340,6 +342,7 @@ class Observer:
 
     def _sub(self, key: str, stream: str, decoder, handler):
         """Subscribe ``handler(received)`` to ``key`` through the peers' one subscriber helper."""
+        # imported here, not at the top: keeps start-up fast
         from peers.runtime.receiving import subscribe_decoded
 
         return subscribe_decoded(self.session, key, self.stats, handler, stream=stream, decoder=decoder)

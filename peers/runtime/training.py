@@ -8,11 +8,12 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
-from edge.reduced_set import DEFAULT_TICK_BUDGET
+from edge.reduced_set import DEFAULT_TICK_BUDGET, TickBudgetParams
 
 GRIDS = ("paper", "small")
 
@@ -88,6 +89,7 @@ def session_samples(rec, dataset, vision: bool = True, backbone: str | None = No
     excluded = 0
     spans = rec.meta.get("excluded_spans") or []
     if spans:
+        # imported here, not at the top: keeps start-up fast
         from edge.cue_labels import excluded_mask
 
         drop = excluded_mask(samples.t, spans, dataset.frontend.mdwt.window_s)
@@ -103,7 +105,6 @@ def train_recording(rec, grid: str = "paper", backbone: str | None = None, visio
     ``tick_budget_rows``: the most training rows on the per-tick path (:mod:`edge.reduced_set`; None: all)."""
     # imported here, not at the top: keeps start-up fast
     from edge.evaluation import TrainParams, train_model
-    from edge.reduced_set import TickBudgetParams
 
     params = TrainParams(grid=grid_by_name(grid))
     t0 = time.perf_counter()
@@ -121,8 +122,7 @@ def train_recording(rec, grid: str = "paper", backbone: str | None = None, visio
 def onset_calibration(rec, frontend) -> dict:
     """The onset rule's parameters and the user's rest reference learned from the recording's labelled rest
     (what the fusion peer's detector starts from: :func:`peers.fusion._front_end`)."""
-    from dataclasses import asdict
-
+    # imported here, not at the top: keeps start-up fast
     from edge.onset_rules import ReferenceError, fit_reference_masked
     from edge.powerline import causal_powerline
 
