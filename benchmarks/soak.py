@@ -257,11 +257,85 @@ def _stop(proc: subprocess.Popen, timeout: float = 60.0) -> dict:
     return supervision.last_json(out or "")
 
 
-def run(args: argparse.Namespace) -> dict:
+class _HealthLog:
+    """Every peer's last health counters, and the fusion peer's tick-to-command latency and gaze alignment over
+    time (a Zenoh subscriber's callback)."""
+
+    def __init__(self) -> None:
+        self.fusion_started = threading.Event()
+        self.fusion_t2c = array("d")  # (arrival, tick-to-command p50 ms, p99 ms) of each fusion health message
+        self.fusion_gaze = array("d")  # (arrival, gaze rejected so far, gaze pending) of each fusion health message
+        self.last: dict[str, dict] = {}
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        try:
+            h = wire.decode_health(sample.payload.to_bytes())
+        except wire.WireError:
+            return
+        self.last[h.device] = dict(h.counters)
+        if h.device == "fusion":
+            self.fusion_started.set()
+            p50, p99 = h.rates.get("tick_to_command_ms.p50"), h.rates.get("tick_to_command_ms.p99")
+            if p50 is not None and p99 is not None:
+                self.fusion_t2c.extend((time.monotonic(), p50, p99))
+            rejected = sum(v for k, v in h.counters.items() if k.startswith("rejected.gaze."))
+            self.fusion_gaze.extend((time.monotonic(), rejected, h.counters.get("queue.gaze", 0)))
+
+
+def _start_listeners(args: argparse.Namespace, configs: dict, endpoint: str, procs: dict[str, subprocess.Popen],
+                     work: Path, health: _HealthLog) -> None:
+    """The recorder (``--record``), the monitor and the fusion peer (``--fusion``, once its health shows)."""
     # imported here, not at the top: keeps start-up fast
     from peers.runtime.stand_in_model import emg_only_model
 
-    fusion_on = bool(getattr(args, "fusion", False))
+    if args.record:
+        procs["recorder"] = spawn(configs["recorder"], endpoint, "record", "--out", str(work / "recorded"),
+                                  "--json")
+    procs["monitor"] = spawn(configs["monitor"], endpoint, "monitor", "--json", "--duration", "1e9")
+    if getattr(args, "fusion", False):
+        model = emg_only_model(work / "model.npz", n_channels=CHANNELS)
+        procs["fusion"] = spawn(configs["fusion"], endpoint, "fusion", "--model", str(model), "--no-vision",
+                                "--no-clock-sync", "--quiet", "--json")
+        if not health.fusion_started.wait(120):
+            raise RuntimeError("the fusion peer did not start: " + procs["fusion"].stderr.read()[-2000:])
+
+
+def _replay(args: argparse.Namespace, configs: dict, endpoint: str, procs: dict[str, subprocess.Popen], work: Path,
+            memory: dict, cpu: dict) -> tuple[float, float]:
+    """Both devices replay the recording, sampled until they end: (the replays' start, their wall time)."""
+    # device clocks start --hours + 1 h in the past, so the fusion peer (--no-clock-sync, its own monotonic
+    # clock as "now") never sees a sample from the future however fast the replay; --linger: the devices
+    # keep their sessions open until a back-pressured link has drained
+    offset = -(args.hours + 1.0) * 3600.0 - time.monotonic()
+    # both replays start at one instant (the same recording time is due at the same wall time in both):
+    # at --speed 30 a 0.4 s skew between their starts would put the gaze 12 recording seconds behind the EMG
+    start_at = time.monotonic() + DEVICE_START_S
+    replay = ["--data", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json",
+              "--clock-offset", str(offset), "--linger", "5", "--start-at", str(start_at)]
+    chunk_ms, gaze_per_message = message_sizes(args)
+    procs["armband"] = spawn(configs["armband"], endpoint, "armband", *replay, "--chunk-ms", str(chunk_ms))
+    procs["glasses"] = spawn(configs["glasses"], endpoint, "glasses", *replay, "--frames", "off",
+                             "--gaze-per-message", str(gaze_per_message))
+    time.sleep(max(0.0, start_at - time.monotonic()))
+    t0 = time.monotonic()  # the replays' start
+    _sample_until_replayed(procs, t0, args, memory, cpu)
+    return t0, time.monotonic() - t0
+
+
+def _stop_listeners(procs: dict[str, subprocess.Popen], counters: dict, health: _HealthLog) -> dict | None:
+    """Every peer's last health, then the monitor, fusion and recorder stopped (their summaries in ``counters``):
+    the recorder's summary, or None without one."""
+    counters["health"] = dict(health.last)  # every peer's last health counters
+    counters["monitor"] = _stop(procs["monitor"])
+    if "fusion" in procs:
+        counters["fusion"] = _stop(procs["fusion"])
+    if "recorder" in procs:
+        counters["recorder"] = _stop(procs["recorder"])
+        return counters["recorder"]
+    return None
+
+
+def run(args: argparse.Namespace) -> dict:
     bins = args.bins or max(1, int(np.ceil(args.hours)))
     work = Path(tempfile.mkdtemp(prefix="gazegrasp-soak-"))
     n_emg, n_gaze = write_recording(work / "rec", args.hours)
@@ -278,83 +352,42 @@ def run(args: argparse.Namespace) -> dict:
     counters: dict[str, dict] = {}
     with zenoh.open(session_config) as session:
         receiver = Receiver(session, keys)
-        fusion_health = threading.Event()
-        fusion_t2c = array("d")  # (arrival, tick-to-command p50 ms, p99 ms) of each fusion health message
-        fusion_gaze = array("d")  # (arrival, gaze rejected so far, gaze pending) of each fusion health message
-        last_health: dict[str, dict] = {}
-
-        def on_health(sample: zenoh.Sample) -> None:
-            try:
-                h = wire.decode_health(sample.payload.to_bytes())
-            except wire.WireError:
-                return
-            last_health[h.device] = dict(h.counters)
-            if h.device == "fusion":
-                fusion_health.set()
-                p50, p99 = h.rates.get("tick_to_command_ms.p50"), h.rates.get("tick_to_command_ms.p99")
-                if p50 is not None and p99 is not None:
-                    fusion_t2c.extend((time.monotonic(), p50, p99))
-                rejected = sum(v for k, v in h.counters.items() if k.startswith("rejected.gaze."))
-                fusion_gaze.extend((time.monotonic(), rejected, h.counters.get("queue.gaze", 0)))
-
-        health_sub = session.declare_subscriber(keys.health_all, on_health)
-        if args.record:
-            procs["recorder"] = spawn(configs["recorder"], endpoint, "record", "--out", str(work / "recorded"),
-                                      "--json")
-        procs["monitor"] = spawn(configs["monitor"], endpoint, "monitor", "--json", "--duration", "1e9")
-        if fusion_on:
-            model = emg_only_model(work / "model.npz", n_channels=CHANNELS)
-            procs["fusion"] = spawn(configs["fusion"], endpoint, "fusion", "--model", str(model), "--no-vision",
-                                    "--no-clock-sync", "--quiet", "--json")
-            if not fusion_health.wait(120):
-                raise RuntimeError("the fusion peer did not start: " + procs["fusion"].stderr.read()[-2000:])
+        health = _HealthLog()
+        health_sub = session.declare_subscriber(keys.health_all, health)
+        _start_listeners(args, configs, endpoint, procs, work, health)
         time.sleep(1.0)
-        # device clocks start --hours + 1 h in the past, so the fusion peer (--no-clock-sync, its own monotonic
-        # clock as "now") never sees a sample from the future however fast the replay; --linger: the devices
-        # keep their sessions open until a back-pressured link has drained
-        offset = -(args.hours + 1.0) * 3600.0 - time.monotonic()
-        # both replays start at one instant (the same recording time is due at the same wall time in both):
-        # at --speed 30 a 0.4 s skew between their starts would put the gaze 12 recording seconds behind the EMG
-        start_at = time.monotonic() + DEVICE_START_S
-        replay = ["--data", str(work / "rec"), "--speed", str(args.speed), "--wait-subscribers", "10", "--json",
-                  "--clock-offset", str(offset), "--linger", "5", "--start-at", str(start_at)]
-        chunk_ms, gaze_per_message = message_sizes(args)
-        procs["armband"] = spawn(configs["armband"], endpoint, "armband", *replay, "--chunk-ms", str(chunk_ms))
-        procs["glasses"] = spawn(configs["glasses"], endpoint, "glasses", *replay, "--frames", "off",
-                                 "--gaze-per-message", str(gaze_per_message))
-        time.sleep(max(0.0, start_at - time.monotonic()))
-        t0 = time.monotonic()  # the replays' start
-        _sample_until_replayed(procs, t0, args, memory, cpu)
-        wall = time.monotonic() - t0
+        t0, wall = _replay(args, configs, endpoint, procs, work, memory, cpu)
         sent = {}
         for name in ("armband", "glasses"):
             out, err = procs[name].communicate(timeout=30)
             sent[name] = counters[name] = supervision.last_json(out)
         t_drain = time.monotonic()
-        _wait_while_catching_up(procs, receiver, last_health, sent, n_emg)
+        _wait_while_catching_up(procs, receiver, health.last, sent, n_emg)
         drain_s = time.monotonic() - t_drain  # catching up after the devices ended (0 when all kept up)
         time.sleep(2.0)  # the monitor sees everyone's final health
         receiver.close()
         health_sub.undeclare()
-        counters["health"] = dict(last_health)  # every peer's last health counters
-        counters["monitor"] = _stop(procs["monitor"])
-        if fusion_on:
-            counters["fusion"] = _stop(procs["fusion"])
-        if "recorder" in procs:
-            counters["recorder"] = recorder_summary = _stop(procs["recorder"])
+        recorder_summary = _stop_listeners(procs, counters, health)
     _stop(procs["router"], 30)
-    streams = _streams(args, receiver, sent, counters, n_emg, n_gaze, work, t0, wall, bins, fusion_t2c, fusion_gaze,
-                       recorder_summary if "recorder" in procs else None)
-    hours_done = streams["emg"]["received_samples"] / FS / 3600
-    mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
+    streams = _streams(args, receiver, sent, counters, n_emg, n_gaze, work, t0, wall, bins, health.fusion_t2c,
+                       health.fusion_gaze, recorder_summary)
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
+    return _report(args, streams, memory, cpu, counters, receiver, n_emg, wall, drain_s, work)
+
+
+def _report(args: argparse.Namespace, streams: dict, memory: dict, cpu: dict, counters: dict, receiver, n_emg: int,
+            wall: float, drain_s: float, work: Path) -> dict:
+    """The soak's result (module doc)."""
+    hours_done = streams["emg"]["received_samples"] / FS / 3600
+    mem = {name: memory_summary(series, args.speed, args.hours) for name, series in memory.items()}
     lost = [streams["emg"]["emg_lost_received"], streams["emg"].get("emg_lost_recorded", 0)]
     chunk_ms, gaze_per_message = message_sizes(args)
     return {"profile": "plain" if args.plain else "secure", "hours": args.hours, "speed": args.speed,
             "device_rate": args.device_rate, "chunk_ms": chunk_ms, "gaze_per_message": gaze_per_message,
             "wall_s": wall, "drain_s": drain_s, "recording_hours_replayed": hours_done,
-            "fusion": fusion_on, "emg_lost": max(lost), "streams": streams, "memory": mem, "counters": counters,
+            "fusion": bool(getattr(args, "fusion", False)), "emg_lost": max(lost), "streams": streams,
+            "memory": mem, "counters": counters,
             "cpu": {name: {"cpu_s": c1 - c0, "cores": (c1 - c0) / wall if wall > 0 else None}
                     for name, (c0, c1) in cpu.items()},
             "rejected_here": receiver.rejected,
