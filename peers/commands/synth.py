@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from peers.runtime.arguments import add_list_argument
+from peers.runtime.errors import UsageError
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,7 +47,6 @@ def main(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from edge.taxonomy import protocol_tasks
-    from peers.runtime.errors import UsageError
     from sim_sources import generate_subject, load_recording, save_recording
     from sim_sources.segments import save_segments
     from sim_sources.synthetic import planned_duration
