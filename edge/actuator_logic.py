@@ -25,7 +25,10 @@ Rules (all times seconds on the actuator's clock unless said otherwise):
   meanwhile becomes *pending* and is applied at the first tick/command after the dwell, if it is still the
   latest command and the command is still fresh. Going to the safe posture by dead man ignores the dwell.
 
-``on_command(...) -> Change | None``; ``tick(now) -> Change | None``; ``counters`` (dict).
+``on_command(...) -> Change | None``; ``tick(now) -> Change | None``; ``next_due() -> float``: the earliest time
+at which ``tick`` can do anything (the dead-man deadline while it has something to undo, the end of the dwell
+while a change is pending; ``inf``: nothing until the next command), so a shell can sleep until then instead of
+polling; ``counters`` (dict).
 """
 
 from __future__ import annotations
@@ -138,6 +141,18 @@ class ActuatorLogic:
         if self.pending is not None and now - self.changed_at >= self.params.min_dwell_s:
             return self._apply_pending(now)
         return None
+
+    def next_due(self) -> float:
+        """The earliest time at which :meth:`tick` may change anything (``inf``: not before the next command).
+
+        Before it, ``tick`` is a no-op; at or after it the shell must call ``tick`` (the dead-man rule is strict,
+        ``now - last > deadman_s``, so a tick exactly at the dead-man deadline may still find nothing to do)."""
+        due = math.inf
+        if self.grasp != self.params.safe_grasp or self.pending is not None or self.last_cmd_t != -math.inf:
+            due = self.last_accept_local + self.params.deadman_s  # trip, drop the pending change, re-anchor
+        if self.pending is not None:
+            due = min(due, self.changed_at + self.params.min_dwell_s)
+        return due
 
     def shutdown(self, now: float) -> Change | None:
         """Go to the safe posture before the process exits."""

@@ -95,6 +95,8 @@ class HandController:
         self.measured: ah.Reply | None = None
         # the smallest raw touch count whose force reaches the cap (4096: the cap is out of the sensors' reach)
         self._force_cap_raw = next((r for r in range(4096) if ah.touch_newtons(r) >= self.limits.force_cap), 4096)
+        self._poll = ah.read_only_command(variant, address)  # the same bytes every time: built once
+        self._sent: tuple[tuple[float, ...] | None, bytes] = (None, b"")  # last setpoint and its frame
         self.counters = {"replies": 0, "bad_frames": 0, "refused": 0, "limit_current": 0, "limit_force": 0,
                          "io_errors": 0, "reconnects": 0, "silences": 0, "grips_sent": 0}
 
@@ -133,10 +135,10 @@ class HandController:
     def next_frames(self, now: float) -> bytes:
         """The bytes to write now: a control frame while the link is up, else a read-only poll."""
         if not self.accepting or self.mode == "none":
-            return ah.read_only_command(self.variant, self.address)
+            return self._poll
         if self.mode == "grip":
             if not self._grip_pending:
-                return ah.read_only_command(self.variant, self.address)
+                return self._poll
             assert self.active is not None and isinstance(self.active[0], GripTarget)
             grip = self.active[0]
             out = ah.misc_command(ah.EXIT_API_HEADER, self.address) if self._api_mode else b""
@@ -146,7 +148,9 @@ class HandController:
         self._step(now)
         self._api_mode = True
         assert self.setpoint is not None
-        return ah.position_command(self.setpoint, self.variant, self.address)
+        if self._sent[0] != self.setpoint:  # a held posture sends the same frame period after period
+            self._sent = (self.setpoint, ah.position_command(self.setpoint, self.variant, self.address))
+        return self._sent[1]
 
     def _step(self, now: float) -> None:
         assert self.setpoint is not None

@@ -59,6 +59,7 @@ from __future__ import annotations
 
 import math
 import operator
+import struct
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -717,6 +718,60 @@ def encode_hand_feedback(msg: HandFeedback) -> bytes:
                      "lim": _enc_int(msg.limited, k, "limited", 0, 2**32 - 1),
                      "g": _enc_int(msg.grasp, k, "grasp", 0, MAX_GRASP), "gname": _check_name(msg.grasp_name, k,
                                                                                              "grasp_name")})
+
+
+class HandFeedbackEncoder:
+    """``hand_feedback`` payloads of one hand from plain float sequences: the bytes :func:`encode_hand_feedback`
+    gives for the same values (same checks, same float32 rounding, same map order), without building arrays.
+
+    For a driver's per-reply path (50..1000 Hz): the hand name and joints are checked once, and a reply's
+    fields need no numpy (whose per-call cost dominates when a thread wakes with cold caches). ``None`` for
+    ``current``, ``velocity`` or ``target`` is the all-NaN vector (not reported / a built-in grip runs), for
+    ``touch`` no touch data."""
+
+    KIND = "hand_feedback"
+
+    def __init__(self, hand: str, joints: tuple[str, ...]) -> None:
+        k = self.KIND
+        self.hand = _check_name(hand, k, "hand")
+        self.joints = [_check_name(j, k, "joints") for j in joints]
+        self.n = len(self.joints)
+        if not 1 <= self.n <= MAX_HAND_JOINTS:
+            raise WireError(f"{k}.joints: {self.n} joints, expected 1..{MAX_HAND_JOINTS}")
+        self._nan = np.full(self.n, np.nan, "<f4").tobytes()
+
+    def _vector(self, values: Any, name: str, allow_nan: bool, n: int | None, max_n: int,
+                absent: bytes | None = None) -> bytes:
+        k = self.KIND
+        if values is None:
+            if absent is None:
+                raise WireError(f"{k}.{name}: expected {n} values, got None")
+            return absent
+        count = len(values)
+        if (n is not None and count != n) or count > max_n:
+            raise WireError(f"{k}.{name}: {count} values, expected {n if n is not None else f'at most {max_n}'}")
+        try:
+            out = struct.pack(f"<{count}f", *values)
+        except OverflowError:  # beyond float32: numpy's cast would give inf, rejected the same way
+            raise WireError(f"{k}.{name}: {'inf' if allow_nan else 'NaN or inf'}") from None
+        if not all(map(math.isfinite, values)) and (not allow_nan or any(map(math.isinf, values))):
+            raise WireError(f"{k}.{name}: {'inf' if allow_nan else 'NaN or inf'}")
+        return out
+
+    def encode(self, seq: int, t: float, position: Any, current: Any, velocity: Any, touch: Any, target: Any,
+               hot_cold: int, limited: int, grasp: int, grasp_name: str) -> bytes:
+        k, n = self.KIND, self.n
+        return _pack(k, {"hv": HAND_FEEDBACK_VERSION, "seq": _enc_int(seq, k, "seq", 0, MAX_ID),
+                         "t": _enc_float(t, k, "t"), "hand": self.hand, "j": self.joints,
+                         "pos": self._vector(position, "position", False, n, n),
+                         "cur": self._vector(current, "current", True, n, n, self._nan),
+                         "vel": self._vector(velocity, "velocity", True, n, n, self._nan),
+                         "touch": self._vector(touch, "touch", False, None, MAX_TOUCH, b""),
+                         "tgt": self._vector(target, "target", True, n, n, self._nan),
+                         "hc": _enc_int(hot_cold, k, "hot_cold", 0, 255),
+                         "lim": _enc_int(limited, k, "limited", 0, 2**32 - 1),
+                         "g": _enc_int(grasp, k, "grasp", 0, MAX_GRASP),
+                         "gname": _check_name(grasp_name, k, "grasp_name")})
 
 
 def decode_hand_feedback(payload: bytes) -> HandFeedback:

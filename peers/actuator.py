@@ -2,9 +2,12 @@
 
 Subscribes to ``P/U/fusion/grasp`` (:class:`edge.wire.GraspCommand`), runs the safety state machine
 :class:`edge.actuator_logic.ActuatorLogic` (dead man -> rest/open, stale and out-of-order commands ignored,
-minimum dwell, malformed commands rejected and counted) on a 10 ms tick, drives a hand through a
+minimum dwell, malformed commands rejected and counted), drives a hand through a
 ``HandDriver`` and publishes every posture change as :class:`edge.wire.PostureEvent` on
-``P/U/actuator/posture``. Health (with all the logic's counters) at 1 Hz, presence token, clean shutdown
+``P/U/actuator/posture``. The logic's clock rules (dead man, end of a dwell) are served by a loop that sleeps
+until the logic's next due time (:meth:`edge.actuator_logic.ActuatorLogic.next_due`, woken early when a command
+brings it forward, never sleeping more than :data:`MAX_SLEEP_S`) rather than polling: a command stream costs
+no wake-ups of its own. Health (with all the logic's counters) at 1 Hz, presence token, clean shutdown
 (the hand is put in the safe posture before exit).
 
 Hand driver interface (for serial/CAN hands; load with ``--driver MODULE:FACTORY``, called as
@@ -14,8 +17,10 @@ do not wait for it to finish) and ``close() -> None``. The default ``SimulatedHa
 (one JSON line per change on stderr, and appended to ``--log FILE`` if given). Built-in drivers by name
 (``--driver list``): ``simulated`` and ``ability-hand`` (PSYONIC Ability Hand, :mod:`peers.drivers.ability_hand`,
 docs/hands.md). A driver may also have ``health() -> (status, message)`` and ``counters()`` (merged into the
-actuator's health as ``hand.*``) and an ``on_feedback`` attribute (set to a callable taking a
-:class:`edge.wire.HandFeedback`, published on ``P/U/actuator/hand``).
+actuator's health as ``hand.*``) and an ``on_feedback_payload`` attribute (set to a callable taking the encoded
+``hand_feedback`` message, published on ``P/U/actuator/hand``: the cheap path, see
+:class:`edge.wire.HandFeedbackEncoder`) or an ``on_feedback`` one (set to a callable taking a
+:class:`edge.wire.HandFeedback`, encoded here and published there).
 
 Grasp map (``--grasp-map FILE``, default the package's map for the driver's hand; :mod:`edge.grasp_map`): for
 a driver that uses one, every grasp of the taxonomy and of ``--model FILE``'s classes must have an entry, or the
@@ -33,6 +38,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import threading
 import time
@@ -48,6 +54,8 @@ from peers.runtime.signals import Shutdown
 from peers.runtime.stats import StreamStats
 
 LOG = logging.getLogger(__name__)
+MAX_SLEEP_S = 0.1  # backstop: the loop re-checks the logic at least this often, whatever next_due says
+TICK_SLACK_S = 0.001  # past the due time: the dead-man rule is strict (a tick exactly on time finds nothing)
 
 
 class SimulatedHand:
@@ -142,6 +150,8 @@ class Actuator:
         self.lock = threading.Lock()
         self.posture_pub = session.declare_publisher(keys.posture)
         self.sub = None
+        self.wake = threading.Event()  # set when a command brings the logic's next due time forward
+        self._sleep_until = math.inf  # what wait_due sleeps until (under the lock)
 
     def start(self) -> Actuator:
         with self.lock:
@@ -181,10 +191,20 @@ class Actuator:
             t_local = self.clock.to_local(cmd.t)
         with self.lock:
             self._apply(self.logic.on_command(rx.t, cmd.t, cmd.grasp, cmd.name, cmd.seq, t_local))
+            if self.logic.next_due() < self._sleep_until:  # e.g. a change held by the dwell: wake the loop
+                self.wake.set()
 
     def tick(self) -> None:
         with self.lock:
             self._apply(self.logic.tick(time.monotonic()))
+
+    def wait_due(self, limit: float) -> None:
+        """Sleep until the logic's next due time or ``limit`` (monotonic s), whichever comes first; woken early
+        by a command that brings the due time forward, or by ``wake.set()`` (shutdown)."""
+        with self.lock:
+            self._sleep_until = min(self.logic.next_due(), limit)
+            self.wake.clear()  # (under the lock: a command's set() after this is not lost)
+        self.wake.wait(max(0.0, self._sleep_until - time.monotonic()) + TICK_SLACK_S)
 
     def stop(self) -> None:
         if self.sub is not None:
@@ -222,7 +242,10 @@ def main(args: argparse.Namespace) -> int:
     stats = StreamStats()
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         feedback_pub = None
-        if hasattr(driver, "on_feedback"):  # a real hand's joints and touch, >= 50 Hz
+        if hasattr(driver, "on_feedback_payload"):  # a real hand's joints and touch, >= 50 Hz, encoded by it
+            feedback_pub = session.declare_publisher(keys.hand)
+            driver.on_feedback_payload = feedback_pub.put
+        elif hasattr(driver, "on_feedback"):
             feedback_pub = session.declare_publisher(keys.hand)
             driver.on_feedback = lambda msg: feedback_pub.put(wire.encode_hand_feedback(msg))
         clock = ClockClient(session, keys.clock("fusion"), stats=stats, stream="clock.fusion").start() \
@@ -246,11 +269,14 @@ def main(args: argparse.Namespace) -> int:
         health = HealthReporter(session, keys, "actuator", stats, status=status, extra_counters=counters)
         health.start()
         deadline = None if args.duration is None else time.monotonic() + args.duration
+        shutdown.also_set(actuator.wake)  # a signal ends the wait at once
         try:
-            while not shutdown.wait(0.01):
+            while not shutdown.requested:
                 actuator.tick()
-                if deadline is not None and time.monotonic() >= deadline:
+                t = time.monotonic()
+                if deadline is not None and t >= deadline:
                     break
+                actuator.wait_due(min(t + MAX_SLEEP_S, math.inf if deadline is None else deadline))
         finally:
             actuator.stop()
             health.publish()

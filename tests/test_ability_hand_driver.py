@@ -153,6 +153,29 @@ def test_driver_follows_joint_targets_and_grips_and_ends_in_the_safe_posture(sim
     assert drv.health()[0] == "ok" or not drv.connected
 
 
+def test_driver_feedback_payload_is_the_encoded_feedback(tmp_path):
+    """The actuator publishes the payload hook's bytes: the same message as encoding the HandFeedback, touch
+    (object in the hand) and a built-in grip (no joint target) included."""
+    from edge import wire
+
+    sim = AbilityHandSim(tmp_path / "ttyHAND", speed=400.0, obstacle=(40.0,) * 4 + (None, None)).start()
+    drv, feedback = _driver(sim, force_cap=50.0)
+    payloads: list[bytes] = []
+    drv.on_feedback_payload = payloads.append
+    try:
+        drv.set_posture(5, "power_sphere")
+        wait_for(lambda: feedback and max(feedback[-1].touch) > 0, 5, what="touch on the object")
+        drv.set_posture(2, "lateral")
+        wait_for(lambda: feedback and feedback[-1].grasp_name == "lateral", 5, what="grip feedback")
+    finally:
+        drv.close()
+        sim.stop()
+    by_seq = {wire.decode_hand_feedback(p).seq: p for p in payloads}
+    both = [f for f in feedback if f.seq in by_seq]
+    assert len(both) > 10 and any(max(f.touch) > 0 for f in both) and any(f.target[0] != f.target[0] for f in both)
+    assert all(by_seq[f.seq] == wire.encode_hand_feedback(f) for f in both)
+
+
 def test_driver_caps_current_on_an_object(tmp_path):
     sim = AbilityHandSim(tmp_path / "ttyHAND", speed=400.0, obstacle=(40.0,) * 4 + (None, None)).start()
     drv, feedback = _driver(sim, current_limit=1.0, force_cap=50.0)  # force cap out of reach: the current trips

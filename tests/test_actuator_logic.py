@@ -130,3 +130,64 @@ def test_ordering_reanchored_after_deadman():
     assert lg.tick(1.6).reason == "deadman"
     assert cmd(lg, 1.7, 10.5, 3) is None  # accepted (new anchor), held by the dwell since the dead-man change
     assert lg.counters["accepted"] == 2 and lg.tick(1.91).grasp == 3
+
+
+def _state(lg):
+    return (lg.grasp, lg.pending, lg.last_cmd_t, lg.last_cmd_seq, lg.changed_at, dict(lg.counters))
+
+
+def test_next_due_names_when_tick_has_work():
+    lg = ActuatorLogic(P)
+    lg.start(0.0)
+    assert lg.next_due() == math.inf  # safe posture, nothing commanded: nothing to do until a command
+    cmd(lg, 1.0, 10.0, 3)
+    assert lg.next_due() == 1.5  # the dead man
+    cmd(lg, 1.1, 10.1, 5)  # held by the dwell
+    assert lg.next_due() == pytest.approx(1.3)
+    before = _state(lg)
+    assert lg.tick(1.29) is None and _state(lg) == before
+    assert lg.tick(1.3).grasp == 5 and lg.next_due() == pytest.approx(1.6)
+    assert lg.tick(1.61).reason == "deadman" and lg.next_due() == math.inf
+
+
+def test_ticking_at_next_due_gives_the_changes_of_polling_every_millisecond():
+    """The peer sleeps until next_due instead of polling: both schedules must make the same changes."""
+    import random
+
+    rng = random.Random(7)
+    for _ in range(40):
+        commands, t = [], 0.0
+        for seq in range(rng.randint(1, 30)):
+            t += rng.choice([0.01, 0.05, 0.2, 0.45, 0.6, 1.2])
+            commands.append((round(t, 3), rng.randrange(len(GRASPS)), seq))
+        end = t + 2.0
+        polled, driven = ActuatorLogic(P), ActuatorLogic(P)
+        polled.start(0.0)
+        driven.start(0.0)
+        got_polled, got_driven = [], []
+        k = 0
+        for step in range(int(end * 1000) + 1):  # polling: a tick every 1 ms, commands at their times
+            now = step / 1000
+            while k < len(commands) and commands[k][0] <= now:
+                c = cmd(polled, commands[k][0], commands[k][0], commands[k][1], commands[k][2])
+                got_polled += [c] if c else []
+                k += 1
+            c = polled.tick(now)
+            got_polled += [c] if c else []
+        now, k = 0.0, 0
+        while now <= end:  # due-driven: a tick only when next_due says (plus the peer's slack), or a command
+            due = driven.next_due() + 0.001
+            if k < len(commands) and commands[k][0] <= due:
+                now = commands[k][0]
+                c = cmd(driven, now, now, commands[k][1], commands[k][2])
+                k += 1
+            else:
+                now = due if due < math.inf else end + 1
+                c = driven.tick(now) if now <= end else None
+            got_driven += [c] if c else []
+        assert [(c.grasp, c.reason, c.command_seq) for c in got_driven] == \
+            [(c.grasp, c.reason, c.command_seq) for c in got_polled]
+        # each change within the slack of the polled one (a chain of dwells adds one slack per change)
+        assert all(abs(a.t - b.t) <= 0.0011 * (i + 1)
+                   for i, (a, b) in enumerate(zip(got_driven, got_polled, strict=True)))
+        assert driven.counters == polled.counters

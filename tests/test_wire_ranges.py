@@ -198,3 +198,40 @@ def test_old_cue_name_is_read_as_the_canonical_one():
     assert wire.decode(msgpack.packb(obj, use_bin_type=True)).cues == ("emg", "cnn")
     again = wire.encode(GraspCommand(1, 1.0, 3, "tripod", np.zeros(11, np.float32), ("emg", "vision")))
     assert msgpack.unpackb(again)["cues"] == ["emg", "cnn"]
+
+
+def _fast_hand(msg: HandFeedback) -> bytes:
+    """``msg`` through HandFeedbackEncoder, its vectors given as plain float lists (as the driver does)."""
+    def seq(a):
+        return [float(v) for v in np.asarray(a).reshape(-1)]
+
+    return wire.HandFeedbackEncoder(msg.hand, msg.joints).encode(
+        msg.seq, msg.t, seq(msg.position), seq(msg.current), seq(msg.velocity), seq(msg.touch), seq(msg.target),
+        msg.hot_cold, msg.limited, msg.grasp, msg.grasp_name)
+
+
+@pytest.mark.parametrize("field, values", [(c[1], c[3]) for c in CASES if c[0] is HAND],
+                         ids=[c[1] for c in CASES if c[0] is HAND])
+def test_hand_feedback_encoder_gives_the_bytes_and_refusals_of_encode(field, values):
+    for value in [*values, 1e39] if field in ("position", "current") else values:  # 1e39: past float32
+        msg = dataclasses.replace(HAND, **{field: np.full(6, value) if np.isscalar(value) else value})
+        try:
+            with np.errstate(over="ignore"):  # (numpy warns on the cast to float32 before the check refuses it)
+                expected = wire.encode_hand_feedback(msg)
+        except WireError:
+            expected = None
+        try:
+            got = _fast_hand(msg)
+        except WireError:
+            got = None
+        assert got == expected, f"{field}={value!r:.80}"
+
+
+def test_hand_feedback_encoder_absent_vectors_are_nan_or_empty():
+    enc = wire.HandFeedbackEncoder("ability-hand", J6)
+    got = enc.encode(4, 12.0, list(range(6)), None, [0.0] * 6, None, None, 3, 1, 2, "lateral")
+    nan6 = np.full(6, NAN, np.float32)
+    assert got == wire.encode_hand_feedback(dataclasses.replace(HAND, current=nan6, touch=np.zeros(0, np.float32),
+                                                                target=nan6))
+    with pytest.raises(WireError):
+        enc.encode(4, 12.0, None, None, None, None, None, 3, 1, 2, "lateral")

@@ -5,8 +5,10 @@ The I/O shell around :mod:`edge.ability_hand` (framing, messages) and :class:`ed
 extra): a **writer** that sends one frame per period (``rate`` Hz, default 60: position targets while joint
 targets are driven, read-only polls while a built-in grip runs or the hand does not answer; the hand leaves API
 mode after 300 ms without a command, so the stream must not stop), and a **reader** that feeds every byte to the
-:class:`edge.ability_hand.ReplyParser` and publishes each reply through ``on_feedback`` (the actuator sets it:
-a :class:`edge.wire.HandFeedback` on ``P/U/actuator/hand``). ``set_posture`` writes the new posture's first
+:class:`edge.ability_hand.ReplyParser` and publishes each reply through ``on_feedback_payload`` (the actuator
+sets it: the encoded ``hand_feedback`` message, put on ``P/U/actuator/hand``; built with
+:class:`edge.wire.HandFeedbackEncoder`, no arrays per reply) and/or ``on_feedback`` (a
+:class:`edge.wire.HandFeedback`, for in-process users). ``set_posture`` writes the new posture's first
 frame at once, in the caller's thread (command received -> first byte on the line without waiting a period).
 
 Start: the port is opened (a missing port or one that is not a serial device: RuntimeFailure, one line, exit 1),
@@ -107,6 +109,7 @@ OPTIONS = {
 
 
 _TOUCH_N = np.array(ah.touch_newtons_table(), np.float32)
+_TOUCH_F = tuple(float(v) for v in _TOUCH_N)  # the same float32 values as Python floats (the encoder's input)
 
 
 def _nan6() -> np.ndarray:
@@ -135,7 +138,9 @@ class AbilityHandDriver:
         self.ctrl = HandController(HandLimits(current_limit, force_cap, max_speed),
                                    LinkParams(reply_timeout=reply_timeout), reply, address)
         self.parser = ah.ReplyParser()
-        self.on_feedback: Any = None  # callable(wire.HandFeedback), set by the actuator
+        self.on_feedback: Any = None  # callable(wire.HandFeedback)
+        self.on_feedback_payload: Any = None  # callable(bytes): the encoded message, set by the actuator
+        self._encoder = wire.HandFeedbackEncoder(NAME, ah.JOINTS)
         self.lock = threading.Lock()
         self._answered = threading.Condition(self.lock)
         self._stop = threading.Event()
@@ -223,7 +228,8 @@ class AbilityHandDriver:
             next_t += self.period
             if next_t < now - 3 * self.period:
                 next_t = now  # far behind (a stalled machine): start a new schedule rather than burst
-            self._stop.wait(max(0.0, next_t - time.monotonic()))
+            # a plain sleep (cheaper than an Event's wait); close() waits for it at most one period
+            time.sleep(max(0.0, next_t - time.monotonic()))
 
     def _reader(self) -> None:
         while not self._stop.is_set():
@@ -231,14 +237,20 @@ class AbilityHandDriver:
             if ser is None:
                 self._stop.wait(0.01)
                 continue
-            try:  # one wake-up and one read per burst of bytes (pyserial's blocking read returns byte by byte)
-                ready, _, _ = select.select([ser.fileno()], [], [], 0.05)
-                data = ser.read(4096) if ready else b""
+            try:  # one wake-up and one read(2) per burst of bytes: pyserial's read adds a select and timers
+                fd = ser.fileno()
+                ready, _, _ = select.select([fd], [], [], 0.05)
+                if not ready:
+                    continue
+                try:
+                    data = os.read(fd, 4096)  # the port is non-blocking (pyserial opens it so)
+                except BlockingIOError:
+                    continue
+                if not data:  # readable but nothing to read: the device is gone (as pyserial reports it)
+                    raise self._serial_mod.SerialException("device reports readiness to read but returned no data")
             except (self._serial_mod.SerialException, OSError, TypeError, AttributeError, ValueError) as exc:
-                with self.lock:  # (TypeError/AttributeError: pyserial on a port closed under the read)
+                with self.lock:  # (TypeError/AttributeError/ValueError: a port closed under the read)
                     self._fail(ser, exc)
-                continue
-            if not data:
                 continue
             replies = self.parser.feed(data)
             now = time.monotonic()
@@ -256,13 +268,24 @@ class AbilityHandDriver:
                                      (active[1], active[2]) if active is not None else self.safe))
                 if replies:
                     self._answered.notify_all()
-            sink = self.on_feedback
-            if sink is not None:
-                for seq, reply, target, limited, grasp in messages:  # built outside the lock: set_posture waits less
-                    try:
+            sink, payload_sink = self.on_feedback, self.on_feedback_payload
+            if sink is None and payload_sink is None:
+                continue
+            for seq, reply, target, limited, grasp in messages:  # built outside the lock: set_posture waits less
+                try:
+                    if payload_sink is not None:
+                        payload_sink(self._feedback_payload(seq, now, reply, target, limited, grasp))
+                    if sink is not None:
                         sink(self._feedback(seq, now, reply, target, limited, grasp))
-                    except Exception as exc:  # a publishing failure must not stop the reader
-                        LOG.warning(f"{NAME}: feedback publish failed: {exc!r}")
+                except Exception as exc:  # a publishing failure must not stop the reader
+                    LOG.warning(f"{NAME}: feedback publish failed: {exc!r}")
+
+    def _feedback_payload(self, seq: int, now: float, reply: ah.Reply, target: tuple[float, ...] | None,
+                          limited: int, grasp: tuple[int, str]) -> bytes:
+        """The encoded message :meth:`_feedback` describes (the same bytes ``encode_hand_feedback`` gives)."""
+        touch = [_TOUCH_F[r] for r in reply.touch] if reply.touch is not None else None
+        return self._encoder.encode(seq, now, reply.position, reply.current, reply.velocity, touch, target,
+                                    reply.hot_cold, limited, *grasp)
 
     @staticmethod
     def _feedback(seq: int, now: float, reply: ah.Reply, target: tuple[float, ...] | None, limited: int,

@@ -15,10 +15,19 @@ class Shutdown:
         self.event = threading.Event()
         self._previous: dict[int, Any] = {}
         self.signal: int | None = None
+        self._also: list[threading.Event] = []
+
+    def also_set(self, event: threading.Event) -> None:
+        """Set ``event`` too on a signal (a loop that sleeps on its own event wakes at once)."""
+        self._also.append(event)
+        if self.event.is_set():
+            event.set()
 
     def _handle(self, signum, _frame) -> None:
         self.signal = signum
         self.event.set()
+        for event in self._also:
+            event.set()
 
     def __enter__(self) -> Shutdown:
         for sig in (signal.SIGINT, signal.SIGTERM):
