@@ -141,3 +141,26 @@ def test_drift_waits_for_a_long_enough_span():
         sync.add_burst(burst(11.8 + 2.0 * b, 2e-5 * (-1) ** b))
         assert (sync.drift == 0.0) == (b < 5)
     assert sync.n_steps_ == 0 and sync.drift == pytest.approx(drift, abs=10e-6)
+
+
+@pytest.mark.parametrize("mode", ["peer", "client"])
+def test_clock_client_waits_for_the_device_and_probes_when_it_appears(mode):
+    """No clock queryable: the client does not poll it (its fallback interval is made an hour here), and it
+    syncs as soon as the device's queryable is declared (Zenoh's matching status wakes it)."""
+    from peers.runtime.clock import serve_clock
+
+    keys = Keys(user="late-clock")
+    with Router() as router, open_test_session(router.endpoint, mode) as s, \
+            open_test_session(router.endpoint, "peer") as device:
+        client = ClockClient(s, keys.clock("fusion"), timeout_s=0.2)
+        client.unmatched_interval_s = 3600.0
+        client.start()
+        try:
+            wait_for(lambda: client._next_id >= 1, 10, what="a first probe, to nobody")
+            wait_for(lambda: client._nobody_answers(), 10, what="no match known")
+            q = serve_clock(device, keys.clock("fusion"), now)
+            # only the match can wake it within the hour: it synced because the queryable appeared
+            wait_for(lambda: client.sync.ready, 10, what="synced once the device appeared")
+            q.undeclare()
+        finally:
+            client.stop()

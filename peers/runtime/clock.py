@@ -46,7 +46,11 @@ class ClockClient:
     ``sync.ready`` turns True on the first good probe (a provisional estimate, see ``run_burst``); ``settled``
     once a whole burst's best probe was used. A session's first query is often slow and lopsided (we measured
     first-probe errors of 1-60 ms on a loaded host, then 0.1 ms), so consumers that write mapped times for good
-    (the recorder) wait for ``settled``."""
+    (the recorder) wait for ``settled``.
+
+    While no queryable matches ``key`` (the device is not up; Zenoh's matching status of a querier on it), the
+    thread does not probe: it waits for one to appear and probes at once (sooner than a poll would), with a
+    probe every ``unmatched_interval_s`` as a fallback in case the matching status is not reported."""
 
     def __init__(self, session: zenoh.Session, key: str, sync: ClockSync | None = None, interval_s: float = 2.0,
                  burst: int = 8, spacing_s: float = 0.064, timeout_s: float = 0.5,
@@ -55,17 +59,36 @@ class ClockClient:
         self.sync = sync or ClockSync()
         self.interval_s, self.burst, self.spacing_s, self.timeout_s = interval_s, burst, spacing_s, timeout_s
         self.stats, self.stream = stats, stream
-        self.unsynced_interval_s = 0.05  # until the first burst: samples wait for it (a probe to nobody is cheap)
+        self.unsynced_interval_s = 0.05  # until the first burst: samples wait for it
+        self.unmatched_interval_s = 1.0  # no clock queryable matches: probe this seldom (woken when one appears)
         self.settled = False
         self.lock = threading.Lock()
         self._stop = threading.Event()
         self._wake = threading.Event()  # set by stop() and resync(): probe now
         self._next_id = 0
         self._thread = threading.Thread(target=self._run, name=f"clock-{key}", daemon=True)
+        self._querier = self._matching = None
 
     def start(self) -> ClockClient:
+        try:  # probing nobody 20 times a second costs a round trip to the router each: wait for a match instead
+            self._querier = self.session.declare_querier(self.key)
+            self._matching = self._querier.declare_matching_listener(self._on_matching)
+        except Exception as exc:  # no matching status (an older Zenoh): probe on the intervals alone
+            LOG.debug(f"clock {self.key}: no matching status ({exc!r})")
+            self._querier = self._matching = None
         self._thread.start()
         return self
+
+    def _on_matching(self, status) -> None:
+        if status.matching:
+            self._wake.set()  # the device's clock appeared: probe now
+
+    def _nobody_answers(self) -> bool:
+        """True when the session knows that no queryable matches the key (False if it cannot tell)."""
+        try:
+            return self._querier is not None and not self._querier.matching_status.matching
+        except Exception:  # session closing
+            return False
 
     def probe(self) -> ProbeResult | None:
         """One probe (blocking, ≤ timeout). None if the device did not answer validly."""
@@ -127,6 +150,9 @@ class ClockClient:
             interval = self.interval_s if self.sync.ready else min(self.interval_s, self.unsynced_interval_s)
             self._wake.wait(max(0.0, interval - (now() - started)))
             self._wake.clear()
+            if not self._stop.is_set() and self._nobody_answers():  # wait for a match (set by _on_matching)
+                self._wake.wait(max(self.interval_s, self.unmatched_interval_s) - (now() - started))
+                self._wake.clear()
 
     def to_local(self, device_t):
         with self.lock:
@@ -141,3 +167,9 @@ class ClockClient:
         self._wake.set()
         if self._thread.is_alive():
             self._thread.join(timeout=3.0)
+        for entity in (self._matching, self._querier):
+            try:
+                if entity is not None:
+                    entity.undeclare()
+            except Exception:  # session already closed
+                pass
