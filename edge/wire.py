@@ -536,9 +536,10 @@ def decode_grasp(payload: bytes) -> GraspCommand:
     raw = _bytes(obj, k, "sc", max_len=4 * MAX_SCORES)
     if len(raw) % 4:
         raise WireError("grasp.sc: length is not a whole number of float32")
-    scores = np.frombuffer(raw, dtype="<f4")
-    if not np.isfinite(scores).all():
+    # finiteness without a numpy ufunc (the per-command path of the actuator, 100 Hz: numpy's call costs dominate)
+    if not all(map(math.isfinite, struct.unpack(f"<{len(raw) // 4}f", raw))):
         raise WireError("grasp.sc: scores contain NaN or inf")
+    scores = np.frombuffer(raw, dtype="<f4")
     cues = obj.get("cues")
     if (type(cues) is not list or len(cues) > MAX_ENTRIES
             or not all(type(c) is str and len(c) <= MAX_NAME for c in cues)):
