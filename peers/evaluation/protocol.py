@@ -18,7 +18,7 @@ those of the one-process protocol (:func:`edge.evaluation.evaluate_samples`).
 Variants: ``--variant NAME=OPTIONS`` (repeatable) evaluates the same subjects under several pipeline settings;
 OPTIONS are this command's pipeline flags (``--grid``, ``--backbone``, ``--no-vision``/``--vision``,
 ``--no-relabel``/``--relabel`` and the front-end flags), applied over the command line's, e.g.
-``--variant paper="--min-relative-std 0" --variant gated=``. The first variant is the reference: its subjects
+``--variant rest= --variant paper="--onset-rule paper"``. The first variant is the reference: its subjects
 are the report's top-level ``subjects``/``summary`` and its figures are in OUT; every variant's are under
 ``variants`` (figures in OUT/variants/NAME/), with per-subject paired differences in ``comparison``.
 
