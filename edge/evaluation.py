@@ -47,7 +47,7 @@ from edge.metrics import (
     normalized_error,
     prediction_delay,
 )
-from edge.model_io import GraspModel, validate
+from edge.model_io import GraspModel, HeldBack, validate
 from edge.model_selection import Choice, GridSpec, SearchResult, grid_search
 from edge.reduced_set import DEFAULT_TICK_BUDGET, TickBudgetParams, tick_terms
 from edge.taxonomy import GRASPS
@@ -405,5 +405,28 @@ def train_model(recording, params: TrainParams = TrainParams(), fixation_times: 
     model.info["tick_budget"] = {"rows": tick_budget.rows, "reduce_s": time.perf_counter() - t1,
                                  **{name: {"rows": len(t.basis), "source_rows": t.source_rows,
                                            "fit_rel_rmse": t.fit_rel_rmse} for name, t in model.tick_terms.items()}}
+    known = samples.take(np.flatnonzero(np.isin(samples.grasp, model.class_ids)))
+    model.holdout = held_back(known, sampling.stride(sampling.train_step_s))
+    model.info["holdout"] = {"rows": len(model.holdout), "rule": HELD_BACK_RULE}
     validate(model)
     return model
+
+
+#: the most held-back calibration windows a model file carries (the adaptation guard's set; ~40 kB at 12 channels)
+HELD_BACK_ROWS = 400
+HELD_BACK_RULE = "ticks half a training step after the training rows (never trained on), evenly spaced"
+
+
+def held_back(samples: SampleSet, stride: int, rows: int = HELD_BACK_ROWS) -> HeldBack:
+    """The guard set of :mod:`edge.adaptation` (:class:`edge.model_io.HeldBack`): of the calibration samples on
+    the ticks half a training step after the training rows (``tick % stride == stride // 2``: never trained on),
+    at most ``rows`` evenly spaced in time, so every class and repetition keeps its share. ``stride``: ticks per
+    training step (10 at 100 ms / 10 ms)."""
+    off = samples.take(np.flatnonzero(samples.tick % stride == stride // 2)) if stride > 1 else samples
+    if len(off) > rows:
+        off = off.take(np.floor((np.arange(rows) + 0.5) * len(off) / rows).astype(np.int64))
+    used = np.unique(off.visual_index[off.visual_index >= 0])
+    remap = np.full(len(off.visual_table) + 1, -1, np.int64)
+    remap[used] = np.arange(len(used))
+    table = off.visual_table[used] if len(used) else np.zeros((0, 0), np.float32)
+    return HeldBack(off.emg, off.grasp, np.where(off.visual_index >= 0, remap[off.visual_index], -1), table)

@@ -18,7 +18,11 @@ File layout (one ``.npz``, loaded with ``allow_pickle=False``):
   unique training vectors: held CNN features repeat) and ``<clf>/<cue>/index`` (n,) int32 into them;
 - optionally, per classifier, the bounded per-tick EMG term (:mod:`edge.reduced_set`): ``<clf>/tick/basis``
   (m, d) and ``<clf>/tick/coef`` (m, n_classes) float32, with ``"tick": {"gamma", "weight", "source_rows",
-  "fit_rel_rmse"}`` in that classifier's meta (a reader without it uses the full rows: same file version).
+  "fit_rel_rmse"}`` in that classifier's meta (a reader without it uses the full rows: same file version);
+- optionally, a small held-back set of calibration windows (:class:`HeldBack`, the accuracy guard of unsupervised
+  adaptation, :mod:`edge.adaptation`): ``holdout/emg`` (h, d) float32 raw mDWT, ``holdout/grasp`` (h,) int64,
+  ``holdout/visual_index`` (h,) int32 (-1: no visual feature held) into ``holdout/visual_table`` (K, dv) float32
+  (a file without them loads with ``holdout`` None: same file version).
 Loading checks format, version, presence, shapes, index ranges and finiteness; problems raise
 :class:`ModelError` naming the file and the field.
 
@@ -56,6 +60,31 @@ class ModelError(ValueError):
 
 
 @dataclass
+class HeldBack:
+    """Calibration windows kept out of training (the guard set of :mod:`edge.adaptation`): raw (unscaled) cues.
+
+    ``emg`` (h, d) float32 mDWT vectors; ``grasp`` (h,) int64 true labels; ``visual_index`` (h,) int64 row of
+    ``visual_table`` (K, dv) float32 held at that window, -1 = none (scored EMG-only, as the fusion peer would).
+    """
+
+    emg: np.ndarray
+    grasp: np.ndarray
+    visual_index: np.ndarray
+    visual_table: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.emg = np.asarray(self.emg, np.float32)
+        self.grasp = np.asarray(self.grasp, np.int64)
+        self.visual_index = np.asarray(self.visual_index, np.int64)
+        self.visual_table = np.asarray(self.visual_table, np.float32)
+        if self.visual_table.ndim != 2:
+            self.visual_table = self.visual_table.reshape(len(self.visual_table), -1)
+
+    def __len__(self) -> int:
+        return len(self.grasp)
+
+
+@dataclass
 class GraspModel:
     main: KRLSClassifier
     fallback: KRLSClassifier
@@ -68,6 +97,8 @@ class GraspModel:
     info: dict[str, Any] = field(default_factory=dict)
     #: classifier name -> its EMG term on a reduced set of rows for the tick path (:mod:`edge.reduced_set`)
     tick_terms: dict[str, ReducedEmgTerm] = field(default_factory=dict)
+    #: calibration windows not trained on (None: a model trained before they were kept, or without any)
+    holdout: HeldBack | None = None
 
     def __post_init__(self) -> None:
         self.class_ids = np.asarray(self.class_ids, np.int64)
@@ -111,6 +142,18 @@ def validate(model: GraspModel, where: str = "model") -> None:
     for k, s in model.cue_scales.items():
         if not (np.isfinite(s) and s > 0):
             raise ModelError(f"{where}: cue scale {k!r} must be finite and > 0, got {s}")
+    h = model.holdout
+    if h is not None:
+        n_h, dim = len(h.grasp), model.cue_dims.get("emg")
+        if h.emg.shape != (n_h, dim) or h.visual_index.shape != (n_h,) or not np.all(np.isfinite(h.emg)):
+            raise ModelError(f"{where}: holdout has emg {h.emg.shape}, index {h.visual_index.shape} for {n_h} "
+                             f"labels (expected ({n_h}, {dim}) finite)")
+        if not np.all(np.isin(h.grasp, model.class_ids)):
+            raise ModelError(f"{where}: holdout labels {sorted(set(h.grasp.tolist()))} are not all model classes")
+        if n_h and (h.visual_index.min() < -1 or h.visual_index.max() >= len(h.visual_table)):
+            raise ModelError(f"{where}: holdout visual_index out of range for {len(h.visual_table)} features")
+        if not np.all(np.isfinite(h.visual_table)):
+            raise ModelError(f"{where}: holdout visual features are not finite")
     for name, term in model.tick_terms.items():
         if name not in CLASSIFIERS:
             raise ModelError(f"{where}: tick term for unknown classifier {name!r}")
@@ -147,6 +190,11 @@ def model_bytes(model: GraspModel) -> bytes:
             arrays[f"{name}/tick/coef"] = np.asarray(term.coef, np.float32)
             classifiers[name]["tick"] = {"gamma": term.gamma, "weight": term.weight, "source_rows": term.source_rows,
                                          "fit_rel_rmse": term.fit_rel_rmse}
+    if model.holdout is not None:
+        arrays["holdout/emg"] = model.holdout.emg
+        arrays["holdout/grasp"] = model.holdout.grasp
+        arrays["holdout/visual_index"] = model.holdout.visual_index.astype(np.int32)
+        arrays["holdout/visual_table"] = model.holdout.visual_table
     info = {k: v for k, v in model.info.items() if k != "model_id"}
     info.setdefault("created", datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"))
     meta = {"format": FORMAT, "version": VERSION, "class_ids": model.class_ids.tolist(),
@@ -246,10 +294,16 @@ def load_model_bytes(data: bytes, where: str = "model") -> GraspModel:
                                                   _array(arrays, f"{name}/tick/coef", path, np.float32, ndim=2),
                                                   float(tm["gamma"]), float(tm["weight"]), int(tm["source_rows"]),
                                                   float(tm["fit_rel_rmse"]))
+        holdout = None
+        if "holdout/grasp" in arrays:
+            holdout = HeldBack(_array(arrays, "holdout/emg", path, np.float32, ndim=2),
+                               _array(arrays, "holdout/grasp", path, np.int64, ndim=1),
+                               _array(arrays, "holdout/visual_index", path, np.int64, ndim=1),
+                               _array(arrays, "holdout/visual_table", path, np.float32, ndim=2))
         model = GraspModel(classifiers["main"], classifiers["fallback"], np.asarray(meta["class_ids"]),
                            list(meta["class_names"]), {k: int(v) for k, v in meta["cue_dims"].items()},
                            {k: float(v) for k, v in meta["cue_scales"].items()}, dict(meta["feature_settings"]),
-                           meta.get("backbone"), dict(meta.get("info", {})), tick_terms)
+                           meta.get("backbone"), dict(meta.get("info", {})), tick_terms, holdout)
         # checked after the structure, so a broken field is reported by name rather than as a hash mismatch
         if model_id is not None and model_id != content_hash(arrays, meta):
             raise ModelError(f"{path}: content does not match its model_id {model_id!r} (corrupt or edited file)")

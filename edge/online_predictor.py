@@ -115,6 +115,21 @@ class OnlinePredictor:
         """True when the multi-cue model is in use (a visual feature is held)."""
         return self._visual_scores is not None
 
+    @property
+    def visual_scores(self) -> np.ndarray | None:
+        """The held visual feature's part of the main scores, (n_classes,) float32 (``w_cnn k_rbf(v, V) @ alpha``:
+        the visual cue's own opinion, computed once per fixation), or None while EMG-only. Do not modify."""
+        return self._visual_scores
+
+    def emg_only_scores(self, emg_features: np.ndarray) -> np.ndarray:
+        """The EMG-only fallback's scores (m, n_classes) of raw mDWT rows (m, 4C), whatever visual feature is
+        held (the EMG cue's own opinion). Not for the tick path: its temporaries are this object's, so call it
+        on a predictor of your own."""
+        x = np.asarray(emg_features, np.float32).reshape(-1, self._emg_dim)
+        if not np.all(np.isfinite(x)) or (x.size and x.min() < 0):
+            raise ValueError("emg feature must be finite and non-negative (mDWT)")
+        return self._fallback.scores_many(x * self._emg_scale)
+
     def set_visual(self, feature: np.ndarray | dict[str, np.ndarray] | None) -> None:
         """Hold a new visual feature (raw, (dim,)), or None to fall back to EMG-only.
 
@@ -220,6 +235,15 @@ class SwappablePredictor:
     @property
     def visual_active(self) -> bool:
         return self.current.visual_active
+
+    @property
+    def held_feature(self):
+        """The visual feature last given to :meth:`set_visual` (None: EMG-only)."""
+        return self._feature
+
+    @property
+    def visual_scores(self) -> np.ndarray | None:
+        return self.current.visual_scores
 
     def set_visual(self, feature) -> None:
         self.current.set_visual(feature)

@@ -370,6 +370,21 @@ class ModelRecalibrator:
             self.states[name] = IncrementalKRLS.from_classifier(clf, budget, gen)
         self.build_s = time.perf_counter() - t0
 
+    _STATE = ("X_fit_", "y_fit_", "generation_", "factor_", "dual_coef_", "dtype_", "last_update_")
+
+    def checkpoint(self) -> dict:
+        """The update state now (references, no copies: an update builds new arrays and factors rather than
+        writing into the old ones), for :meth:`restore` after an update that is not kept (a refused guard)."""
+        return {"model": self.model, "states": {k: {a: getattr(s, a) for a in self._STATE}
+                                                for k, s in self.states.items()}}
+
+    def restore(self, checkpoint: dict) -> None:
+        """Back to a :meth:`checkpoint`: the next update starts from that model, as if the later one never ran."""
+        self.model = checkpoint["model"]
+        for name, attrs in checkpoint["states"].items():
+            for a, v in attrs.items():
+                setattr(self.states[name], a, v)
+
     def _cues(self, samples, name: str) -> tuple[dict[str, np.ndarray], np.ndarray]:
         """Scaled cue rows and labels of ``samples`` for classifier ``name`` (visual rows only for a visual main)."""
         state = self.states[name]
@@ -424,7 +439,7 @@ class ModelRecalibrator:
         info.pop("tick_budget", None)
         model = GraspModel(main, fallback, self.model.class_ids, list(self.model.class_names),
                            dict(self.model.cue_dims), dict(self.model.cue_scales), dict(self.model.feature_settings),
-                           self.model.backbone, info)
+                           self.model.backbone, info, holdout=self.model.holdout)  # the guard set stays
         if rows is not None:
             t1 = time.perf_counter()
             model.tick_terms = tick_terms({"main": main, "fallback": fallback}, TickBudgetParams(rows))
