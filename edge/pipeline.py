@@ -321,6 +321,9 @@ class FusionPipeline:
                          "vision_done": 0, "vision_failed": 0, "vision_discarded": 0, "bad_features": 0}
         self._vision_latency: deque[float] = deque(maxlen=256)
         self._command_latency: deque[float] = deque(maxlen=1024)
+        #: called with (t, emg feature (4C,), scores (n_classes,), held fixation id or None) after every predicted
+        #: tick (unsupervised adaptation's tap: it must return at once, it runs on the tick path)
+        self.tick_observer: Callable[[float, np.ndarray, np.ndarray, int | None], None] | None = None
 
     # ---------------------------------------------------------------- input
     def _tick(self, now: float) -> float:
@@ -623,6 +626,8 @@ class FusionPipeline:
             grasp = self.vote.update(raw)
             scores = np.asarray(scores)
             score = float(scores.max()) if scores.size else math.nan
+            if self.tick_observer is not None:
+                self.tick_observer(t, feature, scores, self._visual_fixation)
             cues = (EMG_CUE, CNN) if self._visual_fixation is not None else (EMG_CUE,)
             status = "ok" if self.streams[GAZE].live else "glasses_stale"
             self._emit(ev, GraspDecision(self._seq, t, grasp, raw, cues, status, False, self._visual_fixation,

@@ -35,6 +35,11 @@ predictor is built and warmed up on a worker thread, then swapped in between two
 pipeline lock; the held visual feature carries over). The reply is JSON ``{"accepted": true, "model_id": ...}``
 or ``{"accepted": false, "reason": ..., "model_id": <the one still in use>}``; counters ``model.accepted`` /
 ``model.refused`` (and ``model_id`` in the health message). Every command carries the ``model_id`` in use.
+Unsupervised adaptation (``--adapt vision|confidence``, ``--adapt-opt KEY=VALUE``, ``--adapt-dir DIR``): a tap on
+the tick path hands every 100 ms tick to a background thread (:mod:`peers.runtime.adaptation`) that pseudo-labels,
+updates and guards (:mod:`edge.adaptation`); a kept model comes back through the model-swap worker above, so
+it is validated and counted like a pushed one and commands carry its new ``model_id``. Every model used is kept
+as ``DIR/<model_id>.npz``; the health's ``adapt.*`` counters and its message's ``adapt`` field report it.
 ``--json`` prints a summary on exit (commands,
 fixations, rejected, tick-to-command latency, CPU use with the vision worker's CPU time reported separately).
 """
@@ -65,6 +70,7 @@ from edge.event_messages import fixation_message, grasp_message
 from edge.keys import Keys
 from edge.majority_vote import MajorityVoteParams
 from edge.pipeline import EMG, FRAMES, GAZE, FusionPipeline, PipelineEvents, PipelineParams
+from peers.runtime.adaptation import AdaptedJob, wait_answer
 from peers.runtime.clock import ClockClient, serve_clock
 from peers.runtime.errors import UsageError
 from peers.runtime.health import declare_presence
@@ -128,6 +134,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write (publish time, EMG received -> published s, has vision) per command as .npy")
     parser.add_argument("--sign-key", metavar="PEM", default=None,
                         help="sign every grasp command with this device key (attachment; actuator --verify-cert)")
+    parser.add_argument("--adapt", choices=["vision", "confidence"], default=None,
+                        help="unsupervised adaptation during use: add pseudo-labelled windows (vision-confirmed, or "
+                             "EMG-confident) to the model in the background, guarded (docs/sessions-and-drift.md)")
+    parser.add_argument("--adapt-opt", action="append", default=[], metavar="KEY=VALUE",
+                        help="adaptation parameter (edge.adaptation.AdaptationParams: margin, vision_margin, "
+                             "step_s, min_rows, max_rows_per_min, max_pending, budget, guard_tolerance); repeatable")
+    parser.add_argument("--adapt-dir", metavar="DIR", default=None,
+                        help="keep every model used here as DIR/<model_id>.npz (default: MODEL.adapt beside --model)")
 
 
 @dataclass(frozen=True)
@@ -152,6 +166,8 @@ class FusionOptions:
     quiet: bool = False
     latency_log: bool = False
     sign_key: str | None = None
+    adapt: Any = None  # edge.adaptation.AdaptationParams, or None: no adaptation
+    adapt_dir: str | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> FusionOptions:
@@ -160,12 +176,41 @@ class FusionOptions:
             vote = MajorityVoteParams(args.vote_k)
         except ValueError as exc:
             raise UsageError(f"--vote-k: {exc}") from None
+        adapt = _adapt_params(args)
+        adapt_dir = None
+        if adapt is not None:
+            # imported here, not at the top: keeps start-up fast
+            from peers.runtime.adaptation import default_dir
+
+            adapt_dir = str(args.adapt_dir or default_dir(args.model))
         return cls(keys=keys_from_args(args), model_path=str(args.model), model_watch=args.model_watch,
                    model_watch_interval_s=args.model_watch_interval, frames=args.frames,
                    pipeline=PipelineParams(max_wait_s=args.max_wait_ms / 1e3, stale_after_s=args.stale_ms / 1e3,
                                            vote=vote),
                    vision=not args.no_vision, clock_sync=not args.no_clock_sync, duration_s=args.duration,
-                   quiet=args.quiet, latency_log=bool(args.latency_log), sign_key=args.sign_key)
+                   quiet=args.quiet, latency_log=bool(args.latency_log), sign_key=args.sign_key, adapt=adapt,
+                   adapt_dir=adapt_dir)
+
+
+def _adapt_params(args: argparse.Namespace):
+    """``--adapt`` and ``--adapt-opt`` as :class:`edge.adaptation.AdaptationParams` (None without --adapt)."""
+    if getattr(args, "adapt", None) is None:
+        if getattr(args, "adapt_opt", None) or getattr(args, "adapt_dir", None):
+            raise UsageError("--adapt-opt and --adapt-dir need --adapt vision|confidence")
+        return None
+    # imported here, not at the top: keeps start-up fast
+    from edge.adaptation import AdaptationError, AdaptationParams
+
+    opts = {}
+    for item in args.adapt_opt:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UsageError(f"--adapt-opt {item!r}: expected KEY=VALUE")
+        opts[key.strip()] = value.strip()
+    try:
+        return AdaptationParams(source=args.adapt).with_options(opts)
+    except AdaptationError as exc:
+        raise UsageError(f"--adapt-opt: {exc}") from None
 
 
 def _build_stages(model: Any, vision: bool, on_segment=None):
@@ -328,6 +373,31 @@ class FusionPeer:
         self.subs.append(session.declare_queryable(self.keys.model, self._model_jobs.put))
         self._watch_state = _file_state(options.model_path) if options.model_watch and options.model_path else None
         self._next_watch = now()
+        self.adaptation = None  # AdaptationWorker with --adapt (and its ModelStore: every model used, by id)
+        if options.adapt is not None:
+            self._start_adaptation(options)
+
+    def _start_adaptation(self, options: FusionOptions) -> None:
+        # imported here, not at the top: keeps start-up fast
+        from peers.runtime.adaptation import AdaptationWorker, ModelStore
+
+        store = ModelStore(options.adapt_dir)
+        if options.model_path:
+            with open(options.model_path, "rb") as fh:  # the file itself: the same bytes, the same id
+                store.keep(fh.read(), self.model_id, self.model.info.get("parent_model_id"), "start")
+
+        def current():
+            with self.lock:
+                return self.model, self.model_id
+
+        self.adaptation = AdaptationWorker(options.adapt, store, current, self._submit_adapted, self.predictor,
+                                           options.quiet).start()
+
+    def _submit_adapted(self, data: bytes, source: str) -> dict[str, Any]:
+        """An adapted model through the push-model path (the model-swap worker); its answer."""
+        job = AdaptedJob(data, source)
+        self._model_jobs.put(job)
+        return wait_answer(job)
 
     # ------------------------------------------------------------------ live model swap
     def swap_model(self, data: bytes, source: str) -> dict[str, Any]:
@@ -349,6 +419,12 @@ class FusionPeer:
             if not self.options.quiet:
                 LOG.warning(f"fusion: model refused: {exc}")
             return {"accepted": False, "reason": str(exc), "model_id": self.model_id}
+        if self.adaptation is not None and not source.startswith("adapted model"):  # kept by id (adapted: already)
+            try:
+                self.adaptation.store.keep(data, str(model.info.get("model_id", "")),
+                                           model.info.get("parent_model_id"), source)
+            except OSError as exc:  # a full disk must not refuse a model: warned, the swap goes on
+                LOG.warning(f"fusion: cannot keep model {model.info.get('model_id')}: {exc}")
         with self.lock:  # between two ticks: the next command uses the new model
             self.predictor.swap(prepared)
             self.model = model
@@ -369,6 +445,9 @@ class FusionPeer:
                 data = query.read()
                 if data:
                     self.swap_model(data, query.path)
+                continue
+            if isinstance(query, AdaptedJob):  # an adapted model: the same validation and swap as a push
+                query.answer.put(self.swap_model(query.read(), query.source))
                 continue
             with query:  # released after replying, so the pusher's get() returns at once
                 try:
@@ -457,10 +536,13 @@ class FusionPeer:
     # ------------------------------------------------------------------ the loop
     def _make_pipeline(self, fs: float, n_channels: int, t_start: float) -> FusionPipeline:
         clocks = {EMG: self.maps["armband"], GAZE: self.maps["glasses"], FRAMES: self.maps["glasses"]}
-        return FusionPipeline(_front_end(self.model, fs, n_channels), self.predictor, self.worker, fs, n_channels,
-                              self.options.pipeline, clocks=clocks,
-                              frame_fetch=self.fetch_frame if self.options.frames == "query" else None,
-                              start=t_start)
+        pipeline = FusionPipeline(_front_end(self.model, fs, n_channels), self.predictor, self.worker, fs,
+                                  n_channels, self.options.pipeline, clocks=clocks,
+                                  frame_fetch=self.fetch_frame if self.options.frames == "query" else None,
+                                  start=t_start)
+        if self.adaptation is not None:
+            pipeline.tick_observer = self.adaptation.tap
+        return pipeline
 
     def _dispatch(self, stream: str, msg: Any, t_rx: float) -> PipelineEvents | None:
         device = "armband" if stream == EMG else "glasses"
@@ -597,8 +679,13 @@ class FusionPeer:
             rates["tick_to_command_ms.p99"] = float(np.percentile(lat, 99))
         counters["model.accepted"] = self.model_counts["accepted"]
         counters["model.refused"] = self.model_counts["refused"]
-        text = json.dumps({"mode": mode, "cues": cues, "last_alert": self.last_alert, "model_id": self.model_id,
-                           "model_refused": self.model_reason})
+        fields = {"mode": mode, "cues": cues, "last_alert": self.last_alert, "model_id": self.model_id,
+                  "model_refused": self.model_reason}
+        if self.adaptation is not None:
+            a_counters, a_rates, fields["adapt"] = self.adaptation.health()
+            counters.update(a_counters)
+            rates.update(a_rates)
+        text = json.dumps(fields)
         return wire.Health("fusion", t, t - self.started, status, counters, rates, text)
 
     def publish_health(self) -> None:
@@ -629,11 +716,19 @@ class FusionPeer:
                 "wire_rejected_by": {f"{k}.{reason}": n for k, v in self.stats.snapshot()["streams"].items()
                                      for reason, n in v["rejected_by"].items()},
                 "clock_offsets_ms": {d: m.offset_ms() for d, m in self.maps.items()},
-                "model_id": self.model_id, "models": dict(self.model_counts)}
+                "model_id": self.model_id, "models": dict(self.model_counts),
+                **({"adapt": self._adapt_summary()} if self.adaptation is not None else {})}
+
+    def _adapt_summary(self) -> dict[str, Any]:
+        counters, rates, text = self.adaptation.health()
+        return {**{k.removeprefix("adapt."): v for k, v in {**counters, **rates}.items()}, **text,
+                "dir": str(self.adaptation.store.dir)}
 
     def close(self) -> None:
         for s in self.subs:
             s.undeclare()
+        if self.adaptation is not None:  # before the model worker: an adapted model may wait for its answer
+            self.adaptation.close()
         self._model_jobs.put(None)
         self._model_thread.join(timeout=MODEL_WORKER_JOIN_S)
         for c in self.clients.values():
@@ -686,6 +781,9 @@ def main(args: argparse.Namespace) -> int:
     if not Path(args.model).is_file():
         raise UsageError(f"{args.model}: no such model file")
     model = load_model(args.model)  # an unusable file: ModelError, one line and exit 1 (the script's data-error rule)
+    if options.adapt is not None and options.adapt.source == "vision" and (not model.visual_cues or not options.vision):
+        raise UsageError("--adapt vision needs a model with a visual cue and the CNN running (this model is EMG-only "
+                         "or --no-vision is set): use --adapt confidence")
     with Shutdown() as shutdown, open_session(ZenohOptions.from_args(args)) as session:
         peer = FusionPeer(session, model, options)
         clock_q = serve_clock(session, peer.keys.clock("fusion"), now, peer.stats)  # for the actuator
