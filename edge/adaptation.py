@@ -18,8 +18,9 @@ lies in [0, ~2]).
   scores, ``w_cnn k_rbf(v, V) @ alpha`` (``cnn_scores``: :attr:`edge.online_predictor.OnlinePredictor.
   visual_scores`, computed once per fixation): "the fixation's object implies this grasp". A caller without it
   may pass the main (EMG+CNN) scores instead (``main_scores``), whose best grasp is then the visual opinion
-  (weaker: it contains the EMG opinion). The EMG margin must be at least ``vision_margin`` (default 0:
-  agreement alone).
+  (weaker: it contains the EMG opinion). The EMG margin must be at least ``vision_margin`` (default 0.5,
+  half the confidence source's 1.0: on the synthetic stream of ``benchmarks/bench_adaptation.py`` agreement alone,
+  0, accepted onset and offset ticks whose true label is rest: 79 % precision against 98 % at 0.5).
 
 A row holds the tick's raw mDWT vector, the held visual feature (if any: the EMG+CNN main learns only rows that
 hold one, as in training; the EMG-only fallback learns all) and the pseudo-label.
@@ -82,7 +83,7 @@ class AdaptationParams:
 
     source: str = "vision"
     margin: float = 1.0
-    vision_margin: float = 0.0
+    vision_margin: float = 0.5
     step_s: float = 0.1
     min_rows: int = 100
     max_rows_per_min: int = 300

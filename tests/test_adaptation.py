@@ -65,7 +65,8 @@ def test_params_validation_and_options():
 
 
 def test_pseudo_label_rule():
-    vision, conf = AdaptationParams("vision", margin=1.0), AdaptationParams("confidence", margin=1.0)
+    vision = AdaptationParams("vision", margin=1.0, vision_margin=0.0)
+    conf = AdaptationParams("confidence", margin=1.0)
     sure_grasp = np.array([-1.0, 0.9, -0.9])  # EMG says 2 with margin 1.8
     unsure_grasp = np.array([-0.2, 0.3, 0.0])  # EMG says 2 with margin 0.3
     sure_rest = np.array([1.0, -0.8, -1.0])
@@ -113,7 +114,7 @@ def test_step_rate_and_flood_bounds_are_counted():
 
 
 def test_batch_holds_the_visual_rows_for_the_main_classifier():
-    a = Adapter(AdaptationParams("vision", min_rows=2), CLASSES)
+    a = Adapter(AdaptationParams("vision", min_rows=2, vision_margin=0.0), CLASSES)
     feat = np.array([0, 1.0, 0, 0], np.float32)
     a.offer(0.0, np.ones(8), feat, np.array([-1.0, -0.2, 0.1]), np.array([0.0, -0.5, 0.7]))
     a.offer(0.1, np.ones(8), None, np.array([1.0, -1.0, -1.0]))
