@@ -38,14 +38,19 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from dataclasses import replace  # noqa: E402
+
+from edge.adaptation import AdaptationParams, Adapter, ModelUpdater  # noqa: E402
+from edge.datasets import DatasetParams  # noqa: E402
+from edge.online_predictor import OnlinePredictor  # noqa: E402
+from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_present  # noqa: E402
+from peers.runtime.model_files import save_model  # noqa: E402
+from peers.runtime.training import session_samples, train_recording  # noqa: E402
+from sim_sources import generate_subject, save_recording  # noqa: E402
+
 
 def _stream(model, samples, gains, params, source: str | None):
     """Stream ``samples`` (time order) through the model, adapting with ``source`` (None: static)."""
-    from dataclasses import replace
-
-    from edge.adaptation import Adapter, ModelUpdater
-    from edge.online_predictor import OnlinePredictor
-
     predictor = OnlinePredictor(model)
     adapter = updater = None
     if source is not None:
@@ -85,9 +90,6 @@ def _stream(model, samples, gains, params, source: str | None):
 
 
 def _live(rec, model_path: Path, opts: list[str], duration: float) -> dict:
-    from peers.runtime.loopback import Router, open_test_session, spawn_peer, stop_peer, wait_present
-    from sim_sources import save_recording
-
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         save_recording(rec, Path(tmp) / "rec")
@@ -128,19 +130,12 @@ def main(argv=None) -> int:
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
 
-    from edge.adaptation import AdaptationParams
-    from peers.runtime.model_files import save_model
-    from peers.runtime.training import session_samples, train_recording
-    from sim_sources import generate_subject
-
     t0 = time.perf_counter()
     tasks = [int(t) for t in args.tasks.split(",")]
     rec = generate_subject("S001", seed=1, subject_seed=7, tasks=tasks, repetitions=args.repetitions)
     train_reps = list(range(1, args.train_reps + 1))
     model = train_recording(rec, "small", repetitions=train_reps)
     t_train = time.perf_counter() - t0
-    from edge.datasets import DatasetParams
-
     samples, _, _, _, _ = session_samples(rec, DatasetParams())
     stream = samples.take(np.flatnonzero(samples.repetition > args.train_reps))
     stream = stream.take(np.flatnonzero(np.isin(stream.grasp, model.class_ids)))
