@@ -12,7 +12,12 @@ others are scored, and every strategy is scored on the same windows:
 - ``recalibrate``: the KRLS updated with the K repetitions' windows by :class:`edge.recalibration.
   IncrementalKRLS` (block Cholesky step, same hyper-parameters, ridge and feature scale; each test session starts
   from the training-session model, updates are not chained), and the LDA refit on the union of the training
-  windows and the K repetitions' (an LDA has no cheaper exact update worth having: its fit is one pass).
+  windows and the K repetitions' (an LDA has no cheaper exact update worth having: its fit is one pass);
+- ``unsupervised``: the same K repetitions' windows *without their labels*: each is pseudo-labelled by the
+  training-session model where it is confident (KRLS: top-1 minus top-2 score >= ``unsup_margin``, the fusion
+  peer's ``--adapt confidence`` rule of :func:`edge.adaptation.pseudo_label`; LDA: posterior >= ``unsup_posterior``)
+  and the model is updated with those rows exactly as ``recalibrate`` does. Reported beside the accuracy: how many
+  windows were taken and the pseudo-labels' precision (the files' labels are known here, never used to choose).
 
 The training session's own point of the curve is the cross-validated accuracy on it (one fold per training
 repetition: the grid search's for the KRLS, the same folds for the LDA). Windows, features and folds are those
@@ -39,7 +44,7 @@ from edge.real_evaluation import (
 )
 from edge.recalibration import IncrementalKRLS
 
-ADAPT = ("none", "recalibrate")
+ADAPT = ("none", "recalibrate", "unsupervised")
 METHOD = "gazegrasp"
 BASELINE = "HTD+LDA"
 
@@ -47,12 +52,15 @@ BASELINE = "HTD+LDA"
 @dataclass(frozen=True)
 class CrossSessionParams:
     """``adapt``: strategies to score; ``reps``: K, the recalibration repetitions of each test session;
-    ``budget``: the recalibrated KRLS's row budget (None: unbounded); ``real``: windows, front end, grid."""
+    ``budget``: the recalibrated KRLS's row budget (None: unbounded); ``real``: windows, front end, grid;
+    ``unsup_margin`` (KRLS score units) / ``unsup_posterior`` (LDA): the confidence of an ``unsupervised`` row."""
 
     real: RealEvalParams = field(default_factory=lambda: RealEvalParams(methods=(METHOD, BASELINE)))
-    adapt: tuple[str, ...] = ADAPT
+    adapt: tuple[str, ...] = ("none", "recalibrate")
     reps: int = 1
     budget: int | None = None
+    unsup_margin: float = 1.0
+    unsup_posterior: float = 0.9
 
     def __post_init__(self) -> None:
         bad = [a for a in self.adapt if a not in ADAPT]
@@ -63,7 +71,7 @@ class CrossSessionParams:
 
     def to_json(self) -> dict:
         return {"real": self.real.to_json(), "adapt": list(self.adapt), "reps": int(self.reps),
-                "budget": self.budget}
+                "budget": self.budget, "unsup_margin": self.unsup_margin, "unsup_posterior": self.unsup_posterior}
 
 
 def natural_key(v: str) -> tuple:
@@ -97,7 +105,8 @@ def evaluate_subject_sessions(train_segments: Sequence[LabelledSegment],
         raise RealEvalError("no training windows: files shorter than the window?")
     fit = fit_method(train, real)
     scale = np.float32(fit.scales["emg"])
-    state = IncrementalKRLS.from_classifier(fit.emg, params.budget) if "recalibrate" in params.adapt else None
+    updating = {"recalibrate", "unsupervised"} & set(params.adapt)
+    state = IncrementalKRLS.from_classifier(fit.emg, params.budget) if updating else None
     lda = LDAClassifier().fit(train.features["HTD"], train.label)
     groups = cv_groups(train, real.cv_blocks)
     out: dict = {"train": {"n": int(len(train.label)),
@@ -134,8 +143,43 @@ def evaluate_subject_sessions(train_segments: Sequence[LabelledSegment],
                                         np.concatenate([train.label, table.label[upd]]))
             acc["recalibrate"] = {METHOD: float(np.mean(inc.predict(x_te) == y_te)),
                                   BASELINE: float(np.mean(lda_u.predict(h_te) == y_te))}
+        if "unsupervised" in params.adapt:
+            x_up = (table.features["mdwt"][upd] * scale).astype(np.float32)
+            acc["unsupervised"], res["unsupervised"] = _unsupervised(
+                fit.emg, state, lda, train, x_up, table.features["HTD"][upd], table.label[upd], x_te, h_te, y_te,
+                params)
         out["sessions"][name] = res
     return out
+
+
+def _confident(scores: np.ndarray, classes: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray]:
+    """(pseudo-labels (n,), taken (n,) bool): argmax where top-1 minus top-2 of ``scores`` (n, C) >= threshold."""
+    top2 = np.partition(scores, -2, axis=1)[:, -2:] if scores.shape[1] > 1 else np.c_[scores, scores - np.inf]
+    return classes[np.argmax(scores, axis=1)], (top2[:, 1] - top2[:, 0]) >= threshold
+
+
+def _unsupervised(krls, state, lda, train, x_up, h_up, y_up, x_te, h_te, y_te, params) -> tuple[dict, dict]:
+    """``unsupervised``: accuracy per method after updating with the confident pseudo-labelled update windows,
+    and per method the rows taken and their precision against the (unused) true labels."""
+    acc, info = {}, {}
+    labels, take = _confident(krls.decision_function({"emg": x_up}), np.asarray(krls.classes_), params.unsup_margin)
+    inc = copy.deepcopy(state)
+    if take.any():
+        inc.partial_fit({"emg": x_up[take]}, labels[take])
+    acc[METHOD] = float(np.mean(inc.predict(x_te) == y_te))
+    info[METHOD] = {"taken": int(take.sum()), "of": int(len(take)),
+                    "precision": float(np.mean(labels[take] == y_up[take])) if take.any() else None}
+    d = lda.decision_function(h_up)
+    post = np.exp(d - d.max(axis=1, keepdims=True))
+    post /= post.sum(axis=1, keepdims=True)
+    l_lda = lda.classes_[np.argmax(post, axis=1)]
+    t_lda = post.max(axis=1) >= params.unsup_posterior
+    lda_u = LDAClassifier().fit(np.concatenate([train.features["HTD"], h_up[t_lda]]),
+                                np.concatenate([train.label, l_lda[t_lda]])) if t_lda.any() else lda
+    acc[BASELINE] = float(np.mean(lda_u.predict(h_te) == y_te))
+    info[BASELINE] = {"taken": int(t_lda.sum()), "of": int(len(t_lda)),
+                      "precision": float(np.mean(l_lda[t_lda] == y_up[t_lda])) if t_lda.any() else None}
+    return acc, info
 
 
 def summarize_sessions(subjects: Mapping[str, dict], params: CrossSessionParams = CrossSessionParams()) -> dict:

@@ -58,6 +58,26 @@ def test_recalibration_recovers_a_rotated_band_on_the_same_windows():
     assert 0 < over["recovered_fraction"] <= 1.5
 
 
+def test_unsupervised_uses_confident_pseudo_labels_never_the_files_labels():
+    rng = np.random.default_rng(4)
+    train = _segments(rng, 0, 3)
+    drifted = _segments(rng, 0, 3)
+    for seg in drifted:  # a milder gain change of one channel: the static model stays mostly right
+        seg.emg[:, 3] *= 1.6
+    params = _params(adapt=("none", "recalibrate", "unsupervised"))
+    res = evaluate_subject_sessions(train, {"d": drifted}, FS, params)["sessions"]["d"]
+    info = res["unsupervised"]["gazegrasp"]
+    assert 0 < info["taken"] <= info["of"] == res["n_update"] and info["precision"] > 0.9
+    assert res["accuracy"]["unsupervised"]["gazegrasp"] >= res["accuracy"]["none"]["gazegrasp"] - 0.05
+    # the update repetition's labels scrambled: unsupervised does not change, recalibrate does
+    from dataclasses import replace
+
+    scrambled = [replace(seg, label=(seg.label + 1) % 5) if seg.group == "0" else seg for seg in drifted]
+    res2 = evaluate_subject_sessions(train, {"d": scrambled}, FS, params)["sessions"]["d"]
+    assert res2["accuracy"]["unsupervised"] == res["accuracy"]["unsupervised"]
+    assert res2["accuracy"]["recalibrate"]["gazegrasp"] < res["accuracy"]["recalibrate"]["gazegrasp"]
+
+
 def test_recalibrated_krls_is_the_fit_on_the_union():
     from edge.krls import KRLSClassifier
     from edge.real_evaluation import feature_table, fit_method
@@ -82,7 +102,7 @@ def test_bad_plans():
     with pytest.raises(RealEvalError, match="need more than the 2"):
         evaluate_subject_sessions(_segments(rng, 0, 2), {"t": _segments(rng, 0, 2)}, FS, _params(reps=2))
     with pytest.raises(RealEvalError, match="unknown adaptation strategy"):
-        _params(adapt=("none", "unsupervised"))
+        _params(adapt=("none", "self-training"))
 
 
 @pytest.fixture()
@@ -120,7 +140,7 @@ def test_evaluate_adapt_command(ciil_root, tmp_path, capsys):
     # the preset's default sessions (training -> trial_1..4) are checked before work: trial_3 does not exist here
     assert main([*base, "--adapt", "none"]) == 2
     assert "no split 'trial_3', 'trial_4'" in capsys.readouterr().err
-    assert main([*base, "--adapt", "none,unsupervised", "--train", "training", "--test", "trial_1"]) == 2
+    assert main([*base, "--adapt", "none,self-training", "--train", "training", "--test", "trial_1"]) == 2
     assert "unknown adaptation strategy" in capsys.readouterr().err
     assert main([*base, "--adapt", "none", "--subjects", "7", "--train", "training", "--test", "trial_1"]) == 2
     assert "no subject '7'" in capsys.readouterr().err

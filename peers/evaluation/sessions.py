@@ -44,9 +44,10 @@ DEFAULT_SESSIONS: dict[str, tuple[dict[str, list[str]], str, list[str]]] = {
 def add_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
     """``--adapt`` and its options (added to ``gazegrasp evaluate``)."""
     g = parser.add_argument_group("cross-session evaluation (with --preset/--layout)")
-    add_list_argument(g, "--adapt", what="strategies", example="none,recalibrate", default=None,
+    add_list_argument(g, "--adapt", what="strategies", example="none,recalibrate,unsupervised", default=None,
                       help="cross-session evaluation with these strategies: none (static), recalibrate (the first "
-                           "--adapt-reps repetitions of each test session update the model)")
+                           "--adapt-reps repetitions of each test session update the model), unsupervised (the "
+                           "same repetitions without their labels: confident pseudo-labels update it)")
     g.add_argument("--adapt-reps", type=positive_int, default=1,
                    help="--adapt recalibrate: repetitions of each test session used to update (default 1)")
     g.add_argument("--budget", type=positive_int, default=None,
@@ -160,7 +161,7 @@ def write_session_figure(report: dict, out: Path) -> Path:
     names = s["sessions"]
     fig, ax = plt.subplots(figsize=(max(6.0, 0.28 * len(names) + 3), 4.2))
     x = list(range(len(names) + 1))
-    styles = {"none": "--", "recalibrate": "-"}
+    styles = {"none": "--", "recalibrate": "-", "unsupervised": ":"}
     colours = {"gazegrasp": "tab:blue", "HTD+LDA": "tab:orange"}
     for a, by_method in s["curve"].items():
         for m, curve in by_method.items():
