@@ -27,7 +27,7 @@ def test_demo_live_commands_track_truth_and_survive_losing_the_glasses(tmp_path)
     assert s["accuracy_emg_only"] >= s["baseline_accuracy"] + 0.2, s
     # fixations were detected on the objects about to be grasped, and their CNN feature was used
     assert s["fixations"] >= 1 and s["fixations_on_target"] >= 0.5 * s["fixations"], s
-    assert s["commands_with_cnn"] > 0
+    assert s["commands_with_cnn"] > 0, s
     # glasses killed at 10 s: commands go on (no gap beyond the bounded wait), EMG-only
     assert s["commands_after_kill"] >= 300, s
     assert s["cues_after_kill"] == ["emg"], s
