@@ -46,7 +46,7 @@ import torch
 
 from edge.factorization import NotPositiveDefinite
 from edge.kernels import CueKernel, MultiCueKernel, n_samples
-from edge.krls import KRLSClassifier, check_is_fitted, cholesky_solve, one_vs_all_targets, ridge
+from edge.krls import KRLSClassifier, check_is_fitted, one_vs_all_targets, ridge
 from edge.model_io import GraspModel
 from edge.reduced_set import TickBudgetParams, tick_terms
 
@@ -289,6 +289,15 @@ class IncrementalKRLS:
             self._refactor(rows, y_all, gen, "float64")
             return
         n, m = self.factor_.shape[0], len(y)
+        # the solution by blocks: the old rows' forward solution z1 = L^-1 Y1 is kept from the last solve, so
+        # only one n x n triangular solve (the backward one) is left instead of two
+        targets = torch.as_tensor(one_vs_all_targets(y_all, self.classes_), dtype=dt)
+        fwd = getattr(self, "_forward", None)
+        z1 = fwd if fwd is not None and fwd.shape[0] == n else \
+            torch.linalg.solve_triangular(self.factor_, targets[:n], upper=False)
+        z2 = torch.linalg.solve_triangular(ls, targets[n:] - w.T @ z1, upper=False)
+        a2 = torch.linalg.solve_triangular(ls.T, z2, upper=True)
+        a1 = torch.linalg.solve_triangular(self.factor_.T, z1 - w @ a2, upper=True)
         factor = torch.empty((n + m, n + m), dtype=dt)  # not zeros: only the upper-right block needs them
         factor[:n, :n] = self.factor_
         factor[:n, n:] = 0.0
@@ -296,11 +305,13 @@ class IncrementalKRLS:
         factor[n:, n:] = ls  # lower triangular, zeros above its diagonal
         self.factor_ = factor
         self.X_fit_, self.y_fit_, self.generation_ = rows, y_all, gen
-        self._solve()
+        self._forward = torch.cat([z1, z2])
+        self.dual_coef_ = torch.cat([a1, a2]).numpy()
 
     def _solve(self) -> None:
         targets = torch.as_tensor(one_vs_all_targets(self.y_fit_, self.classes_), dtype=self.factor_.dtype)
-        self.dual_coef_ = cholesky_solve(self.factor_, targets).numpy()
+        self._forward = torch.linalg.solve_triangular(self.factor_, targets, upper=False)  # L^-1 Y, kept
+        self.dual_coef_ = torch.linalg.solve_triangular(self.factor_.T, self._forward, upper=True).numpy()
 
 
 # -- models -----------------------------------------------------------------------------------------------------
@@ -371,7 +382,7 @@ class ModelRecalibrator:
             self.states[name] = IncrementalKRLS.from_classifier(clf, budget, gen)
         self.build_s = time.perf_counter() - t0
 
-    _STATE = ("X_fit_", "y_fit_", "generation_", "factor_", "dual_coef_", "dtype_", "last_update_")
+    _STATE = ("X_fit_", "y_fit_", "generation_", "factor_", "_forward", "dual_coef_", "dtype_", "last_update_")
 
     def checkpoint(self) -> dict:
         """The update state now (references, no copies: an update builds new arrays and factors rather than
