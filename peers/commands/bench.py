@@ -39,6 +39,7 @@ import json
 import logging
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -93,15 +94,53 @@ def offline_factor(rec, model_path: Path, vision: bool) -> dict[str, Any]:
             "offline_recording_s": run.duration_s, "offline_fixations": len(run.fixations)}
 
 
+@dataclass(frozen=True)
+class _Setup:
+    """What the live run replays: the subject, its model, the frames cycled, the plan and the run folder."""
+
+    rec: Any
+    model_path: Path
+    jpegs: list
+    plan: Any
+    plan_path: Path
+    run_dir: Path
+
+
+@dataclass
+class _Live:
+    """What the live run left: the commands received (time, command), the peers, exit codes and timings."""
+
+    commands: list
+    peers: dict
+    codes: dict
+    start: float
+    rtt_ms: np.ndarray
+    size: int
+
+
 def main(args: argparse.Namespace) -> int:
     if args.echo:
         return echo_main(args.connect)
     if args.frame_source:
         return frame_source_main(args.frame_source, args.connect)
+    setup = _prepare(args)
+    live = _live_run(setup, args)
+    out = _latency_figures(setup, live)
+    LOG.info("bench: offline replay through the pipeline object...")
+    out.update(offline_factor(setup.rec, setup.model_path, not args.no_vision))
+    out["load_average"] = os.getloadavg()
+    if args.json:
+        print(json.dumps(out), flush=True)
+    else:
+        for k, v in out.items():
+            print(f"{k:40s} {v:.3f}" if isinstance(v, float) else f"{k:40s} {v}")
+    return 0 if all(c == 0 for c in live.codes.values()) else 1
+
+
+def _prepare(args: argparse.Namespace) -> _Setup:
+    """The bench subject and model (cached), 25 rendered frames, the replay plan."""
     # imported here, not at the top: keeps start-up fast
     from peers.runtime.demo_subject import BENCH_TASKS, cache_root, prepare_model, prepare_subject
-    from peers.runtime.devices import match_release_log
-    from peers.runtime.fleet import LoopbackFleet
     from sim_sources import load_recording
     from sim_sources.replay import encode_jpeg
     from sim_sources.replay_plan import ReplayPlan
@@ -117,24 +156,30 @@ def main(args: argparse.Namespace) -> int:
     plan = ReplayPlan(str(rec_dir), None, ((r0, min(r0 + args.duration, float(rec.emg_t[-1]))),))
     run_dir = root / "bench"
     run_dir.mkdir(exist_ok=True)
-    plan_path = plan.save(run_dir / "plan.json")
+    return _Setup(rec, model_path, jpegs, plan, plan.save(run_dir / "plan.json"), run_dir)
 
+
+def _live_run(setup: _Setup, args: argparse.Namespace) -> _Live:
+    """Router, fusion, echo, armband and glasses replay and the frame source on loopback; the pinger beside."""
+    from peers.runtime.fleet import LoopbackFleet  # imported here, not at the top: keeps start-up fast
+
+    rec, plan, run_dir = setup.rec, setup.plan, setup.run_dir
     pinger = None
+    size = 8 + 4 * 12 * 19 + 60  # an EMG chunk's wire size (19 samples x 12 channels float32 + header)
     with LoopbackFleet(run_dir) as fleet:
         peers, observer, flags = fleet.peers, fleet.observer, fleet.flags
         try:
-            argv = ["fusion", *flags, "--model", str(model_path), "--frames", "stream", "--json", "--quiet",
+            argv = ["fusion", *flags, "--model", str(setup.model_path), "--frames", "stream", "--json", "--quiet",
                     "--latency-log", str(run_dir / "tick_to_command.npy")]
             fleet.start("fusion", argv + (["--no-vision"] if args.no_vision else []))
             fleet.start("echo", ["bench", "--echo", "-e", fleet.endpoint])
             fleet.wait_present({"fusion"})
             start = time.monotonic() + 1.5
-            fleet.start_replay_devices(plan_path, start, [*flags, "--linger", "0.5", "--json"],
+            fleet.start_replay_devices(setup.plan_path, start, [*flags, "--linger", "0.5", "--json"],
                                        armband=["--release-log", str(run_dir / "armband_releases.npy")],
                                        glasses=["--frames", "off"])
-            size = 8 + 4 * 12 * 19 + 60  # an EMG chunk's wire size (19 samples x 12 channels float32 + header)
             pinger = Pinger(observer.session, size).start()
-            frames_path = save_frames(run_dir / "frames.npz", jpegs, rec.video.size, start, plan.starts[0])
+            frames_path = save_frames(run_dir / "frames.npz", setup.jpegs, rec.video.size, start, plan.starts[0])
             fleet.start("frames", ["bench", "--frame-source", str(frames_path), "-e", fleet.endpoint])
             LOG.info(f"bench: live run of {plan.duration_s:.0f} s...")
             peers["armband"].proc.wait(plan.duration_s + 60)
@@ -142,17 +187,26 @@ def main(args: argparse.Namespace) -> int:
         finally:
             if pinger is not None:
                 pinger.stop()
-    codes = fleet.codes
     with observer.lock:
         commands = list(observer.commands)
+    rtt = np.asarray(pinger.rtt) * 1e3 if pinger is not None else np.zeros(0)
+    return _Live(commands, peers, fleet.codes, start, rtt, size)
+
+
+def _latency_figures(setup: _Setup, live: _Live) -> dict[str, Any]:
+    """The run's figures: fusion CPU and tick latency, end-to-end latency against the armband's release log."""
+    from peers.runtime.devices import match_release_log  # imported here, not at the top: keeps start-up fast
+
+    rec, plan, run_dir, start = setup.rec, setup.plan, setup.run_dir, live.start
+    commands, peers = live.commands, live.peers
     out: dict[str, Any] = {}
     fusion = peers["fusion"].json()
-    live = [(t, c) for t, c in commands if c.source_t]
+    live_cmds = [(t, c) for t, c in commands if c.source_t]
     # the armband puts a chunk when its last sample is captured; a 10 ms tick usually ends inside a chunk
     # (1926 Hz: 19.26 samples per tick, 19-sample chunks), so "put -> received" starts at the put of the chunk
     # holding the window's last sample, "capture -> received" at that sample itself
-    dev = np.array([c.source_t["emg"] for _, c in live])
-    t_rx = np.array([t for t, _ in live])
+    dev = np.array([c.source_t["emg"] for _, c in live_cmds])
+    t_rx = np.array([t for t, _ in live_cmds])
     r = plan.to_recording_time(dev)
     i0 = int(np.searchsorted(rec.emg_t, plan.segments[0][0]))
     chunk = max(1, int(round(0.01 * rec.emg_fs)))
@@ -169,7 +223,7 @@ def main(args: argparse.Namespace) -> int:
     e2e = (t_rx[ok] - releases[row[ok], 1]) * 1e3
     e2e_scheduled = (t_rx - scheduled)[ok] * 1e3
     e2e_capture = (t_rx - (start + (dev - plan.starts[0])))[ok] * 1e3
-    rtt = np.asarray(pinger.rtt) * 1e3 if pinger is not None else np.zeros(0)
+    rtt = live.rtt_ms
     out.update({
         "fusion_cpu_pct": fusion.get("cpu_pct"), "vision_cpu_pct": fusion.get("vision_cpu_pct"),
         "tick_to_command_ms_p50": fusion.get("tick_to_command_ms_p50"),
@@ -181,24 +235,16 @@ def main(args: argparse.Namespace) -> int:
         "e2e_from_window_end_ms_p50": percentile_or_none(e2e_capture, 50),
         "e2e_from_window_end_ms_p99": percentile_or_none(e2e_capture, 99),
         "zenoh_rtt_ms_p50": percentile_or_none(rtt, 50), "zenoh_rtt_ms_p99": percentile_or_none(rtt, 99),
-        "zenoh_rtt_bytes": size,
+        "zenoh_rtt_bytes": live.size,
         "commands": len(commands), "commands_timed": int(ok.sum()),
         "commands_outside_replay": int(len(ok) - inside.sum()),
         "commands_without_release": int((inside & ~ok).sum()), "fixations": fusion.get("fixations"),
         "frames_sent": peers["frames"].json().get("sent", 0) if "frames" in peers else 0,
         "fusion_rejected": fusion.get("rejected"), "emg_fs": rec.emg_fs, "emg_channels": rec.n_channels,
-        "live_s": plan.duration_s, "exit_codes": codes,
+        "live_s": plan.duration_s, "exit_codes": live.codes,
     })
     if out["e2e_ms_p99"] and out["zenoh_rtt_ms_p99"]:
         out["e2e_over_rtt_p99"] = out["e2e_ms_p99"] / out["zenoh_rtt_ms_p99"]
     if out["fusion_cpu_pct"] is not None:
         out["fusion_cpu_over_budget"] = out["fusion_cpu_pct"] / 35.0
-    LOG.info("bench: offline replay through the pipeline object...")
-    out.update(offline_factor(rec, model_path, not args.no_vision))
-    out["load_average"] = os.getloadavg()
-    if args.json:
-        print(json.dumps(out), flush=True)
-    else:
-        for k, v in out.items():
-            print(f"{k:40s} {v:.3f}" if isinstance(v, float) else f"{k:40s} {v}")
-    return 0 if all(c == 0 for c in codes.values()) else 1
+    return out
