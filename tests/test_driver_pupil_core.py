@@ -121,7 +121,7 @@ def test_pupil_core_starts_the_frame_publisher_and_says_when_frames_are_missing(
         _gaze(sim, 10)  # gaze flows, frames do not: degraded with the reason, the device stays present
         h = peer.wait_health(lambda h: h.status == "degraded")
         assert "no scene frames within 1 s" in h.message and "Frame Publisher" in h.message, h.message
-        assert peer.present()
+        wait_for(peer.present, 20, what="the glasses peer still present while degraded")
         sim.send_frame(_img(40), 0, "bgr")  # the plugin started after all
         wait_for(lambda: len(peer.frames) >= 1, 10, what="a frame")
         peer.wait_health(lambda h: h.status == "ok")

@@ -20,6 +20,7 @@ import time
 import msgpack
 import numpy as np
 import pytest
+import zenoh
 
 from edge import wire
 from edge.keys import Keys
@@ -220,7 +221,8 @@ def test_router_restart_device_loss_hostile_commands_and_fusion_kill(tmp_path):
         # subscribers: a peer sends a put only to the subscribers it has been told of, and the router's
         # declarations arrive just after the link, so a put made in between is dropped at the source and the
         # counters would wait for it in vain
-        publisher = hostile.declare_publisher(KEYS.grasp)
+        # BLOCK: a loaded machine's full queue must delay the attack, not drop it (this checks the counting)
+        publisher = hostile.declare_publisher(KEYS.grasp, congestion_control=zenoh.CongestionControl.BLOCK)
         wait_for(lambda: hostile.info.routers_zid() and publisher.matching_status.matching, timeout=10,
                  what="the hostile session re-linked to the router and matching the commands' subscribers")
         # the rest of the router's declarations: the actuator declares its token after its subscriber
