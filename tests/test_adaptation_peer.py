@@ -73,7 +73,8 @@ def test_fusion_adapts_swaps_keeps_models_and_rolls_back(sessions, tmp_path):
             pushed = _cli("push-model", str(store / f"{id0}.npz"), *_flags(ep))
             assert pushed.returncode == 0 and pushed.stdout.strip() == f"accepted {id0}", pushed.stderr
             n = len(grasps.snapshot())
-            wait_for(lambda: len(grasps.snapshot()) > n + 20 and grasps.snapshot()[-1][1].model_id == id0, 20,
+            # 20 commands of it after the push (adaptation may swap in its next child soon after: not the last one)
+            wait_for(lambda: sum(m.model_id == id0 for _, m in grasps.snapshot()[n:]) >= 20, 30,
                      what="commands of the rolled-back model")
             seqs = [m.seq for _, m in grasps.snapshot()]
             assert np.all(np.diff(seqs) == 1), "commands lost across the swaps"

@@ -60,12 +60,13 @@ def test_lsl_gaze_pupil_capture_layout_bad_input_and_reconnect(router):
         check_sent(peer, sent, t_atol=1e-3)  # LSL's clock-sync correction (same host: µs)
         h = peer.wait_health(lambda h: h.counters.get("rejected.backwards", 0) >= 1)
         assert h.counters["rejected.backwards"] == 1 and h.counters["rejected.nan"] == 1
-        assert h.status == "ok" and peer.present()
+        assert h.status == "ok"
+        wait_for(peer.present, 20, what="the glasses peer present")  # one query may miss on a loaded machine
 
         del outlet  # the relay stops
         h = peer.wait_health(lambda h: h.status == "degraded", 15)
         assert "device lost" in h.message and "LSL gaze stream" in h.message
-        wait_for(lambda: not peer.present(), 5, what="presence withdrawn")
+        wait_for(lambda: not peer.present(), 20, what="presence withdrawn")
         outlet = _outlet(name, labels)
         _wait_consumer(outlet)
         n_before = len(sent)

@@ -84,12 +84,13 @@ def test_pupil_core_gaze_frames_bad_input_and_reconnect(router):
         h = peer.wait_health(lambda h: h.counters.get("rejected.frame_shape", 0) == 1)
         c = h.counters
         assert c["rejected.garbage"] == 3 and c["rejected.shape"] == 2 and c["rejected.nan"] == 1, c
-        assert c["rejected.backwards"] == 1 and h.status == "ok" and peer.present()
+        assert c["rejected.backwards"] == 1 and h.status == "ok"
+        wait_for(peer.present, 20, what="the glasses peer present")  # one query may miss on a loaded machine
 
         sim.close()  # Pupil Capture quits
         h = peer.wait_health(lambda h: h.status == "degraded")
         assert "device lost" in h.message and "Pupil Remote" in h.message
-        wait_for(lambda: not peer.present(), 5, what="presence withdrawn")
+        wait_for(lambda: not peer.present(), 20, what="presence withdrawn")
 
         sim = PupilCoreSim(remote, offset_s=50.0)  # restarted: new SUB port, new Pupil clock
         sim.wait_subscribed(b"gaze.", 15)

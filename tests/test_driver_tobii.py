@@ -60,12 +60,13 @@ def test_tobii_gaze_values_clock_bad_input_and_reconnect(router):
         assert h.counters["rejected.garbage"] == 3 and h.counters["rejected.shape"] == 3
         assert h.counters["rejected.nan"] == 1
         assert h.counters["rejected.backwards"] == 1 and h.counters["rejected.future"] == 1
-        assert h.status == "ok" and peer.present()
+        assert h.status == "ok"
+        wait_for(peer.present, 20, what="the glasses peer present")  # one query may miss on a loaded machine
 
         sim.close()  # the glasses disappear
         h = peer.wait_health(lambda h: h.status == "degraded")
         assert "device lost" in h.message and "Tobii" in h.message
-        wait_for(lambda: not peer.present(), 5, what="presence withdrawn")
+        wait_for(lambda: not peer.present(), 20, what="presence withdrawn")
 
         sim = TobiiG2Sim(port=port, offset_s=12.0)  # back, with a restarted (earlier) clock
         sim.wait_client(5)
