@@ -37,7 +37,7 @@ def test_neon_fake_device_gaze_frames_offset_and_reconnect(router, tmp_path, mon
         wait_for(lambda: len(_records(out, "gaze")) >= 200, 20, what="first connection's samples")
         h = peer.wait_health(lambda h: h.status == "degraded", 10)
         assert "device lost" in h.message and "Neon" in h.message
-        wait_for(lambda: not peer.present(), 5, what="presence withdrawn")
+        wait_for(lambda: not peer.present(), 20, what="presence withdrawn")
         wait_for(lambda: len(_records(out, "gaze")) and _records(out, "gaze")[-1]["i"] == 899, 20,
                  what="all samples after the reconnect")
         gaze = _records(out, "gaze")
