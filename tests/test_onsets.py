@@ -18,8 +18,9 @@ def _emg(seconds: float = 8.0, fs: float = FS, bursts=((2.0, 4.5), (6.0, 7.0)), 
     return rng.standard_normal((len(t), 12)) * gain[:, None]
 
 
-def _online(x: np.ndarray, fs: float, chunks, params=None) -> tuple[np.ndarray, OnsetTrack]:
-    det = OnsetDetector(fs, x.shape[1], params)
+def online_in_chunks(x: np.ndarray, fs: float, chunks, params=None, reference=None):
+    """The online detector fed ``x`` in chunks of the given sizes: (tick ends, OnsetTrack, the detector)."""
+    det = OnsetDetector(fs, x.shape[1], params, reference)
     ends, parts, i = [], [], 0
     for n in chunks:
         if i >= len(x):
@@ -28,14 +29,14 @@ def _online(x: np.ndarray, fs: float, chunks, params=None) -> tuple[np.ndarray, 
         ends.extend(i + offs)
         parts.append(track)
         i += n
-    return np.asarray(ends), OnsetTrack.concatenate(parts)
+    return np.asarray(ends), OnsetTrack.concatenate(parts), det
 
 
 @pytest.mark.parametrize("fs", [FS, 1926.0])
 def test_online_equals_offline_bit_exact(fs):
     x = _emg(fs=fs)
     rng = np.random.default_rng(1)
-    ends, on = _online(x, fs, rng.integers(1, 80, size=100000), GATED)
+    ends, on, _ = online_in_chunks(x, fs, rng.integers(1, 80, size=100000), GATED)
     e_off, off = onsets_offline(x, fs, GATED)
     np.testing.assert_array_equal(ends, e_off)
     for f in ("avg_rms", "bollinger", "active", "onset_id"):
@@ -76,7 +77,7 @@ def test_constant_signal_std_zero_gives_no_onset():
     e, tr = onsets_offline(x, FS, GATED)
     assert not tr.active.any()
     assert np.all(tr.bollinger[~np.isnan(tr.bollinger)] == 0.0)
-    _, on = _online(x, FS, [33] * 200, GATED)
+    _, on, _ = online_in_chunks(x, FS, [33] * 200, GATED)
     assert not on.active.any()
 
 
@@ -118,7 +119,7 @@ def test_relative_std_gate_removes_rest_onsets_keeps_bursts():
     for burst in (2.0, 6.0):
         assert np.any((starts >= burst) & (starts < burst + 0.06))
     assert not (gated.active & ~plain.active).any()  # the gate only removes
-    ends, on = _online(x, FS, [37] * 1000, p)
+    ends, on, _ = online_in_chunks(x, FS, [37] * 1000, p)
     np.testing.assert_array_equal(on.active, gated.active)
 
 

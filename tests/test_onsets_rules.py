@@ -8,8 +8,9 @@ import pytest
 
 from edge.onset_eval import onset_times
 from edge.onset_rules import ReferenceError, RestReference, fit_reference
-from edge.onsets import OnsetDetector, OnsetParams, OnsetTrack, onsets_offline
+from edge.onsets import OnsetDetector, OnsetParams, onsets_offline
 from edge.ticks import SignalError
+from tests.test_onsets import online_in_chunks
 
 FS = 1000.0
 REST_V = 1e-5
@@ -24,26 +25,13 @@ def _emg(seconds=10.0, fs=FS, bursts=((4.0, 5.5), (7.0, 8.0)), level=8.0, c=4, s
     return rng.standard_normal((len(t), c)) * gain[:, None] + dc
 
 
-def _online(x, fs, chunks, params, reference=None):
-    det = OnsetDetector(fs, x.shape[1], params, reference)
-    ends, parts, i = [], [], 0
-    for n in chunks:
-        if i >= len(x):
-            break
-        offs, track = det.push(x[i:i + n])
-        ends.extend(i + offs)
-        parts.append(track)
-        i += n
-    return np.asarray(ends), OnsetTrack.concatenate(parts), det
-
-
 @pytest.mark.parametrize("rule", ["rest", "hodges", "tkeo"])
 @pytest.mark.parametrize("fs", [FS, 200.0, 1926.0])
 def test_online_equals_offline_bit_exact_any_chunking(rule, fs):
     x = _emg(fs=fs, dc=3e-4)
     p = OnsetParams(rule=rule)
     rng = np.random.default_rng(2)
-    ends, on, _ = _online(x, fs, rng.integers(1, 70, size=100000), p)
+    ends, on, _ = online_in_chunks(x, fs, rng.integers(1, 70, size=100000), p)
     e_off, off = onsets_offline(x, fs, p)
     np.testing.assert_array_equal(ends, e_off)
     for f in ("avg_rms", "bollinger", "active", "onset_id", "threshold"):
@@ -88,7 +76,7 @@ def test_a_raised_rest_level_never_locks_the_detector():
     e, locked = onsets_offline(x, FS, replace(p, max_low_s=0.0, floor_s=0.0))
     assert len(onset_times(e, locked.active, FS)) == 1
     # the online detector in chunks gives the same ticks
-    ends, online, _ = _online(x, FS, np.full(2000, 37), p)
+    ends, online, _ = online_in_chunks(x, FS, np.full(2000, 37), p)
     np.testing.assert_array_equal(online.active, tr.active)
     np.testing.assert_array_equal(online.threshold, tr.threshold)
 
@@ -156,7 +144,7 @@ def test_dead_channels_and_zero_rest_level():
         RestReference("rest", 0.0, 0.0, 10)
     # a silent stream learned online: inert, no onset storm when signal appears
     x = np.concatenate([np.zeros((3000, 4)), _emg(seconds=3.0, bursts=())])
-    _, tr, det = _online(x, FS, [25] * 400, p)
+    _, tr, det = online_in_chunks(x, FS, [25] * 400, p)
     assert det.rule.decider.dead and not tr.active.any()
 
 
